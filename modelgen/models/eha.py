@@ -1,0 +1,112 @@
+"""The paper's EHA estimator models: 3rd-order actuator augmented with Ksd and beta.
+
+Two variants share one builder:
+
+``eha`` (default)
+    The paper's eq. 2.2 with two declared corrections that a square-root-orifice, valve-lagged
+    truth needs: the measured coil current passes through the servo valve's first-order lag
+    (known input dynamics, state ``i_v``), and the valve flow carries the orifice factor
+    ``sqrt(1 - sign(i_v) Pm / Ps)``.  Without the lag the beta estimate is dragged to about
+    0.3x nominal; without the orifice term Ksd is misread by up to 2x and beta can go negative.
+``eha_linear``
+    The paper's purely linear model exactly (eq. 2.1-2.3, input ``i_c`` straight into the flow),
+    kept so that its limits can be shown.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+
+from ..params import EHA_CONSTANTS, KGF_PER_CM2, KGFM_PER_DEG, SENSOR_NOISE_STD
+from ..spec import AugmentedParameter, Estimator, Measurement, ModelSpec, Quantity
+
+T_SAMPLE = 10e-6   # s, the paper's sample period
+
+STATES = (
+    Quantity("x", "m", 1e-3, "piston position", "mm", 1e3),
+    Quantity("v", "m/s", 0.1, "piston velocity"),
+    Quantity("Pm", "Pa", 1e6, "differential (load) pressure", "MPa", 1e-6),
+)
+PARAMETERS = (
+    AugmentedParameter("Ksd", "N*m/rad", 800.0 * KGFM_PER_DEG, "flex-seal stiffness",
+                       "kgf*m/deg", 1.0 / KGFM_PER_DEG, nominal="Ksd_nom", bounds=(0.05, 20.0),
+                       fault="flex_seal", flag="FS"),
+    AugmentedParameter("beta", "Pa", 7000.0 * KGF_PER_CM2, "bulk modulus of the oil",
+                       "kgf/cm^2", 1.0 / KGF_PER_CM2, nominal="beta_nom", bounds=(0.02, 5.0),
+                       fault="bulk_modulus", flag="BM"),
+)
+INPUTS = (Quantity("i_c", "A", 1e-3, "servo valve coil current (measured)", "mA", 1e3),)
+MEASUREMENTS = (
+    Measurement("x", "m", 1e-3, "LVDT position", "mm", 1e3, sensor="lvdt",
+                noise_std=SENSOR_NOISE_STD["x"]),
+    Measurement("pm", "Pa", 1e6, "differential pressure transducer", "MPa", 1e-6,
+                sensor="pressure", noise_std=SENSOR_NOISE_STD["pm"]),
+)
+BANK = (
+    Estimator("E1", ("x", "pm")),
+    Estimator("E2", ("x",)),
+    Estimator("E3", ("pm",)),
+)
+
+ORIFICE_FLOOR = 1e-6   # keeps the square root real when |Pm| reaches Ps (valve fully loaded)
+
+
+def valve_flow(s, current, orifice: bool):
+    """Load flow through the servo valve for a spool position given as equivalent current.
+
+    ``Q = C1g * i * sqrt(1 - sign(i) Pm / Ps)`` (critical-centre valve, square-root law), or the
+    linear ``C1g * i`` of the paper's model when ``orifice`` is false.
+    """
+    if not orifice:
+        return s.C1g * current
+    return s.C1g * current * ca.sqrt(ca.fmax(1 - ca.sign(current) * s.Pm / s.Ps, ORIFICE_FLOOR))
+
+
+def _dynamics(orifice: bool, valve_lag: bool):
+    def dynamics(s):
+        current = s.i_v if valve_lag else s.i_c
+        return {
+            "x": s.v,
+            "v": (-s.Ksd / s.lT**2 * s.x - s.beq * s.v + s.A * s.Pm) / s.m,
+            "Pm": 4 * s.beta / s.Vo * (valve_flow(s, current, orifice) - s.A * s.v - s.C2g * s.Pm),
+        }
+    return dynamics
+
+
+def _measure(s):
+    return {"x": s.x, "pm": s.Pm}
+
+
+def _valve_lag(s):
+    return {"i_v": s.wv * (s.i_c - s.i_v)}
+
+
+def make_eha(name: str = "eha", *, orifice: bool = True, valve_lag: bool = True) -> ModelSpec:
+    """Build an EHA estimator spec; see the module docstring for the variants."""
+    return ModelSpec(
+        name=name,
+        description=("EHA, 3rd order + Ksd, beta random walks"
+                     + (", servo valve lag on i_c" if valve_lag else "")
+                     + (", square-root orifice flow" if orifice else ", linear valve flow")),
+        states=STATES,
+        parameters=PARAMETERS,
+        inputs=INPUTS,
+        input_states=(Quantity("i_v", "A", 1e-3, "spool position as equivalent current (valve lag)",
+                               "mA", 1e3),) if valve_lag else (),
+        input_dynamics=_valve_lag if valve_lag else None,
+        measurements=MEASUREMENTS,
+        constants=EHA_CONSTANTS,
+        dynamics=_dynamics(orifice, valve_lag),
+        measure=_measure,
+        bank=BANK,
+        T=T_SAMPLE,
+        truth="eha_truth",
+    )
+
+
+def eha() -> ModelSpec:
+    return make_eha("eha")
+
+
+def eha_linear() -> ModelSpec:
+    return make_eha("eha_linear", orifice=False, valve_lag=False)

@@ -1,0 +1,64 @@
+"""The EHA parameter set: one place for every physical value, with its unit and its reason.
+
+Values are SI.  The paper gives beta and Ksd; the rest is a set checked for physical consistency
+for a flex-nozzle actuator (hydraulic natural frequency near 46 Hz, closed-loop bandwidth near
+7 Hz; :func:`hydraulic_natural_frequency_hz` and the tests check the first).
+"""
+
+from __future__ import annotations
+
+import math
+
+from .spec import Constant
+
+G0 = 9.80665                      # m/s^2, standard gravity (kgf -> N)
+KGF_PER_CM2 = G0 * 1e4            # Pa per kgf/cm^2
+KGFM_PER_DEG = G0 * 180.0 / math.pi   # N*m/rad per kgf*m/deg
+
+L_T = 0.80
+J_O = 600.0
+
+EHA_CONSTANTS: tuple[Constant, ...] = (
+    Constant("lT", L_T, "m", "torque arm from nozzle pivot to actuator rod (flex-nozzle geometry)"),
+    Constant("m", J_O / L_T**2, "kg", "equivalent load mass Jo/lT^2 with nozzle inertia Jo = 600 kg*m^2"),
+    Constant("A", 4.5e-3, "m^2", "piston area: 21 MPa on it gives 94 kN, margin over the seal and inertia loads"),
+    Constant("Vo", 7.28e-4, "m^3", "entrapped oil volume: places the hydraulic resonance near 46 Hz"),
+    Constant("beq", 6.0e4, "N*s/m", "viscous friction of the flex seal and rod seals, damping ratio about 0.1"),
+    Constant("C1g", 0.1257, "m^3/s/A", "servo valve flow gain at zero load pressure (151 L/min at rated 20 mA)"),
+    Constant("C2g", 2.0e-11, "m^3/s/Pa", "flow-pressure coefficient (valve centre leakage plus piston leakage)"),
+    Constant("Ps", 21.0e6, "Pa", "supply pressure of the hydraulic power unit"),
+    Constant("wv", 503.0, "rad/s", "servo valve first-order bandwidth, 80 Hz"),
+    Constant("Ksd_nom", 800.0 * KGFM_PER_DEG, "N*m/rad", "nominal flex-seal stiffness, 800 kgf*m/deg (paper)",
+             "kgf*m/deg", 1.0 / KGFM_PER_DEG),
+    Constant("beta_nom", 7000.0 * KGF_PER_CM2, "Pa", "nominal bulk modulus, 7000 kgf/cm^2 (paper)",
+             "kgf/cm^2", 1.0 / KGF_PER_CM2),
+)
+
+TRUTH_CONSTANTS: tuple[Constant, ...] = EHA_CONSTANTS + (
+    Constant("stroke", 0.070, "m", "rod stroke limit +-70 mm (+-5 deg of nozzle angle)"),
+    Constant("k_stop", 5.0e8, "N/m", "end-stop contact stiffness (stiff, still resolved by RK4 at 10 us)"),
+    Constant("c_stop", 2.0e5, "N*s/m", "end-stop contact damping (about 0.15 of critical)"),
+    Constant("kv", 2.0e-3, "A/V", "current amplifier transconductance"),
+    Constant("i_rated", 0.020, "A", "servo valve rated current; the amplifier saturates at +-i_rated"),
+    Constant("kpfb", 143.2, "V/m", "LVDT feedback gain: 70 mm gives 10 V"),
+    Constant("kp", 4.0, "1", "PI controller proportional gain"),
+    Constant("ki", 40.0, "1/s", "PI controller integral gain"),
+)
+
+SENSOR_NOISE_STD = {
+    "x": 20e-6,      # m, LVDT, per sample
+    "pm": 0.05e6,    # Pa, differential pressure transducer, per sample
+    "i_c": 0.02e-3,  # A, coil-current sensor, per sample
+}
+
+
+def hydraulic_natural_frequency_hz(values: dict[str, float] | None = None) -> float:
+    """Undamped natural frequency of oil column plus flex seal on the load mass, in Hz.
+
+    Notes
+    -----
+    ``w_n^2 = (4 beta A^2 / Vo + Ksd / lT^2) / m``.
+    """
+    v = {c.name: c.value for c in EHA_CONSTANTS} if values is None else values
+    k_h = 4 * v["beta_nom"] * v["A"] ** 2 / v["Vo"] + v["Ksd_nom"] / v["lT"] ** 2
+    return math.sqrt(k_h / v["m"]) / (2 * math.pi)

@@ -1,0 +1,365 @@
+"""Reference (truth) simulation models: declaration and C generation.
+
+A truth model is a closed loop sampled at ``T``: a discrete controller reads a feedback sensor and
+computes the actuator input (held over the sample), and the continuous plant is integrated over
+each sample with fixed-step RK4 (``n_sub`` substeps).  Sensors add white noise (seeded,
+reproducible xoshiro256** + Box-Muller in C) and may carry faults; selected plant parameters follow
+piecewise-linear schedules (process faults).  It is declared like an estimator model, with its own
+equations, and generated to ``generated/<name>/``:
+
+``<name>_casadi.c``  the RK4 step of the plant and the controller (CasADi)
+``<name>_sim.c``     the sample loop: schedules, sensors, faults, controller, plant (template)
+``manifest.json``    names, units, sensors, fault codes, layouts, signatures, sha256
+
+Sensor fault modes (applied while ``start <= t < end`` to the noisy reading ``m``)::
+
+    zero: m = 0     stuck: m = m(start-)     bias: m + value     gain: m * value
+    drift: m + value (t - start)             noise: m + value * N(0, 1)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import casadi as ca
+
+from .errors import ModelSpecError
+from .manifest import FORMAT_VERSION, GENERATOR_VERSION, dumps, sha256_text
+from .spec import Constant, Quantity, Symbols
+
+SENSOR_FAULT_MODES = ("zero", "stuck", "bias", "gain", "drift", "noise")
+FAULT_RECORD = ("channel", "mode", "start", "end", "value", "feedback")
+SCHEDULE_RECORD = ("parameter", "t0", "t1", "v0", "v1")
+TRUTH_OUTPUTS_EXTRA = ("u_true", "command")
+
+
+@dataclass(frozen=True)
+class Sensor:
+    """A sensor channel: recorded column name, fault target name, measured expression, noise."""
+
+    column: str
+    target: str
+    unit: str
+    noise_std: float
+    description: str = ""
+
+
+@dataclass(frozen=True)
+class TruthSpec:
+    """A closed-loop truth model.
+
+    ``plant(s) -> {state: d/dt}`` uses the states, ``s.<input>`` (the held actuator input), the
+    scheduled parameters and the constants.  ``sensors_fn(s) -> {column: expression}`` gives the
+    noise-free readings.  ``controller(s) -> (u, integ_next)`` uses ``s.y_fb`` (the feedback
+    reading), ``s.r`` (the reference), ``s.integ`` (its integrator) and the constants; the reference
+    is ``reference_gain * (offset + amplitude * sin(omega t))`` of the command.
+    """
+
+    name: str
+    description: str
+    states: tuple[Quantity, ...]
+    initial: Callable[[dict], list[float]]
+    input: Quantity
+    scheduled: tuple[Quantity, ...]
+    constants: tuple[Constant, ...]
+    plant: Callable
+    sensors: tuple[Sensor, ...]
+    sensors_fn: Callable
+    feedback: str
+    controller: Callable
+    reference_gain: Callable[[dict], float]
+    command_unit: str
+    T: float
+    n_sub: int = 1
+
+    def __post_init__(self):
+        cols = [s.column for s in self.sensors]
+        if self.feedback not in cols:
+            raise ModelSpecError(f"{self.name}.feedback: {self.feedback!r} is not a sensor column")
+        if len(set(cols)) != len(cols) or len({s.target for s in self.sensors}) != len(cols):
+            raise ModelSpecError(f"{self.name}.sensors: duplicate column or target names")
+        if self.n_sub < 1:
+            raise ModelSpecError(f"{self.name}.n_sub: expected >= 1, got {self.n_sub}")
+
+
+def _symbols(spec: TruthSpec, xs, u, theta, p, extra=None) -> Symbols:
+    sym = {q.name: xs[i] for i, q in enumerate(spec.states)}
+    sym[spec.input.name] = u
+    sym.update({q.name: theta[i] for i, q in enumerate(spec.scheduled)})
+    sym.update({c.name: p[i] for i, c in enumerate(spec.constants)})
+    sym.update(extra or {})
+    return Symbols(sym)
+
+
+def truth_functions(spec: TruthSpec) -> dict[str, ca.Function]:
+    """RK4 plant step over one sample, sensor readings and controller, as CasADi functions."""
+    n = len(spec.states)
+    xs = ca.SX.sym("xs", n)
+    u = ca.SX.sym("u")
+    theta = ca.SX.sym("theta", len(spec.scheduled))
+    p = ca.SX.sym("p", len(spec.constants))
+
+    def f(xv):
+        d = spec.plant(_symbols(spec, xv, u, theta, p))
+        return ca.vertcat(*[d[q.name] for q in spec.states])
+
+    h = spec.T / spec.n_sub
+    xk = xs
+    for _ in range(spec.n_sub):
+        k1 = f(xk)
+        k2 = f(xk + h / 2 * k1)
+        k3 = f(xk + h / 2 * k2)
+        k4 = f(xk + h * k3)
+        xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    pre = spec.name
+    rk4 = ca.Function(f"{pre}_rk4", [xs, u, theta, p], [xk], ["xs", "u", "theta", "p"], ["xs_next"])
+    readings = spec.sensors_fn(_symbols(spec, xs, u, theta, p))
+    sens = ca.Function(f"{pre}_sensors", [xs, u, theta, p],
+                       [ca.vertcat(*[readings[s.column] for s in spec.sensors])],
+                       ["xs", "u", "theta", "p"], ["y"])
+    y_fb, r, integ = ca.SX.sym("y_fb"), ca.SX.sym("r"), ca.SX.sym("integ")
+    u_c, integ_next = spec.controller(_symbols(spec, xs, u, theta, p,
+                                               {"y_fb": y_fb, "r": r, "integ": integ}))
+    ctrl = ca.Function(f"{pre}_controller", [y_fb, r, integ, p], [u_c, integ_next],
+                       ["y_fb", "r", "integ", "p"], ["u", "integ_next"])
+    return {"rk4": rk4, "sensors": sens, "controller": ctrl}
+
+
+def state_layout(spec: TruthSpec) -> dict[str, int]:
+    n = len(spec.states)
+    return {"xs": 0, "integ": n, "k": n + 1, "u_hold": n + 2, "length": n + 3}
+
+
+def truth_outputs(spec: TruthSpec) -> list[str]:
+    return [q.name for q in spec.states] + [q.name for q in spec.scheduled] + list(TRUTH_OUTPUTS_EXTRA)
+
+
+_SIM_TEMPLATE = r"""/* {m}_sim.c -- generated by ehafdd: sample loop of the truth model {m}.
+ * Do not edit: change the model and run `ehafdd generate`. */
+#include <math.h>
+#include <stdint.h>
+#include <string.h>
+#include "{m}_casadi.c"
+
+#define NS {n_s}
+#define NTH {n_th}
+#define NCH {n_ch}
+#define NOUT {n_out}
+#define FB_CHANNEL {fb}
+#define INPUT_CH {input_channel}
+#define OFF_INTEG {off_integ}
+#define OFF_K {off_k}
+#define OFF_UHOLD {off_u}
+
+/* xoshiro256** (Blackman and Vigna), 4 x 64-bit state carried by the caller. */
+static uint64_t rotl(uint64_t x, int k) {{ return (x << k) | (x >> (64 - k)); }}
+static uint64_t next_u64(uint64_t *s) {{
+  uint64_t result = rotl(s[1] * 5, 7) * 9, t = s[1] << 17;
+  s[2] ^= s[0]; s[3] ^= s[1]; s[1] ^= s[2]; s[0] ^= s[3]; s[2] ^= t; s[3] = rotl(s[3], 45);
+  return result;
+}}
+static double uniform01(uint64_t *s) {{  /* in (0, 1] */
+  return ((next_u64(s) >> 11) + 1) * (1.0 / 9007199254740992.0);
+}}
+/* Standard normal by Box-Muller, both variates used (one cached in rng[4..5]). */
+static double std_normal(uint64_t *s) {{
+  if (s[4]) {{ double z; memcpy(&z, &s[5], sizeof z); s[4] = 0; return z; }}
+  double a = sqrt(-2.0 * log(uniform01(s))), b = 6.283185307179586 * uniform01(s);
+  double z2 = a * sin(b);
+  memcpy(&s[5], &z2, sizeof z2); s[4] = 1;
+  return a * cos(b);
+}}
+
+static double schedule_value(const double *rec, double t) {{
+  /* rec = parameter, t0, t1, v0, v1 */
+  if (t < rec[1]) return rec[3];
+  if (t >= rec[2] || rec[2] <= rec[1]) return rec[4];
+  return rec[3] + (rec[4] - rec[3]) * (t - rec[1]) / (rec[2] - rec[1]);
+}}
+
+/* Apply the fault records of one channel to its noisy reading m. mem[i] is record i's memory
+ * (the stuck value, NaN until the fault starts). */
+static double apply_faults(int ch, double m, double t, const double *faults, int n_f, double *mem,
+                           uint64_t *rng) {{
+  int i;
+  for (i = 0; i < n_f; ++i) {{
+    const double *f = faults + 6 * i;
+    if ((int)f[0] != ch || t < f[2] || t >= f[3]) continue;
+    switch ((int)f[1]) {{
+      case 0: m = 0.0; break;                                  /* zero */
+      case 1: if (isnan(mem[i])) mem[i] = mem[n_f + ch]; m = mem[i]; break;  /* stuck */
+      case 2: m += f[4]; break;                                /* bias */
+      case 3: m *= f[4]; break;                                /* gain */
+      case 4: m += f[4] * (t - f[2]); break;                   /* drift */
+      case 5: m += f[4] * std_normal(rng); break;              /* noise */
+      default: break;
+    }}
+  }}
+  return m;
+}}
+
+static int feedback_faulted(const double *faults, int n_f) {{
+  int i;
+  for (i = 0; i < n_f; ++i) if ((int)faults[6 * i] == FB_CHANNEL && faults[6 * i + 5] != 0.0) return 1;
+  return 0;
+}}
+
+/* Simulate n samples.  See {m}.h / manifest.json for the argument layouts. */
+int {m}_run(int n, const double *p, const double *command, const double *schedules, int n_sched,
+    const double *faults, int n_f, const double *noise_std, double *state, uint64_t *rng,
+    double *mem, double *rec, int decim, double *truth) {{
+  int k, c, i, stored = 0;
+  int fb_faulted = feedback_faulted(faults, n_f);
+  double theta[NTH], y[NCH], meas[NCH], faulted[NCH], u_new, integ_new, xs_new[NS];
+  for (k = 0; k < n; ++k) {{
+    long kg = (long)state[OFF_K];
+    double t = kg * {T!r};
+    double r = command[0] * (command[1] + command[2] * sin(command[3] * t));
+    for (i = 0; i < NTH; ++i) theta[i] = p[{theta_idx}[i]];
+    for (i = 0; i < n_sched; ++i) {{
+      const double *s = schedules + 5 * i;
+      theta[(int)s[0]] = schedule_value(s, t);
+    }}
+    {{
+      const double *arg[4] = {{state, state + OFF_UHOLD, theta, p}};
+      double *res[1] = {{y}};
+      int iw[1]; double w[{sz_w_sens}];
+      {m}_sensors(arg, res, iw, w, 0);
+    }}
+    /* noisy readings of every channel but the input, then their faults */
+    for (c = 0; c < NCH; ++c) {{
+      if (c == INPUT_CH) continue;
+      meas[c] = y[c] + noise_std[c] * std_normal(rng);
+      faulted[c] = apply_faults(c, meas[c], t, faults, n_f, mem, rng);
+    }}
+    /* controller on the feedback reading (faulted only when the scenario says so); its output
+     * is the plant input held over this sample */
+    double fb = fb_faulted ? faulted[FB_CHANNEL] : meas[FB_CHANNEL];
+    {{
+      const double *arg[4] = {{&fb, &r, state + OFF_INTEG, p}};
+      double *res[2] = {{&u_new, &integ_new}};
+      int iw[1]; double w[{sz_w_ctrl}];
+      {m}_controller(arg, res, iw, w, 0);
+    }}
+    state[OFF_UHOLD] = u_new;
+    state[OFF_INTEG] = integ_new;
+    /* the input channel measures the actuator input of this sample */
+    {{
+      const double *arg[4] = {{state, state + OFF_UHOLD, theta, p}};
+      double *res[1] = {{y}};
+      int iw[1]; double w[{sz_w_sens}];
+      {m}_sensors(arg, res, iw, w, 0);
+      meas[INPUT_CH] = y[INPUT_CH] + noise_std[INPUT_CH] * std_normal(rng);
+      faulted[INPUT_CH] = apply_faults(INPUT_CH, meas[INPUT_CH], t, faults, n_f, mem, rng);
+    }}
+    for (c = 0; c < NCH; ++c) {{
+      mem[n_f + c] = meas[c];
+      rec[(long)k * NCH + c] = faulted[c];
+    }}
+    if (truth && decim > 0 && kg % decim == 0) {{
+      double *o = truth + (long)stored * NOUT;
+      for (i = 0; i < NS; ++i) o[i] = state[i];
+      for (i = 0; i < NTH; ++i) o[NS + i] = theta[i];
+      o[NS + NTH] = u_new;
+      o[NS + NTH + 1] = r;
+      ++stored;
+    }}
+    {{
+      const double *arg[4] = {{state, state + OFF_UHOLD, theta, p}};
+      double *res[1] = {{xs_new}};
+      int iw[1]; double w[{sz_w_rk4}];
+      {m}_rk4(arg, res, iw, w, 0);
+      for (i = 0; i < NS; ++i) state[i] = xs_new[i];
+    }}
+    state[OFF_K] = kg + 1;
+    if (!isfinite(state[0])) return -1 - k;
+  }}
+  return stored;
+}}
+"""
+
+
+def emit_truth(spec: TruthSpec) -> dict[str, str]:
+    """Generate the files of a truth model; keys relative to ``generated/``."""
+    fns = truth_functions(spec)
+    cg = ca.CodeGenerator(f"{spec.name}_casadi.c",
+                          {"with_header": False, "with_export": False, "verbose": False,
+                           "casadi_real": "double", "casadi_int": "int"})
+    for key in ("rk4", "sensors", "controller"):
+        cg.add(fns[key])
+    banner = (f"/* {spec.name}_casadi.c -- generated by ehafdd from the truth model {spec.name!r}.\n"
+              f" * Do not edit: change the model and run `ehafdd generate`. */\n")
+    casadi_c = banner + cg.dump()
+    const_names = [c.name for c in spec.constants]
+    theta_nominal = []
+    for q in spec.scheduled:
+        nominal = f"{q.name}_nom"
+        if nominal not in const_names:
+            raise ModelSpecError(f"{spec.name}.scheduled.{q.name}: needs a constant {nominal!r}")
+        theta_nominal.append(const_names.index(nominal))
+    cols = [s.column for s in spec.sensors]
+    lay = state_layout(spec)
+    sim_c = _SIM_TEMPLATE.format(
+        m=spec.name, n_s=len(spec.states), n_th=len(spec.scheduled), n_ch=len(spec.sensors),
+        n_out=len(truth_outputs(spec)), fb=cols.index(spec.feedback),
+        off_integ=lay["integ"], off_k=lay["k"], off_u=lay["u_hold"], T=spec.T,
+        theta_idx="(const int[]){" + ", ".join(map(str, theta_nominal)) + "}",
+        sz_w_sens=max(1, fns["sensors"].sz_w()), sz_w_ctrl=max(1, fns["controller"].sz_w()),
+        sz_w_rk4=max(1, fns["rk4"].sz_w()), input_channel=_input_channel(spec))
+    files = {f"{spec.name}/{spec.name}_casadi.c": casadi_c, f"{spec.name}/{spec.name}_sim.c": sim_c}
+    values = {c.name: c.value for c in spec.constants}
+    manifest = {
+        "format_version": FORMAT_VERSION,
+        "kind": "truth",
+        "model": spec.name,
+        "description": spec.description,
+        "T": spec.T,
+        "integrator": f"rk4 x {spec.n_sub} per sample",
+        "states": [{"name": q.name, "unit": q.unit, "description": q.description}
+                   for q in spec.states],
+        "initial_state": spec.initial(values),
+        "input": {"name": spec.input.name, "unit": spec.input.unit},
+        "scheduled": [{"name": q.name, "unit": q.unit, "index": i, "nominal_constant": f"{q.name}_nom"}
+                      for i, q in enumerate(spec.scheduled)],
+        "constants": [{"name": c.name, "value": c.value, "unit": c.unit, "why": c.why}
+                      for c in spec.constants],
+        "sensors": [{"column": s.column, "target": s.target, "unit": s.unit,
+                     "noise_std": s.noise_std, "description": s.description} for s in spec.sensors],
+        "feedback": spec.feedback,
+        "command": {"unit": spec.command_unit, "reference_gain": spec.reference_gain(values),
+                    "layout": ["reference_gain", "offset", "amplitude", "omega_rad_s"]},
+        "fault_modes": list(SENSOR_FAULT_MODES),
+        "fault_record": list(FAULT_RECORD),
+        "schedule_record": list(SCHEDULE_RECORD),
+        "state_layout": lay,
+        "rng_words": 6,
+        "truth_outputs": truth_outputs(spec),
+        "functions": {"run": {
+            "symbol": f"{spec.name}_run", "returns": "int",
+            "args": [["n", "int"], ["p", "const double*"], ["command", "const double*"],
+                     ["schedules", "const double*"], ["n_sched", "int"],
+                     ["faults", "const double*"], ["n_f", "int"],
+                     ["noise_std", "const double*"], ["state", "double*"], ["rng", "uint64*"],
+                     ["mem", "double*"], ["rec", "double*"], ["decim", "int"],
+                     ["truth", "double*"]]}},
+        "library": {"sources": [f"{spec.name}_sim.c"], "language": "c99", "libm": True},
+        "tools": {"casadi": ca.__version__, "generator": f"ehafdd {GENERATOR_VERSION}"},
+    }
+    manifest["files"] = {path.split("/", 1)[1]: sha256_text(text)
+                         for path, text in sorted(files.items())}
+    files[f"{spec.name}/manifest.json"] = dumps(manifest)
+    return dict(sorted(files.items()))
+
+
+def _input_channel(spec: TruthSpec) -> int:
+    """The sensor that measures the actuator input (its expression reads the held input)."""
+    xs = ca.SX.sym("xs", len(spec.states))
+    u = ca.SX.sym("u")
+    theta = ca.SX.sym("theta", len(spec.scheduled))
+    p = ca.SX.sym("p", len(spec.constants))
+    readings = spec.sensors_fn(_symbols(spec, xs, u, theta, p))
+    for i, s in enumerate(spec.sensors):
+        if ca.depends_on(ca.SX(readings[s.column]), u):
+            return i
+    raise ModelSpecError(f"{spec.name}.sensors: no sensor measures the input {spec.input.name!r}")
