@@ -59,8 +59,8 @@ def _dispatch(args) -> int:
         from modelgen.cli import generate
         return generate(args.model, args.out, args.check)
     if args.command == "observability":
-        from modelgen.cli import observability
-        return observability(args.model, args.json, args.md)
+        from modelgen.observability import cli as observability_cli
+        return observability_cli(args.model, args.json, args.md)
     from . import study
     if args.command == "study":
         return study.cli_study(args)

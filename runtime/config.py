@@ -9,8 +9,9 @@ mm, v in 0.1 m/s, Pm in MPa, Ksd and beta as multiples of nominal), where every 
 ``x0``       initial estimate in SI (default 0 for states, nominal for parameters).
 
 Any of these may be overridden per estimator in ``[filter.E1]`` style tables.  The residual
-section sets the thresholds on ``|estimate / nominal - 1|``, the persistence a flag needs, and
-the time a diagnosis must hold before it latches.
+section sets the thresholds on ``|estimate / nominal - 1|``, the persistence a flag needs, the
+time a diagnosis must hold to settle, and the warm-up after start-up during which the filters
+converge and no flag is raised.
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ class ResidualConfig:
     persistence_s: float = 0.005
     settle_s: float = 0.02
     clear_s: float = 0.005
+    warmup_s: float = 0.03
 
 
 @dataclass(frozen=True)
@@ -151,7 +153,7 @@ def parse_config(data: dict, manifest: dict, source: str = "<dict>") -> BankConf
     res = _table(f"{source}: residuals", data.get("residuals", {}))
     params = [s for s in states if s["kind"] == "parameter"]
     thr_default = {s["name"]: 0.3 for s in params}
-    known = {"threshold", "persistence_s", "settle_s", "clear_s"}
+    known = {"threshold", "persistence_s", "settle_s", "clear_s", "warmup_s"}
     for key in res:
         if key not in known:
             raise ConfigError(f"{source}: residuals.{key}: unknown key; expected "
@@ -169,6 +171,7 @@ def parse_config(data: dict, manifest: dict, source: str = "<dict>") -> BankConf
         persistence_s=_number(f"{source}: residuals.persistence_s", res.get("persistence_s", 0.005)),
         settle_s=_number(f"{source}: residuals.settle_s", res.get("settle_s", 0.02)),
         clear_s=_number(f"{source}: residuals.clear_s", res.get("clear_s", 0.005)),
+        warmup_s=_number(f"{source}: residuals.warmup_s", res.get("warmup_s", 0.03)),
     )
     return BankConfig(model, q, r, p0, z0, lo, hi, rc, source, data)
 

@@ -15,7 +15,7 @@
 #define SZ_ARG 10
 #define SZ_RES 6
 #define SZ_IW 1
-#define SZ_W 79
+#define SZ_W 80
 #define OFF_Z 0
 #define OFF_P 5
 #define OFF_W 30

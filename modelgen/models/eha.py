@@ -3,11 +3,13 @@
 Two variants share one builder:
 
 ``eha`` (default)
-    The paper's eq. 2.2 with two declared corrections that a square-root-orifice, valve-lagged
-    truth needs: the measured coil current passes through the servo valve's first-order lag
-    (known input dynamics, state ``i_v``), and the valve flow carries the orifice factor
-    ``sqrt(1 - sign(i_v) Pm / Ps)``.  Without the lag the beta estimate is dragged to about
-    0.3x nominal; without the orifice term Ksd is misread by up to 2x and beta can go negative.
+    The paper's eq. 2.2 with three declared corrections that the physical actuator (and the
+    truth model) needs: the measured coil current passes through the servo valve's first-order
+    lag (known input dynamics, state ``i_v``); the valve flow carries the orifice factor
+    ``sqrt(1 - sign(i_v) Pm / Ps)``; and the oil-column stiffness carries the two-chamber factor
+    :func:`chamber_stiffening`.  Without the lag the beta estimate is dragged to about 0.3x
+    nominal; without the orifice term Ksd is misread by up to 2x and beta can go negative;
+    without the chamber factor beta reads a few percent high.
 ``eha_linear``
     The paper's purely linear model exactly (eq. 2.1-2.3, input ``i_c`` straight into the flow),
     kept so that its limits can be shown.
@@ -62,13 +64,26 @@ def valve_flow(s, current, orifice: bool):
     return s.C1g * current * ca.sqrt(ca.fmax(1 - ca.sign(current) * s.Pm / s.Ps, ORIFICE_FLOOR))
 
 
+def chamber_stiffening(s):
+    """``(Vo / 4) (1 / V1 + 1 / V2)`` with ``V1,2 = Vo / 2 +- A x``: 1 at mid-stroke.
+
+    The oil-column stiffness of two chambers grows as the piston leaves the centre; the paper's
+    lumped ``4 beta / Vo`` is its value at ``x = 0``.  Ignoring it biases beta by the mean of
+    ``1 / (1 - (2 A x / Vo)^2)`` over the stroke used (about +3 % for the paper's command).
+    """
+    eps = 2 * s.A * s.x / s.Vo
+    return 1 / (1 - eps**2)
+
+
 def _dynamics(orifice: bool, valve_lag: bool):
     def dynamics(s):
         current = s.i_v if valve_lag else s.i_c
+        stiff = chamber_stiffening(s) if orifice else 1
         return {
             "x": s.v,
             "v": (-s.Ksd / s.lT**2 * s.x - s.beq * s.v + s.A * s.Pm) / s.m,
-            "Pm": 4 * s.beta / s.Vo * (valve_flow(s, current, orifice) - s.A * s.v - s.C2g * s.Pm),
+            "Pm": 4 * s.beta / s.Vo * stiff
+            * (valve_flow(s, current, orifice) - s.A * s.v - s.C2g * s.Pm),
         }
     return dynamics
 
@@ -87,7 +102,8 @@ def make_eha(name: str = "eha", *, orifice: bool = True, valve_lag: bool = True)
         name=name,
         description=("EHA, 3rd order + Ksd, beta random walks"
                      + (", servo valve lag on i_c" if valve_lag else "")
-                     + (", square-root orifice flow" if orifice else ", linear valve flow")),
+                     + (", square-root orifice flow, two-chamber stiffness" if orifice
+                        else ", linear valve flow")),
         states=STATES,
         parameters=PARAMETERS,
         inputs=INPUTS,

@@ -1,0 +1,316 @@
+"""Fault studies: the truth simulation, the EKF bank beside it, residuals, flags and diagnosis.
+
+The work is in compiled loops (the truth's and the bank's generated C), chunk by chunk, so long
+runs never hold every sample: Python only prepares, carries state between chunks and collects the
+(decimated) histories the evaluation and the figures need.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .atomic import write_json
+from .bank import Bank
+from .config import BankConfig
+from .diagnosis import DMatrix, dmatrix_from_manifest
+from .errors import ScenarioError
+from .recording import read_recording, write_recording
+from .residuals import Evaluation, evaluate
+from .scenario import Fault, Scenario, load_scenario
+from .truth import Schedule, SensorFault, Truth
+
+CHUNK = 100_000            # samples per compiled call
+MAX_STORED = 100_000       # decimate histories so that a run keeps at most this many samples
+FINAL_WINDOW_S = 0.05      # final estimates are averaged over this window at the end of a run
+
+
+@dataclass(frozen=True)
+class StudyData:
+    """What one run produced (time first); ``truth`` is None for recorded data."""
+
+    t: np.ndarray                 # (n_t,) s, stored samples
+    estimates: np.ndarray         # (n_t, n_est, n_x) SI
+    truth: np.ndarray | None      # (n_t, n_truth_outputs) SI
+    truth_names: list[str]
+    evaluation: Evaluation
+    status: np.ndarray
+    diverged_k: np.ndarray
+    missing: np.ndarray
+    decimate: int
+    n_samples: int
+
+
+def _decimation(n: int) -> int:
+    return max(1, math.ceil(n / MAX_STORED))
+
+
+def fault_records(scenario: Scenario, truth: Truth, bank: Bank):
+    """Translate scenario faults into the truth's sensor-fault and schedule records."""
+    modes = truth.manifest["fault_modes"]
+    param_of = {s["fault"]: s["name"] for s in bank.manifest["states"] if s["kind"] == "parameter"}
+    sensor_faults, schedules = [], []
+    for i, f in enumerate(scenario.faults):
+        end = f.end_s if f.end_s is not None else math.inf
+        if f.is_sensor:
+            if f.target not in truth.targets:
+                raise ScenarioError(f"{scenario.source}: fault[{i}].target: the truth model "
+                                    f"{truth.model} has no {f.target!r} sensor; expected one of "
+                                    f"{', '.join(truth.targets)}")
+            value = f.scale if f.mode == "gain" and f.scale is not None else (f.value or 0.0)
+            sensor_faults.append(SensorFault(truth.targets.index(f.target), modes.index(f.mode),
+                                             f.start_s, end, value, f.feedback))
+        else:
+            name = param_of.get(f.target)
+            if name is None or name not in truth.scheduled:
+                raise ScenarioError(f"{scenario.source}: fault[{i}].target: {f.target!r} is not a "
+                                    f"parameter of model {bank.model!r}")
+            nominal = truth.constant(f"{name}_nom")
+            new = f.value if f.value is not None else f.scale * nominal
+            t1 = f.start_s if f.mode == "step" else f.end_s
+            schedules.append(Schedule(truth.scheduled.index(name), f.start_s, t1, nominal, new))
+    return sensor_faults, schedules
+
+
+def _parameter_columns(bank: Bank) -> tuple[list[int], np.ndarray, list[str]]:
+    states = bank.manifest["states"]
+    idx = [i for i, s in enumerate(states) if s["kind"] == "parameter"]
+    nominal = np.array([states[i]["nominal"] for i in idx])
+    return idx, nominal, [states[i]["fault"] for i in idx]
+
+
+def evaluate_bank(bank: Bank, t: np.ndarray, estimates: np.ndarray, status, diverged_k,
+                  k: np.ndarray, dt: float) -> Evaluation:
+    idx, nominal, _ = _parameter_columns(bank)
+    rc = bank.config.residuals
+    thresholds = np.array([rc.threshold[bank.state_names[i]] for i in idx])
+    valid = np.ones((len(t), len(bank.names)), dtype=bool)
+    for e, s in enumerate(status):
+        if s:
+            valid[k >= diverged_k[e], e] = False
+    return evaluate(dmatrix_from_manifest(bank.manifest), t, estimates[:, :, idx], nominal,
+                    thresholds, valid, rc.persistence_s, rc.clear_s, rc.settle_s, dt,
+                    rc.warmup_s)
+
+
+def simulate(scenario: Scenario, bank: Bank, truth: Truth, recording_path: Path | None = None,
+             decimate: int | None = None) -> StudyData:
+    """Run the truth and the bank side by side over the scenario; optionally write the recording."""
+    T = truth.T
+    if abs(T - bank.T) > 1e-15:
+        raise ScenarioError(f"model {bank.model!r} has T = {bank.T} but its truth {truth.model} "
+                            f"has T = {T}; regenerate both")
+    n = int(round(scenario.duration_s / T)) + 1
+    d = decimate or _decimation(n)
+    sensor_faults, schedules = fault_records(scenario, truth, bank)
+    carry = truth.start(np.random.SeedSequence(scenario.seed))
+    state = bank.initial_state()
+    cols_in = [truth.columns.index(c) for c in bank.input_names]
+    cols_y = [truth.columns.index(c) for c in bank.measurement_names]
+    command = (scenario.command.offset_deg, scenario.command.amplitude_deg,
+               scenario.command.omega_rad_s)
+    est, tru, ks, recs = [], [], [], []
+    done = 0
+    while done < n:
+        m = min(CHUNK, n - done)
+        rec, tr = truth.run(carry, m, command, sensor_faults, schedules, decimate=d)
+        run = bank.run(rec[:, cols_in], rec[:, cols_y], state=state, decimate=d, keep_P=False)
+        est.append(run.x)
+        tru.append(tr)
+        ks.append(run.k)
+        if recording_path is not None:
+            recs.append(rec[:, cols_in + cols_y])
+        done += m
+    k = np.concatenate(ks)
+    t = k * T
+    estimates = np.concatenate(est)
+    if recording_path is not None:
+        write_recording(recording_path, np.arange(n) * T, bank.input_names + bank.measurement_names,
+                        np.concatenate(recs))
+    ev = evaluate_bank(bank, t, estimates, run.status, run.diverged_k, k, d * T)
+    return StudyData(t, estimates, np.concatenate(tru), truth.outputs, ev, run.status,
+                     run.diverged_k, run.missing, d, n)
+
+
+def replay(bank: Bank, t: np.ndarray, data: np.ndarray) -> StudyData:
+    """Run the bank on recorded data (columns: the bank's inputs, then its measurements)."""
+    n_u = len(bank.input_names)
+    n = len(t)
+    d = _decimation(n)
+    state = bank.initial_state()
+    est, ks = [], []
+    for a in range(0, n, CHUNK):
+        b = min(n, a + CHUNK)
+        run = bank.run(data[a:b, :n_u], data[a:b, n_u:], state=state, decimate=d, keep_P=False)
+        est.append(run.x)
+        ks.append(run.k)
+    k = np.concatenate(ks)
+    estimates = np.concatenate(est)
+    ts = t[0] + k * bank.T
+    ev = evaluate_bank(bank, ts, estimates, run.status, run.diverged_k, k, d * bank.T)
+    return StudyData(ts, estimates, None, [], ev, run.status, run.diverged_k, run.missing, d, n)
+
+
+# -- results ------------------------------------------------------------------------------------
+
+def _final_mean(values: np.ndarray, t: np.ndarray, window: float) -> np.ndarray:
+    sel = t >= t[-1] - window
+    with np.errstate(invalid="ignore"):
+        return np.nanmean(values[sel], axis=0) if np.any(sel) else values[-1]
+
+
+def _display(manifest_entry: dict, value: float) -> float:
+    return value * manifest_entry["display_factor"]
+
+
+def result_dict(scenario: Scenario | None, bank: Bank, data: StudyData,
+                recording: str | None, wall_s: float) -> dict:
+    """The ``result.json`` content of one study (SI, with the paper's units beside)."""
+    ev = data.evaluation
+    dm = dmatrix_from_manifest(bank.manifest)
+    idx, nominal, faults = _parameter_columns(bank)
+    states = bank.manifest["states"]
+    window = min(FINAL_WINDOW_S, (data.t[-1] - data.t[0]) / 5) if len(data.t) > 1 else 0.0
+    final = _final_mean(data.estimates[:, :, idx], data.t, window)       # (n_est, n_p)
+    last = data.estimates[-1][:, idx]
+    estimates = {e: {faults[j]: float(final[ei, j]) for j in range(len(idx))}
+                 for ei, e in enumerate(bank.names)}
+    estimates_display = {e: {faults[j]: {"value": _display(states[idx[j]], final[ei, j]),
+                                          "unit": states[idx[j]]["display_unit"]}
+                             for j in range(len(idx))} for ei, e in enumerate(bank.names)}
+    fault_start = scenario.fault_start_s if scenario else None
+    rel = (lambda x: None if x is None or fault_start is None else x - fault_start)
+    out = {
+        "scenario": scenario.name if scenario else None,
+        "model": bank.model,
+        "expected": scenario.expected() if scenario else None,
+        "diagnosis": ev.diagnosis,
+        "correct": (ev.diagnosis == scenario.expected()) if scenario else None,
+        "signature": dm.signature_dict(ev.signature),
+        "signature_text": dm.format_row(ev.signature),
+        "final_flags": dm.signature_dict(ev.final_flags),
+        "exact_match": ev.exact,
+        "fault_start_s": fault_start,
+        "detection_time_s": rel(ev.first_flag_at) if fault_start is not None and ev.first_flag_at is not None and ev.first_flag_at >= fault_start else None,
+        "isolation_time_s": rel(ev.settled_at) if fault_start is not None and ev.settled_at is not None and ev.settled_at >= fault_start else None,
+        "first_flag_at_s": ev.first_flag_at,
+        "diagnosis_settled_at_s": ev.settled_at,
+        "first_alarm": ev.first_alarm,
+        "first_alarm_at_s": ev.first_alarm_at,
+        "false_alarm": bool(ev.first_flag_at is not None and (fault_start is None or ev.first_flag_at < fault_start)),
+        "timeline": [{"t_s": tt, "candidate": c} for tt, c in ev.timeline],
+        "estimates": estimates,
+        "estimates_last_sample": {e: {faults[j]: float(last[ei, j]) for j in range(len(idx))}
+                                  for ei, e in enumerate(bank.names)},
+        "estimates_display": estimates_display,
+        "final_window_s": window,
+        "nominal": {faults[j]: float(nominal[j]) for j in range(len(idx))},
+        "thresholds_rel": {faults[j]: bank.config.residuals.threshold[states[idx[j]]["name"]]
+                           for j in range(len(idx))},
+        "filter_health": {e: {"status": int(data.status[ei]),
+                              "diverged": bool(data.status[ei]),
+                              "diverged_at_s": float(data.diverged_k[ei] * bank.T) if data.status[ei] else None,
+                              "missing_samples": {m: int(data.missing[ei, j])
+                                                  for j, m in enumerate(bank.measurement_names)}}
+                          for ei, e in enumerate(bank.names)},
+        "invalid_estimators": ev.invalid_estimators,
+        "recording": recording,
+        "samples": data.n_samples,
+        "stored_every": data.decimate,
+        "config": bank.config.source,
+        "wall_time_s": round(wall_s, 4),
+    }
+    if data.truth is not None:
+        names = data.truth_names
+        truth_final = {}
+        for j, f in enumerate(faults):
+            col = names.index(states[idx[j]]["name"])
+            truth_final[f] = float(data.truth[-1, col])
+        out["truth"] = truth_final
+        out["truth_display"] = {f: {"value": _display(states[idx[j]], truth_final[f]),
+                                    "unit": states[idx[j]]["display_unit"]}
+                                for j, f in enumerate(faults)}
+        out["estimate_error_rel"] = {e: {f: estimates[e][f] / truth_final[f] - 1 for f in faults}
+                                     for e in bank.names}
+    return out
+
+
+def run_study(scenario: Scenario, out: str | Path, config: BankConfig | str | None = None,
+              figures: bool = True, recording: bool = True, bank: Bank | None = None) -> dict:
+    """Run one scenario; write ``result.json`` (last), the recording and the figures to ``out``."""
+    t0 = time.perf_counter()
+    out = Path(out)
+    bank = bank or Bank(scenario.model, config)
+    truth = Truth(bank.manifest["truth"])
+    rec_path = out / "recording.csv" if recording else None
+    data = simulate(scenario, bank, truth, rec_path)
+    res = result_dict(scenario, bank, data, str(rec_path) if rec_path else None,
+                      time.perf_counter() - t0)
+    if figures:
+        from .figures import study_figures
+        res["figures"] = [str(p) for p in study_figures(scenario.name, bank, data, out)]
+    res["wall_time_s"] = round(time.perf_counter() - t0, 4)
+    write_json(out / "result.json", res)
+    return res
+
+
+def run_recording(path: str | Path, out: str | Path, model: str = "eha", config=None,
+                  figures: bool = True) -> dict:
+    """Diagnose a recorded CSV; write ``result.json`` and figures to ``out``."""
+    t0 = time.perf_counter()
+    bank = Bank(model, config)
+    t, data = read_recording(path, bank.input_names + bank.measurement_names, bank.T)
+    if not np.all(np.isfinite(data[:, :len(bank.input_names)])):
+        bad = int(np.flatnonzero(~np.all(np.isfinite(data[:, :len(bank.input_names)]), axis=1))[0])
+        from .errors import RecordingError
+        raise RecordingError(f"{path}, line {bad + 2}: input {', '.join(bank.input_names)} is "
+                             "missing; inputs must be complete (only measurements may be NaN)")
+    sd = replay(bank, t, data)
+    out = Path(out)
+    res = result_dict(None, bank, sd, str(path), time.perf_counter() - t0)
+    res["scenario"] = Path(path).stem
+    if figures:
+        from .figures import study_figures
+        res["figures"] = [str(p) for p in study_figures(Path(path).stem, bank, sd, out)]
+    write_json(out / "result.json", res)
+    return res
+
+
+# -- command line ---------------------------------------------------------------------------------
+
+def _summary_line(res: dict) -> str:
+    det = res.get("detection_time_s")
+    iso = res.get("isolation_time_s")
+    ms = (lambda v: "-" if v is None else f"{v * 1e3:.1f} ms")
+    return (f"{res['scenario']}: diagnosis {res['diagnosis']} ({res['signature_text']}), "
+            f"detected {ms(det)}, isolated {ms(iso)} after the fault")
+
+
+def cli_study(args) -> int:
+    scenario = load_scenario(args.scenario)
+    res = run_study(scenario, args.out, args.config, figures=not args.no_figures,
+                    recording=not args.no_recording)
+    print(_summary_line(res))
+    print(f"wrote {Path(args.out) / 'result.json'}")
+    return 0
+
+
+def cli_diagnose(args) -> int:
+    res = run_recording(args.recording, args.out, args.model, args.config,
+                        figures=not args.no_figures)
+    print(f"{res['scenario']}: diagnosis {res['diagnosis']} ({res['signature_text']})")
+    print(f"wrote {Path(args.out) / 'result.json'}")
+    return 0
+
+
+def cli_paper(args) -> int:
+    from .paper import run_paper
+    table = run_paper(args.out, model=args.model, config=args.config,
+                      figures=not args.no_figures)
+    print(table["markdown_table"])
+    print(f"wrote {Path(args.out) / 'dmatrix.md'} and {Path(args.out) / 'dmatrix.json'}")
+    return 0 if table["all_match"] else 1
