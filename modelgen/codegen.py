@@ -78,7 +78,6 @@ def _work_sizes(fns) -> tuple[int, int, int, int]:
 
 def _bank_source(spec: ModelSpec, steps: dict[str, list[ca.Function]]) -> str:
     m = spec.name
-    M = m.upper()
     n_x, n_w, n_u, n_y = spec.n_x, len(spec.input_states), len(spec.inputs), len(spec.measurements)
     lay = state_layout(spec)
     all_fns = [f for e in spec.bank for f in steps[e.name]]
@@ -266,7 +265,8 @@ def _header(spec: ModelSpec) -> str:
 /* Run the bank over n samples (sample period {spec.T:g} s).
  *   u        (n, NU)   inputs at each sample, SI
  *   y        (n, NY)   measurements at each sample, SI; NaN = missing (that channel's update is
- *                      skipped, the prediction continues, and the sample is counted)
+ *                      skipped, the prediction continues, and the sample is counted; the very
+ *                      first sample only initialises and is neither used nor counted)
  *   p        (NP)      constants, SI, in manifest order
  *   q        (NEST, NX) per-step process-noise variances, scaled units
  *   r        (NEST, NY) measurement-noise variances, scaled units (only an estimator's own used)

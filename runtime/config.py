@@ -128,10 +128,10 @@ def parse_config(data: dict, manifest: dict, source: str = "<dict>") -> BankConf
                                   f"{', '.join(FILTER_KEYS)}")
 
         def merged(key, names, default, positive=True):
-            base = _vector(f"{source}: filter.{key}", _table(f"filter.{key}", filt.get(key, {})),
+            base = _vector(f"{source}: filter.{key}", _table(f"{source}: filter.{key}", filt.get(key, {})),
                            names, default, positive)
             return _vector(f"{source}: filter.{name}.{key}",
-                           _table(f"filter.{name}.{key}", over.get(key, {})), names, base, positive)
+                           _table(f"{source}: filter.{name}.{key}", over.get(key, {})), names, base, positive)
 
         q_rate = merged("q_rate", names_x, np.zeros(n_x))
         q[e] = q_rate ** 2 * T

@@ -20,7 +20,8 @@
 /* Run the bank over n samples (sample period 1e-05 s).
  *   u        (n, NU)   inputs at each sample, SI
  *   y        (n, NY)   measurements at each sample, SI; NaN = missing (that channel's update is
- *                      skipped, the prediction continues, and the sample is counted)
+ *                      skipped, the prediction continues, and the sample is counted; the very
+ *                      first sample only initialises and is neither used nor counted)
  *   p        (NP)      constants, SI, in manifest order
  *   q        (NEST, NX) per-step process-noise variances, scaled units
  *   r        (NEST, NY) measurement-noise variances, scaled units (only an estimator's own used)

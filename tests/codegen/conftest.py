@@ -25,3 +25,16 @@ def needs_cc() -> str:
         pytest.skip("no C compiler ($CC, cc, gcc or clang on PATH): the runtime compiles "
                     "generated/ at first use; install one (Debian/Ubuntu: apt-get install gcc)")
     return cc
+
+
+def pytest_terminal_summary(terminalreporter):
+    """Show the worst bank-vs-reference differences that test_reference_ekf.py measured."""
+    import sys
+    module = next((m for name, m in sys.modules.items()
+                   if name.rsplit(".", 1)[-1] == "test_reference_ekf"), None)
+    measured = getattr(module, "MEASURED", None)
+    if measured:
+        width = max(map(len, measured))
+        terminalreporter.section("EKF bank vs hand-written references: max relative difference")
+        for key, value in sorted(measured.items()):
+            terminalreporter.write_line(f"{key:<{width}}  {value:.2e}")
