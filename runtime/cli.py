@@ -51,6 +51,16 @@ def _parser() -> argparse.ArgumentParser:
     d.add_argument("--model", default="eha")
     d.add_argument("--config", help="bank configuration TOML")
     d.add_argument("--no-figures", action="store_true")
+
+    b = sub.add_parser("bench", help="time the generated bank and the full pipeline against peers")
+    b.add_argument("--json", help="write the measurements as JSON to this path")
+    b.add_argument("--quick", action="store_true", help="fewer steps and repeats (a smoke run)")
+
+    c = sub.add_parser("campaign", help="Monte Carlo fault campaign with detection statistics")
+    c.add_argument("config", help="campaign TOML file")
+    c.add_argument("--out", required=True, help="output folder (rerun with the same folder to resume)")
+    c.add_argument("--workers", type=int, help="local worker processes (default: CPU count)")
+    c.add_argument("--scheduler", help="address of a Dask distributed scheduler")
     return ap
 
 
@@ -61,6 +71,12 @@ def _dispatch(args) -> int:
     if args.command == "observability":
         from modelgen.observability import cli as observability_cli
         return observability_cli(args.model, args.json, args.md)
+    if args.command == "bench":
+        from .bench import cli_bench
+        return cli_bench(args)
+    if args.command == "campaign":
+        from .campaign import cli_campaign
+        return cli_campaign(args)
     from . import study
     if args.command == "study":
         return study.cli_study(args)

@@ -35,6 +35,7 @@ class StudyData:
 
     t: np.ndarray                 # (n_t,) s, stored samples
     estimates: np.ndarray         # (n_t, n_est, n_x) SI
+    nis: np.ndarray               # (n_t, n_est) normalised innovation squared (NaN: no update)
     truth: np.ndarray | None      # (n_t, n_truth_outputs) SI
     truth_names: list[str]
     evaluation: Evaluation
@@ -113,13 +114,14 @@ def simulate(scenario: Scenario, bank: Bank, truth: Truth, recording_path: Path 
     cols_y = [truth.columns.index(c) for c in bank.measurement_names]
     command = (scenario.command.offset_deg, scenario.command.amplitude_deg,
                scenario.command.omega_rad_s)
-    est, tru, ks, recs = [], [], [], []
+    est, nis, tru, ks, recs = [], [], [], [], []
     done = 0
     while done < n:
         m = min(CHUNK, n - done)
         rec, tr = truth.run(carry, m, command, sensor_faults, schedules, decimate=d)
         run = bank.run(rec[:, cols_in], rec[:, cols_y], state=state, decimate=d, keep_P=False)
         est.append(run.x)
+        nis.append(run.nis)
         tru.append(tr)
         ks.append(run.k)
         if recording_path is not None:
@@ -132,8 +134,8 @@ def simulate(scenario: Scenario, bank: Bank, truth: Truth, recording_path: Path 
         write_recording(recording_path, np.arange(n) * T, bank.input_names + bank.measurement_names,
                         np.concatenate(recs))
     ev = evaluate_bank(bank, t, estimates, run.status, run.diverged_k, k, d * T)
-    return StudyData(t, estimates, np.concatenate(tru), truth.outputs, ev, run.status,
-                     run.diverged_k, run.missing, d, n)
+    return StudyData(t, estimates, np.concatenate(nis), np.concatenate(tru), truth.outputs, ev,
+                     run.status, run.diverged_k, run.missing, d, n)
 
 
 def replay(bank: Bank, t: np.ndarray, data: np.ndarray) -> StudyData:
@@ -142,17 +144,19 @@ def replay(bank: Bank, t: np.ndarray, data: np.ndarray) -> StudyData:
     n = len(t)
     d = _decimation(n)
     state = bank.initial_state()
-    est, ks = [], []
+    est, nis, ks = [], [], []
     for a in range(0, n, CHUNK):
         b = min(n, a + CHUNK)
         run = bank.run(data[a:b, :n_u], data[a:b, n_u:], state=state, decimate=d, keep_P=False)
         est.append(run.x)
+        nis.append(run.nis)
         ks.append(run.k)
     k = np.concatenate(ks)
     estimates = np.concatenate(est)
     ts = t[0] + k * bank.T
     ev = evaluate_bank(bank, ts, estimates, run.status, run.diverged_k, k, d * bank.T)
-    return StudyData(ts, estimates, None, [], ev, run.status, run.diverged_k, run.missing, d, n)
+    return StudyData(ts, estimates, np.concatenate(nis), None, [], ev, run.status, run.diverged_k,
+                     run.missing, d, n)
 
 
 # -- results ------------------------------------------------------------------------------------
