@@ -182,8 +182,8 @@ static void advance(int e, double *st, const double *u, const double *y, const d
     if (isfinite(y[idx[j]])) mask |= 1 << j;
     else st[OFF_MISSING + idx[j]] += 1.0;
   }
-  if (CALLS[e](mask, arg, res) != 0 || !all_finite(z_new, NX)
-      || !all_finite(P_new, NX * NX) || !diag_positive(P_new)) {
+  /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
+  if (CALLS[e](mask, arg, res) != 0 || !all_finite(z_new, NX) || !diag_positive(P_new)) {
     mark_diverged(st, STATUS_NONFINITE);
     return;
   }

@@ -87,7 +87,15 @@ def _truth_step(ts):
     x_next = fns["rk4"](xs, u, theta, p)
     step = ca.Function("truth_sample", [st, r, theta, p], [ca.vertcat(x_next, integ_next), u, xs],
                        ["st", "r", "theta", "p"], ["st_next", "u", "xs"])
-    return step, fns["sensors"]
+    return step, fns["sensors"], {}
+
+
+def _truth_maps(ts, n: int) -> tuple[ca.Function, ca.Function]:
+    """The truth's sample loop over ``n`` samples and its sensors mapped over ``n`` (memoised)."""
+    step, sensors, memo = _truth_step(ts)
+    if n not in memo:
+        memo[n] = (step.mapaccum("truth_run", n), sensors.map(n))
+    return memo[n]
 
 
 # -- the command and the nominal trajectory ------------------------------------------------------
@@ -162,8 +170,8 @@ def truth_spec(spec: ModelSpec):
                              "trajectory with a truth model; declare truth= one of "
                              f"{', '.join(sorted(TRUTH_MODELS))}")
     if spec.truth not in TRUTH_MODELS:
-        raise ModelSpecError(f"{spec.name}.truth: expected one of {', '.join(sorted(TRUTH_MODELS))}; "
-                             f"got {spec.truth!r}")
+        raise ModelSpecError(f"{spec.name}.truth: expected one of "
+                             f"{', '.join(sorted(TRUTH_MODELS))}; got {spec.truth!r}")
     return TRUTH_MODELS[spec.truth]()
 
 
@@ -196,8 +204,8 @@ def truth_trajectory(spec: ModelSpec, command: Command = PAPER_COMMAND, duration
     """
     ts = truth_spec(spec) if truth is None else truth
     if not math.isclose(ts.T, spec.T, rel_tol=1e-12):
-        raise ModelSpecError(f"{spec.name}.T: the truth model {ts.name} samples at {ts.T} s and the "
-                             f"estimator at {spec.T} s; they must agree")
+        raise ModelSpecError(f"{spec.name}.T: the truth model {ts.name} samples at {ts.T} s and "
+                             f"the estimator at {spec.T} s; they must agree")
     if not (duration > 0 and math.isfinite(duration)):
         raise ModelSpecError(f"duration: expected a positive number of seconds, got {duration!r}")
     n = int(round(duration / spec.T))
@@ -207,15 +215,15 @@ def truth_trajectory(spec: ModelSpec, command: Command = PAPER_COMMAND, duration
     if np.isnan(theta).any():
         missing = [q.name for q, v in zip(ts.scheduled, theta) if np.isnan(v)]
         raise ModelSpecError(f"{ts.name}.constants: no nominal value '<name>_nom' for {missing}")
-    step, sensors = _truth_step(ts)
+    run, sensors = _truth_maps(ts, n)
     k = np.arange(n)
     ref = ts.reference_gain(values) * (command.offset + command.amplitude
                                        * np.sin(command.omega * k * ts.T))
     s0 = np.r_[np.asarray(ts.initial(values), float), 0.0]
-    _, U, XS = step.mapaccum("truth_run", n)(s0, ref[None, :], theta, p)
+    _, U, XS = run(s0, ref[None, :], theta, p)
     U = np.asarray(U).reshape(n)
     XS = np.asarray(XS)
-    Y = np.asarray(sensors.map(n)(XS, U[None, :], theta, p))     # (n_ch, n)
+    Y = np.asarray(sensors(XS, U[None, :], theta, p))     # (n_ch, n)
     return _map_truth(spec, ts, XS.T, U, Y.T, theta, command, n)
 
 
@@ -252,8 +260,9 @@ def _map_truth(spec, ts, xs, u, y, theta, command, n) -> Trajectory:
     w = np.empty((n, len(spec.input_states)))
     for i, q in enumerate(spec.input_states):
         if q.name not in truth_states:
-            raise ModelSpecError(f"{spec.name}.input_states.{q.name}: the truth model {ts.name} has "
-                                 f"no state of that name; expected one of {', '.join(truth_states)}")
+            raise ModelSpecError(f"{spec.name}.input_states.{q.name}: the truth model {ts.name} "
+                                 "has no state of that name; expected one of "
+                                 f"{', '.join(truth_states)}")
         w[:, i] = xs[:, truth_states.index(q.name)]
     uu = np.empty((n, len(spec.inputs)))
     for i, q in enumerate(spec.inputs):
@@ -264,8 +273,9 @@ def _map_truth(spec, ts, xs, u, y, theta, command, n) -> Trajectory:
     yy = np.empty((n, len(spec.measurements)))
     for j, m in enumerate(spec.measurements):
         if m.name not in columns:
-            raise ModelSpecError(f"{spec.name}.measurements.{m.name}: the truth model {ts.name} has "
-                                 f"no sensor column of that name; expected one of {', '.join(columns)}")
+            raise ModelSpecError(f"{spec.name}.measurements.{m.name}: the truth model {ts.name} "
+                                 "has no sensor column of that name; expected one of "
+                                 f"{', '.join(columns)}")
         yy[:, j] = y[:, columns.index(m.name)]
     return Trajectory(np.arange(n) * spec.T, z, w, uu, yy, command, f"truth:{ts.name}")
 
@@ -296,7 +306,7 @@ def constant_vector(spec: ModelSpec, overrides: Mapping[str, float] | None = Non
     return np.array([values[c.name] for c in spec.constants], dtype=float)
 
 
-# -- the time-varying linearisation and its Gramians ------------------------------------------------
+# -- the time-varying linearisation and its Gramians -----------------------------------------------
 
 def linearisation(spec: ModelSpec, traj: Trajectory) -> tuple[np.ndarray, np.ndarray]:
     """Discrete Jacobians along a trajectory, scaled coordinates.
@@ -486,7 +496,7 @@ def parameter_rel_std(spec: ModelSpec, std_scaled: np.ndarray) -> dict[str, floa
             for i, q in enumerate(spec.parameters)}
 
 
-# -- the bank's filter tuning (TOML data, as the runtime reads it) -----------------------------------
+# -- the bank's filter tuning (TOML data, as the runtime reads it) ---------------------------------
 
 FILTER_KEYS = ("q_rate", "p0_std", "r_std", "x0")
 
@@ -553,7 +563,8 @@ def filter_tuning(spec: ModelSpec, path: str | Path | None = None) -> FilterTuni
                 raise ModelSpecError(f"{source}: {where}.{key}: unknown name; expected one of "
                                      f"{', '.join(names)}")
             if isinstance(val, bool) or not isinstance(val, (int, float)) or not math.isfinite(val):
-                raise ModelSpecError(f"{source}: {where}.{key}: expected a finite number, got {val!r}")
+                raise ModelSpecError(f"{source}: {where}.{key}: expected a finite number, "
+                                     f"got {val!r}")
             out[names.index(key)] = float(val)
         return out
 
@@ -591,7 +602,7 @@ def filter_tuning(spec: ModelSpec, path: str | Path | None = None) -> FilterTuni
     return FilterTuning(q, p0, z0, r_std, lo, hi, thr, source)
 
 
-# -- a fault-free EKF run of each estimator ---------------------------------------------------------
+# -- a fault-free EKF run of each estimator --------------------------------------------------------
 
 def ekf_run(spec: ModelSpec, traj: Trajectory, tuning: FilterTuning, est: Estimator,
             noise_std: Mapping[str, float], input_noise_std: Sequence[float] = (),
@@ -604,8 +615,10 @@ def ekf_run(spec: ModelSpec, traj: Trajectory, tuning: FilterTuning, est: Estima
         Truth trajectory; its ``y`` gets white noise of ``noise_std`` (SI), its ``u`` white noise
         of ``input_noise_std`` (the measured input, as the runtime records it).
     tuning : FilterTuning
-        The bank configuration; the filter's ``R`` uses ``noise_std`` (so that a noise study
-        changes both the data and the filter consistently).
+        The bank configuration.  The filter's ``R`` is the configured ``r_std`` of the estimator,
+        scaled by ``noise_std / declared noise_std`` of each measurement -- so a noise study
+        changes the data and the filter alike and keeps any per-estimator inflation of ``R``.
+    noise_std : mapping of measurement name to std, SI
     seed : int
         Seed of the noise (numpy ``default_rng``); the same seed gives the same noise for every
         estimator.
@@ -613,24 +626,54 @@ def ekf_run(spec: ModelSpec, traj: Trajectory, tuning: FilterTuning, est: Estima
     Returns
     -------
     dict
-        ``z`` (n_t, n_x) scaled estimates (``z[0]`` the initial guess), ``P_diag`` (n_t, n_x).
-
-    Notes
-    -----
-    The runtime's sample loop: at ``k = 0`` the filter only starts; at ``k >= 1`` it predicts with
-    ``u[k-1]`` and updates with ``y[k]`` (every measurement of the estimator present).
+        As :func:`ekf_filter`, which runs the filter on the noisy data.
     """
-    e = [b.name for b in spec.bank].index(est.name)
-    dm = symbolic.discrete_model(spec, scaled=True)
-    step = symbolic.ekf_step_function(dm, est, 2 ** len(est.measurements) - 1)
     rng = np.random.default_rng(seed)
-    n = traj.n_t
     sig = np.array([noise_std[m.name] for m in spec.measurements])
+    declared = np.array([m.noise_std for m in spec.measurements])
     y = traj.y + rng.standard_normal(traj.y.shape) * sig
     u = traj.u.copy()
     if len(input_noise_std):
         u = u + rng.standard_normal(u.shape) * np.asarray(input_noise_std, float)
-    r = (sig / np.array(symbolic.measurement_scales(spec))) ** 2
+    e = [b.name for b in spec.bank].index(est.name)
+    r_std = tuning.r_std[e] * np.where(declared > 0, sig / np.where(declared > 0, declared, 1), 1)
+    return ekf_filter(spec, tuning, est, u, y, r_std)
+
+
+def ekf_filter(spec: ModelSpec, tuning: FilterTuning, est: Estimator, u: np.ndarray,
+               y: np.ndarray, r_std: np.ndarray | None = None) -> dict:
+    """Filter recorded inputs and measurements with one estimator's CasADi EKF step.
+
+    Parameters
+    ----------
+    u : (n_t, n_u) ndarray
+        Inputs, SI.
+    y : (n_t, n_y) ndarray
+        Measurements, SI (every model measurement; the estimator reads its own).
+    r_std : (n_y,) ndarray, optional
+        Measurement std of the filter's ``R`` (SI); default the configured ``r_std``.
+
+    Returns
+    -------
+    dict
+        ``z`` (n_t, n_x) scaled estimates (``z[0]`` the initial guess), ``P_diag`` (n_t, n_x),
+        ``r_std``.
+
+    Notes
+    -----
+    The runtime's sample loop: at ``k = 0`` the filter only starts; at ``k >= 1`` it predicts with
+    ``u[k-1]`` and updates with ``y[k]`` (every measurement of the estimator present), the steps
+    chained by one CasADi ``mapaccum``.
+    """
+    e = [b.name for b in spec.bank].index(est.name)
+    dm = _compiled(spec).dm
+    step = symbolic.ekf_step_function(dm, est, 2 ** len(est.measurements) - 1)
+    n = u.shape[0]
+    if y.shape != (n, len(spec.measurements)) or u.shape != (n, len(spec.inputs)):
+        raise ModelSpecError(f"ekf_filter: expected u ({n}, {len(spec.inputs)}) and y "
+                             f"({n}, {len(spec.measurements)}); got {u.shape} and {y.shape}")
+    r_std = tuning.r_std[e] if r_std is None else np.asarray(r_std, float)
+    r = (r_std / np.array(symbolic.measurement_scales(spec))) ** 2
     p = constant_vector(spec)
     run = step.mapaccum(f"{step.name()}_run", n - 1, 3, {})
     w0 = np.zeros(len(spec.input_states))
@@ -640,22 +683,26 @@ def ekf_run(spec: ModelSpec, traj: Trajectory, tuning: FilterTuning, est: Estima
     P = np.asarray(P).reshape(spec.n_x, n - 1, spec.n_x)
     Pd = np.einsum("iki->ki", P)
     return {"z": np.vstack([tuning.z0[e][None, :], Z]),
-            "P_diag": np.vstack([tuning.p0[e][None, :], Pd])}
+            "P_diag": np.vstack([tuning.p0[e][None, :], Pd]),
+            "r_std": r_std}
 
 
-def ekf_spread(spec: ModelSpec, run: dict, traj: Trajectory, k_from: int) -> dict:
+def ekf_spread(spec: ModelSpec, run: dict, traj: Trajectory, k_from: int,
+               k_to: int | None = None) -> dict:
     """Relative spread, bias and the filter's own predicted std of each parameter estimate.
 
-    Computed over the samples ``k >= k_from`` and keyed by the parameters' fault names:
+    Computed over the samples ``k_from <= k < k_to`` (default to the end) and keyed by the
+    parameters' fault names:
     ``rel_std`` the std of ``estimate / true - 1``, ``rel_bias`` its mean, ``rel_std_predicted``
     the mean of ``sqrt(P_ii)`` relative to the true value, ``diverged`` when non-finite.
     """
     n_s = len(spec.states)
+    sl = slice(k_from, traj.n_t if k_to is None else k_to)
     out = {"rel_std": {}, "rel_bias": {}, "rel_std_predicted": {}, "diverged": False}
     for i, q in enumerate(spec.parameters):
         j = n_s + i
-        true = traj.z[k_from:, j]
-        zi = run["z"][k_from:, j]
+        true = traj.z[sl, j]
+        zi = run["z"][sl, j]
         if not np.isfinite(zi).all():
             out["diverged"] = True
             out["rel_std"][q.fault] = math.inf
@@ -666,7 +713,7 @@ def ekf_spread(spec: ModelSpec, run: dict, traj: Trajectory, k_from: int) -> dic
         out["rel_std"][q.fault] = float(np.std(rel))
         out["rel_bias"][q.fault] = float(np.mean(rel))
         out["rel_std_predicted"][q.fault] = float(np.mean(np.sqrt(np.clip(
-            run["P_diag"][k_from:, j], 0, None)) / true))
+            run["P_diag"][sl, j], 0, None)) / true))
     return out
 
 
@@ -773,7 +820,9 @@ def physical_parameters(spec: ModelSpec, max_known: int = 2) -> dict:
     for c in coefs:
         c["formula"] = (_format_monomial(c["exponents"], c["factor"]) if c["exponents"] is not None
                         else c["expression"])
-    all_names = [q.name for q in spec.parameters] + [c.name for c in spec.constants]
+    nominals = {q.nominal for q in spec.parameters}
+    all_names = [q.name for q in spec.parameters] + [c.name for c in spec.constants
+                                                     if c.name not in nominals]
     not_involved = [n for n in all_names if n not in names]
     M = np.array([[c["exponents"].get(n, 0) for n in names] for c in mono], dtype=float)
     if M.size == 0:

@@ -1,11 +1,12 @@
 """The bank's theoretical fault signature matrix and what it can isolate.
 
 Derived from the spec alone: every estimator raises one flag per augmented parameter
-(``<flag>_<estimator>``, e.g. ``FS_E1``); a sensor fault disturbs every flag of each estimator
-that uses a measurement of that sensor; a process fault (a change of one augmented parameter)
-raises that parameter's flag in every estimator from which the parameter is observable.  Under a
-single-fault assumption two faults are distinguishable when their rows differ, and a fault with an
-all-zero row is undetectable.  For the paper's bank this reproduces its D-matrix (Table 2).
+(``<flag><k>`` for the k-th estimator of the bank, e.g. ``FS1``, as the runtime's D-matrix); a
+sensor fault disturbs every flag of each estimator that uses a measurement of that sensor; a
+process fault (a change of one augmented parameter) raises that parameter's flag in every
+estimator from which the parameter is observable.  Under a single-fault assumption two faults are
+distinguishable when their rows differ, and a fault with an all-zero row is undetectable.  For
+the paper's bank this reproduces its D-matrix (Table 2).
 """
 
 from __future__ import annotations
@@ -37,7 +38,8 @@ class SignatureMatrix:
         try:
             return self.matrix[self.faults.index(fault)]
         except ValueError:
-            raise ModelSpecError(f"fault: expected one of {', '.join(self.faults)}; got {fault!r}") from None
+            raise ModelSpecError(f"fault: expected one of {', '.join(self.faults)}; "
+                                 f"got {fault!r}") from None
 
     def as_dict(self) -> dict:
         return {"faults": list(self.faults), "kinds": list(self.kinds), "flags": list(self.flags),
@@ -46,8 +48,8 @@ class SignatureMatrix:
                 "matrix": [list(r) for r in self.matrix]}
 
 
-def fault_signature_matrix(spec: ModelSpec,
-                           observable: Mapping[str, Mapping[str, bool]] | None = None) -> SignatureMatrix:
+def fault_signature_matrix(spec: ModelSpec, observable: Mapping[str, Mapping[str, bool]] | None
+                           = None) -> SignatureMatrix:
     """The theoretical fault signature (diagnosis) matrix of the bank.
 
     Parameters
@@ -69,14 +71,14 @@ def fault_signature_matrix(spec: ModelSpec,
     >>> from modelgen.models import get_model
     >>> sig = fault_signature_matrix(get_model("eha"))
     >>> sig.flags
-    ('FS_E1', 'FS_E2', 'FS_E3', 'BM_E1', 'BM_E2', 'BM_E3')
+    ('FS1', 'FS2', 'FS3', 'BM1', 'BM2', 'BM3')
     >>> sig.row("lvdt"), sig.row("flex_seal")
     ((1, 1, 0, 1, 1, 0), (1, 1, 1, 0, 0, 0))
     """
     flags, f_est, f_par = [], [], []
     for q in spec.parameters:
-        for e in spec.bank:
-            flags.append(f"{q.flag}_{e.name}")
+        for k, e in enumerate(spec.bank):
+            flags.append(f"{q.flag}{k + 1}")
             f_est.append(e.name)
             f_par.append(q.name)
     sensors_of = {e.name: {spec.measurement(m).sensor for m in e.measurements} for e in spec.bank}

@@ -17,12 +17,12 @@ EKF step (predict with the previous input, update with the current sample)::
     z- = f(z, w, u, p)            F = df/dz (z, w, u, p)        P- = F P F' + diag(q)
     nu = y_M / s_M - h_M(z-)      H = dh_M/dz (z-)              S  = H P- H' + diag(r_M)
     K' = S \\ (H P-)  (Cholesky)   z+ = clip(z- + K nu, lo, hi)
-    P+ = (I - K H) P- (I - K H)' + K diag(r_M) K'   (Joseph form), returned symmetrised
+    P+ = (I - K H) P- (I - K H)' + K diag(r_M) K'   (Joseph form)
     nis = nu' S^-1 nu
 
 ``M`` is a subset of the estimator's measurements (those present at this sample); the empty subset
-is a pure prediction.  Only the upper triangle of the incoming P is read, so P stays exactly
-symmetric.
+is a pure prediction.  Only the upper triangle of the incoming P is read and only the upper
+triangles of P- and P+ are computed (then mirrored), so P stays exactly symmetric.
 """
 
 from __future__ import annotations
@@ -120,33 +120,59 @@ def model_functions(dm: DiscreteModel) -> dict[str, ca.Function]:
     }
 
 
-def chol_solve(S: ca.SX, B: ca.SX) -> tuple[ca.SX, ca.SX]:
+def congruence(A: ca.SX, P: ca.SX, add: ca.SX) -> ca.SX:
+    """``A P A' + add`` for symmetric ``P`` and ``add``: only the upper triangle is computed and it
+    is mirrored, so the result is exactly symmetric and costs about half the products."""
+    n = A.shape[0]
+    AP = A @ P
+    out = ca.SX(n, n)
+    for i in range(n):
+        for j in range(i, n):
+            v = ca.dot(AP[i, :].T, A[j, :].T) + add[i, j]
+            out[i, j] = v
+            out[j, i] = v
+    return out
+
+
+def chol_solve(S: ca.SX, B: ca.SX) -> tuple[ca.SX, ca.SX, list]:
     """Solve ``S X = B`` for symmetric positive definite ``S`` by an explicit Cholesky factor.
 
-    Returns ``(X, L)`` with ``S = L L'``.  Written out (no inverse) so that the generated code is
-    straight-line and stable for the small innovation covariances of a bank (n_z <= a few).
+    Returns ``(X, L, inv_diag)`` with ``S = L L'`` and ``inv_diag[i] = 1 / L[i, i]``.  Written
+    out (no inverse of S) so that the generated code is straight-line and stable for the small
+    innovation covariances of a bank; each diagonal is divided once and multiplied thereafter
+    (a division costs several multiplications).
     """
     n = S.shape[0]
     L = [[ca.SX(0) for _ in range(n)] for _ in range(n)]
+    inv = [ca.SX(0)] * n
     for i in range(n):
         for j in range(i + 1):
             acc = S[i, j] - sum((L[i][k] * L[j][k] for k in range(j)), ca.SX(0))
-            L[i][j] = ca.sqrt(acc) if i == j else acc / L[j][j]
+            if i == j:
+                L[i][i] = ca.sqrt(acc)
+                inv[i] = 1 / L[i][i]
+            else:
+                L[i][j] = acc * inv[j]
     Lm = ca.SX(n, n)
     for i in range(n):
         for j in range(i + 1):
             Lm[i, j] = L[i][j]
-    # forward then backward substitution, column by column
     cols = []
     for c in range(B.shape[1]):
-        yv = []
-        for i in range(n):
-            yv.append((B[i, c] - sum((L[i][k] * yv[k] for k in range(i)), ca.SX(0))) / L[i][i])
+        yv = forward_substitution(L, inv, [B[i, c] for i in range(n)])
         xv = [None] * n
         for i in reversed(range(n)):
-            xv[i] = (yv[i] - sum((L[k][i] * xv[k] for k in range(i + 1, n)), ca.SX(0))) / L[i][i]
+            xv[i] = (yv[i] - sum((L[k][i] * xv[k] for k in range(i + 1, n)), ca.SX(0))) * inv[i]
         cols.append(ca.vertcat(*xv))
-    return ca.horzcat(*cols), Lm
+    return ca.horzcat(*cols), Lm, (L, inv)
+
+
+def forward_substitution(L, inv, b) -> list:
+    """``L y = b`` with ``inv[i] = 1 / L[i][i]`` (also the whitening of an innovation)."""
+    yv = []
+    for i in range(len(b)):
+        yv.append((b[i] - sum((L[i][k] * yv[k] for k in range(i)), ca.SX(0))) * inv[i])
+    return yv
 
 
 def measurement_indices(spec: ModelSpec, est: Estimator) -> list[int]:
@@ -186,7 +212,7 @@ def ekf_step_function(dm: DiscreteModel, est: Estimator, mask: int) -> ca.Functi
     hi = ca.SX.sym("hi", n_x)
 
     zp = dm.f
-    Pp = dm.F @ P @ dm.F.T + ca.diag(q)
+    Pp = congruence(dm.F, P, ca.diag(q))
     idx_all = measurement_indices(spec, est)
     members = mask_members(est, mask)
     n_m = len(idx_all)
@@ -203,35 +229,28 @@ def ekf_step_function(dm: DiscreteModel, est: Estimator, mask: int) -> ca.Functi
         HP = Hm @ Pp
         S = HP @ Hm.T + Rm
         S = 0.5 * (S + S.T)
-        Kt, L = chol_solve(S, HP)          # K' = S^-1 H P-
+        Kt, _, (L, inv) = chol_solve(S, HP)          # K' = S^-1 H P-
         K = Kt.T
         z_new = zp + K @ nu
         IKH = ca.SX.eye(n_x) - K @ Hm
-        P_new = IKH @ Pp @ IKH.T + K @ Rm @ K.T
-        white, _ = chol_solve_lower(L, nu)
-        nis = ca.sumsqr(white)
+        P_new = congruence(IKH, Pp, K @ Rm @ K.T)
+        white = forward_substitution(L, inv, [nu[i] for i in range(nu.shape[0])])
+        nis = ca.sumsqr(ca.vertcat(*white))
         for a, j in enumerate(members):
             nu_out[j] = nu[a]
             for b, k in enumerate(members):
                 S_out[j, k] = S[a, b]
     else:
         z_new, P_new, nis = zp, Pp, ca.SX(0)
-    z_new = ca.fmin(ca.fmax(z_new, lo), hi)
-    P_sym = 0.5 * (P_new + P_new.T)
+    # clip the bounded states (the augmented parameters) to their physical range
+    n_s = len(spec.states)
+    z_new = ca.vertcat(z_new[:n_s], ca.fmin(ca.fmax(z_new[n_s:], lo[n_s:]), hi[n_s:]))
+    P_sym = P_new          # symmetric by construction (upper triangle mirrored)
     name = f"{spec.name}_{est.name.lower()}_step_m{mask}"
     return ca.Function(name, [dm.z, Pin, dm.w, dm.u, y, dm.p, q, r, lo, hi],
                        [z_new, P_sym, dm.w_next, nu_out, S_out, nis],
                        ["z", "P", "w", "u", "y", "p", "q", "r", "lo", "hi"],
                        ["z_new", "P_new", "w_next", "nu", "S", "nis"])
-
-
-def chol_solve_lower(L: ca.SX, b: ca.SX) -> tuple[ca.SX, None]:
-    """Forward substitution ``L y = b`` (whitening of the innovation)."""
-    n = L.shape[0]
-    yv = []
-    for i in range(n):
-        yv.append((b[i] - sum((L[i, k] * yv[k] for k in range(i)), ca.SX(0))) / L[i, i])
-    return ca.vertcat(*yv), None
 
 
 def measurement_subsets(spec: ModelSpec) -> dict[str, list[str]]:

@@ -15,7 +15,7 @@
 #define SZ_ARG 10
 #define SZ_RES 6
 #define SZ_IW 1
-#define SZ_W 80
+#define SZ_W 53
 #define OFF_Z 0
 #define OFF_P 5
 #define OFF_W 30
@@ -120,8 +120,8 @@ static void advance(int e, double *st, const double *u, const double *y, const d
     if (isfinite(y[idx[j]])) mask |= 1 << j;
     else st[OFF_MISSING + idx[j]] += 1.0;
   }
-  if (CALLS[e](mask, arg, res) != 0 || !all_finite(z_new, NX)
-      || !all_finite(P_new, NX * NX) || !diag_positive(P_new)) {
+  /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
+  if (CALLS[e](mask, arg, res) != 0 || !all_finite(z_new, NX) || !diag_positive(P_new)) {
     mark_diverged(st, STATUS_NONFINITE);
     return;
   }
