@@ -542,7 +542,10 @@ def filter_tuning(spec: ModelSpec, path: str | Path | None = None) -> FilterTuni
             data = tomllib.loads(p.read_text(encoding="utf-8"))
         except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
             raise ModelSpecError(f"{p}: not valid TOML: {exc}") from None
-        source = str(p)
+        try:
+            source = p.resolve().relative_to(Path(__file__).resolve().parent.parent).as_posix()
+        except ValueError:
+            source = str(p)
     elif path is not None:
         raise ModelSpecError(f"{p}: no such configuration file")
     names_x = [q.name for q in spec.estimator_states]

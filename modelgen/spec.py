@@ -95,6 +95,10 @@ class Estimator:
     measurements: tuple[str, ...]
 
 
+class UnknownSymbolError(ModelSpecError, AttributeError):
+    """A model expression names a symbol the spec does not declare."""
+
+
 class Symbols:
     """Attribute namespace of CasADi symbols handed to a model's builder functions."""
 
@@ -102,8 +106,10 @@ class Symbols:
         self.__dict__.update(mapping)
 
     def __getattr__(self, name: str):  # only called when the attribute is missing
-        raise ModelSpecError(f"model expression uses unknown symbol {name!r}: declare it as a "
-                             "state, parameter, input, input state or constant")
+        if name.startswith("__"):
+            raise AttributeError(name)
+        raise UnknownSymbolError(f"model expression uses unknown symbol {name!r}: declare it as "
+                                 "a state, parameter, input, input state or constant")
 
 
 Builder = Callable[[Symbols], Mapping[str, object]]

@@ -7,7 +7,11 @@ Values are written with 17 significant digits, so a replay sees exactly what the
 
 from __future__ import annotations
 
+import ctypes
+import functools
 import io
+import os
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +22,71 @@ from .errors import RecordingError
 PERIOD_TOLERANCE = 1e-3   # relative deviation of a time step from T that is accepted
 
 
+@functools.lru_cache(maxsize=1)
+def _formatter():
+    """The runtime's C CSV formatter (compiled and cached like the generated code)."""
+    from .build import build_library
+    lib = ctypes.CDLL(str(build_library("ehafdd_csvfmt", Path(__file__).parent / "native",
+                                        ["csvfmt.c"])))
+    fn = lib.ehafdd_format_csv
+    fn.restype = ctypes.c_long
+    fn.argtypes = [ctypes.c_long, ctypes.c_int, ctypes.c_double, ctypes.c_double, ctypes.c_long,
+                   ctypes.c_void_p, ctypes.c_void_p, ctypes.c_long]
+    return fn
+
+
+class RecordingWriter:
+    """Streams a recording to a temporary file chunk by chunk; ``close()`` renames it into place.
+
+    Parameters
+    ----------
+    path : output CSV path
+    columns : column names after ``t``
+    T : sample period, s (the time column is ``k * T``)
+    """
+
+    ROWS = 100_000
+
+    def __init__(self, path: str | Path, columns: list[str], T: float):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        fd, self._tmp = tempfile.mkstemp(dir=self.path.parent, prefix=f".{self.path.name}.",
+                                         suffix=".tmp")
+        self._fh = os.fdopen(fd, "wb")
+        self._fh.write((",".join(["t", *columns]) + "\n").encode())
+        self._ncol = len(columns)
+        self._T = T
+        self._k = 0
+
+    def write(self, data: np.ndarray) -> None:
+        data = np.ascontiguousarray(data, dtype=float)
+        fmt = _formatter()
+        for a in range(0, data.shape[0], self.ROWS):
+            block = data[a:a + self.ROWS]
+            cap = 26 * (self._ncol + 1) * block.shape[0] + 64
+            buf = np.empty(cap, dtype=np.uint8)
+            got = fmt(block.shape[0], self._ncol, 0.0, self._T, self._k, block.ctypes.data,
+                      buf.ctypes.data, cap)
+            if got < 0:
+                raise RuntimeError("internal: CSV buffer too small")
+            self._fh.write(memoryview(buf)[:got])
+            self._k += block.shape[0]
+
+    def close(self) -> Path:
+        self._fh.flush()
+        os.fsync(self._fh.fileno())
+        self._fh.close()
+        os.replace(self._tmp, self.path)
+        return self.path
+
+    def abort(self) -> None:
+        self._fh.close()
+        if os.path.exists(self._tmp):
+            os.unlink(self._tmp)
+
+
 def write_recording(path: str | Path, t: np.ndarray, columns: list[str], data: np.ndarray) -> Path:
+    """Write a whole recording at once (time column given explicitly)."""
     buf = io.StringIO()
     np.savetxt(buf, np.column_stack([t, data]), delimiter=",", fmt="%.17g",
                header=",".join(["t", *columns]), comments="")
@@ -49,9 +117,19 @@ def read_recording(path: str | Path, columns: list[str], T: float) -> tuple[np.n
                              f"must name {','.join(need)} (got {','.join(header)})")
     if len(set(header)) != len(header):
         raise RecordingError(f"{path}, line 1: duplicate column names in {','.join(header)}")
-    rows = [ln for ln in lines[1:]]
+    rows = lines[1:]
     if not any(r.strip() for r in rows):
         raise RecordingError(f"{path}: no samples after the header")
+    try:   # fast path; any irregularity falls through to the line-by-line check below
+        values = np.loadtxt(io.StringIO("\n".join(rows)), delimiter=",", ndmin=2)
+        if values.shape != (len(rows), len(header)):
+            raise ValueError
+    except ValueError:
+        values = _parse_lines(path, rows, header)
+    return _validated(path, values, header, columns, T)
+
+
+def _parse_lines(path, rows, header) -> np.ndarray:
     values = np.empty((len(rows), len(header)))
     for i, ln in enumerate(rows):
         fields = ln.split(",")
@@ -65,6 +143,10 @@ def read_recording(path: str | Path, columns: list[str], T: float) -> tuple[np.n
             except ValueError:
                 raise RecordingError(f"{path}, line {i + 2}, column {header[j]}: not a number: "
                                      f"{f!r}") from None
+    return values
+
+
+def _validated(path, values, header, columns, T):
     t = values[:, header.index("t")]
     if not np.all(np.isfinite(t)):
         bad = int(np.flatnonzero(~np.isfinite(t))[0])

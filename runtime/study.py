@@ -19,7 +19,7 @@ from .bank import Bank
 from .config import BankConfig
 from .diagnosis import DMatrix, dmatrix_from_manifest
 from .errors import ScenarioError
-from .recording import read_recording, write_recording
+from .recording import RecordingWriter, read_recording
 from .residuals import Evaluation, evaluate
 from .scenario import Fault, Scenario, load_scenario
 from .truth import Schedule, SensorFault, Truth
@@ -114,7 +114,9 @@ def simulate(scenario: Scenario, bank: Bank, truth: Truth, recording_path: Path 
     cols_y = [truth.columns.index(c) for c in bank.measurement_names]
     command = (scenario.command.offset_deg, scenario.command.amplitude_deg,
                scenario.command.omega_rad_s)
-    est, nis, tru, ks, recs = [], [], [], [], []
+    est, nis, tru, ks = [], [], [], []
+    writer = (RecordingWriter(recording_path, bank.input_names + bank.measurement_names, T)
+              if recording_path is not None else None)
     done = 0
     while done < n:
         m = min(CHUNK, n - done)
@@ -124,15 +126,14 @@ def simulate(scenario: Scenario, bank: Bank, truth: Truth, recording_path: Path 
         nis.append(run.nis)
         tru.append(tr)
         ks.append(run.k)
-        if recording_path is not None:
-            recs.append(rec[:, cols_in + cols_y])
+        if writer is not None:
+            writer.write(rec[:, cols_in + cols_y])
         done += m
     k = np.concatenate(ks)
     t = k * T
     estimates = np.concatenate(est)
-    if recording_path is not None:
-        write_recording(recording_path, np.arange(n) * T, bank.input_names + bank.measurement_names,
-                        np.concatenate(recs))
+    if writer is not None:
+        writer.close()
     ev = evaluate_bank(bank, t, estimates, run.status, run.diverged_k, k, d * T)
     return StudyData(t, estimates, np.concatenate(nis), np.concatenate(tru), truth.outputs, ev,
                      run.status, run.diverged_k, run.missing, d, n)

@@ -72,7 +72,8 @@ def chamber_stiffening(s):
     ``1 / (1 - (2 A x / Vo)^2)`` over the stroke used (about +3 % for the paper's command).
     """
     eps = 2 * s.A * s.x / s.Vo
-    return 1 / (1 - eps**2)
+    # floored: an estimate of x pushed past the stroke by a sensor fault must not make it blow up
+    return 1 / ca.fmax(1 - eps**2, 0.05)
 
 
 def _dynamics(orifice: bool, valve_lag: bool):

@@ -65,7 +65,7 @@ class EhaModel:
         v'  = (-Ksd x / lT^2 - beq v + A Pm) / m
         Pm' = (4 beta / Vo) c(x) (C1g i_v g(Pm) - A v - C2g Pm)
         g   = sqrt(max(1 - sign(i_v) Pm / Ps, 1e-6))         (square-root orifice)
-        c   = 1 / (1 - (2 A x / Vo)^2)                        (two-chamber stiffening)
+        c   = 1 / max(1 - (2 A x / Vo)^2, 0.05)               (two-chamber stiffening)
 
     and ``h(z) = [x / 1e-3, Pm / 1e6]``.
     """
@@ -83,7 +83,7 @@ class EhaModel:
         a = 1.0 - np.sign(i_v) * Pm / c["Ps"]
         g = np.sqrt(max(a, 1e-6))
         eps = 2 * c["A"] * x / c["Vo"]
-        stiff = 1.0 / (1.0 - eps**2)
+        stiff = 1.0 / max(1.0 - eps**2, 0.05)   # floored past the stroke (never reached here)
         flow = c["C1g"] * i_v * g - c["A"] * v - c["C2g"] * Pm
         return x, v, Pm, Ksd, beta, a, g, eps, stiff, flow
 
