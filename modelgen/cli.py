@@ -46,7 +46,14 @@ def emit_models(specs, truths) -> dict[str, str]:
 def generate(models: list[str] | None, out: str | None, check_only: bool, out_stream=sys.stdout) -> int:
     """Write generated/ (or, with ``check_only``, compare it byte for byte and exit 1 if stale)."""
     specs, truths = resolve_models(models)
-    files = emit_models(specs, truths)
+    try:
+        files = emit_models(specs, truths)
+    except ModelSpecError:
+        raise
+    except Exception as exc:  # a model's expressions failed inside CasADi: name the model
+        names = ", ".join(s.name for s in specs)
+        raise ModelSpecError(f"generating {names} failed: {type(exc).__name__}: {exc}; check the "
+                             "model's dynamics and measure builders") from None
     out_dir = Path(out) if out else default_generated_dir()
     names = [s.name for s in specs] + [t.name for t in truths]
     if check_only:

@@ -55,6 +55,8 @@ def state_layout(spec: ModelSpec) -> dict[str, int]:
         off += 1
     lay["missing"] = off
     off += n_y
+    lay["missing_u"] = off
+    off += n_u
     lay["length"] = off
     return lay
 
@@ -94,7 +96,7 @@ def _bank_source(spec: ModelSpec, steps: dict[str, list[ca.Function]]) -> str:
            f"#define ST_LEN {lay['length']}",
            f"#define SZ_ARG {sz_arg}", f"#define SZ_RES {sz_res}",
            f"#define SZ_IW {sz_iw}", f"#define SZ_W {sz_w}"]
-    for key in ("z", "P", "w", "u_prev", *META_FIELDS, "missing"):
+    for key in ("z", "P", "w", "u_prev", *META_FIELDS, "missing", "missing_u"):
         out.append(f"#define OFF_{key.upper()} {lay[key]}")
     for key, bit in STATUS_BITS.items():
         out.append(f"#define STATUS_{key.upper()} {bit}")
@@ -217,7 +219,9 @@ def _bank_run(spec: ModelSpec) -> str:
              "        } else if (st[OFF_STATUS] == 0.0) {",
              "          advance(e, st, uk, yk, p, q + e * NX, r + e * NY, lo, hi, nu_row, &nis);"]
     lines += ["        }",
-              "        memcpy(st + OFF_U_PREV, uk, NU * sizeof(double));",
+              "        /* a missing input sample: hold the previous one (and count it) */",
+              "        if (all_finite(uk, NU)) memcpy(st + OFF_U_PREV, uk, NU * sizeof(double));",
+              "        else for (j = 0; j < NU; ++j) if (!isfinite(uk[j])) st[OFF_MISSING_U + j] += 1.0;",
               "        if (store && st[OFF_STATUS] == 0.0 && !positive_definite(st + OFF_P))",
               "          mark_diverged(st, STATUS_NOT_POSITIVE_DEFINITE);",
               "      }",
@@ -263,7 +267,8 @@ def _header(spec: ModelSpec) -> str:
 #define {M}_STATE_LEN {lay["length"]}
 
 /* Run the bank over n samples (sample period {spec.T:g} s).
- *   u        (n, NU)   inputs at each sample, SI
+ *   u        (n, NU)   inputs at each sample, SI; a non-finite input sample is replaced by
+ *                      the previous one (and counted)
  *   y        (n, NY)   measurements at each sample, SI; NaN = missing (that channel's update is
  *                      skipped, the prediction continues, and the sample is counted; the very
  *                      first sample only initialises and is neither used nor counted)

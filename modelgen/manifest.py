@@ -53,7 +53,8 @@ def build_manifest(spec: ModelSpec, files: dict[str, str], layout: dict[str, int
         "states": [_quantity(q, "state", spec) for q in spec.states]
         + [_quantity(q, "parameter", spec) for q in spec.parameters],
         "input_states": [_quantity(q, "input_state", spec) for q in spec.input_states],
-        "inputs": [_quantity(q, "input", spec) for q in spec.inputs],
+        "inputs": [dict(_quantity(q, "input", spec), sensor=getattr(q, "sensor", "") or q.name,
+                        noise_std=getattr(q, "noise_std", 0.0)) for q in spec.inputs],
         "measurements": [dict(_quantity(m, "measurement", spec), sensor=m.sensor,
                               noise_std=m.noise_std) for m in spec.measurements],
         "constants": [{"name": c.name, "value": c.value, "unit": c.unit, "why": c.why,

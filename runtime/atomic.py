@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import json
+import math
 import os
+import shutil
 import tempfile
+from contextlib import contextmanager
 from pathlib import Path
 
 
@@ -28,8 +31,20 @@ def write_text(path: str | Path, text: str) -> Path:
     return write_bytes(path, text.encode("utf-8"))
 
 
+def json_safe(obj):
+    """Replace non-finite floats by None (JSON has no NaN), recursively."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    return obj
+
+
 def write_json(path: str | Path, obj) -> Path:
-    return write_text(path, json.dumps(obj, indent=2, allow_nan=False) + "\n")
+    """Write JSON atomically; non-finite numbers become null."""
+    return write_text(path, json.dumps(json_safe(obj), indent=2, allow_nan=False) + "\n")
 
 
 def savefig(fig, path: str | Path) -> Path:
@@ -38,3 +53,33 @@ def savefig(fig, path: str | Path) -> Path:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110)
     return write_bytes(path, buf.getvalue())
+
+
+@contextmanager
+def staged_directory(out: str | Path, last: str = "result.json"):
+    """Build an output folder in a staging folder beside it, then publish it.
+
+    A new ``out`` appears by one rename (complete or absent).  An existing ``out`` (a rerun) first
+    loses its ``last`` file, then receives the new files one rename each and ``last`` at the end:
+    a folder with ``last`` in it is complete.  On an exception the staging folder is removed and
+    ``out`` is left as it was.
+    """
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    stage = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.partial-"))
+    try:
+        yield stage
+    except BaseException:
+        shutil.rmtree(stage, ignore_errors=True)
+        raise
+    if not out.exists():
+        os.replace(stage, out)
+        return
+    (out / last).unlink(missing_ok=True)
+    names = sorted(p.name for p in stage.iterdir())
+    for name in [n for n in names if n != last] + ([last] if last in names else []):
+        src, dst = stage / name, out / name
+        if dst.is_dir() and not dst.is_symlink():
+            shutil.rmtree(dst)
+        os.replace(src, dst)
+    shutil.rmtree(stage, ignore_errors=True)

@@ -23,7 +23,8 @@ class BankRun:
     scaled covariance or None; ``nu`` (n_t, n_est, n_y) scaled innovations (NaN where the
     estimator does not use a measurement or it was missing); ``nis`` (n_t, n_est) normalised
     innovation squared; ``status`` (n_est,) divergence bits; ``diverged_k`` (n_est,) sample index
-    of divergence or -1; ``missing`` (n_est, n_y) counts of skipped measurement updates.
+    of divergence or -1; ``missing`` (n_est, n_y) counts of skipped measurement updates;
+    ``missing_inputs`` (n_est, n_u) counts of input samples replaced by the previous one.
     """
 
     k: np.ndarray
@@ -35,6 +36,7 @@ class BankRun:
     status: np.ndarray
     diverged_k: np.ndarray
     missing: np.ndarray
+    missing_inputs: np.ndarray
     state: np.ndarray
 
 
@@ -149,4 +151,5 @@ class Bank:
             z=z, x=z * self.scale, P=P, nu=nu, nis=nis, status=status,
             diverged_k=np.where(status != 0, st[:, lay["diverged_k"]], -1).astype(np.int64),
             missing=st[:, lay["missing"]:lay["missing"] + d["n_y"]].astype(np.int64),
+            missing_inputs=st[:, lay["missing_u"]:lay["missing_u"] + d["n_u"]].astype(np.int64),
             state=st)

@@ -38,6 +38,12 @@ class ResidualConfig:
     settle_s: float = 0.02
     clear_s: float = 0.005
     warmup_s: float = 0.03
+    dropout_s: float = 0.01
+    nis_window_s: float = 0.005
+    nis_factor: float = 10.0
+    nis_duration_s: float = 0.02
+    excitation_window_s: float = 0.2
+    excitation_factor: float = 5.0
 
 
 @dataclass(frozen=True)
@@ -153,7 +159,9 @@ def parse_config(data: dict, manifest: dict, source: str = "<dict>") -> BankConf
     res = _table(f"{source}: residuals", data.get("residuals", {}))
     params = [s for s in states if s["kind"] == "parameter"]
     thr_default = {s["name"]: 0.3 for s in params}
-    known = {"threshold", "persistence_s", "settle_s", "clear_s", "warmup_s"}
+    known = {"threshold", "persistence_s", "settle_s", "clear_s", "warmup_s", "dropout_s",
+             "nis_window_s", "nis_factor", "nis_duration_s", "excitation_window_s",
+             "excitation_factor"}
     for key in res:
         if key not in known:
             raise ConfigError(f"{source}: residuals.{key}: unknown key; expected "
@@ -172,6 +180,14 @@ def parse_config(data: dict, manifest: dict, source: str = "<dict>") -> BankConf
         settle_s=_number(f"{source}: residuals.settle_s", res.get("settle_s", 0.02)),
         clear_s=_number(f"{source}: residuals.clear_s", res.get("clear_s", 0.005)),
         warmup_s=_number(f"{source}: residuals.warmup_s", res.get("warmup_s", 0.03)),
+        dropout_s=_number(f"{source}: residuals.dropout_s", res.get("dropout_s", 0.01)),
+        nis_window_s=_number(f"{source}: residuals.nis_window_s", res.get("nis_window_s", 0.005)),
+        nis_factor=_number(f"{source}: residuals.nis_factor", res.get("nis_factor", 10.0)),
+        nis_duration_s=_number(f"{source}: residuals.nis_duration_s", res.get("nis_duration_s", 0.02)),
+        excitation_window_s=_number(f"{source}: residuals.excitation_window_s",
+                                    res.get("excitation_window_s", 0.2)),
+        excitation_factor=_number(f"{source}: residuals.excitation_factor",
+                                  res.get("excitation_factor", 5.0)),
     )
     return BankConfig(model, q, r, p0, z0, lo, hi, rc, source, data)
 

@@ -85,7 +85,8 @@ class Evaluation:
 
 def evaluate(dm: DMatrix, t: np.ndarray, estimates: np.ndarray, nominal: np.ndarray,
              thresholds: np.ndarray, valid: np.ndarray, persistence_s: float, clear_s: float,
-             settle_s: float, dt: float, warmup_s: float = 0.0) -> Evaluation:
+             settle_s: float, dt: float, warmup_s: float = 0.0,
+             enabled: np.ndarray | None = None) -> Evaluation:
     """Flags and diagnosis from parameter estimates.
 
     Parameters
@@ -95,12 +96,15 @@ def evaluate(dm: DMatrix, t: np.ndarray, estimates: np.ndarray, nominal: np.ndar
     nominal : (n_params,) nominal values, SI
     thresholds : (n_params,) relative thresholds
     valid : (n_t, n_est) False where an estimator has diverged
+    enabled : (n_t,) optional, False where flags are suppressed (insufficient excitation)
     """
     n_t, n_e, n_p = estimates.shape
     residual = np.transpose(estimates / nominal - 1.0, (0, 2, 1))       # (n_t, n_p, n_e)
     with np.errstate(invalid="ignore"):
         raw = np.abs(residual) > thresholds[None, :, None]
     raw &= valid[:, None, :]
+    if enabled is not None:                 # no flag where the inputs do not excite the plant
+        raw &= np.asarray(enabled, dtype=bool)[:, None, None]
     if n_t:
         raw[t < t[0] + warmup_s] = False
     n_on = max(1, int(round(persistence_s / dt)))

@@ -15,7 +15,7 @@ from .tomlio import read_toml
 
 SENSOR_TARGETS = ("lvdt", "pressure", "current")
 PARAMETER_TARGETS = ("flex_seal", "bulk_modulus")
-SENSOR_MODES = ("zero", "stuck", "bias", "gain", "drift", "noise")
+SENSOR_MODES = ("zero", "stuck", "bias", "gain", "drift", "noise", "dropout")
 PARAMETER_MODES = ("step", "ramp")
 NEEDS_VALUE = {"bias": "value", "drift": "value", "noise": "value"}
 
@@ -133,7 +133,7 @@ def _fault(where: str, d: dict, duration: float) -> Fault:
                                 f"({'m or Pa' if mode == 'bias' else 'm/s or Pa/s' if mode == 'drift' else 'noise std, m or Pa'})")
         if mode == "gain" and value is None and scale is None:
             raise ScenarioError(f"{where}.scale: mode 'gain' needs scale (the gain factor)")
-        if mode in ("zero", "stuck") and (value is not None or scale is not None):
+        if mode in ("zero", "stuck", "dropout") and (value is not None or scale is not None):
             raise ScenarioError(f"{where}: mode {mode!r} takes no value or scale")
         if mode == "noise" and value is not None and value < 0:
             raise ScenarioError(f"{where}.value: a noise std must be >= 0, got {value}")

@@ -9,16 +9,18 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from .atomic import write_json
+from .atomic import staged_directory, write_json
 from .bank import Bank
 from .config import BankConfig
 from .diagnosis import DMatrix, dmatrix_from_manifest
 from .errors import ScenarioError
+from .health import DropoutTracker, ExcitationMonitor, innovation_consistency
 from .recording import RecordingWriter, read_recording
 from .residuals import Evaluation, evaluate
 from .scenario import Fault, Scenario, load_scenario
@@ -44,6 +46,8 @@ class StudyData:
     missing: np.ndarray
     decimate: int
     n_samples: int
+    dropouts: DropoutTracker | None = None
+    excitation: ExcitationMonitor | None = None
 
 
 def _decimation(n: int) -> int:
@@ -84,8 +88,14 @@ def _parameter_columns(bank: Bank) -> tuple[list[int], np.ndarray, list[str]]:
     return idx, nominal, [states[i]["fault"] for i in idx]
 
 
+def excitation_monitor(bank: Bank) -> ExcitationMonitor:
+    rc = bank.config.residuals
+    limits = [rc.excitation_factor * q.get("noise_std", 0.0) for q in bank.manifest["inputs"]]
+    return ExcitationMonitor(limits, round(rc.excitation_window_s / bank.T))
+
+
 def evaluate_bank(bank: Bank, t: np.ndarray, estimates: np.ndarray, status, diverged_k,
-                  k: np.ndarray, dt: float) -> Evaluation:
+                  k: np.ndarray, dt: float, enabled: np.ndarray | None = None) -> Evaluation:
     idx, nominal, _ = _parameter_columns(bank)
     rc = bank.config.residuals
     thresholds = np.array([rc.threshold[bank.state_names[i]] for i in idx])
@@ -95,7 +105,7 @@ def evaluate_bank(bank: Bank, t: np.ndarray, estimates: np.ndarray, status, dive
             valid[k >= diverged_k[e], e] = False
     return evaluate(dmatrix_from_manifest(bank.manifest), t, estimates[:, :, idx], nominal,
                     thresholds, valid, rc.persistence_s, rc.clear_s, rc.settle_s, dt,
-                    rc.warmup_s)
+                    rc.warmup_s, enabled)
 
 
 def simulate(scenario: Scenario, bank: Bank, truth: Truth, recording_path: Path | None = None,
@@ -115,6 +125,8 @@ def simulate(scenario: Scenario, bank: Bank, truth: Truth, recording_path: Path 
     command = (scenario.command.offset_deg, scenario.command.amplitude_deg,
                scenario.command.omega_rad_s)
     est, nis, tru, ks = [], [], [], []
+    drop = DropoutTracker(bank.input_names + bank.measurement_names, T)
+    exc, excited = excitation_monitor(bank), []
     writer = (RecordingWriter(recording_path, bank.input_names + bank.measurement_names, T)
               if recording_path is not None else None)
     done = 0
@@ -122,6 +134,8 @@ def simulate(scenario: Scenario, bank: Bank, truth: Truth, recording_path: Path 
         m = min(CHUNK, n - done)
         rec, tr = truth.run(carry, m, command, sensor_faults, schedules, decimate=d)
         run = bank.run(rec[:, cols_in], rec[:, cols_y], state=state, decimate=d, keep_P=False)
+        drop.update(rec[:, cols_in + cols_y])
+        excited.append(exc.update(rec[:, cols_in], run.k))
         est.append(run.x)
         nis.append(run.nis)
         tru.append(tr)
@@ -134,9 +148,10 @@ def simulate(scenario: Scenario, bank: Bank, truth: Truth, recording_path: Path 
     estimates = np.concatenate(est)
     if writer is not None:
         writer.close()
-    ev = evaluate_bank(bank, t, estimates, run.status, run.diverged_k, k, d * T)
+    ev = evaluate_bank(bank, t, estimates, run.status, run.diverged_k, k, d * T,
+                       np.concatenate(excited))
     return StudyData(t, estimates, np.concatenate(nis), np.concatenate(tru), truth.outputs, ev,
-                     run.status, run.diverged_k, run.missing, d, n)
+                     run.status, run.diverged_k, run.missing, d, n, drop, exc)
 
 
 def replay(bank: Bank, t: np.ndarray, data: np.ndarray) -> StudyData:
@@ -146,30 +161,65 @@ def replay(bank: Bank, t: np.ndarray, data: np.ndarray) -> StudyData:
     d = _decimation(n)
     state = bank.initial_state()
     est, nis, ks = [], [], []
+    drop = DropoutTracker(bank.input_names + bank.measurement_names, bank.T)
+    exc, excited = excitation_monitor(bank), []
     for a in range(0, n, CHUNK):
         b = min(n, a + CHUNK)
         run = bank.run(data[a:b, :n_u], data[a:b, n_u:], state=state, decimate=d, keep_P=False)
+        drop.update(data[a:b])
+        excited.append(exc.update(data[a:b, :n_u], run.k))
         est.append(run.x)
         nis.append(run.nis)
         ks.append(run.k)
     k = np.concatenate(ks)
     estimates = np.concatenate(est)
     ts = t[0] + k * bank.T
-    ev = evaluate_bank(bank, ts, estimates, run.status, run.diverged_k, k, d * bank.T)
+    ev = evaluate_bank(bank, ts, estimates, run.status, run.diverged_k, k, d * bank.T,
+                       np.concatenate(excited))
     return StudyData(ts, estimates, np.concatenate(nis), None, [], ev, run.status, run.diverged_k,
-                     run.missing, d, n)
+                     run.missing, d, n, drop, exc)
 
 
 # -- results ------------------------------------------------------------------------------------
 
 def _final_mean(values: np.ndarray, t: np.ndarray, window: float) -> np.ndarray:
     sel = t >= t[-1] - window
-    with np.errstate(invalid="ignore"):
-        return np.nanmean(values[sel], axis=0) if np.any(sel) else values[-1]
+    if not np.any(sel):
+        return values[-1]
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)     # a diverged estimator is all NaN
+        return np.nanmean(values[sel], axis=0)
 
 
 def _display(manifest_entry: dict, value: float) -> float:
     return value * manifest_entry["display_factor"]
+
+
+def verdict(bank: Bank, data: StudyData) -> tuple[str, str, dict, list[dict]]:
+    """The final diagnosis with its reason, the dropout report and the innovation consistency.
+
+    A measurement missing for longer than ``dropout_s`` is reported as a fault of its sensor
+    (it is not left to the parameter flags, which a long dropout leaves untouched); a
+    numerically diverged estimator makes the diagnosis ``unknown`` unless a dropout explains it.
+    """
+    rc = bank.config.residuals
+    ev = data.evaluation
+    t0 = float(data.t[0]) if len(data.t) else 0.0
+    drops = data.dropouts.report(rc.dropout_s, t0) if data.dropouts else {}
+    sensors = {m["name"]: m.get("sensor") or m["name"]
+               for m in bank.manifest["inputs"] + bank.manifest["measurements"]}
+    dropped = sorted({sensors[c] for c, r in drops.items() if r["dropout"]})
+    n_meas = [len(e["measurements"]) for e in bank.manifest["bank"]]
+    consistency = innovation_consistency(data.t, data.nis, n_meas, rc.nis_window_s,
+                                         rc.nis_factor, rc.nis_duration_s)
+    if len(dropped) == 1:
+        return dropped[0], f"dropout of {dropped[0]} longer than {rc.dropout_s} s", drops, consistency
+    if len(dropped) > 1:
+        return "unknown", f"dropouts of {', '.join(dropped)}", drops, consistency
+    if ev.invalid_estimators:
+        return ev.diagnosis, f"estimator(s) {', '.join(ev.invalid_estimators)} diverged: their " \
+            "flags are invalid", drops, consistency
+    return ev.diagnosis, "flags", drops, consistency
 
 
 def result_dict(scenario: Scenario | None, bank: Bank, data: StudyData,
@@ -188,13 +238,16 @@ def result_dict(scenario: Scenario | None, bank: Bank, data: StudyData,
                                           "unit": states[idx[j]]["display_unit"]}
                              for j in range(len(idx))} for ei, e in enumerate(bank.names)}
     fault_start = scenario.fault_start_s if scenario else None
+    diagnosis, reason, drops, consistency = verdict(bank, data)
     rel = (lambda x: None if x is None or fault_start is None else x - fault_start)
     out = {
         "scenario": scenario.name if scenario else None,
         "model": bank.model,
         "expected": scenario.expected() if scenario else None,
-        "diagnosis": ev.diagnosis,
-        "correct": (ev.diagnosis == scenario.expected()) if scenario else None,
+        "diagnosis": diagnosis,
+        "diagnosis_reason": reason,
+        "flag_diagnosis": ev.diagnosis,
+        "correct": (diagnosis == scenario.expected()) if scenario else None,
         "signature": dm.signature_dict(ev.signature),
         "signature_text": dm.format_row(ev.signature),
         "final_flags": dm.signature_dict(ev.final_flags),
@@ -219,10 +272,16 @@ def result_dict(scenario: Scenario | None, bank: Bank, data: StudyData,
         "filter_health": {e: {"status": int(data.status[ei]),
                               "diverged": bool(data.status[ei]),
                               "diverged_at_s": float(data.diverged_k[ei] * bank.T) if data.status[ei] else None,
+                              "reason": _status_text(int(data.status[ei]), bank.manifest),
                               "missing_samples": {m: int(data.missing[ei, j])
                                                   for j, m in enumerate(bank.measurement_names)}}
                           for ei, e in enumerate(bank.names)},
         "invalid_estimators": ev.invalid_estimators,
+        "sensor_channels": drops,
+        "excitation": {"unexcited_fraction": data.excitation.fraction_unexcited()
+                       if data.excitation else None,
+                       "note": "flags are suppressed where the inputs do not excite the plant"},
+        "innovations": {e: consistency[i] for i, e in enumerate(bank.names)},
         "recording": recording,
         "samples": data.n_samples,
         "stored_every": data.decimate,
@@ -244,22 +303,36 @@ def result_dict(scenario: Scenario | None, bank: Bank, data: StudyData,
     return out
 
 
+def _status_text(status: int, manifest: dict) -> str | None:
+    if not status:
+        return None
+    return ", ".join(name.replace("_", " ") for name, bit in manifest["status_bits"].items()
+                     if status & bit)
+
+
 def run_study(scenario: Scenario, out: str | Path, config: BankConfig | str | None = None,
               figures: bool = True, recording: bool = True, bank: Bank | None = None) -> dict:
-    """Run one scenario; write ``result.json`` (last), the recording and the figures to ``out``."""
+    """Run one scenario; write ``result.json``, the recording and the figures to ``out``.
+
+    The folder is built beside ``out`` and published when complete (see
+    :func:`runtime.atomic.staged_directory`): a study killed at any moment leaves either the
+    complete previous outputs, the complete new ones, or none.  ``result.json`` names the final
+    paths.
+    """
     t0 = time.perf_counter()
     out = Path(out)
     bank = bank or Bank(scenario.model, config)
     truth = Truth(bank.manifest["truth"])
-    rec_path = out / "recording.csv" if recording else None
-    data = simulate(scenario, bank, truth, rec_path)
-    res = result_dict(scenario, bank, data, str(rec_path) if rec_path else None,
-                      time.perf_counter() - t0)
-    if figures:
-        from .figures import study_figures
-        res["figures"] = [str(p) for p in study_figures(scenario.name, bank, data, out)]
-    res["wall_time_s"] = round(time.perf_counter() - t0, 4)
-    write_json(out / "result.json", res)
+    with staged_directory(out) as stage:
+        rec_path = stage / "recording.csv" if recording else None
+        data = simulate(scenario, bank, truth, rec_path)
+        res = result_dict(scenario, bank, data, str(out / "recording.csv") if recording else None,
+                          time.perf_counter() - t0)
+        if figures:
+            from .figures import study_figures
+            res["figures"] = [str(out / p.name) for p in study_figures(scenario.name, bank, data, stage)]
+        res["wall_time_s"] = round(time.perf_counter() - t0, 4)
+        write_json(stage / "result.json", res)
     return res
 
 
@@ -269,19 +342,15 @@ def run_recording(path: str | Path, out: str | Path, model: str = "eha", config=
     t0 = time.perf_counter()
     bank = Bank(model, config)
     t, data = read_recording(path, bank.input_names + bank.measurement_names, bank.T)
-    if not np.all(np.isfinite(data[:, :len(bank.input_names)])):
-        bad = int(np.flatnonzero(~np.all(np.isfinite(data[:, :len(bank.input_names)]), axis=1))[0])
-        from .errors import RecordingError
-        raise RecordingError(f"{path}, line {bad + 2}: input {', '.join(bank.input_names)} is "
-                             "missing; inputs must be complete (only measurements may be NaN)")
     sd = replay(bank, t, data)
     out = Path(out)
-    res = result_dict(None, bank, sd, str(path), time.perf_counter() - t0)
-    res["scenario"] = Path(path).stem
-    if figures:
-        from .figures import study_figures
-        res["figures"] = [str(p) for p in study_figures(Path(path).stem, bank, sd, out)]
-    write_json(out / "result.json", res)
+    with staged_directory(out) as stage:
+        res = result_dict(None, bank, sd, str(path), time.perf_counter() - t0)
+        res["scenario"] = Path(path).stem
+        if figures:
+            from .figures import study_figures
+            res["figures"] = [str(out / p.name) for p in study_figures(Path(path).stem, bank, sd, stage)]
+        write_json(stage / "result.json", res)
     return res
 
 

@@ -15,10 +15,11 @@
 #define EHA_NW 1
 #define EHA_NP 11
 #define EHA_NEST 3
-#define EHA_STATE_LEN 38
+#define EHA_STATE_LEN 39
 
 /* Run the bank over n samples (sample period 1e-05 s).
- *   u        (n, NU)   inputs at each sample, SI
+ *   u        (n, NU)   inputs at each sample, SI; a non-finite input sample is replaced by
+ *                      the previous one (and counted)
  *   y        (n, NY)   measurements at each sample, SI; NaN = missing (that channel's update is
  *                      skipped, the prediction continues, and the sample is counted; the very
  *                      first sample only initialises and is neither used nor counted)

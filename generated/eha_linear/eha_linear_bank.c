@@ -11,7 +11,7 @@
 #define NU 1
 #define NY 2
 #define NEST 3
-#define ST_LEN 37
+#define ST_LEN 38
 #define SZ_ARG 10
 #define SZ_RES 6
 #define SZ_IW 1
@@ -25,6 +25,7 @@
 #define OFF_K 33
 #define OFF_DIVERGED_K 34
 #define OFF_MISSING 35
+#define OFF_MISSING_U 37
 #define STATUS_NONFINITE 1
 #define STATUS_NOT_POSITIVE_DEFINITE 2
 
@@ -151,7 +152,9 @@ int eha_linear_bank_run(int n, const double *u, const double *y, const double *p
         } else if (st[OFF_STATUS] == 0.0) {
           advance(e, st, uk, yk, p, q + e * NX, r + e * NY, lo, hi, nu_row, &nis);
         }
-        memcpy(st + OFF_U_PREV, uk, NU * sizeof(double));
+        /* a missing input sample: hold the previous one (and count it) */
+        if (all_finite(uk, NU)) memcpy(st + OFF_U_PREV, uk, NU * sizeof(double));
+        else for (j = 0; j < NU; ++j) if (!isfinite(uk[j])) st[OFF_MISSING_U + j] += 1.0;
         if (store && st[OFF_STATUS] == 0.0 && !positive_definite(st + OFF_P))
           mark_diverged(st, STATUS_NOT_POSITIVE_DEFINITE);
       }

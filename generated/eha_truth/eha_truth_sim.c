@@ -14,6 +14,7 @@
 #define OFF_INTEG 5
 #define OFF_K 6
 #define OFF_UHOLD 7
+#define OFF_FBHOLD 8
 
 /* xoshiro256** (Blackman and Vigna), 4 x 64-bit state carried by the caller. */
 static uint64_t rotl(uint64_t x, int k) { return (x << k) | (x >> (64 - k)); }
@@ -56,6 +57,7 @@ static double apply_faults(int ch, double m, double t, const double *faults, int
       case 3: m *= f[4]; break;                                /* gain */
       case 4: m += f[4] * (t - f[2]); break;                   /* drift */
       case 5: m += f[4] * std_normal(rng); break;              /* noise */
+      case 6: m = NAN; break;                                  /* dropout */
       default: break;
     }
   }
@@ -99,6 +101,8 @@ int eha_truth_run(int n, const double *p, const double *command, const double *s
     /* controller on the feedback reading (faulted only when the scenario says so); its output
      * is the plant input held over this sample */
     double fb = fb_faulted ? faulted[FB_CHANNEL] : meas[FB_CHANNEL];
+    if (isfinite(fb)) state[OFF_FBHOLD] = fb;
+    else fb = state[OFF_FBHOLD];                    /* no sample: hold the last reading */
     {
       const double *arg[4] = {&fb, &r, state + OFF_INTEG, p};
       double *res[2] = {&u_new, &integ_new};

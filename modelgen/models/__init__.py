@@ -40,10 +40,32 @@ def load_model_file(path: str | Path) -> list[ModelSpec]:
         raise ModelSpecError(f"--model: no model file at {path}")
     module_spec = importlib.util.spec_from_file_location(f"ehafdd_user_model_{path.stem}", path)
     module = importlib.util.module_from_spec(module_spec)
-    module_spec.loader.exec_module(module)
-    if hasattr(module, "MODELS"):
-        return [build() for _, build in sorted(module.MODELS.items())]
-    if hasattr(module, "model"):
-        return [module.model()]
-    raise ModelSpecError(f"{path}: define MODELS = {{name: builder}} or a function model() "
-                         "returning a ModelSpec")
+    try:
+        module_spec.loader.exec_module(module)
+    except ModelSpecError:
+        raise
+    except SyntaxError as exc:
+        raise ModelSpecError(f"{path}, line {exc.lineno}: syntax error: {exc.msg}") from None
+    except Exception as exc:  # the user's code: report it as a model error, not a traceback
+        raise ModelSpecError(f"{path}: importing the model file raised {type(exc).__name__}: "
+                             f"{exc}") from None
+    builders = getattr(module, "MODELS", None)
+    if builders is None and callable(getattr(module, "model", None)):
+        builders = {"model": module.model}
+    if not isinstance(builders, dict) or not builders:
+        raise ModelSpecError(f"{path}: define MODELS = {{name: builder}} or a function model() "
+                             "returning a ModelSpec")
+    specs = []
+    for name, build in sorted(builders.items()):
+        try:
+            spec = build()
+        except ModelSpecError:
+            raise
+        except Exception as exc:
+            raise ModelSpecError(f"{path}: building model {name!r} raised "
+                                 f"{type(exc).__name__}: {exc}") from None
+        if not isinstance(spec, ModelSpec):
+            raise ModelSpecError(f"{path}: model {name!r} returned {type(spec).__name__}, "
+                                 "expected a ModelSpec")
+        specs.append(spec)
+    return specs

@@ -37,7 +37,8 @@ PARAMETERS = (
                        "kgf/cm^2", 1.0 / KGF_PER_CM2, nominal="beta_nom", bounds=(0.02, 5.0),
                        fault="bulk_modulus", flag="BM"),
 )
-INPUTS = (Quantity("i_c", "A", 1e-3, "servo valve coil current (measured)", "mA", 1e3),)
+INPUTS = (Measurement("i_c", "A", 1e-3, "servo valve coil current (measured)", "mA", 1e3,
+                      sensor="current", noise_std=SENSOR_NOISE_STD["i_c"]),)
 MEASUREMENTS = (
     Measurement("x", "m", 1e-3, "LVDT position", "mm", 1e3, sensor="lvdt",
                 noise_std=SENSOR_NOISE_STD["x"]),

@@ -15,7 +15,7 @@ def base(**kw):
 
 @pytest.mark.parametrize("data, field, fix", [
     (base(fault=[{"target": "lvdt", "mode": "ofset", "start_s": 0.1}]), "fault[0].mode",
-     "expected one of zero, stuck, bias, gain, drift, noise for target 'lvdt'; got 'ofset'"),
+     "expected one of zero, stuck, bias, gain, drift, noise, dropout for target 'lvdt'; got 'ofset'"),
     (base(fault=[{"target": "lvdt", "mode": "zero", "start_s": 0.9}]), "fault[0].start_s",
      "not before the end"),
     (base(fault=[{"target": "lvdt", "mode": "bias", "start_s": 0.1}]), "fault[0].value", "needs a value"),
