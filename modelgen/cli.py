@@ -37,23 +37,24 @@ def resolve_models(names: list[str] | None):
 
 
 def emit_models(specs, truths) -> dict[str, str]:
-    files = emit_all(specs)
-    for t in truths:
-        files.update(emit_truth(t))
+    """Emit every model; an error names the model it came from."""
+    files: dict[str, str] = {}
+    for spec in list(specs) + list(truths):
+        try:
+            files.update(emit_all([spec]) if spec in specs else emit_truth(spec))
+        except ModelSpecError as exc:
+            raise type(exc)(f"model {spec.name!r}: {exc}") from None
+        except Exception as exc:  # the model's expressions failed inside CasADi
+            raise ModelSpecError(f"model {spec.name!r}: generating it failed: "
+                                 f"{type(exc).__name__}: {exc}; check its dynamics and measure "
+                                 "builders") from None
     return dict(sorted(files.items()))
 
 
 def generate(models: list[str] | None, out: str | None, check_only: bool, out_stream=sys.stdout) -> int:
     """Write generated/ (or, with ``check_only``, compare it byte for byte and exit 1 if stale)."""
     specs, truths = resolve_models(models)
-    try:
-        files = emit_models(specs, truths)
-    except ModelSpecError:
-        raise
-    except Exception as exc:  # a model's expressions failed inside CasADi: name the model
-        names = ", ".join(s.name for s in specs)
-        raise ModelSpecError(f"generating {names} failed: {type(exc).__name__}: {exc}; check the "
-                             "model's dynamics and measure builders") from None
+    files = emit_models(specs, truths)
     out_dir = Path(out) if out else default_generated_dir()
     names = [s.name for s in specs] + [t.name for t in truths]
     if check_only:

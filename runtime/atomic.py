@@ -66,7 +66,8 @@ def staged_directory(out: str | Path, last: str = "result.json"):
     """
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    stage = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.partial-"))
+    _remove_orphans(out)
+    stage = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.partial-{os.getpid()}-"))
     try:
         yield stage
     except BaseException:
@@ -83,3 +84,15 @@ def staged_directory(out: str | Path, last: str = "result.json"):
             shutil.rmtree(dst)
         os.replace(src, dst)
     shutil.rmtree(stage, ignore_errors=True)
+
+
+def _remove_orphans(out: Path) -> None:
+    """Remove staging folders of ``out`` left by killed processes (their pid no longer runs)."""
+    for p in out.parent.glob(f".{out.name}.partial-*"):
+        try:
+            pid = int(p.name.rsplit(".partial-", 1)[1].split("-", 1)[0])
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            shutil.rmtree(p, ignore_errors=True)
+        except (ValueError, IndexError, PermissionError, OSError):
+            continue

@@ -146,9 +146,11 @@ class Bank:
             raise RuntimeError(f"internal: bank stored {got} samples, expected {n_out}")
         lay = self.layout
         status = st[:, lay["status"]].astype(int)
+        with np.errstate(over="ignore", invalid="ignore"):   # a diverged estimate may be huge
+            x = z * self.scale
         return BankRun(
             k=k0 + first + decimate * np.arange(n_out),
-            z=z, x=z * self.scale, P=P, nu=nu, nis=nis, status=status,
+            z=z, x=x, P=P, nu=nu, nis=nis, status=status,
             diverged_k=np.where(status != 0, st[:, lay["diverged_k"]], -1).astype(np.int64),
             missing=st[:, lay["missing"]:lay["missing"] + d["n_y"]].astype(np.int64),
             missing_inputs=st[:, lay["missing_u"]:lay["missing_u"] + d["n_u"]].astype(np.int64),

@@ -98,7 +98,7 @@ def main(argv=None) -> int:
         print(f"ehafdd {args.command}: error: {exc}", file=sys.stderr)
         return 1
     except Exception as exc:  # model-side errors arrive as ModelSpecError (a ValueError)
-        if type(exc).__name__ == "ModelSpecError":
+        if any(c.__name__ == "ModelSpecError" for c in type(exc).__mro__):
             print(f"ehafdd {args.command}: error: {exc}", file=sys.stderr)
             return 2
         raise

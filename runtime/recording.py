@@ -20,6 +20,7 @@ from .atomic import write_text
 from .errors import RecordingError
 
 PERIOD_TOLERANCE = 1e-3   # relative deviation of a time step from T that is accepted
+MAX_MAGNITUDE = 1e12      # no SI signal of an actuator (A, m, Pa) comes near this
 
 
 @functools.lru_cache(maxsize=1)
@@ -164,4 +165,11 @@ def _validated(path, values, header, columns, T):
             raise RecordingError(f"{path}, line {bad + 3}: sample period {dt[bad]!r} s differs "
                                  f"from the model's T = {T!r} s; resample the recording to T")
     data = values[:, [header.index(c) for c in columns]]
+    with np.errstate(invalid="ignore"):
+        bad = np.isinf(data) | (np.abs(data) > MAX_MAGNITUDE)
+    if bad.any():
+        i, j = (int(v[0]) for v in np.nonzero(bad))
+        raise RecordingError(f"{path}, line {i + 2}, column {columns[j]}: value {data[i, j]!r} is "
+                             f"not a plausible SI value (|v| > {MAX_MAGNITUDE:g} or infinite); a "
+                             "missing sample is written as NaN or left empty")
     return t, data
