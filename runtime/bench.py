@@ -1,0 +1,993 @@
+"""``ehafdd bench``: how fast the generated EKF bank and the full pipeline run, against peers.
+
+One process, one data set: a noisy fault-free closed-loop run of the truth model
+(``eha_truth``, command 0.5 + 0.5 sin(18 t) deg, seed 1).  On it this module times
+
+* the generated bank in its C loop (``Bank.run`` over all N samples, no histories), and E1 alone;
+* the floor: the same bank written by hand in C, specialised to the model's sparsity
+  (``benchmarks/floor_eha.c`` of a source checkout: benchmark code, not product code), compiled
+  with the runtime's own flags by :func:`runtime.build.build_library`; the same two loads;
+* the per-step peers, each over a shorter slice: one ctypes call of ``<m>_bank_run`` per sample
+  (the call overhead), ``Bank.run`` per sample (the Python API), the generated step functions
+  called through ``casadi.external`` (``casadi.Function`` per step), a plain numpy EKF and
+  filterpy's ``ExtendedKalmanFilter``;
+* the pipeline: the truth alone, a 10 s fault-free study in process (truth + bank + evaluation,
+  :func:`runtime.study.simulate`), ``ehafdd study`` end to end in a subprocess with and without the
+  recording (warm compile cache), the peak RSS of a 100 s study, and ``ehafdd generate`` plus the
+  compile of the EHA model from scratch.
+
+Every method's estimates are compared with the generated bank's (scaled states relative to
+``max(|z|, 1e-3)``, covariances on the scale of the standard deviations, as in
+tests/codegen/test_reference_ekf.py); the command exits 1 when one disagrees.  Timings are medians
+over repeats with their spread; the measured/target table marks what is met.  The numbers are
+this machine's; the ratios, measured in the same run, are what carries between machines.
+
+Units: "ns per sample" is the time to process one 10 us sample with the whole bank (E1, E2, E3);
+rows marked E1 process one sample with E1 only.  A per-step peer's bank time is the sum of its
+three estimators' times.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import gc
+import json
+import math
+import os
+import platform
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .atomic import write_json
+from .bank import Bank
+from .build import CFLAGS, build_library, compiler_version, find_compiler
+from .errors import BuildError
+from .loader import bind, c_ptr, generated_dir
+from .truth import Truth
+
+MODEL = "eha"
+COMMAND = (0.5, 0.5, 18.0)       # deg: offset, amplitude, rad/s (the paper's command)
+SEED = 1
+TOL = 1e-9                       # agreement with the generated bank (scaled, relative)
+FLOOR_Z = 1e-3                   # below this a scaled state is compared in absolute terms
+
+FULL = {"n": 100_000, "repeats": 7, "n_py": 2_000, "py_repeats": 5, "study_s": 10.0,
+        "study_repeats": 3, "cli_repeats": 3, "memory_study_s": 100.0}
+QUICK = {"n": 10_000, "repeats": 2, "n_py": 300, "py_repeats": 2, "study_s": 1.0,
+         "study_repeats": 1, "cli_repeats": 1, "memory_study_s": 1.0}
+
+TARGETS = {   # name: (comparison, goal, unit, description)
+    "ratio_bank_to_floor": ("<=", 1.3, "x", "bank within 1.3x of the hand-written floor"),
+    "ratio_filterpy_to_bank": (">=", 300.0, "x", "bank >= 300x faster than filterpy (same work)"),
+    "ratio_filterpy_e1_step_to_bank": (">=", 300.0, "x",
+                                       "the same, one filterpy E1 step against a bank sample"),
+    "pipeline_x_realtime": (">=", 100.0, "x", "full pipeline >= 100x real time"),
+    "study_cli_s": ("<=", 1.0, "s", "10 s study end to end, no recording, warm cache"),
+    "study_cli_recording_s": ("<=", 3.0, "s", "10 s study end to end with the recording"),
+    "regenerate_compile_s": ("<=", 5.0, "s", "regenerate + compile the EHA model from scratch"),
+    "study_100s_peak_rss_mb": ("<=", 500.0, "MiB", "peak RSS of a 100 s study"),
+}
+
+# the floor's constants, in the order of its C enum (filled by name from the manifest)
+FLOOR_CONSTANTS = ("lT", "m", "A", "Vo", "beq", "C1g", "C2g", "Ps", "wv")
+FLOOR_LAYOUT = {"z": 0, "P": 5, "length": 25}      # P: packed upper triangle (15)
+# what floor_eha.c was written for; checked against the manifest before it is used
+FLOOR_MODEL = {"states": ["x", "v", "Pm", "Ksd", "beta"], "input_states": ["i_v"],
+               "inputs": ["i_c"], "measurements": ["x", "pm"],
+               "bank": {"E1": ["x", "pm"], "E2": ["x"], "E3": ["pm"]}}
+
+
+# -- results ------------------------------------------------------------------------------------
+
+@dataclass
+class Method:
+    """One timed method: ``ns`` per repeat (ns per sample of its ``work``)."""
+
+    key: str
+    label: str
+    work: str                      # "bank" (E1 + E2 + E3 per sample) or "E1"
+    steps: int = 0                 # samples per timed repeat
+    ns: list[float] = field(default_factory=list)
+    agree: dict | None = None      # {"z": err, "P": err, "ok": bool, "over": samples}
+    reason: str | None = None      # why it is unavailable (then ns is empty)
+    note: str | None = None
+    final_z: np.ndarray | None = None   # the last estimate (for peers without histories)
+
+    @property
+    def available(self) -> bool:
+        return bool(self.ns)
+
+    @property
+    def median(self) -> float | None:
+        return statistics.median(self.ns) if self.ns else None
+
+
+def summary(values) -> dict | None:
+    """Median, min, max and quartiles of a list of measurements (None when empty)."""
+    if not values:
+        return None
+    a = np.asarray(values, dtype=float)
+    q1, med, q3 = np.percentile(a, [25, 50, 75])
+    return {"median": float(med), "min": float(a.min()), "max": float(a.max()),
+            "q1": float(q1), "q3": float(q3), "n": int(a.size),
+            "values": [float(v) for v in a]}
+
+
+def rel_state(z, z_ref) -> float:
+    """Worst ``|z - z_ref| / max(|z_ref|, 1e-3)`` over scaled states (NaN counts as infinite)."""
+    z, z_ref = np.asarray(z, float), np.asarray(z_ref, float)
+    err = np.abs(z - z_ref) / np.maximum(np.abs(z_ref), FLOOR_Z)
+    return float(np.max(np.where(np.isfinite(err), err, np.inf))) if err.size else 0.0
+
+
+def rel_cov(P, P_ref) -> float:
+    """Worst ``|P_ij - P_ref_ij| / sqrt(P_ref_ii P_ref_jj)``."""
+    P, P_ref = np.asarray(P, float), np.asarray(P_ref, float)
+    d = np.sqrt(np.einsum("...ii->...i", P_ref))
+    err = np.abs(P - P_ref) / (d[..., :, None] * d[..., None, :])
+    return float(np.max(np.where(np.isfinite(err), err, np.inf))) if err.size else 0.0
+
+
+def agreement(z, z_ref, P=None, P_ref=None, over: int = 0) -> dict:
+    out = {"z": rel_state(z, z_ref), "P": None if P is None else rel_cov(P, P_ref),
+           "over_samples": int(over)}
+    out["ok"] = out["z"] <= TOL and (out["P"] is None or out["P"] <= TOL)
+    return out
+
+
+def _progress(msg: str) -> None:
+    """A progress line on a terminal; quiet in CI and when piped."""
+    if sys.stderr.isatty():
+        print(f"bench: {msg}", file=sys.stderr, flush=True)
+
+
+# -- data -----------------------------------------------------------------------------------------
+
+def bench_data(n: int, bank: Bank, truth: Truth) -> tuple[np.ndarray, np.ndarray]:
+    """A noisy fault-free closed-loop truth run: ``u (n, n_u)``, ``y (n, n_y)``, SI."""
+    carry = truth.start(np.random.SeedSequence(SEED))
+    rec, _ = truth.run(carry, n, COMMAND, keep_truth=False)
+    cols = truth.columns
+    u = np.ascontiguousarray(rec[:, [cols.index(c) for c in bank.input_names]])
+    y = np.ascontiguousarray(rec[:, [cols.index(c) for c in bank.measurement_names]])
+    if not (np.all(np.isfinite(u)) and np.all(np.isfinite(y))):
+        raise RuntimeError("internal: the benchmark's truth run produced non-finite samples")
+    return u, y
+
+
+# -- the hand-written floor ---------------------------------------------------------------------
+
+def benchmarks_dir() -> Path:
+    """``$EHAFDD_BENCHMARKS_DIR``, else ``benchmarks/`` of the source checkout."""
+    env = os.environ.get("EHAFDD_BENCHMARKS_DIR")
+    return Path(env) if env else Path(__file__).resolve().parent.parent / "benchmarks"
+
+
+def _floor_mismatch(manifest: dict) -> str | None:
+    got = {"states": [s["name"] for s in manifest["states"]],
+           "input_states": [s["name"] for s in manifest["input_states"]],
+           "inputs": [s["name"] for s in manifest["inputs"]],
+           "measurements": [s["name"] for s in manifest["measurements"]],
+           "bank": {e["name"]: list(e["measurements"]) for e in manifest["bank"]}}
+    for key, want in FLOOR_MODEL.items():
+        if got[key] != want:
+            return f"floor_eha.c is written for {key} = {want}; the manifest has {got[key]}"
+    names = {c["name"] for c in manifest["constants"]}
+    missing = [c for c in FLOOR_CONSTANTS if c not in names]
+    if missing or manifest.get("discretisation") != "euler":
+        return (f"floor_eha.c needs Euler and the constants {', '.join(FLOOR_CONSTANTS)}; "
+                f"missing {missing}, discretisation {manifest.get('discretisation')!r}")
+    return None
+
+
+class FloorBank:
+    """The hand-written C bank of ``benchmarks/floor_eha.c``, with the generated bank's inputs.
+
+    Raises ``FileNotFoundError`` when the source is not there (an installed package without the
+    source checkout) and ``ValueError`` when the model is not the one it was written for.
+    """
+
+    def __init__(self, bank: Bank):
+        src = benchmarks_dir() / "floor_eha.c"
+        if not src.is_file():
+            raise FileNotFoundError(f"{src} not found: the floor is benchmark code of a source "
+                                    "checkout (set EHAFDD_BENCHMARKS_DIR to its benchmarks/)")
+        bad = _floor_mismatch(bank.manifest)
+        if bad:
+            raise ValueError(bad)
+        with tempfile.TemporaryDirectory(prefix="ehafdd-floor-") as tmp:
+            # a folder of its own, so that only floor_eha.c enters the build key
+            shutil.copy2(src, Path(tmp) / src.name)
+            self.library_path = build_library("floor_eha", Path(tmp), [src.name])
+        self.cdll = ctypes.CDLL(str(self.library_path))
+        if self.cdll.floor_eha_state_length() != FLOOR_LAYOUT["length"]:
+            raise ValueError("floor_eha.c and runtime/bench.py disagree on the state layout")
+        self._run = self.cdll.floor_eha_run
+        self._run.restype = ctypes.c_int
+        vp, ci = ctypes.c_void_p, ctypes.c_int
+        self._run.argtypes = [ci, vp, vp, vp, vp, ctypes.c_double, vp, vp, vp, vp, ci, vp, ci,
+                              vp, vp, vp]
+        m = bank.manifest
+        value = {c["name"]: c["value"] for c in m["constants"]}
+        self.constants = np.array([value[c] for c in FLOOR_CONSTANTS])
+        self.scales = np.array([s["scale"] for s in m["states"]]
+                               + [s["scale"] for s in m["measurements"]])
+        self.T = float(m["T"])
+        self.config = bank.config
+        self.names = list(bank.names)
+        iu = np.triu_indices(5)
+        self._iu = iu
+
+    def initial_state(self) -> np.ndarray:
+        c = self.config
+        st = np.zeros((len(self.names), FLOOR_LAYOUT["length"]))
+        st[:, :5] = c.z0
+        st[:, 5:20] = c.p0[:, self._iu[0], self._iu[1]]
+        return st
+
+    def active(self, estimators=None) -> int:
+        return sum(1 << e for e, name in enumerate(self.names)
+                   if estimators is None or name in estimators)
+
+    def run(self, u, y, state=None, decimate: int = 0, keep_P: bool = False, active: int = 7):
+        """Run over ``n`` samples; return ``(z (n_out, 3, 5), P or None, nis, state)``."""
+        u = np.ascontiguousarray(u, dtype=float).reshape(-1)
+        y = np.ascontiguousarray(y, dtype=float).reshape(-1, 2)
+        n = len(u)
+        st = self.initial_state() if state is None else state
+        n_out = 0 if decimate <= 0 else (n - 1) // decimate + 1
+        z = np.empty((n_out, 3, 5))
+        P = np.empty((n_out, 3, 5, 5)) if keep_P else None
+        nis = np.empty((n_out, 3))
+        c = self.config
+        got = self._run(n, c_ptr(u), c_ptr(y), c_ptr(self.constants), c_ptr(self.scales), self.T,
+                        c_ptr(np.ascontiguousarray(c.q)), c_ptr(np.ascontiguousarray(c.r)),
+                        c_ptr(c.lo), c_ptr(c.hi), active, c_ptr(st), decimate, c_ptr(z),
+                        c_ptr(P), c_ptr(nis))
+        if got != n_out:
+            raise RuntimeError(f"internal: floor stored {got} samples, expected {n_out}")
+        return z, P, nis, st
+
+
+# -- Python peers: a numpy EKF and filterpy's -------------------------------------------------
+
+class EhaNumpyModel:
+    """The scaled ``eha`` estimator model in numpy (constants and scales from the manifest).
+
+    Forward Euler at T of ``x' = v``, ``v' = (-Ksd x / lT^2 - beq v + A Pm) / m``,
+    ``Pm' = 4 beta / Vo k(x) (C1g i_v g(Pm) - A v - C2g Pm)`` with ``k = 1 / (1 - (2 A x / Vo)^2)``
+    and ``g = sqrt(max(1 - sign(i_v) Pm / Ps, 1e-6))``; valve lag ``i_v+ = i_v + T wv (i_c - i_v)``;
+    ``h(z)`` selects x and Pm.
+    """
+
+    ORIFICE_FLOOR = 1e-6
+
+    def __init__(self, manifest: dict):
+        self.c = {c["name"]: c["value"] for c in manifest["constants"]}
+        self.T = float(manifest["T"])
+        self.S = np.array([s["scale"] for s in manifest["states"]])
+        self.My = np.array([s["scale"] for s in manifest["measurements"]])
+        names = [s["name"] for s in manifest["states"]]
+        self.H_full = np.zeros((len(self.My), len(self.S)))
+        for j, m in enumerate(manifest["measurements"]):
+            self.H_full[j, names.index({"x": "x", "pm": "Pm"}[m["name"]])] = 1.0
+        self._eye = np.eye(len(self.S))
+        self._TSS = self.T * self.S[None, :] / self.S[:, None]
+
+    def _parts(self, z, i_v):
+        c = self.c
+        x, v, Pm, Ksd, beta = (self.S * z).tolist()
+        sgn = math.copysign(1.0, i_v) if i_v != 0.0 else 0.0
+        a = 1.0 - sgn * Pm / c["Ps"]
+        g = math.sqrt(max(a, self.ORIFICE_FLOOR))
+        eps = 2 * c["A"] * x / c["Vo"]
+        stiff = 1.0 / (1.0 - eps ** 2)
+        flow = c["C1g"] * i_v * g - c["A"] * v - c["C2g"] * Pm
+        return x, v, Pm, Ksd, beta, sgn, a, g, eps, stiff, flow
+
+    def f(self, z, i_v):
+        c = self.c
+        x, v, Pm, Ksd, beta, sgn, a, g, eps, stiff, flow = self._parts(z, i_v)
+        xdot = np.array([v, (-Ksd / c["lT"] ** 2 * x - c["beq"] * v + c["A"] * Pm) / c["m"],
+                         4 * beta / c["Vo"] * stiff * flow, 0.0, 0.0])
+        return z + self.T * xdot / self.S
+
+    def F(self, z, i_v):
+        """``df/dz = I + T S^-1 J S`` with the physical Jacobian ``J`` written out."""
+        c = self.c
+        x, v, Pm, Ksd, beta, sgn, a, g, eps, stiff, flow = self._parts(z, i_v)
+        k = 4 * beta / c["Vo"]
+        dg = -sgn / (2 * c["Ps"] * g) if a > self.ORIFICE_FLOOR else 0.0
+        lm = c["lT"] ** 2 * c["m"]
+        J = np.zeros((5, 5))
+        J[0, 1] = 1.0
+        J[1, 0] = -Ksd / lm
+        J[1, 1] = -c["beq"] / c["m"]
+        J[1, 2] = c["A"] / c["m"]
+        J[1, 3] = -x / lm
+        J[2, 0] = k * stiff ** 2 * 2 * eps * 2 * c["A"] / c["Vo"] * flow
+        J[2, 1] = -k * stiff * c["A"]
+        J[2, 2] = k * stiff * (c["C1g"] * i_v * dg - c["C2g"])
+        J[2, 4] = 4 / c["Vo"] * stiff * flow
+        return self._eye + J * self._TSS
+
+    def valve(self, i_v, i_c):
+        return i_v + self.T * self.c["wv"] * (i_c - i_v)
+
+
+def numpy_ekf(model: EhaNumpyModel, cfg, e: int, rows: list[int], u, y):
+    """A plain numpy EKF of estimator ``e`` over ``u (n, 1)``, ``y (n, n_y)``; ``z (n, 5), P``.
+
+    Sample 0 initialises; sample k predicts with u[k-1] (F at the previous estimate), updates with
+    the estimator's rows of y[k] (H at the predicted state), Joseph form, clip, symmetrise.
+    """
+    n = len(u)
+    q, r = np.diag(cfg.q[e]), cfg.r[e]
+    z, P, i_v = cfg.z0[e].copy(), cfg.p0[e].copy(), 0.0
+    H = model.H_full[rows]
+    R = np.diag(r[rows])
+    My = model.My[rows]
+    eye = np.eye(5)
+    Z, PP = np.empty((n, 5)), np.empty((n, 5, 5))
+    Z[0], PP[0] = z, P
+    for k in range(1, n):
+        F = model.F(z, i_v)
+        z_pred = model.f(z, i_v)
+        i_v = model.valve(i_v, u[k - 1, 0])
+        P_pred = F @ P @ F.T + q
+        nu = y[k, rows] / My - H @ z_pred
+        S = H @ P_pred @ H.T + R
+        K = np.linalg.solve(S, H @ P_pred).T
+        z = np.minimum(np.maximum(z_pred + K @ nu, cfg.lo), cfg.hi)
+        IKH = eye - K @ H
+        P = IKH @ P_pred @ IKH.T + K @ R @ K.T
+        P = 0.5 * (P + P.T)
+        Z[k], PP[k] = z, P
+    return Z, PP
+
+
+def filterpy_ekf(model: EhaNumpyModel, cfg, e: int, rows: list[int], u, y):
+    """filterpy's ``ExtendedKalmanFilter`` on the same model: z (n, 5), P (n, 5, 5).
+
+    ``F`` is set at the previous estimate before ``predict`` (which calls the overridden
+    ``predict_x``, carrying the valve-lag state); ``update`` takes H at the predicted state.
+    filterpy neither clips nor symmetrises (the bounds never bind on this data).
+    """
+    from filterpy.kalman import ExtendedKalmanFilter
+
+    class _Ekf(ExtendedKalmanFilter):
+        i_v = 0.0
+
+        def predict_x(self, u=0):
+            self.x = model.f(self.x.ravel(), self.i_v).reshape(-1, 1)
+            self.i_v = model.valve(self.i_v, u)
+
+    ekf = _Ekf(dim_x=5, dim_z=len(rows))
+    ekf.x = cfg.z0[e].reshape(-1, 1).copy()
+    ekf.P = cfg.p0[e].copy()
+    ekf.Q = np.diag(cfg.q[e])
+    R = np.diag(cfg.r[e][rows])
+    H = model.H_full[rows]
+    My = model.My[rows]
+    hj = (lambda x: H)
+    hx = (lambda x: H @ x)
+    n = len(u)
+    Z, PP = np.empty((n, 5)), np.empty((n, 5, 5))
+    Z[0], PP[0] = ekf.x.ravel(), ekf.P
+    for k in range(1, n):
+        ekf.F = model.F(ekf.x.ravel(), ekf.i_v)
+        ekf.predict(u=u[k - 1, 0])
+        ekf.update((y[k, rows] / My).reshape(-1, 1), HJacobian=hj, Hx=hx, R=R)
+        Z[k], PP[k] = ekf.x.ravel(), ekf.P
+    return Z, PP
+
+
+# -- casadi.Function per step ---------------------------------------------------------------------
+
+def casadi_steps(bank: Bank) -> tuple[dict, str]:
+    """``casadi.external`` of each estimator's full-measurement step; returns ``(functions, note)``.
+
+    The step functions ``<m>_<e>_step_m<mask>`` are exported by the bank's library.  When
+    ``casadi.external`` cannot read them there (the generated code is emitted with
+    ``casadi_int = int``, casadi reads 64-bit sparsity patterns) the generated ``<m>_casadi.c``
+    alone is compiled again with ``-Dcasadi_int=long long`` for this peer; nothing is generated.
+    """
+    import casadi
+
+    m = bank.manifest
+    names = {e["name"]: f"{bank.model}_{e['name'].lower()}_step_m{2 ** len(e['measurements']) - 1}"
+             for e in m["bank"]}
+    try:
+        return {e: casadi.external(s, str(bank.library_path)) for e, s in names.items()}, \
+            f"casadi.external on the bank library {bank.library_path.name}"
+    except RuntimeError as exc:
+        first = str(exc).strip().splitlines()[-1]
+    src = generated_dir() / bank.model / f"{bank.model}_casadi.c"
+    if not src.is_file():
+        raise FileNotFoundError(f"casadi.external failed on the bank library ({first}) and "
+                                f"{src} is not there to rebuild")
+    lib = build_library(f"{bank.model}_casadi_ext", src.parent, [src.name],
+                        extra_flags=("-Dcasadi_int=long long",))
+    return {e: casadi.external(s, str(lib)) for e, s in names.items()}, \
+        (f"casadi.external failed on the bank library ({first}): the generated C uses "
+         f"casadi_int = int; {src.name} rebuilt with -Dcasadi_int='long long' ({lib.name})")
+
+
+def casadi_run(fn, bank: Bank, e: int, u, y):
+    """Call one generated step per sample through casadi; returns the lists of DM z and P.
+
+    As a casadi user would: constants as DM once, the state carried as the DM outputs, the
+    measurements converted to DM once and sliced per step (a numpy-to-DM conversion per step
+    would add about 14 us).
+    """
+    import casadi
+
+    cfg = bank.config
+    DM = casadi.DM
+    p, q, r = DM(bank.p), DM(cfg.q[e]), DM(cfg.r[e])
+    lo, hi = DM(cfg.lo), DM(cfg.hi)
+    z, P, w = DM(cfg.z0[e]), DM(cfg.p0[e]), DM(np.zeros(max(bank.dims["n_w"], 1)))
+    n = len(u)
+    Y = DM(np.ascontiguousarray(y.T))          # converted once; one column per step
+    zs, Ps = [z], [P]
+    for k in range(1, n):
+        out = fn(z, P, w, float(u[k - 1, 0]), Y[:, k], p, q, r, lo, hi)
+        z, P, w = out[0], out[1], out[2]
+        zs.append(z)
+        Ps.append(P)
+    return zs, Ps
+
+
+def casadi_histories(result) -> tuple[np.ndarray, np.ndarray]:
+    """The DM histories of :func:`casadi_run` as arrays (outside the timed loop)."""
+    zs, Ps = result
+    return (np.array([np.asarray(v.full()).ravel() for v in zs]),
+            np.array([np.asarray(v.full()) for v in Ps]))
+
+
+# -- timing -------------------------------------------------------------------------------------
+
+def _timed(fn) -> tuple[int, object]:
+    gc_was = gc.isenabled()
+    gc.disable()
+    try:
+        t0 = time.perf_counter_ns()
+        out = fn()
+        t1 = time.perf_counter_ns()
+    finally:
+        if gc_was:
+            gc.enable()
+    return t1 - t0, out
+
+
+def time_c_loops(bank: Bank, floor: FloorBank | None, u, y, repeats: int) -> dict[str, Method]:
+    """The compiled loops over all N samples, repeats interleaved so drift hits all alike."""
+    n = len(u)
+    big = n + 1                               # store only sample 0: no histories
+    methods = {
+        "bank": Method("bank", "generated bank, C loop", "bank", n),
+        "bank_e1": Method("bank_e1", "generated bank, C loop", "E1", n),
+        "floor": Method("floor", "hand-written C floor, C loop", "bank", n),
+        "floor_e1": Method("floor_e1", "hand-written C floor, C loop", "E1", n),
+    }
+    runs = {
+        "bank": lambda: bank.run(u, y, decimate=big, keep_P=False),
+        "bank_e1": lambda: bank.run(u, y, decimate=big, keep_P=False, estimators=["E1"]),
+    }
+    if floor is not None:
+        runs["floor"] = lambda: floor.run(u, y, decimate=0, active=floor.active())
+        runs["floor_e1"] = lambda: floor.run(u, y, decimate=0, active=floor.active(["E1"]))
+    keys = list(runs)
+    for key in keys:                          # warm-up: caches, page faults, branch predictors
+        runs[key]()
+    for rep in range(repeats):
+        order = keys[rep % len(keys):] + keys[:rep % len(keys)]
+        for key in order:
+            ns, _ = _timed(runs[key])
+            methods[key].ns.append(ns / n)
+    return methods
+
+
+def _check_bank_run(run, what: str) -> None:
+    if np.any(run.status != 0):
+        raise RuntimeError(f"the generated bank diverged on the benchmark data ({what}: status "
+                           f"{run.status.tolist()}); the benchmark needs a healthy run")
+
+
+def time_ctypes_call(bank: Bank, u, y, repeats: int) -> Method:
+    """One ctypes call of ``<m>_bank_run`` per sample, state carried: the per-call overhead."""
+    meth = Method("ctypes_call", "ctypes call of bank_run per sample", "bank", len(u))
+    sig = bank.manifest["functions"]["bank_run"]
+    fn = bind(bank.cdll, sig)
+    cfg = bank.config
+    keep = [np.ascontiguousarray(bank.p, dtype=float), np.ascontiguousarray(cfg.q),
+            np.ascontiguousarray(cfg.r), cfg.lo, cfg.hi]
+    fixed = {"n": 1, "p": c_ptr(keep[0]), "q": c_ptr(keep[1]), "r": c_ptr(keep[2]),
+             "lo": c_ptr(keep[3]), "hi": c_ptr(keep[4]), "active": (1 << len(bank.names)) - 1,
+             "decim": 0, "z_hist": None, "P_hist": None, "nu_hist": None, "nis_hist": None}
+    names = [a for a, _ in sig["args"]]
+    unknown = [a for a in names if a not in fixed and a not in ("u", "y", "state")]
+    if unknown:
+        meth.reason = f"bank_run has arguments this benchmark does not know: {unknown}"
+        return meth
+    iu, iy, ist = names.index("u"), names.index("y"), names.index("state")
+    du, dy = u.strides[0], y.strides[0]
+    u0, y0 = c_ptr(u), c_ptr(y)
+    z_off = bank.layout["z"]
+    final = None
+    for _ in range(repeats):
+        st = bank.initial_state()
+        args = [fixed.get(a) for a in names]
+        args[ist] = c_ptr(st)
+
+        def loop():
+            for k in range(len(u)):
+                args[iu] = u0 + k * du
+                args[iy] = y0 + k * dy
+                fn(*args)
+        ns, _ = _timed(loop)
+        meth.ns.append(ns / len(u))
+        final = st[:, z_off:z_off + bank.dims["n_x"]].copy()
+    meth.final_z = final
+    return meth
+
+
+def time_bank_api_call(bank: Bank, u, y, repeats: int) -> tuple[Method, np.ndarray]:
+    """``Bank.run`` on one sample at a time (the Python API per sample)."""
+    meth = Method("bank_api_call", "Bank.run per sample (Python API)", "bank", len(u))
+    z = None
+    for _ in range(repeats):
+        st = bank.initial_state()
+        zs = np.empty((len(u), len(bank.names), bank.dims["n_x"]))
+
+        def loop():
+            for k in range(len(u)):
+                zs[k] = bank.run(u[k:k + 1], y[k:k + 1], state=st, decimate=1, keep_P=False).z[0]
+        ns, _ = _timed(loop)
+        meth.ns.append(ns / len(u))
+        z = zs
+    return meth, z
+
+
+def time_per_estimator(key: str, label: str, runner, bank: Bank, u, y, repeats: int,
+                       ref_z, ref_P, finish=None) -> tuple[Method, Method]:
+    """A per-step peer run estimator by estimator; returns its bank and E1 records.
+
+    ``runner(e, rows)`` is timed; ``finish(result) -> (z, P)`` (untimed) makes arrays of it.
+    """
+    rows_of = {e["name"]: e["measurement_indices"] for e in bank.manifest["bank"]}
+    whole = Method(key, label, "bank", len(u))
+    e1 = Method(f"{key}_e1", label, "E1", len(u))
+    per_e: dict[str, list[float]] = {name: [] for name in bank.names}
+    results = {}
+    for _ in range(repeats):
+        for e, name in enumerate(bank.names):
+            ns, res = _timed(lambda: runner(e, rows_of[name]))
+            per_e[name].append(ns / len(u))
+            results[name] = res
+    whole.ns = [sum(per_e[name][r] for name in bank.names) for r in range(repeats)]
+    e1.ns = list(per_e[bank.names[0]])
+    arrays = {name: (finish or (lambda res: res))(res) for name, res in results.items()}
+    errs = [agreement(arrays[name][0], ref_z[:, e], arrays[name][1], ref_P[:, e], len(u))
+            for e, name in enumerate(bank.names)]
+    whole.agree = {"z": max(a["z"] for a in errs), "P": max(a["P"] for a in errs),
+                   "over_samples": len(u), "ok": all(a["ok"] for a in errs)}
+    e1.agree = errs[0]
+    return whole, e1
+
+
+# -- pipeline ------------------------------------------------------------------------------------
+
+def _scenario_toml(duration_s: float) -> str:
+    return (f'name = "bench-fault-free"\ndescription = "ehafdd bench: fault-free study"\n'
+            f'duration_s = {duration_s!r}\nseed = {SEED}\nmodel = "{MODEL}"\n[command]\n'
+            f"offset_deg = {COMMAND[0]!r}\namplitude_deg = {COMMAND[1]!r}\n"
+            f"omega_rad_s = {COMMAND[2]!r}\n")
+
+
+def _subprocess_env(**extra: str) -> dict[str, str]:
+    """Our environment with this runtime's parent folder first on PYTHONPATH (``-m runtime``)."""
+    root = str(Path(__file__).resolve().parent.parent)
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([root, *filter(None, [env.get("PYTHONPATH")])])
+    env.update(extra)
+    return env
+
+
+def _cli(args: list[str], **env: str) -> tuple[float, subprocess.CompletedProcess]:
+    t0 = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-m", "runtime", *args], capture_output=True,
+                          text=True, timeout=1800, env=_subprocess_env(**env))
+    wall = time.perf_counter() - t0
+    if proc.returncode != 0:
+        raise RuntimeError(f"`ehafdd {' '.join(args)}` exited {proc.returncode}:\n"
+                           f"{proc.stderr.strip()[-2000:]}")
+    return wall, proc
+
+
+def time_pipeline(bank: Bank, truth: Truth, duration_s: float, repeats: int) -> dict:
+    """The study in process: :func:`runtime.study.simulate` and its result (truth, bank, eval)."""
+    from .scenario import parse_scenario
+    from .study import result_dict, simulate
+
+    data = {"name": "bench-fault-free", "duration_s": duration_s, "seed": SEED, "model": MODEL,
+            "command": dict(zip(("offset_deg", "amplitude_deg", "omega_rad_s"), COMMAND))}
+    scenario = parse_scenario(data, "ehafdd bench")
+    walls, res = [], None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        sd = simulate(scenario, bank, truth)
+        res = result_dict(scenario, bank, sd, None, time.perf_counter() - t0)
+        walls.append(time.perf_counter() - t0)
+    return {"duration_s": duration_s, "samples": int(res["samples"]), "wall_s": summary(walls),
+            "diagnosis": res["diagnosis"], "false_alarm": res["false_alarm"],
+            "x_realtime": duration_s / statistics.median(walls)}
+
+
+def time_truth(truth: Truth, n: int, repeats: int) -> list[float]:
+    out = []
+    for _ in range(repeats):
+        carry = truth.start(np.random.SeedSequence(SEED))
+        ns, _ = _timed(lambda: truth.run(carry, n, COMMAND, keep_truth=False))
+        out.append(ns / n)
+    return out
+
+
+def time_study_cli(duration_s: float, repeats: int, tmp: Path) -> dict:
+    """``ehafdd study`` end to end in a subprocess (warm cache), with and without the recording."""
+    scen = tmp / "bench-fault-free.toml"
+    scen.write_text(_scenario_toml(duration_s))
+    _cli(["study", str(scen), "--out", str(tmp / "warm"), "--no-figures", "--no-recording"])
+    plain, rec = [], []
+    for r in range(repeats):
+        w, _ = _cli(["study", str(scen), "--out", str(tmp / f"s{r}"), "--no-figures",
+                     "--no-recording"])
+        plain.append(w)
+        w, _ = _cli(["study", str(scen), "--out", str(tmp / f"r{r}"), "--no-figures"])
+        rec.append(w)
+        shutil.rmtree(tmp / f"r{r}", ignore_errors=True)      # the CSV is large
+    return {"duration_s": duration_s, "no_recording_s": summary(plain),
+            "recording_s": summary(rec)}
+
+
+def study_peak_rss(duration_s: float, tmp: Path) -> dict:
+    """Peak resident memory of ``ehafdd study`` (no figures, no recording) in its own process."""
+    scen = tmp / "bench-memory.toml"
+    scen.write_text(_scenario_toml(duration_s))
+    if not hasattr(os, "wait4"):
+        return {"duration_s": duration_s, "peak_rss_mb": None, "reason": "os.wait4 unavailable"}
+    with open(tmp / "memory.log", "w+") as log:
+        t0 = time.perf_counter()
+        proc = subprocess.Popen([sys.executable, "-m", "runtime", "study", str(scen), "--out",
+                                 str(tmp / "memory"), "--no-figures", "--no-recording"],
+                                stdout=log, stderr=subprocess.STDOUT, env=_subprocess_env())
+        _, status, usage = os.wait4(proc.pid, 0)
+        proc.returncode = os.waitstatus_to_exitcode(status)
+        wall = time.perf_counter() - t0
+        if proc.returncode != 0:
+            log.seek(0)
+            raise RuntimeError(f"the {duration_s:g} s memory study exited {proc.returncode}:\n"
+                               f"{log.read()[-2000:]}")
+    # ru_maxrss is in KiB on Linux, bytes on macOS
+    kib = usage.ru_maxrss / 1024 if sys.platform == "darwin" else usage.ru_maxrss
+    return {"duration_s": duration_s, "peak_rss_mb": kib / 1024, "wall_s": wall}
+
+
+def regenerate_compile(tmp: Path) -> dict:
+    """``ehafdd generate --model eha`` into a fresh folder, then compile it into a fresh cache."""
+    out = tmp / "generated"
+    t0 = time.perf_counter()
+    _cli(["generate", "--model", MODEL, "--out", str(out)])
+    t_gen = time.perf_counter() - t0
+    folder = out / MODEL
+    manifest = json.loads((folder / "manifest.json").read_text())
+    old = os.environ.get("EHAFDD_CACHE_DIR")
+    os.environ["EHAFDD_CACHE_DIR"] = str(tmp / "fresh-cache")
+    try:
+        t0 = time.perf_counter()
+        lib = build_library(MODEL, folder, manifest["library"]["sources"])
+        t_cc = time.perf_counter() - t0
+    finally:
+        if old is None:
+            del os.environ["EHAFDD_CACHE_DIR"]
+        else:
+            os.environ["EHAFDD_CACHE_DIR"] = old
+    committed = generated_dir() / MODEL
+    same = all((committed / p.name).is_file() and (committed / p.name).read_bytes()
+               == p.read_bytes() for p in folder.iterdir() if p.is_file())
+    return {"generate_s": t_gen, "compile_s": t_cc, "total_s": t_gen + t_cc,
+            "library_bytes": lib.stat().st_size, "matches_committed": same}
+
+
+# -- the report ---------------------------------------------------------------------------------
+
+def _machine() -> dict:
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    try:
+        import casadi
+        casadi_version = casadi.__version__
+    except ImportError:
+        casadi_version = None
+    cc = find_compiler()
+    return {"cpu": cpu, "cpus": os.cpu_count(), "platform": platform.platform(),
+            "python": platform.python_version(), "numpy": np.__version__,
+            "casadi": casadi_version, "cc": compiler_version(cc).splitlines()[0],
+            "cflags": " ".join(CFLAGS)}
+
+
+def _met(key: str, value) -> bool | None:
+    if value is None:
+        return None
+    op, goal, _, _ = TARGETS[key]
+    return value <= goal if op == "<=" else value >= goal
+
+
+def run_bench(quick: bool = False) -> dict:
+    """Run every measurement; return the JSON-ready result (see the module docstring)."""
+    cfg = QUICK if quick else FULL
+    n, n_py = cfg["n"], cfg["n_py"]
+    _progress("loading the bank and the truth (compiling if needed)")
+    bank = Bank(MODEL)
+    truth = Truth(bank.manifest["truth"])
+    u, y = bench_data(n, bank, truth)
+    notes: list[str] = []
+    methods: dict[str, Method] = {}
+
+    # reference runs of the generated bank: all N (decimated) and the per-step slice
+    d_agree = max(1, n // 10_000)
+    ref = bank.run(u, y, decimate=d_agree, keep_P=True)
+    _check_bank_run(ref, f"{n} samples")
+    ref_py = bank.run(u[:n_py], y[:n_py], decimate=1, keep_P=True)
+
+    floor = None
+    try:
+        floor = FloorBank(bank)
+    except (FileNotFoundError, ValueError, BuildError) as exc:
+        notes.append(f"floor unavailable: {exc}")
+
+    _progress(f"timing the C loops over {n} samples, {cfg['repeats']} repeats")
+    methods.update(time_c_loops(bank, floor, u, y, cfg["repeats"]))
+    if floor is not None:
+        z, P, _, _ = floor.run(u, y, decimate=d_agree, keep_P=True)
+        methods["floor"].agree = agreement(z, ref.z, P, ref.P, n)
+        z1, P1, _, _ = floor.run(u, y, decimate=d_agree, keep_P=True, active=floor.active(["E1"]))
+        methods["floor_e1"].agree = agreement(z1[:, 0], ref.z[:, 0], P1[:, 0], ref.P[:, 0], n)
+        methods["floor"].note = methods["floor_e1"].note = "benchmarks/floor_eha.c"
+    else:
+        for key in ("floor", "floor_e1"):
+            methods[key].reason = notes[-1]
+    e1 = bank.run(u, y, decimate=d_agree, keep_P=True, estimators=["E1"])
+    methods["bank_e1"].agree = agreement(e1.z[:, 0], ref.z[:, 0], e1.P[:, 0], ref.P[:, 0], n)
+
+    _progress(f"timing the per-step peers over {n_py} samples, {cfg['py_repeats']} repeats")
+    up, yp = u[:n_py], y[:n_py]
+    m = time_ctypes_call(bank, up, yp, cfg["py_repeats"])
+    if m.available:
+        m.agree = agreement(m.final_z, ref_py.z[-1], over=n_py)
+    methods[m.key] = m
+    m, z_api = time_bank_api_call(bank, up, yp, cfg["py_repeats"])
+    m.agree = agreement(z_api, ref_py.z, over=n_py)
+    methods[m.key] = m
+
+    try:
+        fns, how = casadi_steps(bank)
+        whole, one = time_per_estimator(
+            "casadi", "casadi.Function (external) per step",
+            lambda e, rows: casadi_run(fns[bank.names[e]], bank, e, up, yp),
+            bank, up, yp, cfg["py_repeats"], ref_py.z, ref_py.P, finish=casadi_histories)
+        whole.note = one.note = how
+    except (ImportError, RuntimeError, FileNotFoundError) as exc:
+        whole = Method("casadi", "casadi.Function (external) per step", "bank", reason=str(exc))
+        one = Method("casadi_e1", "casadi.Function (external) per step", "E1", reason=str(exc))
+    methods[whole.key], methods[one.key] = whole, one
+
+    model = EhaNumpyModel(bank.manifest)
+    whole, one = time_per_estimator(
+        "numpy", "numpy EKF per step",
+        lambda e, rows: numpy_ekf(model, bank.config, e, rows, up, yp),
+        bank, up, yp, cfg["py_repeats"], ref_py.z, ref_py.P)
+    methods[whole.key], methods[one.key] = whole, one
+    try:
+        import filterpy  # noqa: F401
+        whole, one = time_per_estimator(
+            "filterpy", "filterpy ExtendedKalmanFilter",
+            lambda e, rows: filterpy_ekf(model, bank.config, e, rows, up, yp),
+            bank, up, yp, cfg["py_repeats"], ref_py.z, ref_py.P)
+    except ImportError:
+        why = "filterpy is not installed (pip install filterpy, or the test extra)"
+        whole = Method("filterpy", "filterpy ExtendedKalmanFilter", "bank", reason=why)
+        one = Method("filterpy_e1", "filterpy ExtendedKalmanFilter", "E1", reason=why)
+    methods[whole.key], methods[one.key] = whole, one
+
+    _progress(f"timing the pipeline: truth, {cfg['study_s']:g} s study in process")
+    truth_ns = time_truth(truth, n, cfg["repeats"])
+    pipeline = time_pipeline(bank, truth, cfg["study_s"], cfg["study_repeats"])
+
+    with tempfile.TemporaryDirectory(prefix="ehafdd-bench-") as tmp_s:
+        tmp = Path(tmp_s)
+        _progress(f"ehafdd study end to end ({cfg['study_s']:g} s, warm cache)")
+        cli = time_study_cli(cfg["study_s"], cfg["cli_repeats"], tmp)
+        _progress(f"peak memory of a {cfg['memory_study_s']:g} s study")
+        memory = study_peak_rss(cfg["memory_study_s"], tmp)
+        _progress("regenerate and compile from scratch")
+        regen = regenerate_compile(tmp)
+
+    return _assemble(cfg, quick, bank, methods, pipeline, truth_ns, cli, memory, regen, notes)
+
+
+def _assemble(cfg, quick, bank, methods, pipeline, truth_ns, cli, memory, regen, notes) -> dict:
+    T = bank.T
+    bank_ns = methods["bank"].median
+    same = {"bank": methods["bank"].median, "E1": methods["bank_e1"].median}
+    out_methods = {}
+    order = ["floor", "bank", "floor_e1", "bank_e1"]
+    for key in order + [k for k in methods if k not in order]:
+        m = methods[key]
+        ref = same[m.work]
+        out_methods[key] = {
+            "label": m.label, "work": m.work, "available": m.available, "reason": m.reason,
+            "note": m.note, "steps_timed": m.steps, "ns_per_sample": summary(m.ns),
+            "ratio_to_bank": (m.median / ref) if m.available and ref else None,
+            "x_realtime": (T * 1e9 / m.median) if m.available else None,
+            "agreement": m.agree}
+    floor_ns = methods["floor"].median
+    fp, fp1 = methods["filterpy"].median, methods["filterpy_e1"].median
+    full_study = cfg["study_s"] == FULL["study_s"]
+    res = {
+        "format": "ehafdd-bench/1",
+        "quick": quick,
+        "model": bank.model,
+        "T_s": T,
+        "machine": _machine(),
+        "n_samples": cfg["n"], "repeats": cfg["repeats"],
+        "n_python_steps": cfg["n_py"], "python_repeats": cfg["py_repeats"],
+        "tolerance": TOL,
+        "methods": out_methods,
+        "bank_ns_per_sample": bank_ns,
+        "bank_e1_ns_per_step": methods["bank_e1"].median,
+        "floor_ns_per_sample": floor_ns,
+        "floor_e1_ns_per_step": methods["floor_e1"].median,
+        "ratio_bank_to_floor": bank_ns / floor_ns if floor_ns else None,
+        # the same ratio within each round of back-to-back runs (robust to drift between rounds)
+        "ratio_bank_to_floor_per_repeat": summary(
+            [b / f for b, f in zip(methods["bank"].ns, methods["floor"].ns)]),
+        "ratio_bank_e1_to_floor_e1": (methods["bank_e1"].median / methods["floor_e1"].median
+                                      if methods["floor_e1"].available else None),
+        "ratio_filterpy_to_bank": fp / bank_ns if fp else None,
+        "ratio_filterpy_e1_step_to_bank": fp1 / bank_ns if fp1 else None,
+        "ratio_numpy_to_bank": (methods["numpy"].median / bank_ns),
+        "ratio_ctypes_call_to_bank": (methods["ctypes_call"].median / bank_ns
+                                      if methods["ctypes_call"].available else None),
+        "bank_x_realtime": T * 1e9 / bank_ns,
+        "truth_ns_per_sample": summary(truth_ns),
+        "pipeline": pipeline,
+        "pipeline_x_realtime": pipeline["x_realtime"],
+        "study_cli": cli,
+        "study_cli_s": cli["no_recording_s"]["median"],
+        "study_cli_recording_s": cli["recording_s"]["median"],
+        "memory": memory,
+        "study_100s_peak_rss_mb": memory["peak_rss_mb"] if memory["duration_s"] == 100.0 else None,
+        "regenerate": regen,
+        "regenerate_s": regen["generate_s"],
+        "compile_s": regen["compile_s"],
+        "regenerate_compile_s": regen["total_s"],
+        "notes": notes,
+    }
+    targets = []
+    for key, (op, goal, unit, text) in TARGETS.items():
+        value = res.get(key)
+        skipped = key in ("study_cli_s", "study_cli_recording_s",
+                          "study_100s_peak_rss_mb") and not full_study
+        met = None if skipped else _met(key, value)
+        targets.append({"name": key, "description": text, "goal": f"{op} {goal:g} {unit}",
+                        "measured": value, "unit": unit, "met": met,
+                        "note": "not checked: --quick runs a shorter study" if skipped else None})
+    res["targets"] = targets
+    disagree = [k for k, m in out_methods.items() if m["agreement"] and not m["agreement"]["ok"]]
+    res["all_agree"] = not disagree
+    res["disagree"] = disagree
+    return res
+
+
+def _fmt_ns(v: float | None) -> str:
+    if v is None:
+        return "-"
+    return f"{v:,.1f}" if v < 1e5 else f"{v:,.0f}"
+
+
+def format_report(res: dict) -> str:
+    """The printed tables: methods, derived multiples, targets."""
+    mach = res["machine"]
+    lines = [f"ehafdd bench: model {res['model']}, T = {res['T_s'] * 1e6:g} us; C loops over "
+             f"{res['n_samples']:,} samples x {res['repeats']} repeats; per-step peers over "
+             f"{res['n_python_steps']:,} samples x {res['python_repeats']}"
+             + (" (--quick)" if res["quick"] else ""),
+             f"machine: {mach['cpu']}, {mach['cpus']} CPUs; {mach['cc']}; CFLAGS {mach['cflags']}",
+             "",
+             f"{'method':<40} {'work':<8} {'ns/sample':>11} {'spread min-max':>21} "
+             f"{'x bank':>9} {'x real':>8}  agrees (max rel. diff z, P)"]
+    for m in res["methods"].values():
+        work = "E1+E2+E3" if m["work"] == "bank" else "E1"
+        if not m["available"]:
+            lines.append(f"{m['label']:<40} {work:<8} {'n/a':>11}  {m['reason']}")
+            continue
+        s = m["ns_per_sample"]
+        a = m["agreement"]
+        agree = "-" if a is None else (
+            f"{'yes' if a['ok'] else 'NO '} {a['z']:.1e}" + ("" if a["P"] is None
+                                                            else f", {a['P']:.1e}")
+            + f" ({a['over_samples']:,} samples)")
+        lines.append(f"{m['label']:<40} {work:<8} {_fmt_ns(s['median']):>11} "
+                     f"{_fmt_ns(s['min']) + ' - ' + _fmt_ns(s['max']):>21} "
+                     f"{m['ratio_to_bank']:>8.2f}x {m['x_realtime']:>7.2f}x  {agree}")
+    lines.append("('x bank': time relative to the generated bank doing the same work; "
+                 "'x real': multiple of real time, T / time)")
+    seen = []
+    for m in res["methods"].values():
+        if m["available"] and m["note"] and m["note"] not in seen:
+            seen.append(m["note"])
+            lines.append(f"{m['label']}: {m['note']}")
+    p = res["pipeline"]
+    cli = res["study_cli"]
+    regen = res["regenerate"]
+    mem = res["memory"]
+    lines += ["",
+              f"bank: {_fmt_ns(res['bank_ns_per_sample'])} ns per sample = "
+              f"{res['bank_x_realtime']:.1f}x real time; truth simulation "
+              f"{_fmt_ns(res['truth_ns_per_sample']['median'])} ns per sample",
+              f"pipeline (truth + bank + evaluation, {p['duration_s']:g} s study in process, "
+              f"{p['samples']:,} samples): {p['wall_s']['median']:.3f} s = "
+              f"{p['x_realtime']:.1f}x real time (diagnosis {p['diagnosis']})",
+              f"ehafdd study {cli['duration_s']:g} s end to end, warm cache: "
+              f"{cli['no_recording_s']['median']:.3f} s without recording, "
+              f"{cli['recording_s']['median']:.3f} s with it",
+              f"peak RSS of a {mem['duration_s']:g} s study: "
+              + ("n/a" if mem["peak_rss_mb"] is None else f"{mem['peak_rss_mb']:.0f} MiB"),
+              f"regenerate + compile from scratch: {regen['total_s']:.2f} s (generate "
+              f"{regen['generate_s']:.2f} s, compile {regen['compile_s']:.2f} s; regenerated "
+              f"files {'match' if regen['matches_committed'] else 'DIFFER FROM'} generated/)",
+              "",
+              f"{'target':<58} {'goal':>10} {'measured':>12}  met"]
+    for t in res["targets"]:
+        v = t["measured"]
+        shown = "-" if v is None else (f"{v:.2f} {t['unit']}" if t["unit"] != "MiB"
+                                       else f"{v:.0f} {t['unit']}")
+        met = {True: "yes", False: "no", None: "-"}[t["met"]]
+        lines.append(f"{t['description']:<58} {t['goal']:>10} {shown:>12}  {met}"
+                     + (f"  ({t['note']})" if t["note"] else ""))
+    lines.append("(same work: filterpy runs E1, E2 and E3 per sample like the bank; the second "
+                 "filterpy line is the issue's arithmetic, 30 us / 80 ns)")
+    paired = res["ratio_bank_to_floor_per_repeat"]
+    if paired:
+        lines.append(f"(bank / floor within each round of back-to-back runs: median "
+                     f"{paired['median']:.2f}x, {paired['min']:.2f}-{paired['max']:.2f}x)")
+    for note in res["notes"]:
+        lines.append(f"note: {note}")
+    lines.append("all methods agree with the generated bank" if res["all_agree"] else
+                 f"DISAGREEMENT with the generated bank: {', '.join(res['disagree'])}")
+    return "\n".join(lines)
+
+
+def cli_bench(args) -> int:
+    """``ehafdd bench [--json PATH] [--quick]``: exit 0, or 1 when a method disagrees."""
+    res = run_bench(quick=args.quick)
+    print(format_report(res))
+    if args.json:
+        write_json(args.json, res)
+        print(f"wrote {args.json}")
+    return 0 if res["all_agree"] else 1

@@ -1,0 +1,143 @@
+"""``ehafdd bench``: a quick run works, writes strict JSON with the documented keys, and every
+method (the hand-written floor, the generated bank, ctypes, casadi, numpy, filterpy) agrees with the
+generated bank.  No timing is asserted: benchmarks are never timed assertions of the suite.
+
+These compile C (the bank, the floor) and take a few seconds, so they skip without a compiler.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytestmark = pytest.mark.slow
+
+REQUIRED_KEYS = ("bank_ns_per_sample", "floor_ns_per_sample", "ratio_bank_to_floor",
+                 "ratio_filterpy_to_bank", "pipeline_x_realtime", "regenerate_compile_s",
+                 "study_100s_peak_rss_mb", "targets", "methods", "all_agree")
+
+
+def _compiler() -> str | None:
+    env = os.environ.get("CC")
+    return next((c for c in ([env] if env else ["cc", "gcc", "clang"]) if shutil.which(c)), None)
+
+
+needs_cc = pytest.mark.skipif(_compiler() is None, reason="no C compiler ($CC, cc, gcc or clang "
+                              "on PATH): the bench compiles the bank and the floor")
+
+
+def _strict(obj):
+    """json.loads that refuses NaN and Infinity."""
+    def bad(token):
+        raise ValueError(f"non-standard JSON constant {token}")
+    return json.loads(obj, parse_constant=bad)
+
+
+@pytest.fixture(scope="module")
+def quick_run(tmp_path_factory):
+    """One ``python -m runtime bench --quick --json PATH`` shared by the tests of this module."""
+    if _compiler() is None:
+        pytest.skip("no C compiler")
+    out = tmp_path_factory.mktemp("bench") / "bench.json"
+    repo = Path(__file__).resolve().parents[2]
+    env = {k: v for k, v in os.environ.items() if k != "EHAFDD_GENERATED_DIR"}
+    proc = subprocess.run([sys.executable, "-m", "runtime", "bench", "--quick", "--json", str(out)],
+                          cwd=repo, capture_output=True, text=True, timeout=600, env=env)
+    return proc, out
+
+
+@needs_cc
+def test_quick_bench_runs_and_every_method_agrees(quick_run):
+    proc, out = quick_run
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    res = _strict(out.read_text())
+    for key in REQUIRED_KEYS:
+        assert key in res, key
+    assert res["quick"] is True and res["all_agree"] is True and res["disagree"] == []
+    expected = {"floor", "bank", "floor_e1", "bank_e1", "ctypes_call", "bank_api_call", "casadi",
+                "casadi_e1", "numpy", "numpy_e1", "filterpy", "filterpy_e1"}
+    assert set(res["methods"]) == expected
+    for key, m in res["methods"].items():
+        if key.startswith("filterpy") and not m["available"]:
+            assert "filterpy" in m["reason"]          # only the optional peer may be missing
+            continue
+        assert m["available"], (key, m["reason"])
+        c_loop = key in ("floor", "bank", "floor_e1", "bank_e1")
+        assert m["ns_per_sample"]["n"] == res["repeats" if c_loop else "python_repeats"]
+        assert m["steps_timed"] == res["n_samples" if c_loop else "n_python_steps"]
+        if key != "bank":
+            assert m["agreement"] is not None and m["agreement"]["ok"], (key, m["agreement"])
+    # the floor and E1 runs are compared over every sample, the per-step peers over their slice
+    assert res["methods"]["floor"]["agreement"]["over_samples"] == res["n_samples"]
+    assert res["methods"]["numpy"]["agreement"]["over_samples"] == res["n_python_steps"]
+    names = [t["name"] for t in res["targets"]]
+    assert names == ["ratio_bank_to_floor", "ratio_filterpy_to_bank",
+                     "ratio_filterpy_e1_step_to_bank", "pipeline_x_realtime",
+                     "study_cli_s", "study_cli_recording_s", "regenerate_compile_s",
+                     "study_100s_peak_rss_mb"]
+    for t in res["targets"]:
+        assert t["met"] in (True, False, None)
+    # --quick runs a 1 s study: the 10 s and 100 s targets are reported as not checked
+    by_name = {t["name"]: t for t in res["targets"]}
+    assert by_name["study_cli_s"]["met"] is None
+    assert by_name["study_100s_peak_rss_mb"]["met"] is None
+    assert res["study_100s_peak_rss_mb"] is None and res["memory"]["peak_rss_mb"] > 0
+    assert isinstance(res["regenerate"]["matches_committed"], bool)   # `generate --check` is CI's
+    assert math.isfinite(res["regenerate_compile_s"]) and res["pipeline"]["diagnosis"] == "none"
+
+
+@needs_cc
+def test_quick_bench_prints_the_tables(quick_run):
+    proc, out = quick_run
+    text = proc.stdout
+    for needle in ("hand-written C floor, C loop", "generated bank, C loop",
+                   "ctypes call of bank_run per sample", "numpy EKF per step",
+                   "casadi.Function (external) per step", "x real time",
+                   "bank within 1.3x of the hand-written floor",
+                   "all methods agree with the generated bank", f"wrote {out}"):
+        assert needle in text, needle
+
+
+@needs_cc
+def test_floor_skips_missing_measurements_like_the_bank():
+    """The hand-written floor and the generated bank on data with drop-outs of every channel."""
+    from runtime.bank import Bank
+    from runtime.bench import FloorBank, agreement, bench_data
+    from runtime.truth import Truth
+
+    bank = Bank("eha")
+    u, y = bench_data(4000, bank, Truth(bank.manifest["truth"]))
+    y = y.copy()
+    y[500:800, 1] = np.nan          # pressure lost: E1 uses x only, E3 predicts
+    y[1500:1600, 0] = np.nan        # LVDT lost: E1 uses pm only, E2 predicts
+    y[2500, :] = np.nan             # both: every estimator predicts
+    y[3000:3900:37, 0] = np.nan
+    u = u.copy()
+    u[1200:1210] = np.nan           # a missing input sample is held
+    z, P, nis, _ = FloorBank(bank).run(u, y, decimate=1, keep_P=True)
+    ref = bank.run(u, y, decimate=1)
+    assert agreement(z, ref.z, P, ref.P)["ok"]
+    np.testing.assert_array_equal(np.isnan(nis), np.isnan(ref.nis))
+    np.testing.assert_array_equal(nis[2500], 0.0)
+    ok = ~np.isnan(ref.nis)
+    np.testing.assert_allclose(nis[ok], ref.nis[ok], rtol=1e-8, atol=1e-12)
+
+
+def test_agreement_measures_scaled_states_and_standardised_covariances():
+    from runtime.bench import agreement, rel_cov, rel_state
+
+    z_ref = np.array([[1.0, 1e-6, -2.0]])
+    assert rel_state(z_ref + [[1e-9, 1e-12, 0.0]], z_ref) == pytest.approx(1e-9)
+    assert rel_state(z_ref + [[0.0, 2e-12, 0.0]], z_ref) == pytest.approx(2e-9)   # 1e-3 floor
+    assert rel_state(np.full((1, 3), np.nan), z_ref) == math.inf
+    P_ref = np.diag([4.0, 1e-4])
+    assert rel_cov(P_ref + [[0, 2e-11], [2e-11, 0]], P_ref) == pytest.approx(1e-9)
+    assert agreement(z_ref, z_ref)["ok"] and not agreement(z_ref * 1.1, z_ref)["ok"]
