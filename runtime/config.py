@@ -102,7 +102,7 @@ def parse_config(data: dict, manifest: dict, source: str = "<dict>") -> BankConf
     """Validate a configuration dict against the model's manifest and build the arrays."""
     data = _table(source, data)
     model = manifest["model"]
-    allowed = {"model", "filter", "residuals"}
+    allowed = {"model", "filter", "residuals", "detectors"}   # detectors: read by campaigns
     for key in data:
         if key not in allowed:
             raise ConfigError(f"{source}: unknown key {key!r}; expected {', '.join(sorted(allowed))}")
