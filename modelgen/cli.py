@@ -10,13 +10,17 @@ import sys
 from pathlib import Path
 
 from .errors import ModelSpecError
+from .codegen import FLOAT_SUFFIX, emit
 from .generate import check, default_generated_dir, emit_all, write
-from .models import MODELS, TRUTH_MODELS, get_model, load_model_file
+from .models import (CHANGED_MODELS, FLOAT_BUILDS, MODELS, TRUTH_MODELS, get_model,
+                     load_model_file, shipped_models)
 from .truth import emit_truth
 
 
 def resolve_models(names: list[str] | None):
-    """Estimator and truth specs for ``--model`` values (names or .py paths); all by default."""
+    """Estimator and truth specs for ``--model`` values (names or .py paths); by default the
+    paper's models (``MODELS``) and every truth -- :func:`select_models` adds the changed models
+    and the float builds that ``generate`` ships."""
     specs, truths = [], []
     if not names:
         specs = [build() for _, build in sorted(MODELS.items())]
@@ -36,12 +40,19 @@ def resolve_models(names: list[str] | None):
     return specs, truths
 
 
-def emit_models(specs, truths) -> dict[str, str]:
-    """Emit every model; an error names the model it came from."""
+def emit_models(specs, truths, float_specs=()) -> dict[str, str]:
+    """Emit every model (``float_specs`` in single precision); an error names the model."""
     files: dict[str, str] = {}
-    for spec in list(specs) + list(truths):
+    jobs = ([(s, "double") for s in specs] + [(t, "truth") for t in truths]
+            + [(s, "float") for s in float_specs])
+    for spec, kind in jobs:
         try:
-            files.update(emit_all([spec]) if spec in specs else emit_truth(spec))
+            if kind == "truth":
+                files.update(emit_truth(spec))
+            elif kind == "float":
+                files.update(emit(spec, "float"))
+            else:
+                files.update(emit_all([spec]))
         except ModelSpecError as exc:
             raise type(exc)(f"model {spec.name!r}: {exc}") from None
         except Exception as exc:  # the model's expressions failed inside CasADi
@@ -51,16 +62,53 @@ def emit_models(specs, truths) -> dict[str, str]:
     return dict(sorted(files.items()))
 
 
-def generate(models: list[str] | None, out: str | None, check_only: bool, out_stream=sys.stdout) -> int:
+def select_models(models: list[str] | None, precision: str | None = None):
+    """What ``generate`` emits: ``(double specs, truth specs, specs built in single precision)``.
+
+    Without ``--model`` and ``--precision``: everything shipped -- the paper's models, the
+    changed models, every truth and the single-precision builds of ``FLOAT_BUILDS``.  With
+    ``--precision`` only that precision (``float``: the ``FLOAT_BUILDS``, or the named models, in
+    single precision; a name ``<model>_f32`` also means the float build of ``<model>``).
+    """
+    if precision not in (None, "double", "float"):
+        raise ModelSpecError(f"--precision: expected double or float; got {precision!r}")
+    if not models:
+        specs, truths = resolve_models(None)
+        specs += [build() for _, build in sorted(CHANGED_MODELS.items())]
+        floats = [get_model(name) for name in FLOAT_BUILDS]
+    else:
+        shipped = shipped_models()
+        plain, floats = [], []
+        for name in models:
+            base = name[:-len(FLOAT_SUFFIX)] if name.endswith(FLOAT_SUFFIX) else None
+            if base in shipped:
+                floats.append(get_model(base))
+            else:
+                plain.append(name)
+        specs, truths = resolve_models(plain) if plain else ([], [])
+        if precision == "float":
+            floats, specs, truths = floats + specs, [], []
+        elif precision is None and not plain:
+            specs, truths = [], []
+    if precision == "float":
+        return [], [], floats
+    if precision == "double":
+        return specs, truths, []
+    return specs, truths, floats
+
+
+def generate(models: list[str] | None, out: str | None, check_only: bool, out_stream=sys.stdout,
+             precision: str | None = None) -> int:
     """Write generated/ (or, with ``check_only``, compare it byte for byte and exit 1 if stale)."""
-    specs, truths = resolve_models(models)
-    files = emit_models(specs, truths)
+    specs, truths, floats = select_models(models, precision)
+    files = emit_models(specs, truths, floats)
     out_dir = Path(out) if out else default_generated_dir()
-    names = [s.name for s in specs] + [t.name for t in truths]
+    names = ([s.name for s in specs] + [t.name for t in truths]
+             + [s.name + FLOAT_SUFFIX for s in floats])
     if check_only:
         # extra folders are only reported when checking every shipped model
         result = check(files, out_dir, names)
-        if models:
+        if models or precision:
             result = type(result)(result.missing, result.stale,
                                   tuple(e for e in result.extra if not e.endswith("/")))
         for rel in result.missing:
@@ -81,4 +129,4 @@ def generate(models: list[str] | None, out: str | None, check_only: bool, out_st
     return 0
 
 
-__all__ = ["generate", "resolve_models", "emit_models", "ModelSpecError"]
+__all__ = ["generate", "resolve_models", "select_models", "emit_models", "ModelSpecError"]

@@ -17,12 +17,27 @@ Files per model ``<m>`` (in ``generated/<m>/``):
 ``manifest.json``
     Names, units, scales, dimensions, the bank, the state-buffer layout, the function signatures,
     tool versions and the sha256 of each file (written by :mod:`modelgen.manifest`).
+
+Single precision (``emit(spec, "float")``, ``ehafdd generate --precision float``) writes the same
+bank as the separate model ``<m>_f32`` (every symbol prefixed ``<m>_f32``; the manifest says
+``"precision": "float32"`` and ``"variant_of": "<m>"``), for embedded targets: self-contained
+C99, no allocation, fixed-size arrays, ``<math.h>`` only (``memcpy`` becomes a loop).  CasADi's
+``casadi_real = float`` only changes the typedef: its code still calls ``sqrt``, ``fmax``,
+``fabs``, ``fmin`` and prints constants as double literals, which a microcontroller without a
+double-precision FPU would emulate in software.  :func:`single_precision` rewrites the calls to
+``sqrtf``, ``fmaxf``, ... and suffixes every floating literal with ``f`` (comments untouched), so
+no double arithmetic is left.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import json
+import re
+
 import casadi as ca
 
+from .errors import ModelSpecError
 from .manifest import build_manifest, dumps
 from .spec import ModelSpec
 from .symbolic import (discrete_model, ekf_step_function, mask_members, masks,
@@ -33,9 +48,77 @@ META_FIELDS = ("started", "status", "k", "diverged_k")
 STATUS_BITS = {"nonfinite": 1, "not_positive_definite": 2}
 
 
+PRECISIONS = {"double": "double", "float": "float"}     # --precision value -> C type
+FLOAT_SUFFIX = "_f32"
+MATH_FUNCTIONS = ("sqrt", "fabs", "fmax", "fmin", "exp", "log", "log10", "pow", "sin", "cos",
+                  "tan", "asin", "acos", "atan", "atan2", "sinh", "cosh", "tanh", "floor",
+                  "ceil", "fmod", "round", "trunc", "copysign", "hypot", "erf", "cbrt")
+_FLOAT_LITERAL = re.compile(r"(?<![\w.])((?:\d+\.\d*|\.\d+)(?:[eE][+-]?\d+)?|\d+[eE][+-]?\d+)"
+                            r"(?![\w.])")
+_COMMENT = re.compile(r"/\*.*?\*/|//[^\n]*", re.S)
+_MATH_CALL = re.compile(r"\b(" + "|".join(MATH_FUNCTIONS) + r")\(")
+_MEMCPY = re.compile(r"memcpy\(([^,;]+), ([^,;]+), (?:sizeof (\w+)|(\w+) \* sizeof\(double\))\)")
+
+
 def casadi_options(real: str = "double") -> dict:
     return {"with_header": False, "with_export": False, "verbose": False,
             "casadi_real": real, "casadi_int": "int", "include_math": True}
+
+
+def float_variant(spec: ModelSpec) -> ModelSpec:
+    """The spec of the single-precision build: same model, named ``<name>_f32``."""
+    return dataclasses.replace(spec, name=spec.name + FLOAT_SUFFIX,
+                               description=spec.description + " (single precision)")
+
+
+def single_precision(code: str) -> str:
+    """Rewrite double-precision C (ours or CasADi's) to single precision, comments untouched.
+
+    ``double`` -> ``float``; calls of the <math.h> functions -> their ``f`` forms (``sqrt`` ->
+    ``sqrtf``; CasADi's helpers such as ``casadi_fmax`` keep their names and call ``fmaxf``);
+    floating literals get the ``f`` suffix (``1.2570000000000001e-01f``: rounded to float by the
+    compiler, no double arithmetic at run time); ``memcpy`` becomes ``copy_real`` (no
+    ``<string.h>``).
+    """
+    def body(text: str) -> str:
+        text = re.sub(r"\bdouble\b", "float", text)
+        text = _MATH_CALL.sub(lambda m: m.group(1) + "f(", text)
+        return _FLOAT_LITERAL.sub(lambda m: _float_literal(m.group(1)), text)
+
+    def copy(m: re.Match) -> str:
+        n = f"sizeof {m.group(3)} / sizeof {m.group(3)}[0]" if m.group(3) else m.group(4)
+        return f"copy_real({m.group(1)}, {m.group(2)}, {n})"
+
+    code = _MEMCPY.sub(copy, code)
+    out, last = [], 0
+    for m in _COMMENT.finditer(code):
+        out.append(body(code[last:m.start()]))
+        out.append(m.group(0))
+        last = m.end()
+    out.append(body(code[last:]))
+    return "".join(out)
+
+
+FLT_MAX, FLT_MIN = "3.40282347e+38f", "1.17549435e-38f"
+
+
+def _float_literal(text: str) -> str:
+    """``text`` as a float literal; beyond float's range (CasADi's ``1e300`` caps) it becomes
+    ``FLT_MAX`` (or ``FLT_MIN`` below the smallest normal), written out: no <float.h>."""
+    v = abs(float(text))
+    if v > 3.40282347e38:
+        return FLT_MAX
+    if 0 < v < 1.17549435e-38:
+        return FLT_MIN
+    return text + "f"
+
+
+_COPY_REAL = r"""/* memcpy without <string.h>: n reals from src to dst */
+static void copy_real(float *dst, const float *src, int n) {
+  int i;
+  for (i = 0; i < n; ++i) dst[i] = src[i];
+}
+"""
 
 
 def step_functions(spec: ModelSpec) -> dict[str, list[ca.Function]]:
@@ -89,6 +172,12 @@ def _bank_source(spec: ModelSpec, steps: dict[str, list[ca.Function]]) -> str:
            "#include <math.h>",
            "#include <string.h>",
            f'#include "{m}.h"',
+           "/* fmin/fmax with C99 semantics (a NaN argument yields the other), inlined: at -O2 the",
+           " * library calls are not, and the steps clip with them. */",
+           "static inline double ehafdd_fmin(double a, double b) { return a != a ? b : b != b ? a : a < b ? a : b; }",
+           "static inline double ehafdd_fmax(double a, double b) { return a != a ? b : b != b ? a : a > b ? a : b; }",
+           "#define fmin ehafdd_fmin",
+           "#define fmax ehafdd_fmax",
            f'#include "{m}_casadi.c"',
            "",
            f"#define NX {n_x}", f"#define NW {n_w}", f"#define NWA {max(n_w, 1)}",
@@ -317,8 +406,17 @@ def casadi_function_signatures(spec: ModelSpec) -> dict:
     return out
 
 
-def emit(spec: ModelSpec) -> dict[str, str]:
-    """Generate every file of ``spec``; keys are paths relative to ``generated/``."""
+def emit(spec: ModelSpec, precision: str = "double") -> dict[str, str]:
+    """Generate every file of ``spec``; keys are paths relative to ``generated/``.
+
+    ``precision`` ``"float"`` emits the single-precision build ``<name>_f32`` (see the module
+    docstring); the double build is not affected.
+    """
+    if precision not in PRECISIONS:
+        raise ModelSpecError(f"--precision: expected one of {', '.join(PRECISIONS)}; "
+                             f"got {precision!r}")
+    if precision == "float":
+        return _emit_float(spec)
     steps = step_functions(spec)
     files = {
         f"{spec.name}/{spec.name}_casadi.c": _casadi_source(spec, steps, "double"),
@@ -330,4 +428,32 @@ def emit(spec: ModelSpec) -> dict[str, str]:
                                **casadi_function_signatures(spec)},
                               sources=[f"{spec.name}_bank.c"])
     files[f"{spec.name}/manifest.json"] = dumps(manifest)
+    return dict(sorted(files.items()))
+
+
+def _emit_float(base: ModelSpec) -> dict[str, str]:
+    spec = float_variant(base)
+    m = spec.name
+    steps = step_functions(spec)
+    bank = single_precision(_bank_source(spec, steps))
+    bank = bank.replace("#include <string.h>\n", "")
+    bank = bank.replace(f'#include "{m}_casadi.c"\n', f'#include "{m}_casadi.c"\n\n{_COPY_REAL}', 1)
+    files = {
+        f"{m}/{m}_casadi.c": single_precision(_casadi_source(spec, steps, "float")),
+        f"{m}/{m}_bank.c": bank,
+        f"{m}/{m}.h": single_precision(_header(spec)).replace(
+            " * Do not edit: change the model and run `ehafdd generate`.\n",
+            " * Do not edit: change the model and run `ehafdd generate`.\n"
+            f" * Single precision (float32) build of the model {base.name!r}: every real is a float,\n"
+            " * C99 with <math.h> only, no allocation.  The sample counter in the state buffer is\n"
+            " * exact up to 2^24 samples; reset state[OFF_K] on target if it only runs the filter.\n", 1),
+    }
+    signatures = json.loads(json.dumps({"bank_run": bank_function_signature(spec),
+                                        **casadi_function_signatures(spec)})
+                            .replace("double*", "float*"))
+    manifest = build_manifest(spec, files, state_layout(spec), STATUS_BITS, signatures,
+                              sources=[f"{m}_bank.c"],
+                              extra={"precision": "float32", "variant_of": base.name,
+                                     "counter_exact_to": 2 ** 24})
+    files[f"{m}/manifest.json"] = dumps(manifest)
     return dict(sorted(files.items()))

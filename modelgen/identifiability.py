@@ -224,52 +224,86 @@ def truth_trajectory(spec: ModelSpec, command: Command = PAPER_COMMAND, duration
     U = np.asarray(U).reshape(n)
     XS = np.asarray(XS)
     Y = np.asarray(sensors(XS, U[None, :], theta, p))     # (n_ch, n)
-    return _map_truth(spec, ts, XS.T, U, Y.T, theta, command, n)
+    return _map_truth(spec, ts, XS.T, U, Y.T, theta, command, n, ref)
 
 
-def _map_truth(spec, ts, xs, u, y, theta, command, n) -> Trajectory:
-    """Express a truth run in the estimator's coordinates (by name)."""
+def _map_truth(spec, ts, xs, u, y, theta, command, n, ref=None) -> Trajectory:
+    """Express a truth run in the estimator's coordinates (by name).
+
+    States are taken from the truth's states of the same name; a state the truth does not carry
+    is solved from the truth sensor of a measurement that is affine in it, given the states
+    already mapped (``Pm`` from ``pm = P1 - P2``; a controller state from the coil current).
+    Inputs are the truth's actuator input or its reference (``ts.reference``, e.g. the position
+    command ``x_d``); input states the truth does not carry are propagated from zero with their
+    known dynamics, as the bank does.
+    """
     truth_states = [q.name for q in ts.states]
     columns = [s.column for s in ts.sensors]
     scheduled = [q.name for q in ts.scheduled]
     values = spec.constant_values()
+    pv = np.array([values[c.name] for c in spec.constants])
     dm = symbolic.discrete_model(spec, scaled=False)
-    H = np.asarray(ca.Function("H", [dm.z, dm.p], [dm.H])(np.ones(spec.n_x),
-                                                           np.array(list(values.values()))))
-    z = np.empty((n, spec.n_x))
-    for i, q in enumerate(spec.states):
-        if q.name in truth_states:
-            z[:, i] = xs[:, truth_states.index(q.name)]
-            continue
-        # a state the truth does not carry: the truth sensor of the measurement that reads it
-        src = None
-        for j, m in enumerate(spec.measurements):
-            row = H[j]
-            if row[i] == 1.0 and np.count_nonzero(row) == 1 and m.name in columns:
-                src = columns.index(m.name)
-                break
-        if src is None:
-            raise ModelSpecError(f"{spec.name}.states.{q.name}: the truth model {ts.name} has no "
-                                 f"state of that name ({', '.join(truth_states)}) and no sensor "
-                                 "column that measures it directly; rename it to match")
-        z[:, i] = y[:, src]
-    for i, q in enumerate(spec.parameters):
-        val = theta[scheduled.index(q.name)] if q.name in scheduled else values[q.nominal]
-        z[:, len(spec.states) + i] = val
-    z /= np.array(symbolic.state_scales(spec))
-    w = np.empty((n, len(spec.input_states)))
-    for i, q in enumerate(spec.input_states):
-        if q.name not in truth_states:
-            raise ModelSpecError(f"{spec.name}.input_states.{q.name}: the truth model {ts.name} "
-                                 "has no state of that name; expected one of "
-                                 f"{', '.join(truth_states)}")
-        w[:, i] = xs[:, truth_states.index(q.name)]
     uu = np.empty((n, len(spec.inputs)))
     for i, q in enumerate(spec.inputs):
-        if q.name != ts.input.name:
+        if q.name == ts.input.name:
+            uu[:, i] = u
+        elif q.name == ts.reference.name and ref is not None:
+            uu[:, i] = ref
+        else:
             raise ModelSpecError(f"{spec.name}.inputs.{q.name}: the truth model {ts.name} is "
-                                 f"driven by {ts.input.name!r}; the names must agree")
-        uu[:, i] = u
+                                 f"driven by {ts.input.name!r} and knows its reference "
+                                 f"{ts.reference.name!r}; an input must be named after one of them")
+    X = np.full((n, spec.n_x), np.nan)
+    for i, q in enumerate(spec.parameters):
+        val = theta[scheduled.index(q.name)] if q.name in scheduled else values[q.nominal]
+        X[:, len(spec.states) + i] = val
+    missing = []
+    for i, q in enumerate(spec.states):
+        if q.name in truth_states:
+            X[:, i] = xs[:, truth_states.index(q.name)]
+        else:
+            missing.append(i)
+    used = set()
+    while missing:
+        progress = False
+        for i in list(missing):
+            src = _solving_measurement(spec, dm, i, columns, used, missing)
+            if src is None:
+                continue
+            j, h0_fn, slope_fn = src
+            Xi = X.copy()
+            Xi[:, i] = 0.0
+            h0 = np.asarray(h0_fn(Xi.T, pv)).ravel()
+            slope = np.asarray(slope_fn(Xi.T, pv)).ravel()
+            X[:, i] = (y[:, columns.index(spec.measurements[j].name)] - h0) / slope
+            used.add(j)
+            missing.remove(i)
+            progress = True
+        if not progress:
+            q = spec.states[missing[0]]
+            raise ModelSpecError(f"{spec.name}.states.{q.name}: the truth model {ts.name} has no "
+                                 f"state of that name ({', '.join(truth_states)}) and no sensor "
+                                 "column of a measurement affine in it; rename it to match")
+    z = X / np.array(symbolic.state_scales(spec))
+    w = np.zeros((n, len(spec.input_states)))
+    known = [q.name in truth_states for q in spec.input_states]
+    for i, q in enumerate(spec.input_states):
+        if known[i]:
+            w[:, i] = xs[:, truth_states.index(q.name)]
+    if not all(known):
+        # start where the input held at its first value leaves them (one Newton step: exact for
+        # dynamics affine in w, e.g. a command memory or a first-order lag), then propagate
+        step = ca.Function("w_next", [dm.w, dm.z, dm.u, dm.p], [dm.w_next])
+        J = ca.Function("J", [dm.w, dm.z, dm.u, dm.p], [ca.jacobian(dm.w_next, dm.w)])
+        w_zero = np.zeros(w.shape[1])
+        res = np.asarray(step(w_zero, X[0], uu[0], pv)).ravel()
+        Jw = np.asarray(J(w_zero, X[0], uu[0], pv)) - np.eye(w.shape[1])
+        w0 = np.linalg.lstsq(Jw, -res, rcond=None)[0]
+        W = np.asarray(step.mapaccum("w_run", n)(w0, X.T, uu.T, pv)).reshape(w.shape[1], n).T
+        for i, k in enumerate(known):
+            if not k:
+                w[0, i] = w0[i]
+                w[1:, i] = W[:-1, i]
     yy = np.empty((n, len(spec.measurements)))
     for j, m in enumerate(spec.measurements):
         if m.name not in columns:
@@ -278,6 +312,28 @@ def _map_truth(spec, ts, xs, u, y, theta, command, n) -> Trajectory:
                                  f"{', '.join(columns)}")
         yy[:, j] = y[:, columns.index(m.name)]
     return Trajectory(np.arange(n) * spec.T, z, w, uu, yy, command, f"truth:{ts.name}")
+
+
+def _solving_measurement(spec, dm, i, columns, used, missing):
+    """A measurement read by a truth sensor, affine in state ``i`` and free of the other missing
+    states: ``(index, h(X with X_i = 0), dh/dX_i)`` as CasADi functions of ``(X, p)`` (SI)."""
+    zi = dm.z[i]
+    for j, m in enumerate(spec.measurements):
+        if j in used or m.name not in columns:
+            continue
+        hj = dm.h[j]
+        if not ca.depends_on(hj, zi):
+            continue
+        if any(ca.depends_on(hj, dm.z[o]) for o in missing if o != i):
+            continue
+        slope = ca.jacobian(hj, zi)
+        if ca.depends_on(slope, zi):
+            continue                        # not affine in the state
+        zero = ca.vertcat(*[0 if r == i else dm.z[r] for r in range(spec.n_x)])
+        h0 = ca.substitute(hj, dm.z, zero)
+        return (j, ca.Function("h0", [dm.z, dm.p], [h0]),
+                ca.Function("slope", [dm.z, dm.p], [slope]))
+    return None
 
 
 def model_trajectory(spec: ModelSpec, traj: Trajectory) -> Trajectory:

@@ -648,6 +648,8 @@ def observability_report(spec: ModelSpec, options: ReportOptions | None = None) 
         "noise_std": noise,
         "config": tuning.source,
         "thresholds": tuning.threshold,
+        "inputs": [{"name": q.name, "sensor": getattr(q, "sensor", "") or None}
+                   for q in spec.inputs],
         "input_treatment": ("input states " + ", ".join(q.name for q in spec.input_states)
                             + " augmented with their known dynamics; inputs "
                             + ", ".join(q.name for q in spec.inputs)
@@ -995,10 +997,18 @@ def to_markdown(report: dict, figure: str | None = None) -> str:
                                      or "none") + ".", "",
           "Strongly isolable (each raises a flag the other does not): "
           + (", ".join(f"{a}/{b}" for a, b in r["strongly_isolable_pairs"]) or "none") + ".", "",
-          "The inputs (measured, e.g. the coil current) drive every estimator: a fault on their "
-          "sensor would raise every flag; the spec declares no fault for them (as in the "
-          "paper).", ""]
+          _inputs_note(r.get("inputs")), ""]
     return "\n".join(L)
+
+
+def _inputs_note(inputs) -> str:
+    measured = [i for i in inputs or [] if i.get("sensor")]
+    if inputs is not None and not measured:
+        return ("The inputs (" + ", ".join(i["name"] for i in inputs) + ") are known exactly, "
+                "not measured: no sensor fault reaches every estimator through them.")
+    return ("The inputs (measured, e.g. the coil current) drive every estimator: a fault on their "
+            "sensor would raise every flag; the spec declares no fault for them (as in the "
+            "paper).")
 
 
 def write_report(report: dict, json_path: str | Path | None = None,

@@ -83,7 +83,7 @@ def discrete_model(spec: ModelSpec, scaled: bool = True) -> DiscreteModel:
     _check_keys(spec, "dynamics", dyn, [q.name for q in spec.states])
     xdot_phys = ca.vertcat(*[dyn[q.name] for q in spec.states],
                            *[ca.SX(0) for _ in spec.parameters])
-    xdot = xdot_phys / S
+    xdot = xdot_phys * (1 / S)          # multiplication by constants: no division at run time
     f = z + spec.T * xdot
     if spec.input_states:
         gdyn = spec.input_dynamics(s)
@@ -94,7 +94,7 @@ def discrete_model(spec: ModelSpec, scaled: bool = True) -> DiscreteModel:
     meas = spec.measure(s)
     _check_keys(spec, "measure", meas, [m.name for m in spec.measurements])
     My = ca.DM(measurement_scales(spec)) if scaled else ca.DM.ones(len(spec.measurements))
-    h = ca.vertcat(*[meas[m.name] for m in spec.measurements]) / My
+    h = ca.vertcat(*[meas[m.name] for m in spec.measurements]) * (1 / My)
     F = ca.densify(ca.jacobian(f, z))
     H = ca.densify(ca.jacobian(h, z))
     return DiscreteModel(spec, scaled, z, w, u, p, xdot, f, w_next, h, F, H)
@@ -150,7 +150,8 @@ def chol_solve(S: ca.SX, B: ca.SX) -> tuple[ca.SX, ca.SX, list]:
             acc = S[i, j] - sum((L[i][k] * L[j][k] for k in range(j)), ca.SX(0))
             if i == j:
                 L[i][i] = ca.sqrt(acc)
-                inv[i] = 1 / L[i][i]
+                # fmin keeps CasADi from folding x * (1 / L) back into x / L (one division, not many)
+                inv[i] = ca.fmin(1 / L[i][i], 1e300)
             else:
                 L[i][j] = acc * inv[j]
     Lm = ca.SX(n, n)
@@ -224,7 +225,7 @@ def ekf_step_function(dm: DiscreteModel, est: Estimator, mask: int) -> ca.Functi
         h_fn = ca.Function("h", [dm.z, dm.p], [dm.h, dm.H])
         hz, Hz = h_fn(zp, dm.p)
         Hm = ca.vertcat(*[Hz[i, :] for i in rows])
-        nu = ca.vertcat(*[y[i] / My[i] - hz[i] for i in rows])
+        nu = ca.vertcat(*[y[i] * (1.0 / My[i]) - hz[i] for i in rows])
         Rm = ca.diag(ca.vertcat(*[r[i] for i in rows]))
         HP = Hm @ Pp
         S = HP @ Hm.T + Rm

@@ -54,7 +54,9 @@ class TruthSpec:
     scheduled parameters and the constants.  ``sensors_fn(s) -> {column: expression}`` gives the
     noise-free readings.  ``controller(s) -> (u, integ_next)`` uses ``s.y_fb`` (the feedback
     reading), ``s.r`` (the reference), ``s.integ`` (its integrator) and the constants; the reference
-    is ``reference_gain * (offset + amplitude * sin(omega t))`` of the command.
+    is ``reference_gain * (offset + amplitude * sin(omega t))`` of the command.  ``reference``
+    names that reference signal (SI): it is known at every sample, so an estimator model may take
+    it as an input of that name (the controller then lives inside the estimator model).
     """
 
     name: str
@@ -73,6 +75,8 @@ class TruthSpec:
     command_unit: str
     T: float
     n_sub: int = 1
+    reference: Quantity = Quantity("x_d", "m", description="position reference r = "
+                                   "reference_gain * command, known at every sample")
 
     def __post_init__(self):
         cols = [s.column for s in self.sensors]
@@ -334,6 +338,9 @@ def emit_truth(spec: TruthSpec) -> dict[str, str]:
         "feedback": spec.feedback,
         "command": {"unit": spec.command_unit, "reference_gain": spec.reference_gain(values),
                     "layout": ["reference_gain", "offset", "amplitude", "omega_rad_s"]},
+        "reference": {"name": spec.reference.name, "unit": spec.reference.unit,
+                      "description": spec.reference.description,
+                      "formula": "reference_gain * (offset + amplitude * sin(omega_rad_s * k * T))"},
         "fault_modes": list(SENSOR_FAULT_MODES),
         "fault_record": list(FAULT_RECORD),
         "schedule_record": list(SCHEDULE_RECORD),

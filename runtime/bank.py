@@ -40,6 +40,18 @@ class BankRun:
     state: np.ndarray
 
 
+FLOAT_SUFFIX = "_f32"
+
+
+def precision_model(model: str, precision: str = "double") -> str:
+    """The generated model folder of ``model`` in ``precision`` (``float``: ``<model>_f32``)."""
+    if precision not in ("double", "float"):
+        raise ValueError(f"precision: expected double or float; got {precision!r}")
+    if precision == "float" and not model.endswith(FLOAT_SUFFIX):
+        return model + FLOAT_SUFFIX
+    return model
+
+
 class Bank:
     """A loaded EKF bank of one generated model.
 
@@ -57,13 +69,25 @@ class Bank:
     >>> bank = Bank("eha")                                     # doctest: +SKIP
     >>> run = bank.run(u, y)          # u (n, 1) coil current [A], y (n, 2) x [m], pm [Pa]
     >>> run.x[-1, 0]                  # E1's final (x, v, Pm, Ksd, beta) in SI
+
+    Notes
+    -----
+    A single-precision build (``generated/<model>_f32``, manifest ``"precision": "float32"``) is
+    loaded the same way: its arrays are passed as float32 (``dtype``), the carried state is
+    float32, the histories come back converted (exactly) to float64, and its configuration is
+    that of the model it is a variant of (``variant_of``).
     """
 
     def __init__(self, model: str = "eha", config=None, library=None):
         self.cdll, self.manifest, self.library_path = load_library(model, library)
         self.model = model
-        self.config = config if isinstance(config, BankConfig) else load_config(self.manifest, config)
         m = self.manifest
+        self.precision = m.get("precision", "float64")
+        self.dtype = np.float32 if self.precision == "float32" else np.float64
+        self.counter_limit = m.get("counter_exact_to")
+        # a float build is tuned like the model it is a variant of
+        cm = dict(m, model=m["variant_of"]) if m.get("variant_of") else m
+        self.config = config if isinstance(config, BankConfig) else load_config(cm, config)
         self.dims = m["dims"]
         self.layout = m["state_layout"]
         self.names = [e["name"] for e in m["bank"]]
@@ -86,7 +110,7 @@ class Bank:
     def initial_state(self, z0=None, P0=None, w0=None) -> np.ndarray:
         """A fresh carried-state buffer (n_est, state_length) from the configuration."""
         d, lay = self.dims, self.layout
-        st = np.zeros((d["n_est"], lay["length"]))
+        st = np.zeros((d["n_est"], lay["length"]), dtype=self.dtype)
         st[:, lay["z"]:lay["z"] + d["n_x"]] = self.config.z0 if z0 is None else z0
         P0 = self.config.p0 if P0 is None else np.broadcast_to(P0, self.config.p0.shape)
         st[:, lay["P"]:lay["P"] + d["n_x"] ** 2] = P0.reshape(d["n_est"], -1)
@@ -116,13 +140,14 @@ class Bank:
             Constants in SI (default the manifest's values).
         """
         d = self.dims
-        u = np.ascontiguousarray(u, dtype=float).reshape(-1, d["n_u"])
-        y = np.ascontiguousarray(y, dtype=float).reshape(-1, d["n_y"])
+        u = np.ascontiguousarray(u, dtype=self.dtype).reshape(-1, d["n_u"])
+        y = np.ascontiguousarray(y, dtype=self.dtype).reshape(-1, d["n_y"])
         if u.shape[0] != y.shape[0]:
             raise ValueError(f"u has {u.shape[0]} samples and y {y.shape[0]}; they must match")
         n = u.shape[0]
         st = self.initial_state() if state is None else state
-        if st.shape != (d["n_est"], self.layout["length"]) or not st.flags.c_contiguous:
+        if (st.shape != (d["n_est"], self.layout["length"]) or not st.flags.c_contiguous
+                or st.dtype != self.dtype):
             raise ValueError("state: expected a C-contiguous buffer from Bank.initial_state()")
         if decimate < 1:
             raise ValueError(f"decimate: expected an integer >= 1, got {decimate!r}")
@@ -131,19 +156,30 @@ class Bank:
             if estimators is None or name in estimators:
                 active |= 1 << e
         k0 = int(st[0, self.layout["k"]])
+        if self.counter_limit and k0 + n > self.counter_limit:
+            raise ValueError(f"{self.model}: the {self.precision} sample counter is exact only up "
+                             f"to {self.counter_limit} samples; got {k0 + n}: split the run or "
+                             "reset the state")
         first = (-k0) % decimate
         n_out = 0 if first >= n else (n - 1 - first) // decimate + 1
-        z = np.empty((n_out, d["n_est"], d["n_x"]))
-        P = np.empty((n_out, d["n_est"], d["n_x"], d["n_x"])) if keep_P else None
-        nu = np.empty((n_out, d["n_est"], d["n_y"]))
-        nis = np.empty((n_out, d["n_est"]))
-        pv = np.ascontiguousarray(self.p if p is None else p, dtype=float)
+        real = self.dtype
+        z = np.empty((n_out, d["n_est"], d["n_x"]), dtype=real)
+        P = np.empty((n_out, d["n_est"], d["n_x"], d["n_x"]), dtype=real) if keep_P else None
+        nu = np.empty((n_out, d["n_est"], d["n_y"]), dtype=real)
+        nis = np.empty((n_out, d["n_est"]), dtype=real)
+        pv = np.ascontiguousarray(self.p if p is None else p, dtype=real)
         c = self.config
-        got = self._run(n, c_ptr(u), c_ptr(y), c_ptr(pv), c_ptr(np.ascontiguousarray(c.q)),
-                        c_ptr(np.ascontiguousarray(c.r)), c_ptr(c.lo), c_ptr(c.hi), active,
+        big = np.finfo(real).max          # the unbounded states' +-1e300 as the build's largest
+        lo, hi = (np.ascontiguousarray(np.clip(b, -big, big), dtype=real) for b in (c.lo, c.hi))
+        got = self._run(n, c_ptr(u), c_ptr(y), c_ptr(pv),
+                        c_ptr(np.ascontiguousarray(c.q, dtype=real)),
+                        c_ptr(np.ascontiguousarray(c.r, dtype=real)), c_ptr(lo), c_ptr(hi), active,
                         c_ptr(st), decimate, c_ptr(z), c_ptr(P), c_ptr(nu), c_ptr(nis))
         if got != n_out:
             raise RuntimeError(f"internal: bank stored {got} samples, expected {n_out}")
+        if real is not np.float64:        # histories in float64 for the numerics downstream
+            z, nu, nis = z.astype(float), nu.astype(float), nis.astype(float)
+            P = P.astype(float) if P is not None else None
         lay = self.layout
         status = st[:, lay["status"]].astype(int)
         with np.errstate(over="ignore", invalid="ignore"):   # a diverged estimate may be huge

@@ -26,11 +26,16 @@ def _parser() -> argparse.ArgumentParser:
     g.add_argument("--out", help="output folder (default: the package's generated/)")
     g.add_argument("--check", action="store_true", help="compare with generated/ byte for byte; "
                    "exit 1 naming each missing, stale or extra file")
+    g.add_argument("--precision", choices=("double", "float"), help="only this precision: float "
+                   "writes the single-precision builds generated/<model>_f32/ (default: both, "
+                   "as shipped)")
 
     o = sub.add_parser("observability", help="observability, identifiability and isolability report")
     o.add_argument("--model", default="eha")
     o.add_argument("--json", help="write the report as JSON to this path")
     o.add_argument("--md", help="write the report as Markdown to this path (PNG beside it)")
+    o.add_argument("--config", help="bank configuration TOML for the EKF runs (default: the "
+                   "model's shipped one)")
 
     s = sub.add_parser("study", help="run one fault study from a scenario file")
     s.add_argument("scenario", help="scenario TOML file")
@@ -38,10 +43,15 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--config", help="bank configuration TOML (default: the model's shipped one)")
     s.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     s.add_argument("--no-recording", action="store_true", help="skip writing the CSV recording")
+    s.add_argument("--model", help="the bank to run (default: the scenario's model)")
+    s.add_argument("--precision", choices=("double", "float"), default="double",
+                   help="float runs the single-precision build <model>_f32")
 
     p = sub.add_parser("paper", help="reproduce the paper's four fault studies and its D-matrix")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--model", default="eha")
+    p.add_argument("--precision", choices=("double", "float"), default="double",
+                   help="float runs the single-precision build <model>_f32")
     p.add_argument("--config", help="bank configuration TOML")
     p.add_argument("--no-figures", action="store_true")
 
@@ -67,10 +77,11 @@ def _parser() -> argparse.ArgumentParser:
 def _dispatch(args) -> int:
     if args.command == "generate":
         from modelgen.cli import generate
-        return generate(args.model, args.out, args.check)
+        return generate(args.model, args.out, args.check, precision=args.precision)
     if args.command == "observability":
-        from modelgen.observability import cli as observability_cli
-        return observability_cli(args.model, args.json, args.md)
+        from modelgen.observability import ReportOptions, cli as observability_cli
+        options = ReportOptions(config=args.config) if args.config else None
+        return observability_cli(args.model, args.json, args.md, options)
     if args.command == "bench":
         from .bench import cli_bench
         return cli_bench(args)

@@ -13,8 +13,8 @@ from pathlib import Path
 from .errors import ScenarioError
 from .tomlio import read_toml
 
-SENSOR_TARGETS = ("lvdt", "pressure", "current")
-PARAMETER_TARGETS = ("flex_seal", "bulk_modulus")
+SENSOR_TARGETS = ("lvdt", "pressure", "current", "pressure_1", "pressure_2")
+PARAMETER_TARGETS = ("flex_seal", "bulk_modulus", "leakage")
 SENSOR_MODES = ("zero", "stuck", "bias", "gain", "drift", "noise", "dropout")
 PARAMETER_MODES = ("step", "ramp")
 NEEDS_VALUE = {"bias": "value", "drift": "value", "noise": "value"}
@@ -130,7 +130,7 @@ def _fault(where: str, d: dict, duration: float) -> Fault:
     if sensor:
         if mode in NEEDS_VALUE and value is None:
             raise ScenarioError(f"{where}.value: mode {mode!r} needs a value in SI "
-                                f"({'m or Pa' if mode == 'bias' else 'm/s or Pa/s' if mode == 'drift' else 'noise std, m or Pa'})")
+                                f"({'m, Pa or A' if mode == 'bias' else 'm/s, Pa/s or A/s' if mode == 'drift' else 'noise std, m, Pa or A'})")
         if mode == "gain" and value is None and scale is None:
             raise ScenarioError(f"{where}.scale: mode 'gain' needs scale (the gain factor)")
         if mode in ("zero", "stuck", "dropout") and (value is not None or scale is not None):

@@ -7,16 +7,18 @@ runs never hold every sample: Python only prepares, carries state between chunks
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 import warnings
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from .atomic import staged_directory, write_json
-from .bank import Bank
+from .bank import Bank, precision_model
 from .config import BankConfig
 from .diagnosis import DMatrix, dmatrix_from_manifest
 from .errors import ScenarioError
@@ -120,8 +122,6 @@ def simulate(scenario: Scenario, bank: Bank, truth: Truth, recording_path: Path 
     sensor_faults, schedules = fault_records(scenario, truth, bank)
     carry = truth.start(np.random.SeedSequence(scenario.seed))
     state = bank.initial_state()
-    cols_in = [truth.columns.index(c) for c in bank.input_names]
-    cols_y = [truth.columns.index(c) for c in bank.measurement_names]
     command = (scenario.command.offset_deg, scenario.command.amplitude_deg,
                scenario.command.omega_rad_s)
     est, nis, tru, ks = [], [], [], []
@@ -130,19 +130,34 @@ def simulate(scenario: Scenario, bank: Bank, truth: Truth, recording_path: Path 
     writer = (RecordingWriter(recording_path, bank.input_names + bank.measurement_names, T)
               if recording_path is not None else None)
     done = 0
+    # Multi-chunk runs simulate the next truth chunk on a second thread while the bank works on
+    # this one (both are C calls that release the GIL): the pipeline costs max(truth, bank).
+    pool = ThreadPoolExecutor(1) if n > CHUNK else None
+    ahead = None
+
+    def next_truth(start):
+        return truth.run(carry, min(CHUNK, n - start), command, sensor_faults, schedules,
+                         decimate=d)
+
     while done < n:
-        m = min(CHUNK, n - done)
-        rec, tr = truth.run(carry, m, command, sensor_faults, schedules, decimate=d)
-        run = bank.run(rec[:, cols_in], rec[:, cols_y], state=state, decimate=d, keep_P=False)
-        drop.update(rec[:, cols_in + cols_y])
-        excited.append(exc.update(rec[:, cols_in], run.k))
+        rec, tr = ahead.result() if ahead is not None else next_truth(done)
+        m = rec.shape[0]
+        ahead = pool.submit(next_truth, done + m) if pool is not None and done + m < n else None
+        # inputs and measurements by name: sensor columns, or the truth's known reference
+        u = truth.signals(bank.input_names, rec, done, command)
+        y = truth.signals(bank.measurement_names, rec, done, command)
+        run = bank.run(u, y, state=state, decimate=d, keep_P=False)
+        drop.update(np.column_stack([u, y]))
+        excited.append(exc.update(u, run.k))
         est.append(run.x)
         nis.append(run.nis)
         tru.append(tr)
         ks.append(run.k)
         if writer is not None:
-            writer.write(rec[:, cols_in + cols_y])
+            writer.write(np.column_stack([u, y]))
         done += m
+    if pool is not None:
+        pool.shutdown()
     k = np.concatenate(ks)
     t = k * T
     estimates = np.concatenate(est)
@@ -366,6 +381,10 @@ def _summary_line(res: dict) -> str:
 
 def cli_study(args) -> int:
     scenario = load_scenario(args.scenario)
+    model = precision_model(getattr(args, "model", None) or scenario.model,
+                            getattr(args, "precision", "double"))
+    if model != scenario.model:          # --model / --precision override the scenario's model
+        scenario = dataclasses.replace(scenario, model=model)
     res = run_study(scenario, args.out, args.config, figures=not args.no_figures,
                     recording=not args.no_recording)
     print(_summary_line(res))
@@ -383,7 +402,9 @@ def cli_diagnose(args) -> int:
 
 def cli_paper(args) -> int:
     from .paper import run_paper
-    table = run_paper(args.out, model=args.model, config=args.config,
+    table = run_paper(args.out, model=precision_model(args.model, getattr(args, "precision",
+                                                                           "double")),
+                      config=args.config,
                       figures=not args.no_figures)
     print(table["markdown_table"])
     print(f"wrote {Path(args.out) / 'dmatrix.md'} and {Path(args.out) / 'dmatrix.json'}")

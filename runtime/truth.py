@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .errors import ManifestError
 from .loader import bind, c_ptr, load_library
 
 
@@ -63,10 +64,37 @@ class Truth:
         self.constant_names = [c["name"] for c in m["constants"]]
         self.outputs = m["truth_outputs"]
         self.scheduled = [s["name"] for s in m["scheduled"]]
+        self.reference_name = (m.get("reference") or {}).get("name")
         self._run = bind(self.cdll, m["functions"]["run"])
 
     def constant(self, name: str) -> float:
         return float(self.p[self.constant_names.index(name)])
+
+    def reference(self, k0: int, n: int, command) -> np.ndarray:
+        """The controller's reference at samples ``k0 .. k0 + n - 1``, SI: (n,) ndarray.
+
+        ``r[k] = reference_gain * (offset + amplitude * sin(omega * k * T))``, as the generated
+        loop computes it (the manifest's ``reference``); ``command`` as for :meth:`run`.
+        """
+        offset, amplitude, omega = command
+        t = np.arange(k0, k0 + n, dtype=np.int64) * self.T
+        return self.manifest["command"]["reference_gain"] * (offset + amplitude * np.sin(omega * t))
+
+    def signals(self, names, rec: np.ndarray, k0: int, command) -> np.ndarray:
+        """Columns ``names`` of a chunk: sensor columns of ``rec`` (from :meth:`run`, starting at
+        sample ``k0``) or the known reference (``reference_name``); (n, len(names)) ndarray."""
+        out = np.empty((rec.shape[0], len(names)))
+        for j, name in enumerate(names):
+            if name in self.columns:
+                out[:, j] = rec[:, self.columns.index(name)]
+            elif name == self.reference_name:
+                out[:, j] = self.reference(k0, rec.shape[0], command)
+            else:
+                known = self.columns + ([self.reference_name] if self.reference_name else [])
+                raise ManifestError(f"{name!r}: the truth model {self.model} records "
+                                    f"{', '.join(known)}; a bank input or measurement must be "
+                                    "named after one of them (regenerate the model)")
+        return out
 
     def start(self, seed_sequence: np.random.SeedSequence, p=None):
         """Fresh carried state: plant state, controller, sample counter, RNG, fault memory."""

@@ -3,6 +3,12 @@
 #include <math.h>
 #include <string.h>
 #include "eha.h"
+/* fmin/fmax with C99 semantics (a NaN argument yields the other), inlined: at -O2 the
+ * library calls are not, and the steps clip with them. */
+static inline double ehafdd_fmin(double a, double b) { return a != a ? b : b != b ? a : a < b ? a : b; }
+static inline double ehafdd_fmax(double a, double b) { return a != a ? b : b != b ? a : a > b ? a : b; }
+#define fmin ehafdd_fmin
+#define fmax ehafdd_fmax
 #include "eha_casadi.c"
 
 #define NX 5
@@ -15,7 +21,7 @@
 #define SZ_ARG 10
 #define SZ_RES 6
 #define SZ_IW 1
-#define SZ_W 53
+#define SZ_W 52
 #define OFF_Z 0
 #define OFF_P 5
 #define OFF_W 30

@@ -3,6 +3,12 @@
 #include <math.h>
 #include <string.h>
 #include "eha_linear.h"
+/* fmin/fmax with C99 semantics (a NaN argument yields the other), inlined: at -O2 the
+ * library calls are not, and the steps clip with them. */
+static inline double ehafdd_fmin(double a, double b) { return a != a ? b : b != b ? a : a < b ? a : b; }
+static inline double ehafdd_fmax(double a, double b) { return a != a ? b : b != b ? a : a > b ? a : b; }
+#define fmin ehafdd_fmin
+#define fmax ehafdd_fmax
 #include "eha_linear_casadi.c"
 
 #define NX 5

@@ -9,24 +9,44 @@ from typing import Callable
 from ..errors import ModelSpecError
 from ..spec import ModelSpec
 from .eha import eha, eha_linear
+from .eha_current import eha_current
+from .eha_leakage import eha_chambers, eha_leakage, eha_truth_leakage
 from .eha_truth import eha_truth
 
+# The paper's estimator models.
 MODELS: dict[str, Callable[[], ModelSpec]] = {
     "eha": eha,
     "eha_linear": eha_linear,
 }
 
+# Model changes the paper leaves open, declared beside it (generated and checked like MODELS).
+CHANGED_MODELS: dict[str, Callable[[], ModelSpec]] = {
+    "eha_current": eha_current,
+    "eha_leakage": eha_leakage,
+    "eha_chambers": eha_chambers,
+}
+
 TRUTH_MODELS = {
     "eha_truth": eha_truth,
+    "eha_truth_leakage": eha_truth_leakage,
 }
+
+# Models whose bank is also shipped in single precision, as generated/<name>_f32/.
+FLOAT_BUILDS: tuple[str, ...] = ("eha", "eha_current")
+
+
+def shipped_models() -> dict[str, Callable[[], ModelSpec]]:
+    """Every shipped estimator model: the paper's and the changed ones, by name."""
+    return {**MODELS, **CHANGED_MODELS}
 
 
 def get_model(name: str) -> ModelSpec:
     """Return the spec of a shipped model by name."""
+    models = shipped_models()
     try:
-        return MODELS[name]()
+        return models[name]()
     except KeyError:
-        raise ModelSpecError(f"--model: expected one of {', '.join(sorted(MODELS))} or a path "
+        raise ModelSpecError(f"--model: expected one of {', '.join(sorted(models))} or a path "
                              f"to a .py model file; got {name!r}") from None
 
 
