@@ -81,31 +81,31 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
   casadi_real a24, a25, a26, a27, a28, a29, a30, a31, a32, a33, a34, a35;
   casadi_real a36, a37, a38, a39, a40, a41, a42, a43, a44;
-  a00=arg[0]? arg[0][0] : 0;
+  a00=arg[0][0];
   a01=1.6666666666666669e-06;
-  a02=arg[0]? arg[0][1] : 0;
+  a02=arg[0][1];
   a03=5.0000000000000004e-06;
-  a04=arg[3]? arg[3][2] : 0;
-  a05=arg[0]? arg[0][2] : 0;
-  a06=arg[0]? arg[0][3] : 0;
+  a04=arg[3][2];
+  a05=arg[0][2];
+  a06=arg[0][3];
   a07=(a05-a06);
   a07=(a04*a07);
-  a08=arg[2]? arg[2][0] : 0;
-  a09=arg[3]? arg[3][0] : 0;
+  a08=arg[2][0];
+  a09=arg[3][0];
   a10=casadi_sq(a09);
   a10=(a08/a10);
   a10=(a10*a00);
   a07=(a07-a10);
-  a10=arg[3]? arg[3][4] : 0;
+  a10=arg[3][4];
   a11=(a10*a02);
   a07=(a07-a11);
   a11=0.;
-  a12=arg[3]? arg[3][11] : 0;
+  a12=arg[3][11];
   a13=(a00-a12);
   a14=(a11<a13);
-  a15=arg[3]? arg[3][12] : 0;
+  a15=arg[3][12];
   a13=(a15*a13);
-  a16=arg[3]? arg[3][13] : 0;
+  a16=arg[3][13];
   a17=(a16*a02);
   a13=(a13+a17);
   a13=(a14?a13:0);
@@ -119,14 +119,14 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a14=(a14?a18:0);
   a13=(a13+a14);
   a07=(a07-a13);
-  a13=arg[3]? arg[3][1] : 0;
+  a13=arg[3][1];
   a07=(a07/a13);
   a14=(a03*a07);
   a14=(a02+a14);
   a18=(2.*a14);
   a18=(a02+a18);
-  a17=arg[2]? arg[2][1] : 0;
-  a19=arg[3]? arg[3][3] : 0;
+  a17=arg[2][1];
+  a19=arg[3][3];
   a20=2.;
   a21=(a19/a20);
   a22=(a04*a00);
@@ -134,10 +134,10 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a22=9.9999999999999995e-07;
   a21=casadi_fmax(a21,a22);
   a21=(a17/a21);
-  a23=arg[3]? arg[3][5] : 0;
-  a24=arg[0]? arg[0][4] : 0;
+  a23=arg[3][5];
+  a24=arg[0][4];
   a25=(a23*a24);
-  a26=arg[3]? arg[3][7] : 0;
+  a26=arg[3][7];
   a27=(a20/a26);
   a27=sqrt(a27);
   a25=(a25*a27);
@@ -154,7 +154,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a28=(a25*a28);
   a29=(a04*a02);
   a28=(a28-a29);
-  a29=arg[2]? arg[2][2] : 0;
+  a29=arg[2][2];
   a30=(a05-a06);
   a30=(a29*a30);
   a28=(a28-a30);
@@ -219,8 +219,8 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a35=(a35+a34);
   a35=casadi_fmax(a35,a22);
   a35=(a17/a35);
-  a34=arg[3]? arg[3][8] : 0;
-  a36=arg[1]? arg[1][0] : 0;
+  a34=arg[3][8];
+  a36=arg[1][0];
   a37=(a36-a24);
   a37=(a34*a37);
   a38=(a03*a37);
@@ -301,7 +301,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a18=(a18+a39);
   a18=(a01*a18);
   a18=(a00+a18);
-  if (res[0]!=0) res[0][0]=a18;
+  res[0][0]=a18;
   a30=(2.*a30);
   a07=(a07+a30);
   a28=(2.*a28);
@@ -389,7 +389,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a07=(a07+a41);
   a07=(a01*a07);
   a02=(a02+a07);
-  if (res[0]!=0) res[0][1]=a02;
+  res[0][1]=a02;
   a35=(2.*a35);
   a21=(a21+a35);
   a28=(2.*a28);
@@ -427,7 +427,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a21=(a21+a28);
   a21=(a01*a21);
   a05=(a05+a21);
-  if (res[0]!=0) res[0][2]=a05;
+  res[0][2]=a05;
   a42=(2.*a42);
   a31=(a31+a42);
   a32=(2.*a32);
@@ -454,7 +454,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a31=(a31+a17);
   a31=(a01*a31);
   a06=(a06+a31);
-  if (res[0]!=0) res[0][3]=a06;
+  res[0][3]=a06;
   a38=(2.*a38);
   a37=(a37+a38);
   a03=(2.*a03);
@@ -464,7 +464,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a37=(a37+a34);
   a01=(a01*a37);
   a24=(a24+a01);
-  if (res[0]!=0) res[0][4]=a24;
+  res[0][4]=a24;
   return 0;
 }
 
@@ -548,16 +548,16 @@ int eha_truth_leakage_rk4_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, cas
 /* eha_truth_leakage_sensors:(xs[5],u,theta[3],p[20])->(y[5]) */
 static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2;
-  a0=arg[0]? arg[0][0] : 0;
-  if (res[0]!=0) res[0][0]=a0;
-  a0=arg[0]? arg[0][2] : 0;
-  a1=arg[0]? arg[0][3] : 0;
+  a0=arg[0][0];
+  res[0][0]=a0;
+  a0=arg[0][2];
+  a1=arg[0][3];
   a2=(a0-a1);
-  if (res[0]!=0) res[0][1]=a2;
-  a2=arg[1]? arg[1][0] : 0;
-  if (res[0]!=0) res[0][2]=a2;
-  if (res[0]!=0) res[0][3]=a0;
-  if (res[0]!=0) res[0][4]=a1;
+  res[0][1]=a2;
+  a2=arg[1][0];
+  res[0][2]=a2;
+  res[0][3]=a0;
+  res[0][4]=a1;
   return 0;
 }
 
@@ -641,19 +641,19 @@ int eha_truth_leakage_sensors_work_bytes(casadi_int *sz_arg, casadi_int* sz_res,
 /* eha_truth_leakage_controller:(y_fb,r,integ,p[20])->(u,integ_next) */
 static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3, a4, a5, a6, a7;
-  a0=arg[3]? arg[3][14] : 0;
-  a1=arg[3]? arg[3][17] : 0;
-  a2=arg[3]? arg[3][16] : 0;
-  a3=arg[1]? arg[1][0] : 0;
-  a4=arg[0]? arg[0][0] : 0;
+  a0=arg[3][14];
+  a1=arg[3][17];
+  a2=arg[3][16];
+  a3=arg[1][0];
+  a4=arg[0][0];
   a3=(a3-a4);
   a2=(a2*a3);
   a3=(a1*a2);
-  a4=arg[3]? arg[3][15] : 0;
+  a4=arg[3][15];
   a1=(a1*a2);
-  a5=arg[2]? arg[2][0] : 0;
+  a5=arg[2][0];
   a6=1.0000000000000001e-05;
-  a7=arg[3]? arg[3][18] : 0;
+  a7=arg[3][18];
   a7=(a7*a2);
   a6=(a6*a7);
   a6=(a5+a6);
@@ -670,8 +670,8 @@ static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a3=(-a4);
   a0=casadi_fmax(a0,a3);
   a0=casadi_fmin(a0,a4);
-  if (res[0]!=0) res[0][0]=a0;
-  if (res[1]!=0) res[1][0]=a5;
+  res[0][0]=a0;
+  res[1][0]=a5;
   return 0;
 }
 
