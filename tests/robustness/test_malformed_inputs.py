@@ -265,3 +265,70 @@ def test_malformed_model_files(tmp_path, capsys, body):
     assert rc == 2, (body, err)
     assert "Traceback" not in err and ("m.py" in err or "bad" in err)
     assert not (tmp_path / "gen").exists()
+
+
+CAMPAIGN = {"name": "c", "seed": 1, "duration_s": 0.2, "model": "eha",
+            "command": {"offset_deg": [0.4, 0.6], "amplitude_deg": 0.5, "omega_rad_s": 18.0},
+            "fault_free": {"runs": 1},
+            "fault": [{"target": "lvdt", "mode": "zero", "runs": 1, "start_s": [0.05, 0.1]}]}
+
+
+@st.composite
+def bad_campaigns(draw):
+    import copy
+    d = copy.deepcopy(CAMPAIGN)
+    f = d["fault"][0]
+    kind = draw(st.sampled_from(["top_key", "seed", "duration", "runs", "range_order",
+                                 "range_len", "range_type", "target", "mode", "start_past_end",
+                                 "fault_key", "command_key", "fault_free_key", "model"]))
+    if kind == "top_key":
+        d[draw(IDENT.filter(lambda s: s not in CAMPAIGN and s not in (
+            "description", "bank", "target_false_alarms_per_hour", "detectors")))] = 1
+    elif kind == "seed":
+        d["seed"] = draw(st.sampled_from([-1, 1.5, "x", True]))
+    elif kind == "duration":
+        d["duration_s"] = draw(st.sampled_from([-1.0, 0.0, float("nan"), "1", 1e9]))
+    elif kind == "runs":
+        f["runs"] = draw(st.sampled_from([-1, 0.5, "two", float("nan")]))
+    elif kind == "range_order":
+        f["start_s"] = [0.1, 0.05]
+    elif kind == "range_len":
+        f["start_s"] = [0.05, 0.1, 0.15]
+    elif kind == "range_type":
+        d["command"]["amplitude_deg"] = draw(st.sampled_from(["a", [1, "b"], {"min": 1}]))
+    elif kind == "target":
+        f["target"] = draw(IDENT.filter(lambda s: s not in ("lvdt", "pressure", "current",
+                                                            "flex_seal", "bulk_modulus")))
+    elif kind == "mode":
+        f["mode"] = draw(IDENT.filter(lambda s: s not in ("zero", "stuck", "bias", "gain",
+                                                          "drift", "noise", "dropout")))
+    elif kind == "start_past_end":
+        f["start_s"] = draw(st.floats(min_value=0.2, max_value=1e3))
+    elif kind == "fault_key":
+        f[draw(IDENT.filter(lambda s: s not in ("target", "mode", "runs", "start_s", "value",
+                                                "scale", "ramp_s", "end_s", "subset", "name",
+                                                "feedback", "command")))] = 1
+    elif kind == "command_key":
+        d["command"][draw(IDENT.filter(lambda s: s not in ("offset_deg", "amplitude_deg",
+                                                           "omega_rad_s")))] = 1.0
+    elif kind == "fault_free_key":
+        d["fault_free"][draw(IDENT.filter(lambda s: s != "runs" and s != "command"))] = 1
+    else:
+        d["model"] = draw(st.sampled_from(["no_such_model", 3]))
+    return kind, to_toml(d)
+
+
+@settings(max_examples=150, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+@given(case=bad_campaigns())
+def test_malformed_campaigns(tmp_path_factory, capsys, case):
+    kind, text = case
+    d = tmp_path_factory.mktemp("camp")
+    (d / "c.toml").write_text(text)
+    rc, err = run_cli(["campaign", str(d / "c.toml"), "--out", str(d / "out"), "--workers", "1"],
+                      capsys)
+    assert rc in (1, 2), (kind, text, err)     # 1 only for an unknown model (nothing generated)
+    assert "Traceback" not in err and err.strip(), (kind, err)
+    if kind != "model":
+        assert rc == 2 and "c.toml" in err, (kind, err)
+    assert not (d / "out").exists() or not any((d / "out").iterdir()), kind
