@@ -116,3 +116,15 @@ def test_sample_period_mismatch_is_refused(bank, tmp_path):
     with pytest.raises(RecordingError, match="differs from the model's T"):
         run_recording(tmp_path / "slow.csv", tmp_path / "o", figures=False)
     assert not (tmp_path / "o").exists()
+
+
+def test_model_and_truth_with_different_sample_periods_are_refused(bank):
+    """Changing T means regenerating the bank and its truth together; a mismatch is refused."""
+    from runtime.errors import ScenarioError
+    from runtime.study import simulate
+    from runtime.truth import Truth
+    truth = Truth(bank.manifest["truth"])
+    truth.T = 2e-5                              # as if only the truth had been regenerated
+    sc = parse_scenario({"name": "t", "duration_s": 0.01}, "t")
+    with pytest.raises(ScenarioError, match="regenerate both"):
+        simulate(sc, bank, truth)
