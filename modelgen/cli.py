@@ -118,10 +118,12 @@ def generate(models: list[str] | None, out: str | None, check_only: bool, out_st
         for rel in result.extra:
             print(f"extra:   {out_dir / rel}", file=out_stream)
         if result.ok:
-            print(f"generated/ is up to date ({len(files)} files, models: {', '.join(names)})",
+            print(f"{out_dir} is up to date ({len(files)} files, models: {', '.join(names)})",
                   file=out_stream)
             return 0
-        print("generated/ is stale: run `ehafdd generate` and commit the result", file=out_stream)
+        again = " ".join(f"--model {m}" for m in (models or [])) + (f" --out {out}" if out else "")
+        print(f"{out_dir} is stale: run `ehafdd generate{(' ' + again) if again else ''}`"
+              + ("" if out else " and commit the result"), file=out_stream)
         return 1
     written = write(files, out_dir)
     print(f"wrote {len(written)} of {len(files)} files to {out_dir} "

@@ -35,6 +35,9 @@ def write(files: dict[str, str], out_dir: Path) -> list[Path]:
         if path.exists() and path.read_bytes() == text.encode("utf-8"):
             continue
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+        mask = os.umask(0)
+        os.umask(mask)
+        os.chmod(tmp, 0o666 & ~mask)
         with os.fdopen(fd, "wb") as fh:
             fh.write(text.encode("utf-8"))
         os.replace(tmp, path)

@@ -711,6 +711,7 @@ def to_json(report: dict) -> str:
 def _write_atomic(path: Path, data: bytes) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.chmod(tmp, _file_mode())
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
@@ -761,6 +762,7 @@ def write_figure(report: dict, path: Path) -> Path:
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".png")
+    os.chmod(tmp, _file_mode())
     os.close(fd)
     try:
         fig.savefig(tmp, dpi=110)
@@ -1092,3 +1094,10 @@ __all__ = ["lie_codistribution", "rank_summary", "in_row_space", "nonlinear_obse
            "observability_matrix", "linearised_observability", "empirical_gramians",
            "ReportOptions", "observability_report", "to_json", "to_markdown", "write_report",
            "write_figure", "resolve_model", "cli"]
+
+
+def _file_mode() -> int:
+    """0666 less the umask (mkstemp creates 0600)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask

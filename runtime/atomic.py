@@ -11,10 +11,18 @@ from contextlib import contextmanager
 from pathlib import Path
 
 
+def umask_mode(mode: int = 0o666) -> int:
+    """``mode`` less the process umask (mkstemp creates files 0600; outputs should not be)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return mode & ~mask
+
+
 def write_bytes(path: str | Path, data: bytes) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.chmod(tmp, umask_mode())
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
@@ -68,6 +76,7 @@ def staged_directory(out: str | Path, last: str = "result.json"):
     out.parent.mkdir(parents=True, exist_ok=True)
     _remove_orphans(out)
     stage = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.partial-{os.getpid()}-"))
+    os.chmod(stage, umask_mode(0o777))
     try:
         yield stage
     except BaseException:

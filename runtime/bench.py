@@ -971,7 +971,7 @@ def format_report(res: dict) -> str:
         lines.append(f"{t['description']:<58} {t['goal']:>10} {shown:>12}  {met}"
                      + (f"  ({t['note']})" if t["note"] else ""))
     lines.append("(same work: filterpy runs E1, E2 and E3 per sample like the bank; the second "
-                 "filterpy line is the issue's arithmetic, 30 us / 80 ns)")
+                 "filterpy line compares one filterpy E1 step with a whole bank sample)")
     paired = res["ratio_bank_to_floor_per_repeat"]
     if paired:
         lines.append(f"(bank / floor within each round of back-to-back runs: median "

@@ -31,7 +31,7 @@ def _parser() -> argparse.ArgumentParser:
                    "as shipped)")
 
     o = sub.add_parser("observability", help="observability, identifiability and isolability report")
-    o.add_argument("--model", default="eha")
+    o.add_argument("--model", default="eha", help="model name or .py file (default eha)")
     o.add_argument("--json", help="write the report as JSON to this path")
     o.add_argument("--md", help="write the report as Markdown to this path (PNG beside it)")
     o.add_argument("--config", help="bank configuration TOML for the EKF runs (default: the "
@@ -49,18 +49,19 @@ def _parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("paper", help="reproduce the paper's four fault studies and its D-matrix")
     p.add_argument("--out", required=True, help="output folder")
-    p.add_argument("--model", default="eha")
+    p.add_argument("--model", default="eha", help="bank to run (default eha)")
     p.add_argument("--precision", choices=("double", "float"), default="double",
                    help="float runs the single-precision build <model>_f32")
     p.add_argument("--config", help="bank configuration TOML")
-    p.add_argument("--no-figures", action="store_true")
+    p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
 
     d = sub.add_parser("diagnose", help="run the bank on a recorded CSV (t, i_c, x, pm)")
     d.add_argument("recording", help="CSV file")
     d.add_argument("--out", required=True, help="output folder")
-    d.add_argument("--model", default="eha")
+    d.add_argument("--model", default="eha", help="bank to run (default eha); the recording's "
+                   "columns must be its inputs and measurements")
     d.add_argument("--config", help="bank configuration TOML")
-    d.add_argument("--no-figures", action="store_true")
+    d.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
 
     b = sub.add_parser("bench", help="time the generated bank and the full pipeline against peers")
     b.add_argument("--json", help="write the measurements as JSON to this path")

@@ -51,8 +51,11 @@ def study_figures(name: str, bank, data, out: Path) -> list[Path]:
                     ls="-" if a == 0 else ":", label=f"{states[idx[a]]['flag']}{e + 1}")
     for a, i in enumerate(idx):
         thr = bank.config.residuals.threshold[states[i]["name"]]
-        ax.axhline(thr, color="0.4", lw=0.6)
-        ax.axhline(-thr, color="0.4", lw=0.6)
+        ls = "-" if a == 0 else ":"
+        ax.axhline(thr, color="0.4", lw=0.7, ls=ls)
+        ax.axhline(-thr, color="0.4", lw=0.7, ls=ls)
+        ax.annotate(f"{states[i]['flag']} threshold ±{thr:g}", (t[0], thr), fontsize=7,
+                    color="0.3", xytext=(2, 2), textcoords="offset points")
     ax.set_ylim(-1.2, 2.5)
     ax.set_ylabel("residual (rel.)")
     ax.legend(loc="upper right", fontsize=7, ncol=6)
@@ -61,7 +64,9 @@ def study_figures(name: str, bank, data, out: Path) -> list[Path]:
     from .diagnosis import dmatrix_from_manifest
     cols = dmatrix_from_manifest(bank.manifest).columns
     for j, c in enumerate(cols):
-        ax.fill_between(t, j, j + 0.8 * ev.flags[:, j], step="post", color="tab:red")
+        ax.axhline(j + 0.4, color="0.85", lw=0.6, zorder=0)
+        ax.fill_between(t, j, j + 0.8 * ev.flags[:, j], step="post", color="tab:red", lw=0)
+    ax.set_ylim(-0.2, len(cols))
     ax.set_yticks(np.arange(len(cols)) + 0.4)
     ax.set_yticklabels(cols)
     ax.set_xlabel("time [s]")

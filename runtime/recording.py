@@ -53,6 +53,8 @@ class RecordingWriter:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         fd, self._tmp = tempfile.mkstemp(dir=self.path.parent, prefix=f".{self.path.name}.",
                                          suffix=".tmp")
+        from .atomic import umask_mode
+        os.chmod(self._tmp, umask_mode())
         self._fh = os.fdopen(fd, "wb")
         self._fh.write((",".join(["t", *columns]) + "\n").encode())
         self._ncol = len(columns)

@@ -358,10 +358,14 @@ def run_recording(path: str | Path, out: str | Path, model: str = "eha", config=
     bank = Bank(model, config)
     t, data = read_recording(path, bank.input_names + bank.measurement_names, bank.T)
     sd = replay(bank, t, data)
+    with open(path, encoding="utf-8") as fh:
+        header = [h.strip() for h in fh.readline().split(",")]
+    ignored = [h for h in header if h not in ["t", *bank.input_names, *bank.measurement_names]]
     out = Path(out)
     with staged_directory(out) as stage:
         res = result_dict(None, bank, sd, str(path), time.perf_counter() - t0)
         res["scenario"] = Path(path).stem
+        res["ignored_columns"] = ignored
         if figures:
             from .figures import study_figures
             res["figures"] = [str(out / p.name) for p in study_figures(Path(path).stem, bank, sd, stage)]
@@ -395,6 +399,11 @@ def cli_study(args) -> int:
 def cli_diagnose(args) -> int:
     res = run_recording(args.recording, args.out, args.model, args.config,
                         figures=not args.no_figures)
+    if res["ignored_columns"]:
+        import sys
+        print(f"ehafdd diagnose: warning: columns {', '.join(res['ignored_columns'])} are not "
+              f"used by model {args.model!r} (recorded for another model? pass --model)",
+              file=sys.stderr)
     print(f"{res['scenario']}: diagnosis {res['diagnosis']} ({res['signature_text']})")
     print(f"wrote {Path(args.out) / 'result.json'}")
     return 0
