@@ -1244,6 +1244,14 @@ def cli_campaign(args) -> int:
                   f"{args.scheduler!r}: {exc}", file=sys.stderr)
             return 2
         raise
+    except Exception as exc:  # noqa: BLE001 -- a remote failure arrives as the cluster's own type
+        if not args.scheduler:
+            raise
+        print(f"ehafdd campaign: error: the Dask cluster at {args.scheduler!r} failed: "
+              f"{type(exc).__name__}: {exc}. The scheduler and every worker must import ehafdd "
+              "(install it there, or put the checkout on PYTHONPATH); runs already recorded in "
+              f"{args.out} are kept, rerun to resume", file=sys.stderr)
+        return 1
     ri = s["run_info"]
     print(f"{s['campaign']}: {s['runs']['total']} runs ({ri['runs_run']} run now, "
           f"{ri['runs_resumed']} already done) in {ri['wall_time_s']:.1f} s on "
