@@ -151,6 +151,13 @@ class Bank:
             raise ValueError("state: expected a C-contiguous buffer from Bank.initial_state()")
         if decimate < 1:
             raise ValueError(f"decimate: expected an integer >= 1, got {decimate!r}")
+        unknown = sorted(set(estimators or ()) - set(self.names))
+        if unknown:
+            raise ValueError(f"estimators: {', '.join(unknown)} not in the bank of {self.model}; "
+                             f"expected some of {', '.join(self.names)}")
+        if p is not None and np.shape(p) != self.p.shape:
+            raise ValueError(f"p: expected {self.p.size} constants (manifest order), got "
+                             f"shape {np.shape(p)}; use Bank.constants(name=value)")
         active = 0
         for e, name in enumerate(self.names):
             if estimators is None or name in estimators:

@@ -396,3 +396,15 @@ def test_running_one_estimator_gives_its_part_of_the_bank(bank, data, full_run):
     np.testing.assert_array_equal(run.P[:, 1], full_run.P[:, 1])
     assert np.all(np.isnan(run.z[:, [0, 2]]))
 
+
+
+def test_bad_api_arguments_name_the_field(bank):
+    u, y = np.zeros((5, 1)), np.zeros((5, 2))
+    with pytest.raises(ValueError, match="estimators: E9 not in the bank"):
+        bank.run(u, y, estimators=["E9"])
+    with pytest.raises(ValueError, match="p: expected"):
+        bank.run(u, y, p=np.ones(3))
+    with pytest.raises(ValueError, match="decimate"):
+        bank.run(u, y, decimate=0)
+    with pytest.raises(ValueError, match="must match"):
+        bank.run(u, np.zeros((4, 2)))
