@@ -140,6 +140,10 @@ def state_layout(spec: ModelSpec) -> dict[str, int]:
     off += n_y
     lay["missing_u"] = off
     off += n_u
+    n_par = len(spec.parameters)
+    for key in ("flag_run", "flag_raw", "flag"):
+        lay[key] = off
+        off += n_par
     lay["length"] = off
     return lay
 
@@ -197,10 +201,12 @@ def _bank_source(spec: ModelSpec, steps: dict[str, list[ca.Function]]) -> str:
            "",
            f"#define NX {n_x}", f"#define NW {n_w}", f"#define NWA {max(n_w, 1)}",
            f"#define NU {n_u}", f"#define NY {n_y}", f"#define NEST {len(spec.bank)}",
+           f"#define NSTATE {len(spec.states)}", f"#define NPAR {len(spec.parameters)}",
            f"#define ST_LEN {lay['length']}",
            f"#define SZ_ARG {sz_arg}", f"#define SZ_RES {sz_res}",
            f"#define SZ_IW {sz_iw}", f"#define SZ_W {sz_w}"]
-    for key in ("z", "P", "w", "u_prev", *META_FIELDS, "missing", "missing_u"):
+    for key in ("z", "P", "w", "u_prev", *META_FIELDS, "missing", "missing_u", "flag_run",
+                "flag_raw", "flag"):
         out.append(f"#define OFF_{key.upper()} {lay[key]}")
     for key, bit in STATUS_BITS.items():
         out.append(f"#define STATUS_{key.upper()} {bit}")
@@ -304,10 +310,14 @@ static void advance(int e, double *st, const double *u, const double *y, const d
 
 def _bank_run(spec: ModelSpec) -> str:
     m = spec.name
-    lines = [f"int {m}_bank_run(int n, const double *u, const double *y, const double *p,",
-             "    const double *q, const double *r, const double *lo, const double *hi, int active,",
-             "    double *state, int decim, double *z_hist, double *P_hist, double *nu_hist,",
-             "    double *nis_hist) {",
+    args = ("int n, const double *u, const double *y, const double *p,\n"
+            "    const double *q, const double *r, const double *lo, const double *hi, int active,\n"
+            "    double *state, int decim, double *z_hist, double *P_hist, double *nu_hist,\n"
+            "    double *nis_hist")
+    call = "n, u, y, p, q, r, lo, hi, active, state, decim, z_hist, P_hist, nu_hist, nis_hist"
+    lines = [f"static int bank_loop({args},",
+             "    const double *fl_ref, const double *fl_thr, int n_on, int n_off, double warmup,",
+             "    unsigned char *flag_hist) {",
              "  int k, e, j, stored = 0;",
              "  for (k = 0; k < n; ++k) {",
              "    const double *uk = u + (long)k * NU, *yk = y + (long)k * NY;",
@@ -321,28 +331,53 @@ def _bank_run(spec: ModelSpec) -> str:
              "        if (st[OFF_STARTED] == 0.0) {",
              "          st[OFF_STARTED] = 1.0;",
              "        } else if (st[OFF_STATUS] == 0.0) {",
-             "          advance(e, st, uk, yk, p, q + e * NX, r + e * NY, lo, hi, nu_row, &nis);"]
-    lines += ["        }",
-              "        /* a missing input sample: hold the previous one (and count it) */",
-              "        if (all_finite(uk, NU)) memcpy(st + OFF_U_PREV, uk, NU * sizeof(double));",
-              "        else for (j = 0; j < NU; ++j) if (!isfinite(uk[j])) st[OFF_MISSING_U + j] += 1.0;",
-              "        if (store && st[OFF_STATUS] == 0.0 && !positive_definite(st + OFF_P))",
-              "          mark_diverged(st, STATUS_NOT_POSITIVE_DEFINITE);",
-              "      }",
-              "      st[OFF_K] += 1.0;",
-              "      if (store) {",
-              "        long row = (long)stored * NEST + e;",
-              "        int ok = (active >> e & 1) && st[OFF_STATUS] == 0.0;",
-              "        if (z_hist) for (j = 0; j < NX; ++j) z_hist[row * NX + j] = ok ? st[OFF_Z + j] : NAN;",
-              "        if (P_hist) for (j = 0; j < NX * NX; ++j) P_hist[row * NX * NX + j] = ok ? st[OFF_P + j] : NAN;",
-              "        if (nu_hist) for (j = 0; j < NY; ++j) nu_hist[row * NY + j] = nu_row[j];",
-              "        if (nis_hist) nis_hist[row] = nis;",
-              "      }",
-              "    }",
-              "    stored += store;",
-              "  }",
-              "  return stored;",
-              "}"]
+             "          advance(e, st, uk, yk, p, q + e * NX, r + e * NY, lo, hi, nu_row, &nis);",
+             "        }",
+             "        /* a missing input sample: hold the previous one (and count it) */",
+             "        if (all_finite(uk, NU)) memcpy(st + OFF_U_PREV, uk, NU * sizeof(double));",
+             "        else for (j = 0; j < NU; ++j) if (!isfinite(uk[j])) st[OFF_MISSING_U + j] += 1.0;",
+             "        if (store && st[OFF_STATUS] == 0.0 && !positive_definite(st + OFF_P))",
+             "          mark_diverged(st, STATUS_NOT_POSITIVE_DEFINITE);",
+             "      }",
+             "      if (fl_thr) {",
+             "        /* residual r = theta / nominal - 1 of each parameter; a flag rises after n_on",
+             "         * samples above threshold and falls after n_off below (hysteresis in time) */",
+             "        int ok = (active >> e & 1) && st[OFF_STATUS] == 0.0 && (double)kg >= warmup;",
+             "        for (j = 0; j < NPAR; ++j) {",
+             "          double res = st[OFF_Z + NSTATE + j] * fl_ref[j] - 1.0;",
+             "          int raw = ok && fabs(res) > fl_thr[j];",
+             "          if (raw == (int)st[OFF_FLAG_RAW + j]) st[OFF_FLAG_RUN + j] += 1.0;",
+             "          else { st[OFF_FLAG_RAW + j] = raw; st[OFF_FLAG_RUN + j] = 1.0; }",
+             "          if (raw != (int)st[OFF_FLAG + j] && st[OFF_FLAG_RUN + j] >= (raw ? n_on : n_off))",
+             "            st[OFF_FLAG + j] = raw;",
+             "          if (store && flag_hist)",
+             "            flag_hist[((long)stored * NEST + e) * NPAR + j] = (unsigned char)st[OFF_FLAG + j];",
+             "        }",
+             "      }",
+             "      st[OFF_K] += 1.0;",
+             "      if (store) {",
+             "        long row = (long)stored * NEST + e;",
+             "        int ok = (active >> e & 1) && st[OFF_STATUS] == 0.0;",
+             "        if (z_hist) for (j = 0; j < NX; ++j) z_hist[row * NX + j] = ok ? st[OFF_Z + j] : NAN;",
+             "        if (P_hist) for (j = 0; j < NX * NX; ++j) P_hist[row * NX * NX + j] = ok ? st[OFF_P + j] : NAN;",
+             "        if (nu_hist) for (j = 0; j < NY; ++j) nu_hist[row * NY + j] = nu_row[j];",
+             "        if (nis_hist) nis_hist[row] = nis;",
+             "      }",
+             "    }",
+             "    stored += store;",
+             "  }",
+             "  return stored;",
+             "}",
+             "",
+             f"int {m}_bank_run({args}) {{",
+             f"  return bank_loop({call}, 0, 0, 1, 1, 0.0, 0);",
+             "}",
+             "",
+             f"int {m}_bank_run_flags({args},",
+             "    const double *fl_ref, const double *fl_thr, int n_on, int n_off, double warmup,",
+             "    unsigned char *flag_hist) {",
+             f"  return bank_loop({call}, fl_ref, fl_thr, n_on, n_off, warmup, flag_hist);",
+             "}"]
     return "\n".join(lines)
 
 
@@ -393,6 +428,20 @@ int {m}_bank_run(int n, const double *u, const double *y, const double *p,
     double *state, int decim, double *z_hist, double *P_hist, double *nu_hist,
     double *nis_hist);
 
+/* The same loop, also evaluating the parameter flags in C at every sample:
+ *   fl_ref   (NPAR)   scale / nominal of each augmented parameter (residual r = z fl_ref - 1)
+ *   fl_thr   (NPAR)   threshold on |r|
+ *   n_on, n_off       samples above (below) threshold for a flag to rise (fall)
+ *   warmup            global sample index before which no flag rises
+ *   flag_hist (n_out, NEST, NPAR) uint8 flags at the stored samples, or NULL
+ * The flag state is carried in the state buffer (manifest "state_layout": flag_run, flag_raw,
+ * flag), so chunks continue exactly. */
+int {m}_bank_run_flags(int n, const double *u, const double *y, const double *p,
+    const double *q, const double *r, const double *lo, const double *hi, int active,
+    double *state, int decim, double *z_hist, double *P_hist, double *nu_hist,
+    double *nis_hist, const double *fl_ref, const double *fl_thr, int n_on, int n_off,
+    double warmup, unsigned char *flag_hist);
+
 #endif
 """
 
@@ -407,6 +456,14 @@ def bank_function_signature(spec: ModelSpec) -> dict:
                  ["state", "double*"], ["decim", "int"], ["z_hist", "double*"],
                  ["P_hist", "double*"], ["nu_hist", "double*"], ["nis_hist", "double*"]],
     }
+
+
+def bank_flags_function_signature(spec: ModelSpec) -> dict:
+    sig = bank_function_signature(spec)
+    return {"symbol": f"{spec.name}_bank_run_flags", "returns": "int",
+            "args": sig["args"] + [["fl_ref", "const double*"], ["fl_thr", "const double*"],
+                                   ["n_on", "int"], ["n_off", "int"], ["warmup", "double"],
+                                   ["flag_hist", "uint8*"]]}
 
 
 def casadi_function_signatures(spec: ModelSpec) -> dict:
@@ -440,6 +497,7 @@ def emit(spec: ModelSpec, precision: str = "double") -> dict[str, str]:
     }
     manifest = build_manifest(spec, files, state_layout(spec), STATUS_BITS,
                               {"bank_run": bank_function_signature(spec),
+                               "bank_run_flags": bank_flags_function_signature(spec),
                                **casadi_function_signatures(spec)},
                               sources=[f"{spec.name}_bank.c"])
     files[f"{spec.name}/manifest.json"] = dumps(manifest)
@@ -464,8 +522,9 @@ def _emit_float(base: ModelSpec) -> dict[str, str]:
             " * exact up to 2^24 samples; reset state[OFF_K] on target if it only runs the filter.\n", 1),
     }
     signatures = json.loads(json.dumps({"bank_run": bank_function_signature(spec),
+                                        "bank_run_flags": bank_flags_function_signature(spec),
                                         **casadi_function_signatures(spec)})
-                            .replace("double*", "float*"))
+                            .replace("double*", "float*").replace('"double"', '"float"'))
     manifest = build_manifest(spec, files, state_layout(spec), STATUS_BITS, signatures,
                               sources=[f"{m}_bank.c"],
                               extra={"precision": "float32", "variant_of": base.name,

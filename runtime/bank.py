@@ -38,6 +38,7 @@ class BankRun:
     missing: np.ndarray
     missing_inputs: np.ndarray
     state: np.ndarray
+    flags: np.ndarray | None = None   # (n_t, n_est, n_par) bool, when run with ``flags=``
 
 
 FLOAT_SUFFIX = "_f32"
@@ -98,6 +99,10 @@ class Bank:
         self.p = np.array([c["value"] for c in m["constants"]], dtype=float)
         self.T = m["T"]
         self._run = bind(self.cdll, m["functions"]["bank_run"])
+        self._run_flags = bind(self.cdll, m["functions"]["bank_run_flags"])
+        params = [s for s in m["states"] if s["kind"] == "parameter"]
+        self.parameter_names = [s["name"] for s in params]
+        self.flag_ref = np.array([s["scale"] / s["nominal"] for s in params])
 
     def constants(self, **overrides) -> np.ndarray:
         """The constant vector with some entries replaced (SI), e.g. ``constants(Vo=8e-4)``."""
@@ -118,8 +123,16 @@ class Bank:
             st[:, lay["w"]:lay["w"] + d["n_w"]] = w0
         return st
 
+    def flag_settings(self) -> dict:
+        """The configuration's flag evaluation in samples, for ``run(..., flags=...)``."""
+        rc = self.config.residuals
+        return {"thresholds": np.array([rc.threshold[n] for n in self.parameter_names]),
+                "n_on": max(1, round(rc.persistence_s / self.T)),
+                "n_off": max(1, round(rc.clear_s / self.T)),
+                "warmup": round(rc.warmup_s / self.T)}
+
     def run(self, u, y, *, state=None, decimate: int = 1, keep_P: bool = True,
-            estimators=None, p=None) -> BankRun:
+            estimators=None, p=None, flags: dict | None = None) -> BankRun:
         """Run the bank over ``n`` samples.
 
         Parameters
@@ -138,6 +151,10 @@ class Bank:
             Run only these (others return NaN).
         p : (n_p,) array_like, optional
             Constants in SI (default the manifest's values).
+        flags : dict, optional
+            Evaluate the parameter flags in the compiled loop at every sample
+            (:meth:`flag_settings`: ``thresholds`` on ``|theta / nominal - 1|``, ``n_on``,
+            ``n_off`` and ``warmup`` in samples); returned as ``BankRun.flags``.
         """
         d = self.dims
         u = np.ascontiguousarray(u, dtype=self.dtype).reshape(-1, d["n_u"])
@@ -178,10 +195,19 @@ class Bank:
         c = self.config
         big = np.finfo(real).max          # the unbounded states' +-1e300 as the build's largest
         lo, hi = (np.ascontiguousarray(np.clip(b, -big, big), dtype=real) for b in (c.lo, c.hi))
-        got = self._run(n, c_ptr(u), c_ptr(y), c_ptr(pv),
-                        c_ptr(np.ascontiguousarray(c.q, dtype=real)),
-                        c_ptr(np.ascontiguousarray(c.r, dtype=real)), c_ptr(lo), c_ptr(hi), active,
-                        c_ptr(st), decimate, c_ptr(z), c_ptr(P), c_ptr(nu), c_ptr(nis))
+        common = (n, c_ptr(u), c_ptr(y), c_ptr(pv),
+                  c_ptr(np.ascontiguousarray(c.q, dtype=real)),
+                  c_ptr(np.ascontiguousarray(c.r, dtype=real)), c_ptr(lo), c_ptr(hi), active,
+                  c_ptr(st), decimate, c_ptr(z), c_ptr(P), c_ptr(nu), c_ptr(nis))
+        fl = None
+        if flags is None:
+            got = self._run(*common)
+        else:
+            fl = np.zeros((n_out, d["n_est"], len(self.parameter_names)), dtype=np.uint8)
+            ref = np.ascontiguousarray(self.flag_ref, dtype=real)
+            thr = np.ascontiguousarray(flags["thresholds"], dtype=real)
+            got = self._run_flags(*common, c_ptr(ref), c_ptr(thr), int(flags["n_on"]),
+                                  int(flags["n_off"]), float(flags["warmup"]), c_ptr(fl))
         if got != n_out:
             raise RuntimeError(f"internal: bank stored {got} samples, expected {n_out}")
         if real is not np.float64:        # histories in float64 for the numerics downstream
@@ -197,4 +223,4 @@ class Bank:
             diverged_k=np.where(status != 0, st[:, lay["diverged_k"]], -1).astype(np.int64),
             missing=st[:, lay["missing"]:lay["missing"] + d["n_y"]].astype(np.int64),
             missing_inputs=st[:, lay["missing_u"]:lay["missing_u"] + d["n_u"]].astype(np.int64),
-            state=st)
+            state=st, flags=None if fl is None else fl.astype(bool))

@@ -86,7 +86,7 @@ class Evaluation:
 def evaluate(dm: DMatrix, t: np.ndarray, estimates: np.ndarray, nominal: np.ndarray,
              thresholds: np.ndarray, valid: np.ndarray, persistence_s: float, clear_s: float,
              settle_s: float, dt: float, warmup_s: float = 0.0,
-             enabled: np.ndarray | None = None) -> Evaluation:
+             enabled: np.ndarray | None = None, flags: np.ndarray | None = None) -> Evaluation:
     """Flags and diagnosis from parameter estimates.
 
     Parameters
@@ -97,6 +97,10 @@ def evaluate(dm: DMatrix, t: np.ndarray, estimates: np.ndarray, nominal: np.ndar
     thresholds : (n_params,) relative thresholds
     valid : (n_t, n_est) False where an estimator has diverged
     enabled : (n_t,) optional, False where flags are suppressed (insufficient excitation)
+    flags : (n_t, n_params * n_est) bool, optional
+        Flags already evaluated with persistence at every sample (the compiled loop's); they
+        are only gated by ``valid`` and ``enabled`` here.  Without it the flags are evaluated
+        from the stored estimates with :func:`persist`.
     """
     n_t, n_e, n_p = estimates.shape
     residual = np.transpose(estimates / nominal - 1.0, (0, 2, 1))       # (n_t, n_p, n_e)
@@ -107,12 +111,18 @@ def evaluate(dm: DMatrix, t: np.ndarray, estimates: np.ndarray, nominal: np.ndar
         raw &= np.asarray(enabled, dtype=bool)[:, None, None]
     if n_t:
         raw[t < t[0] + warmup_s] = False
-    n_on = max(1, int(round(persistence_s / dt)))
-    n_off = max(1, int(round(clear_s / dt)))
-    flags = np.zeros((n_t, n_p * n_e), dtype=bool)
-    for p in range(n_p):
-        for e in range(n_e):
-            flags[:, p * n_e + e] = persist(raw[:, p, e], n_on, n_off)
+    if flags is not None:
+        flags = np.asarray(flags, dtype=bool).copy()
+        flags &= np.tile(valid, (1, n_p))
+        if enabled is not None:
+            flags &= np.asarray(enabled, dtype=bool)[:, None]
+    else:
+        n_on = max(1, int(round(persistence_s / dt)))
+        n_off = max(1, int(round(clear_s / dt)))
+        flags = np.zeros((n_t, n_p * n_e), dtype=bool)
+        for p in range(n_p):
+            for e in range(n_e):
+                flags[:, p * n_e + e] = persist(raw[:, p, e], n_on, n_off)
     # candidate diagnosis at each change of the signature
     change = np.flatnonzero(np.any(np.diff(flags.astype(np.int8), axis=0) != 0, axis=1)) + 1
     idx = np.concatenate([[0], change]) if n_t else np.array([], dtype=int)

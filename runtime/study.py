@@ -1,8 +1,9 @@
 """Fault studies: the truth simulation, the EKF bank beside it, residuals, flags and diagnosis.
 
-The work is in compiled loops (the truth's and the bank's generated C), chunk by chunk, so long
-runs never hold every sample: Python only prepares, carries state between chunks and collects the
-(decimated) histories the evaluation and the figures need.
+The work is in compiled loops (the truth's and the bank's generated C, the bank's loop also
+evaluating the residual flags at every sample), chunk by chunk, so long runs never hold every
+sample: Python only prepares, carries state between chunks and collects the (decimated)
+histories, flags and counters the diagnosis and the figures need.
 """
 
 from __future__ import annotations
@@ -97,7 +98,8 @@ def excitation_monitor(bank: Bank) -> ExcitationMonitor:
 
 
 def evaluate_bank(bank: Bank, t: np.ndarray, estimates: np.ndarray, status, diverged_k,
-                  k: np.ndarray, dt: float, enabled: np.ndarray | None = None) -> Evaluation:
+                  k: np.ndarray, dt: float, enabled: np.ndarray | None = None,
+                  flags: np.ndarray | None = None) -> Evaluation:
     idx, nominal, _ = _parameter_columns(bank)
     rc = bank.config.residuals
     thresholds = np.array([rc.threshold[bank.state_names[i]] for i in idx])
@@ -107,7 +109,14 @@ def evaluate_bank(bank: Bank, t: np.ndarray, estimates: np.ndarray, status, dive
             valid[k >= diverged_k[e], e] = False
     return evaluate(dmatrix_from_manifest(bank.manifest), t, estimates[:, :, idx], nominal,
                     thresholds, valid, rc.persistence_s, rc.clear_s, rc.settle_s, dt,
-                    rc.warmup_s, enabled)
+                    rc.warmup_s, enabled, _column_order(flags))
+
+
+def _column_order(flags: np.ndarray | None) -> np.ndarray | None:
+    """(n_t, n_est, n_par) flags of the compiled loop -> D-matrix columns (parameter-major)."""
+    if flags is None:
+        return None
+    return np.transpose(flags, (0, 2, 1)).reshape(flags.shape[0], -1)
 
 
 def simulate(scenario: Scenario, bank: Bank, truth: Truth, recording_path: Path | None = None,
@@ -124,7 +133,8 @@ def simulate(scenario: Scenario, bank: Bank, truth: Truth, recording_path: Path 
     state = bank.initial_state()
     command = (scenario.command.offset_deg, scenario.command.amplitude_deg,
                scenario.command.omega_rad_s)
-    est, nis, tru, ks = [], [], [], []
+    est, nis, tru, ks, fl = [], [], [], [], []
+    fset = bank.flag_settings()
     drop = DropoutTracker(bank.input_names + bank.measurement_names, T)
     exc, excited = excitation_monitor(bank), []
     writer = (RecordingWriter(recording_path, bank.input_names + bank.measurement_names, T)
@@ -146,7 +156,8 @@ def simulate(scenario: Scenario, bank: Bank, truth: Truth, recording_path: Path 
         # inputs and measurements by name: sensor columns, or the truth's known reference
         u = truth.signals(bank.input_names, rec, done, command)
         y = truth.signals(bank.measurement_names, rec, done, command)
-        run = bank.run(u, y, state=state, decimate=d, keep_P=False)
+        run = bank.run(u, y, state=state, decimate=d, keep_P=False, flags=fset)
+        fl.append(run.flags)
         drop.update(np.column_stack([u, y]))
         excited.append(exc.update(u, run.k))
         est.append(run.x)
@@ -164,7 +175,7 @@ def simulate(scenario: Scenario, bank: Bank, truth: Truth, recording_path: Path 
     if writer is not None:
         writer.close()
     ev = evaluate_bank(bank, t, estimates, run.status, run.diverged_k, k, d * T,
-                       np.concatenate(excited))
+                       np.concatenate(excited), np.concatenate(fl))
     return StudyData(t, estimates, np.concatenate(nis), np.concatenate(tru), truth.outputs, ev,
                      run.status, run.diverged_k, run.missing, d, n, drop, exc)
 
@@ -175,12 +186,15 @@ def replay(bank: Bank, t: np.ndarray, data: np.ndarray) -> StudyData:
     n = len(t)
     d = _decimation(n)
     state = bank.initial_state()
-    est, nis, ks = [], [], []
+    est, nis, ks, fl = [], [], [], []
+    fset = bank.flag_settings()
     drop = DropoutTracker(bank.input_names + bank.measurement_names, bank.T)
     exc, excited = excitation_monitor(bank), []
     for a in range(0, n, CHUNK):
         b = min(n, a + CHUNK)
-        run = bank.run(data[a:b, :n_u], data[a:b, n_u:], state=state, decimate=d, keep_P=False)
+        run = bank.run(data[a:b, :n_u], data[a:b, n_u:], state=state, decimate=d, keep_P=False,
+                       flags=fset)
+        fl.append(run.flags)
         drop.update(data[a:b])
         excited.append(exc.update(data[a:b, :n_u], run.k))
         est.append(run.x)
@@ -190,7 +204,7 @@ def replay(bank: Bank, t: np.ndarray, data: np.ndarray) -> StudyData:
     estimates = np.concatenate(est)
     ts = t[0] + k * bank.T
     ev = evaluate_bank(bank, ts, estimates, run.status, run.diverged_k, k, d * bank.T,
-                       np.concatenate(excited))
+                       np.concatenate(excited), np.concatenate(fl))
     return StudyData(ts, estimates, np.concatenate(nis), None, [], ev, run.status, run.diverged_k,
                      run.missing, d, n, drop, exc)
 

@@ -17,7 +17,9 @@ static inline double ehafdd_fmax(double a, double b) { return a != a ? b : b != 
 #define NU 1
 #define NY 2
 #define NEST 3
-#define ST_LEN 39
+#define NSTATE 3
+#define NPAR 2
+#define ST_LEN 45
 #define SZ_ARG 10
 #define SZ_RES 6
 #define SZ_IW 1
@@ -32,6 +34,9 @@ static inline double ehafdd_fmax(double a, double b) { return a != a ? b : b != 
 #define OFF_DIVERGED_K 35
 #define OFF_MISSING 36
 #define OFF_MISSING_U 38
+#define OFF_FLAG_RUN 39
+#define OFF_FLAG_RAW 41
+#define OFF_FLAG 43
 #define STATUS_NONFINITE 1
 #define STATUS_NOT_POSITIVE_DEFINITE 2
 
@@ -139,10 +144,12 @@ static void advance(int e, double *st, const double *u, const double *y, const d
   *nis_out = nis;
 }
 
-int eha_bank_run(int n, const double *u, const double *y, const double *p,
+static int bank_loop(int n, const double *u, const double *y, const double *p,
     const double *q, const double *r, const double *lo, const double *hi, int active,
     double *state, int decim, double *z_hist, double *P_hist, double *nu_hist,
-    double *nis_hist) {
+    double *nis_hist,
+    const double *fl_ref, const double *fl_thr, int n_on, int n_off, double warmup,
+    unsigned char *flag_hist) {
   int k, e, j, stored = 0;
   for (k = 0; k < n; ++k) {
     const double *uk = u + (long)k * NU, *yk = y + (long)k * NY;
@@ -164,6 +171,21 @@ int eha_bank_run(int n, const double *u, const double *y, const double *p,
         if (store && st[OFF_STATUS] == 0.0 && !positive_definite(st + OFF_P))
           mark_diverged(st, STATUS_NOT_POSITIVE_DEFINITE);
       }
+      if (fl_thr) {
+        /* residual r = theta / nominal - 1 of each parameter; a flag rises after n_on
+         * samples above threshold and falls after n_off below (hysteresis in time) */
+        int ok = (active >> e & 1) && st[OFF_STATUS] == 0.0 && (double)kg >= warmup;
+        for (j = 0; j < NPAR; ++j) {
+          double res = st[OFF_Z + NSTATE + j] * fl_ref[j] - 1.0;
+          int raw = ok && fabs(res) > fl_thr[j];
+          if (raw == (int)st[OFF_FLAG_RAW + j]) st[OFF_FLAG_RUN + j] += 1.0;
+          else { st[OFF_FLAG_RAW + j] = raw; st[OFF_FLAG_RUN + j] = 1.0; }
+          if (raw != (int)st[OFF_FLAG + j] && st[OFF_FLAG_RUN + j] >= (raw ? n_on : n_off))
+            st[OFF_FLAG + j] = raw;
+          if (store && flag_hist)
+            flag_hist[((long)stored * NEST + e) * NPAR + j] = (unsigned char)st[OFF_FLAG + j];
+        }
+      }
       st[OFF_K] += 1.0;
       if (store) {
         long row = (long)stored * NEST + e;
@@ -177,4 +199,20 @@ int eha_bank_run(int n, const double *u, const double *y, const double *p,
     stored += store;
   }
   return stored;
+}
+
+int eha_bank_run(int n, const double *u, const double *y, const double *p,
+    const double *q, const double *r, const double *lo, const double *hi, int active,
+    double *state, int decim, double *z_hist, double *P_hist, double *nu_hist,
+    double *nis_hist) {
+  return bank_loop(n, u, y, p, q, r, lo, hi, active, state, decim, z_hist, P_hist, nu_hist, nis_hist, 0, 0, 1, 1, 0.0, 0);
+}
+
+int eha_bank_run_flags(int n, const double *u, const double *y, const double *p,
+    const double *q, const double *r, const double *lo, const double *hi, int active,
+    double *state, int decim, double *z_hist, double *P_hist, double *nu_hist,
+    double *nis_hist,
+    const double *fl_ref, const double *fl_thr, int n_on, int n_off, double warmup,
+    unsigned char *flag_hist) {
+  return bank_loop(n, u, y, p, q, r, lo, hi, active, state, decim, z_hist, P_hist, nu_hist, nis_hist, fl_ref, fl_thr, n_on, n_off, warmup, flag_hist);
 }

@@ -18,7 +18,7 @@
 #define EHA_CURRENT_F32_NW 1
 #define EHA_CURRENT_F32_NP 15
 #define EHA_CURRENT_F32_NEST 3
-#define EHA_CURRENT_F32_STATE_LEN 66
+#define EHA_CURRENT_F32_STATE_LEN 72
 
 /* Run the bank over n samples (sample period 1e-05 s).
  *   u        (n, NU)   inputs at each sample, SI; a non-finite input sample is replaced by
@@ -42,5 +42,19 @@ int eha_current_f32_bank_run(int n, const float *u, const float *y, const float 
     const float *q, const float *r, const float *lo, const float *hi, int active,
     float *state, int decim, float *z_hist, float *P_hist, float *nu_hist,
     float *nis_hist);
+
+/* The same loop, also evaluating the parameter flags in C at every sample:
+ *   fl_ref   (NPAR)   scale / nominal of each augmented parameter (residual r = z fl_ref - 1)
+ *   fl_thr   (NPAR)   threshold on |r|
+ *   n_on, n_off       samples above (below) threshold for a flag to rise (fall)
+ *   warmup            global sample index before which no flag rises
+ *   flag_hist (n_out, NEST, NPAR) uint8 flags at the stored samples, or NULL
+ * The flag state is carried in the state buffer (manifest "state_layout": flag_run, flag_raw,
+ * flag), so chunks continue exactly. */
+int eha_current_f32_bank_run_flags(int n, const float *u, const float *y, const float *p,
+    const float *q, const float *r, const float *lo, const float *hi, int active,
+    float *state, int decim, float *z_hist, float *P_hist, float *nu_hist,
+    float *nis_hist, const float *fl_ref, const float *fl_thr, int n_on, int n_off,
+    float warmup, unsigned char *flag_hist);
 
 #endif

@@ -22,7 +22,9 @@ static void copy_real(float *dst, const float *src, int n) {
 #define NU 1
 #define NY 2
 #define NEST 3
-#define ST_LEN 39
+#define NSTATE 3
+#define NPAR 2
+#define ST_LEN 45
 #define SZ_ARG 10
 #define SZ_RES 6
 #define SZ_IW 1
@@ -37,6 +39,9 @@ static void copy_real(float *dst, const float *src, int n) {
 #define OFF_DIVERGED_K 35
 #define OFF_MISSING 36
 #define OFF_MISSING_U 38
+#define OFF_FLAG_RUN 39
+#define OFF_FLAG_RAW 41
+#define OFF_FLAG 43
 #define STATUS_NONFINITE 1
 #define STATUS_NOT_POSITIVE_DEFINITE 2
 
@@ -144,10 +149,12 @@ static void advance(int e, float *st, const float *u, const float *y, const floa
   *nis_out = nis;
 }
 
-int eha_f32_bank_run(int n, const float *u, const float *y, const float *p,
+static int bank_loop(int n, const float *u, const float *y, const float *p,
     const float *q, const float *r, const float *lo, const float *hi, int active,
     float *state, int decim, float *z_hist, float *P_hist, float *nu_hist,
-    float *nis_hist) {
+    float *nis_hist,
+    const float *fl_ref, const float *fl_thr, int n_on, int n_off, float warmup,
+    unsigned char *flag_hist) {
   int k, e, j, stored = 0;
   for (k = 0; k < n; ++k) {
     const float *uk = u + (long)k * NU, *yk = y + (long)k * NY;
@@ -169,6 +176,21 @@ int eha_f32_bank_run(int n, const float *u, const float *y, const float *p,
         if (store && st[OFF_STATUS] == 0.0f && !positive_definite(st + OFF_P))
           mark_diverged(st, STATUS_NOT_POSITIVE_DEFINITE);
       }
+      if (fl_thr) {
+        /* residual r = theta / nominal - 1 of each parameter; a flag rises after n_on
+         * samples above threshold and falls after n_off below (hysteresis in time) */
+        int ok = (active >> e & 1) && st[OFF_STATUS] == 0.0f && (float)kg >= warmup;
+        for (j = 0; j < NPAR; ++j) {
+          float res = st[OFF_Z + NSTATE + j] * fl_ref[j] - 1.0f;
+          int raw = ok && fabsf(res) > fl_thr[j];
+          if (raw == (int)st[OFF_FLAG_RAW + j]) st[OFF_FLAG_RUN + j] += 1.0f;
+          else { st[OFF_FLAG_RAW + j] = raw; st[OFF_FLAG_RUN + j] = 1.0f; }
+          if (raw != (int)st[OFF_FLAG + j] && st[OFF_FLAG_RUN + j] >= (raw ? n_on : n_off))
+            st[OFF_FLAG + j] = raw;
+          if (store && flag_hist)
+            flag_hist[((long)stored * NEST + e) * NPAR + j] = (unsigned char)st[OFF_FLAG + j];
+        }
+      }
       st[OFF_K] += 1.0f;
       if (store) {
         long row = (long)stored * NEST + e;
@@ -182,4 +204,20 @@ int eha_f32_bank_run(int n, const float *u, const float *y, const float *p,
     stored += store;
   }
   return stored;
+}
+
+int eha_f32_bank_run(int n, const float *u, const float *y, const float *p,
+    const float *q, const float *r, const float *lo, const float *hi, int active,
+    float *state, int decim, float *z_hist, float *P_hist, float *nu_hist,
+    float *nis_hist) {
+  return bank_loop(n, u, y, p, q, r, lo, hi, active, state, decim, z_hist, P_hist, nu_hist, nis_hist, 0, 0, 1, 1, 0.0f, 0);
+}
+
+int eha_f32_bank_run_flags(int n, const float *u, const float *y, const float *p,
+    const float *q, const float *r, const float *lo, const float *hi, int active,
+    float *state, int decim, float *z_hist, float *P_hist, float *nu_hist,
+    float *nis_hist,
+    const float *fl_ref, const float *fl_thr, int n_on, int n_off, float warmup,
+    unsigned char *flag_hist) {
+  return bank_loop(n, u, y, p, q, r, lo, hi, active, state, decim, z_hist, P_hist, nu_hist, nis_hist, fl_ref, fl_thr, n_on, n_off, warmup, flag_hist);
 }

@@ -15,7 +15,7 @@
 #define EHA_LINEAR_NW 0
 #define EHA_LINEAR_NP 11
 #define EHA_LINEAR_NEST 3
-#define EHA_LINEAR_STATE_LEN 38
+#define EHA_LINEAR_STATE_LEN 44
 
 /* Run the bank over n samples (sample period 1e-05 s).
  *   u        (n, NU)   inputs at each sample, SI; a non-finite input sample is replaced by
@@ -39,5 +39,19 @@ int eha_linear_bank_run(int n, const double *u, const double *y, const double *p
     const double *q, const double *r, const double *lo, const double *hi, int active,
     double *state, int decim, double *z_hist, double *P_hist, double *nu_hist,
     double *nis_hist);
+
+/* The same loop, also evaluating the parameter flags in C at every sample:
+ *   fl_ref   (NPAR)   scale / nominal of each augmented parameter (residual r = z fl_ref - 1)
+ *   fl_thr   (NPAR)   threshold on |r|
+ *   n_on, n_off       samples above (below) threshold for a flag to rise (fall)
+ *   warmup            global sample index before which no flag rises
+ *   flag_hist (n_out, NEST, NPAR) uint8 flags at the stored samples, or NULL
+ * The flag state is carried in the state buffer (manifest "state_layout": flag_run, flag_raw,
+ * flag), so chunks continue exactly. */
+int eha_linear_bank_run_flags(int n, const double *u, const double *y, const double *p,
+    const double *q, const double *r, const double *lo, const double *hi, int active,
+    double *state, int decim, double *z_hist, double *P_hist, double *nu_hist,
+    double *nis_hist, const double *fl_ref, const double *fl_thr, int n_on, int n_off,
+    double warmup, unsigned char *flag_hist);
 
 #endif
