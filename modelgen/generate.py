@@ -19,6 +19,13 @@ def default_generated_dir() -> Path:
     return Path(env) if env else Path(__file__).resolve().parent.parent / "generated"
 
 
+def file_mode() -> int:
+    """0666 less the process umask (``mkstemp`` creates files 0600; outputs should not be)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
 def emit_all(specs: list[ModelSpec]) -> dict[str, str]:
     files: dict[str, str] = {}
     for spec in specs:
@@ -35,9 +42,7 @@ def write(files: dict[str, str], out_dir: Path) -> list[Path]:
         if path.exists() and path.read_bytes() == text.encode("utf-8"):
             continue
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-        mask = os.umask(0)
-        os.umask(mask)
-        os.chmod(tmp, 0o666 & ~mask)
+        os.chmod(tmp, file_mode())
         with os.fdopen(fd, "wb") as fh:
             fh.write(text.encode("utf-8"))
         os.replace(tmp, path)

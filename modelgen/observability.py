@@ -45,6 +45,7 @@ import casadi as ca
 import numpy as np
 
 from . import identifiability as idf
+from .generate import file_mode
 from . import isolability as iso
 from . import symbolic
 from .errors import ModelSpecError
@@ -711,7 +712,7 @@ def to_json(report: dict) -> str:
 def _write_atomic(path: Path, data: bytes) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.chmod(tmp, _file_mode())
+    os.chmod(tmp, file_mode())
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
@@ -762,7 +763,7 @@ def write_figure(report: dict, path: Path) -> Path:
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".png")
-    os.chmod(tmp, _file_mode())
+    os.chmod(tmp, file_mode())
     os.close(fd)
     try:
         fig.savefig(tmp, dpi=110)
@@ -1094,10 +1095,3 @@ __all__ = ["lie_codistribution", "rank_summary", "in_row_space", "nonlinear_obse
            "observability_matrix", "linearised_observability", "empirical_gramians",
            "ReportOptions", "observability_report", "to_json", "to_markdown", "write_report",
            "write_figure", "resolve_model", "cli"]
-
-
-def _file_mode() -> int:
-    """0666 less the umask (mkstemp creates 0600)."""
-    mask = os.umask(0)
-    os.umask(mask)
-    return 0o666 & ~mask

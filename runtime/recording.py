@@ -16,7 +16,6 @@ from pathlib import Path
 
 import numpy as np
 
-from .atomic import write_text
 from .errors import RecordingError
 
 PERIOD_TOLERANCE = 1e-3   # relative deviation of a time step from T that is accepted
@@ -86,14 +85,6 @@ class RecordingWriter:
         self._fh.close()
         if os.path.exists(self._tmp):
             os.unlink(self._tmp)
-
-
-def write_recording(path: str | Path, t: np.ndarray, columns: list[str], data: np.ndarray) -> Path:
-    """Write a whole recording at once (time column given explicitly)."""
-    buf = io.StringIO()
-    np.savetxt(buf, np.column_stack([t, data]), delimiter=",", fmt="%.17g",
-               header=",".join(["t", *columns]), comments="")
-    return write_text(path, buf.getvalue())
 
 
 def read_recording(path: str | Path, columns: list[str], T: float) -> tuple[np.ndarray, np.ndarray]:

@@ -21,12 +21,12 @@ import numpy as np
 from .atomic import staged_directory, write_json
 from .bank import Bank, precision_model
 from .config import BankConfig
-from .diagnosis import DMatrix, dmatrix_from_manifest
+from .diagnosis import dmatrix_from_manifest
 from .errors import ScenarioError
 from .health import DropoutTracker, ExcitationMonitor, innovation_consistency
 from .recording import RecordingWriter, read_recording
 from .residuals import Evaluation, evaluate
-from .scenario import Fault, Scenario, load_scenario
+from .scenario import Scenario, load_scenario
 from .truth import Schedule, SensorFault, Truth
 
 CHUNK = 100_000            # samples per compiled call

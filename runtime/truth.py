@@ -7,7 +7,6 @@ between chunks so long runs are simulated chunk by chunk without holding every s
 
 from __future__ import annotations
 
-import ctypes
 from dataclasses import dataclass
 
 import numpy as np
@@ -37,10 +36,6 @@ class Schedule:
     t1: float
     v0: float
     v1: float
-
-
-class TruthChunk:
-    """Truth state carried across chunks, and the chunk output."""
 
 
 class Truth:

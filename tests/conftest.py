@@ -19,7 +19,7 @@ import pytest
 REPO = Path(__file__).resolve().parent.parent
 
 try:
-    import runtime  # noqa: F401
+    import runtime  # noqa: F401 -- only: is it importable?
 except ImportError:  # not installed: test the source tree
     sys.path.insert(0, str(REPO))
 

@@ -65,7 +65,6 @@ def test_killed_study_leaves_complete_outputs_or_none(tmp_path):
                                         '[[fault]]\ntarget = "lvdt"\nmode = "zero"\nstart_s = 1.0\n')
     env = clean_env(EHAFDD_CACHE_DIR=os.environ.get("EHAFDD_CACHE_DIR", str(tmp_path / "c")))
     rng = np.random.default_rng(7)
-    outcomes = set()
     for i, delay in enumerate(rng.uniform(0.2, 3.0, size=4)):
         out = tmp_path / f"out{i}"
         _kill_study(tmp_path, out, float(delay), env)
@@ -73,16 +72,13 @@ def test_killed_study_leaves_complete_outputs_or_none(tmp_path):
             res = json.loads((out / "result.json").read_text())
             assert (out / "recording.csv").is_file() and (out / "long.png").is_file()
             assert res["diagnosis"] == "lvdt"
-            outcomes.add("complete")
-        else:
-            outcomes.add("none")
+        # else: nothing was published, which is the other allowed outcome
         r = subprocess.run([sys.executable, "-m", "runtime", "study", str(tmp_path / "long.toml"),
                             "--out", str(out), "--no-figures"], cwd=REPO, env=env,
                            capture_output=True, text=True, timeout=300)
         assert r.returncode == 0, r.stderr
         assert json.loads((out / "result.json").read_text())["diagnosis"] == "lvdt"
         assert not list(tmp_path.glob(f".out{i}.partial-*"))    # the killed run's stage is gone
-    assert outcomes    # at least one kind observed; both are allowed
 
 
 def test_rerun_into_an_existing_folder_replaces_the_result(tmp_path, cli):

@@ -54,7 +54,7 @@ def test_current_dropout_holds_the_input(bank, tmp_path):
 
 
 def test_scattered_nan_in_a_recording(bank, tmp_path):
-    res = study(bank, tmp_path, "rec", recording=True)
+    study(bank, tmp_path, "rec", recording=True)
     lines = (tmp_path / "rec" / "recording.csv").read_text().splitlines()
     rng = np.random.default_rng(0)
     hit = rng.choice(np.arange(1000, len(lines)), size=2000, replace=False)

@@ -3,7 +3,6 @@
 import itertools
 import json
 
-import numpy as np
 import pytest
 
 from runtime.diagnosis import dmatrix_from_manifest, exact_match, isolability, isolate
