@@ -28,9 +28,10 @@ def write_profile_data(path: str, n: int) -> Path:
     P0, then the bank's constants (doubles, native byte order)."""
     import numpy as np
 
-    from runtime.bank import Bank
-    from runtime.bench import FLOOR_CONSTANTS, bench_data
-    from runtime.truth import Truth
+    from runtime.engine.bank import Bank
+    from runtime.bench import bench_data, load_peers
+    FLOOR_CONSTANTS = load_peers().FLOOR_CONSTANTS
+    from runtime.engine.truth import Truth
 
     bank = Bank("eha")
     truth = Truth(bank.manifest["truth"])

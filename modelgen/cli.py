@@ -6,14 +6,19 @@ package's own exceptions and turned into messages by the CLI.
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 from pathlib import Path
+from typing import Mapping
 
 from .errors import ModelSpecError
-from .codegen import FLOAT_SUFFIX, emit
-from .generate import check, default_generated_dir, emit_all, write
+from .emit.codegen import FLOAT_SUFFIX, emit
+from .emit.generate import check, default_generated_dir, emit_all, write
 from .models import (CHANGED_MODELS, FLOAT_BUILDS, MODELS, TRUTH_MODELS, get_model,
-                     load_model_file, shipped_models)
+                     load_model_file, load_truths_file, shipped_models)
+from .analysis.observability import ReportOptions, observability_report
+from .report.observability import to_markdown, write_report
+from .spec import ModelSpec
 from .truth import emit_truth
 
 
@@ -23,12 +28,13 @@ def resolve_models(names: list[str] | None):
     and the float builds that ``generate`` ships."""
     specs, truths = [], []
     if not names:
-        specs = [build() for _, build in sorted(MODELS.items())]
+        specs = [get_model(name) for name in sorted(MODELS)]
         truths = [build() for _, build in sorted(TRUTH_MODELS.items())]
         return specs, truths
     for name in names:
         if name.endswith(".py") or "/" in name:
             specs.extend(load_model_file(name))
+            truths.extend(load_truths_file(name))
         elif name in TRUTH_MODELS:
             truths.append(TRUTH_MODELS[name]())
         else:
@@ -74,7 +80,7 @@ def select_models(models: list[str] | None, precision: str | None = None):
         raise ModelSpecError(f"--precision: expected double or float; got {precision!r}")
     if not models:
         specs, truths = resolve_models(None)
-        specs += [build() for _, build in sorted(CHANGED_MODELS.items())]
+        specs += [get_model(name) for name in sorted(CHANGED_MODELS)]
         floats = [get_model(name) for name in FLOAT_BUILDS]
     else:
         shipped = shipped_models()
@@ -132,3 +138,71 @@ def generate(models: list[str] | None, out: str | None, check_only: bool, out_st
 
 
 __all__ = ["generate", "resolve_models", "select_models", "emit_models", "ModelSpecError"]
+
+
+# -- observability --------------------------------------------------------------------------------
+
+def resolve_model(name: str) -> ModelSpec:
+    """A shipped model by name, or ``path.py`` / ``path.py:NAME`` of a user's model file."""
+    if name.endswith(".py") or ".py:" in name or "/" in name:
+        path, _, pick = name.partition(".py:")
+        path = path + ".py" if pick or not path.endswith(".py") else path
+        specs = load_model_file(path)
+        if pick:
+            chosen = [s for s in specs if s.name == pick]
+            if not chosen:
+                names = ", ".join(s.name for s in specs)
+                raise ModelSpecError(f"--model: {path} declares {names}; got {pick!r}")
+            return chosen[0]
+        if len(specs) != 1:
+            raise ModelSpecError(f"--model: {path} declares several models "
+                                 f"({', '.join(s.name for s in specs)}); pick one as {path}:NAME")
+        return specs[0]
+    return get_model(name)
+
+
+def observability(model: str | ModelSpec = "eha", json_path: str | None = None,
+                  md_path: str | None = None, options: ReportOptions | None = None,
+                  out_stream=None, tuning: Mapping | None = None) -> int:
+    """``ehafdd observability``: compute the report, write it, return the exit code.
+
+    Parameters
+    ----------
+    model : str or ModelSpec
+        A shipped model's name, ``path.py`` or ``path.py:NAME`` of a model file, or a spec.
+    json_path, md_path : str, optional
+        Where to write the JSON and the Markdown (the PNG goes beside the Markdown).  Without
+        either the Markdown goes to standard output.
+    options : ReportOptions, optional
+    tuning : mapping, optional
+        Bank tuning arrays validated by the runtime's configuration parser (``--config``);
+        default the tuning the model declares.
+
+    Returns
+    -------
+    int
+        0 when every estimator is observable along the nominal trajectory and every fault is
+        detectable and isolable; 1 otherwise (the report is written either way and the reasons
+        are printed to standard error).
+
+    Raises
+    ------
+    ModelSpecError
+        Unknown model, no usable truth model, or options that do not fit (the CLI exits 2).
+    """
+    out = sys.stdout if out_stream is None else out_stream
+    spec = model if isinstance(model, ModelSpec) else resolve_model(model)
+    options = options or ReportOptions()
+    if tuning is not None:
+        options = dataclasses.replace(options, tuning=tuning)
+    report = observability_report(spec, options)
+    if json_path or md_path:
+        for p in write_report(report, json_path, md_path):
+            print(f"wrote {p}", file=out)
+    else:
+        print(to_markdown(report), file=out)
+    for w in report["warnings"]:
+        print(f"ehafdd observability: warning: {w}", file=sys.stderr)
+    failed = (not all(e["observable"] for e in report["estimators"].values())
+              or not all(report["isolable"].values()))
+    return 1 if failed else 0

@@ -150,6 +150,11 @@ class ModelSpec:
         ``"euler"`` (forward Euler, the paper's eq. 2.3).
     truth : str or None
         Name of the truth model that fault studies of this bank simulate.
+    tuning : mapping
+        The bank's default tuning, declared beside the model: the same structure as a bank
+        configuration file (``filter.q_rate``, ``filter.p0_std``, ``filter.r_std``, per-estimator
+        tables, ``residuals``).  Written into the manifest (``default_config``), where the runtime
+        validates it with the one parser of bank configurations; empty means the parser's defaults.
     """
 
     name: str
@@ -168,6 +173,7 @@ class ModelSpec:
     discretisation: str = "euler"
     truth: str | None = None
     notes: tuple[str, ...] = field(default=())
+    tuning: Mapping = field(default_factory=dict, compare=False)
 
     def __post_init__(self):
         validate(self)

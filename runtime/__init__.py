@@ -5,6 +5,6 @@ Its numerics need numpy, ctypes and a C compiler only; it never imports :mod:`mo
 exception is ``runtime/cli.py`` handing the model-side verbs to modelgen).
 """
 
-from .bank import Bank, BankRun
+from .engine.bank import Bank, BankRun
 
 __all__ = ["Bank", "BankRun"]

@@ -6,13 +6,13 @@ One process, one data set: a noisy fault-free closed-loop run of the truth model
 * the generated bank in its C loop (``Bank.run`` over all N samples, no histories), and E1 alone;
 * the floor: the same bank written by hand in C, specialised to the model's sparsity
   (``benchmarks/floor_eha.c`` of a source checkout: benchmark code, not product code), compiled
-  with the runtime's own flags by :func:`runtime.build.build_library`; the same two loads;
+  with the runtime's own flags by :func:`runtime.contract.build.build_library`; the same two loads;
 * the per-step peers, each over a shorter slice: one ctypes call of ``<m>_bank_run`` per sample
   (the call overhead), ``Bank.run`` per sample (the Python API), the generated step functions
   called through ``casadi.external`` (``casadi.Function`` per step), a plain numpy EKF and
   filterpy's ``ExtendedKalmanFilter``;
 * the pipeline: the truth alone, a 10 s fault-free study in process (truth + bank + evaluation,
-  :func:`runtime.study.simulate`), ``ehafdd study`` end to end in a subprocess with and without the
+  :func:`runtime.studies.study.simulate`), ``ehafdd study`` end to end in a subprocess with and without the
   recording (warm compile cache), the peak RSS of a 100 s study, and ``ehafdd generate`` plus the
   compile of the EHA model from scratch.
 
@@ -25,14 +25,17 @@ this machine's; the ratios, measured in the same run, are what carries between m
 Units: "ns per sample" is the time to process one 10 us sample with the whole bank (E1, E2, E3);
 rows marked E1 process one sample with E1 only.  A per-step peer's bank time is the sum of its
 three estimators' times.
+
+This module is longer than the others (~800 lines) for a reason: it is one concept, the benchmark
+harness -- the timers, the agreement checks and the report of every row are one table's parts and
+read best together.  The peers themselves are benchmark code outside the product
+(``benchmarks/eha_peers.py``, ``benchmarks/floor_eha.c``).
 """
 
 from __future__ import annotations
 
-import ctypes
 import gc
 import json
-import math
 import os
 import platform
 import shutil
@@ -46,15 +49,15 @@ from pathlib import Path
 
 import numpy as np
 
-from .atomic import write_json
-from .bank import Bank
-from .build import CFLAGS, build_library, compiler_version, find_compiler
+from .engine.bank import Bank
+from .contract.build import CFLAGS, build_library, compiler_version, find_compiler
 from .errors import BuildError
-from .loader import bind, c_ptr, generated_dir
-from .truth import Truth
+from .contract.loader import bind, c_ptr, generated_dir
+from .engine.truth import Truth
+from .io.scenario import PAPER_COMMAND
 
 MODEL = "eha"
-COMMAND = (0.5, 0.5, 18.0)       # deg: offset, amplitude, rad/s (the paper's command)
+COMMAND = PAPER_COMMAND.as_tuple()
 SEED = 1
 TOL = 1e-9                       # agreement with the generated bank (scaled, relative)
 FLOOR_Z = 1e-3                   # below this a scaled state is compared in absolute terms
@@ -75,15 +78,6 @@ TARGETS = {   # name: (comparison, goal, unit, description)
     "regenerate_compile_s": ("<=", 5.0, "s", "regenerate + compile the EHA model from scratch"),
     "study_100s_peak_rss_mb": ("<=", 500.0, "MiB", "peak RSS of a 100 s study"),
 }
-
-# the floor's constants, in the order of its C enum (filled by name from the manifest)
-FLOOR_CONSTANTS = ("lT", "m", "A", "Vo", "beq", "C1g", "C2g", "Ps", "wv")
-FLOOR_LAYOUT = {"z": 0, "P": 5, "length": 25}      # P: packed upper triangle (15)
-# what floor_eha.c was written for; checked against the manifest before it is used
-FLOOR_MODEL = {"states": ["x", "v", "Pm", "Ksd", "beta"], "input_states": ["i_v"],
-               "inputs": ["i_c"], "measurements": ["x", "pm"],
-               "bank": {"E1": ["x", "pm"], "E2": ["x"], "E3": ["pm"]}}
-
 
 # -- results ------------------------------------------------------------------------------------
 
@@ -171,223 +165,26 @@ def benchmarks_dir() -> Path:
     return Path(env) if env else Path(__file__).resolve().parent.parent / "benchmarks"
 
 
-def _floor_mismatch(manifest: dict) -> str | None:
-    got = {"states": [s["name"] for s in manifest["states"]],
-           "input_states": [s["name"] for s in manifest["input_states"]],
-           "inputs": [s["name"] for s in manifest["inputs"]],
-           "measurements": [s["name"] for s in manifest["measurements"]],
-           "bank": {e["name"]: list(e["measurements"]) for e in manifest["bank"]}}
-    for key, want in FLOOR_MODEL.items():
-        if got[key] != want:
-            return f"floor_eha.c is written for {key} = {want}; the manifest has {got[key]}"
-    names = {c["name"] for c in manifest["constants"]}
-    missing = [c for c in FLOOR_CONSTANTS if c not in names]
-    if missing or manifest.get("discretisation") != "euler":
-        return (f"floor_eha.c needs Euler and the constants {', '.join(FLOOR_CONSTANTS)}; "
-                f"missing {missing}, discretisation {manifest.get('discretisation')!r}")
-    return None
+def load_peers():
+    """The hand-written peers (``benchmarks/eha_peers.py``: numpy and filterpy EKFs, the C floor),
+    imported by path; ``FileNotFoundError`` without a source checkout."""
+    import importlib.util
+    path = benchmarks_dir() / "eha_peers.py"
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} not found: the peers are benchmark code of a source "
+                                "checkout (set EHAFDD_BENCHMARKS_DIR to its benchmarks/)")
+    if "ehafdd_eha_peers" in sys.modules:
+        return sys.modules["ehafdd_eha_peers"]
+    spec = importlib.util.spec_from_file_location("ehafdd_eha_peers", path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["ehafdd_eha_peers"] = module
+    spec.loader.exec_module(module)
+    return module
 
 
-class FloorBank:
-    """The hand-written C bank of ``benchmarks/floor_eha.c``, with the generated bank's inputs.
-
-    Raises ``FileNotFoundError`` when the source is not there (an installed package without the
-    source checkout) and ``ValueError`` when the model is not the one it was written for.
-    """
-
-    def __init__(self, bank: Bank):
-        src = benchmarks_dir() / "floor_eha.c"
-        if not src.is_file():
-            raise FileNotFoundError(f"{src} not found: the floor is benchmark code of a source "
-                                    "checkout (set EHAFDD_BENCHMARKS_DIR to its benchmarks/)")
-        bad = _floor_mismatch(bank.manifest)
-        if bad:
-            raise ValueError(bad)
-        with tempfile.TemporaryDirectory(prefix="ehafdd-floor-") as tmp:
-            # a folder of its own, so that only floor_eha.c enters the build key
-            shutil.copy2(src, Path(tmp) / src.name)
-            self.library_path = build_library("floor_eha", Path(tmp), [src.name])
-        self.cdll = ctypes.CDLL(str(self.library_path))
-        if self.cdll.floor_eha_state_length() != FLOOR_LAYOUT["length"]:
-            raise ValueError("floor_eha.c and runtime/bench.py disagree on the state layout")
-        self._run = self.cdll.floor_eha_run
-        self._run.restype = ctypes.c_int
-        vp, ci = ctypes.c_void_p, ctypes.c_int
-        self._run.argtypes = [ci, vp, vp, vp, vp, ctypes.c_double, vp, vp, vp, vp, ci, vp, ci,
-                              vp, vp, vp]
-        m = bank.manifest
-        value = {c["name"]: c["value"] for c in m["constants"]}
-        self.constants = np.array([value[c] for c in FLOOR_CONSTANTS])
-        self.scales = np.array([s["scale"] for s in m["states"]]
-                               + [s["scale"] for s in m["measurements"]])
-        self.T = float(m["T"])
-        self.config = bank.config
-        self.names = list(bank.names)
-        iu = np.triu_indices(5)
-        self._iu = iu
-
-    def initial_state(self) -> np.ndarray:
-        c = self.config
-        st = np.zeros((len(self.names), FLOOR_LAYOUT["length"]))
-        st[:, :5] = c.z0
-        st[:, 5:20] = c.p0[:, self._iu[0], self._iu[1]]
-        return st
-
-    def active(self, estimators=None) -> int:
-        return sum(1 << e for e, name in enumerate(self.names)
-                   if estimators is None or name in estimators)
-
-    def run(self, u, y, state=None, decimate: int = 0, keep_P: bool = False, active: int = 7):
-        """Run over ``n`` samples; return ``(z (n_out, 3, 5), P or None, nis, state)``."""
-        u = np.ascontiguousarray(u, dtype=float).reshape(-1)
-        y = np.ascontiguousarray(y, dtype=float).reshape(-1, 2)
-        n = len(u)
-        st = self.initial_state() if state is None else state
-        n_out = 0 if decimate <= 0 else (n - 1) // decimate + 1
-        z = np.empty((n_out, 3, 5))
-        P = np.empty((n_out, 3, 5, 5)) if keep_P else None
-        nis = np.empty((n_out, 3))
-        c = self.config
-        got = self._run(n, c_ptr(u), c_ptr(y), c_ptr(self.constants), c_ptr(self.scales), self.T,
-                        c_ptr(np.ascontiguousarray(c.q)), c_ptr(np.ascontiguousarray(c.r)),
-                        c_ptr(c.lo), c_ptr(c.hi), active, c_ptr(st), decimate, c_ptr(z),
-                        c_ptr(P), c_ptr(nis))
-        if got != n_out:
-            raise RuntimeError(f"internal: floor stored {got} samples, expected {n_out}")
-        return z, P, nis, st
-
-
-# -- Python peers: a numpy EKF and filterpy's -------------------------------------------------
-
-class EhaNumpyModel:
-    """The scaled ``eha`` estimator model in numpy (constants and scales from the manifest).
-
-    Forward Euler at T of ``x' = v``, ``v' = (-Ksd x / lT^2 - beq v + A Pm) / m``,
-    ``Pm' = 4 beta / Vo k(x) (C1g i_v g(Pm) - A v - C2g Pm)`` with ``k = 1 / (1 - (2 A x / Vo)^2)``
-    and ``g = sqrt(max(1 - sign(i_v) Pm / Ps, 1e-6))``; valve lag ``i_v+ = i_v + T wv (i_c - i_v)``;
-    ``h(z)`` selects x and Pm.
-    """
-
-    ORIFICE_FLOOR = 1e-6
-
-    def __init__(self, manifest: dict):
-        self.c = {c["name"]: c["value"] for c in manifest["constants"]}
-        self.T = float(manifest["T"])
-        self.S = np.array([s["scale"] for s in manifest["states"]])
-        self.My = np.array([s["scale"] for s in manifest["measurements"]])
-        names = [s["name"] for s in manifest["states"]]
-        self.H_full = np.zeros((len(self.My), len(self.S)))
-        for j, m in enumerate(manifest["measurements"]):
-            self.H_full[j, names.index({"x": "x", "pm": "Pm"}[m["name"]])] = 1.0
-        self._eye = np.eye(len(self.S))
-        self._TSS = self.T * self.S[None, :] / self.S[:, None]
-
-    def _parts(self, z, i_v):
-        c = self.c
-        x, v, Pm, Ksd, beta = (self.S * z).tolist()
-        sgn = math.copysign(1.0, i_v) if i_v != 0.0 else 0.0
-        a = 1.0 - sgn * Pm / c["Ps"]
-        g = math.sqrt(max(a, self.ORIFICE_FLOOR))
-        eps = 2 * c["A"] * x / c["Vo"]
-        stiff = 1.0 / (1.0 - eps ** 2)
-        flow = c["C1g"] * i_v * g - c["A"] * v - c["C2g"] * Pm
-        return x, v, Pm, Ksd, beta, sgn, a, g, eps, stiff, flow
-
-    def f(self, z, i_v):
-        c = self.c
-        x, v, Pm, Ksd, beta, sgn, a, g, eps, stiff, flow = self._parts(z, i_v)
-        xdot = np.array([v, (-Ksd / c["lT"] ** 2 * x - c["beq"] * v + c["A"] * Pm) / c["m"],
-                         4 * beta / c["Vo"] * stiff * flow, 0.0, 0.0])
-        return z + self.T * xdot / self.S
-
-    def F(self, z, i_v):
-        """``df/dz = I + T S^-1 J S`` with the physical Jacobian ``J`` written out."""
-        c = self.c
-        x, v, Pm, Ksd, beta, sgn, a, g, eps, stiff, flow = self._parts(z, i_v)
-        k = 4 * beta / c["Vo"]
-        dg = -sgn / (2 * c["Ps"] * g) if a > self.ORIFICE_FLOOR else 0.0
-        lm = c["lT"] ** 2 * c["m"]
-        J = np.zeros((5, 5))
-        J[0, 1] = 1.0
-        J[1, 0] = -Ksd / lm
-        J[1, 1] = -c["beq"] / c["m"]
-        J[1, 2] = c["A"] / c["m"]
-        J[1, 3] = -x / lm
-        J[2, 0] = k * stiff ** 2 * 2 * eps * 2 * c["A"] / c["Vo"] * flow
-        J[2, 1] = -k * stiff * c["A"]
-        J[2, 2] = k * stiff * (c["C1g"] * i_v * dg - c["C2g"])
-        J[2, 4] = 4 / c["Vo"] * stiff * flow
-        return self._eye + J * self._TSS
-
-    def valve(self, i_v, i_c):
-        return i_v + self.T * self.c["wv"] * (i_c - i_v)
-
-
-def numpy_ekf(model: EhaNumpyModel, cfg, e: int, rows: list[int], u, y):
-    """A plain numpy EKF of estimator ``e`` over ``u (n, 1)``, ``y (n, n_y)``; ``z (n, 5), P``.
-
-    Sample 0 initialises; sample k predicts with u[k-1] (F at the previous estimate), updates with
-    the estimator's rows of y[k] (H at the predicted state), Joseph form, clip, symmetrise.
-    """
-    n = len(u)
-    q, r = np.diag(cfg.q[e]), cfg.r[e]
-    z, P, i_v = cfg.z0[e].copy(), cfg.p0[e].copy(), 0.0
-    H = model.H_full[rows]
-    R = np.diag(r[rows])
-    My = model.My[rows]
-    eye = np.eye(5)
-    Z, PP = np.empty((n, 5)), np.empty((n, 5, 5))
-    Z[0], PP[0] = z, P
-    for k in range(1, n):
-        F = model.F(z, i_v)
-        z_pred = model.f(z, i_v)
-        i_v = model.valve(i_v, u[k - 1, 0])
-        P_pred = F @ P @ F.T + q
-        nu = y[k, rows] / My - H @ z_pred
-        S = H @ P_pred @ H.T + R
-        K = np.linalg.solve(S, H @ P_pred).T
-        z = np.minimum(np.maximum(z_pred + K @ nu, cfg.lo), cfg.hi)
-        IKH = eye - K @ H
-        P = IKH @ P_pred @ IKH.T + K @ R @ K.T
-        P = 0.5 * (P + P.T)
-        Z[k], PP[k] = z, P
-    return Z, PP
-
-
-def filterpy_ekf(model: EhaNumpyModel, cfg, e: int, rows: list[int], u, y):
-    """filterpy's ``ExtendedKalmanFilter`` on the same model: z (n, 5), P (n, 5, 5).
-
-    ``F`` is set at the previous estimate before ``predict`` (which calls the overridden
-    ``predict_x``, carrying the valve-lag state); ``update`` takes H at the predicted state.
-    filterpy neither clips nor symmetrises (the bounds never bind on this data).
-    """
-    from filterpy.kalman import ExtendedKalmanFilter
-
-    class _Ekf(ExtendedKalmanFilter):
-        i_v = 0.0
-
-        def predict_x(self, u=0):
-            self.x = model.f(self.x.ravel(), self.i_v).reshape(-1, 1)
-            self.i_v = model.valve(self.i_v, u)
-
-    ekf = _Ekf(dim_x=5, dim_z=len(rows))
-    ekf.x = cfg.z0[e].reshape(-1, 1).copy()
-    ekf.P = cfg.p0[e].copy()
-    ekf.Q = np.diag(cfg.q[e])
-    R = np.diag(cfg.r[e][rows])
-    H = model.H_full[rows]
-    My = model.My[rows]
-    hj = (lambda x: H)
-    hx = (lambda x: H @ x)
-    n = len(u)
-    Z, PP = np.empty((n, 5)), np.empty((n, 5, 5))
-    Z[0], PP[0] = ekf.x.ravel(), ekf.P
-    for k in range(1, n):
-        ekf.F = model.F(ekf.x.ravel(), ekf.i_v)
-        ekf.predict(u=u[k - 1, 0])
-        ekf.update((y[k, rows] / My).reshape(-1, 1), HJacobian=hj, Hx=hx, R=R)
-        Z[k], PP[k] = ekf.x.ravel(), ekf.P
-    return Z, PP
+def floor_bank(bank: Bank):
+    """The hand-written floor for ``bank`` (see :func:`load_peers`)."""
+    return load_peers().FloorBank(bank, build_library, c_ptr)
 
 
 # -- casadi.Function per step ---------------------------------------------------------------------
@@ -468,7 +265,7 @@ def _timed(fn) -> tuple[int, object]:
     return t1 - t0, out
 
 
-def time_c_loops(bank: Bank, floor: FloorBank | None, u, y, repeats: int) -> dict[str, Method]:
+def time_c_loops(bank: Bank, floor, u, y, repeats: int) -> dict[str, Method]:
     """The compiled loops over all N samples, repeats interleaved so drift hits all alike."""
     n = len(u)
     big = n + 1                               # store only sample 0: no histories
@@ -614,9 +411,9 @@ def _cli(args: list[str], **env: str) -> tuple[float, subprocess.CompletedProces
 
 
 def time_pipeline(bank: Bank, truth: Truth, duration_s: float, repeats: int) -> dict:
-    """The study in process: :func:`runtime.study.simulate` and its result (truth, bank, eval)."""
-    from .scenario import parse_scenario
-    from .study import result_dict, simulate
+    """The study in process: :func:`runtime.studies.study.simulate` and its result (truth, bank, eval)."""
+    from .io.scenario import parse_scenario
+    from .studies.study import result_dict, simulate
 
     data = {"name": "bench-fault-free", "duration_s": duration_s, "seed": SEED, "model": MODEL,
             "command": dict(zip(("offset_deg", "amplitude_deg", "omega_rad_s"), COMMAND))}
@@ -756,7 +553,7 @@ def run_bench(quick: bool = False) -> dict:
 
     floor = None
     try:
-        floor = FloorBank(bank)
+        floor = floor_bank(bank)
     except (FileNotFoundError, ValueError, BuildError) as exc:
         notes.append(f"floor unavailable: {exc}")
 
@@ -796,20 +593,32 @@ def run_bench(quick: bool = False) -> dict:
         one = Method("casadi_e1", "casadi.Function (external) per step", "E1", reason=str(exc))
     methods[whole.key], methods[one.key] = whole, one
 
-    model = EhaNumpyModel(bank.manifest)
-    whole, one = time_per_estimator(
-        "numpy", "numpy EKF per step",
-        lambda e, rows: numpy_ekf(model, bank.config, e, rows, up, yp),
-        bank, up, yp, cfg["py_repeats"], ref_py.z, ref_py.P)
+    try:
+        peers = load_peers()
+        model = peers.EhaModel.from_manifest(bank.manifest)
+        why_not = None
+    except (FileNotFoundError, KeyError) as exc:
+        why_not = f"numpy and filterpy peers unavailable: {exc}"
+        notes.append(why_not)
+    if why_not is None:
+        whole, one = time_per_estimator(
+            "numpy", "numpy EKF per step",
+            lambda e, rows: peers.numpy_ekf(model, bank.config, e, rows, up, yp),
+            bank, up, yp, cfg["py_repeats"], ref_py.z, ref_py.P)
+    else:
+        whole = Method("numpy", "numpy EKF per step", "bank", reason=why_not)
+        one = Method("numpy_e1", "numpy EKF per step", "E1", reason=why_not)
     methods[whole.key], methods[one.key] = whole, one
     try:
         import filterpy  # noqa: F401
+        if why_not is not None:
+            raise ImportError(why_not)
         whole, one = time_per_estimator(
             "filterpy", "filterpy ExtendedKalmanFilter",
-            lambda e, rows: filterpy_ekf(model, bank.config, e, rows, up, yp),
+            lambda e, rows: peers.filterpy_ekf(model, bank.config, e, rows, up, yp),
             bank, up, yp, cfg["py_repeats"], ref_py.z, ref_py.P)
-    except ImportError:
-        why = "filterpy is not installed (pip install filterpy, or the test extra)"
+    except ImportError as exc:
+        why = why_not or f"filterpy is not installed (pip install filterpy, or the test extra): {exc}"
         whole = Method("filterpy", "filterpy ExtendedKalmanFilter", "bank", reason=why)
         one = Method("filterpy_e1", "filterpy ExtendedKalmanFilter", "E1", reason=why)
     methods[whole.key], methods[one.key] = whole, one
@@ -981,13 +790,3 @@ def format_report(res: dict) -> str:
     lines.append("all methods agree with the generated bank" if res["all_agree"] else
                  f"DISAGREEMENT with the generated bank: {', '.join(res['disagree'])}")
     return "\n".join(lines)
-
-
-def cli_bench(args) -> int:
-    """``ehafdd bench [--json PATH] [--quick]``: exit 0, or 1 when a method disagrees."""
-    res = run_bench(quick=args.quick)
-    print(format_report(res))
-    if args.json:
-        write_json(args.json, res)
-        print(f"wrote {args.json}")
-    return 0 if res["all_agree"] else 1

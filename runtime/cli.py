@@ -1,16 +1,19 @@
-"""The ``ehafdd`` command line (also ``python -m runtime``).
+"""The ``ehafdd`` command line (also ``python -m runtime``): the parser and every handler.
 
 Exit codes: 0 ok, 1 failed or stale, 2 usage or bad input.  Nothing runs at import time.  The
 model-side verbs (``generate``, ``observability``) are handed to modelgen's own CLI functions;
-everything else is the runtime's.
+everything else is the runtime's.  Handlers live here, not in the numerics modules, so that no
+numerics module needs to import another one back.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
+from pathlib import Path
 
-from .errors import (BuildError, ConfigError, ManifestError, RecordingError, ScenarioError)
+from .errors import BuildError, ConfigError, ManifestError, RecordingError, ScenarioError
 
 USAGE_ERRORS = (ScenarioError, ConfigError, RecordingError)
 
@@ -35,12 +38,12 @@ def _parser() -> argparse.ArgumentParser:
     o.add_argument("--json", help="write the report as JSON to this path")
     o.add_argument("--md", help="write the report as Markdown to this path (PNG beside it)")
     o.add_argument("--config", help="bank configuration TOML for the EKF runs (default: the "
-                   "model's shipped one)")
+                   "model's declared tuning)")
 
     s = sub.add_parser("study", help="run one fault study from a scenario file")
     s.add_argument("scenario", help="scenario TOML file")
     s.add_argument("--out", required=True, help="output folder")
-    s.add_argument("--config", help="bank configuration TOML (default: the model's shipped one)")
+    s.add_argument("--config", help="bank configuration TOML (default: the model's declared tuning)")
     s.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     s.add_argument("--no-recording", action="store_true", help="skip writing the CSV recording")
     s.add_argument("--model", help="the bank to run (default: the scenario's model)")
@@ -53,9 +56,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--precision", choices=("double", "float"), default="double",
                    help="float runs the single-precision build <model>_f32")
     p.add_argument("--config", help="bank configuration TOML")
+    p.add_argument("--cases", help="folder with paper.toml and the paper's scenario files "
+                   "(default: examples/paper of the source, or the installed copy)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
 
-    d = sub.add_parser("diagnose", help="run the bank on a recorded CSV (t, i_c, x, pm)")
+    d = sub.add_parser("diagnose", help="run the bank on a recorded CSV (t, inputs, measurements)")
     d.add_argument("recording", help="CSV file")
     d.add_argument("--out", required=True, help="output folder")
     d.add_argument("--model", default="eha", help="bank to run (default eha); the recording's "
@@ -70,39 +75,154 @@ def _parser() -> argparse.ArgumentParser:
     c = sub.add_parser("campaign", help="Monte Carlo fault campaign with detection statistics")
     c.add_argument("config", help="campaign TOML file")
     c.add_argument("--out", required=True, help="output folder (rerun with the same folder to resume)")
-    c.add_argument("--workers", type=int, help="local worker processes (default: CPU count)")
-    c.add_argument("--scheduler", help="address of a Dask distributed scheduler")
+    where = c.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=_positive_int, help="local worker processes (default: "
+                       "CPU count)")
+    where.add_argument("--scheduler", help="address of a Dask distributed scheduler")
     return ap
 
 
-def _dispatch(args) -> int:
-    if args.command == "generate":
-        from modelgen.cli import generate
-        return generate(args.model, args.out, args.check, precision=args.precision)
-    if args.command == "observability":
-        from modelgen.observability import ReportOptions, cli as observability_cli
-        options = ReportOptions(config=args.config) if args.config else None
-        return observability_cli(args.model, args.json, args.md, options)
-    if args.command == "bench":
-        from .bench import cli_bench
-        return cli_bench(args)
-    if args.command == "campaign":
-        from .campaign import cli_campaign
-        return cli_campaign(args)
-    from . import study
-    if args.command == "study":
-        return study.cli_study(args)
-    if args.command == "paper":
-        return study.cli_paper(args)
-    if args.command == "diagnose":
-        return study.cli_diagnose(args)
-    raise AssertionError(args.command)
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {value}")
+    return value
+
+
+# -- handlers -------------------------------------------------------------------------------------
+
+def _summary_line(res: dict) -> str:
+    det = res.get("detection_time_s")
+    iso = res.get("isolation_time_s")
+    ms = (lambda v: "-" if v is None else f"{v * 1e3:.1f} ms")
+    return (f"{res['scenario']}: diagnosis {res['diagnosis']} ({res['signature_text']}), "
+            f"detected {ms(det)}, isolated {ms(iso)} after the fault")
+
+
+def cmd_study(args) -> int:
+    from .engine.bank import precision_model
+    from .io.scenario import load_scenario
+    from .studies.study import run_study
+    scenario = load_scenario(args.scenario)
+    model = precision_model(args.model or scenario.model, args.precision)
+    if model != scenario.model:          # --model / --precision override the scenario's model
+        scenario = dataclasses.replace(scenario, model=model)
+    res = run_study(scenario, args.out, args.config, figures=not args.no_figures,
+                    recording=not args.no_recording)
+    print(_summary_line(res))
+    print(f"wrote {Path(args.out) / 'result.json'}")
+    return 0
+
+
+def cmd_diagnose(args) -> int:
+    from .studies.study import run_recording
+    res = run_recording(args.recording, args.out, args.model, args.config,
+                        figures=not args.no_figures)
+    if res["ignored_columns"]:
+        print(f"ehafdd diagnose: warning: columns {', '.join(res['ignored_columns'])} are not "
+              f"used by model {args.model!r} (recorded for another model? pass --model)",
+              file=sys.stderr)
+    print(f"{res['scenario']}: diagnosis {res['diagnosis']} ({res['signature_text']})")
+    print(f"wrote {Path(args.out) / 'result.json'}")
+    return 0
+
+
+def cmd_paper(args) -> int:
+    from .engine.bank import precision_model
+    from .studies.paper import run_paper
+    table = run_paper(args.out, model=precision_model(args.model, args.precision),
+                      config=args.config, figures=not args.no_figures, cases=args.cases)
+    print(table["markdown_table"])
+    print(f"wrote {Path(args.out) / 'dmatrix.md'} and {Path(args.out) / 'dmatrix.json'}")
+    return 0 if table["all_match"] else 1
+
+
+def cmd_campaign(args) -> int:
+    from .io.campaign_file import load_campaign
+    from .io.detector_config import TEST_TITLES
+    from .studies.campaign import run_campaign
+    camp = load_campaign(args.config)
+    try:
+        s = run_campaign(camp, args.out, workers=args.workers, scheduler=args.scheduler)
+    except ImportError as exc:
+        print(f"ehafdd campaign: error: --scheduler needs dask.distributed ({exc}); "
+              "install it with: pip install 'dask[distributed]'", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        if args.scheduler:
+            print(f"ehafdd campaign: error: cannot reach the Dask scheduler at "
+                  f"{args.scheduler!r}: {exc}", file=sys.stderr)
+            return 2
+        raise
+    except Exception as exc:  # noqa: BLE001 -- a remote failure arrives as the cluster's own type
+        if not args.scheduler or isinstance(exc, USAGE_ERRORS):
+            raise
+        print(f"ehafdd campaign: error: the Dask cluster at {args.scheduler!r} failed: "
+              f"{type(exc).__name__}: {exc}. The scheduler and every worker must import ehafdd "
+              "(install it there, or put the checkout on PYTHONPATH); runs already recorded in "
+              f"{args.out} are kept, rerun to resume", file=sys.stderr)
+        return 1
+    ri = s["run_info"]
+    print(f"{s['campaign']}: {s['runs']['total']} runs ({ri['runs_run']} run now, "
+          f"{ri['runs_resumed']} already done) in {ri['wall_time_s']:.1f} s on "
+          f"{ri['executor']} x {ri['workers']}")
+    for name, tests in s["verdict"].items():
+        for t in ("threshold", "combined"):
+            v = tests[t]
+            iso = "-" if v["correct_isolation"] is None else f"{100 * v['correct_isolation']:.1f} %"
+            print(f"  {name:>8} {TEST_TITLES[t]:>16}: correct isolation {iso}, "
+                  f"{v['false_alarms']} false alarm(s) in {v['fault_free_hours']} h")
+    out = Path(args.out)
+    print(f"wrote {out / 'summary.json'}, {out / 'summary.md'}, {out / 'bank-designed.toml'} "
+          f"and {len(s['roc_png'])} ROC PNGs")
+    return 0
+
+
+def cmd_bench(args) -> int:
+    """``ehafdd bench [--json PATH] [--quick]``: exit 0, or 1 when a method disagrees."""
+    from .bench import format_report, run_bench
+    from .io.atomic import write_json
+    res = run_bench(quick=args.quick)
+    print(format_report(res))
+    if args.json:
+        write_json(args.json, res)
+        print(f"wrote {args.json}")
+    return 0 if res["all_agree"] else 1
+
+
+def cmd_generate(args) -> int:
+    from modelgen.cli import generate
+    return generate(args.model, args.out, args.check, precision=args.precision)
+
+
+def cmd_observability(args) -> int:
+    from modelgen.cli import observability
+    tuning = None
+    if args.config:
+        tuning = _tuning_for_modelgen(args.model, args.config)
+    return observability(args.model, args.json, args.md, tuning=tuning)
+
+
+def _tuning_for_modelgen(model: str, path: str) -> dict:
+    """A user's bank configuration, validated by the runtime's parser, as modelgen's arrays."""
+    from .contract.loader import load_manifest
+    from .io.config import load_config
+    cfg = load_config(load_manifest(model, verify=False), path)
+    return cfg.as_arrays()
+
+
+HANDLERS = {"generate": cmd_generate, "observability": cmd_observability, "study": cmd_study,
+            "paper": cmd_paper, "diagnose": cmd_diagnose, "bench": cmd_bench,
+            "campaign": cmd_campaign}
 
 
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     try:
-        return _dispatch(args)
+        return HANDLERS[args.command](args)
     except USAGE_ERRORS as exc:
         print(f"ehafdd {args.command}: error: {exc}", file=sys.stderr)
         return 2

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.util
+import sys
 from pathlib import Path
 from typing import Callable
 
@@ -40,22 +42,48 @@ def shipped_models() -> dict[str, Callable[[], ModelSpec]]:
     return {**MODELS, **CHANGED_MODELS}
 
 
+TUNING_DIR = Path(__file__).resolve().parent / "configs"
+
+
+def declared_tuning(name: str) -> dict:
+    """The default bank tuning declared beside a shipped model (``configs/<name>.toml``), as data.
+
+    The file is the model's declaration, read as TOML here and written into the manifest; the
+    runtime validates it with its parser of bank configurations when it loads the bank.
+    """
+    path = TUNING_DIR / f"{name}.toml"
+    if not path.is_file():
+        return {}
+    if sys.version_info >= (3, 11):
+        import tomllib
+    else:  # pragma: no cover
+        import tomli as tomllib
+    try:
+        return tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise ModelSpecError(f"{path}: not valid TOML: {exc}") from None
+
+
+def with_declared_tuning(spec: ModelSpec) -> ModelSpec:
+    """``spec`` with its shipped tuning file, unless the spec declares a tuning itself."""
+    if spec.tuning:
+        return spec
+    return dataclasses.replace(spec, tuning=declared_tuning(spec.name))
+
+
 def get_model(name: str) -> ModelSpec:
-    """Return the spec of a shipped model by name."""
+    """Return the spec of a shipped model by name (with its declared tuning)."""
     models = shipped_models()
     try:
-        return models[name]()
+        build = models[name]
     except KeyError:
         raise ModelSpecError(f"--model: expected one of {', '.join(sorted(models))} or a path "
                              f"to a .py model file; got {name!r}") from None
+    return with_declared_tuning(build())
 
 
-def load_model_file(path: str | Path) -> list[ModelSpec]:
-    """Import a user's model file and return the specs it declares.
-
-    The file defines ``MODELS``, a dict of name to zero-argument builder, or ``model()``.
-    """
-    path = Path(path)
+def _import_file(path: Path):
+    """Import a user's model file as a module; its errors become model errors."""
     if not path.is_file():
         raise ModelSpecError(f"--model: no model file at {path}")
     module_spec = importlib.util.spec_from_file_location(f"ehafdd_user_model_{path.stem}", path)
@@ -69,6 +97,18 @@ def load_model_file(path: str | Path) -> list[ModelSpec]:
     except Exception as exc:  # the user's code: report it as a model error, not a traceback
         raise ModelSpecError(f"{path}: importing the model file raised {type(exc).__name__}: "
                              f"{exc}") from None
+    return module
+
+
+def load_model_file(path: str | Path) -> list[ModelSpec]:
+    """Import a user's model file and return the estimator specs it declares.
+
+    The file defines ``MODELS``, a dict of name to zero-argument builder, or ``model()``; it may
+    also define ``TRUTHS`` (name to builder of a :class:`~modelgen.truth.TruthSpec`), the truth
+    models its fault studies simulate (see :func:`load_truths_file`).
+    """
+    path = Path(path)
+    module = _import_file(path)
     builders = getattr(module, "MODELS", None)
     if builders is None and callable(getattr(module, "model", None)):
         builders = {"model": module.model}
@@ -88,4 +128,46 @@ def load_model_file(path: str | Path) -> list[ModelSpec]:
             raise ModelSpecError(f"{path}: model {name!r} returned {type(spec).__name__}, "
                                  "expected a ModelSpec")
         specs.append(spec)
+    for truth in load_truths_file(path, module):
+        USER_TRUTHS[truth.name] = truth
     return specs
+
+
+# Truth models declared in user model files loaded in this process (``TRUTHS``), by name: a
+# user's estimator model may name its own truth (``truth=``) for its reports and studies.
+USER_TRUTHS: dict = {}
+
+
+def truth_model(name: str):
+    """A truth spec by name: shipped, or declared in a user model file loaded before."""
+    if name in TRUTH_MODELS:
+        return TRUTH_MODELS[name]()
+    if name in USER_TRUTHS:
+        return USER_TRUTHS[name]
+    raise ModelSpecError(f"truth model {name!r}: expected one of "
+                         f"{', '.join(sorted([*TRUTH_MODELS, *USER_TRUTHS]))} (a user's truth is "
+                         "declared in TRUTHS of its model file)")
+
+
+def load_truths_file(path: str | Path, module=None) -> list:
+    """The truth specs a user's model file declares in ``TRUTHS`` (none: an empty list)."""
+    from ..truth import TruthSpec
+    path = Path(path)
+    module = module or _import_file(path)
+    builders = getattr(module, "TRUTHS", None) or {}
+    if not isinstance(builders, dict):
+        raise ModelSpecError(f"{path}: TRUTHS must be a dict {{name: builder}}")
+    truths = []
+    for name, build in sorted(builders.items()):
+        try:
+            truth = build()
+        except ModelSpecError:
+            raise
+        except Exception as exc:
+            raise ModelSpecError(f"{path}: building truth {name!r} raised "
+                                 f"{type(exc).__name__}: {exc}") from None
+        if not isinstance(truth, TruthSpec):
+            raise ModelSpecError(f"{path}: truth {name!r} returned {type(truth).__name__}, "
+                                 "expected a TruthSpec")
+        truths.append(truth)
+    return truths

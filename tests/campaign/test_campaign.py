@@ -17,15 +17,16 @@ from pathlib import Path
 import pytest
 
 from conftest import REPO, clean_env, run_cli
-from runtime.campaign import (Progress, load_campaign, parse_campaign, plan_runs, read_results,
-                              run_campaign)
-from runtime.config import parse_config
-from runtime.detectors import parse_detectors
+from runtime.io.campaign_file import load_campaign, parse_campaign, plan_runs
+from runtime.studies.campaign import progress_bar, run_campaign
+from runtime.studies.campaign_records import read_results
+from runtime.io.config import parse_config
+from runtime.io.detector_config import parse_detectors
 from runtime.errors import ScenarioError
-from runtime.loader import load_manifest
-from runtime.scenario import parse_scenario
-from runtime.study import run_study
-from runtime.tomlio import read_toml
+from runtime.contract.loader import load_manifest
+from runtime.io.scenario import parse_scenario
+from runtime.studies.study import run_study
+from runtime.io.tomlio import read_toml
 
 SMALL = REPO / "examples" / "campaign-small.toml"
 
@@ -96,7 +97,7 @@ def test_a_bad_campaign_file_exits_2_through_the_cli(tmp_path):
 def test_workers_and_scheduler_together_exit_2(tmp_path):
     r = run_cli(["campaign", str(SMALL), "--out", str(tmp_path), "--workers", "2",
                  "--scheduler", "tcp://127.0.0.1:1"])
-    assert r.returncode == 2 and "not both" in r.stderr and not (tmp_path / "runs.jsonl").exists()
+    assert r.returncode == 2 and "not allowed with" in r.stderr and not (tmp_path / "runs.jsonl").exists()
 
 
 def test_the_plan_is_a_function_of_the_campaign_seed(small):
@@ -255,14 +256,13 @@ def test_the_designed_configuration_loads_and_runs(serial, tmp_path):
                                                  s["design"]["glr"]["columns"].items()}
 
 
-def test_progress_bar_only_on_a_terminal():
-    quiet = io.StringIO()
-    p = Progress(10, stream=quiet)
+def test_progress_bar_only_on_a_terminal(capsys):
+    p = progress_bar(10)                  # pytest's stderr is no terminal: tqdm stays quiet
     p.update(10)
     p.close()
-    assert quiet.getvalue() == ""
-    loud = io.StringIO()
-    p = Progress(10, stream=loud, enabled=True)
+    assert capsys.readouterr().err == ""
+    p = progress_bar(10, enabled=True)
     p.update(10)
+    assert "10/10" in str(p)
     p.close()
-    assert loud.getvalue().startswith("\r[") and "10/10 runs" in loud.getvalue()
+    assert "runs:" in capsys.readouterr().err

@@ -11,15 +11,16 @@ import math
 import numpy as np
 import pytest
 
-from runtime.config import load_config
-from runtime.detectors import (chi2_isf, chi2_sf, cusum, design_threshold, extended_dmatrix,
-                               glr_mean_shift, isolate_columns, nominal_nis_threshold,
-                               parse_detectors, persisted_peaks, poisson_upper, settle,
-                               window_min, windowed_mean)
-from runtime.diagnosis import dmatrix_from_manifest, isolate
+from runtime.io.config import load_config
+from runtime.fdi.design import design_threshold, nominal_nis_threshold
+from runtime.fdi.detectors import cusum, glr_mean_shift, persisted_peaks, settle, window_min, windowed_mean
+from runtime.fdi.diagnosis import extended_dmatrix, isolate_columns
+from runtime.fdi.stats import chi2_isf, chi2_sf, poisson_upper
+from runtime.io.detector_config import parse_detectors
+from runtime.fdi.diagnosis import dmatrix_from_manifest, isolate
 from runtime.errors import ConfigError
-from runtime.loader import load_manifest
-from runtime.residuals import evaluate, persist
+from runtime.contract.loader import load_manifest
+from runtime.fdi.residuals import evaluate, persist
 
 
 @pytest.fixture(scope="module")

@@ -9,7 +9,7 @@ import pytest
 
 
 def _compiler() -> str | None:
-    """The compiler runtime.build would pick (``$CC``, else cc, gcc, clang), or None."""
+    """The compiler runtime.contract.build would pick (``$CC``, else cc, gcc, clang), or None."""
     env = os.environ.get("CC")
     for c in ([env] if env else ["cc", "gcc", "clang"]):
         if shutil.which(c):

@@ -4,11 +4,11 @@ estimates, sample for sample, and carry across chunks."""
 import numpy as np
 import pytest
 
-from runtime.bank import Bank
-from runtime.residuals import persist
-from runtime.scenario import parse_scenario
-from runtime.study import fault_records
-from runtime.truth import Truth
+from runtime.engine.bank import Bank
+from runtime.fdi.residuals import persist
+from runtime.io.scenario import parse_scenario
+from runtime.studies.study import fault_records
+from runtime.engine.truth import Truth
 
 
 @pytest.fixture(scope="module")

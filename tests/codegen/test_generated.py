@@ -19,7 +19,7 @@ import pytest
 
 from modelgen.cli import emit_models, resolve_models
 from modelgen.models import MODELS, TRUTH_MODELS, get_model
-from runtime import build, loader
+from runtime.contract import build, loader
 from runtime.errors import BuildError, CompilerNotFoundError, StaleGeneratedError
 
 pytestmark = pytest.mark.codegen
@@ -181,7 +181,7 @@ def cache(tmp_path, monkeypatch) -> Path:
 
 
 class CompileSpy:
-    """Counts compiler invocations (``-shared`` on the command line) made by runtime.build."""
+    """Counts compiler invocations (``-shared`` on the command line) made by runtime.contract.build."""
 
     def __init__(self, monkeypatch):
         self.compiles = 0
@@ -306,7 +306,8 @@ def test_wheel_ships_generated_sources_and_configs(repo, tmp_path):
     with zipfile.ZipFile(wheels[0]) as whl:
         names = set(whl.namelist())
         for required in ("generated/eha/eha_bank.c", "generated/eha/manifest.json",
-                         "generated/eha_truth/manifest.json", "runtime/configs/eha.toml"):
+                         "generated/eha_truth/manifest.json", "modelgen/models/configs/eha.toml",
+                         "ehafdd-0.1.0.data/data/share/ehafdd/paper/paper.toml"):
             assert required in names, f"{required} is not in {wheels[0].name}"
         # every file each shipped manifest lists is in the wheel, unchanged
         for model in ALL_MODELS:
@@ -314,4 +315,4 @@ def test_wheel_ships_generated_sources_and_configs(repo, tmp_path):
             for name, digest in manifest["files"].items():
                 data = whl.read(f"generated/{model}/{name}")
                 assert hashlib.sha256(data).hexdigest() == digest, f"{model}/{name}"
-        assert "generated/__init__.py" in names and "runtime/configs/eha_linear.toml" in names
+        assert "generated/__init__.py" in names and "modelgen/models/configs/eha_linear.toml" in names

@@ -1,8 +1,8 @@
 """The generated C EKF bank against EKFs written here by hand: a plain numpy EKF and filterpy's.
 
 Neither reference uses modelgen: the scaled ``eha`` model, its Jacobian and the filter are written
-out below from the equations (constants are read by name from the manifest, the runtime's side of
-the contract).  The data is a noisy closed-loop run of the truth model (``eha_truth``).
+out by hand from the equations in ``benchmarks/eha_peers.py`` (shared with ``ehafdd bench``;
+constants are read by name from the manifest, the runtime's side of the contract).  The data is a noisy closed-loop run of the truth model (``eha_truth``).
 
 Semantics of one estimator of the bank (runtime/bank.py, the generated ``<m>_bank_run``):
 
@@ -27,20 +27,23 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from runtime.bank import Bank
-from runtime.config import parse_config
-from runtime.loader import load_manifest
-from runtime.truth import Truth
+from runtime.engine.bank import Bank
+from runtime.io.config import parse_config
+from runtime.contract.loader import load_manifest
+from runtime.engine.truth import Truth
+from runtime.bench import load_peers
+from runtime.io.scenario import PAPER_COMMAND
+
+_peers = load_peers()
+EhaModel, FilterpyEha, reference_run = _peers.EhaModel, _peers.FilterpyEha, _peers.reference_run
+STATE_NAMES, MEASUREMENTS, BANK = _peers.STATE_NAMES, _peers.MEASUREMENTS, _peers.BANK
 
 pytestmark = pytest.mark.codegen
 
 N = 10_000
-COMMAND = (0.5, 0.5, 18.0)          # deg: offset, amplitude, rad/s
+COMMAND = PAPER_COMMAND.as_tuple()
 TOL = 1e-9
 FLOOR_Z = 1e-3
-STATE_NAMES = ("x", "v", "Pm", "Ksd", "beta")
-MEASUREMENTS = ("x", "pm")
-BANK = {"E1": ("x", "pm"), "E2": ("x",), "E3": ("pm",)}
 
 TUNING = {
     "filter": {
@@ -51,112 +54,6 @@ TUNING = {
         "E3": {"r_std": {"pm": 0.1e6}, "p0_std": {"beta": 0.2}},
     },
 }
-
-
-# -- the hand-written model and filter -------------------------------------------------------------
-
-class EhaModel:
-    """The scaled ``eha`` estimator model, written out by hand.
-
-    State ``z = [x / 1e-3, v / 0.1, Pm / 1e6, Ksd / Ksd_nom, beta / beta_nom]``; input state ``i_v``
-    (spool position as current) with ``i_v+ = i_v + T wv (i_c - i_v)``; forward Euler of::
-
-        x'  = v
-        v'  = (-Ksd x / lT^2 - beq v + A Pm) / m
-        Pm' = (4 beta / Vo) c(x) (C1g i_v g(Pm) - A v - C2g Pm)
-        g   = sqrt(max(1 - sign(i_v) Pm / Ps, 1e-6))         (square-root orifice)
-        c   = 1 / max(1 - (2 A x / Vo)^2, 0.05)               (two-chamber stiffening)
-
-    and ``h(z) = [x / 1e-3, Pm / 1e6]``.
-    """
-
-    def __init__(self, constants: dict[str, float], T: float):
-        self.c = dict(constants)
-        self.T = T
-        self.S = np.array([1e-3, 0.1, 1e6, self.c["Ksd_nom"], self.c["beta_nom"]])
-        self.My = np.array([1e-3, 1e6])
-        self.H_full = np.array([[1.0, 0, 0, 0, 0], [0, 0, 1.0, 0, 0]])
-
-    def _parts(self, z, i_v):
-        c = self.c
-        x, v, Pm, Ksd, beta = self.S * z
-        a = 1.0 - np.sign(i_v) * Pm / c["Ps"]
-        g = np.sqrt(max(a, 1e-6))
-        eps = 2 * c["A"] * x / c["Vo"]
-        stiff = 1.0 / max(1.0 - eps**2, 0.05)   # floored past the stroke (never reached here)
-        flow = c["C1g"] * i_v * g - c["A"] * v - c["C2g"] * Pm
-        return x, v, Pm, Ksd, beta, a, g, eps, stiff, flow
-
-    def f(self, z, i_v):
-        c = self.c
-        x, v, Pm, Ksd, beta, a, g, eps, stiff, flow = self._parts(z, i_v)
-        xdot = np.array([v,
-                         (-Ksd / c["lT"] ** 2 * x - c["beq"] * v + c["A"] * Pm) / c["m"],
-                         4 * beta / c["Vo"] * stiff * flow,
-                         0.0, 0.0])
-        return z + self.T * xdot / self.S
-
-    def F(self, z, i_v):
-        """df/dz: I + T S^-1 J S with J the physical Jacobian, derived by hand."""
-        c = self.c
-        x, v, Pm, Ksd, beta, a, g, eps, stiff, flow = self._parts(z, i_v)
-        k = 4 * beta / c["Vo"]
-        dg = -np.sign(i_v) / (2 * c["Ps"] * g) if a > 1e-6 else 0.0
-        dstiff = stiff**2 * 2 * eps * 2 * c["A"] / c["Vo"]
-        lm = c["lT"] ** 2 * c["m"]
-        J = np.zeros((5, 5))
-        J[0, 1] = 1.0
-        J[1, 0] = -Ksd / lm
-        J[1, 1] = -c["beq"] / c["m"]
-        J[1, 2] = c["A"] / c["m"]
-        J[1, 3] = -x / lm
-        J[2, 0] = k * dstiff * flow
-        J[2, 1] = -k * stiff * c["A"]
-        J[2, 2] = k * stiff * (c["C1g"] * i_v * dg - c["C2g"])
-        J[2, 4] = 4 / c["Vo"] * stiff * flow
-        return np.eye(5) + self.T * J * self.S[None, :] / self.S[:, None]
-
-    def valve(self, i_v, i_c):
-        return i_v + self.T * self.c["wv"] * (i_c - i_v)
-
-
-def reference_run(model: EhaModel, cfg, e: int, uses: tuple[str, ...], u, y):
-    """The numpy EKF of estimator ``e`` (its measurements ``uses``) over ``u (n, 1)``, ``y (n, 2)``.
-
-    Returns z (n, 5), P (n, 5, 5), nu (n, 2) scaled innovations (NaN where not used or missing),
-    nis (n,) (NaN at sample 0, 0 for a prediction-only sample).
-    """
-    n = len(u)
-    rows_all = [MEASUREMENTS.index(m) for m in uses]
-    q, r = cfg.q[e], cfg.r[e]
-    z, P, i_v = cfg.z0[e].copy(), cfg.p0[e].copy(), 0.0
-    Z, PP = np.empty((n, 5)), np.empty((n, 5, 5))
-    NU, NIS = np.full((n, 2), np.nan), np.full(n, np.nan)
-    Z[0], PP[0] = z, P
-    for k in range(1, n):
-        F = model.F(z, i_v)
-        z_pred = model.f(z, i_v)
-        i_v = model.valve(i_v, u[k - 1, 0])
-        P_pred = F @ P @ F.T + np.diag(q)
-        rows = [i for i in rows_all if np.isfinite(y[k, i])]
-        if rows:
-            H = model.H_full[rows]
-            nu = y[k, rows] / model.My[rows] - H @ z_pred
-            R = np.diag(r[rows])
-            S = H @ P_pred @ H.T + R
-            K = np.linalg.solve(S, H @ P_pred).T
-            z = z_pred + K @ nu
-            IKH = np.eye(5) - K @ H
-            P = IKH @ P_pred @ IKH.T + K @ R @ K.T
-            NU[k, rows] = nu
-            NIS[k] = nu @ np.linalg.solve(S, nu)
-        else:
-            z, P = z_pred, P_pred
-            NIS[k] = 0.0
-        z = np.clip(z, cfg.lo, cfg.hi)
-        P = 0.5 * (P + P.T)
-        Z[k], PP[k] = z, P
-    return Z, PP, NU, NIS
 
 
 def rel_state(z, z_ref) -> float:
@@ -260,47 +157,6 @@ def test_bank_matches_numpy_reference(full_run, references, model, cfg, e, name)
     assert np.max(np.abs(P_ref[-1] - np.diag(np.diag(P_ref[-1])))) > 1e-4
     assert np.all((z_ref > cfg.lo) & (z_ref < cfg.hi))
     np.testing.assert_allclose(run.x[:, e], run.z[:, e] * model.S, rtol=1e-15)
-
-
-class FilterpyEha:
-    """filterpy's ExtendedKalmanFilter with the nonlinear f and the valve-lag input state.
-
-    ``F`` is set at the previous estimate before ``predict`` (which calls the overridden
-    ``predict_x``); ``update`` takes H at the predicted state.  (``predict_update`` would take H
-    before the prediction: a known filterpy bug, not used.)
-    """
-
-    def __init__(self, model: EhaModel, cfg, e: int):
-        from filterpy.kalman import ExtendedKalmanFilter
-
-        model_ = model
-
-        class _EKF(ExtendedKalmanFilter):
-            i_v = 0.0
-
-            def predict_x(self, u=0):
-                self.x = model_.f(self.x.ravel(), self.i_v).reshape(-1, 1)
-                self.i_v = model_.valve(self.i_v, u)
-
-        self.model = model
-        self.ekf = _EKF(dim_x=5, dim_z=2)
-        self.ekf.x = cfg.z0[e].reshape(-1, 1).copy()
-        self.ekf.P = cfg.p0[e].copy()
-        self.ekf.Q = np.diag(cfg.q[e])
-        self.R = np.diag(cfg.r[e])
-
-    def run(self, u, y):
-        ekf, H = self.ekf, self.model.H_full
-        n = len(u)
-        Z, PP = np.empty((n, 5)), np.empty((n, 5, 5))
-        Z[0], PP[0] = ekf.x.ravel(), ekf.P
-        for k in range(1, n):
-            ekf.F = self.model.F(ekf.x.ravel(), ekf.i_v)
-            ekf.predict(u=u[k - 1, 0])
-            ekf.update((y[k] / self.model.My).reshape(-1, 1), HJacobian=lambda x: H,
-                       Hx=lambda x: H @ x, R=self.R)
-            Z[k], PP[k] = ekf.x.ravel(), ekf.P
-        return Z, PP
 
 
 def test_bank_matches_filterpy_e1(full_run, model, cfg, data):

@@ -8,10 +8,10 @@ import shutil
 
 import pytest
 
-from runtime.bank import Bank
-from runtime.scenario import parse_scenario
-from runtime.study import run_study
-from runtime.truth import Truth
+from runtime.engine.bank import Bank
+from runtime.io.scenario import parse_scenario
+from runtime.studies.study import run_study
+from runtime.engine.truth import Truth
 
 CMD = {"offset_deg": 0.5, "amplitude_deg": 0.5, "omega_rad_s": 18.0}
 
@@ -52,7 +52,7 @@ def study(tmp_path, banks):
 
 @pytest.fixture(scope="session")
 def cc() -> str:
-    """The C compiler runtime.build would use; skip (saying why) when there is none."""
+    """The C compiler runtime.contract.build would use; skip (saying why) when there is none."""
     env = os.environ.get("CC")
     for c in ([env] if env else ["cc", "gcc", "clang"]):
         if shutil.which(c):

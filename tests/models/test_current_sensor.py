@@ -11,15 +11,15 @@ import json
 import numpy as np
 import pytest
 
-from modelgen import identifiability as idf
-from modelgen import observability as ob
-from modelgen.isolability import fault_signature_matrix, isolability
+from modelgen.analysis import identifiability as idf
+from modelgen.analysis import observability as ob
+from modelgen.analysis.isolability import fault_signature_matrix, isolability
 from modelgen.models import get_model
-from modelgen.observability import _sliding_windows
+from modelgen.analysis.observability import _sliding_windows
 from modelgen.spec import Estimator
-from modelgen.symbolic import measurement_subsets
-from runtime.diagnosis import dmatrix_from_manifest
-from runtime.paper import run_paper
+from modelgen.derive.symbolic import measurement_subsets
+from runtime.fdi.diagnosis import dmatrix_from_manifest
+from runtime.studies.paper import run_paper
 
 CHEAP = ob.ReportOptions(duration=0.15, window_start=0.02, window=0.1, short_window=0.02,
                          rank_step=0.002, n_linear_points=2, n_generic=6, ekf=False,

@@ -16,10 +16,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from runtime.bank import precision_model
-from runtime.paper import PAPER_CASES
-from runtime.scenario import parse_scenario
-from runtime.study import simulate
+from runtime.engine.bank import precision_model
+from runtime.studies.paper import paper_cases
+
+PAPER_CASES = paper_cases()          # examples/paper/, the paper's five cases
+from runtime.io.scenario import parse_scenario
+from runtime.studies.study import simulate
 
 CMD = {"offset_deg": 0.5, "amplitude_deg": 0.5, "omega_rad_s": 18.0}
 BOUND = 5e-3            # |theta_float - theta_double| / nominal

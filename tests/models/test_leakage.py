@@ -16,10 +16,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from modelgen import identifiability as idf
-from modelgen import observability as ob
+from modelgen.analysis import identifiability as idf
+from modelgen.analysis import observability as ob
 from modelgen.models import get_model
-from modelgen.observability import _sliding_windows
+from modelgen.analysis.observability import _sliding_windows
 
 LIMIT = {"flex_seal": 0.2 / 3, "bulk_modulus": 0.35 / 3, "leakage": 0.5 / 3}   # threshold / 3
 PERIOD = 34907          # samples of one period of the paper's command
@@ -118,7 +118,7 @@ def _row(dm, fault):
 
 
 def test_lumped_bank_at_the_papers_command_does_not_reproduce_the_dmatrix(study, banks):
-    from runtime.diagnosis import dmatrix_from_manifest
+    from runtime.fdi.diagnosis import dmatrix_from_manifest
     dm = dmatrix_from_manifest(banks("eha_leakage").manifest)
     exact = [study("eha_leakage", f, [PROCESS[f]], seed=4 + i)["signature"] == _row(dm, f)
              for i, f in enumerate(PROCESS)]
@@ -127,7 +127,7 @@ def test_lumped_bank_at_the_papers_command_does_not_reproduce_the_dmatrix(study,
 
 @pytest.mark.parametrize("fault", list(PROCESS))
 def test_lumped_bank_at_72_rad_s_isolates_every_process_fault(study, banks, fault):
-    from runtime.diagnosis import dmatrix_from_manifest
+    from runtime.fdi.diagnosis import dmatrix_from_manifest
     dm = dmatrix_from_manifest(banks("eha_leakage").manifest)
     res = study("eha_leakage", f"fast-{fault}", [PROCESS[fault]], seed=5, omega_rad_s=72.0)
     assert res["diagnosis"] == fault and res["signature"] == _row(dm, fault)
@@ -143,7 +143,7 @@ def test_lumped_bank_at_72_rad_s_isolates_every_process_fault(study, banks, faul
     *[(f, [c]) for f, c in PROCESS.items()],
 ])
 def test_two_chamber_bank_isolates_leakage_beside_ksd_and_beta(study, banks, fault, case):
-    from runtime.diagnosis import dmatrix_from_manifest
+    from runtime.fdi.diagnosis import dmatrix_from_manifest
     dm = dmatrix_from_manifest(banks("eha_chambers").manifest)
     res = study("eha_chambers", f"ch-{fault}", case, seed=7)
     assert res["diagnosis"] == fault and not res["false_alarm"]

@@ -12,7 +12,7 @@ import subprocess
 import pytest
 
 from modelgen.cli import emit_models, select_models
-from modelgen.codegen import emit, single_precision
+from modelgen.emit.codegen import emit, single_precision
 from modelgen.models import CHANGED_MODELS, FLOAT_BUILDS, MODELS, TRUTH_MODELS, get_model
 
 NEW = sorted(CHANGED_MODELS)

@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 import shutil
 
-from modelgen import observability as ob
+from modelgen.analysis import observability as ob
 from modelgen.models import load_model_file
 
 

@@ -24,7 +24,7 @@ def clean_env(**overrides):
 
 PROBE = """
 import sys, numpy as np
-from runtime.bank import Bank
+from runtime.engine.bank import Bank
 b = Bank('eha')
 n = 2000
 t = np.arange(n) * 1e-5

@@ -7,9 +7,9 @@ import json
 import numpy as np
 import pytest
 
-from runtime.bank import Bank
-from runtime.scenario import parse_scenario
-from runtime.study import run_recording, run_study
+from runtime.engine.bank import Bank
+from runtime.io.scenario import parse_scenario
+from runtime.studies.study import run_recording, run_study
 
 CMD = {"offset_deg": 0.5, "amplitude_deg": 0.5, "omega_rad_s": 18.0}
 
@@ -121,8 +121,8 @@ def test_sample_period_mismatch_is_refused(bank, tmp_path):
 def test_model_and_truth_with_different_sample_periods_are_refused(bank):
     """Changing T means regenerating the bank and its truth together; a mismatch is refused."""
     from runtime.errors import ScenarioError
-    from runtime.study import simulate
-    from runtime.truth import Truth
+    from runtime.studies.study import simulate
+    from runtime.engine.truth import Truth
     truth = Truth(bank.manifest["truth"])
     truth.T = 2e-5                              # as if only the truth had been regenerated
     sc = parse_scenario({"name": "t", "duration_s": 0.01}, "t")

@@ -132,7 +132,7 @@ def test_malformed_scenarios(tmp_path_factory, capsys, case):
     assert rc == 2, (kind, text, err)
     assert "s.toml" in err and "Traceback" not in err
     assert any(w in err for w in ("expected", "missing", "unknown", "must", "not valid", "needs",
-                                  "longer", "one fault", "give value", "only an lvdt",
+                                  "longer", "one fault", "give value", "fed-back sensor",
                                   "out of range", "not before", "within")), (kind, err)
     assert not (d / "out").exists()
 

@@ -9,11 +9,13 @@ import json
 import numpy as np
 import pytest
 
-from runtime.bank import Bank
-from runtime.paper import PAPER_CASES
-from runtime.scenario import parse_scenario
-from runtime.study import fault_records, run_recording, run_study, simulate
-from runtime.truth import Truth
+from runtime.engine.bank import Bank
+from runtime.studies.paper import paper_cases
+
+PAPER_CASES = paper_cases()          # examples/paper/, the paper's five cases
+from runtime.io.scenario import parse_scenario
+from runtime.studies.study import fault_records, run_recording, run_study, simulate
+from runtime.engine.truth import Truth
 
 PAPER_ROWS = {  # the paper's Table 2
     "lvdt": {"FS": [1, 1, 0], "BM": [1, 1, 0]},

@@ -109,9 +109,9 @@ def test_quick_bench_prints_the_tables(quick_run):
 @needs_cc
 def test_floor_skips_missing_measurements_like_the_bank():
     """The hand-written floor and the generated bank on data with drop-outs of every channel."""
-    from runtime.bank import Bank
-    from runtime.bench import FloorBank, agreement, bench_data
-    from runtime.truth import Truth
+    from runtime.engine.bank import Bank
+    from runtime.bench import agreement, bench_data, floor_bank
+    from runtime.engine.truth import Truth
 
     bank = Bank("eha")
     u, y = bench_data(4000, bank, Truth(bank.manifest["truth"]))
@@ -122,7 +122,7 @@ def test_floor_skips_missing_measurements_like_the_bank():
     y[3000:3900:37, 0] = np.nan
     u = u.copy()
     u[1200:1210] = np.nan           # a missing input sample is held
-    z, P, nis, _ = FloorBank(bank).run(u, y, decimate=1, keep_P=True)
+    z, P, nis, _ = floor_bank(bank).run(u, y, decimate=1, keep_P=True)
     ref = bank.run(u, y, decimate=1)
     assert agreement(z, ref.z, P, ref.P)["ok"]
     np.testing.assert_array_equal(np.isnan(nis), np.isnan(ref.nis))

@@ -8,9 +8,10 @@ import sys
 import numpy as np
 import pytest
 
-from runtime.config import default_config_path, load_config, parse_config
+from runtime.io.config import load_config, parse_config
+from modelgen.models import TUNING_DIR
 from runtime.errors import ConfigError
-from runtime.loader import load_manifest
+from runtime.contract.loader import load_manifest
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -49,11 +50,12 @@ def _expected_arrays(data: dict, manifest: dict):
 @pytest.mark.parametrize("model", ["eha", "eha_linear"])
 def test_shipped_defaults_load(model):
     manifest = load_manifest(model)
-    path = default_config_path(model)
-    assert path.is_file(), f"no shipped configuration {path}"
+    path = TUNING_DIR / f"{model}.toml"
+    assert path.is_file(), f"no declared tuning {path}"
     data = tomllib.loads(path.read_text(encoding="utf-8"))
+    assert manifest["default_config"] == data          # the declaration, written into the manifest
     cfg = load_config(manifest)
-    assert cfg.model == model and cfg.source == str(path)
+    assert cfg.model == model and cfg.source == f"declared tuning of {model}"
     n_est, n_x, n_y = (manifest["dims"][k] for k in ("n_est", "n_x", "n_y"))
     assert cfg.q.shape == (n_est, n_x) and cfg.r.shape == (n_est, n_y)
     assert cfg.p0.shape == (n_est, n_x, n_x) and cfg.z0.shape == (n_est, n_x)

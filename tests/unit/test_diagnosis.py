@@ -5,8 +5,8 @@ import json
 
 import pytest
 
-from runtime.diagnosis import dmatrix_from_manifest, exact_match, isolability, isolate
-from runtime.loader import load_manifest
+from runtime.fdi.diagnosis import dmatrix_from_manifest, exact_match, isolability, isolate
+from runtime.contract.loader import load_manifest
 
 # Table 2 of the paper, typed from the paper (FS flags 1-3, then BM flags 1-3).
 PAPER = {
@@ -60,10 +60,19 @@ def test_all_faults_pairwise_isolable(dm):
 
 
 def test_dmatrix_follows_a_changed_bank(dm):
-    """A bank with a fourth estimator on (x, pm) changes the derived matrix, no code change."""
+    """A bank with a fourth estimator on x changes the matrix the model side derives (and writes
+    into the manifest); the runtime reads it with no code change."""
+    import dataclasses
+
+    from modelgen.analysis.isolability import fault_signature_matrix
+    from modelgen.models import get_model
+    from modelgen.spec import Estimator
+    spec = get_model("eha")
+    spec4 = dataclasses.replace(spec, bank=spec.bank + (Estimator("E4", ("x",)),))
     m = json.loads(json.dumps(load_manifest("eha")))
     m["bank"].append({"name": "E4", "measurements": ["x"], "measurement_indices": [0],
                       "sensors": ["lvdt"]})
+    m["dmatrix"] = fault_signature_matrix(spec4).as_dict()
     d4 = dmatrix_from_manifest(m)
     assert d4.row("lvdt").tolist() == [1, 1, 0, 1, 1, 1, 0, 1]
     assert d4.row("pressure").tolist() == [1, 0, 1, 0, 1, 0, 1, 0]

@@ -19,7 +19,7 @@ import sympy as sp
 
 from modelgen import params
 from modelgen.models import get_model
-from modelgen.symbolic import (discrete_model, measurement_scales, model_functions,
+from modelgen.derive.symbolic import (discrete_model, measurement_scales, model_functions,
                                state_scales)
 
 RTOL = 1e-12

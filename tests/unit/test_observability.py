@@ -18,13 +18,15 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from modelgen import identifiability as idf
-from modelgen import observability as ob
+from modelgen.analysis import identifiability as idf
+from modelgen.analysis import observability as ob
+from modelgen import cli as mcli
+from modelgen.report import observability as obr
 from modelgen.errors import ModelSpecError
-from modelgen.isolability import fault_signature_matrix, isolability
+from modelgen.analysis.isolability import fault_signature_matrix, isolability
 from modelgen.models import get_model
 from modelgen.spec import Estimator, Symbols
-from modelgen import symbolic
+from modelgen.derive import symbolic
 
 # a short report: 0.15 s run, 0.1 s window, a two-point sweep (the full one runs in the CLI test)
 SMALL = ob.ReportOptions(duration=0.15, window_start=0.02, window=0.1, short_window=0.02,
@@ -240,8 +242,8 @@ def test_model_side_truth_and_ekf_equal_the_generated_c(eha, truth):
     the same noisy record through both filters)."""
     if not any(shutil.which(c) for c in filter(None, [os.environ.get("CC"), "cc", "gcc", "clang"])):
         pytest.skip("no C compiler ($CC, cc, gcc or clang on PATH) to build generated/ with")
-    from runtime.bank import Bank
-    from runtime.truth import Truth
+    from runtime.engine.bank import Bank
+    from runtime.engine.truth import Truth
     n = truth.n_t
     c_truth = Truth("eha_truth")
     rec, _ = c_truth.run(c_truth.start(np.random.SeedSequence(1)), n, (0.5, 0.5, 18.0),
@@ -277,7 +279,7 @@ def test_ekf_spread_is_reported_and_small(report):
 
 def test_model_without_beta_in_the_dynamics_is_unobservable(eha, tmp_path):
     variant = _no_beta(eha)
-    rc = ob.cli(variant, json_path=str(tmp_path / "r.json"), options=CHEAP,
+    rc = mcli.observability(variant, json_path=str(tmp_path / "r.json"), options=CHEAP,
                 out_stream=open(tmp_path / "stdout.txt", "w"))
     assert rc == 1
     r = json.loads((tmp_path / "r.json").read_text())
@@ -302,7 +304,7 @@ def test_zero_excitation_is_reported_unobservable(eha):
         assert e["gramian_min_singular_value"] == pytest.approx(0, abs=1e-12)
         assert e["identifiable"] == {"flex_seal": False, "bulk_modulus": False}
         assert all(v == math.inf for v in e["crlb_rel_std"].values())
-    assert json.loads(ob.to_json(r))["estimators"]["E1"]["crlb_rel_std"]["flex_seal"] is None
+    assert json.loads(obr.to_json(r))["estimators"]["E1"]["crlb_rel_std"]["flex_seal"] is None
 
 
 # -- a changed model: regenerated without code changes ---------------------------------------------
@@ -324,7 +326,7 @@ def test_changed_model_gives_a_new_report(eha, report, tmp_path):
     f = tmp_path / "my_model.py"
     f.write_text("from modelgen.models.eha import make_eha\n"
                  "def model():\n    return make_eha('eha_user', orifice=False, valve_lag=False)\n")
-    spec = ob.resolve_model(str(f))
+    spec = mcli.resolve_model(str(f))
     assert spec.name == "eha_user"
     r2 = ob.observability_report(spec, CHEAP)
     assert r2["model"] == "eha_user" and "input states" not in r2["input_treatment"]
@@ -366,7 +368,7 @@ def test_signature_matrix_is_the_papers_dmatrix(eha, report):
 # -- output ----------------------------------------------------------------------------------------
 
 def test_json_and_markdown_outputs(report, tmp_path):
-    written = ob.write_report(report, tmp_path / "o.json", tmp_path / "o.md")
+    written = obr.write_report(report, tmp_path / "o.json", tmp_path / "o.md")
     assert [p.name for p in written] == ["o.json", "o.md", "o_gramian.png"]
     assert (tmp_path / "o_gramian.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["o.json", "o.md", "o_gramian.png"]
@@ -390,7 +392,7 @@ def test_bad_input_raises_model_spec_error(eha):
     with pytest.raises(ModelSpecError, match="truth"):
         ob.observability_report(dataclasses.replace(eha, truth=None), CHEAP)
     with pytest.raises(ModelSpecError, match="--model"):
-        ob.resolve_model("no_such_model")
+        mcli.resolve_model("no_such_model")
 
 
 @pytest.mark.slow

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from runtime.diagnosis import dmatrix_from_manifest
-from runtime.loader import load_manifest
-from runtime.residuals import evaluate, persist
+from runtime.fdi.diagnosis import dmatrix_from_manifest
+from runtime.contract.loader import load_manifest
+from runtime.fdi.residuals import evaluate, persist
 
 
 def persist_reference(raw, n_on, n_off):

@@ -1,0 +1,1 @@
+"""Derivations from a model spec: the discrete scaled model, Jacobians, EKF steps."""

@@ -1,0 +1,1 @@
+"""Emission: C sources, templates and the manifest; writing and checking generated/."""

@@ -1,0 +1,533 @@
+"""C code generation for an estimator model: ``emit(spec) -> {relative path: text}``.
+
+``emit`` is pure and deterministic (sorted iteration, no hashes of objects, no time stamps, no
+absolute paths); :func:`write` is the one function that touches the disk.
+
+Files per model ``<m>`` (in ``generated/<m>/``):
+
+``<m>_casadi.c``
+    CasADi-generated straight-line functions: the fused EKF step of every estimator for every
+    subset of its measurements (``<m>_<e>_step_m<mask>``), the model step, its Jacobian and the
+    measurement function.  Only ``<math.h>``; no allocation.
+``<m>_bank.c``
+    The batch loop over time for the whole bank (one call for N samples), written here from a
+    template; it includes ``<m>_casadi.c`` so that the compiler can inline the steps.
+``<m>.h``
+    The C API with its documentation.
+``manifest.json``
+    Names, units, scales, dimensions, the bank, the state-buffer layout, the function signatures,
+    tool versions and the sha256 of each file (written by :mod:`modelgen.emit.manifest`).
+
+Single precision (``emit(spec, "float")``, ``ehafdd generate --precision float``) writes the same
+bank as the separate model ``<m>_f32`` (every symbol prefixed ``<m>_f32``; the manifest says
+``"precision": "float32"`` and ``"variant_of": "<m>"``), for embedded targets: self-contained
+C99, no allocation, fixed-size arrays, ``<math.h>`` only (``memcpy`` becomes a loop).  CasADi's
+``casadi_real = float`` only changes the typedef: its code still calls ``sqrt``, ``fmax``,
+``fabs``, ``fmin`` and prints constants as double literals, which a microcontroller without a
+double-precision FPU would emulate in software.  :func:`single_precision` rewrites the calls to
+``sqrtf``, ``fmaxf``, ... and suffixes every floating literal with ``f`` (comments untouched), so
+no double arithmetic is left.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import re
+
+import casadi as ca
+
+from ..errors import ModelSpecError
+from .manifest import build_manifest, dumps
+from ..spec import ModelSpec
+from ..derive.symbolic import (discrete_model, ekf_step_function, mask_members, masks,
+                       measurement_indices, model_functions)
+
+STEP_ARGS = ("z", "P", "w", "u", "y", "p", "q", "r", "lo", "hi")
+META_FIELDS = ("started", "status", "k", "diverged_k")
+STATUS_BITS = {"nonfinite": 1, "not_positive_definite": 2}
+
+
+PRECISIONS = {"double": "double", "float": "float"}     # --precision value -> C type
+FLOAT_SUFFIX = "_f32"
+MATH_FUNCTIONS = ("sqrt", "fabs", "fmax", "fmin", "exp", "log", "log10", "pow", "sin", "cos",
+                  "tan", "asin", "acos", "atan", "atan2", "sinh", "cosh", "tanh", "floor",
+                  "ceil", "fmod", "round", "trunc", "copysign", "hypot", "erf", "cbrt")
+_FLOAT_LITERAL = re.compile(r"(?<![\w.])((?:\d+\.\d*|\.\d+)(?:[eE][+-]?\d+)?|\d+[eE][+-]?\d+)"
+                            r"(?![\w.])")
+_COMMENT = re.compile(r"/\*.*?\*/|//[^\n]*", re.S)
+_MATH_CALL = re.compile(r"\b(" + "|".join(MATH_FUNCTIONS) + r")\(")
+_MEMCPY = re.compile(r"memcpy\(([^,;]+), ([^,;]+), (?:sizeof (\w+)|(\w+) \* sizeof\(double\))\)")
+
+
+def casadi_options(real: str = "double") -> dict:
+    return {"with_header": False, "with_export": False, "verbose": False,
+            "casadi_real": real, "casadi_int": "int", "include_math": True}
+
+
+def float_variant(spec: ModelSpec) -> ModelSpec:
+    """The spec of the single-precision build: same model, named ``<name>_f32``."""
+    return dataclasses.replace(spec, name=spec.name + FLOAT_SUFFIX,
+                               description=spec.description + " (single precision)")
+
+
+def single_precision(code: str) -> str:
+    """Rewrite double-precision C (ours or CasADi's) to single precision, comments untouched.
+
+    ``double`` -> ``float``; calls of the <math.h> functions -> their ``f`` forms (``sqrt`` ->
+    ``sqrtf``; CasADi's helpers such as ``casadi_fmax`` keep their names and call ``fmaxf``);
+    floating literals get the ``f`` suffix (``1.2570000000000001e-01f``: rounded to float by the
+    compiler, no double arithmetic at run time); ``memcpy`` becomes ``copy_real`` (no
+    ``<string.h>``).
+    """
+    def body(text: str) -> str:
+        text = re.sub(r"\bdouble\b", "float", text)
+        text = _MATH_CALL.sub(lambda m: m.group(1) + "f(", text)
+        return _FLOAT_LITERAL.sub(lambda m: _float_literal(m.group(1)), text)
+
+    def copy(m: re.Match) -> str:
+        n = f"sizeof {m.group(3)} / sizeof {m.group(3)}[0]" if m.group(3) else m.group(4)
+        return f"copy_real({m.group(1)}, {m.group(2)}, {n})"
+
+    code = _MEMCPY.sub(copy, code)
+    out, last = [], 0
+    for m in _COMMENT.finditer(code):
+        out.append(body(code[last:m.start()]))
+        out.append(m.group(0))
+        last = m.end()
+    out.append(body(code[last:]))
+    return "".join(out)
+
+
+FLT_MAX, FLT_MIN = "3.40282347e+38f", "1.17549435e-38f"
+
+
+def _float_literal(text: str) -> str:
+    """``text`` as a float literal; beyond float's range (CasADi's ``1e300`` caps) it becomes
+    ``FLT_MAX`` (or ``FLT_MIN`` below the smallest normal), written out: no <float.h>."""
+    v = abs(float(text))
+    if v > 3.40282347e38:
+        return FLT_MAX
+    if 0 < v < 1.17549435e-38:
+        return FLT_MIN
+    return text + "f"
+
+
+_COPY_REAL = r"""/* memcpy without <string.h>: n reals from src to dst */
+static void copy_real(float *dst, const float *src, int n) {
+  int i;
+  for (i = 0; i < n; ++i) dst[i] = src[i];
+}
+"""
+
+
+def step_functions(spec: ModelSpec) -> dict[str, list[ca.Function]]:
+    """The EKF step functions of every estimator, indexed by mask."""
+    dm = discrete_model(spec, scaled=True)
+    return {e.name: [ekf_step_function(dm, e, m) for m in masks(e)] for e in spec.bank}
+
+
+def state_layout(spec: ModelSpec) -> dict[str, int]:
+    """Offsets into one estimator's carried-state buffer (doubles)."""
+    n_x, n_w, n_u, n_y = spec.n_x, len(spec.input_states), len(spec.inputs), len(spec.measurements)
+    lay = {"z": 0, "P": n_x, "w": n_x + n_x * n_x}
+    lay["u_prev"] = lay["w"] + n_w
+    off = lay["u_prev"] + n_u
+    for name in META_FIELDS:
+        lay[name] = off
+        off += 1
+    lay["missing"] = off
+    off += n_y
+    lay["missing_u"] = off
+    off += n_u
+    n_par = len(spec.parameters)
+    for key in ("flag_run", "flag_raw", "flag"):
+        lay[key] = off
+        off += n_par
+    lay["length"] = off
+    return lay
+
+
+def _casadi_source(spec: ModelSpec, steps: dict[str, list[ca.Function]], real: str) -> str:
+    cg = ca.CodeGenerator(f"{spec.name}_casadi.c", casadi_options(real))
+    for e in spec.bank:
+        for f in steps[e.name]:
+            cg.add(f)
+    for _, f in sorted(model_functions(discrete_model(spec, scaled=True)).items()):
+        cg.add(f)
+    banner = (f"/* {spec.name}_casadi.c -- generated by ehafdd from the model spec {spec.name!r}.\n"
+              f" * Do not edit: change the model and run `ehafdd generate`.\n"
+              f" * CasADi's NULL checks of arguments and results are removed: every pointer passed\n"
+              f" * to these functions must be valid (the bank loop always passes all of them). */\n")
+    return banner + without_null_checks(cg.dump())
+
+
+_ARG_READ = re.compile(r"arg\[(\d+)\]\? arg\[\1\]\[(\d+)\] : 0")
+_RES_WRITE = re.compile(r"if \(res\[(\d+)\]!=0\) (res\[\1\]\[)")
+
+
+def without_null_checks(code: str) -> str:
+    """Drop CasADi's per-element ``arg[i] ? ... : 0`` and ``if (res[i]!=0)`` tests.
+
+    They cost a compare and a branch for every input read and output write of a straight-line
+    step (a sixth of its instructions); the bank never passes NULL.
+    """
+    return _RES_WRITE.sub(r"\2", _ARG_READ.sub(r"arg[\1][\2]", code))
+
+
+def _work_sizes(fns) -> tuple[int, int, int, int]:
+    return (max(1, max(f.sz_arg() for f in fns)), max(1, max(f.sz_res() for f in fns)),
+            max(1, max(f.sz_iw() for f in fns)), max(1, max(f.sz_w() for f in fns)))
+
+
+def _bank_source(spec: ModelSpec, steps: dict[str, list[ca.Function]]) -> str:
+    m = spec.name
+    n_x, n_w, n_u, n_y = spec.n_x, len(spec.input_states), len(spec.inputs), len(spec.measurements)
+    lay = state_layout(spec)
+    all_fns = [f for e in spec.bank for f in steps[e.name]]
+    sz_arg, sz_res, sz_iw, sz_w = _work_sizes(all_fns)
+    out = [f"/* {m}_bank.c -- generated by ehafdd: the batch loop of the {m} EKF bank.",
+           " * Do not edit: change the model and run `ehafdd generate`. */",
+           "#include <math.h>",
+           "#include <string.h>",
+           f'#include "{m}.h"',
+           "/* fmin/fmax with C99 semantics (a NaN argument yields the other), inlined: at -O2 the",
+           " * library calls are not, and the steps clip with them. */",
+           "static inline double ehafdd_fmin(double a, double b) { return a != a ? b : b != b ? a : a < b ? a : b; }",
+           "static inline double ehafdd_fmax(double a, double b) { return a != a ? b : b != b ? a : a > b ? a : b; }",
+           "#define fmin ehafdd_fmin",
+           "#define fmax ehafdd_fmax",
+           f'#include "{m}_casadi.c"',
+           "",
+           f"#define NX {n_x}", f"#define NW {n_w}", f"#define NWA {max(n_w, 1)}",
+           f"#define NU {n_u}", f"#define NY {n_y}", f"#define NEST {len(spec.bank)}",
+           f"#define NSTATE {len(spec.states)}", f"#define NPAR {len(spec.parameters)}",
+           f"#define ST_LEN {lay['length']}",
+           f"#define SZ_ARG {sz_arg}", f"#define SZ_RES {sz_res}",
+           f"#define SZ_IW {sz_iw}", f"#define SZ_W {sz_w}"]
+    for key in ("z", "P", "w", "u_prev", *META_FIELDS, "missing", "missing_u", "flag_run",
+                "flag_raw", "flag"):
+        out.append(f"#define OFF_{key.upper()} {lay[key]}")
+    for key, bit in STATUS_BITS.items():
+        out.append(f"#define STATUS_{key.upper()} {bit}")
+    out.append("")
+    out.append(_HELPERS)
+    for e in spec.bank:
+        idx = measurement_indices(spec, e)
+        lname = f"{m}_{e.name.lower()}"
+        out.append(f"/* {e.name}: measurements {', '.join(e.measurements)} */")
+        out.append(f"static const int {lname}_idx[{len(idx)}] = {{{', '.join(map(str, idx))}}};")
+        out.append(f"static int {lname}_call(int mask, const double **arg, double **res) {{")
+        out.append("  int iw[SZ_IW]; double w[SZ_W];")
+        out.append("  switch (mask) {")
+        for mask in masks(e):
+            members = ", ".join(e.measurements[j] for j in mask_members(e, mask)) or "prediction only"
+            out.append(f"    case {mask}: return {lname}_step_m{mask}(arg, res, iw, w, 0);  /* {members} */")
+        out.append("    default: return 1;")
+        out.append("  }")
+        out.append("}")
+        out.append("")
+    out.append("typedef int (*step_call)(int mask, const double **arg, double **res);")
+    out.append("static const step_call CALLS[NEST] = {"
+               + ", ".join(f"{m}_{e.name.lower()}_call" for e in spec.bank) + "};")
+    out.append("static const int *const IDX[NEST] = {"
+               + ", ".join(f"{m}_{e.name.lower()}_idx" for e in spec.bank) + "};")
+    out.append("static const int NM[NEST] = {"
+               + ", ".join(str(len(e.measurements)) for e in spec.bank) + "};")
+    out.append("")
+    out.append(_ADVANCE)
+    out.append(_bank_run(spec))
+    return "\n".join(out) + "\n"
+
+
+_HELPERS = r"""static int all_finite(const double *a, int n) {
+  int i;
+  for (i = 0; i < n; ++i) if (!isfinite(a[i])) return 0;
+  return 1;
+}
+
+static int diag_positive(const double *P) {
+  int i;
+  for (i = 0; i < NX; ++i) if (!(P[i * NX + i] > 0.0)) return 0;
+  return 1;
+}
+
+/* Cholesky test of positive definiteness of a symmetric NX x NX matrix (no allocation). */
+static int positive_definite(const double *P) {
+  double L[NX * NX];
+  int i, j, k;
+  for (i = 0; i < NX; ++i) {
+    for (j = 0; j <= i; ++j) {
+      double s = P[i * NX + j];
+      for (k = 0; k < j; ++k) s -= L[i * NX + k] * L[j * NX + k];
+      if (i == j) {
+        if (!(s > 0.0)) return 0;
+        L[i * NX + i] = sqrt(s);
+      } else {
+        L[i * NX + j] = s / L[j * NX + j];
+      }
+    }
+  }
+  return 1;
+}
+
+static void mark_diverged(double *st, int bit) {
+  if (!((int)st[OFF_STATUS])) st[OFF_DIVERGED_K] = st[OFF_K];
+  st[OFF_STATUS] = (double)((int)st[OFF_STATUS] | bit);
+}
+"""
+
+
+_ADVANCE = r"""/* One predict + update of estimator e: the measurement subset present at this sample picks
+ * the step variant; a missing channel is counted and its update skipped. */
+static void advance(int e, double *st, const double *u, const double *y, const double *p,
+    const double *q, const double *r, const double *lo, const double *hi, double *nu_row,
+    double *nis_out) {
+  const int *idx = IDX[e];
+  int mask = 0, j;
+  double z_new[NX], P_new[NX * NX], w_new[NWA], nu[NY], S[NY * NY], nis;
+  const double *arg[SZ_ARG] = {st + OFF_Z, st + OFF_P, st + OFF_W, st + OFF_U_PREV,
+                               y, p, q, r, lo, hi};
+  double *res[SZ_RES] = {z_new, P_new, w_new, nu, S, &nis};
+  (void)u;
+  for (j = 0; j < NM[e]; ++j) {
+    if (isfinite(y[idx[j]])) mask |= 1 << j;
+    else st[OFF_MISSING + idx[j]] += 1.0;
+  }
+  /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
+  if (CALLS[e](mask, arg, res) != 0 || !all_finite(z_new, NX) || !diag_positive(P_new)) {
+    mark_diverged(st, STATUS_NONFINITE);
+    return;
+  }
+  memcpy(st + OFF_Z, z_new, sizeof z_new);
+  memcpy(st + OFF_P, P_new, sizeof P_new);
+  if (NW) memcpy(st + OFF_W, w_new, NW * sizeof(double));
+  for (j = 0; j < NM[e]; ++j) if (mask >> j & 1) nu_row[idx[j]] = nu[j];
+  *nis_out = nis;
+}
+"""
+
+
+def _bank_run(spec: ModelSpec) -> str:
+    m = spec.name
+    args = ("int n, const double *u, const double *y, const double *p,\n"
+            "    const double *q, const double *r, const double *lo, const double *hi, int active,\n"
+            "    double *state, int decim, double *z_hist, double *P_hist, double *nu_hist,\n"
+            "    double *nis_hist")
+    call = "n, u, y, p, q, r, lo, hi, active, state, decim, z_hist, P_hist, nu_hist, nis_hist"
+    lines = [f"static int bank_loop({args},",
+             "    const double *fl_ref, const double *fl_thr, int n_on, int n_off, double warmup,",
+             "    unsigned char *flag_hist) {",
+             "  int k, e, j, stored = 0;",
+             "  for (k = 0; k < n; ++k) {",
+             "    const double *uk = u + (long)k * NU, *yk = y + (long)k * NY;",
+             "    long kg = (long)state[OFF_K];",
+             "    int store = decim > 0 && kg % decim == 0;",
+             "    for (e = 0; e < NEST; ++e) {",
+             "      double *st = state + (long)e * ST_LEN;",
+             "      double nu_row[NY], nis = NAN;",
+             "      for (j = 0; j < NY; ++j) nu_row[j] = NAN;",
+             "      if (active >> e & 1) {",
+             "        if (st[OFF_STARTED] == 0.0) {",
+             "          st[OFF_STARTED] = 1.0;",
+             "        } else if (st[OFF_STATUS] == 0.0) {",
+             "          advance(e, st, uk, yk, p, q + e * NX, r + e * NY, lo, hi, nu_row, &nis);",
+             "        }",
+             "        /* a missing input sample: hold the previous one (and count it) */",
+             "        if (all_finite(uk, NU)) memcpy(st + OFF_U_PREV, uk, NU * sizeof(double));",
+             "        else for (j = 0; j < NU; ++j) if (!isfinite(uk[j])) st[OFF_MISSING_U + j] += 1.0;",
+             "        if (store && st[OFF_STATUS] == 0.0 && !positive_definite(st + OFF_P))",
+             "          mark_diverged(st, STATUS_NOT_POSITIVE_DEFINITE);",
+             "      }",
+             "      if (fl_thr) {",
+             "        /* residual r = theta / nominal - 1 of each parameter; a flag rises after n_on",
+             "         * samples above threshold and falls after n_off below (hysteresis in time) */",
+             "        int ok = (active >> e & 1) && st[OFF_STATUS] == 0.0 && (double)kg >= warmup;",
+             "        for (j = 0; j < NPAR; ++j) {",
+             "          double res = st[OFF_Z + NSTATE + j] * fl_ref[j] - 1.0;",
+             "          int raw = ok && fabs(res) > fl_thr[j];",
+             "          if (raw == (int)st[OFF_FLAG_RAW + j]) st[OFF_FLAG_RUN + j] += 1.0;",
+             "          else { st[OFF_FLAG_RAW + j] = raw; st[OFF_FLAG_RUN + j] = 1.0; }",
+             "          if (raw != (int)st[OFF_FLAG + j] && st[OFF_FLAG_RUN + j] >= (raw ? n_on : n_off))",
+             "            st[OFF_FLAG + j] = raw;",
+             "          if (store && flag_hist)",
+             "            flag_hist[((long)stored * NEST + e) * NPAR + j] = (unsigned char)st[OFF_FLAG + j];",
+             "        }",
+             "      }",
+             "      st[OFF_K] += 1.0;",
+             "      if (store) {",
+             "        long row = (long)stored * NEST + e;",
+             "        int ok = (active >> e & 1) && st[OFF_STATUS] == 0.0;",
+             "        if (z_hist) for (j = 0; j < NX; ++j) z_hist[row * NX + j] = ok ? st[OFF_Z + j] : NAN;",
+             "        if (P_hist) for (j = 0; j < NX * NX; ++j) P_hist[row * NX * NX + j] = ok ? st[OFF_P + j] : NAN;",
+             "        if (nu_hist) for (j = 0; j < NY; ++j) nu_hist[row * NY + j] = nu_row[j];",
+             "        if (nis_hist) nis_hist[row] = nis;",
+             "      }",
+             "    }",
+             "    stored += store;",
+             "  }",
+             "  return stored;",
+             "}",
+             "",
+             f"int {m}_bank_run({args}) {{",
+             f"  return bank_loop({call}, 0, 0, 1, 1, 0.0, 0);",
+             "}",
+             "",
+             f"int {m}_bank_run_flags({args},",
+             "    const double *fl_ref, const double *fl_thr, int n_on, int n_off, double warmup,",
+             "    unsigned char *flag_hist) {",
+             f"  return bank_loop({call}, fl_ref, fl_thr, n_on, n_off, warmup, flag_hist);",
+             "}"]
+    return "\n".join(lines)
+
+
+def _header(spec: ModelSpec) -> str:
+    m = spec.name
+    M = m.upper()
+    lay = state_layout(spec)
+    names = ", ".join(f"{q.name} [{q.unit}] / {q.scale:g}" for q in spec.estimator_states)
+    return f"""/* {m}.h -- generated by ehafdd: C API of the {m} EKF bank.
+ * Do not edit: change the model and run `ehafdd generate`.
+ *
+ * Estimator state z (scaled, O(1)): {names}
+ * Measurements y (SI): {", ".join(f"{q.name} [{q.unit}]" for q in spec.measurements)}
+ * Inputs u (SI): {", ".join(f"{q.name} [{q.unit}]" for q in spec.inputs)}
+ * Bank: {"; ".join(f"{e.name} = ({', '.join(e.measurements)})" for e in spec.bank)}
+ */
+#ifndef {M}_H
+#define {M}_H
+
+#define {M}_NX {spec.n_x}
+#define {M}_NY {len(spec.measurements)}
+#define {M}_NU {len(spec.inputs)}
+#define {M}_NW {len(spec.input_states)}
+#define {M}_NP {len(spec.constants)}
+#define {M}_NEST {len(spec.bank)}
+#define {M}_STATE_LEN {lay["length"]}
+
+/* Run the bank over n samples (sample period {spec.T:g} s).
+ *   u        (n, NU)   inputs at each sample, SI; a non-finite input sample is replaced by
+ *                      the previous one (and counted)
+ *   y        (n, NY)   measurements at each sample, SI; NaN = missing (that channel's update is
+ *                      skipped, the prediction continues, and the sample is counted; the very
+ *                      first sample only initialises and is neither used nor counted)
+ *   p        (NP)      constants, SI, in manifest order
+ *   q        (NEST, NX) per-step process-noise variances, scaled units
+ *   r        (NEST, NY) measurement-noise variances, scaled units (only an estimator's own used)
+ *   lo, hi   (NX)      bounds of the scaled state (parameters are clipped to them)
+ *   active   bit mask of the estimators to run (bit e: estimator e)
+ *   state    (NEST, STATE_LEN) carried state, in/out; see manifest "state_layout".  A fresh
+ *            buffer holds z0, P0 and w0 with started = 0.  Sample k >= 1 predicts from sample
+ *            k-1 with its input and updates with y[k]; the first sample only initialises.
+ *   decim    store the estimate at every global sample index divisible by decim (0: none)
+ *   z_hist   (n_out, NEST, NX), P_hist (n_out, NEST, NX, NX), nu_hist (n_out, NEST, NY),
+ *   nis_hist (n_out, NEST): histories, each may be NULL; NaN after an estimator diverged.
+ * Returns the number of stored samples n_out. */
+int {m}_bank_run(int n, const double *u, const double *y, const double *p,
+    const double *q, const double *r, const double *lo, const double *hi, int active,
+    double *state, int decim, double *z_hist, double *P_hist, double *nu_hist,
+    double *nis_hist);
+
+/* The same loop, also evaluating the parameter flags in C at every sample:
+ *   fl_ref   (NPAR)   scale / nominal of each augmented parameter (residual r = z fl_ref - 1)
+ *   fl_thr   (NPAR)   threshold on |r|
+ *   n_on, n_off       samples above (below) threshold for a flag to rise (fall)
+ *   warmup            global sample index before which no flag rises
+ *   flag_hist (n_out, NEST, NPAR) uint8 flags at the stored samples, or NULL
+ * The flag state is carried in the state buffer (manifest "state_layout": flag_run, flag_raw,
+ * flag), so chunks continue exactly. */
+int {m}_bank_run_flags(int n, const double *u, const double *y, const double *p,
+    const double *q, const double *r, const double *lo, const double *hi, int active,
+    double *state, int decim, double *z_hist, double *P_hist, double *nu_hist,
+    double *nis_hist, const double *fl_ref, const double *fl_thr, int n_on, int n_off,
+    double warmup, unsigned char *flag_hist);
+
+#endif
+"""
+
+
+def bank_function_signature(spec: ModelSpec) -> dict:
+    return {
+        "symbol": f"{spec.name}_bank_run",
+        "returns": "int",
+        "args": [["n", "int"], ["u", "const double*"], ["y", "const double*"],
+                 ["p", "const double*"], ["q", "const double*"], ["r", "const double*"],
+                 ["lo", "const double*"], ["hi", "const double*"], ["active", "int"],
+                 ["state", "double*"], ["decim", "int"], ["z_hist", "double*"],
+                 ["P_hist", "double*"], ["nu_hist", "double*"], ["nis_hist", "double*"]],
+    }
+
+
+def bank_flags_function_signature(spec: ModelSpec) -> dict:
+    sig = bank_function_signature(spec)
+    return {"symbol": f"{spec.name}_bank_run_flags", "returns": "int",
+            "args": sig["args"] + [["fl_ref", "const double*"], ["fl_thr", "const double*"],
+                                   ["n_on", "int"], ["n_off", "int"], ["warmup", "double"],
+                                   ["flag_hist", "uint8*"]]}
+
+
+def casadi_function_signatures(spec: ModelSpec) -> dict:
+    fns = model_functions(discrete_model(spec, scaled=True))
+    out = {}
+    for key, f in sorted(fns.items()):
+        out[key] = {"symbol": f.name(),
+                    "inputs": [[f.name_in(i), f.size1_in(i), f.size2_in(i)] for i in range(f.n_in())],
+                    "outputs": [[f.name_out(i), f.size1_out(i), f.size2_out(i)]
+                                for i in range(f.n_out())],
+                    "work": [f.sz_arg(), f.sz_res(), f.sz_iw(), f.sz_w()]}
+    return out
+
+
+def emit(spec: ModelSpec, precision: str = "double") -> dict[str, str]:
+    """Generate every file of ``spec``; keys are paths relative to ``generated/``.
+
+    ``precision`` ``"float"`` emits the single-precision build ``<name>_f32`` (see the module
+    docstring); the double build is not affected.
+    """
+    if precision not in PRECISIONS:
+        raise ModelSpecError(f"--precision: expected one of {', '.join(PRECISIONS)}; "
+                             f"got {precision!r}")
+    if precision == "float":
+        return _emit_float(spec)
+    steps = step_functions(spec)
+    files = {
+        f"{spec.name}/{spec.name}_casadi.c": _casadi_source(spec, steps, "double"),
+        f"{spec.name}/{spec.name}_bank.c": _bank_source(spec, steps),
+        f"{spec.name}/{spec.name}.h": _header(spec),
+    }
+    manifest = build_manifest(spec, files, state_layout(spec), STATUS_BITS,
+                              {"bank_run": bank_function_signature(spec),
+                               "bank_run_flags": bank_flags_function_signature(spec),
+                               **casadi_function_signatures(spec)},
+                              sources=[f"{spec.name}_bank.c"])
+    files[f"{spec.name}/manifest.json"] = dumps(manifest)
+    return dict(sorted(files.items()))
+
+
+def _emit_float(base: ModelSpec) -> dict[str, str]:
+    spec = float_variant(base)
+    m = spec.name
+    steps = step_functions(spec)
+    bank = single_precision(_bank_source(spec, steps))
+    bank = bank.replace("#include <string.h>\n", "")
+    bank = bank.replace(f'#include "{m}_casadi.c"\n', f'#include "{m}_casadi.c"\n\n{_COPY_REAL}', 1)
+    files = {
+        f"{m}/{m}_casadi.c": single_precision(_casadi_source(spec, steps, "float")),
+        f"{m}/{m}_bank.c": bank,
+        f"{m}/{m}.h": single_precision(_header(spec)).replace(
+            " * Do not edit: change the model and run `ehafdd generate`.\n",
+            " * Do not edit: change the model and run `ehafdd generate`.\n"
+            f" * Single precision (float32) build of the model {base.name!r}: every real is a float,\n"
+            " * C99 with <math.h> only, no allocation.  The sample counter in the state buffer is\n"
+            " * exact up to 2^24 samples; reset state[OFF_K] on target if it only runs the filter.\n", 1),
+    }
+    signatures = json.loads(json.dumps({"bank_run": bank_function_signature(spec),
+                                        "bank_run_flags": bank_flags_function_signature(spec),
+                                        **casadi_function_signatures(spec)})
+                            .replace("double*", "float*").replace('"double"', '"float"'))
+    manifest = build_manifest(spec, files, state_layout(spec), STATUS_BITS, signatures,
+                              sources=[f"{m}_bank.c"],
+                              extra={"precision": "float32", "variant_of": base.name,
+                                     "counter_exact_to": 2 ** 24})
+    files[f"{m}/manifest.json"] = dumps(manifest)
+    return dict(sorted(files.items()))

@@ -1,0 +1,1 @@
+"""Reports of the model-side analyses for people: Markdown, figures, JSON."""

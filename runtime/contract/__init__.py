@@ -1,0 +1,1 @@
+"""The contract with modelgen: compiling, caching and loading generated/."""

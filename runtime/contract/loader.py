@@ -1,0 +1,103 @@
+"""Locating generated/, reading and verifying manifests, and loading compiled libraries (ctypes).
+
+This is the runtime's side of the contract with modelgen: it reads ``generated/<model>/`` as
+data (C sources plus ``manifest.json``) and never imports modelgen.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+import hashlib
+import json
+import os
+from importlib import resources
+from pathlib import Path
+
+from .build import build_library
+from ..errors import ManifestError, StaleGeneratedError
+
+FORMAT_VERSION = 2
+REGENERATE = "run `ehafdd generate` (from a source checkout) or reinstall ehafdd"
+
+
+def generated_dir() -> Path:
+    """``$EHAFDD_GENERATED_DIR`` if set, else the installed ``generated`` package."""
+    env = os.environ.get("EHAFDD_GENERATED_DIR")
+    if env:
+        return Path(env)
+    return Path(str(resources.files("generated")))
+
+
+def available_models() -> list[str]:
+    root = generated_dir()
+    return sorted(p.parent.name for p in root.glob("*/manifest.json"))
+
+
+def load_manifest(model: str, verify: bool = True) -> dict:
+    """Read ``generated/<model>/manifest.json``; with ``verify``, check every file's sha256."""
+    folder = generated_dir() / model
+    path = folder / "manifest.json"
+    if not path.is_file():
+        have = ", ".join(available_models()) or "none"
+        raise ManifestError(f"model {model!r}: no {path}; generated models available: {have}. "
+                            f"To add a model, declare it and {REGENERATE}.")
+    try:
+        manifest = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ManifestError(f"{path}: cannot be read as JSON ({exc}); {REGENERATE}") from exc
+    if manifest.get("format_version") != FORMAT_VERSION:
+        raise StaleGeneratedError(f"{path}: format_version {manifest.get('format_version')!r}, "
+                                  f"this runtime reads {FORMAT_VERSION}; {REGENERATE}")
+    if verify:
+        for name, digest in manifest.get("files", {}).items():
+            f = folder / name
+            if not f.is_file():
+                raise StaleGeneratedError(f"generated/{model}/{name} is missing; {REGENERATE}")
+            if hashlib.sha256(f.read_bytes()).hexdigest() != digest:
+                raise StaleGeneratedError(
+                    f"generated/{model}/{name} does not match its manifest (edited or corrupted); "
+                    f"{REGENERATE}")
+    return manifest
+
+
+def c_ptr(a):
+    """A ``void*`` for a C-contiguous numpy array (or NULL for None), without copying."""
+    if a is None:
+        return None
+    if not a.flags.c_contiguous:
+        raise ValueError("internal: array passed to C must be C-contiguous")
+    return a.ctypes.data
+
+
+@functools.lru_cache(maxsize=None)
+def _load_cdll(path: str) -> ctypes.CDLL:
+    return ctypes.CDLL(path)
+
+
+def library_path(model: str, manifest: dict | None = None) -> Path:
+    """Build (or find in the cache) the shared library of ``model``; return its path."""
+    manifest = manifest or load_manifest(model)
+    folder = generated_dir() / model
+    return build_library(model, folder, manifest["library"]["sources"])
+
+
+def load_library(model: str, path: str | Path | None = None) -> tuple[ctypes.CDLL, dict, Path]:
+    """Load ``model``'s library (built if needed) and return ``(cdll, manifest, path)``.
+
+    Workers in other processes pass the ``path`` they were given (ctypes handles do not pickle).
+    """
+    manifest = load_manifest(model)
+    lib_path = Path(path) if path else library_path(model, manifest)
+    return _load_cdll(str(lib_path)), manifest, lib_path
+
+
+_CTYPES = {"int": ctypes.c_int, "double": ctypes.c_double, "float": ctypes.c_float}
+
+
+def bind(cdll: ctypes.CDLL, signature: dict):
+    """Bind a C function from its manifest signature (pointers as ``void*``)."""
+    fn = getattr(cdll, signature["symbol"])
+    fn.restype = _CTYPES[signature["returns"]]
+    fn.argtypes = [ctypes.c_void_p if t.endswith("*") else _CTYPES[t] for _, t in signature["args"]]
+    return fn

@@ -1,0 +1,1 @@
+"""The compiled engines: the EKF bank and the truth simulation."""

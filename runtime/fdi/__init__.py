@@ -1,0 +1,1 @@
+"""Fault detection and isolation: residuals, flags, the D-matrix match, detectors, health."""

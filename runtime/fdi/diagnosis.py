@@ -1,0 +1,217 @@
+"""The diagnosis matrix (D-matrix) as the manifest states it, and fault isolation.
+
+The D-matrix is derived once, on the model side (``modelgen.analysis.isolability``), and written
+into the manifest (``dmatrix``); this module reads it.  Columns are the flags: for each augmented
+parameter, one flag per estimator (``<flag><k>``).  Rows are the faults: each sensor used by the
+bank (kind ``sensor``), then each augmented parameter's process fault (kind ``process``).
+
+* A sensor fault corrupts every estimator that uses the sensor: all flags of those estimators rise.
+* A process fault is seen by every estimator: all flags of that parameter rise.
+
+Isolation follows the paper's logic: a parameter fault when all flags of one parameter are up; a
+sensor fault when the estimators that use that sensor are flagged and those that do not are clean.
+The exact row match is reported beside it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+NONE, UNKNOWN = "none", "unknown"
+
+
+@dataclass(frozen=True)
+class DMatrix:
+    """``matrix[i, j]`` is 1 when fault ``faults[i]`` raises flag ``columns[j]``."""
+
+    faults: tuple[str, ...]
+    kinds: tuple[str, ...]                 # "sensor" or "process"
+    estimators: tuple[str, ...]
+    parameters: tuple[str, ...]            # augmented parameter (state) names
+    flags: tuple[str, ...]                 # flag prefix per parameter
+    matrix: np.ndarray                     # (n_faults, n_params * n_est), int
+    uses: np.ndarray                       # (n_sensors, n_est) bool: estimator uses sensor
+
+    @property
+    def columns(self) -> list[str]:
+        return [f"{f}{e + 1}" for f in self.flags for e in range(len(self.estimators))]
+
+    def row(self, fault: str) -> np.ndarray:
+        return self.matrix[self.faults.index(fault)]
+
+    def signature_dict(self, row) -> dict[str, list[int]]:
+        n = len(self.estimators)
+        return {f: [int(v) for v in row[i * n:(i + 1) * n]] for i, f in enumerate(self.flags)}
+
+    def format_row(self, row) -> str:
+        return " / ".join(f"{f} {''.join(str(int(v)) for v in bits)}"
+                          for f, bits in self.signature_dict(row).items())
+
+
+def dmatrix_from_manifest(manifest: dict) -> DMatrix:
+    """The D-matrix the manifest states (``dmatrix``), with which estimator uses which sensor.
+
+    Examples
+    --------
+    >>> from runtime.contract.loader import load_manifest
+    >>> dm = dmatrix_from_manifest(load_manifest("eha", verify=False))
+    >>> dm.columns
+    ['FS1', 'FS2', 'FS3', 'BM1', 'BM2', 'BM3']
+    >>> dm.format_row(dm.row(dm.faults[0])), dm.kinds
+    ('FS 110 / BM 110', ('sensor', 'sensor', 'process', 'process'))
+    """
+    d = manifest["dmatrix"]
+    bank = manifest["bank"]
+    params = [s for s in manifest["states"] if s["kind"] == "parameter"]
+    sensors = [f for f, k in zip(d["faults"], d["kinds"]) if k == "sensor"]
+    uses = np.array([[s in e["sensors"] for e in bank] for s in sensors], dtype=bool).reshape(
+        len(sensors), len(bank))
+    return DMatrix(tuple(d["faults"]), tuple(d["kinds"]), tuple(e["name"] for e in bank),
+                   tuple(p["name"] for p in params), tuple(p["flag"] for p in params),
+                   np.array(d["matrix"], dtype=int).reshape(len(d["faults"]), -1), uses)
+
+
+def isolate(dm: DMatrix, signature) -> str:
+    """Diagnose one signature (flags in D-matrix column order) by the paper's logic.
+
+    Returns a fault name, ``none`` (no flag) or ``unknown`` (no single fault explains it).
+    """
+    sig = np.asarray(signature, dtype=bool)
+    if not sig.any():
+        return NONE
+    n_e = len(dm.estimators)
+    per_param = sig.reshape(len(dm.parameters), n_e)
+    flagged_est = per_param.any(axis=0)
+    candidates = []
+    for i, fault in enumerate(dm.faults):
+        if dm.kinds[i] == "process":
+            p = i - int(np.sum(np.array(dm.kinds) == "sensor"))
+            if per_param[p].all():
+                candidates.append(fault)
+        else:
+            users = dm.uses[i]
+            if flagged_est[users].all() and not flagged_est[~users].any() and users.any():
+                candidates.append(fault)
+    if len(candidates) == 1:
+        return candidates[0]
+    exact = [f for i, f in enumerate(dm.faults) if np.array_equal(dm.matrix[i].astype(bool), sig)]
+    if len(exact) == 1:
+        return exact[0]
+    return UNKNOWN
+
+
+def exact_match(dm: DMatrix, signature) -> str | None:
+    """The fault whose D-matrix row equals the signature exactly, else None."""
+    sig = np.asarray(signature, dtype=int)
+    for i, f in enumerate(dm.faults):
+        if np.array_equal(dm.matrix[i], sig):
+            return f
+    return None
+
+
+def isolability(dm: DMatrix) -> dict:
+    """Which pairs of faults have distinct rows; undetectable (all-zero) rows."""
+    pairs, confused = [], []
+    for i in range(len(dm.faults)):
+        for j in range(i + 1, len(dm.faults)):
+            (pairs if not np.array_equal(dm.matrix[i], dm.matrix[j]) else confused).append(
+                [dm.faults[i], dm.faults[j]])
+    undetectable = [f for i, f in enumerate(dm.faults) if not dm.matrix[i].any()]
+    return {"isolable_pairs": pairs, "non_isolable_pairs": confused, "undetectable": undetectable}
+
+
+# -- the D-matrix with one innovation (NIS) column per estimator ---------------------------------
+
+@dataclass(frozen=True)
+class ExtendedDMatrix:
+    """The D-matrix with one NIS column per estimator after the parameter columns.
+
+    ``matrix[i, j]`` is 1 when fault ``base.faults[i]`` raises flag ``columns[j]``.
+    """
+
+    base: DMatrix
+    columns: tuple[str, ...]
+    matrix: np.ndarray           # (n_faults, n_params * n_est + n_est), int
+    estimator_of: np.ndarray     # (n_cols,) estimator index of each column
+    parameter_of: np.ndarray     # (n_cols,) parameter index, -1 for a NIS column
+
+    @property
+    def n_parameter_columns(self) -> int:
+        return int(np.sum(self.parameter_of >= 0))
+
+    def mask(self, names) -> np.ndarray:
+        """Boolean column mask of the columns a set of tests uses."""
+        names = set(names)
+        par = any(t != "nis" for t in names)           # every test but NIS flags the parameters
+        return np.where(self.parameter_of >= 0, par, "nis" in names).astype(bool)
+
+
+def extended_dmatrix(manifest: dict) -> ExtendedDMatrix:
+    """Derive the D-matrix with NIS columns from which estimator uses which sensor and state.
+
+    Notes
+    -----
+    A sensor fault corrupts the innovations of every estimator that uses the sensor: its NIS
+    columns are the sensor's users.  A parameter fault changes a parameter that every estimator
+    carries as an augmented state: the filter explains it by moving that state, so once it has
+    followed, the innovations stay consistent.  Its NIS column is 1 only for an estimator that
+    does *not* carry the parameter (none in a bank where every filter estimates every parameter,
+    as the EHA bank does).
+    """
+    dm = dmatrix_from_manifest(manifest)
+    n_e, n_p = len(dm.estimators), len(dm.parameters)
+    carries = np.ones((n_p, n_e), dtype=bool)
+    for e, est in enumerate(manifest["bank"]):
+        if "states" in est:                      # banks whose filters carry different states
+            for p, name in enumerate(dm.parameters):
+                carries[p, e] = name in est["states"]
+    nis_rows = []
+    n_s = int(np.sum(np.array(dm.kinds) == "sensor"))
+    for i, kind in enumerate(dm.kinds):
+        if kind == "sensor":
+            nis_rows.append(dm.uses[i].astype(int))
+        else:
+            nis_rows.append((~carries[i - n_s]).astype(int))
+    matrix = np.hstack([dm.matrix, np.array(nis_rows, dtype=int).reshape(len(dm.faults), n_e)])
+    columns = tuple(dm.columns) + tuple(f"NIS{e + 1}" for e in range(n_e))
+    est_of = np.concatenate([np.tile(np.arange(n_e), n_p), np.arange(n_e)])
+    par_of = np.concatenate([np.repeat(np.arange(n_p), n_e), np.full(n_e, -1)])
+    return ExtendedDMatrix(dm, columns, matrix, est_of, par_of)
+
+
+def isolate_columns(xdm: ExtendedDMatrix, signature, mask) -> str:
+    """The paper's isolation logic on the columns a test has (``mask``).
+
+    A parameter fault when all of that parameter's (present) flags are up; a sensor fault when the
+    estimators that use the sensor are flagged (by any of their columns) and those that do not are
+    clean; else the unique D-matrix row equal to the signature on those columns; else ``unknown``.
+    With only the parameter columns this is :func:`runtime.fdi.diagnosis.isolate`.
+    """
+    mask = np.asarray(mask, dtype=bool)
+    sig = np.asarray(signature, dtype=bool) & mask
+    if not sig.any():
+        return NONE
+    dm = xdm.base
+    n_e = len(dm.estimators)
+    flagged = np.zeros(n_e, dtype=bool)
+    flagged[xdm.estimator_of[sig]] = True
+    n_s = int(np.sum(np.array(dm.kinds) == "sensor"))
+    candidates = []
+    for i, fault in enumerate(dm.faults):
+        if dm.kinds[i] == "process":
+            cols = (xdm.parameter_of == i - n_s) & mask
+            if cols.any() and sig[cols].all():
+                candidates.append(fault)
+        else:
+            users = dm.uses[i]
+            if users.any() and flagged[users].all() and not flagged[~users].any():
+                candidates.append(fault)
+    if len(candidates) == 1:
+        return candidates[0]
+    exact = [f for i, f in enumerate(dm.faults)
+             if np.array_equal(xdm.matrix[i, mask].astype(bool), sig[mask])]
+    if len(exact) == 1:
+        return exact[0]
+    return UNKNOWN

@@ -1,0 +1,160 @@
+"""Residuals, flags with persistence, and the diagnosis timeline.
+
+Residual of estimator e and parameter p: ``r = theta_hat / theta_nominal - 1`` (relative deviation
+from the nominal value).  A raw flag is ``|r| > threshold_p``.  A flag rises once the raw flag has
+held for ``persistence_s`` and falls once it has been clear for ``clear_s`` (hysteresis in time).
+The signature at each sample is the vector of flags in D-matrix column order; the candidate
+diagnosis is :func:`~runtime.fdi.diagnosis.isolate` of it.  A candidate is *settled* once it has held
+for ``settle_s``.  Two verdicts are reported:
+
+* the **alarm**: the first fault candidate (not ``none``/``unknown``) that settled -- what an
+  on-line monitor would announce first, and when;
+* the **diagnosis**: the candidate of the last settled stretch, with the time it settled from.
+
+This is how the transient cross-coupling of the estimates is handled: after a beta step, the
+estimators that see x (E1, E2) follow within ~15 ms while E3 takes longer, and E2's Ksd dips,
+so for a while the signature resembles an LVDT failure.  The alarm may name it; the diagnosis
+waits for the pattern that holds.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .diagnosis import NONE, UNKNOWN, DMatrix, exact_match, isolate
+
+
+def persist(raw: np.ndarray, n_on: int, n_off: int) -> np.ndarray:
+    """Hysteresis in time of a boolean series: rise after ``n_on`` samples up, fall after ``n_off`` down.
+
+    Parameters
+    ----------
+    raw : (n_t,) bool ndarray
+    n_on, n_off : int >= 1
+
+    Returns
+    -------
+    (n_t,) bool ndarray
+    """
+    raw = np.asarray(raw, dtype=bool)
+    out = np.zeros_like(raw)
+    if raw.size == 0:
+        return out
+    edges = np.flatnonzero(np.diff(raw.astype(np.int8))) + 1
+    starts = np.concatenate([[0], edges])
+    ends = np.concatenate([edges, [raw.size]])
+    state = False
+    for s, e in zip(starts, ends):
+        level = raw[s]
+        if level != state:
+            need = n_on if level else n_off
+            if e - s >= need:
+                switch = s + need - 1
+                out[s:switch] = state
+                state = level
+                out[switch:e] = state
+            else:
+                out[s:e] = state
+        else:
+            out[s:e] = state
+    return out
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """Residuals, flags and diagnosis along the stored samples (time first)."""
+
+    t: np.ndarray                 # (n_t,) s
+    residual: np.ndarray          # (n_t, n_params, n_est)
+    raw: np.ndarray               # (n_t, n_params, n_est) bool
+    flags: np.ndarray             # (n_t, n_params * n_est) bool, D-matrix column order
+    valid: np.ndarray             # (n_t, n_est) bool, False once an estimator diverged
+    timeline: list[tuple[float, str]]   # (time, candidate) at each change of the candidate
+    diagnosis: str                # candidate of the last settled stretch (the run's verdict)
+    settled_at: float | None      # start of that stretch: the diagnosis holds from here on
+    first_alarm: str | None       # first fault candidate that held for settle_s (the alarm)
+    first_alarm_at: float | None  # when that alarm was raised
+    first_flag_at: float | None   # first time any flag was up
+    signature: np.ndarray         # (n_params * n_est,) int: flags at the end of the settled stretch
+    final_flags: np.ndarray       # (n_params * n_est,) int: flags at the last sample
+    exact: str | None             # fault whose D-matrix row equals ``signature``
+    invalid_estimators: list[str]
+
+
+def evaluate(dm: DMatrix, t: np.ndarray, estimates: np.ndarray, nominal: np.ndarray,
+             thresholds: np.ndarray, valid: np.ndarray, persistence_s: float, clear_s: float,
+             settle_s: float, dt: float, warmup_s: float = 0.0,
+             enabled: np.ndarray | None = None, flags: np.ndarray | None = None) -> Evaluation:
+    """Flags and diagnosis from parameter estimates.
+
+    Parameters
+    ----------
+    t : (n_t,) sample times, s (uniform step ``dt``)
+    estimates : (n_t, n_est, n_params) parameter estimates, SI
+    nominal : (n_params,) nominal values, SI
+    thresholds : (n_params,) relative thresholds
+    valid : (n_t, n_est) False where an estimator has diverged
+    enabled : (n_t,) optional, False where flags are suppressed (insufficient excitation)
+    flags : (n_t, n_params * n_est) bool, optional
+        Flags already evaluated with persistence at every sample (the compiled loop's); they
+        are only gated by ``valid`` and ``enabled`` here.  Without it the flags are evaluated
+        from the stored estimates with :func:`persist`.
+    """
+    n_t, n_e, n_p = estimates.shape
+    residual = np.transpose(estimates / nominal - 1.0, (0, 2, 1))       # (n_t, n_p, n_e)
+    with np.errstate(invalid="ignore"):
+        raw = np.abs(residual) > thresholds[None, :, None]
+    raw &= valid[:, None, :]
+    if enabled is not None:                 # no flag where the inputs do not excite the plant
+        raw &= np.asarray(enabled, dtype=bool)[:, None, None]
+    if n_t:
+        raw[t < t[0] + warmup_s] = False
+    if flags is not None:
+        flags = np.asarray(flags, dtype=bool).copy()
+        flags &= np.tile(valid, (1, n_p))
+        if enabled is not None:
+            flags &= np.asarray(enabled, dtype=bool)[:, None]
+    else:
+        n_on = max(1, int(round(persistence_s / dt)))
+        n_off = max(1, int(round(clear_s / dt)))
+        flags = np.zeros((n_t, n_p * n_e), dtype=bool)
+        for p in range(n_p):
+            for e in range(n_e):
+                flags[:, p * n_e + e] = persist(raw[:, p, e], n_on, n_off)
+    # candidate diagnosis at each change of the signature
+    change = np.flatnonzero(np.any(np.diff(flags.astype(np.int8), axis=0) != 0, axis=1)) + 1
+    idx = np.concatenate([[0], change]) if n_t else np.array([], dtype=int)
+    timeline, cand_at = [], []
+    for i in idx:
+        c = isolate(dm, flags[i])
+        if not timeline or timeline[-1][1] != c:
+            timeline.append((float(t[i]), c))
+            cand_at.append(int(i))
+    n_settle = max(1, int(round(settle_s / dt)))
+    runs = []                                   # (start index, end index, candidate)
+    for j, (i0, (_, c)) in enumerate(zip(cand_at, timeline)):
+        i1 = cand_at[j + 1] if j + 1 < len(cand_at) else n_t
+        runs.append((i0, i1, c))
+    settled = [r for r in runs if r[1] - r[0] >= n_settle]
+    alarm = next((r for r in settled if r[2] not in (NONE, UNKNOWN)), None)
+    first_alarm = alarm[2] if alarm else None
+    first_alarm_at = float(t[alarm[0] + n_settle - 1]) if alarm else None
+    if settled:
+        i0, i1, diagnosis = settled[-1]
+        signature = flags[i1 - 1].astype(int)
+        settled_at = float(t[i0]) if diagnosis not in (NONE, UNKNOWN) else None
+    else:
+        diagnosis = isolate(dm, flags[-1]) if n_t else NONE
+        signature = flags[-1].astype(int) if n_t else np.zeros(n_p * n_e, dtype=int)
+        settled_at = None
+    final_flags = flags[-1].astype(int) if n_t else np.zeros(n_p * n_e, dtype=int)
+    any_flag = np.flatnonzero(flags.any(axis=1))
+    invalid = [dm.estimators[e] for e in range(n_e) if not valid[:, e].all()]
+    if invalid and diagnosis in (NONE, UNKNOWN):
+        diagnosis = UNKNOWN
+    return Evaluation(t, residual, raw, flags, valid, timeline, diagnosis, settled_at,
+                      first_alarm, first_alarm_at,
+                      float(t[any_flag[0]]) if any_flag.size else None,
+                      signature, final_flags, exact_match(dm, signature), invalid)

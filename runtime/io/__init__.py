@@ -1,0 +1,1 @@
+"""Files in and out: configurations, scenarios, campaign files, recordings, atomic writes."""

@@ -1,0 +1,325 @@
+"""Campaign files: what a Monte Carlo campaign runs (TOML; schema in docs/campaigns.md), and
+its plan -- one scenario per run, every draw from one numpy ``SeedSequence`` of the campaign seed.
+
+Every field is validated (an error names it and the fix); the fault targets come from the
+model's manifests (:func:`runtime.io.scenario.fault_catalogue`), and every drawn scenario is
+validated by :func:`runtime.io.scenario.parse_scenario` when the file is read.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import ManifestError, ScenarioError
+from .scenario import PAPER_COMMAND, fault_catalogue, parse_scenario
+from .tomlio import read_toml
+
+MAX_RUNS = 1_000_000
+TOP_KEYS = ("name", "description", "seed", "duration_s", "model", "bank",
+            "target_false_alarms_per_hour", "command", "fault_free", "fault")
+FAULT_KEYS = ("name", "target", "mode", "runs", "start_s", "value", "scale", "ramp_s", "feedback",
+              "command", "subset")
+COMMAND_KEYS = ("offset_deg", "amplitude_deg", "omega_rad_s")
+COMMAND_DEFAULT = PAPER_COMMAND.as_dict()
+
+
+# -- the campaign file ----------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Range:
+    """A drawn quantity: fixed (``lo == hi``), uniform on [lo, hi], log-uniform, or a choice."""
+
+    lo: float
+    hi: float
+    log: bool = False
+    choice: tuple[float, ...] = ()
+
+    def draw(self, rng: np.random.Generator) -> float:
+        u = float(rng.random())                # one draw per quantity, fixed or not
+        if self.choice:
+            return float(self.choice[min(int(u * len(self.choice)), len(self.choice) - 1)])
+        if self.lo == self.hi:
+            return self.lo
+        if self.log:
+            return float(self.lo * math.exp(u * math.log(self.hi / self.lo)))
+        return float(self.lo + u * (self.hi - self.lo))
+
+    def as_json(self):
+        if self.choice:
+            return {"choice": list(self.choice)}
+        if self.lo == self.hi:
+            return self.lo
+        return {"min": self.lo, "max": self.hi, "log": self.log}
+
+
+@dataclass(frozen=True)
+class Group:
+    """Runs of one kind: a fault class (target, mode, drawn magnitude and start), or fault-free."""
+
+    name: str
+    runs: int
+    target: str | None = None
+    mode: str | None = None
+    start_s: Range | None = None
+    value: Range | None = None
+    scale: Range | None = None
+    ramp_s: Range | None = None
+    feedback: bool = False
+    command: dict | None = None           # name -> Range
+    subset: str | None = None
+    where: str = "fault_free"             # the table it came from, for error messages
+
+
+@dataclass(frozen=True)
+class Campaign:
+    name: str
+    seed: int
+    duration_s: float
+    model: str
+    bank: str | None                      # bank configuration path (None: the model's default)
+    target_false_alarms_per_hour: float
+    command: dict                         # name -> Range
+    groups: tuple[Group, ...]
+    description: str = ""
+    source: str = "<dict>"
+
+    @property
+    def n_runs(self) -> int:
+        return sum(g.runs for g in self.groups)
+
+
+def _err(msg: str) -> ScenarioError:
+    return ScenarioError(msg)
+
+
+def _number(where: str, v, *, positive=False, nonneg=False) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise _err(f"{where}: expected a number, got {v!r}")
+    x = float(v)
+    if not math.isfinite(x):
+        raise _err(f"{where}: expected a finite number, got {v!r}")
+    if positive and not x > 0:
+        raise _err(f"{where}: expected a positive number, got {v!r}")
+    if nonneg and x < 0:
+        raise _err(f"{where}: expected a number >= 0, got {v!r}")
+    return x
+
+
+def _integer(where: str, v, lo: int = 0) -> int:
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise _err(f"{where}: expected an integer, got {v!r}")
+    if v < lo:
+        raise _err(f"{where}: expected an integer >= {lo}, got {v!r}")
+    return v
+
+
+def _keys(where: str, table, allowed) -> dict:
+    if not isinstance(table, dict):
+        raise _err(f"{where}: expected a table, got {table!r}")
+    for k in table:
+        if k not in allowed:
+            raise _err(f"{where}.{k}: unknown key; expected one of {', '.join(allowed)}")
+    return table
+
+
+def parse_range(where: str, v, *, positive=False, nonneg=False) -> Range:
+    """A number, ``[min, max]`` (uniform), ``{min, max, log = true}`` or ``{choice = [...]}``."""
+    num = (lambda w, x: _number(w, x, positive=positive, nonneg=nonneg))
+    if isinstance(v, list):
+        if len(v) != 2:
+            raise _err(f"{where}: expected a number or [min, max], got a list of {len(v)}")
+        lo, hi = num(f"{where}[0]", v[0]), num(f"{where}[1]", v[1])
+        log = False
+    elif isinstance(v, dict):
+        _keys(where, v, ("min", "max", "log", "choice"))
+        if "choice" in v:
+            if set(v) != {"choice"} or not isinstance(v["choice"], list) or not v["choice"]:
+                raise _err(f"{where}.choice: expected a non-empty list of numbers (and no "
+                           "other key)")
+            ch = tuple(num(f"{where}.choice[{i}]", x) for i, x in enumerate(v["choice"]))
+            return Range(min(ch), max(ch), False, ch)
+        for k in ("min", "max"):
+            if k not in v:
+                raise _err(f"{where}.{k}: missing (a range table needs min and max)")
+        lo, hi = num(f"{where}.min", v["min"]), num(f"{where}.max", v["max"])
+        log = v.get("log", False)
+        if not isinstance(log, bool):
+            raise _err(f"{where}.log: expected true or false, got {log!r}")
+        if log and not lo > 0:
+            raise _err(f"{where}.min: a log-uniform range needs min > 0, got {lo}")
+    else:
+        lo = hi = num(where, v)
+        log = False
+    if hi < lo:
+        raise _err(f"{where}: min {lo} is above max {hi}")
+    return Range(lo, hi, log)
+
+
+def _command(where: str, table, base: dict) -> dict:
+    _keys(where, table, COMMAND_KEYS)
+    out = dict(base)
+    for k, v in table.items():
+        out[k] = parse_range(f"{where}.{k}", v, nonneg=(k != "offset_deg"))
+    return out
+
+
+def parse_campaign(data: dict, source: str = "<dict>") -> Campaign:
+    """Validate a campaign dict (as read from TOML); errors name the field."""
+    w = source
+    _keys(w, data, TOP_KEYS)
+    name = data.get("name", Path(source).stem if source != "<dict>" else "campaign")
+    if not isinstance(name, str) or not name or any(c in name for c in "/\\\0"):
+        raise _err(f"{w}: name: expected a non-empty string without slashes, got {name!r}")
+    if "seed" not in data:
+        raise _err(f"{w}: seed: missing (required: the campaign seed every run is drawn from)")
+    seed = _integer(f"{w}: seed", data["seed"])
+    duration = _number(f"{w}: duration_s", data.get("duration_s", 0.5), positive=True)
+    if duration > 3600:
+        raise _err(f"{w}: duration_s: {duration} s is longer than the 3600 s a run may last")
+    model = data.get("model", "eha")
+    if not isinstance(model, str) or not model.isidentifier():
+        raise _err(f"{w}: model: expected a model name, got {model!r}")
+    bank = data.get("bank")
+    if bank is not None:
+        if not isinstance(bank, str) or not bank:
+            raise _err(f"{w}: bank: expected the path of a bank configuration TOML, got {bank!r}")
+        p = Path(bank)
+        if not p.is_absolute() and source != "<dict>":
+            p = Path(source).parent / p
+        bank = str(p)
+    rate = _number(f"{w}: target_false_alarms_per_hour",
+                   data.get("target_false_alarms_per_hour", 1.0), positive=True)
+    base = {k: Range(v, v) for k, v in COMMAND_DEFAULT.items()}
+    command = _command(f"{w}: command", data.get("command", {}), base)
+    desc = data.get("description", "")
+    if not isinstance(desc, str):
+        raise _err(f"{w}: description: expected a string")
+    groups = []
+    ff = _keys(f"{w}: fault_free", data.get("fault_free", {}), ("runs", "command"))
+    n_ff = _integer(f"{w}: fault_free.runs", ff.get("runs", 0))
+    if n_ff:
+        groups.append(Group("fault-free", n_ff,
+                            command=_command(f"{w}: fault_free.command", ff.get("command", {}),
+                                             command)))
+    raw = data.get("fault", [])
+    if isinstance(raw, dict):
+        raw = [raw]
+    if not isinstance(raw, list):
+        raise _err(f"{w}: fault: expected [[fault]] tables, got {raw!r}")
+    names = {"fault-free"}
+    for i, f in enumerate(raw):
+        fw = f"{w}: fault[{i}]"
+        _keys(fw, f, FAULT_KEYS)
+        for req in ("target", "mode", "runs", "start_s"):
+            if req not in f:
+                raise _err(f"{fw}.{req}: missing (required)")
+        target, mode = f["target"], f["mode"]
+        try:
+            targets = fault_catalogue(model).targets
+        except ManifestError as exc:
+            raise _err(f"{w}: model: {exc}") from None
+        if target not in targets:
+            raise _err(f"{fw}.target: expected one of the fault targets of model {model!r}: "
+                       f"{', '.join(targets)}; got {target!r}")
+        runs = _integer(f"{fw}.runs", f["runs"], 1)
+        start = parse_range(f"{fw}.start_s", f["start_s"], nonneg=True)
+        if start.hi >= duration:
+            raise _err(f"{fw}.start_s: up to {start.hi} s is not before the end of a run "
+                       f"(duration_s = {duration}); start the fault earlier or run longer")
+        value = parse_range(f"{fw}.value", f["value"]) if "value" in f else None
+        scale = parse_range(f"{fw}.scale", f["scale"]) if "scale" in f else None
+        ramp = parse_range(f"{fw}.ramp_s", f["ramp_s"], positive=True) if "ramp_s" in f else None
+        if ramp is not None and mode != "ramp":
+            raise _err(f"{fw}.ramp_s: only a parameter ramp (mode = 'ramp') has a ramp duration")
+        if mode == "ramp" and ramp is None:
+            raise _err(f"{fw}.ramp_s: a ramp needs ramp_s (seconds from start to the final value)")
+        feedback = f.get("feedback", False)
+        if not isinstance(feedback, bool):
+            raise _err(f"{fw}.feedback: expected true or false, got {feedback!r}")
+        subset = f.get("subset")
+        if subset is not None and (not isinstance(subset, str) or not subset.isidentifier()):
+            raise _err(f"{fw}.subset: expected a short identifier such as 'paper', got {subset!r}")
+        gname = f.get("name", f"{target}-{mode}")
+        if not isinstance(gname, str) or not gname:
+            raise _err(f"{fw}.name: expected a non-empty string, got {gname!r}")
+        if gname in names:
+            if "name" in f:
+                raise _err(f"{fw}.name: {gname!r} is used by another group; names must be unique")
+            k = 2
+            while f"{gname}-{k}" in names:
+                k += 1
+            gname = f"{gname}-{k}"
+        names.add(gname)
+        groups.append(Group(gname, runs, target, mode, start, value, scale, ramp, feedback,
+                            _command(f"{fw}.command", f.get("command", {}), command), subset,
+                            f"fault[{i}]"))
+    n = sum(g.runs for g in groups)
+    if n == 0:
+        raise _err(f"{w}: no runs: give [fault_free] runs = N and/or [[fault]] tables with runs")
+    if n > MAX_RUNS:
+        raise _err(f"{w}: {n} runs is more than the {MAX_RUNS} a campaign may hold; split it")
+    camp = Campaign(name, seed, duration, model, bank, rate, command, tuple(groups), desc, source)
+    plan_runs(camp)                            # every drawn scenario must be valid: check now
+    return camp
+
+
+def load_campaign(path: str | Path) -> Campaign:
+    return parse_campaign(read_toml(path, ScenarioError), str(path))
+
+
+# -- the plan: one scenario per run, all drawn from the campaign seed -----------------------------
+
+def run_seeds(seed: int, index: int) -> tuple[np.random.Generator, int]:
+    """The draw generator and the noise seed of run ``index`` (independent streams).
+
+    Run ``i`` owns ``SeedSequence(seed, spawn_key=(i,))``; its first child draws the scenario
+    (start, magnitude, command), its second gives the truth's noise seed.  Nothing depends on
+    which worker runs it or in what order.
+    """
+    draw, noise = np.random.SeedSequence(seed, spawn_key=(index,)).spawn(2)
+    rng = np.random.Generator(np.random.PCG64(draw))
+    noise_seed = int(noise.generate_state(1, np.uint64)[0] >> np.uint64(1))
+    return rng, noise_seed
+
+
+def _plan_one(camp: Campaign, g: Group, index: int) -> dict:
+    rng, noise_seed = run_seeds(camp.seed, index)
+    spec = {"run": index, "group": g.name, "subset": g.subset, "target": g.target,
+            "mode": g.mode, "seed": noise_seed}
+    fault = None
+    if g.target is not None:
+        start = g.start_s.draw(rng)
+        fault = {"target": g.target, "mode": g.mode, "start_s": start}
+        if g.value is not None:
+            fault["value"] = g.value.draw(rng)
+        if g.scale is not None:
+            fault["scale"] = g.scale.draw(rng)
+        if g.ramp_s is not None:
+            fault["end_s"] = min(start + g.ramp_s.draw(rng), camp.duration_s)
+        if g.feedback:
+            fault["feedback"] = True
+    command = {k: g.command[k].draw(rng) for k in COMMAND_KEYS}
+    spec["scenario"] = {"name": f"{camp.name}-{index:05d}", "duration_s": camp.duration_s,
+                        "seed": noise_seed, "model": camp.model, "command": command,
+                        "fault": [fault] if fault else []}
+    return spec
+
+
+def plan_runs(camp: Campaign) -> list[dict]:
+    """Every run of the campaign: index, group, noise seed and the scenario dict (validated)."""
+    plan, i = [], 0
+    for g in camp.groups:
+        for _ in range(g.runs):
+            spec = _plan_one(camp, g, i)
+            try:
+                parse_scenario(spec["scenario"], f"run {i}")
+            except ScenarioError as exc:
+                raise _err(f"{camp.source}: {g.where} ({g.name!r}): run {i} draws an invalid "
+                           f"scenario: {exc}") from None
+            plan.append(spec)
+            i += 1
+    return plan

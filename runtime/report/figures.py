@@ -1,0 +1,82 @@
+"""Figures of a fault study, like the paper's Figs. 5-8, in the paper's units.
+
+One PNG per study: the Ksd and beta estimates of every estimator against the truth and the
+threshold band, the residuals, and the flags over time.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..io.atomic import savefig
+
+
+def study_figures(name: str, bank, data, out: Path) -> list[Path]:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    states = bank.manifest["states"]
+    idx = [i for i, s in enumerate(states) if s["kind"] == "parameter"]
+    ev = data.evaluation
+    n_p = len(idx)
+    fig, axes = plt.subplots(n_p + 2, 1, figsize=(9, 2.6 * (n_p + 2)), sharex=True)
+    colors = ["tab:blue", "tab:orange", "tab:green", "tab:purple", "tab:brown", "tab:pink"]
+    t = data.t
+    for a, i in enumerate(idx):
+        s = states[i]
+        f = s["display_factor"]
+        ax = axes[a]
+        for e, en in enumerate(bank.names):
+            ax.plot(t, data.estimates[:, e, i] * f, color=colors[e % len(colors)], lw=1.0,
+                    label=f"{en} ({', '.join(bank.manifest['bank'][e]['measurements'])})")
+        if data.truth is not None and s["name"] in data.truth_names:
+            ax.plot(t, data.truth[:, data.truth_names.index(s["name"])] * f, "k--", lw=1.2,
+                    label="truth")
+        thr = bank.config.residuals.threshold[s["name"]]
+        nom = s["nominal"] * f
+        ax.axhspan(nom * (1 - thr), nom * (1 + thr), color="0.85", zorder=0,
+                   label=f"nominal range (±{thr:.0%})")
+        ax.set_ylabel(f"{s['name']} [{s['display_unit']}]")
+        lo, hi = s["bounds"]
+        ax.set_ylim(0, nom * min(hi, 3.2))
+        ax.legend(loc="upper right", fontsize=7, ncol=2)
+        ax.grid(alpha=0.3)
+    ax = axes[n_p]
+    for a in range(n_p):
+        for e in range(len(bank.names)):
+            ax.plot(t, ev.residual[:, a, e], color=colors[e % len(colors)], lw=0.8,
+                    ls="-" if a == 0 else ":", label=f"{states[idx[a]]['flag']}{e + 1}")
+    for a, i in enumerate(idx):
+        thr = bank.config.residuals.threshold[states[i]["name"]]
+        ls = "-" if a == 0 else ":"
+        ax.axhline(thr, color="0.4", lw=0.7, ls=ls)
+        ax.axhline(-thr, color="0.4", lw=0.7, ls=ls)
+        ax.annotate(f"{states[i]['flag']} threshold ±{thr:g}", (t[0], thr), fontsize=7,
+                    color="0.3", xytext=(2, 2), textcoords="offset points")
+    ax.set_ylim(-1.2, 2.5)
+    ax.set_ylabel("residual (rel.)")
+    ax.legend(loc="upper right", fontsize=7, ncol=6)
+    ax.grid(alpha=0.3)
+    ax = axes[n_p + 1]
+    from ..fdi.diagnosis import dmatrix_from_manifest
+    cols = dmatrix_from_manifest(bank.manifest).columns
+    for j, c in enumerate(cols):
+        ax.axhline(j + 0.4, color="0.85", lw=0.6, zorder=0)
+        ax.fill_between(t, j, j + 0.8 * ev.flags[:, j], step="post", color="tab:red", lw=0)
+    ax.set_ylim(-0.2, len(cols))
+    ax.set_yticks(np.arange(len(cols)) + 0.4)
+    ax.set_yticklabels(cols)
+    ax.set_xlabel("time [s]")
+    ax.set_title(f"diagnosis: {ev.diagnosis}"
+                 + (f" (settled from {ev.settled_at:.3f} s)" if ev.settled_at is not None else "")
+                 + (f"; first alarm: {ev.first_alarm} at {ev.first_alarm_at:.3f} s"
+                    if ev.first_alarm and ev.first_alarm != ev.diagnosis else ""),
+                 fontsize=9)
+    fig.suptitle(name)
+    fig.tight_layout()
+    path = savefig(fig, Path(out) / f"{name}.png")
+    plt.close(fig)
+    return [path]

@@ -1,0 +1,1 @@
+"""Studies: one fault study, the paper's cases, Monte Carlo campaigns."""

@@ -1,0 +1,321 @@
+"""Monte Carlo fault campaigns: run many seeded scenarios of one campaign file on a local process
+pool or a Dask cluster, and write the summary.
+
+This module owns the execution: the workers (which receive library paths, configuration data and
+run specifications, never ctypes handles, and build their ``Bank`` and ``Truth`` once), the
+executors and the progress bar.  The file and its plan are :mod:`runtime.io.campaign_file`, the
+results file :mod:`.campaign_records`, the statistics :mod:`.campaign_stats`, the Markdown and ROC
+figures :mod:`runtime.report.campaign`.  The work of one run is
+:func:`runtime.studies.study.simulate` plus :func:`runtime.fdi.detectors.evaluate_run`.
+
+``summary.json`` is a pure function of the campaign file, the bank configuration and the generated
+models: the same bytes on any executor and any number of workers, except its last top-level object
+``run_info`` (wall time, executor, workers, host).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import platform
+import socket
+import threading
+import time
+from concurrent.futures import FIRST_COMPLETED, Executor, wait
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from ..contract.loader import load_manifest
+from ..engine.bank import Bank
+from ..engine.truth import Truth
+from ..errors import ConfigError, ScenarioError
+from ..fdi.detectors import evaluate_run
+from ..io.atomic import write_json, write_text
+from ..io.campaign_file import Campaign, plan_runs
+from ..io.config import parse_config
+from ..io.detector_config import DetectorConfig, parse_detectors
+from ..io.scenario import parse_scenario
+from ..io.tomlio import read_toml
+from ..report.campaign import roc_figures, summary_markdown
+from .campaign_records import Appender, FolderLock, read_results
+from .campaign_stats import designed_config_toml, summarize
+from .study import FINAL_WINDOW_S, simulate
+
+RESULTS = "runs.jsonl"
+IDENTITY = "campaign.json"
+FORMAT = 1
+
+
+def _err(msg: str) -> ScenarioError:
+    return ScenarioError(msg)
+
+
+def progress_bar(total: int, done: int = 0, enabled: bool | None = None) -> tqdm:
+    """The campaign's progress bar (tqdm): on a terminal by default, silent elsewhere."""
+    return tqdm(total=total, initial=done, unit="run", desc="runs", disable=None if enabled is None
+                else not enabled, leave=False, dynamic_ncols=True)
+
+
+# -- workers --------------------------------------------------------------------------------------
+
+_WORKER_CACHE: dict = {}
+_WORKER_LOCK = threading.Lock()
+
+
+def _setup(job: dict):
+    """The worker's Bank, Truth and detector configuration, built once per process and thread
+    from the paths and data the parent shipped (ctypes handles do not pickle)."""
+    key = (job["key"], threading.get_ident())
+    with _WORKER_LOCK:
+        hit = _WORKER_CACHE.get(key)
+    if hit is not None:
+        return hit
+    manifest = load_manifest(job["model"])
+    cfg = parse_config(job["bank_data"], manifest, job["bank_source"])
+    lib = job["bank_library"] if Path(job["bank_library"]).is_file() else None
+    bank = Bank(job["model"], cfg, library=lib)
+    tlib = job["truth_library"] if Path(job["truth_library"]).is_file() else None
+    truth = Truth(job["truth_model"], library=tlib)
+    det = parse_detectors(job["detectors"], bank.manifest, cfg.residuals, job["bank_source"])
+    with _WORKER_LOCK:
+        _WORKER_CACHE[key] = (bank, truth, det)
+    return bank, truth, det
+
+
+def _estimate_error(data, bank, target: str) -> dict | None:
+    states = bank.manifest["states"]
+    j = next((i for i, s in enumerate(states) if s.get("fault") == target), None)
+    if j is None or data.truth is None or states[j]["name"] not in data.truth_names:
+        return None
+    sel = data.t >= data.t[-1] - FINAL_WINDOW_S
+    truth = data.truth[-1, data.truth_names.index(states[j]["name"])]
+    with np.errstate(invalid="ignore"):
+        final = np.nanmean(data.estimates[sel, :, j], axis=0)
+    return {e: (None if not np.isfinite(final[k]) else float(final[k] / truth - 1.0))
+            for k, e in enumerate(bank.names)}
+
+
+def run_one(spec: dict, bank: Bank, truth: Truth, detectors: DetectorConfig) -> dict:
+    """Simulate one planned run and evaluate every test: the run's record (deterministic)."""
+    sc = parse_scenario(spec["scenario"], f"run {spec['run']}")
+    f = sc.faults[0] if sc.faults else None
+    rec = {"run": spec["run"], "group": spec["group"], "subset": spec["subset"],
+           "seed": spec["seed"], "target": spec["target"], "mode": spec["mode"],
+           "expected": sc.expected(), "start_s": f.start_s if f else None,
+           "value": f.value if f else None, "scale": f.scale if f else None,
+           "end_s": f.end_s if f else None,
+           "command": [sc.command.offset_deg, sc.command.amplitude_deg, sc.command.omega_rad_s]}
+    try:
+        data = simulate(sc, bank, truth)
+    except FloatingPointError as exc:          # the truth became non-finite: a result, not a crash
+        rec["error"] = str(exc)
+        return rec
+    rec.update(evaluate_run(data, bank, detectors, sc.fault_start_s))
+    rec["estimate_error"] = (_estimate_error(data, bank, f.target)
+                             if f is not None and not f.is_sensor else None)
+    rec["error"] = None
+    return rec
+
+
+def record_line(rec: dict) -> bytes:
+    return (json.dumps(rec, sort_keys=True, separators=(",", ":"), allow_nan=False)
+            + "\n").encode("utf-8")
+
+
+def run_chunk(job: dict, specs: list[dict]) -> list[bytes]:
+    """Worker entry point: run the specs in order; return one complete JSON line per run."""
+    bank, truth, det = _setup(job)
+    return [record_line(run_one(s, bank, truth, det)) for s in specs]
+
+
+# -- running --------------------------------------------------------------------------------------
+
+def _bank_files(camp: Campaign) -> tuple[dict, dict | None, str]:
+    """The bank configuration data (without ``[detectors]``), the detectors table, its source."""
+    if camp.bank is None:
+        manifest = load_manifest(camp.model, verify=False)
+        data = dict(manifest.get("default_config") or {})
+        return data, data.pop("detectors", None), f"declared tuning of {camp.model}"
+    path = Path(camp.bank)
+    data = read_toml(path, ConfigError)
+    det = data.pop("detectors", None)
+    return data, det, str(path)
+
+
+def _generated_hashes(model: str, truth_model: str) -> dict:
+    out = {}
+    for m in (model, truth_model):
+        man = load_manifest(m, verify=False)
+        out[m] = man.get("files", {})
+    return out
+
+
+def _detector_settings(det: DetectorConfig) -> dict:
+    tests = {t: {"columns": list(c.columns), "threshold": [float(v) for v in c.threshold],
+                 "persistence_s": c.persistence_s, "clear_s": c.clear_s, "drift": c.drift,
+                 "window_s": c.window_s} for t, c in
+             (("cusum", det.cusum), ("glr", det.glr), ("nis", det.nis))}
+    return {"period_s": det.period_s, "combine": list(det.combine), "scale": det.scale, **tests}
+
+
+def campaign_identity(camp: Campaign, plan: list[dict], bank_data: dict, det: DetectorConfig,
+                      generated: dict) -> str:
+    """sha256 of everything a run's record depends on: the plan, the bank configuration, the
+    resolved detector settings and the generated models' file hashes."""
+    blob = json.dumps({"format": FORMAT, "plan": plan, "bank": bank_data,
+                       "detectors": _detector_settings(det), "generated": generated},
+                      sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(blob.encode()).hexdigest()
+
+
+def _chunks(items: list, size: int) -> list[list]:
+    return [items[i:i + size] for i in range(0, len(items), size)]
+
+
+def _default_workers() -> int:
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:                     # pragma: no cover
+        return max(1, os.cpu_count() or 1)
+
+
+def run_campaign(camp: Campaign, out: str | Path, *, workers: int | None = None,
+                 scheduler: str | None = None, executor: Executor | None = None,
+                 chunk: int | None = None, progress: bool | None = None) -> dict:
+    """Run (or resume) a campaign into ``out``; write and return the summary.
+
+    Parameters
+    ----------
+    camp : Campaign
+    out : path
+        Output folder; rerun with the same folder to resume (completed runs are skipped).
+    workers : int, optional
+        Local worker processes (default: the CPUs available; 1 runs in this process).
+    scheduler : str, optional
+        Address of a Dask distributed scheduler (``tcp://host:8786``): run there instead.
+    executor : concurrent.futures.Executor, optional
+        Any executor (takes precedence); its workers must be able to import ``runtime``.
+    chunk : int, optional
+        Runs per task (default: enough tasks for every worker to get several).
+    progress : bool, optional
+        Force the progress bar on or off (default: on when stderr is a terminal).
+
+    Returns
+    -------
+    dict
+        The content of ``summary.json`` (with ``run_info``).
+    """
+    t0 = time.perf_counter()
+    out = Path(out)
+    bank_data, det_data, bank_source = _bank_files(camp)
+    manifest = load_manifest(camp.model)
+    cfg = parse_config(bank_data, manifest, bank_source)
+    det = parse_detectors(det_data, manifest, cfg.residuals, bank_source)
+    bank = Bank(camp.model, cfg)               # builds (or finds) the libraries once, here
+    truth = Truth(bank.manifest["truth"])
+    plan = plan_runs(camp)
+    ident = campaign_identity(camp, plan, bank_data, det,
+                              _generated_hashes(camp.model, truth.model))
+    out.mkdir(parents=True, exist_ok=True)
+    lock = FolderLock(out / ".lock")
+    try:
+        id_path = out / IDENTITY
+        if id_path.is_file():
+            try:
+                old = json.loads(id_path.read_text())
+            except ValueError:
+                old = {}
+            if old.get("sha256") != ident:
+                raise _err(f"{out}: holds results of another campaign ({old.get('name')!r}, "
+                           f"sha256 {str(old.get('sha256'))[:12]}); this one is {camp.name!r} "
+                           f"(sha256 {ident[:12]}). Use a new --out, or delete {out}")
+        else:
+            write_json(id_path, {"name": camp.name, "source": camp.source, "sha256": ident,
+                                 "runs": len(plan), "format": FORMAT})
+        results = out / RESULTS
+        done = read_results(results, truncate=True)
+        pending = [s for s in plan if s["run"] not in done]
+        job = {"key": ident, "model": camp.model, "bank_data": bank_data,
+               "bank_source": bank_source, "detectors": det_data,
+               "bank_library": str(bank.library_path), "truth_model": truth.model,
+               "truth_library": str(truth.library_path)}
+        t_run = time.perf_counter()
+        info = _execute(job, pending, results, len(done), len(plan), workers=workers,
+                        scheduler=scheduler, executor=executor, chunk=chunk, progress=progress)
+        t_run = time.perf_counter() - t_run
+        records = read_results(results)
+    finally:
+        lock.close()
+    missing = [s["run"] for s in plan if s["run"] not in records]
+    if missing:
+        raise RuntimeError(f"internal: runs {missing[:10]} have no result in {results}")
+    summary = summarize(camp, [records[s["run"]] for s in plan], bank, det, ident)
+    figures = roc_figures(summary, out)
+    summary["roc_png"] = figures
+    write_text(out / "summary.md", summary_markdown(summary))
+    write_text(out / "bank-designed.toml", designed_config_toml(summary, bank_data, bank_source))
+    info.update({"wall_time_s": round(time.perf_counter() - t0, 3),
+                 "runs_wall_time_s": round(t_run, 3), "host": socket.gethostname(),
+                 "python": platform.python_version(), "numpy": np.__version__,
+                 "runs_resumed": len(done), "runs_run": len(pending)})
+    summary["run_info"] = info
+    write_json(out / "summary.json", summary)
+    return summary
+
+
+def _execute(job, pending, results: Path, n_done: int, n_total: int, *, workers, scheduler,
+             executor, chunk, progress) -> dict:
+    bar = progress_bar(n_total, n_done, enabled=progress)
+    app = Appender(results)
+    client = None
+    try:
+        if not pending:
+            return {"executor": "none (every run was done)", "workers": 0}
+        if executor is None and scheduler is None and (workers or _default_workers()) == 1:
+            for spec in pending:                 # in this process, written as each run ends
+                app.write(run_chunk(job, [spec]))
+                bar.update(1)
+            return {"executor": "serial", "workers": 1}
+        if executor is not None:
+            ex, kind, n_w = executor, type(executor).__name__, workers
+        elif scheduler is not None:
+            from distributed import Client
+            client = Client(scheduler, timeout="20s")
+            ex = client.get_executor()
+            n_w = len(client.scheduler_info().get("workers", {})) or 1
+            kind = "dask"
+        else:
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor
+            n_w = workers or _default_workers()
+            ex = ProcessPoolExecutor(max_workers=n_w,
+                                     mp_context=multiprocessing.get_context("spawn"))
+            kind = "process-pool"
+        size = chunk or max(1, min(16, math.ceil(len(pending) / (6 * (n_w or 2)))))
+        futures = set()
+        try:
+            for ch in _chunks(pending, size):
+                futures.add(ex.submit(run_chunk, job, ch))
+            while futures:
+                finished, futures = wait(futures, return_when=FIRST_COMPLETED)
+                for fut in finished:
+                    lines = fut.result()
+                    app.write(lines)
+                    bar.update(len(lines))
+        except BaseException:
+            for fut in futures:
+                fut.cancel()
+            raise
+        finally:
+            if executor is None and client is None:
+                ex.shutdown(wait=True, cancel_futures=True)
+        return {"executor": kind, "workers": n_w, "chunk": size}
+    finally:
+        app.close()
+        bar.close()
+        if client is not None:
+            client.close()

@@ -1,0 +1,386 @@
+"""Fault studies: the truth simulation, the EKF bank beside it, residuals, flags and diagnosis.
+
+The work is in compiled loops (the truth's and the bank's generated C, the bank's loop also
+evaluating the residual flags at every sample), chunk by chunk, so long runs never hold every
+sample: Python only prepares, carries state between chunks and collects the (decimated)
+histories, flags and counters the diagnosis and the figures need.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import warnings
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..io.atomic import staged_directory, write_json
+from ..engine.bank import Bank
+from ..io.config import BankConfig
+from ..fdi.diagnosis import dmatrix_from_manifest
+from ..errors import ScenarioError
+from ..fdi.health import DropoutTracker, ExcitationMonitor, innovation_consistency
+from ..io.recording import RecordingWriter, read_recording
+from ..fdi.residuals import Evaluation, evaluate
+from ..io.scenario import Scenario
+from ..engine.truth import Schedule, SensorFault, Truth
+
+CHUNK = 100_000            # samples per compiled call
+MAX_STORED = 100_000       # decimate histories so that a run keeps at most this many samples
+FINAL_WINDOW_S = 0.05      # final estimates are averaged over this window at the end of a run
+
+
+@dataclass(frozen=True)
+class StudyData:
+    """What one run produced (time first); ``truth`` is None for recorded data."""
+
+    t: np.ndarray                 # (n_t,) s, stored samples
+    estimates: np.ndarray         # (n_t, n_est, n_x) SI
+    nis: np.ndarray               # (n_t, n_est) normalised innovation squared (NaN: no update)
+    truth: np.ndarray | None      # (n_t, n_truth_outputs) SI
+    truth_names: list[str]
+    evaluation: Evaluation
+    status: np.ndarray
+    diverged_k: np.ndarray
+    missing: np.ndarray
+    decimate: int
+    n_samples: int
+    dropouts: DropoutTracker | None = None
+    excitation: ExcitationMonitor | None = None
+
+
+def _decimation(n: int) -> int:
+    return max(1, math.ceil(n / MAX_STORED))
+
+
+def fault_records(scenario: Scenario, truth: Truth, bank: Bank):
+    """Translate scenario faults into the truth's sensor-fault and schedule records."""
+    modes = truth.manifest["fault_modes"]
+    param_of = {s["fault"]: s["name"] for s in bank.manifest["states"] if s["kind"] == "parameter"}
+    sensor_faults, schedules = [], []
+    for i, f in enumerate(scenario.faults):
+        end = f.end_s if f.end_s is not None else math.inf
+        if f.is_sensor:
+            if f.target not in truth.targets:
+                raise ScenarioError(f"{scenario.source}: fault[{i}].target: the truth model "
+                                    f"{truth.model} has no {f.target!r} sensor; expected one of "
+                                    f"{', '.join(truth.targets)}")
+            value = f.scale if f.mode == "gain" and f.scale is not None else (f.value or 0.0)
+            sensor_faults.append(SensorFault(truth.targets.index(f.target), modes.index(f.mode),
+                                             f.start_s, end, value, f.feedback))
+        else:
+            name = param_of.get(f.target)
+            if name is None or name not in truth.scheduled:
+                raise ScenarioError(f"{scenario.source}: fault[{i}].target: {f.target!r} is not a "
+                                    f"parameter of model {bank.model!r}")
+            nominal = truth.constant(f"{name}_nom")
+            new = f.value if f.value is not None else f.scale * nominal
+            t1 = f.start_s if f.mode == "step" else f.end_s
+            schedules.append(Schedule(truth.scheduled.index(name), f.start_s, t1, nominal, new))
+    return sensor_faults, schedules
+
+
+def _parameter_columns(bank: Bank) -> tuple[list[int], np.ndarray, list[str]]:
+    states = bank.manifest["states"]
+    idx = [i for i, s in enumerate(states) if s["kind"] == "parameter"]
+    nominal = np.array([states[i]["nominal"] for i in idx])
+    return idx, nominal, [states[i]["fault"] for i in idx]
+
+
+def excitation_monitor(bank: Bank) -> ExcitationMonitor:
+    rc = bank.config.residuals
+    limits = [rc.excitation_factor * q.get("noise_std", 0.0) for q in bank.manifest["inputs"]]
+    return ExcitationMonitor(limits, round(rc.excitation_window_s / bank.T))
+
+
+def evaluate_bank(bank: Bank, t: np.ndarray, estimates: np.ndarray, status, diverged_k,
+                  k: np.ndarray, dt: float, enabled: np.ndarray | None = None,
+                  flags: np.ndarray | None = None) -> Evaluation:
+    idx, nominal, _ = _parameter_columns(bank)
+    rc = bank.config.residuals
+    thresholds = np.array([rc.threshold[bank.state_names[i]] for i in idx])
+    valid = np.ones((len(t), len(bank.names)), dtype=bool)
+    for e, s in enumerate(status):
+        if s:
+            valid[k >= diverged_k[e], e] = False
+    return evaluate(dmatrix_from_manifest(bank.manifest), t, estimates[:, :, idx], nominal,
+                    thresholds, valid, rc.persistence_s, rc.clear_s, rc.settle_s, dt,
+                    rc.warmup_s, enabled, _column_order(flags))
+
+
+def _column_order(flags: np.ndarray | None) -> np.ndarray | None:
+    """(n_t, n_est, n_par) flags of the compiled loop -> D-matrix columns (parameter-major)."""
+    if flags is None:
+        return None
+    return np.transpose(flags, (0, 2, 1)).reshape(flags.shape[0], -1)
+
+
+def simulate(scenario: Scenario, bank: Bank, truth: Truth, recording_path: Path | None = None,
+             decimate: int | None = None) -> StudyData:
+    """Run the truth and the bank side by side over the scenario; optionally write the recording."""
+    T = truth.T
+    if abs(T - bank.T) > 1e-15:
+        raise ScenarioError(f"model {bank.model!r} has T = {bank.T} but its truth {truth.model} "
+                            f"has T = {T}; regenerate both")
+    n = int(round(scenario.duration_s / T)) + 1
+    d = decimate or _decimation(n)
+    sensor_faults, schedules = fault_records(scenario, truth, bank)
+    carry = truth.start(np.random.SeedSequence(scenario.seed))
+    state = bank.initial_state()
+    command = (scenario.command.offset_deg, scenario.command.amplitude_deg,
+               scenario.command.omega_rad_s)
+    est, nis, tru, ks, fl = [], [], [], [], []
+    fset = bank.flag_settings()
+    drop = DropoutTracker(bank.input_names + bank.measurement_names, T)
+    exc, excited = excitation_monitor(bank), []
+    writer = (RecordingWriter(recording_path, bank.input_names + bank.measurement_names, T)
+              if recording_path is not None else None)
+    done = 0
+    # Multi-chunk runs simulate the next truth chunk on a second thread while the bank works on
+    # this one (both are C calls that release the GIL): the pipeline costs max(truth, bank).
+    pool = ThreadPoolExecutor(1) if n > CHUNK else None
+    ahead = None
+
+    def next_truth(start):
+        return truth.run(carry, min(CHUNK, n - start), command, sensor_faults, schedules,
+                         decimate=d)
+
+    while done < n:
+        rec, tr = ahead.result() if ahead is not None else next_truth(done)
+        m = rec.shape[0]
+        ahead = pool.submit(next_truth, done + m) if pool is not None and done + m < n else None
+        # inputs and measurements by name: sensor columns, or the truth's known reference
+        u = truth.signals(bank.input_names, rec, done, command)
+        y = truth.signals(bank.measurement_names, rec, done, command)
+        run = bank.run(u, y, state=state, decimate=d, keep_P=False, flags=fset)
+        fl.append(run.flags)
+        drop.update(np.column_stack([u, y]))
+        excited.append(exc.update(u, run.k))
+        est.append(run.x)
+        nis.append(run.nis)
+        tru.append(tr)
+        ks.append(run.k)
+        if writer is not None:
+            writer.write(np.column_stack([u, y]))
+        done += m
+    if pool is not None:
+        pool.shutdown()
+    k = np.concatenate(ks)
+    t = k * T
+    estimates = np.concatenate(est)
+    if writer is not None:
+        writer.close()
+    ev = evaluate_bank(bank, t, estimates, run.status, run.diverged_k, k, d * T,
+                       np.concatenate(excited), np.concatenate(fl))
+    return StudyData(t, estimates, np.concatenate(nis), np.concatenate(tru), truth.outputs, ev,
+                     run.status, run.diverged_k, run.missing, d, n, drop, exc)
+
+
+def replay(bank: Bank, t: np.ndarray, data: np.ndarray) -> StudyData:
+    """Run the bank on recorded data (columns: the bank's inputs, then its measurements)."""
+    n_u = len(bank.input_names)
+    n = len(t)
+    d = _decimation(n)
+    state = bank.initial_state()
+    est, nis, ks, fl = [], [], [], []
+    fset = bank.flag_settings()
+    drop = DropoutTracker(bank.input_names + bank.measurement_names, bank.T)
+    exc, excited = excitation_monitor(bank), []
+    for a in range(0, n, CHUNK):
+        b = min(n, a + CHUNK)
+        run = bank.run(data[a:b, :n_u], data[a:b, n_u:], state=state, decimate=d, keep_P=False,
+                       flags=fset)
+        fl.append(run.flags)
+        drop.update(data[a:b])
+        excited.append(exc.update(data[a:b, :n_u], run.k))
+        est.append(run.x)
+        nis.append(run.nis)
+        ks.append(run.k)
+    k = np.concatenate(ks)
+    estimates = np.concatenate(est)
+    ts = t[0] + k * bank.T
+    ev = evaluate_bank(bank, ts, estimates, run.status, run.diverged_k, k, d * bank.T,
+                       np.concatenate(excited), np.concatenate(fl))
+    return StudyData(ts, estimates, np.concatenate(nis), None, [], ev, run.status, run.diverged_k,
+                     run.missing, d, n, drop, exc)
+
+
+# -- results ------------------------------------------------------------------------------------
+
+def _final_mean(values: np.ndarray, t: np.ndarray, window: float) -> np.ndarray:
+    sel = t >= t[-1] - window
+    if not np.any(sel):
+        return values[-1]
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)     # a diverged estimator is all NaN
+        return np.nanmean(values[sel], axis=0)
+
+
+def _display(manifest_entry: dict, value: float) -> float:
+    return value * manifest_entry["display_factor"]
+
+
+def verdict(bank: Bank, data: StudyData) -> tuple[str, str, dict, list[dict]]:
+    """The final diagnosis with its reason, the dropout report and the innovation consistency.
+
+    A measurement missing for longer than ``dropout_s`` is reported as a fault of its sensor
+    (it is not left to the parameter flags, which a long dropout leaves untouched); a
+    numerically diverged estimator makes the diagnosis ``unknown`` unless a dropout explains it.
+    """
+    rc = bank.config.residuals
+    ev = data.evaluation
+    t0 = float(data.t[0]) if len(data.t) else 0.0
+    drops = data.dropouts.report(rc.dropout_s, t0) if data.dropouts else {}
+    sensors = {m["name"]: m.get("sensor") or m["name"]
+               for m in bank.manifest["inputs"] + bank.manifest["measurements"]}
+    dropped = sorted({sensors[c] for c, r in drops.items() if r["dropout"]})
+    n_meas = [len(e["measurements"]) for e in bank.manifest["bank"]]
+    consistency = innovation_consistency(data.t, data.nis, n_meas, rc.nis_window_s,
+                                         rc.nis_factor, rc.nis_duration_s)
+    if len(dropped) == 1:
+        return dropped[0], f"dropout of {dropped[0]} longer than {rc.dropout_s} s", drops, consistency
+    if len(dropped) > 1:
+        return "unknown", f"dropouts of {', '.join(dropped)}", drops, consistency
+    if ev.invalid_estimators:
+        return ev.diagnosis, f"estimator(s) {', '.join(ev.invalid_estimators)} diverged: their " \
+            "flags are invalid", drops, consistency
+    return ev.diagnosis, "flags", drops, consistency
+
+
+def result_dict(scenario: Scenario | None, bank: Bank, data: StudyData,
+                recording: str | None, wall_s: float) -> dict:
+    """The ``result.json`` content of one study (SI, with the paper's units beside)."""
+    ev = data.evaluation
+    dm = dmatrix_from_manifest(bank.manifest)
+    idx, nominal, faults = _parameter_columns(bank)
+    states = bank.manifest["states"]
+    window = min(FINAL_WINDOW_S, (data.t[-1] - data.t[0]) / 5) if len(data.t) > 1 else 0.0
+    final = _final_mean(data.estimates[:, :, idx], data.t, window)       # (n_est, n_p)
+    last = data.estimates[-1][:, idx]
+    estimates = {e: {faults[j]: float(final[ei, j]) for j in range(len(idx))}
+                 for ei, e in enumerate(bank.names)}
+    estimates_display = {e: {faults[j]: {"value": _display(states[idx[j]], final[ei, j]),
+                                          "unit": states[idx[j]]["display_unit"]}
+                             for j in range(len(idx))} for ei, e in enumerate(bank.names)}
+    fault_start = scenario.fault_start_s if scenario else None
+    diagnosis, reason, drops, consistency = verdict(bank, data)
+    rel = (lambda x: None if x is None or fault_start is None else x - fault_start)
+    out = {
+        "scenario": scenario.name if scenario else None,
+        "model": bank.model,
+        "expected": scenario.expected() if scenario else None,
+        "diagnosis": diagnosis,
+        "diagnosis_reason": reason,
+        "flag_diagnosis": ev.diagnosis,
+        "correct": (diagnosis == scenario.expected()) if scenario else None,
+        "signature": dm.signature_dict(ev.signature),
+        "signature_text": dm.format_row(ev.signature),
+        "final_flags": dm.signature_dict(ev.final_flags),
+        "exact_match": ev.exact,
+        "fault_start_s": fault_start,
+        "detection_time_s": rel(ev.first_flag_at) if fault_start is not None and ev.first_flag_at is not None and ev.first_flag_at >= fault_start else None,
+        "isolation_time_s": rel(ev.settled_at) if fault_start is not None and ev.settled_at is not None and ev.settled_at >= fault_start else None,
+        "first_flag_at_s": ev.first_flag_at,
+        "diagnosis_settled_at_s": ev.settled_at,
+        "first_alarm": ev.first_alarm,
+        "first_alarm_at_s": ev.first_alarm_at,
+        "false_alarm": bool(ev.first_flag_at is not None and (fault_start is None or ev.first_flag_at < fault_start)),
+        "timeline": [{"t_s": tt, "candidate": c} for tt, c in ev.timeline],
+        "estimates": estimates,
+        "estimates_last_sample": {e: {faults[j]: float(last[ei, j]) for j in range(len(idx))}
+                                  for ei, e in enumerate(bank.names)},
+        "estimates_display": estimates_display,
+        "final_window_s": window,
+        "nominal": {faults[j]: float(nominal[j]) for j in range(len(idx))},
+        "thresholds_rel": {faults[j]: bank.config.residuals.threshold[states[idx[j]]["name"]]
+                           for j in range(len(idx))},
+        "filter_health": {e: {"status": int(data.status[ei]),
+                              "diverged": bool(data.status[ei]),
+                              "diverged_at_s": float(data.diverged_k[ei] * bank.T) if data.status[ei] else None,
+                              "reason": _status_text(int(data.status[ei]), bank.manifest),
+                              "missing_samples": {m: int(data.missing[ei, j])
+                                                  for j, m in enumerate(bank.measurement_names)}}
+                          for ei, e in enumerate(bank.names)},
+        "invalid_estimators": ev.invalid_estimators,
+        "sensor_channels": drops,
+        "excitation": {"unexcited_fraction": data.excitation.fraction_unexcited()
+                       if data.excitation else None,
+                       "note": "flags are suppressed where the inputs do not excite the plant"},
+        "innovations": {e: consistency[i] for i, e in enumerate(bank.names)},
+        "recording": recording,
+        "samples": data.n_samples,
+        "stored_every": data.decimate,
+        "config": bank.config.source,
+        "wall_time_s": round(wall_s, 4),
+    }
+    if data.truth is not None:
+        names = data.truth_names
+        truth_final = {}
+        for j, f in enumerate(faults):
+            col = names.index(states[idx[j]]["name"])
+            truth_final[f] = float(data.truth[-1, col])
+        out["truth"] = truth_final
+        out["truth_display"] = {f: {"value": _display(states[idx[j]], truth_final[f]),
+                                    "unit": states[idx[j]]["display_unit"]}
+                                for j, f in enumerate(faults)}
+        out["estimate_error_rel"] = {e: {f: estimates[e][f] / truth_final[f] - 1 for f in faults}
+                                     for e in bank.names}
+    return out
+
+
+def _status_text(status: int, manifest: dict) -> str | None:
+    if not status:
+        return None
+    return ", ".join(name.replace("_", " ") for name, bit in manifest["status_bits"].items()
+                     if status & bit)
+
+
+def run_study(scenario: Scenario, out: str | Path, config: BankConfig | str | None = None,
+              figures: bool = True, recording: bool = True, bank: Bank | None = None) -> dict:
+    """Run one scenario; write ``result.json``, the recording and the figures to ``out``.
+
+    The folder is built beside ``out`` and published when complete (see
+    :func:`runtime.io.atomic.staged_directory`): a study killed at any moment leaves either the
+    complete previous outputs, the complete new ones, or none.  ``result.json`` names the final
+    paths.
+    """
+    t0 = time.perf_counter()
+    out = Path(out)
+    bank = bank or Bank(scenario.model, config)
+    truth = Truth(bank.manifest["truth"])
+    with staged_directory(out) as stage:
+        rec_path = stage / "recording.csv" if recording else None
+        data = simulate(scenario, bank, truth, rec_path)
+        res = result_dict(scenario, bank, data, str(out / "recording.csv") if recording else None,
+                          time.perf_counter() - t0)
+        if figures:
+            from ..report.figures import study_figures
+            res["figures"] = [str(out / p.name) for p in study_figures(scenario.name, bank, data, stage)]
+        res["wall_time_s"] = round(time.perf_counter() - t0, 4)
+        write_json(stage / "result.json", res)
+    return res
+
+
+def run_recording(path: str | Path, out: str | Path, model: str = "eha", config=None,
+                  figures: bool = True) -> dict:
+    """Diagnose a recorded CSV; write ``result.json`` and figures to ``out``."""
+    t0 = time.perf_counter()
+    bank = Bank(model, config)
+    t, data = read_recording(path, bank.input_names + bank.measurement_names, bank.T)
+    sd = replay(bank, t, data)
+    with open(path, encoding="utf-8") as fh:
+        header = [h.strip() for h in fh.readline().split(",")]
+    ignored = [h for h in header if h not in ["t", *bank.input_names, *bank.measurement_names]]
+    out = Path(out)
+    with staged_directory(out) as stage:
+        res = result_dict(None, bank, sd, str(path), time.perf_counter() - t0)
+        res["scenario"] = Path(path).stem
+        res["ignored_columns"] = ignored
+        if figures:
+            from ..report.figures import study_figures
+            res["figures"] = [str(out / p.name) for p in study_figures(Path(path).stem, bank, sd, stage)]
+        write_json(stage / "result.json", res)
+    return res
