@@ -671,8 +671,19 @@ def ekf_run(spec: ModelSpec, traj: Trajectory, tuning: FilterTuning, est: Estima
     return ekf_filter(spec, tuning, est, u, y, r_std)
 
 
+EKF_CHUNK = 2000      # samples per mapaccum: building one over the whole run costs more than it runs
+
+
+@functools.lru_cache(maxsize=32)
+def _ekf_chunk_run(spec: ModelSpec, est_name: str, chunk: int) -> ca.Function:
+    est = next(e for e in spec.bank if e.name == est_name)
+    step = symbolic.ekf_step_function(_compiled(spec).dm, est, 2 ** len(est.measurements) - 1)
+    return step.mapaccum(f"{step.name()}_run", chunk, 3, {})
+
+
 def ekf_filter(spec: ModelSpec, tuning: FilterTuning, est: Estimator, u: np.ndarray,
-               y: np.ndarray, r_std: np.ndarray | None = None) -> dict:
+               y: np.ndarray, r_std: np.ndarray | None = None,
+               p: np.ndarray | None = None) -> dict:
     """Filter recorded inputs and measurements with one estimator's CasADi EKF step.
 
     Parameters
@@ -683,6 +694,8 @@ def ekf_filter(spec: ModelSpec, tuning: FilterTuning, est: Estimator, u: np.ndar
         Measurements, SI (every model measurement; the estimator reads its own).
     r_std : (n_y,) ndarray, optional
         Measurement std of the filter's ``R`` (SI); default the configured ``r_std``.
+    p : (n_p,) ndarray, optional
+        The filter model's constants (SI); default the spec's.
 
     Returns
     -------
@@ -694,25 +707,37 @@ def ekf_filter(spec: ModelSpec, tuning: FilterTuning, est: Estimator, u: np.ndar
     -----
     The runtime's sample loop: at ``k = 0`` the filter only starts; at ``k >= 1`` it predicts with
     ``u[k-1]`` and updates with ``y[k]`` (every measurement of the estimator present), the steps
-    chained by one CasADi ``mapaccum``.
+    chained by CasADi ``mapaccum`` chunks of :data:`EKF_CHUNK` samples (the last one padded by
+    repeating its final sample; the padding's results are dropped).
     """
     e = [b.name for b in spec.bank].index(est.name)
-    dm = _compiled(spec).dm
-    step = symbolic.ekf_step_function(dm, est, 2 ** len(est.measurements) - 1)
     n = u.shape[0]
     if y.shape != (n, len(spec.measurements)) or u.shape != (n, len(spec.inputs)):
         raise ModelSpecError(f"ekf_filter: expected u ({n}, {len(spec.inputs)}) and y "
                              f"({n}, {len(spec.measurements)}); got {u.shape} and {y.shape}")
     r_std = tuning.r_std[e] if r_std is None else np.asarray(r_std, float)
     r = (r_std / np.array(symbolic.measurement_scales(spec))) ** 2
-    p = constant_vector(spec)
-    run = step.mapaccum(f"{step.name()}_run", n - 1, 3, {})
-    w0 = np.zeros(len(spec.input_states))
-    Z, P, _, _, _, _ = run(tuning.z0[e], np.diag(tuning.p0[e]), w0, u[:-1].T, y[1:].T, p,
-                           tuning.q[e], r, tuning.lo, tuning.hi)
-    Z = np.asarray(Z).T
-    P = np.asarray(P).reshape(spec.n_x, n - 1, spec.n_x)
-    Pd = np.einsum("iki->ki", P)
+    p = constant_vector(spec) if p is None else np.asarray(p, float)
+    n_s = n - 1
+    chunk = min(EKF_CHUNK, max(1, n_s))
+    run = _ekf_chunk_run(spec, est.name, chunk)
+    pad = (-n_s) % chunk
+    U = np.vstack([u[:-1], np.repeat(u[-2:-1], pad, axis=0)]).T if n_s else np.zeros((u.shape[1], 0))
+    Y = np.vstack([y[1:], np.repeat(y[-1:], pad, axis=0)]).T if n_s else np.zeros((y.shape[1], 0))
+    z, P = tuning.z0[e], np.diag(tuning.p0[e])
+    w = np.zeros(len(spec.input_states))
+    Zs, Ps = [], []
+    n_x = spec.n_x
+    for a in range(0, n_s + pad, chunk):
+        Zc, Pc, Wc, _, _, _ = run(z, P, w, U[:, a:a + chunk], Y[:, a:a + chunk], p, tuning.q[e],
+                                  r, tuning.lo, tuning.hi)
+        Zc, Pc = np.asarray(Zc), np.asarray(Pc)
+        z, P = Zc[:, -1], Pc[:, -n_x:]
+        w = np.asarray(Wc)[:, -1] if len(spec.input_states) else w
+        Zs.append(Zc.T)
+        Ps.append(Pc.reshape(n_x, chunk, n_x))
+    Z = np.concatenate(Zs)[:n_s] if Zs else np.zeros((0, n_x))
+    Pd = np.einsum("iki->ki", np.concatenate(Ps, axis=1))[:n_s] if Ps else np.zeros((0, n_x))
     return {"z": np.vstack([tuning.z0[e][None, :], Z]),
             "P_diag": np.vstack([tuning.p0[e][None, :], Pd]),
             "r_std": r_std}

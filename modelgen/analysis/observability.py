@@ -43,6 +43,7 @@ import numpy as np
 
 from . import identifiability as idf
 from . import isolability as iso
+from . import robustness as rob
 from ..derive import symbolic
 from ..errors import ModelSpecError
 from .identifiability import PAPER_COMMAND, Command, Trajectory
@@ -409,6 +410,8 @@ class ReportOptions:
     sweep_amplitudes: tuple[float, ...] = (0.1, 0.25, 0.5, 1.0)
     sweep_omegas: tuple[float, ...] = (6.0, 18.0, 36.0, 72.0)
     ekf: bool = True
+    robustness: bool = True
+    robustness_nonlinear: int = 3      # constants whose tolerance is checked nonlinearly
     empirical: bool = True
     epsilon: float = 1e-4
     seed: int = 1
@@ -577,6 +580,16 @@ def observability_report(spec: ModelSpec, options: ReportOptions | None = None) 
         for e in estimators.values():
             e["ekf_rel_std"] = {q.fault: None for q in spec.parameters}
 
+    robust = None
+    if opts.robustness:
+        _progress("robustness to constant errors")
+        robust = rob.robustness(spec, truth, tuning, k0, n_w,
+                                nonlinear_check=opts.robustness_nonlinear)
+        for name, r in robust["estimators"].items():
+            estimators[name]["sensitivity"] = r["sensitivity"]
+            estimators[name]["tolerance"] = r["tolerance"]
+            estimators[name]["nominal_bias"] = r["nominal_bias"]
+
     _progress("excitation sweep")
     sweep = []
     dur_sweep = (k0 + n_w) * T
@@ -634,6 +647,12 @@ def observability_report(spec: ModelSpec, options: ReportOptions | None = None) 
                                 "model error or tuning, a false-alarm risk")
         if e.get("ekf_diverged"):
             warnings.append(f"{name}'s EKF diverged in the fault-free run")
+    if robust and robust["weakest"] and robust["weakest"]["tolerance"] < 0.01:
+        w = robust["weakest"]
+        lim = w.get("nonlinear", w)
+        warnings.append(f"{lim['estimator']}'s {lim['fault']} estimate reaches its threshold for a "
+                        f"{100 * w['tolerance']:.2g} % error of {w['constant']}: calibrate "
+                        f"{w['constant']} to better than that, or the bank raises false alarms")
 
     scale = np.array(symbolic.state_scales(spec))
     report = {
@@ -664,6 +683,8 @@ def observability_report(spec: ModelSpec, options: ReportOptions | None = None) 
                                                               * scale[i]) ** 2)))
                                for i, q in enumerate(spec.states)},
         "estimators": estimators,
+        "robustness": {k: robust[k] for k in ("constants", "ranking", "per_constant", "weakest")}
+        if robust else None,
         "sweep": sweep,
         "physical_parameters": phys,
         "signature_matrix": sig.as_dict(),

@@ -338,7 +338,41 @@ def to_markdown(report: dict, figure: str | None = None) -> str:
           "Strongly isolable (each raises a flag the other does not): "
           + (", ".join(f"{a}/{b}" for a, b in r["strongly_isolable_pairs"]) or "none") + ".", "",
           _inputs_note(r.get("inputs")), ""]
+    L += _robustness_section(r)
     return "\n".join(L)
+
+
+def _robustness_section(r: dict) -> list[str]:
+    """The tolerance table, sorted by the smallest tolerance: which constant the bank cannot
+    afford to get wrong."""
+    rb = r.get("robustness")
+    if not rb:
+        return []
+    w = rb["weakest"]
+    L = ["## Robustness to errors in the model's constants", "",
+         "Sensitivity `S = d(estimate / nominal) / d(constant_model / constant_true)` of every "
+         "estimator's parameter estimate (first-order bias of the misspecified EKF with the bank's "
+         "tuning, averaged over the window), and the tolerance `(threshold - |b0|) / |S|`: the "
+         "relative error of the constant that moves the estimate from its fault-free bias `b0` "
+         "to its flag's threshold, i.e. a false alarm on a fault-free actuator.", ""]
+    if w:
+        lim = w.get("nonlinear", w)
+        L += [f"**The bank cannot afford to get `{w['constant']}` wrong by more than "
+              f"{_pct(w['tolerance'])}**: beyond it {lim['estimator']}'s {lim['fault']} estimate "
+              "leaves its threshold on a fault-free actuator.", ""]
+    rows = [[x["constant"], x["estimator"], x["fault"], f"{x['sensitivity']:+.3g}",
+             _pct(x["tolerance"])] for x in rb["ranking"][:15]]
+    L += _table(["constant", "estimator", "estimate", "sensitivity", "tolerance"], rows)
+    L += ["", "Per constant, sorted by the smallest tolerance (the first ones checked with the "
+          "nonlinear filters, which a large error seldom leaves linear):", ""]
+    rows = []
+    for c, x in rb.get("per_constant", {}).items():
+        nl = x.get("nonlinear")
+        lim = nl if nl and nl.get("estimator") else x
+        rows.append([c, _pct(x["tolerance"]), f"{lim['estimator']} {lim['fault']}",
+                     _pct(x["first_order"]), nl["method"] if nl else "first-order"])
+    L += _table(["constant", "tolerance", "limited by", "first-order", "method"], rows)
+    return L + [""]
 
 
 def _inputs_note(inputs) -> str:
