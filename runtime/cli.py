@@ -67,6 +67,17 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--json", help="write the measurements as JSON to this path")
     b.add_argument("--quick", action="store_true", help="fewer steps and repeats (a smoke run)")
 
+    x = sub.add_parser("export", help="write the on-line FDD of a model as a C99 package")
+    x.add_argument("--model", default="eha", help="model to export (default eha)")
+    x.add_argument("--precision", choices=("double", "float"), default="double",
+                   help="float exports the single-precision build <model>_f32")
+    x.add_argument("--config", help="bank configuration TOML (default: the model's shipped one)")
+    x.add_argument("--constants", help="calibrated constants (issue #13; not yet available)")
+    x.add_argument("--source", help="a generated folder (manifest + C) to export instead")
+    x.add_argument("--out", required=True, help="package folder")
+    x.add_argument("--no-conformance", action="store_true", help="skip the conformance data")
+    x.add_argument("--no-measure", action="store_true", help="skip the size and timing runs")
+
     c = sub.add_parser("campaign", help="Monte Carlo fault campaign with detection statistics")
     c.add_argument("config", help="campaign TOML file")
     c.add_argument("--out", required=True, help="output folder (rerun with the same folder to resume)")
@@ -86,6 +97,9 @@ def _dispatch(args) -> int:
     if args.command == "bench":
         from .bench import cli_bench
         return cli_bench(args)
+    if args.command == "export":
+        from .export import cli_export
+        return cli_export(args)
     if args.command == "campaign":
         from .campaign import cli_campaign
         return cli_campaign(args)

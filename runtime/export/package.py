@@ -1,0 +1,313 @@
+"""The emitter of ``ehafdd export``: a self-contained C99 package of the on-line FDD of one model.
+
+Everything model-specific comes from the generated folder's ``manifest.json`` (dimensions,
+names, scales, D-matrix structure, state layout) and from the bank configuration (tuning,
+thresholds, persistence, settling, warm-up, dropout and excitation settings); the C templates in
+``templates/`` are filled by plain ``@NAME@`` substitution, so the output is deterministic.
+
+The package::
+
+    README.md  Makefile  CMakeLists.txt  manifest.json  export.json
+    src/<m>.h <m>_bank.c <m>_casadi.c   the generated bank, copied unchanged
+    src/<m>_fdd.h <m>_fdd.c             the FDD step around it (the library)
+    tools/<m>_replay.c                  replay / --check / --bench tool
+    conformance/<case>.csv .expected    recordings and the runtime's outputs on them
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import shutil
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from ..atomic import staged_directory, write_json
+from ..bank import Bank, precision_model
+from ..config import BankConfig, load_config
+from ..diagnosis import NONE, UNKNOWN, dmatrix_from_manifest
+from ..errors import ConfigError
+from ..loader import generated_dir, load_manifest
+
+TEMPLATES = "templates"
+PLACEHOLDER = re.compile(r"@([A-Z0-9_]+)@")
+
+
+def template_text(name: str) -> str:
+    return (resources.files("runtime.export") / TEMPLATES / name).read_text(encoding="utf-8")
+
+
+def fill(text: str, subs: dict[str, str], where: str) -> str:
+    """Replace every ``@NAME@``; a placeholder without a value is an internal error."""
+    def one(m):
+        key = m.group(1)
+        if key not in subs:
+            raise KeyError(f"internal: template {where} uses @{key}@, which the emitter does not "
+                           "define")
+        return str(subs[key])
+    return PLACEHOLDER.sub(one, text)
+
+
+def c_ident(name: str) -> str:
+    return re.sub(r"[^A-Za-z0-9]", "_", name).upper()
+
+
+@dataclass(frozen=True)
+class Real:
+    """How the package writes its floating-point type."""
+
+    name: str          # "double" / "float"
+    dtype: type
+    suffix: str
+    sqrt: str
+
+    def lit(self, v: float) -> str:
+        v = self.dtype(v)
+        if not np.isfinite(v):
+            raise ValueError(f"internal: non-finite constant {v!r} for the C package")
+        s = repr(float(v)) if self.dtype is np.float64 else "%.9g" % float(v)
+        if not any(c in s for c in ".en"):
+            s += ".0"
+        return s + self.suffix
+
+    def array(self, values) -> str:
+        vals = [self.lit(v) for v in np.asarray(values, dtype=float).ravel()]
+        return _wrap(vals)
+
+
+DOUBLE = Real("double", np.float64, "", "sqrt")
+FLOAT = Real("float", np.float32, "f", "sqrtf")
+
+
+def _wrap(items: list[str], per_line: int = 6) -> str:
+    if len(items) <= per_line:
+        return ", ".join(items)
+    lines = [", ".join(items[i:i + per_line]) for i in range(0, len(items), per_line)]
+    return "\n    " + ",\n    ".join(lines) + "\n"
+
+
+def _strings(names) -> str:
+    return _wrap([json.dumps(str(n)) for n in names])
+
+
+def _ints(values) -> str:
+    return _wrap([str(int(v)) for v in values], 16)
+
+
+def dropout_samples(dropout_s: float, T: float) -> int:
+    """Smallest run length L >= 1 of missing samples with ``L * T > dropout_s`` (the runtime's
+    ``gap > dropout_s`` on ``gap = longest * T``, in the same float64 arithmetic)."""
+    L = max(1, int(math.floor(dropout_s / T)))
+    while L * T <= dropout_s:
+        L += 1
+    while L > 1 and (L - 1) * T > dropout_s:
+        L -= 1
+    return L
+
+
+def resolve_source(model: str, precision: str = "double", source_dir: str | Path | None = None
+                   ) -> tuple[Path, dict]:
+    """The generated folder and its (verified) manifest.
+
+    ``source_dir`` is any folder holding a ``manifest.json`` with its generated C (a model
+    variant with other constants, issue #13's cache folder, works the same way); by default the
+    installed ``generated/<model>`` in ``precision``.
+    """
+    if source_dir is None:
+        name = precision_model(model, precision)
+        folder = generated_dir() / name
+        return folder, load_manifest(name)
+    folder = Path(source_dir)
+    path = folder / "manifest.json"
+    if not path.is_file():
+        raise ConfigError(f"--source: {folder} has no manifest.json; pass a folder written by "
+                          "`ehafdd generate`")
+    manifest = json.loads(path.read_text())
+    import hashlib
+    for fname, digest in manifest.get("files", {}).items():
+        f = folder / fname
+        if not f.is_file() or hashlib.sha256(f.read_bytes()).hexdigest() != digest:
+            raise ConfigError(f"--source: {f} is missing or does not match its manifest; "
+                              "regenerate the folder")
+    return folder, manifest
+
+
+def tuning_manifest(manifest: dict) -> dict:
+    """A float build is tuned like the model it is a variant of."""
+    return dict(manifest, model=manifest["variant_of"]) if manifest.get("variant_of") else manifest
+
+
+def substitutions(manifest: dict, config: BankConfig) -> dict[str, str]:
+    """Every placeholder value of the templates, from the manifest and the configuration."""
+    m = manifest
+    real = FLOAT if m.get("precision") == "float32" else DOUBLE
+    d, lay = m["dims"], m["state_layout"]
+    P = m["model"]
+    T = float(m["T"])
+    rc = config.residuals
+    dm = dmatrix_from_manifest(m)
+    states = m["states"]
+    params = [i for i, s in enumerate(states) if s["kind"] == "parameter"]
+    n_est, n_par = d["n_est"], len(params)
+    channels = m["inputs"] + m["measurements"]
+    sensor_of = [c.get("sensor") or c["name"] for c in channels]
+    extra = [s for s in dict.fromkeys(sensor_of) if s not in dm.faults]
+    diag_names = [NONE, UNKNOWN, *dm.faults, *extra]
+    code = {n: i for i, n in enumerate(diag_names)}
+    idents = [c_ident(n) for n in diag_names]
+    if len(set(idents)) != len(idents):
+        raise ConfigError(f"manifest {P}: fault names {', '.join(diag_names)} do not give distinct "
+                          "C identifiers; rename one")
+    big = float(np.finfo(real.dtype).max)
+    lo = np.clip(config.lo, -big, big)
+    hi = np.clip(config.hi, -big, big)
+    scale = np.array([s["scale"] for s in states])
+    flag_ref = np.array([states[i]["scale"] / states[i]["nominal"] for i in params])
+    thr = np.array([rc.threshold[states[i]["name"]] for i in params])
+    n_on = max(1, round(rc.persistence_s / T))
+    n_off = max(1, round(rc.clear_s / T))
+    warmup = round(rc.warmup_s / T)
+    n_settle = max(1, int(round(rc.settle_s / T)))
+    window = max(2, int(round(rc.excitation_window_s / T)))
+    limits = [rc.excitation_factor * q.get("noise_std", 0.0) for q in m["inputs"]]
+    kinds = dm.kinds
+    n_sensor_rows = sum(k == "sensor" for k in kinds)
+    fault_param = [0 if k == "sensor" else i - n_sensor_rows for i, k in enumerate(kinds)]
+    uses = [[int(dm.uses[i][e]) if k == "sensor" else 0 for e in range(n_est)]
+            for i, k in enumerate(kinds)]
+    pu = P.upper()
+    enum = ["enum {"] + [f"  {pu}_DIAG_{idents[i]} = {i},   /* {n} */"
+                         for i, n in enumerate(diag_names)] + ["};"]
+    fmt_sig = lambda e: f"{e['name']} = ({', '.join(e['measurements'])})"   # noqa: E731
+    return {
+        "P": P, "PU": pu, "MODEL": m.get("variant_of") or P, "REAL": real.name,
+        "ZERO": real.lit(0.0), "SQRT": real.sqrt, "T": repr(T),
+        "EXTRA_WARN": " -Wdouble-promotion" if real is FLOAT else "",
+        "LIBM": f"{real.sqrt}-class only ({real.sqrt}, fabs, fmin/fmax; the README lists the "
+                "symbols the object needs)",
+        "CONFIG_SOURCE": Path(config.source).name,
+        "BANK_TEXT": "; ".join(fmt_sig(e) for e in m["bank"]),
+        "INPUT_TEXT": ", ".join(f"{q['name']} [{q['unit']}]" for q in m["inputs"]),
+        "MEAS_TEXT": ", ".join(f"{q['name']} [{q['unit']}]" for q in m["measurements"]),
+        "CHANNEL_TEXT": ", ".join(c["name"] for c in channels),
+        "STATUS_TEXT": ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in m["status_bits"].items()),
+        "DROPOUT_S": repr(rc.dropout_s),
+        "NEST": n_est, "NX": d["n_x"], "NU": d["n_u"], "NY": d["n_y"], "NP": d["n_p"],
+        "NPAR": n_par, "NFLAGS": n_par * n_est, "NCHAN": len(channels), "NDIAG": len(diag_names),
+        "NFAULT": len(dm.faults),
+        "OFF_Z": lay["z"], "OFF_P": lay["P"], "OFF_STATUS": lay["status"], "OFF_FLAG": lay["flag"],
+        "ACTIVE": (1 << n_est) - 1,
+        "N_ON": n_on, "N_OFF": n_off, "N_SETTLE": n_settle, "WARMUP_N": warmup,
+        "EXC_WINDOW": window, "EXC_MIN_N": window // 10,
+        "DROPOUT_N": dropout_samples(rc.dropout_s, T),
+        "CONST_P": real.array([c["value"] for c in m["constants"]]),
+        "CONST_Q": real.array(config.q), "CONST_R": real.array(config.r),
+        "CONST_LO": real.array(lo), "CONST_HI": real.array(hi),
+        "CONST_Z0": real.array(config.z0), "CONST_P0": real.array(config.p0),
+        "FL_REF": real.array(flag_ref), "FL_THR": real.array(thr),
+        "SCALE": real.array(scale), "EXC_LIMIT": real.array(limits),
+        "FAULT_IS_PARAM": _ints([k == "parameter" for k in kinds]),
+        "FAULT_PARAM": _ints(fault_param),
+        "FAULT_USES": _wrap(["{" + ", ".join(map(str, u)) + "}" for u in uses], 4),
+        "DMATRIX": _wrap(["{" + ", ".join(map(str, r)) + "}" for r in dm.matrix.tolist()], 2),
+        "CHANNEL_SENSOR": _ints([code[s] for s in sensor_of]),
+        "DIAG_ENUM": "\n".join(enum),
+        "DIAG_NAMES": _strings(diag_names), "FLAG_NAMES": _strings(dm.columns),
+        "FLAG_PREFIXES": _strings(dm.flags),
+        "FLAG_FAULT": _ints([code[states[i]["fault"]] for i in params]),
+        "EST_NAMES": _strings(dm.estimators), "STATE_NAMES": _strings(s["name"] for s in states),
+        "PARAM_INDEX": _ints(params), "CHANNEL_NAMES": _strings(c["name"] for c in channels),
+    }
+
+
+def settings(manifest: dict, config: BankConfig, subs: dict) -> dict:
+    """What was baked in, for export.json (and the README)."""
+    rc = config.residuals
+    return {
+        "model": subs["MODEL"], "generated": manifest["model"], "precision": subs["REAL"],
+        "T_s": manifest["T"], "config": Path(config.source).name,
+        "thresholds_rel": dict(rc.threshold),
+        "persistence_samples": subs["N_ON"], "clear_samples": subs["N_OFF"],
+        "settle_samples": subs["N_SETTLE"], "warmup_samples": subs["WARMUP_N"],
+        "dropout_samples": subs["DROPOUT_N"], "excitation_window_samples": subs["EXC_WINDOW"],
+        "excitation_limits": [rc.excitation_factor * q.get("noise_std", 0.0)
+                              for q in manifest["inputs"]],
+        "diagnosis_names": json.loads("[" + subs["DIAG_NAMES"].replace("\n", "") + "]"),
+        "flag_names": json.loads("[" + subs["FLAG_NAMES"].replace("\n", "") + "]"),
+        "channels": json.loads("[" + subs["CHANNEL_NAMES"].replace("\n", "") + "]"),
+    }
+
+
+def export_package(out: str | Path, model: str = "eha", precision: str = "double",
+                   config: str | Path | BankConfig | None = None,
+                   source_dir: str | Path | None = None, conformance: bool = True,
+                   measure: bool = True) -> dict:
+    """Write the C package of ``model``'s FDD to ``out`` (replaced atomically when complete).
+
+    Parameters
+    ----------
+    out : the package folder
+    model, precision : the generated model (``float``: its ``_f32`` build)
+    config : bank configuration TOML (default: the model's shipped one) or a BankConfig
+    source_dir : a generated folder to export instead (manifest + C), e.g. a calibrated variant
+    conformance : simulate the conformance recordings and their expected outputs
+    measure : compile, size and time the package (x86-64, and ARM when arm-none-eabi-gcc is
+        installed) and write the numbers into README.md
+
+    Returns the export summary (``export.json``) with ``measurements`` when measured.
+    """
+    folder, manifest = resolve_source(model, precision, source_dir)
+    if isinstance(config, BankConfig):
+        cfg = config
+    else:
+        cfg = load_config(tuning_manifest(manifest), config)
+    subs = substitutions(manifest, cfg)
+    P = subs["P"]
+    summary = settings(manifest, cfg, subs)
+    out = Path(out)
+    with staged_directory(out, last="export.json") as stage:
+        (stage / "src").mkdir()
+        (stage / "tools").mkdir()
+        for name in manifest["library"]["sources"] + [f"{P}.h", f"{P}_casadi.c"]:
+            if not (stage / "src" / name).exists():
+                shutil.copyfile(folder / name, stage / "src" / name)
+        shutil.copyfile(folder / "manifest.json", stage / "manifest.json")
+        files = {"fdd.h": f"src/{P}_fdd.h", "fdd.c": f"src/{P}_fdd.c",
+                 "replay.c": f"tools/{P}_replay.c", "Makefile": "Makefile",
+                 "CMakeLists.txt": "CMakeLists.txt"}
+        for tpl, dst in files.items():
+            (stage / dst).write_text(fill(template_text(tpl), subs, tpl), encoding="utf-8")
+        cases = []
+        if conformance:
+            from .conformance import write_conformance
+            cases = write_conformance(stage / "conformance", manifest, cfg, source_dir)
+        summary["conformance"] = cases
+        measurements = None
+        if measure:
+            from .measure import measure_package
+            measurements = measure_package(stage, P, subs["REAL"])
+        summary["measurements"] = measurements
+        from .readme import readme_text
+        (stage / "README.md").write_text(readme_text(subs, summary), encoding="utf-8")
+        write_json(stage / "export.json", summary)
+    return summary
+
+
+def cli_export(args) -> int:
+    """``ehafdd export``: handler (lives here for now; the CLI module will own it)."""
+    if getattr(args, "constants", None):
+        raise ConfigError("--constants: calibrated constants are not available in this build "
+                          "yet (issue #13); export the generated folder of the variant with "
+                          "--source DIR instead")
+    summary = export_package(args.out, args.model, args.precision, args.config,
+                             source_dir=args.source, conformance=not args.no_conformance,
+                             measure=not args.no_measure)
+    n = len(summary["conformance"])
+    print(f"wrote {args.out}: {summary['generated']} ({summary['precision']}), "
+          f"{n} conformance recording(s); build with `make -C {args.out} && make -C {args.out} "
+          "check`")
+    return 0
