@@ -141,8 +141,18 @@ def tuning_manifest(manifest: dict) -> dict:
     return dict(manifest, model=manifest["variant_of"]) if manifest.get("variant_of") else manifest
 
 
-def substitutions(manifest: dict, config: BankConfig) -> dict[str, str]:
-    """Every placeholder value of the templates, from the manifest and the configuration."""
+PD_STRIDE = 16  # samples between two positive-definiteness tests (of the next estimator)
+
+
+def substitutions(manifest: dict, config: BankConfig, pd_stride: int = PD_STRIDE
+                  ) -> dict[str, str]:
+    """Every placeholder value of the templates, from the manifest and the configuration.
+
+    ``pd_stride``: the bank's Cholesky test runs on one estimator every ``pd_stride`` samples
+    (the runtime runs it at every stored sample; it is most of the cost of a step otherwise).
+    """
+    if not (isinstance(pd_stride, int) and pd_stride >= 1):
+        raise ConfigError(f"pd_stride: expected an integer >= 1, got {pd_stride!r}")
     m = manifest
     real = FLOAT if m.get("precision") == "float32" else DOUBLE
     d, lay = m["dims"], m["state_layout"]
@@ -199,7 +209,7 @@ def substitutions(manifest: dict, config: BankConfig) -> dict[str, str]:
         "NEST": n_est, "NX": d["n_x"], "NU": d["n_u"], "NY": d["n_y"], "NP": d["n_p"],
         "NPAR": n_par, "NFLAGS": n_par * n_est, "NCHAN": len(channels), "NDIAG": len(diag_names),
         "NFAULT": len(dm.faults),
-        "OFF_Z": lay["z"], "OFF_P": lay["P"], "OFF_STATUS": lay["status"], "OFF_FLAG": lay["flag"],
+        "OFF_Z": lay["z"], "OFF_P": lay["P"], "OFF_STATUS": lay["status"],
         "ACTIVE": (1 << n_est) - 1,
         "N_ON": n_on, "N_OFF": n_off, "N_SETTLE": n_settle, "WARMUP_N": warmup,
         "EXC_WINDOW": window, "EXC_MIN_N": window // 10,
@@ -209,7 +219,8 @@ def substitutions(manifest: dict, config: BankConfig) -> dict[str, str]:
         "CONST_LO": real.array(lo), "CONST_HI": real.array(hi),
         "CONST_Z0": real.array(config.z0), "CONST_P0": real.array(config.p0),
         "FL_REF": real.array(flag_ref), "FL_THR": real.array(thr),
-        "SCALE": real.array(scale), "EXC_LIMIT": real.array(limits),
+        "SCALE": real.array(scale), "EXC_LIMIT2": real.array(np.square(limits)),
+        "ONE": real.lit(1.0), "FABS_SUFFIX": real.suffix, "PD_STRIDE": pd_stride, "PD_EVERY": pd_stride * n_est,
         "FAULT_IS_PARAM": _ints([k == "parameter" for k in kinds]),
         "FAULT_PARAM": _ints(fault_param),
         "FAULT_USES": _wrap(["{" + ", ".join(map(str, u)) + "}" for u in uses], 4),
@@ -234,6 +245,7 @@ def settings(manifest: dict, config: BankConfig, subs: dict) -> dict:
         "persistence_samples": subs["N_ON"], "clear_samples": subs["N_OFF"],
         "settle_samples": subs["N_SETTLE"], "warmup_samples": subs["WARMUP_N"],
         "dropout_samples": subs["DROPOUT_N"], "excitation_window_samples": subs["EXC_WINDOW"],
+        "positive_definite_test_every_samples": subs["PD_EVERY"],
         "excitation_limits": [rc.excitation_factor * q.get("noise_std", 0.0)
                               for q in manifest["inputs"]],
         "diagnosis_names": json.loads("[" + subs["DIAG_NAMES"].replace("\n", "") + "]"),

@@ -31,7 +31,6 @@
 #define FDD_OFF_Z @OFF_Z@
 #define FDD_OFF_P @OFF_P@
 #define FDD_OFF_STATUS @OFF_STATUS@
-#define FDD_OFF_FLAG @OFF_FLAG@
 #define FDD_ACTIVE @ACTIVE@
 #define FDD_N_ON @N_ON@
 #define FDD_N_OFF @N_OFF@
@@ -40,6 +39,7 @@
 #define FDD_EXC_WINDOW @EXC_WINDOW@
 #define FDD_EXC_MIN_N @EXC_MIN_N@
 #define FDD_DROPOUT_N @DROPOUT_N@
+#define FDD_PD_STRIDE @PD_STRIDE@
 #define FDD_DIAG_NONE 0
 #define FDD_DIAG_UNKNOWN 1
 #define FDD_FIRST_FAULT 2
@@ -54,7 +54,8 @@ static const @REAL@ CONST_P0[@NEST@ * @NX@ * @NX@] = {@CONST_P0@};
 static const @REAL@ FL_REF[@NPAR@] = {@FL_REF@};            /* scale / nominal */
 static const @REAL@ FL_THR[@NPAR@] = {@FL_THR@};            /* relative thresholds */
 static const @REAL@ SCALE[@NX@] = {@SCALE@};                /* scaled -> SI */
-static const @REAL@ EXC_LIMIT[@NU@] = {@EXC_LIMIT@};        /* excitation: std above this */
+static const @REAL@ EXC_INV_WINDOW = @ONE@ / (@REAL@)FDD_EXC_WINDOW;
+static const @REAL@ EXC_LIMIT2[@NU@] = {@EXC_LIMIT2@};      /* excitation: variance above this */
 /* fault rows: kind (1 parameter, 0 sensor); for a parameter its index, for a sensor which
  * estimators use it; the D-matrix rows */
 static const unsigned char FAULT_IS_PARAM[@NFAULT@] = {@FAULT_IS_PARAM@};
@@ -89,7 +90,10 @@ void @P@_fdd_init(@P@_fdd_state *s) {
     s->drop_run[c] = s->drop_longest[c] = s->missing[c] = 0;
     s->drop_run_start[c] = s->drop_longest_start[c] = -1;
   }
-  for (i = 0; i < FDD_NFLAGS; ++i) s->flags[i] = s->signature[i] = 0;
+  for (i = 0; i < FDD_NFLAGS; ++i) {
+    s->flags[i] = s->signature[i] = s->raw[i] = s->persisted[i] = 0;
+    s->run[i] = 0;
+  }
   s->candidate = FDD_DIAG_NONE;
   s->candidate_since = 0;
   s->settled = -1;
@@ -97,6 +101,11 @@ void @P@_fdd_init(@P@_fdd_state *s) {
   s->first_alarm = -1;
   s->first_alarm_k = s->first_flag_k = -1;
   s->diverged = 0u;
+  s->pd_next = 0;
+  s->pd_countdown = 0;
+  s->n_dropped = 0;
+  s->dropped_code = -1;
+  for (i = 0; i < @NDIAG@; ++i) s->dropped[i] = 0;
 }
 
 /* The paper's isolation of one signature (flags in D-matrix column order): a parameter fault
@@ -139,20 +148,11 @@ static int isolate(const unsigned char *sig) {
  * more make it unknown. */
 static int verdict(const @P@_fdd_state *s, int *flag_diag, unsigned *status) {
   int d = s->settled >= 0 ? s->settled : s->candidate;
-  int c, i, n_drop = 0, drop = -1;
-  unsigned char dropped[@NDIAG@];
   if (s->diverged && (d == FDD_DIAG_NONE || d == FDD_DIAG_UNKNOWN)) d = FDD_DIAG_UNKNOWN;
   *flag_diag = d;
-  for (i = 0; i < @NDIAG@; ++i) dropped[i] = 0;
-  for (c = 0; c < FDD_NCHAN; ++c) {
-    if (s->drop_longest[c] >= FDD_DROPOUT_N) {
-      int code = CHANNEL_SENSOR[c];
-      if (!dropped[code]) { dropped[code] = 1; ++n_drop; drop = code; }
-    }
-  }
-  if (n_drop) *status |= @PU@_FDD_DROPOUT;
-  if (n_drop == 1) return drop;
-  if (n_drop > 1) return FDD_DIAG_UNKNOWN;
+  if (s->n_dropped) *status |= @PU@_FDD_DROPOUT;
+  if (s->n_dropped == 1) return s->dropped_code;
+  if (s->n_dropped > 1) return FDD_DIAG_UNKNOWN;
   return d;
 }
 
@@ -161,6 +161,7 @@ unsigned @P@_fdd_step(@P@_fdd_state *s, const @REAL@ *u, const @REAL@ *y, @P@_fd
   unsigned status = 0u;
   int e, p, c, j, excited, changed = k == 0, any = 0, flag_diag, diag;
   long n;
+  @REAL@ inv_n;
   /* missing samples and dropouts, per channel */
   for (c = 0; c < FDD_NCHAN; ++c) {
     @REAL@ v = c < FDD_NU ? u[c] : y[c - FDD_NU];
@@ -172,14 +173,21 @@ unsigned @P@_fdd_step(@P@_fdd_state *s, const @REAL@ *u, const @REAL@ *y, @P@_fd
       if (s->drop_run[c] > s->drop_longest[c]) {
         s->drop_longest[c] = s->drop_run[c];
         s->drop_longest_start[c] = s->drop_run_start[c];
+        if (s->drop_longest[c] == FDD_DROPOUT_N && !s->dropped[CHANNEL_SENSOR[c]]) {
+          s->dropped[CHANNEL_SENSOR[c]] = 1;          /* a dropout of this channel's sensor */
+          s->dropped_code = CHANNEL_SENSOR[c];
+          s->n_dropped += 1;
+        }
       }
     } else {
       s->drop_run[c] = 0;
     }
   }
-  /* excitation: rolling std of each input over the window (a missing input counts as 0) */
+  /* excitation: rolling std of each input over the window above its limit (a missing input
+   * counts as 0; sums of the deviations from the first sample, variance against limit^2) */
   n = k + 1 < FDD_EXC_WINDOW ? (long)(k + 1) : FDD_EXC_WINDOW;
   excited = n >= FDD_EXC_MIN_N;
+  inv_n = k + 1 < FDD_EXC_WINDOW ? @ONE@ / (@REAL@)n : EXC_INV_WINDOW;
   for (j = 0; j < FDD_NU; ++j) {
     @REAL@ v = u[j] != u[j] ? @ZERO@ : u[j], d, mean, var;
     @REAL@ *slot = s->exc_buf + s->exc_pos * FDD_NU + j;
@@ -189,27 +197,47 @@ unsigned @P@_fdd_step(@P@_fdd_state *s, const @REAL@ *u, const @REAL@ *y, @P@_fd
     *slot = d;
     s->exc_s1[j] += d;
     s->exc_s2[j] += d * d;
-    mean = s->exc_s1[j] / (@REAL@)n;
-    var = s->exc_s2[j] / (@REAL@)n - mean * mean;
-    if (var < @ZERO@) var = @ZERO@;
-    if (!(@SQRT@(var) > EXC_LIMIT[j])) excited = 0;
+    mean = s->exc_s1[j] * inv_n;
+    var = s->exc_s2[j] * inv_n - mean * mean;
+    if (!(var > EXC_LIMIT2[j])) excited = 0;
   }
   if (++s->exc_pos == FDD_EXC_WINDOW) s->exc_pos = 0;
   if (!excited) status |= @PU@_FDD_UNEXCITED;
   if (k < FDD_WARMUP_N) status |= @PU@_FDD_WARMUP;
-  /* one sample of the bank: predict, update, divergence checks, raw flags with persistence */
-  @P@_bank_run_flags(1, u, y, CONST_P, CONST_Q, CONST_R, CONST_LO, CONST_HI, FDD_ACTIVE,
-                     s->bank, 1, 0, 0, 0, 0, FL_REF, FL_THR, FDD_N_ON, FDD_N_OFF,
-                     (@REAL@)FDD_WARMUP_N, 0);
-  /* flags gated by the estimator's health and the excitation, in D-matrix column order */
+  /* one sample of the bank: predict, update (a non-finite result or a covariance diagonal
+   * that is not positive marks the estimator diverged) */
+  @P@_bank_run(1, u, y, CONST_P, CONST_Q, CONST_R, CONST_LO, CONST_HI, FDD_ACTIVE, s->bank, 0,
+               0, 0, 0, 0);
+  /* the bank's Cholesky test of positive definiteness, one estimator every FDD_PD_STRIDE
+   * samples in turn (each estimator every FDD_PD_STRIDE * NEST samples) */
+  if (s->pd_countdown-- == 0) {
+    @REAL@ *st = s->bank + s->pd_next * FDD_LEN;
+    if (st[FDD_OFF_STATUS] == @ZERO@ && !positive_definite(st + FDD_OFF_P)) {
+      st[OFF_DIVERGED_K] = (@REAL@)k;
+      st[FDD_OFF_STATUS] = (@REAL@)STATUS_NOT_POSITIVE_DEFINITE;
+    }
+    s->pd_next = s->pd_next + 1 == FDD_NEST ? 0 : s->pd_next + 1;
+    s->pd_countdown = FDD_PD_STRIDE - 1;
+  }
+  /* residual flags, as the bank's compiled flag loop evaluates them: r = theta / nominal - 1,
+   * raw = |r| > threshold once the warm-up is over and while the estimator is healthy; a flag
+   * rises after N_ON raw samples in a row and falls after N_OFF clear ones.  The flag output is
+   * then gated by the estimator's health and the excitation (D-matrix column order). */
   for (e = 0; e < FDD_NEST; ++e) {
     const @REAL@ *st = s->bank + e * FDD_LEN;
     int valid = st[FDD_OFF_STATUS] == @ZERO@;
+    int ok = valid && k >= FDD_WARMUP_N;
     if (!valid) s->diverged |= 1u << e;
     for (p = 0; p < FDD_NPAR; ++p) {
-      unsigned char f = (unsigned char)(valid && excited && st[FDD_OFF_FLAG + p] != @ZERO@);
       int col = p * FDD_NEST + e;
-      if (f != s->flags[col]) changed = 1;
+      @REAL@ res = st[FDD_OFF_Z + NSTATE + p] * FL_REF[p] - @ONE@;
+      unsigned char raw = (unsigned char)(ok && fabs@FABS_SUFFIX@(res) > FL_THR[p]), f;
+      if (raw == s->raw[col]) s->run[col] += 1;
+      else { s->raw[col] = raw; s->run[col] = 1; }
+      if (raw != s->persisted[col] && s->run[col] >= (raw ? FDD_N_ON : FDD_N_OFF))
+        s->persisted[col] = raw;
+      f = (unsigned char)(valid && excited && s->persisted[col]);
+      changed |= f != s->flags[col];
       s->flags[col] = f;
       any |= f;
     }

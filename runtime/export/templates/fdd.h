@@ -23,6 +23,10 @@
  * std over @PU@_FDD_EXC_WINDOW samples), none from an estimator that diverged.  A candidate
  * (the isolation of the current flags) settles after @N_SETTLE@ samples.
  *
+ * Divergence: a non-finite estimate or covariance, or a covariance diagonal that is not positive,
+ * is caught at the sample it happens; the full positive-definiteness test (Cholesky) of each
+ * estimator's covariance runs every @PD_EVERY@ samples (one estimator every @PD_STRIDE@, in turn).
+ *
  * Example:
  *   static @P@_fdd_state s;            (static: it holds the excitation window)
  *   @P@_fdd_output out;
@@ -71,6 +75,8 @@ typedef struct {
   long long k;                               /* samples processed */
   long long drop_run[@NCHAN@], drop_run_start[@NCHAN@];
   long long drop_longest[@NCHAN@], drop_longest_start[@NCHAN@], missing[@NCHAN@];
+  unsigned char raw[@NFLAGS@], persisted[@NFLAGS@];  /* raw flag, flag with persistence */
+  long run[@NFLAGS@];                        /* samples the raw flag has held */
   unsigned char flags[@NFLAGS@];             /* gated flags at the last sample */
   unsigned char signature[@NFLAGS@];         /* flags at the end of the last settled stretch */
   int candidate;                             /* isolation of the current flags */
@@ -80,6 +86,9 @@ typedef struct {
   int first_alarm;                           /* first settled fault candidate, or -1 */
   long long first_alarm_k, first_flag_k;     /* samples, or -1 */
   unsigned diverged;                         /* bit e: estimator e has diverged */
+  int pd_next, pd_countdown;                 /* positive-definiteness test schedule */
+  int n_dropped, dropped_code;               /* sensors with a dropout, the last one's code */
+  unsigned char dropped[@NDIAG@];            /* by diagnosis code: that sensor dropped out */
 } @P@_fdd_state;
 
 /* What one sample produced. */
