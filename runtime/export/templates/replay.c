@@ -23,6 +23,7 @@
 #define NFLAGS @PU@_FDD_NFLAGS
 #define NCHAN @PU@_FDD_NCHAN
 #define LINE_MAX_LEN 65536
+#define DNAN ((double)NAN)
 #define FINAL_WINDOW_S 0.05   /* final estimates: mean over this window (or a fifth of the run) */
 
 typedef struct { long long k; int col, value; } flag_change;
@@ -91,8 +92,8 @@ static long read_recording(const char *path, double **t_out, double **v_out) {
       v = (double *)realloc(v, (size_t)cap * NCHAN * sizeof *v);
       if (!t || !v) die("out of memory", 0);
     }
-    for (c = 0; c < NCHAN; ++c) v[n * NCHAN + c] = NAN;
-    t[n] = NAN;
+    for (c = 0; c < NCHAN; ++c) v[n * NCHAN + c] = DNAN;
+    t[n] = DNAN;
     for (p = line; ; ++i) {
       double x;
       char *end;
@@ -100,7 +101,7 @@ static long read_recording(const char *path, double **t_out, double **v_out) {
       p = strchr(p, ',');
       if (p) *p++ = 0;
       tok = trim(tok);
-      x = *tok ? strtod(tok, &end) : NAN;
+      x = *tok ? strtod(tok, &end) : DNAN;
       if (*tok && *end) {
         fprintf(stderr, "@P@_replay: %s, line %ld: not a number: %s\n", path, lineno, tok);
         exit(2);
@@ -174,7 +175,7 @@ static void run(const double *t, const double *v, long n, replay_result *r) {
   for (e = 0; e < NEST; ++e) {
     r->status[e] = @P@_fdd_estimator_status(&fdd, e);
     for (p = 0; p < NPAR; ++p) {
-      r->estimates[e][p] = cnt[e][p] ? sum[e][p] / (double)cnt[e][p] : NAN;
+      r->estimates[e][p] = cnt[e][p] ? sum[e][p] / (double)cnt[e][p] : DNAN;
       r->last[e][p] = (double)@P@_fdd_estimate(&fdd, e, @P@_fdd_parameter_index[p]);
     }
   }
