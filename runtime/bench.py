@@ -827,7 +827,10 @@ def run_bench(quick: bool = False) -> dict:
         _progress("regenerate and compile from scratch")
         regen = regenerate_compile(tmp)
 
-    return _assemble(cfg, quick, bank, methods, pipeline, truth_ns, cli, memory, regen, notes)
+    res = _assemble(cfg, quick, bank, methods, pipeline, truth_ns, cli, memory, regen, notes)
+    from .export.bench import add_export_cost     # issue #16: the exported C step's cost
+    _progress("the exported FDD step against the bank alone")
+    return add_export_cost(res, MODEL, quick)
 
 
 def _assemble(cfg, quick, bank, methods, pipeline, truth_ns, cli, memory, regen, notes) -> dict:

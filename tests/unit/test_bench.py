@@ -22,7 +22,8 @@ pytestmark = pytest.mark.slow
 
 REQUIRED_KEYS = ("bank_ns_per_sample", "floor_ns_per_sample", "ratio_bank_to_floor",
                  "ratio_filterpy_to_bank", "pipeline_x_realtime", "regenerate_compile_s",
-                 "study_100s_peak_rss_mb", "targets", "methods", "all_agree")
+                 "study_100s_peak_rss_mb", "targets", "methods", "all_agree",
+                 "ratio_export_to_bank")
 
 
 def _compiler() -> str | None:
@@ -82,7 +83,7 @@ def test_quick_bench_runs_and_every_method_agrees(quick_run):
     assert names == ["ratio_bank_to_floor", "ratio_filterpy_to_bank",
                      "ratio_filterpy_e1_step_to_bank", "pipeline_x_realtime",
                      "study_cli_s", "study_cli_recording_s", "regenerate_compile_s",
-                     "study_100s_peak_rss_mb"]
+                     "study_100s_peak_rss_mb", "ratio_export_to_bank"]
     for t in res["targets"]:
         assert t["met"] in (True, False, None)
     # --quick runs a 1 s study: the 10 s and 100 s targets are reported as not checked
