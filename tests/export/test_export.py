@@ -329,3 +329,30 @@ def test_cli_errors(cli, tmp_path):
                 "--out", str(tmp_path / "z")])
     assert proc.returncode == 2 and "threshold.Ksd" in proc.stderr
     assert not (tmp_path / "z").exists()
+
+
+@pytest.mark.codegen
+def test_docs_example_compiles_and_runs(packages, needs_cc, tmp_path):
+    """docs/deploying-c.md's C example, against the exported eha package, under the strict flags."""
+    doc = (REPO / "docs" / "deploying-c.md").read_text()
+    code = re.search(r"<!-- example: eha -->\n```c\n(.*?)```", doc, re.S).group(1)
+    assert len(code.strip().splitlines()) <= 22
+    src = tmp_path / "example.c"
+    src.write_text(code)
+    pkg = packages["eha"]
+    _cmd([needs_cc, "-O2", *STRICT, "-I", str(pkg / "src"), str(src),
+          str(pkg / "build" / "libeha_fdd.a"), "-lm", "-o", str(tmp_path / "example")])
+    out = _cmd([str(tmp_path / "example")])
+    assert out.startswith("diagnosis pressure ")      # the missing pm channel is a dropout
+
+
+@pytest.mark.codegen
+def test_bench_hook_reports_the_ratio(needs_cc):
+    """``ehafdd bench``'s hook: the ratio is measured (no timing is asserted, only its sense)."""
+    from runtime.export.bench import add_export_cost
+    res = add_export_cost({"targets": []}, "eha", quick=True)
+    cost = res["export_cost"]
+    assert res["ratio_export_to_bank"] == cost["ratio_export_to_bank"] > 0.5
+    assert cost["fdd_ns_per_sample"] > 0 and cost["bank_ns_per_sample"] > 0
+    assert res["targets"][-1]["name"] == "ratio_export_to_bank"
+    assert res["targets"][-1]["met"] in (True, False)
