@@ -264,13 +264,13 @@ def test_arm_cross_compiles(prefix, packages, tmp_path):
 
 
 @pytest.mark.codegen
-def test_library_needs_no_allocation_or_io(packages, needs_cc, tmp_path):
+def test_library_needs_no_allocation_or_io(packages):
+    """The object make built (strict flags): only sqrt-class libm and memcpy/memset."""
     for prefix, pkg in packages.items():
-        obj = tmp_path / f"{prefix}.o"
-        _cmd([needs_cc, "-O2", *STRICT, "-I", str(pkg / "src"), "-c",
-              str(pkg / "src" / f"{prefix}_fdd.c"), "-o", str(obj)])
+        obj = pkg / "build" / f"{prefix}_fdd.o"
         undefined = set(_cmd(["nm", "-u", str(obj)]).split()) - {"U"}
         assert undefined <= {"sqrt", "sqrtf", "fminf", "fmaxf", "memcpy", "memset"}, undefined
+        assert ("sqrtf" in undefined) == prefix.endswith("_f32")
 
 
 @pytest.mark.codegen
@@ -302,6 +302,18 @@ def test_export_is_deterministic(tmp_path, needs_cc):
     src = (tmp_path / "a" / "src" / "eha_current_fdd.c").read_text()
     assert "@" not in re.sub(r"/\*.*?\*/", "", src, flags=re.S)
     assert "malloc" not in src
+
+
+def test_source_folder_exports_the_same(tmp_path):
+    """--source DIR (a generated folder, e.g. a model variant) gives the same package."""
+    from runtime.loader import generated_dir
+    export_package(tmp_path / "a", "eha", conformance=False, measure=False)
+    export_package(tmp_path / "b", source_dir=generated_dir() / "eha", conformance=False,
+                   measure=False)
+    for f in ("src/eha_fdd.c", "src/eha_fdd.h", "src/eha_bank.c", "Makefile"):
+        assert (tmp_path / "a" / f).read_bytes() == (tmp_path / "b" / f).read_bytes(), f
+    with pytest.raises(Exception, match="manifest.json"):
+        export_package(tmp_path / "c", source_dir=tmp_path, conformance=False, measure=False)
 
 
 def test_stack_of_follows_the_deepest_chain():
