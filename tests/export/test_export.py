@@ -94,6 +94,11 @@ def recordings(tmp_path_factory, needs_cc):
                          for i, (ln, f) in enumerate((ln, ln.split(",")) for ln in lines[1:])]
     (root / "eha-two-dropouts.csv").write_text("\n".join(both) + "\n")
     out["eha"]["two-dropouts"] = (root / "eha-two-dropouts.csv", 0.2)
+    # an absurd LVDT spike (1e11 m for 0.5 ms) makes the estimator that uses x alone diverge
+    spike = [lines[0]] + [",".join(f[:2] + ["1e11"] + f[3:]) if 20000 <= i < 20050 else ln
+                          for i, (ln, f) in enumerate((ln, ln.split(",")) for ln in lines[1:])]
+    (root / "eha-x-spike.csv").write_text("\n".join(spike) + "\n")
+    out["eha"]["x-spike"] = (root / "eha-x-spike.csv", 0.2)
     cbank = Bank("eha_current")
     for i, case in enumerate(CURRENT_MODES):
         sc = parse_scenario(dict(case, duration_s=0.5, seed=40 + i, model="eha_current"))
@@ -133,6 +138,7 @@ def _compare(c: dict, res: dict, start: float | None, precision: str, flag_names
     assert c["final_flags"] == res["final_flags"]
     assert c["first_alarm"] == res["first_alarm"]
     assert c["invalid_estimators"] == res["invalid_estimators"]
+    assert c["filter_status"] == {e: h["status"] for e, h in res["filter_health"].items()}
     changes = [(k, flag_names.index(n), v) for k, n, v in c["flag_changes"]]
     assert changes == res["flag_changes"]
     for key in ("first_alarm_at_s", "first_flag_at_s", "diagnosis_settled_at_s"):
@@ -160,9 +166,10 @@ def _compare(c: dict, res: dict, start: float | None, precision: str, flag_names
 CASES = [("eha", n) for n in ("fault-free", "lvdt-failure", "pressure-failure",
                                "flex-seal-fault", "bulk-modulus-fault", "lvdt-stuck",
                                "pressure-drift", "lvdt-dropout", "lvdt-bias", "scattered",
-                               "two-dropouts")]
+                               "two-dropouts", "x-spike")]
 CASES += [("eha_f32", n) for n in ("fault-free", "lvdt-failure", "pressure-failure",
-                                   "flex-seal-fault", "bulk-modulus-fault", "lvdt-dropout")]
+                                   "flex-seal-fault", "bulk-modulus-fault", "lvdt-dropout",
+                                   "x-spike")]
 CASES += [("eha_current", n) for n in ("fault-free", "current-zero", "lvdt-zero",
                                        "bulk-modulus-step")]
 
@@ -191,6 +198,9 @@ def test_replays_diagnose_the_faults(packages, recordings):
     assert got == want
     cur = _replay(packages["eha_current"], "eha_current", *recordings["eha_current"]["current-zero"])
     assert cur["diagnosis"] == "current"
+    spike = _replay(packages["eha"], "eha", *recordings["eha"]["x-spike"])
+    assert spike["invalid_estimators"] and spike["diagnosis"] == "unknown"
+    assert spike["diagnosis_reason"] == "diverged"
     scattered = _replay(packages["eha"], "eha", *recordings["eha"]["scattered"])
     assert scattered["sensor_channels"]["x"]["missing_samples"] > 500
     assert scattered["sensor_channels"]["x"]["dropout"] is False
