@@ -197,8 +197,8 @@ def substitutions(manifest: dict, config: BankConfig, pd_stride: int = PD_STRIDE
         "P": P, "PU": pu, "MODEL": m.get("variant_of") or P, "REAL": real.name,
         "ZERO": real.lit(0.0), "SQRT": real.sqrt, "T": repr(T),
         "EXTRA_WARN": " -Wdouble-promotion" if real is FLOAT else "",
-        "LIBM": f"{real.sqrt}-class only ({real.sqrt}, fabs, fmin/fmax; the README lists the "
-                "symbols the object needs)",
+        "LIBM": f"{real.sqrt} and fabs/fmin/fmax-class functions only (the README lists the "
+                "object's symbols)",
         "CONFIG_SOURCE": Path(config.source).name,
         "BANK_TEXT": "; ".join(fmt_sig(e) for e in m["bank"]),
         "INPUT_TEXT": ", ".join(f"{q['name']} [{q['unit']}]" for q in m["inputs"]),
