@@ -42,7 +42,8 @@ def add_export_cost(res: dict, model: str = "eha", quick: bool = False) -> dict:
     """Add ``ratio_export_to_bank`` (and its target row) to an ``ehafdd bench`` result."""
     try:
         cost = export_cost(model, quick)
-    except Exception as exc:          # a bench keeps its other numbers; say why this one is absent
+    except (RuntimeError, OSError, ValueError) as exc:   # BuildError, no compiler, bad output:
+        # the bench keeps its other numbers and says why this one is absent
         res["ratio_export_to_bank"] = None
         res.setdefault("notes", []).append(f"exported FDD step not timed: {exc}")
         cost = None

@@ -24,6 +24,7 @@ import tempfile
 from pathlib import Path
 
 from ..build import find_compiler
+from ..errors import BuildError
 
 STRICT = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic"]
 ARM = {"double": ("Cortex-M7 (arm-none-eabi, double-precision FPU)",
@@ -39,7 +40,8 @@ BENCH_REPEATS = 5
 def _run(cmd: list[str], cwd: Path | None = None) -> str:
     proc = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, timeout=600)
     if proc.returncode != 0:
-        raise RuntimeError(f"{' '.join(cmd)} failed (exit {proc.returncode}):\n{proc.stderr}")
+        raise BuildError(f"{' '.join(cmd)} failed (exit {proc.returncode}).\ncompiler output:\n"
+                         f"{proc.stderr.strip()}")
     return proc.stdout
 
 
@@ -101,7 +103,8 @@ def _target(cc: str, prefix: str, extra: list[str], pkg: Path, P: str, real: str
     res = _sizes(size_tool, obj)
     ci = obj.with_suffix(".ci")
     res["stack_step"] = stack_of(ci.read_text(), f"{P}_fdd_step") if ci.is_file() else None
-    undefined = [ln.split()[-1] for ln in _run([nm_tool, "-u", str(obj)]).splitlines() if ln.strip()]
+    undefined = [ln.split()[-1] for ln in _run([nm_tool, "-u", str(obj)]).splitlines()
+                 if ln.strip()]
     res["undefined"] = sorted(undefined)
     probe = work / "probe.c"
     probe.write_text(f'#include "{P}_fdd.h"\n{P}_fdd_state probe_state;\n')

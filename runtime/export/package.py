@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from ..atomic import staged_directory, write_json
-from ..bank import Bank, precision_model
+from ..bank import precision_model
 from ..config import BankConfig, load_config
 from ..diagnosis import NONE, UNKNOWN, dmatrix_from_manifest
 from ..errors import ConfigError
@@ -220,7 +220,8 @@ def substitutions(manifest: dict, config: BankConfig, pd_stride: int = PD_STRIDE
         "CONST_Z0": real.array(config.z0), "CONST_P0": real.array(config.p0),
         "FL_REF": real.array(flag_ref), "FL_THR": real.array(thr),
         "SCALE": real.array(scale), "EXC_LIMIT2": real.array(np.square(limits)),
-        "ONE": real.lit(1.0), "FABS_SUFFIX": real.suffix, "PD_STRIDE": pd_stride, "PD_EVERY": pd_stride * n_est,
+        "ONE": real.lit(1.0), "FABS_SUFFIX": real.suffix,
+        "PD_STRIDE": pd_stride, "PD_EVERY": pd_stride * n_est,
         "FAULT_IS_PARAM": _ints([k == "parameter" for k in kinds]),
         "FAULT_PARAM": _ints(fault_param),
         "FAULT_USES": _wrap(["{" + ", ".join(map(str, u)) + "}" for u in uses], 4),

@@ -32,7 +32,8 @@ def _table(meas: dict | None) -> str:
         "deepest function of the object).",
         "ns per sample: CPU time (`clock()`), best of the repeats, over a conformance recording "
         f"(`{meas['bench_command']}`).",
-        "Undefined symbols of the library object (libm, libc, libgcc helpers): " + (", ".join(meas["libm"]) or "none") + ".",
+        "Undefined symbols of the library object (libm, libc, libgcc helpers): "
+        + (", ".join(meas["libm"]) or "none") + ".",
     ]
     return "\n".join(rows + notes)
 

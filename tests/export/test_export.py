@@ -12,7 +12,6 @@ the final estimates within 1e-12 relative (double) or 1e-4 (float).
 from __future__ import annotations
 
 import json
-import os
 import re
 import shutil
 import subprocess
@@ -196,7 +195,8 @@ def test_replays_diagnose_the_faults(packages, recordings):
             "scattered": "none"}
     got = {n: _replay(packages["eha"], "eha", *recordings["eha"][n])["diagnosis"] for n in want}
     assert got == want
-    cur = _replay(packages["eha_current"], "eha_current", *recordings["eha_current"]["current-zero"])
+    cur = _replay(packages["eha_current"], "eha_current",
+                  *recordings["eha_current"]["current-zero"])
     assert cur["diagnosis"] == "current"
     spike = _replay(packages["eha"], "eha", *recordings["eha"]["x-spike"])
     assert spike["invalid_estimators"] and spike["diagnosis"] == "unknown"
