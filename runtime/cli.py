@@ -72,6 +72,18 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--json", help="write the measurements as JSON to this path")
     b.add_argument("--quick", action="store_true", help="fewer steps and repeats (a smoke run)")
 
+    x = sub.add_parser("export", help="write the on-line FDD of a model as a C99 package")
+    x.add_argument("--model", default="eha", help="model to export (default eha)")
+    x.add_argument("--precision", choices=("double", "float"), default="double",
+                   help="float exports the single-precision build <model>_f32")
+    x.add_argument("--config", help="bank configuration TOML (default: the model's declared "
+                   "tuning)")
+    x.add_argument("--constants", help="calibrated constants (constants.toml of ehafdd calibrate)")
+    x.add_argument("--source", help="a generated folder (manifest + C) to export instead")
+    x.add_argument("--out", required=True, help="package folder")
+    x.add_argument("--no-conformance", action="store_true", help="skip the conformance data")
+    x.add_argument("--no-measure", action="store_true", help="skip the size and timing runs")
+
     c = sub.add_parser("campaign", help="Monte Carlo fault campaign with detection statistics")
     c.add_argument("config", help="campaign TOML file")
     c.add_argument("--out", required=True, help="output folder (rerun with the same folder to resume)")
@@ -193,6 +205,21 @@ def cmd_bench(args) -> int:
     return 0 if res["all_agree"] else 1
 
 
+def cmd_export(args) -> int:
+    from .export import export_package
+    if args.constants:
+        raise ConfigError("--constants: calibrated constants are not available in this build "
+                          "yet; export the generated folder of the variant with --source DIR")
+    summary = export_package(args.out, args.model, args.precision, args.config,
+                             source_dir=args.source, conformance=not args.no_conformance,
+                             measure=not args.no_measure)
+    n = len(summary["conformance"])
+    print(f"wrote {args.out}: {summary['generated']} ({summary['precision']}), "
+          f"{n} conformance recording(s); build with `make -C {args.out} && make -C {args.out} "
+          "check`")
+    return 0
+
+
 def cmd_generate(args) -> int:
     from modelgen.cli import generate
     return generate(args.model, args.out, args.check, precision=args.precision)
@@ -216,7 +243,7 @@ def _tuning_for_modelgen(model: str, path: str) -> dict:
 
 HANDLERS = {"generate": cmd_generate, "observability": cmd_observability, "study": cmd_study,
             "paper": cmd_paper, "diagnose": cmd_diagnose, "bench": cmd_bench,
-            "campaign": cmd_campaign}
+            "campaign": cmd_campaign, "export": cmd_export}
 
 
 def main(argv=None) -> int:
