@@ -11,6 +11,18 @@ equations, and generated to ``generated/<name>/``:
 ``<name>_sim.c``     the sample loop: schedules, sensors, faults, controller, plant (template)
 ``manifest.json``    names, units, sensors, fault codes, layouts, signatures, sha256
 
+The plant's constants ``p`` are a run-time argument of the loop, so a scenario can simulate a plant
+that is not the estimator's model without regenerating: ``p`` holds the declared constants, then
+the declared unmodelled effects (:class:`Effect`, e.g. a second-order servo valve or Coulomb
+friction; each has the value that switches it off or sets its default when a scenario does not
+name it), then one ``<target>_bits`` entry per sensor with a declared ``range`` (0: no
+quantisation).  The manifest lists all three with their index in ``p``.
+
+Sensor quantisation models the acquisition's ADC: the reading after noise and faults (a faulted
+transducer signal is still digitised) becomes ``lo + step * clamp(floor((m - lo) / step + 0.5),
+0, 2^bits - 1)`` with ``step = (hi - lo) / 2^bits`` over the sensor's range ``(lo, hi)``; the
+controller's feedback reading passes through the same ADC.  A missing sample (NaN) stays missing.
+
 Sensor fault modes (applied while ``start <= t < end`` to the noisy reading ``m``)::
 
     zero: m = 0     stuck: m = m(start-)     bias: m + value     gain: m * value
@@ -35,15 +47,44 @@ SCHEDULE_RECORD = ("parameter", "t0", "t1", "v0", "v1")
 TRUTH_OUTPUTS_EXTRA = ("u_true", "command")
 
 
+EFFECT_CHECKS = ("positive", "nonneg", "bits")
+BITS_RANGE = (4, 32)
+
+
 @dataclass(frozen=True)
 class Sensor:
-    """A sensor channel: recorded column name, fault target name, measured expression, noise."""
+    """A sensor channel: recorded column name, fault target name, measured expression, noise.
+
+    ``range`` is the sensor's measuring range ``(lo, hi)`` in its unit (the span its acquisition
+    digitises); a sensor with a range can be quantised at run time (``<target>_bits``).
+    """
 
     column: str
     target: str
     unit: str
     noise_std: float
     description: str = ""
+    range: tuple[float, float] | None = None
+
+
+@dataclass(frozen=True)
+class Effect:
+    """An unmodelled effect of the plant, set at run time: one entry of ``p`` after the constants.
+
+    ``absent`` is its value when a scenario does not name it (the value that switches the effect
+    off, or its default where another effect switches it on: ``requires``).  ``check`` is how a
+    given value is validated: ``positive`` (> 0), ``nonneg`` (>= 0) or ``bits`` (an integer in
+    4..32); ``maximum`` (optional) is the largest value the truth resolves (e.g. what RK4 at
+    ``T`` integrates accurately).  The plant and controller read it by ``name`` like a constant.
+    """
+
+    name: str
+    unit: str
+    absent: float
+    check: str
+    why: str
+    requires: str | None = None
+    maximum: float | None = None
 
 
 @dataclass(frozen=True)
@@ -77,6 +118,7 @@ class TruthSpec:
     n_sub: int = 1
     reference: Quantity = Quantity("x_d", "m", description="position reference r = "
                                    "reference_gain * command, known at every sample")
+    effects: tuple[Effect, ...] = ()
 
     def __post_init__(self):
         cols = [s.column for s in self.sensors]
@@ -86,6 +128,35 @@ class TruthSpec:
             raise ModelSpecError(f"{self.name}.sensors: duplicate column or target names")
         if self.n_sub < 1:
             raise ModelSpecError(f"{self.name}.n_sub: expected >= 1, got {self.n_sub}")
+        names = [c.name for c in self.constants] + [e.name for e in run_time_effects(self)]
+        if len(set(names)) != len(names):
+            raise ModelSpecError(f"{self.name}.effects: an effect (or a <sensor>_bits entry) "
+                                 "has the name of a constant or of another effect")
+        for e in self.effects:
+            if e.check not in EFFECT_CHECKS:
+                raise ModelSpecError(f"{self.name}.effects.{e.name}.check: expected one of "
+                                     f"{', '.join(EFFECT_CHECKS)}; got {e.check!r}")
+            if e.requires is not None and e.requires not in {x.name for x in self.effects}:
+                raise ModelSpecError(f"{self.name}.effects.{e.name}.requires: "
+                                     f"{e.requires!r} is not an effect")
+        for sn in self.sensors:
+            if sn.range is not None and not (len(sn.range) == 2 and sn.range[0] < sn.range[1]):
+                raise ModelSpecError(f"{self.name}.sensors.{sn.column}.range: expected "
+                                     f"(lo, hi) with lo < hi, got {sn.range!r}")
+
+
+def run_time_effects(spec: TruthSpec) -> tuple[Effect, ...]:
+    """The declared effects, then one quantisation entry per sensor with a range (``p`` order)."""
+    bits = tuple(Effect(f"{s.target}_bits", "bit", 0.0, "bits",
+                        f"ADC resolution of the {s.description or s.target} over "
+                        f"{s.range[0]!r} .. {s.range[1]!r} {s.unit} (0: not quantised)")
+                 for s in spec.sensors if s.range is not None)
+    return tuple(spec.effects) + bits
+
+
+def n_p(spec: TruthSpec) -> int:
+    """Length of the run-time vector ``p``: constants, effects, quantisation bits."""
+    return len(spec.constants) + len(run_time_effects(spec))
 
 
 def _symbols(spec: TruthSpec, xs, u, theta, p, extra=None) -> Symbols:
@@ -93,6 +164,8 @@ def _symbols(spec: TruthSpec, xs, u, theta, p, extra=None) -> Symbols:
     sym[spec.input.name] = u
     sym.update({q.name: theta[i] for i, q in enumerate(spec.scheduled)})
     sym.update({c.name: p[i] for i, c in enumerate(spec.constants)})
+    n_c = len(spec.constants)
+    sym.update({e.name: p[n_c + i] for i, e in enumerate(run_time_effects(spec))})
     sym.update(extra or {})
     return Symbols(sym)
 
@@ -103,7 +176,7 @@ def truth_functions(spec: TruthSpec) -> dict[str, ca.Function]:
     xs = ca.SX.sym("xs", n)
     u = ca.SX.sym("u")
     theta = ca.SX.sym("theta", len(spec.scheduled))
-    p = ca.SX.sym("p", len(spec.constants))
+    p = ca.SX.sym("p", n_p(spec))
 
     def f(xv):
         d = spec.plant(_symbols(spec, xv, u, theta, p))
@@ -206,6 +279,24 @@ static double apply_faults(int ch, double m, double t, const double *faults, int
   return m;
 }}
 
+/* The acquisition's ADC on channel ch (see the module notes of modelgen/truth.py): p[BITS_IDX[ch]]
+ * bits over RANGE_LO[ch] .. RANGE_HI[ch]; 0 bits (or no range) leaves the reading as it is. */
+static const int BITS_IDX[NCH] = {bits_idx};
+static const double RANGE_LO[NCH] = {range_lo};
+static const double RANGE_HI[NCH] = {range_hi};
+static double quantise(int ch, double m, const double *p) {{
+  double bits, levels, step, code;
+  if (BITS_IDX[ch] < 0 || isnan(m)) return m;
+  bits = p[BITS_IDX[ch]];
+  if (!(bits > 0.0)) return m;
+  levels = ldexp(1.0, (int)bits);
+  step = (RANGE_HI[ch] - RANGE_LO[ch]) / levels;
+  code = floor((m - RANGE_LO[ch]) / step + 0.5);
+  if (code < 0.0) code = 0.0;
+  if (code > levels - 1.0) code = levels - 1.0;
+  return RANGE_LO[ch] + code * step;
+}}
+
 static int feedback_faulted(const double *faults, int n_f) {{
   int i;
   for (i = 0; i < n_f; ++i) if ((int)faults[6 * i] == FB_CHANNEL && faults[6 * i + 5] != 0.0) return 1;
@@ -242,7 +333,7 @@ int {m}_run(int n, const double *p, const double *command, const double *schedul
     }}
     /* controller on the feedback reading (faulted only when the scenario says so); its output
      * is the plant input held over this sample */
-    double fb = fb_faulted ? faulted[FB_CHANNEL] : meas[FB_CHANNEL];
+    double fb = quantise(FB_CHANNEL, fb_faulted ? faulted[FB_CHANNEL] : meas[FB_CHANNEL], p);
     if (isfinite(fb)) state[OFF_FBHOLD] = fb;
     else fb = state[OFF_FBHOLD];                    /* no sample: hold the last reading */
     {{
@@ -264,7 +355,7 @@ int {m}_run(int n, const double *p, const double *command, const double *schedul
     }}
     for (c = 0; c < NCH; ++c) {{
       mem[n_f + c] = meas[c];
-      rec[(long)k * NCH + c] = faulted[c];
+      rec[(long)k * NCH + c] = quantise(c, faulted[c], p);
     }}
     if (truth && decim > 0 && kg % decim == 0) {{
       double *o = truth + (long)stored * NOUT;
@@ -316,7 +407,8 @@ def emit_truth(spec: TruthSpec) -> dict[str, str]:
         off_integ=lay["integ"], off_k=lay["k"], off_u=lay["u_hold"], off_fb=lay["fb_hold"], T=spec.T,
         theta_idx="(const int[]){" + ", ".join(map(str, theta_nominal)) + "}",
         sz_w_sens=max(1, fns["sensors"].sz_w()), sz_w_ctrl=max(1, fns["controller"].sz_w()),
-        sz_w_rk4=max(1, fns["rk4"].sz_w()), input_channel=_input_channel(spec))
+        sz_w_rk4=max(1, fns["rk4"].sz_w()), input_channel=_input_channel(spec),
+        **_quantisation_tables(spec))
     files = {f"{spec.name}/{spec.name}_casadi.c": casadi_c, f"{spec.name}/{spec.name}_sim.c": sim_c}
     values = {c.name: c.value for c in spec.constants}
     manifest = {
@@ -334,8 +426,16 @@ def emit_truth(spec: TruthSpec) -> dict[str, str]:
                       for i, q in enumerate(spec.scheduled)],
         "constants": [{"name": c.name, "value": c.value, "unit": c.unit, "why": c.why}
                       for c in spec.constants],
+        "effects": [{"name": e.name, "unit": e.unit, "absent": e.absent, "check": e.check,
+                     "requires": e.requires, "maximum": e.maximum, "why": e.why,
+                     "index": len(spec.constants) + i}
+                    for i, e in enumerate(run_time_effects(spec))],
+        "p_length": n_p(spec),
         "sensors": [{"column": s.column, "target": s.target, "unit": s.unit,
-                     "noise_std": s.noise_std, "description": s.description} for s in spec.sensors],
+                     "noise_std": s.noise_std, "description": s.description,
+                     "range": None if s.range is None else [float(s.range[0]), float(s.range[1])],
+                     "bits_effect": None if s.range is None else f"{s.target}_bits"}
+                    for s in spec.sensors],
         "feedback": spec.feedback,
         "command": {"unit": spec.command_unit, "reference_gain": spec.reference_gain(values),
                     "layout": ["reference_gain", "offset", "amplitude", "omega_rad_s"]},
@@ -365,12 +465,25 @@ def emit_truth(spec: TruthSpec) -> dict[str, str]:
     return dict(sorted(files.items()))
 
 
+def _quantisation_tables(spec: TruthSpec) -> dict[str, str]:
+    """C initialisers: index in ``p`` of each channel's bits (-1: no range) and its range."""
+    n_c = len(spec.constants)
+    index = {e.name: n_c + i for i, e in enumerate(run_time_effects(spec))}
+    idx, lo, hi = [], [], []
+    for s in spec.sensors:
+        idx.append(str(index[f"{s.target}_bits"]) if s.range is not None else "-1")
+        lo.append(repr(float(s.range[0])) if s.range is not None else "0.0")
+        hi.append(repr(float(s.range[1])) if s.range is not None else "0.0")
+    return {"bits_idx": "{" + ", ".join(idx) + "}", "range_lo": "{" + ", ".join(lo) + "}",
+            "range_hi": "{" + ", ".join(hi) + "}"}
+
+
 def _input_channel(spec: TruthSpec) -> int:
     """The sensor that measures the actuator input (its expression reads the held input)."""
     xs = ca.SX.sym("xs", len(spec.states))
     u = ca.SX.sym("u")
     theta = ca.SX.sym("theta", len(spec.scheduled))
-    p = ca.SX.sym("p", len(spec.constants))
+    p = ca.SX.sym("p", n_p(spec))
     readings = spec.sensors_fn(_symbols(spec, xs, u, theta, p))
     for i, s in enumerate(spec.sensors):
         if ca.depends_on(ca.SX(readings[s.column]), u):

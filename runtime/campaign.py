@@ -40,6 +40,7 @@ from .detectors import (ALL_TESTS, TESTS, DetectorConfig, design_detectors, eval
 from .diagnosis import NONE, UNKNOWN
 from .errors import ConfigError, ScenarioError
 from .loader import load_manifest
+from .plant import draw_plant, parse_plant_draws
 from .scenario import PARAMETER_TARGETS, SENSOR_TARGETS, parse_scenario
 from .study import FINAL_WINDOW_S, simulate
 from .tomlio import read_toml
@@ -50,7 +51,7 @@ IDENTITY = "campaign.json"
 FORMAT = 1
 MAX_RUNS = 1_000_000
 TOP_KEYS = ("name", "description", "seed", "duration_s", "model", "bank",
-            "target_false_alarms_per_hour", "command", "fault_free", "fault")
+            "target_false_alarms_per_hour", "command", "fault_free", "fault", "plant")
 FAULT_KEYS = ("name", "target", "mode", "runs", "start_s", "value", "scale", "ramp_s", "feedback",
               "command", "subset")
 COMMAND_KEYS = ("offset_deg", "amplitude_deg", "omega_rad_s")
@@ -118,6 +119,7 @@ class Campaign:
     groups: tuple[Group, ...]
     description: str = ""
     source: str = "<dict>"
+    plant: tuple = ()                     # runtime.plant.PlantDraw per [plant] key
 
     @property
     def n_runs(self) -> int:
@@ -290,7 +292,9 @@ def parse_campaign(data: dict, source: str = "<dict>") -> Campaign:
         raise _err(f"{w}: no runs: give [fault_free] runs = N and/or [[fault]] tables with runs")
     if n > MAX_RUNS:
         raise _err(f"{w}: {n} runs is more than the {MAX_RUNS} a campaign may hold; split it")
-    camp = Campaign(name, seed, duration, model, bank, rate, command, tuple(groups), desc, source)
+    plant = parse_plant_draws(f"{w}: plant", data.get("plant"), parse_range)
+    camp = Campaign(name, seed, duration, model, bank, rate, command, tuple(groups), desc, source,
+                    plant)
     plan_runs(camp)                            # every drawn scenario must be valid: check now
     return camp
 
@@ -334,6 +338,8 @@ def _plan_one(camp: Campaign, g: Group, index: int) -> dict:
     spec["scenario"] = {"name": f"{camp.name}-{index:05d}", "duration_s": camp.duration_s,
                         "seed": noise_seed, "model": camp.model, "command": command,
                         "fault": [fault] if fault else []}
+    if camp.plant:                             # drawn after the command: other draws unchanged
+        spec["scenario"]["plant"] = draw_plant(camp.plant, rng)
     return spec
 
 
@@ -401,7 +407,8 @@ def run_one(spec: dict, bank: Bank, truth: Truth, detectors: DetectorConfig) -> 
            "expected": sc.expected(), "start_s": f.start_s if f else None,
            "value": f.value if f else None, "scale": f.scale if f else None,
            "end_s": f.end_s if f else None,
-           "command": [sc.command.offset_deg, sc.command.amplitude_deg, sc.command.omega_rad_s]}
+           "command": [sc.command.offset_deg, sc.command.amplitude_deg, sc.command.omega_rad_s],
+           "plant": sc.plant.as_table() or None}
     try:
         data = simulate(sc, bank, truth)
     except FloatingPointError as exc:          # the truth became non-finite: a result, not a crash

@@ -10,7 +10,8 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .errors import ScenarioError
+from .errors import ManifestError, ScenarioError
+from .plant import PlantSpec, parse_plant, plant_vector
 from .tomlio import read_toml
 
 SENSOR_TARGETS = ("lvdt", "pressure", "current", "pressure_1", "pressure_2")
@@ -56,6 +57,7 @@ class Scenario:
     faults: tuple[Fault, ...] = ()
     description: str = ""
     source: str = field(default="<dict>", compare=False)
+    plant: PlantSpec = PlantSpec()        # the simulated plant's differences from the model
 
     @property
     def fault_start_s(self) -> float | None:
@@ -155,7 +157,8 @@ def _fault(where: str, d: dict, duration: float) -> Fault:
 def parse_scenario(data: dict, source: str = "<dict>") -> Scenario:
     """Validate a scenario dict (as read from TOML)."""
     where = source
-    _keys(where, data, ("name", "description", "duration_s", "seed", "model", "command", "fault"))
+    _keys(where, data, ("name", "description", "duration_s", "seed", "model", "command", "fault",
+                        "plant"))
     if "duration_s" not in data:
         raise ScenarioError(f"{where}: duration_s: missing (required, seconds)")
     duration = _num(f"{where}: duration_s", data["duration_s"], positive=True)
@@ -193,7 +196,21 @@ def parse_scenario(data: dict, source: str = "<dict>") -> Scenario:
     desc = data.get("description", "")
     if not isinstance(desc, str):
         raise ScenarioError(f"{where}: description: expected a string")
-    return Scenario(name, duration, seed, model, command, faults, desc, source)
+    plant = parse_plant(f"{where}: plant", data.get("plant"))
+    if plant:
+        _check_plant_names(plant, model, where)
+    return Scenario(name, duration, seed, model, command, faults, desc, source, plant)
+
+
+def _check_plant_names(plant: PlantSpec, model: str, where: str) -> None:
+    """Check ``[plant]`` against the truth of ``model`` now, when its manifest can be read (the
+    study checks it again against the truth it runs)."""
+    from .loader import load_manifest
+    try:
+        truth = load_manifest(load_manifest(model, verify=False)["truth"], verify=False)
+    except (ManifestError, KeyError):
+        return                                   # reported by the study, which needs the model
+    plant_vector(plant, truth, f"{where}: plant")
 
 
 def load_scenario(path: str | Path) -> Scenario:

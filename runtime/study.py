@@ -25,6 +25,7 @@ from .diagnosis import dmatrix_from_manifest
 from .errors import ScenarioError
 from .health import DropoutTracker, ExcitationMonitor, innovation_consistency
 from .recording import RecordingWriter, read_recording
+from .plant import plant_record, plant_vector
 from .residuals import Evaluation, evaluate
 from .scenario import Scenario, load_scenario
 from .truth import Schedule, SensorFault, Truth
@@ -51,14 +52,19 @@ class StudyData:
     n_samples: int
     dropouts: DropoutTracker | None = None
     excitation: ExcitationMonitor | None = None
+    plant: dict | None = None     # the simulated plant (runtime.plant.plant_record); None: recorded
 
 
 def _decimation(n: int) -> int:
     return max(1, math.ceil(n / MAX_STORED))
 
 
-def fault_records(scenario: Scenario, truth: Truth, bank: Bank):
-    """Translate scenario faults into the truth's sensor-fault and schedule records."""
+def fault_records(scenario: Scenario, truth: Truth, bank: Bank, p: np.ndarray | None = None):
+    """Translate scenario faults into the truth's sensor-fault and schedule records.
+
+    A process fault's ``scale`` multiplies the plant's own nominal (``p``, default the truth's).
+    """
+    p = truth.p if p is None else p
     modes = truth.manifest["fault_modes"]
     param_of = {s["fault"]: s["name"] for s in bank.manifest["states"] if s["kind"] == "parameter"}
     sensor_faults, schedules = [], []
@@ -77,7 +83,7 @@ def fault_records(scenario: Scenario, truth: Truth, bank: Bank):
             if name is None or name not in truth.scheduled:
                 raise ScenarioError(f"{scenario.source}: fault[{i}].target: {f.target!r} is not a "
                                     f"parameter of model {bank.model!r}")
-            nominal = truth.constant(f"{name}_nom")
+            nominal = float(p[truth.constant_names.index(f"{name}_nom")])
             new = f.value if f.value is not None else f.scale * nominal
             t1 = f.start_s if f.mode == "step" else f.end_s
             schedules.append(Schedule(truth.scheduled.index(name), f.start_s, t1, nominal, new))
@@ -128,8 +134,9 @@ def simulate(scenario: Scenario, bank: Bank, truth: Truth, recording_path: Path 
                             f"has T = {T}; regenerate both")
     n = int(round(scenario.duration_s / T)) + 1
     d = decimate or _decimation(n)
-    sensor_faults, schedules = fault_records(scenario, truth, bank)
-    carry = truth.start(np.random.SeedSequence(scenario.seed))
+    p = plant_vector(scenario.plant, truth.manifest, f"{scenario.source}: plant")
+    sensor_faults, schedules = fault_records(scenario, truth, bank, p)
+    carry = truth.start(np.random.SeedSequence(scenario.seed), p=p)
     state = bank.initial_state()
     command = (scenario.command.offset_deg, scenario.command.amplitude_deg,
                scenario.command.omega_rad_s)
@@ -177,7 +184,8 @@ def simulate(scenario: Scenario, bank: Bank, truth: Truth, recording_path: Path 
     ev = evaluate_bank(bank, t, estimates, run.status, run.diverged_k, k, d * T,
                        np.concatenate(excited), np.concatenate(fl))
     return StudyData(t, estimates, np.concatenate(nis), np.concatenate(tru), truth.outputs, ev,
-                     run.status, run.diverged_k, run.missing, d, n, drop, exc)
+                     run.status, run.diverged_k, run.missing, d, n, drop, exc,
+                     plant_record(scenario.plant, truth.manifest))
 
 
 def replay(bank: Bank, t: np.ndarray, data: np.ndarray) -> StudyData:
@@ -311,6 +319,7 @@ def result_dict(scenario: Scenario | None, bank: Bank, data: StudyData,
                        if data.excitation else None,
                        "note": "flags are suppressed where the inputs do not excite the plant"},
         "innovations": {e: consistency[i] for i, e in enumerate(bank.names)},
+        "plant": data.plant,
         "recording": recording,
         "samples": data.n_samples,
         "stored_every": data.decimate,

@@ -55,8 +55,12 @@ class Truth:
         self.columns = [s["column"] for s in m["sensors"]]
         self.targets = [s["target"] for s in m["sensors"]]
         self.noise_std = np.array([s["noise_std"] for s in m["sensors"]], dtype=float)
-        self.p = np.array([c["value"] for c in m["constants"]], dtype=float)
         self.constant_names = [c["name"] for c in m["constants"]]
+        # the run-time vector p: the constants, then the unmodelled effects (each at the value
+        # that leaves it off) -- see modelgen/truth.py and the manifest's "effects"
+        self.effects = list(m.get("effects", []))
+        self.p = np.array([c["value"] for c in m["constants"]]
+                          + [e["absent"] for e in self.effects], dtype=float)
         self.outputs = m["truth_outputs"]
         self.scheduled = [s["name"] for s in m["scheduled"]]
         self.reference_name = (m.get("reference") or {}).get("name")
@@ -92,7 +96,12 @@ class Truth:
         return out
 
     def start(self, seed_sequence: np.random.SeedSequence, p=None):
-        """Fresh carried state: plant state, controller, sample counter, RNG, fault memory."""
+        """Fresh carried state: plant state, controller, sample counter, RNG, fault memory.
+
+        ``p`` is the plant: ``len(constant_names)`` constants (the effects off), or the whole
+        run-time vector (constants then effects, as :func:`runtime.plant.plant_vector` makes it);
+        default the nominal plant :attr:`p`.
+        """
         lay = self.manifest["state_layout"]
         st = np.zeros(lay["length"])
         st[:len(self.manifest["initial_state"])] = self.manifest["initial_state"]
@@ -100,7 +109,17 @@ class Truth:
         rng[:4] = seed_sequence.generate_state(4, dtype=np.uint64)
         if not rng[:4].any():
             rng[0] = 1
-        return {"state": st, "rng": rng, "p": self.p.copy() if p is None else np.asarray(p, float)}
+        if p is None:
+            p = self.p.copy()
+        else:
+            p = np.array(p, dtype=float).ravel()
+            if p.size == len(self.constant_names):
+                p = np.concatenate([p, self.p[p.size:]])
+            if p.size != self.p.size:
+                raise ValueError(f"p: expected {len(self.constant_names)} constants or "
+                                 f"{self.p.size} values (constants and effects) for "
+                                 f"{self.model}, got {p.size}")
+        return {"state": st, "rng": rng, "p": p}
 
     def run(self, carry, n: int, command, faults=(), schedules=(), noise_std=None,
             decimate: int = 1, keep_truth: bool = True):

@@ -5,16 +5,16 @@
 #include <string.h>
 #include "eha_truth_leakage_casadi.c"
 
-#define NS 5
+#define NS 6
 #define NTH 3
 #define NCH 5
-#define NOUT 10
+#define NOUT 11
 #define FB_CHANNEL 0
 #define INPUT_CH 2
-#define OFF_INTEG 5
-#define OFF_K 6
-#define OFF_UHOLD 7
-#define OFF_FBHOLD 8
+#define OFF_INTEG 6
+#define OFF_K 7
+#define OFF_UHOLD 8
+#define OFF_FBHOLD 9
 
 /* xoshiro256** (Blackman and Vigna), 4 x 64-bit state carried by the caller. */
 static uint64_t rotl(uint64_t x, int k) { return (x << k) | (x >> (64 - k)); }
@@ -64,6 +64,24 @@ static double apply_faults(int ch, double m, double t, const double *faults, int
   return m;
 }
 
+/* The acquisition's ADC on channel ch (see the module notes of modelgen/truth.py): p[BITS_IDX[ch]]
+ * bits over RANGE_LO[ch] .. RANGE_HI[ch]; 0 bits (or no range) leaves the reading as it is. */
+static const int BITS_IDX[NCH] = {24, 25, 26, 27, 28};
+static const double RANGE_LO[NCH] = {-0.07, -25000000.0, -0.025, 0.0, 0.0};
+static const double RANGE_HI[NCH] = {0.07, 25000000.0, 0.025, 25000000.0, 25000000.0};
+static double quantise(int ch, double m, const double *p) {
+  double bits, levels, step, code;
+  if (BITS_IDX[ch] < 0 || isnan(m)) return m;
+  bits = p[BITS_IDX[ch]];
+  if (!(bits > 0.0)) return m;
+  levels = ldexp(1.0, (int)bits);
+  step = (RANGE_HI[ch] - RANGE_LO[ch]) / levels;
+  code = floor((m - RANGE_LO[ch]) / step + 0.5);
+  if (code < 0.0) code = 0.0;
+  if (code > levels - 1.0) code = levels - 1.0;
+  return RANGE_LO[ch] + code * step;
+}
+
 static int feedback_faulted(const double *faults, int n_f) {
   int i;
   for (i = 0; i < n_f; ++i) if ((int)faults[6 * i] == FB_CHANNEL && faults[6 * i + 5] != 0.0) return 1;
@@ -81,7 +99,7 @@ int eha_truth_leakage_run(int n, const double *p, const double *command, const d
     long kg = (long)state[OFF_K];
     double t = kg * 1e-05;
     double r = command[0] * (command[1] + command[2] * sin(command[3] * t));
-    for (i = 0; i < NTH; ++i) theta[i] = p[(const int[]){9, 10, 19}[i]];
+    for (i = 0; i < NTH; ++i) theta[i] = p[(const int[]){9, 10, 20}[i]];
     for (i = 0; i < n_sched; ++i) {
       const double *s = schedules + 5 * i;
       theta[(int)s[0]] = schedule_value(s, t);
@@ -100,7 +118,7 @@ int eha_truth_leakage_run(int n, const double *p, const double *command, const d
     }
     /* controller on the feedback reading (faulted only when the scenario says so); its output
      * is the plant input held over this sample */
-    double fb = fb_faulted ? faulted[FB_CHANNEL] : meas[FB_CHANNEL];
+    double fb = quantise(FB_CHANNEL, fb_faulted ? faulted[FB_CHANNEL] : meas[FB_CHANNEL], p);
     if (isfinite(fb)) state[OFF_FBHOLD] = fb;
     else fb = state[OFF_FBHOLD];                    /* no sample: hold the last reading */
     {
@@ -122,7 +140,7 @@ int eha_truth_leakage_run(int n, const double *p, const double *command, const d
     }
     for (c = 0; c < NCH; ++c) {
       mem[n_f + c] = meas[c];
-      rec[(long)k * NCH + c] = faulted[c];
+      rec[(long)k * NCH + c] = quantise(c, faulted[c], p);
     }
     if (truth && decim > 0 && kg % decim == 0) {
       double *o = truth + (long)stored * NOUT;
@@ -135,7 +153,7 @@ int eha_truth_leakage_run(int n, const double *p, const double *command, const d
     {
       const double *arg[4] = {state, state + OFF_UHOLD, theta, p};
       double *res[1] = {xs_new};
-      int iw[1]; double w[45];
+      int iw[1]; double w[56];
       eha_truth_leakage_rk4(arg, res, iw, w, 0);
       for (i = 0; i < NS; ++i) state[i] = xs_new[i];
     }

@@ -83,7 +83,9 @@ def eha_truth_leakage():
                                              description="cross-piston leakage coefficient"),),
         constants=base.constants + (LEAK_CONSTANT,),
         plant=plant,
-        sensors=base.sensors + tuple(Sensor(m.name, m.sensor, m.unit, m.noise_std, m.description)
+        # chamber transducers 0 .. 250 bar absolute, above the 210 bar supply
+        sensors=base.sensors + tuple(Sensor(m.name, m.sensor, m.unit, m.noise_std, m.description,
+                                            (0.0, 25.0e6))
                                      for m in PRESSURE_SENSORS),
         sensors_fn=sensors)
 

@@ -8,6 +8,14 @@ current (conditional-integration anti-windup).  RK4 at the sample period.  At mi
 P1 + P2 = Ps it reduces to the estimator model's lumped equations, which is what makes the bank's
 job possible -- and the remaining differences (volumes, per-chamber orifices, saturation, stops)
 are what it must be robust to.
+
+Unmodelled effects a real actuator shows, set per run (``[plant]`` of a scenario; absent = off):
+
+* a second-order servo valve ``i_v'' = wn^2 (i_c - i_v) - 2 zeta wn i_v'`` with
+  ``wn = 2 pi valve_hz`` and ``zeta = valve_damping`` (``valve_hz = 0``: the first-order lag
+  ``i_v' = wv (i_c - i_v)`` of the model; the state ``i_v_rate`` then stays 0);
+* Coulomb friction ``coulomb_N * tanh(v / v_coulomb)`` opposing the piston velocity;
+* ADC quantisation of the LVDT, pressure and current readings over their declared ranges.
 """
 
 from __future__ import annotations
@@ -17,11 +25,33 @@ import math
 import casadi as ca
 
 from ..params import SENSOR_NOISE_STD, TRUTH_CONSTANTS
-from ..spec import Quantity
-from ..truth import Sensor, TruthSpec
+from ..spec import Constant, Quantity
+from ..truth import Effect, Sensor, TruthSpec
 from .eha import T_SAMPLE
 
 V_MIN = 1e-6   # m^3, floor of a chamber volume (the end stops keep the piston well away from it)
+
+COULOMB_SMOOTHING = Constant(
+    "v_coulomb", 1e-3, "m/s",
+    "velocity scale of the smoothed Coulomb sign tanh(v / v_coulomb): 1 mm/s is under 1 % of the "
+    "0.13 m/s peak piston velocity of the paper's command (full friction over 99 % of a cycle), "
+    "and the slope coulomb_N / v_coulomb / m stays below 1e4 1/s up to 10 kN, far inside RK4's "
+    "stability at T = 10 us")
+
+# The maxima keep every effect resolved by RK4 at T = 10 us: a 2 kHz valve has wn T = 0.13 (and
+# 2 zeta wn T = 1.3 at zeta = 5, inside RK4's real stability limit 2.78); 20 kN of Coulomb force
+# (a fifth of the 94 kN stall force A Ps) has the slope (20e3 / v_coulomb) / m T = 0.21.
+EFFECTS = (
+    Effect("valve_hz", "Hz", 0.0, "positive",
+           "natural frequency of a second-order servo valve (absent: the first-order lag wv)",
+           maximum=2000.0),
+    Effect("valve_damping", "1", 0.7, "positive",
+           "damping ratio of the second-order servo valve (default 0.7, a datasheet-typical value)",
+           requires="valve_hz", maximum=5.0),
+    Effect("coulomb_N", "N", 0.0, "nonneg",
+           "Coulomb friction force of the seals, smoothed sign tanh(v / v_coulomb)",
+           maximum=20.0e3),
+)
 
 
 def _plant(s):
@@ -36,12 +66,17 @@ def _plant(s):
     under = s.x + s.stroke
     f_stop = ca.if_else(over > 0, s.k_stop * over + s.c_stop * s.v,
                         ca.if_else(under < 0, s.k_stop * under + s.c_stop * s.v, 0))
+    f_coulomb = s.coulomb_N * ca.tanh(s.v / s.v_coulomb)
+    second_order = s.valve_hz > 0
+    wn = 2 * math.pi * s.valve_hz
     return {
         "x": s.v,
-        "v": (s.A * (s.P1 - s.P2) - s.Ksd / s.lT**2 * s.x - s.beq * s.v - f_stop) / s.m,
+        "v": (s.A * (s.P1 - s.P2) - s.Ksd / s.lT**2 * s.x - s.beq * s.v - f_stop - f_coulomb) / s.m,
         "P1": s.beta / V1 * (q1 - s.A * s.v - leak),
         "P2": s.beta / V2 * (-q2 + s.A * s.v + leak),
-        "i_v": s.wv * (s.i_c - s.i_v),
+        "i_v": ca.if_else(second_order, s.i_v_rate, s.wv * (s.i_c - s.i_v)),
+        "i_v_rate": ca.if_else(second_order,
+                               wn**2 * (s.i_c - s.i_v) - 2 * s.valve_damping * wn * s.i_v_rate, 0),
     }
 
 
@@ -68,16 +103,24 @@ def eha_truth() -> TruthSpec:
                 Quantity("v", "m/s", description="piston velocity"),
                 Quantity("P1", "Pa", description="chamber 1 pressure"),
                 Quantity("P2", "Pa", description="chamber 2 pressure"),
-                Quantity("i_v", "A", description="spool position as equivalent current")),
-        initial=lambda v: [0.0, 0.0, v["Ps"] / 2, v["Ps"] / 2, 0.0],
+                Quantity("i_v", "A", description="spool position as equivalent current"),
+                Quantity("i_v_rate", "A/s", description="spool velocity as equivalent current "
+                         "rate (second-order valve; 0 with the first-order lag)")),
+        initial=lambda v: [0.0, 0.0, v["Ps"] / 2, v["Ps"] / 2, 0.0, 0.0],
         input=Quantity("i_c", "A", description="coil current from the amplifier"),
         scheduled=(Quantity("Ksd", "N*m/rad", description="flex-seal stiffness"),
                    Quantity("beta", "Pa", description="bulk modulus")),
-        constants=TRUTH_CONSTANTS,
+        constants=TRUTH_CONSTANTS + (COULOMB_SMOOTHING,),
+        effects=EFFECTS,
         plant=_plant,
-        sensors=(Sensor("x", "lvdt", "m", SENSOR_NOISE_STD["x"], "LVDT"),
-                 Sensor("pm", "pressure", "Pa", SENSOR_NOISE_STD["pm"], "differential pressure transducer"),
-                 Sensor("i_c", "current", "A", SENSOR_NOISE_STD["i_c"], "coil-current sensor")),
+        # ranges: the LVDT spans the +-70 mm stroke (its 10 V full scale, kpfb); the
+        # differential transducer +-250 bar, above the 210 bar supply; the current sensor
+        # +-25 mA, above the amplifier's +-20 mA saturation
+        sensors=(Sensor("x", "lvdt", "m", SENSOR_NOISE_STD["x"], "LVDT", (-0.070, 0.070)),
+                 Sensor("pm", "pressure", "Pa", SENSOR_NOISE_STD["pm"],
+                        "differential pressure transducer", (-25.0e6, 25.0e6)),
+                 Sensor("i_c", "current", "A", SENSOR_NOISE_STD["i_c"], "coil-current sensor",
+                        (-0.025, 0.025))),
         sensors_fn=_sensors,
         feedback="x",
         controller=_controller,
