@@ -56,7 +56,13 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
 
     d = sub.add_parser("diagnose", help="run the bank on a recorded CSV (t, i_c, x, pm)")
-    d.add_argument("recording", help="CSV file")
+    d.add_argument("recording", help="CSV file, sampled at the model's T or an integer multiple "
+                   "of it (docs/plants-and-recordings.md)")
+    d.add_argument("--columns", metavar="MAP.toml", help="column map: signal = { column = "
+                   "\"lvdt_mm\", unit = \"mm\" } per signal (t, inputs, measurements)")
+    d.add_argument("--column", action="append", metavar="SIGNAL=COLUMN[:UNIT]",
+                   help="map one signal (repeatable; replaces that signal's entry of "
+                   "--columns), e.g. x=lvdt_mm:mm or pm=:bar")
     d.add_argument("--out", required=True, help="output folder")
     d.add_argument("--model", default="eha", help="bank to run (default eha); the recording's "
                    "columns must be its inputs and measurements")

@@ -1,8 +1,18 @@
 """Recordings: CSV with a header naming ``t`` (s) and the bank's input and measurement columns
-(for the EHA ``t, i_c, x, pm`` in A, m, Pa), sampled at the model's period T.
+(for the EHA ``t, i_c, x, pm`` in A, m, Pa), sampled at the model's period T or an integer
+multiple of it.
 
 ``study`` writes its simulated recording in this format so it can be replayed by ``diagnose``.
 Values are written with 17 significant digits, so a replay sees exactly what the study's bank saw.
+
+A test stand's recording may name its columns otherwise and write other units (a column map,
+:mod:`runtime.columns`), sample slower than T (any integer multiple of T up to
+``MAX_RATIO``), and carry jitter and gaps in its time stamps.  :func:`read_recording` places
+every sample on the grid ``t0 + i P`` (``P`` fitted to the time stamps; jitter up to
+``JITTER_TOLERANCE`` of ``P`` tolerated), fills a gap shorter than ``max_gap_s`` with missing
+samples (NaN rows) and refuses anything else naming the line.  :func:`to_model_rate` turns the
+recorded rows into rows at T for the bank: measurements at the recorded samples and NaN between
+(the bank predicts through them), inputs interpolated linearly between recorded samples.
 """
 
 from __future__ import annotations
@@ -14,11 +24,16 @@ import os
 import tempfile
 from pathlib import Path
 
+from dataclasses import dataclass, field
+
 import numpy as np
 
+from .columns import ColumnSpec, resolve_columns
 from .errors import RecordingError
 
-PERIOD_TOLERANCE = 1e-3   # relative deviation of a time step from T that is accepted
+PERIOD_TOLERANCE = 1e-3   # relative deviation of the recording's period from a multiple of T
+JITTER_TOLERANCE = 0.01   # a time stamp may lie this fraction of the period off its grid point
+MAX_RATIO = 100           # slowest accepted sampling: 100 T (1 kHz at T = 10 us); see the docs
 MAX_MAGNITUDE = 1e12      # no SI signal of an actuator (A, m, Pa) comes near this
 
 
@@ -87,28 +102,85 @@ class RecordingWriter:
             os.unlink(self._tmp)
 
 
-def read_recording(path: str | Path, columns: list[str], T: float) -> tuple[np.ndarray, np.ndarray]:
-    """Read and validate a recording; return ``(t (n,), data (n, len(columns)))``.
+@dataclass(frozen=True)
+class Recording:
+    """A validated recording, on its own sample grid.
+
+    ``t`` (n,) is the grid time of every row (``t0 + i * period``), ``data`` (n, n_signals) the
+    signals in SI in the order asked for, NaN where a sample is missing (in the file, or a row
+    added for a gap in the time stamps).  ``ratio`` = period / T.
+    """
+
+    path: str
+    t: np.ndarray
+    data: np.ndarray
+    period: float
+    ratio: int
+    columns: dict = field(default_factory=dict)       # signal -> ColumnSpec
+    ignored: tuple[str, ...] = ()
+    gaps: tuple[dict, ...] = ()                      # {"line", "t_s", "missing_samples"}
+    max_jitter: float = 0.0                          # largest |offset from the grid| / period
+
+    @property
+    def filled(self) -> int:
+        return sum(g["missing_samples"] for g in self.gaps)
+
+    def info(self) -> dict:
+        """What ``result.json`` says about the file (``recording_info``)."""
+        return {"period_s": self.period, "rate_hz": 1.0 / self.period,
+                "model_steps_per_sample": self.ratio, "samples": int(len(self.t)),
+                "gap_filled_samples": self.filled, "gaps": list(self.gaps),
+                "max_jitter_of_period": self.max_jitter,
+                "columns": {s: c.as_json() for s, c in self.columns.items()},
+                "ignored_columns": list(self.ignored)}
+
+
+def read_recording(path: str | Path, signals, T: float, column_map: dict | None = None,
+                   max_gap_s: float | None = None) -> Recording:
+    """Read and validate a recording.
+
+    Parameters
+    ----------
+    path : the CSV file (comma-separated, one header line)
+    signals : the bank's signals in the order wanted: names, or a dict name -> SI unit (needed
+        to convert mapped units)
+    T : the model's sample period, s
+    column_map : signal -> {column, unit} (:mod:`runtime.columns`); ``t`` may be mapped too
+    max_gap_s : a gap in the time stamps up to this long is filled with missing samples; a
+        longer one is refused (None: any gap is refused)
 
     NaN (or an empty field) marks a missing sample of a measurement; time and inputs must be
     complete.
+
+    Raises
+    ------
+    RecordingError
+        Naming the file and the line: unreadable, missing columns, text, non-finite or
+        non-increasing time, a period that is not an integer multiple of T (or slower than
+        ``MAX_RATIO * T``), jitter above ``JITTER_TOLERANCE`` of the period, a gap longer than
+        ``max_gap_s``, an implausible value.
     """
     path = Path(path)
+    units = dict(signals) if isinstance(signals, dict) else {s: None for s in signals}
+    names = list(units)
+    spec = resolve_columns(column_map or {}, {"t": "s", **units}, f"{path}: column map")
     try:
-        text = path.read_text(encoding="utf-8")
+        text = path.read_text(encoding="utf-8-sig")
     except FileNotFoundError:
         raise RecordingError(f"{path}: no such file") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise RecordingError(f"{path}: cannot be read ({exc})") from None
     lines = text.splitlines()
+    need = [spec[s].column for s in ["t", *names]]
     if not lines or not lines[0].strip():
-        raise RecordingError(f"{path}: empty; expected a header line naming t,{','.join(columns)}")
-    header = [h.strip() for h in lines[0].split(",")]
-    need = ["t", *columns]
+        raise RecordingError(f"{path}: empty; expected a header line naming {','.join(need)}")
+    header = [h.strip().strip('"').strip("'").strip() for h in lines[0].split(",")]
     missing = [c for c in need if c not in header]
     if missing:
+        hint = ("; map columns with --columns MAP.toml or --column SIGNAL=COLUMN:UNIT"
+                if column_map is None else "")
         raise RecordingError(f"{path}, line 1: missing column(s) {', '.join(missing)}; the header "
-                             f"must name {','.join(need)} (got {','.join(header)})")
+                             f"must name {','.join(need)} (got {','.join(header)}){hint}")
     if len(set(header)) != len(header):
         raise RecordingError(f"{path}, line 1: duplicate column names in {','.join(header)}")
     rows = lines[1:]
@@ -120,7 +192,16 @@ def read_recording(path: str | Path, columns: list[str], T: float) -> tuple[np.n
             raise ValueError
     except ValueError:
         values = _parse_lines(path, rows, header)
-    return _validated(path, values, header, columns, T)
+    t = values[:, header.index(spec["t"].column)] * spec["t"].factor
+    data = values[:, [header.index(spec[s].column) for s in names]] * np.array(
+        [spec[s].factor for s in names])
+    _check_values(path, data, names, spec)
+    grid, period, ratio, jitter = _sample_grid(path, t, T)
+    gaps, t_grid, data = _fill_gaps(path, grid, t, data, period, max_gap_s)
+    used = set(need)
+    return Recording(str(path), t_grid, data, period, ratio,
+                     {s: spec[s] for s in ["t", *names]},
+                     tuple(h for h in header if h not in used), gaps, jitter)
 
 
 def _parse_lines(path, rows, header) -> np.ndarray:
@@ -140,29 +221,130 @@ def _parse_lines(path, rows, header) -> np.ndarray:
     return values
 
 
-def _validated(path, values, header, columns, T):
-    t = values[:, header.index("t")]
+def _g(v: float) -> str:
+    return f"{float(v):.6g}"
+
+
+def _sample_grid(path, t, T) -> tuple[np.ndarray, float, int, float]:
+    """Grid index of every sample, the fitted period, its ratio to T, the largest jitter."""
     if not np.all(np.isfinite(t)):
         bad = int(np.flatnonzero(~np.isfinite(t))[0])
         raise RecordingError(f"{path}, line {bad + 2}: t is missing or not finite")
-    if t.size > 1:
-        dt = np.diff(t)
-        if np.any(dt <= 0):
-            bad = int(np.flatnonzero(dt <= 0)[0])
-            raise RecordingError(f"{path}, line {bad + 3}: time stamps must increase strictly "
-                                 f"(t = {t[bad + 1]!r} after {t[bad]!r}); sort the file and "
-                                 "remove duplicates")
-        off = np.abs(dt - T) > PERIOD_TOLERANCE * T
-        if np.any(off):
-            bad = int(np.flatnonzero(off)[0])
-            raise RecordingError(f"{path}, line {bad + 3}: sample period {dt[bad]!r} s differs "
-                                 f"from the model's T = {T!r} s; resample the recording to T")
-    data = values[:, [header.index(c) for c in columns]]
+    if t.size < 2:
+        return np.zeros(t.size, dtype=np.int64), T, 1, 0.0
+    dt = np.diff(t)
+    if np.any(dt <= 0):
+        bad = int(np.flatnonzero(dt <= 0)[0])
+        raise RecordingError(f"{path}, line {bad + 3}: time stamps must increase strictly "
+                             f"(t = {_g(t[bad + 1])} s after {_g(t[bad])} s); sort the file and "
+                             "remove duplicates")
+    typical = float(np.median(dt))
+    ratio = int(round(typical / T))
+    if ratio < 1 or abs(typical - ratio * T) > PERIOD_TOLERANCE * ratio * T:
+        near = max(ratio, 1)
+        raise RecordingError(f"{path}: sample period {_g(typical)} s (median time step) differs "
+                             f"from the model's T = {_g(T)} s and is not an integer multiple of "
+                             f"it (nearest: {near} x T = {_g(near * T)} s); resample the "
+                             "recording to a multiple of T")
+    if ratio > MAX_RATIO:
+        raise RecordingError(f"{path}: sample period {_g(typical)} s is {ratio} x the model's "
+                             f"T = {_g(T)} s; the bank accepts recordings down to {MAX_RATIO} x T "
+                             f"({_g(1 / (MAX_RATIO * T))} Hz): record faster")
+    # the grid: index from the typical step, then the period fitted to all time stamps (a
+    # clock a few hundred ppm off its nominal rate is a constant scale, not jitter)
+    idx = np.rint((t - t[0]) / typical).astype(np.int64)
+    period, start = float(typical), 0.0
+    if idx[-1] > 0:
+        period, start = (float(v) for v in np.polyfit(idx.astype(float), t - t[0], 1))
+        idx = np.rint((t - t[0] - start) / period).astype(np.int64)
+        idx -= idx[0]
+    if abs(period - ratio * T) > PERIOD_TOLERANCE * ratio * T:
+        raise RecordingError(f"{path}: the time stamps advance {_g(period)} s per sample on "
+                             f"average, not {ratio} x T = {_g(ratio * T)} s; resample the "
+                             "recording to a multiple of T")
+    off = (t - t[0] - start) - idx * period
+    worst = int(np.argmax(np.abs(off)))
+    jitter = float(abs(off[worst]) / period)
+    if jitter > JITTER_TOLERANCE or np.any(np.diff(idx) < 1):
+        raise RecordingError(f"{path}, line {worst + 2}: t = {_g(t[worst])} s lies "
+                             f"{100 * jitter:.3g} % of the sample period {_g(period)} s off "
+                             f"the grid t0 + k * period; up to {100 * JITTER_TOLERANCE:g} % "
+                             "jitter is tolerated: resample the recording")
+    return idx, period, ratio, jitter
+
+
+def _fill_gaps(path, idx, t, data, period, max_gap_s):
+    """Rows for the whole grid: a gap (grid points without a sample) becomes NaN rows."""
+    step = np.diff(idx)
+    gaps = []
+    for j in np.flatnonzero(step > 1):
+        n_miss = int(step[j] - 1)
+        gap_s = n_miss * period
+        if max_gap_s is None or gap_s > max_gap_s:
+            allowed = ("no gap is allowed here" if max_gap_s is None else
+                       f"up to dropout_s = {_g(max_gap_s)} s is filled with missing samples")
+            raise RecordingError(f"{path}, line {j + 3}: the time stamps jump from {_g(t[j])} s "
+                                 f"to {_g(t[j + 1])} s: {n_miss} samples ({_g(gap_s)} s) are "
+                                 f"missing and {allowed}; split the recording at line {j + 3}")
+        gaps.append({"line": int(j + 3), "t_s": float(t[j]), "missing_samples": n_miss})
+    n = int(idx[-1]) + 1 if idx.size else 0
+    if n == len(t):
+        return (), t[0] + np.arange(n) * period if n else t, data
+    full = np.full((n, data.shape[1]), np.nan)
+    full[idx] = data
+    return tuple(gaps), t[0] + np.arange(n) * period, full
+
+
+def _check_values(path, data, names, spec):
     with np.errstate(invalid="ignore"):
         bad = np.isinf(data) | (np.abs(data) > MAX_MAGNITUDE)
     if bad.any():
         i, j = (int(v[0]) for v in np.nonzero(bad))
-        raise RecordingError(f"{path}, line {i + 2}, column {columns[j]}: value {data[i, j]!r} is "
+        c = spec[names[j]]
+        raise RecordingError(f"{path}, line {i + 2}, column {c.column}: value {data[i, j]!r} is "
                              f"not a plausible SI value (|v| > {MAX_MAGNITUDE:g} or infinite); a "
                              "missing sample is written as NaN or left empty")
-    return t, data
+
+
+def to_model_rate(u: np.ndarray, y: np.ndarray, ratio: int, u_hold: np.ndarray,
+                  u_next: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, int]:
+    """Recorded rows (n, n_u), (n, n_y) -> rows at the model's T for the bank.
+
+    Row ``i`` of the recording becomes ``ratio`` model steps: the recorded sample, then
+    ``ratio - 1`` steps whose measurements are NaN (the bank predicts through them, skipping the
+    update) and whose inputs run linearly from the recorded input ``i`` to ``i + 1``.  A missing
+    (NaN) input sample stays missing at its own step (the bank holds and counts it); the steps
+    around it interpolate from the last finite input (``u_hold``, carried between chunks) to the
+    next finite one (or hold it).  ``u_next`` is the input of the row after the chunk (None: the
+    chunk ends the recording, its last row has no steps after it).
+
+    Returns
+    -------
+    u_T, y_T : (m, n_u), (m, n_y) with ``m = n * ratio`` (``(n - 1) * ratio + 1`` at the end)
+    n_between : number of the added (measurement-less) steps
+    u_hold : (n_u,) the last finite input, to carry into the next chunk
+    """
+    n, n_u = u.shape
+    if ratio == 1:
+        return u, y, 0, u_hold
+    held = np.empty_like(u)
+    last = np.array(u_hold, dtype=float)
+    for i in range(n):                        # forward fill of missing inputs (rare: a loop is ok)
+        row = u[i]
+        if np.all(np.isfinite(row)):
+            last = row
+        else:
+            last = np.where(np.isfinite(row), row, last)
+        held[i] = last
+    nxt = np.empty_like(u)
+    nxt[:-1] = u[1:]
+    nxt[-1] = u_next if u_next is not None else held[-1]
+    nxt = np.where(np.isfinite(nxt), nxt, held)
+    frac = np.arange(ratio) / ratio                                   # (ratio,)
+    u_T = held[:, None, :] + frac[None, :, None] * (nxt - held)[:, None, :]
+    u_T[:, 0, :] = u                                                  # the recorded samples
+    y_T = np.full((n, ratio, y.shape[1]), np.nan)
+    y_T[:, 0, :] = y
+    m = n * ratio if u_next is not None else (n - 1) * ratio + 1
+    return (u_T.reshape(n * ratio, n_u)[:m], y_T.reshape(n * ratio, y.shape[1])[:m],
+            m - n, held[-1].copy())

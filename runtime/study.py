@@ -24,7 +24,7 @@ from .config import BankConfig
 from .diagnosis import dmatrix_from_manifest
 from .errors import ScenarioError
 from .health import DropoutTracker, ExcitationMonitor, innovation_consistency
-from .recording import RecordingWriter, read_recording
+from .recording import RecordingWriter, read_recording, to_model_rate
 from .plant import plant_record, plant_vector
 from .residuals import Evaluation, evaluate
 from .scenario import Scenario, load_scenario
@@ -188,23 +188,33 @@ def simulate(scenario: Scenario, bank: Bank, truth: Truth, recording_path: Path 
                      plant_record(scenario.plant, truth.manifest))
 
 
-def replay(bank: Bank, t: np.ndarray, data: np.ndarray) -> StudyData:
-    """Run the bank on recorded data (columns: the bank's inputs, then its measurements)."""
+def replay(bank: Bank, t: np.ndarray, data: np.ndarray, ratio: int = 1) -> StudyData:
+    """Run the bank on recorded data (columns: the bank's inputs, then its measurements).
+
+    ``ratio`` is the recording's sample period in model steps T: between two recorded samples
+    the bank takes ``ratio - 1`` prediction steps without a measurement, its inputs interpolated
+    (:func:`runtime.recording.to_model_rate`).  Those steps are not missing samples: the
+    ``missing`` counters and the dropout tracker count recorded samples only.
+    """
     n_u = len(bank.input_names)
-    n = len(t)
+    n_rec = len(t)
+    n = (n_rec - 1) * ratio + 1 if n_rec else 0
     d = _decimation(n)
     state = bank.initial_state()
     est, nis, ks, fl = [], [], [], []
     fset = bank.flag_settings()
-    drop = DropoutTracker(bank.input_names + bank.measurement_names, bank.T)
+    drop = DropoutTracker(bank.input_names + bank.measurement_names, bank.T * ratio)
     exc, excited = excitation_monitor(bank), []
-    for a in range(0, n, CHUNK):
-        b = min(n, a + CHUNK)
-        run = bank.run(data[a:b, :n_u], data[a:b, n_u:], state=state, decimate=d, keep_P=False,
-                       flags=fset)
+    rows = max(1, CHUNK // ratio)
+    u_hold = np.full(n_u, np.nan)
+    for a in range(0, n_rec, rows):
+        b = min(n_rec, a + rows)
+        u_next = data[b, :n_u] if b < n_rec else None
+        u, y, _, u_hold = to_model_rate(data[a:b, :n_u], data[a:b, n_u:], ratio, u_hold, u_next)
+        run = bank.run(u, y, state=state, decimate=d, keep_P=False, flags=fset)
         fl.append(run.flags)
         drop.update(data[a:b])
-        excited.append(exc.update(data[a:b, :n_u], run.k))
+        excited.append(exc.update(u, run.k))
         est.append(run.x)
         nis.append(run.nis)
         ks.append(run.k)
@@ -213,8 +223,25 @@ def replay(bank: Bank, t: np.ndarray, data: np.ndarray) -> StudyData:
     ts = t[0] + k * bank.T
     ev = evaluate_bank(bank, ts, estimates, run.status, run.diverged_k, k, d * bank.T,
                        np.concatenate(excited), np.concatenate(fl))
+    missing = run.missing if ratio == 1 else _recorded_missing(bank, data[:, n_u:], ratio, n,
+                                                                run.status, run.diverged_k)
     return StudyData(ts, estimates, np.concatenate(nis), None, [], ev, run.status, run.diverged_k,
-                     run.missing, d, n, drop, exc)
+                     missing, d, n, drop, exc)
+
+
+def _recorded_missing(bank: Bank, y: np.ndarray, ratio: int, n: int, status,
+                      diverged_k) -> np.ndarray:
+    """Per estimator and measurement, the missing recorded samples it met (as the compiled loop
+    counts them at the model rate: updates from the second step on, until it diverged)."""
+    missing = np.zeros((len(bank.names), len(bank.measurement_names)), dtype=np.int64)
+    step = np.arange(len(y)) * ratio
+    for e, entry in enumerate(bank.manifest["bank"]):
+        end = int(diverged_k[e]) if status[e] else n
+        rows = (step >= 1) & (step < end)
+        for name in entry["measurements"]:
+            j = bank.measurement_names.index(name)
+            missing[e, j] = int(np.isnan(y[rows, j]).sum())
+    return missing
 
 
 # -- results ------------------------------------------------------------------------------------
@@ -375,20 +402,25 @@ def run_study(scenario: Scenario, out: str | Path, config: BankConfig | str | No
 
 
 def run_recording(path: str | Path, out: str | Path, model: str = "eha", config=None,
-                  figures: bool = True) -> dict:
-    """Diagnose a recorded CSV; write ``result.json`` and figures to ``out``."""
+                  figures: bool = True, column_map: dict | None = None) -> dict:
+    """Diagnose a recorded CSV; write ``result.json`` and figures to ``out``.
+
+    ``column_map`` (signal -> {column, unit}, :mod:`runtime.columns`) names the columns and units
+    of a test stand's file; the sample period may be any integer multiple of the model's T.
+    """
     t0 = time.perf_counter()
     bank = Bank(model, config)
-    t, data = read_recording(path, bank.input_names + bank.measurement_names, bank.T)
-    sd = replay(bank, t, data)
-    with open(path, encoding="utf-8") as fh:
-        header = [h.strip() for h in fh.readline().split(",")]
-    ignored = [h for h in header if h not in ["t", *bank.input_names, *bank.measurement_names]]
+    units = {q["name"]: q["unit"] for q in bank.manifest["inputs"] + bank.manifest["measurements"]}
+    signals = {name: units[name] for name in bank.input_names + bank.measurement_names}
+    rec = read_recording(path, signals, bank.T, column_map,
+                         max_gap_s=bank.config.residuals.dropout_s)
+    sd = replay(bank, rec.t, rec.data, rec.ratio)
     out = Path(out)
     with staged_directory(out) as stage:
         res = result_dict(None, bank, sd, str(path), time.perf_counter() - t0)
         res["scenario"] = Path(path).stem
-        res["ignored_columns"] = ignored
+        res["ignored_columns"] = list(rec.ignored)
+        res["recording_info"] = rec.info()
         if figures:
             from .figures import study_figures
             res["figures"] = [str(out / p.name) for p in study_figures(Path(path).stem, bank, sd, stage)]
@@ -420,13 +452,22 @@ def cli_study(args) -> int:
 
 
 def cli_diagnose(args) -> int:
+    import sys
+    from .columns import column_map_from_options
+    cmap = column_map_from_options(getattr(args, "columns", None), getattr(args, "column", None))
     res = run_recording(args.recording, args.out, args.model, args.config,
-                        figures=not args.no_figures)
+                        figures=not args.no_figures, column_map=cmap)
     if res["ignored_columns"]:
-        import sys
         print(f"ehafdd diagnose: warning: columns {', '.join(res['ignored_columns'])} are not "
-              f"used by model {args.model!r} (recorded for another model? pass --model)",
-              file=sys.stderr)
+              f"used by model {args.model!r} (recorded for another model? pass --model, or "
+              "map them with --columns / --column)", file=sys.stderr)
+    info = res["recording_info"]
+    if info["model_steps_per_sample"] > 1:
+        print(f"ehafdd diagnose: recording sampled at {info['rate_hz']:.6g} Hz: the bank predicts "
+              f"{info['model_steps_per_sample']} model steps per sample", file=sys.stderr)
+    for g in info["gaps"]:
+        print(f"ehafdd diagnose: warning: line {g['line']}: {g['missing_samples']} samples missing "
+              f"after t = {g['t_s']:.6g} s (filled as missing samples)", file=sys.stderr)
     print(f"{res['scenario']}: diagnosis {res['diagnosis']} ({res['signature_text']})")
     print(f"wrote {Path(args.out) / 'result.json'}")
     return 0

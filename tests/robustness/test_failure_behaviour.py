@@ -110,7 +110,7 @@ def test_numerical_limits(bank, tmp_path, name, kw, expected):
 
 
 def test_sample_period_mismatch_is_refused(bank, tmp_path):
-    lines = ["t,i_c,x,pm"] + [f"{k * 2e-5!r},0,0,0" for k in range(10)]
+    lines = ["t,i_c,x,pm"] + [f"{k * 1.5e-5!r},0,0,0" for k in range(10)]   # not a multiple of T
     (tmp_path / "slow.csv").write_text("\n".join(lines) + "\n")
     from runtime.errors import RecordingError
     with pytest.raises(RecordingError, match="differs from the model's T"):

@@ -196,7 +196,7 @@ def bad_recordings(draw):
     elif kind == "unsorted":
         rows[i][0], rows[i - 1][0] = rows[i - 1][0], rows[i][0]
     elif kind == "period":
-        scale = draw(st.sampled_from([2.0, 0.5, 1.01, 3.7]))
+        scale = draw(st.sampled_from([1.5, 0.5, 1.01, 3.7]))   # 2.0 x T is a valid rate now
         rows = [[k * 1e-5 * scale] + r[1:] for k, r in enumerate(rows)]
     elif kind == "empty":
         return kind, ""

@@ -51,7 +51,7 @@ def test_bad_scenario_exits_2_and_writes_nothing(cli, tmp_path, text, needle):
 
 @pytest.mark.parametrize("text, needle", [
     ("t,i_c,x\n0,0,0\n", "missing column(s) pm"),
-    ("t,i_c,x,pm\n0,0,0,0\n2e-5,0,0,0\n", "sample period"),
+    ("t,i_c,x,pm\n0,0,0,0\n1.5e-5,0,0,0\n", "sample period"),
     ("t,i_c,x,pm\n0,0,0,0\n0,0,0,0\n", "increase strictly"),
     ("t,i_c,x,pm\n0,0,0,abc\n", "not a number"),
 ])
