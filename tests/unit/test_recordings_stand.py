@@ -104,7 +104,8 @@ def test_integer_multiples_of_T_are_accepted(tmp_path, ratio):
 
 
 @pytest.mark.parametrize("period, needle", [
-    (1.5 * T, "not an integer multiple of it (nearest: 2 x T"),
+    (1.6 * T, "not an integer multiple of it (nearest: 2 x T"),
+    (1.5 * T, "differs from the model's T"),
     (10.3 * T, "nearest: 10 x T"),
     (0.5 * T, "differs from the model's T"),
     (200 * T, "down to 100 x T (1000 Hz): record faster"),
