@@ -73,14 +73,14 @@ def _compiled(spec: ModelSpec) -> _Compiled:
 @functools.lru_cache(maxsize=16)
 def _truth_step(ts):
     """One closed-loop truth sample as a CasADi function, and the sensor function."""
-    from .truth import truth_functions
+    from .truth import n_p, truth_functions
     fns = truth_functions(ts)
     n_s = len(ts.states)
     cols = [s.column for s in ts.sensors]
     st = ca.SX.sym("st", n_s + 1)
     r = ca.SX.sym("r")
     theta = ca.SX.sym("theta", len(ts.scheduled))
-    p = ca.SX.sym("p", len(ts.constants))
+    p = ca.SX.sym("p", n_p(ts))             # constants, then the effects (off: nominal_p)
     xs, integ = st[:n_s], st[n_s]
     y_fb = fns["sensors"](xs, 0, theta, p)[cols.index(ts.feedback)]
     u, integ_next = fns["controller"](y_fb, r, integ, p)
@@ -210,7 +210,8 @@ def truth_trajectory(spec: ModelSpec, command: Command = PAPER_COMMAND, duration
         raise ModelSpecError(f"duration: expected a positive number of seconds, got {duration!r}")
     n = int(round(duration / spec.T))
     values = {c.name: c.value for c in ts.constants}
-    p = np.array([c.value for c in ts.constants])
+    from .truth import nominal_p
+    p = np.array(nominal_p(ts))
     theta = np.array([values.get(f"{q.name}_nom", np.nan) for q in ts.scheduled])
     if np.isnan(theta).any():
         missing = [q.name for q, v in zip(ts.scheduled, theta) if np.isnan(v)]

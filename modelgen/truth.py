@@ -159,6 +159,11 @@ def n_p(spec: TruthSpec) -> int:
     return len(spec.constants) + len(run_time_effects(spec))
 
 
+def nominal_p(spec: TruthSpec) -> list[float]:
+    """The run-time vector ``p`` of the nominal plant: the constants, every effect off."""
+    return [c.value for c in spec.constants] + [e.absent for e in run_time_effects(spec)]
+
+
 def _symbols(spec: TruthSpec, xs, u, theta, p, extra=None) -> Symbols:
     sym = {q.name: xs[i] for i, q in enumerate(spec.states)}
     sym[spec.input.name] = u

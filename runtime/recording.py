@@ -301,7 +301,7 @@ def _check_values(path, data, names, spec):
     if bad.any():
         i, j = (int(v[0]) for v in np.nonzero(bad))
         c = spec[names[j]]
-        raise RecordingError(f"{path}, line {i + 2}, column {c.column}: value {data[i, j]!r} is "
+        raise RecordingError(f"{path}, line {i + 2}, column {c.column}: value {_g(data[i, j])} is "
                              f"not a plausible SI value (|v| > {MAX_MAGNITUDE:g} or infinite); a "
                              "missing sample is written as NaN or left empty")
 
