@@ -14,7 +14,8 @@ Unmodelled effects a real actuator shows, set per run (``[plant]`` of a scenario
 * a second-order servo valve ``i_v'' = wn^2 (i_c - i_v) - 2 zeta wn i_v'`` with
   ``wn = 2 pi valve_hz`` and ``zeta = valve_damping`` (``valve_hz = 0``: the first-order lag
   ``i_v' = wv (i_c - i_v)`` of the model; the state ``i_v_rate`` then stays 0);
-* Coulomb friction ``coulomb_N * tanh(v / v_coulomb)`` opposing the piston velocity;
+* Coulomb friction ``coulomb_N * v / sqrt(v^2 + v_coulomb^2)`` (a smoothed sign) opposing the
+  piston velocity;
 * ADC quantisation of the LVDT, pressure and current readings over their declared ranges.
 """
 
@@ -32,15 +33,16 @@ from .eha import T_SAMPLE
 V_MIN = 1e-6   # m^3, floor of a chamber volume (the end stops keep the piston well away from it)
 
 COULOMB_SMOOTHING = Constant(
-    "v_coulomb", 1e-3, "m/s",
-    "velocity scale of the smoothed Coulomb sign tanh(v / v_coulomb): 1 mm/s is under 1 % of the "
-    "0.13 m/s peak piston velocity of the paper's command (full friction over 99 % of a cycle), "
-    "and the slope coulomb_N / v_coulomb / m stays below 1e4 1/s up to 10 kN, far inside RK4's "
-    "stability at T = 10 us")
+    "v_coulomb", 5e-4, "m/s",
+    "velocity scale of the smoothed Coulomb sign v / sqrt(v^2 + v_coulomb^2): within 1 % of +-1 "
+    "above 7 v_coulomb = 3.5 mm/s, under 3 % of the 0.13 m/s peak piston velocity of the paper's "
+    "command; its slope coulomb_N / v_coulomb / m times T stays below 0.43 up to 20 kN, inside "
+    "RK4's stability at T = 10 us (a square root, not tanh: the truth loop stays cheaper than the "
+    "bank)")
 
 # The maxima keep every effect resolved by RK4 at T = 10 us: a 2 kHz valve has wn T = 0.13 (and
 # 2 zeta wn T = 1.3 at zeta = 5, inside RK4's real stability limit 2.78); 20 kN of Coulomb force
-# (a fifth of the 94 kN stall force A Ps) has the slope (20e3 / v_coulomb) / m T = 0.21.
+# (a fifth of the 94 kN stall force A Ps) has the slope (20e3 / v_coulomb) / m T = 0.43.
 EFFECTS = (
     Effect("valve_hz", "Hz", 0.0, "positive",
            "natural frequency of a second-order servo valve (absent: the first-order lag wv)",
@@ -49,7 +51,7 @@ EFFECTS = (
            "damping ratio of the second-order servo valve (default 0.7, a datasheet-typical value)",
            requires="valve_hz", maximum=5.0),
     Effect("coulomb_N", "N", 0.0, "nonneg",
-           "Coulomb friction force of the seals, smoothed sign tanh(v / v_coulomb)",
+           "Coulomb friction force of the seals, smoothed sign v / sqrt(v^2 + v_coulomb^2)",
            maximum=20.0e3),
 )
 
@@ -66,7 +68,7 @@ def _plant(s):
     under = s.x + s.stroke
     f_stop = ca.if_else(over > 0, s.k_stop * over + s.c_stop * s.v,
                         ca.if_else(under < 0, s.k_stop * under + s.c_stop * s.v, 0))
-    f_coulomb = s.coulomb_N * ca.tanh(s.v / s.v_coulomb)
+    f_coulomb = s.coulomb_N * s.v / ca.sqrt(s.v**2 + s.v_coulomb**2)
     second_order = s.valve_hz > 0
     wn = 2 * math.pi * s.valve_hz
     return {
