@@ -184,3 +184,23 @@ def test_uncalibrated_bank_misdiagnoses_a_fault_free_plant(tmp_path):
     assert plant["diagnosis"] != "none" and plant["false_alarm"]
     assert plant["plant"]["constants"]["C1g"]["rel"] == pytest.approx(-0.05)
     assert nominal["plant"]["nominal"] is True
+
+
+def test_a_campaign_run_simulates_and_records_its_drawn_plant():
+    """The campaign hook end to end: a drawn plant reaches the truth (its fault-free run on a
+    5 % low C1g is not clean, as above) and the run's record names it."""
+    from runtime.campaign import parse_campaign, plan_runs, run_one
+    from runtime.detectors import parse_detectors
+    camp = parse_campaign({"name": "c", "seed": 1, "duration_s": 0.5, "fault_free": {"runs": 1},
+                           "plant": {"C1g": {"rel": [-0.05, -0.05]}}})
+    spec = plan_runs(camp)[0]
+    bank = Bank("eha")
+    det = parse_detectors(None, bank.manifest, bank.config.residuals)
+    rec = run_one(spec, bank, Truth("eha_truth"), det)
+    assert rec["plant"] == {"C1g": {"rel": -0.05}} and rec["error"] is None
+    nominal = run_one({**spec, "scenario": {**spec["scenario"], "plant": {}}}, bank,
+                      Truth("eha_truth"), det)
+    assert nominal["plant"] is None
+    assert rec["tests"]["threshold"]["false_alarm"] and rec["tests"]["threshold"]["diagnosis"] != "none"
+    assert not nominal["tests"]["threshold"]["false_alarm"]
+    assert nominal["tests"]["threshold"]["diagnosis"] == "none"
