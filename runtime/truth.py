@@ -65,6 +65,8 @@ class Truth:
         self.scheduled = [s["name"] for s in m["scheduled"]]
         self.reference_name = (m.get("reference") or {}).get("name")
         self._run = bind(self.cdll, m["functions"]["run"])
+        init = m["functions"].get("initial_state")
+        self._initial = bind(self.cdll, init) if init else None
 
     def constant(self, name: str) -> float:
         return float(self.p[self.constant_names.index(name)])
@@ -119,6 +121,10 @@ class Truth:
                 raise ValueError(f"p: expected {len(self.constant_names)} constants or "
                                  f"{self.p.size} values (constants and effects) for "
                                  f"{self.model}, got {p.size}")
+        if self._initial is not None:       # the plant's own initial state (e.g. its Ps / 2)
+            xs = np.empty(len(self.manifest["initial_state"]))
+            self._initial(c_ptr(p), c_ptr(xs))
+            st[:xs.size] = xs
         return {"state": st, "rng": rng, "p": p}
 
     def run(self, carry, n: int, command, faults=(), schedules=(), noise_std=None,

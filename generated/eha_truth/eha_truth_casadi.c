@@ -23,6 +23,7 @@
 #define casadi_f0 CASADI_PREFIX(f0)
 #define casadi_f1 CASADI_PREFIX(f1)
 #define casadi_f2 CASADI_PREFIX(f2)
+#define casadi_f3 CASADI_PREFIX(f3)
 #define casadi_fabs CASADI_PREFIX(fabs)
 #define casadi_fmax CASADI_PREFIX(fmax)
 #define casadi_fmin CASADI_PREFIX(fmin)
@@ -857,6 +858,94 @@ int eha_truth_controller_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int
 int eha_truth_controller_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
   if (sz_arg) *sz_arg = 4*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 2*sizeof(casadi_real*);
+  if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
+  if (sz_w) *sz_w = 0*sizeof(casadi_real);
+  return 0;
+}
+
+/* eha_truth_initial:(p[26])->(xs0[6]) */
+static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  casadi_real a0, a1, a2, a3;
+  a0=0.;
+  res[0][0]=a0;
+  res[0][1]=a0;
+  a1=arg[0][7];
+  a2=2.;
+  a3=(a1/a2);
+  res[0][2]=a3;
+  a1=(a1/a2);
+  res[0][3]=a1;
+  res[0][4]=a0;
+  res[0][5]=a0;
+  return 0;
+}
+
+int eha_truth_initial(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
+  return casadi_f3(arg, res, iw, w, mem);
+}
+
+int eha_truth_initial_checkout(void) {
+  return 0;
+}
+
+void eha_truth_initial_release(int mem) {
+}
+
+void eha_truth_initial_incref(void) {
+}
+
+void eha_truth_initial_decref(void) {
+}
+
+casadi_int eha_truth_initial_n_in(void) { return 1;}
+
+casadi_int eha_truth_initial_n_out(void) { return 1;}
+
+casadi_real eha_truth_initial_default_in(casadi_int i) {
+  switch (i) {
+    default: return 0;
+  }
+}
+
+const char* eha_truth_initial_name_in(casadi_int i) {
+  switch (i) {
+    case 0: return "p";
+    default: return 0;
+  }
+}
+
+const char* eha_truth_initial_name_out(casadi_int i) {
+  switch (i) {
+    case 0: return "xs0";
+    default: return 0;
+  }
+}
+
+const casadi_int* eha_truth_initial_sparsity_in(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s3;
+    default: return 0;
+  }
+}
+
+const casadi_int* eha_truth_initial_sparsity_out(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s0;
+    default: return 0;
+  }
+}
+
+int eha_truth_initial_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 1;
+  if (sz_res) *sz_res = 1;
+  if (sz_iw) *sz_iw = 0;
+  if (sz_w) *sz_w = 0;
+  return 0;
+}
+
+int eha_truth_initial_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 1*sizeof(const casadi_real*);
+  if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
   if (sz_w) *sz_w = 0*sizeof(casadi_real);
   return 0;

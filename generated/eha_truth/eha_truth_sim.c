@@ -88,6 +88,15 @@ static int feedback_faulted(const double *faults, int n_f) {
   return 0;
 }
 
+/* The plant's initial state for the run-time vector p (a plant that is not the model starts at
+ * its own equilibrium, e.g. both chambers at its Ps / 2). */
+int eha_truth_initial_state(const double *p, double *xs) {
+  const double *arg[1] = {p};
+  double *res[1] = {xs};
+  int iw[1]; double w[4];
+  return eha_truth_initial(arg, res, iw, w, 0);
+}
+
 /* Simulate n samples.  See eha_truth.h / manifest.json for the argument layouts. */
 int eha_truth_run(int n, const double *p, const double *command, const double *schedules, int n_sched,
     const double *faults, int n_f, const double *noise_std, double *state, uint64_t *rng,

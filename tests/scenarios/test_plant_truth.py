@@ -204,3 +204,14 @@ def test_a_campaign_run_simulates_and_records_its_drawn_plant():
     assert rec["tests"]["threshold"]["false_alarm"] and rec["tests"]["threshold"]["diagnosis"] != "none"
     assert not nominal["tests"]["threshold"]["false_alarm"]
     assert nominal["tests"]["threshold"]["diagnosis"] == "none"
+
+
+def test_a_plant_starts_at_its_own_initial_state(truth):
+    """The initial state is a function of the plant's constants (generated with the truth): a
+    supply 10 % high puts both chambers at its own Ps / 2, not the nominal's."""
+    p = plant_vector(parse_plant("plant", {"Ps": {"rel": 0.1}}), truth.manifest)
+    st = truth.start(np.random.SeedSequence(1), p=p)["state"]
+    names = [s["name"] for s in truth.manifest["states"]]
+    assert st[names.index("P1")] == st[names.index("P2")] == pytest.approx(1.1 * truth.constant("Ps") / 2, rel=1e-15)
+    nominal = truth.start(np.random.SeedSequence(1))["state"]
+    assert np.array_equal(nominal[:len(names)], truth.manifest["initial_state"])
