@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .columns import ColumnSpec, resolve_columns
+from .columns import resolve_columns
 from .errors import RecordingError
 
 PERIOD_TOLERANCE = 1e-3   # relative deviation of the recording's period from a multiple of T

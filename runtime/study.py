@@ -24,8 +24,8 @@ from .config import BankConfig
 from .diagnosis import dmatrix_from_manifest
 from .errors import ScenarioError
 from .health import DropoutTracker, ExcitationMonitor, innovation_consistency
-from .recording import RecordingWriter, read_recording, to_model_rate
 from .plant import plant_record, plant_vector
+from .recording import RecordingWriter, read_recording, to_model_rate
 from .residuals import Evaluation, evaluate
 from .scenario import Scenario, load_scenario
 from .truth import Schedule, SensorFault, Truth

@@ -3,6 +3,8 @@ and a campaign's drawn plants.  Pure (manifests are read, nothing is compiled)."
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from runtime.campaign import parse_campaign, plan_runs
 from runtime.errors import ScenarioError
@@ -114,3 +116,27 @@ def test_campaign_refuses_a_plant_it_would_draw_invalid():
         parse_campaign({"name": "c", "seed": 3, "duration_s": 0.5, "fault_free": {"runs": 2},
                         "plant": {"valve_hz": [-10, 10]}})
     assert "draws an invalid scenario" in str(err.value) and "plant.valve_hz" in str(err.value)
+
+
+_NAMES = [c["name"] for c in TRUTH["constants"]] + [e["name"] for e in TRUTH["effects"]] + [
+    "Aa", "valve", "x_bits", ""]
+_VALUES = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True), st.integers(-10**6, 10**6), st.booleans(),
+    st.text(max_size=3), st.lists(st.floats(), max_size=2),
+    st.dictionaries(st.sampled_from(["rel", "value", "min"]),
+                    st.one_of(st.floats(allow_nan=True), st.integers(-50, 50), st.text(max_size=2)),
+                    max_size=2))
+
+
+@settings(max_examples=300, deadline=None, derandomize=True)
+@given(table=st.dictionaries(st.sampled_from(_NAMES), _VALUES, max_size=4))
+def test_any_plant_table_is_accepted_or_refused_cleanly(table):
+    """Whatever a [plant] table holds: a valid vector, or a ScenarioError naming plant.<key>."""
+    try:
+        sc = scen(table)
+    except ScenarioError as exc:
+        msg = str(exc)
+        assert "s.toml: plant" in msg and "np.float64" not in msg, msg
+        return
+    p = plant_vector(sc.plant, TRUTH)
+    assert p.shape == (TRUTH["p_length"],) and np.all(np.isfinite(p))
