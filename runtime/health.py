@@ -68,6 +68,9 @@ class DropoutTracker:
         return out
 
 
+MIN_UPDATES = 3   # a window's mean NIS needs at least this many updates
+
+
 def innovation_consistency(t: np.ndarray, nis: np.ndarray, n_meas: list[int], window_s: float,
                            factor: float, duration_s: float) -> list[dict]:
     """Per estimator: whether the windowed mean NIS stayed above ``factor * n_meas`` too long.
@@ -76,15 +79,25 @@ def innovation_consistency(t: np.ndarray, nis: np.ndarray, n_meas: list[int], wi
     ----------
     t : (n_t,) stored sample times (uniform)
     nis : (n_t, n_est) NIS at the stored samples (NaN where no update)
+
+    The windowed mean is over the updates in the window (at least ``MIN_UPDATES``), so a
+    recording sampled slower than T (NaN between its samples) is judged like one at T.
     """
     out = []
     dt = float(t[1] - t[0]) if len(t) > 1 else 1.0
     w = max(1, int(round(window_s / dt)))
     need = max(1, int(round(duration_s / dt)))
     for e in range(nis.shape[1]):
-        x = np.nan_to_num(nis[:, e], nan=0.0)
+        finite = np.isfinite(nis[:, e])
+        x = np.where(finite, nis[:, e], 0.0)
         c = np.concatenate([[0.0], np.cumsum(x)])
-        mean = (c[w:] - c[:-w]) / w if len(x) >= w else np.array([])
+        cn = np.concatenate([[0], np.cumsum(finite)])
+        if len(x) >= w:
+            count = cn[w:] - cn[:-w]
+            with np.errstate(invalid="ignore", divide="ignore"):
+                mean = np.where(count >= min(MIN_UPDATES, w), (c[w:] - c[:-w]) / count, 0.0)
+        else:
+            mean = np.array([])
         high = mean > factor * n_meas[e]
         since = None
         if high.any():
