@@ -178,3 +178,19 @@ def test_model_rate_rows_interpolate_inputs_and_leave_measurements_missing():
     b = to_model_rate(u[2:], y[2:], 4, a[3], None)
     assert np.array_equal(np.concatenate([a[0], b[0]]), uT, equal_nan=True)
     assert a[2] + b[2] == between
+
+
+def test_innovation_consistency_is_not_diluted_by_steps_without_a_measurement():
+    """The same NIS history, once at every step and once every 10th step (NaN between, as a
+    10 kHz replay gives): both inconsistent from the same time; NaN alone is not 'high'."""
+    from runtime.health import innovation_consistency
+    t = np.arange(20000) * T
+    dense = np.where(t >= 0.1, 50.0, 1.0)[:, None]
+    sparse = np.full_like(dense, np.nan)
+    sparse[::10] = dense[::10]
+    a = innovation_consistency(t, dense, [1], 0.005, 10.0, 0.02)[0]
+    b = innovation_consistency(t, sparse, [1], 0.005, 10.0, 0.02)[0]
+    assert a["inconsistent"] and b["inconsistent"]
+    assert abs(a["since_s"] - b["since_s"]) <= 0.0001
+    empty = innovation_consistency(t, np.full_like(dense, np.nan), [1], 0.005, 10.0, 0.02)[0]
+    assert not empty["inconsistent"]
