@@ -108,7 +108,8 @@ def run_one(spec: dict, bank: Bank, truth: Truth, detectors: DetectorConfig) -> 
            "expected": sc.expected(), "start_s": f.start_s if f else None,
            "value": f.value if f else None, "scale": f.scale if f else None,
            "end_s": f.end_s if f else None,
-           "command": [sc.command.offset_deg, sc.command.amplitude_deg, sc.command.omega_rad_s]}
+           "command": [sc.command.offset_deg, sc.command.amplitude_deg, sc.command.omega_rad_s],
+           "plant": sc.plant.as_table() or None}
     try:
         data = simulate(sc, bank, truth)
     except FloatingPointError as exc:          # the truth became non-finite: a result, not a crash
