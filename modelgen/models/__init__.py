@@ -12,6 +12,7 @@ from ..errors import ModelSpecError
 from ..spec import ModelSpec
 from .eha import eha, eha_linear
 from .eha_current import eha_current
+from .eha_flow import eha_flow
 from .eha_leakage import eha_chambers, eha_leakage, eha_truth_leakage
 from .eha_truth import eha_truth
 
@@ -26,6 +27,7 @@ CHANGED_MODELS: dict[str, Callable[[], ModelSpec]] = {
     "eha_current": eha_current,
     "eha_leakage": eha_leakage,
     "eha_chambers": eha_chambers,
+    "eha_flow": eha_flow,
 }
 
 TRUTH_MODELS = {

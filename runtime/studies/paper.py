@@ -22,7 +22,7 @@ from ..engine.bank import Bank
 from ..errors import ScenarioError
 from ..fdi.diagnosis import dmatrix_from_manifest
 from ..io.atomic import write_json, write_text
-from ..io.scenario import PAPER_COMMAND, parse_scenario
+from ..io.scenario import PAPER_COMMAND, fault_catalogue, parse_scenario
 from ..io.tomlio import read_toml
 from ..report.paper import paper_markdown
 from .study import run_study
@@ -64,8 +64,10 @@ def load_paper(folder: str | Path | None = None) -> PaperData:
                      data.get("default_case", {}), data.get("other_modes", {}))
 
 
-def paper_cases(dm=None, paper: PaperData | None = None) -> list[dict]:
-    """The paper's cases whose fault the bank can diagnose, then one per further D-matrix fault.
+def paper_cases(dm=None, paper: PaperData | None = None,
+                simulated: tuple[str, ...] | None = None) -> list[dict]:
+    """The paper's cases whose fault the bank can diagnose, then one per further D-matrix fault
+    that the truth can simulate (``simulated``: the fault catalogue's targets; default all).
 
     Without a D-matrix: the paper's cases.
     """
@@ -78,7 +80,7 @@ def paper_cases(dm=None, paper: PaperData | None = None) -> list[dict]:
     seed = max(c["seed"] for c in base)
     duration = base[0]["duration_s"]
     for fault, kind in zip(dm.faults, dm.kinds):
-        if fault in covered:
+        if fault in covered or (simulated is not None and fault not in simulated):
             continue
         seed += 1
         case = paper.extra_cases.get(fault, paper.default_case[kind])
@@ -162,7 +164,9 @@ def run_paper(out: str | Path, model: str = "eha", config=None, figures: bool = 
     derived = {f: dm.signature_dict(dm.row(f)) for f in dm.faults}
     sensors = tuple(f for f, k in zip(dm.faults, dm.kinds) if k == "sensor")
     rows, others = [], []
-    for case in paper_cases(dm, paper):
+    simulated = fault_catalogue(model).targets
+    unsimulated = [f for f in dm.faults if f not in simulated]
+    for case in paper_cases(dm, paper, simulated):
         sc = parse_scenario({**case, "model": model}, f"paper:{case['name']}")
         res = run_study(sc, out / sc.name, figures=figures, bank=bank)
         rows.append(_row(res, sc.expected() if sc.faults else None, derived, sensors, t2))
@@ -176,7 +180,8 @@ def run_paper(out: str | Path, model: str = "eha", config=None, figures: bool = 
     table = {"model": model, "all_match": all_match, "rows": rows, "other_modes": others,
              "derived_dmatrix": derived, "paper_dmatrix": t2,
              "derived_equals_paper": all(derived.get(f) == t2[f] for f in t2),
-             "config": bank.config.source}
+             "config": bank.config.source,
+             "not_simulated": unsimulated}
     write_text(out / "dmatrix.md", md)
     write_json(out / "dmatrix.json", table)
     table["markdown_table"] = md.split("\n## ", 2)[1] if "\n## " in md else md

@@ -318,16 +318,16 @@ def result_dict(scenario: Scenario | None, bank: Bank, data: StudyData,
     }
     if data.truth is not None:
         names = data.truth_names
-        truth_final = {}
+        truth_final = {}          # parameters the truth simulates (a nuisance one may not be)
         for j, f in enumerate(faults):
-            col = names.index(states[idx[j]]["name"])
-            truth_final[f] = float(data.truth[-1, col])
+            if states[idx[j]]["name"] in names:
+                truth_final[f] = float(data.truth[-1, names.index(states[idx[j]]["name"])])
         out["truth"] = truth_final
         out["truth_display"] = {f: {"value": _display(states[idx[j]], truth_final[f]),
                                     "unit": states[idx[j]]["display_unit"]}
-                                for j, f in enumerate(faults)}
-        out["estimate_error_rel"] = {e: {f: estimates[e][f] / truth_final[f] - 1 for f in faults}
-                                     for e in bank.names}
+                                for j, f in enumerate(faults) if f in truth_final}
+        out["estimate_error_rel"] = {e: {f: estimates[e][f] / truth_final[f] - 1
+                                         for f in truth_final} for e in bank.names}
     return out
 
 
