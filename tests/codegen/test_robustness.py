@@ -29,6 +29,23 @@ def eha_report():
         (k0, n)
 
 
+@pytest.fixture(scope="module")
+def bank_data(needs_cc):
+    """``bank_data(n) -> (bank, u, y)``: the compiled eha bank and n samples of the truth's
+    noise-free closed loop under the paper's command."""
+    from runtime.engine.bank import Bank
+    from runtime.engine.truth import Truth
+    bank, truth = Bank("eha"), Truth("eha_truth")
+    cmd = (0.5, 0.5, 18.0)
+
+    def get(n):
+        rec, _ = truth.run(truth.start(np.random.SeedSequence(1)), n, cmd,
+                           noise_std=np.zeros(len(truth.columns)), keep_truth=False)
+        return (bank, truth.signals(bank.input_names, rec, 0, cmd),
+                truth.signals(bank.measurement_names, rec, 0, cmd))
+    return get
+
+
 def test_exact_symmetries_are_recovered(eha_report):
     """Ksd / lT^2: an lT error of d is absorbed exactly by Ksd (1 + 2 d); beta / Vo: by beta (1 + d)
     (up to the chamber stiffening, which sees Vo alone)."""
@@ -40,18 +57,11 @@ def test_exact_symmetries_are_recovered(eha_report):
         assert abs(d["sensitivity"]["Vo"]["flex_seal"]) < 0.01, e
 
 
-def test_largest_sensitivities_agree_with_the_compiled_bank(needs_cc, eha_report):
+def test_largest_sensitivities_agree_with_the_compiled_bank(bank_data, eha_report):
     """The five largest entries against the nonlinear bank on the truth's noise-free data, with the
     model's constant changed by +-0.05 %: within 30 % (measured: within 15 %)."""
-    from runtime.engine.bank import Bank
-    from runtime.engine.truth import Truth
     spec, r, (k0, n) = eha_report
-    bank, truth = Bank("eha"), Truth("eha_truth")
-    cmd = (0.5, 0.5, 18.0)
-    rec, _ = truth.run(truth.start(np.random.SeedSequence(1)), k0 + n, cmd,
-                       noise_std=np.zeros(len(truth.columns)), keep_truth=False)
-    u = truth.signals(bank.input_names, rec, 0, cmd)
-    y = truth.signals(bank.measurement_names, rec, 0, cmd)
+    bank, u, y = bank_data(k0 + n)
     names = [c["name"] for c in bank.manifest["constants"]]
     states = bank.manifest["states"]
     par = {s["fault"]: i for i, s in enumerate(states) if s["kind"] == "parameter"}
@@ -74,22 +84,15 @@ def test_largest_sensitivities_agree_with_the_compiled_bank(needs_cc, eha_report
         assert simulated == pytest.approx(x["sensitivity"], rel=0.3), (x, simulated)
 
 
-def test_tolerance_is_where_the_estimate_reaches_its_threshold(needs_cc, eha_report):
+def test_tolerance_is_where_the_estimate_reaches_its_threshold(bank_data, eha_report):
     """The weakest constant's tolerance (checked with the nonlinear CasADi filters), against the
     compiled bank: at 0.7x it every estimate stays inside its threshold, at 1.4x one leaves it
     (window means, noise-free truth data, both signs of the error)."""
-    from runtime.engine.bank import Bank
-    from runtime.engine.truth import Truth
     spec, r, (k0, n) = eha_report
     w = r["weakest"]
     assert w["tolerance"] == min(v["tolerance"] for v in r["per_constant"].values())
     assert w["nonlinear"]["tolerance"] == w["tolerance"] <= w["first_order"]
-    bank, truth = Bank("eha"), Truth("eha_truth")
-    cmd = (0.5, 0.5, 18.0)
-    rec, _ = truth.run(truth.start(np.random.SeedSequence(1)), k0 + n, cmd,
-                       noise_std=np.zeros(len(truth.columns)), keep_truth=False)
-    u = truth.signals(bank.input_names, rec, 0, cmd)
-    y = truth.signals(bank.measurement_names, rec, 0, cmd)
+    bank, u, y = bank_data(k0 + n)
     names = [c["name"] for c in bank.manifest["constants"]]
     states = bank.manifest["states"]
     par = [i for i, s in enumerate(states) if s["kind"] == "parameter"]
