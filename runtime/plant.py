@@ -120,8 +120,13 @@ def _check_effect(w: str, e: dict, v: float) -> float:
     return float(v)
 
 
-def plant_vector(plant: PlantSpec, truth_manifest: dict, where: str = "plant") -> np.ndarray:
+def plant_vector(plant: PlantSpec, truth_manifest: dict, where: str = "plant",
+                 base: np.ndarray | None = None) -> np.ndarray:
     """The truth's run-time vector ``p`` (constants, then effects) for ``plant``.
+
+    ``base`` is the vector the table changes (default: the truth's nominal plant, every effect
+    off; :class:`runtime.truth.Truth` passes its ``p``, which a caller may have changed); a
+    relative change is always from the manifest's nominal.
 
     Raises
     ------
@@ -136,6 +141,12 @@ def plant_vector(plant: PlantSpec, truth_manifest: dict, where: str = "plant") -
     edef = {e["name"]: e for e in truth_manifest.get("effects", [])}
     p = np.array([c["value"] for c in truth_manifest["constants"]]
                  + [e["absent"] for e in truth_manifest.get("effects", [])], dtype=float)
+    if base is not None:
+        base = np.asarray(base, dtype=float).ravel()
+        if base.size != p.size:
+            raise ValueError(f"base: expected {p.size} values (constants and effects of "
+                             f"{truth_manifest['model']}), got {base.size}")
+        p = base.copy()
     given = {e.name for e in plant.entries}
     for ent in plant.entries:
         w = f"{where}.{ent.name}"
@@ -176,10 +187,13 @@ def plant_vector(plant: PlantSpec, truth_manifest: dict, where: str = "plant") -
     return p
 
 
-def plant_record(plant: PlantSpec, truth_manifest: dict) -> dict:
+def plant_record(plant: PlantSpec, truth_manifest: dict, p: np.ndarray | None = None) -> dict:
     """What ``result.json`` says about the simulated plant: the constants that differ from the
-    truth's nominal (value, nominal, relative change, unit) and the effects that are on."""
-    p = plant_vector(plant, truth_manifest)
+    truth's nominal (value, nominal, relative change, unit) and the effects that are on.
+
+    ``p`` is the vector the truth ran with (default: :func:`plant_vector` of ``plant``).
+    """
+    p = plant_vector(plant, truth_manifest) if p is None else np.asarray(p, dtype=float)
     consts = {}
     for i, c in enumerate(truth_manifest["constants"]):
         if p[i] != c["value"]:
@@ -188,9 +202,13 @@ def plant_record(plant: PlantSpec, truth_manifest: dict) -> dict:
                                  "unit": c["unit"]}
     given = {e.name for e in plant.entries}
     effects = {}
+    edef = {e["name"]: e for e in truth_manifest.get("effects", [])}
+
+    def on(e):
+        return e["name"] in given or p[e["index"]] != e["absent"]
+
     for e in truth_manifest.get("effects", []):
-        on = e["name"] in given or (e.get("requires") in given and e.get("requires"))
-        if on:
+        if on(e) or (e.get("requires") and on(edef[e["requires"]])):
             v = float(p[e["index"]])
             effects[e["name"]] = {"value": int(v) if e["check"] == "bits" else v,
                                   "unit": e["unit"],

@@ -134,7 +134,7 @@ def simulate(scenario: Scenario, bank: Bank, truth: Truth, recording_path: Path 
                             f"has T = {T}; regenerate both")
     n = int(round(scenario.duration_s / T)) + 1
     d = decimate or _decimation(n)
-    p = plant_vector(scenario.plant, truth.manifest, f"{scenario.source}: plant")
+    p = plant_vector(scenario.plant, truth.manifest, f"{scenario.source}: plant", base=truth.p)
     sensor_faults, schedules = fault_records(scenario, truth, bank, p)
     carry = truth.start(np.random.SeedSequence(scenario.seed), p=p)
     state = bank.initial_state()
@@ -185,7 +185,7 @@ def simulate(scenario: Scenario, bank: Bank, truth: Truth, recording_path: Path 
                        np.concatenate(excited), np.concatenate(fl))
     return StudyData(t, estimates, np.concatenate(nis), np.concatenate(tru), truth.outputs, ev,
                      run.status, run.diverged_k, run.missing, d, n, drop, exc,
-                     plant_record(scenario.plant, truth.manifest))
+                     plant_record(scenario.plant, truth.manifest, p))
 
 
 def replay(bank: Bank, t: np.ndarray, data: np.ndarray, ratio: int = 1) -> StudyData:

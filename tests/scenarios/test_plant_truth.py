@@ -215,3 +215,24 @@ def test_a_plant_starts_at_its_own_initial_state(truth):
     assert st[names.index("P1")] == st[names.index("P2")] == pytest.approx(1.1 * truth.constant("Ps") / 2, rel=1e-15)
     nominal = truth.start(np.random.SeedSequence(1))["state"]
     assert np.array_equal(nominal[:len(names)], truth.manifest["initial_state"])
+
+
+def test_a_truth_whose_constants_were_changed_in_python_is_simulated_as_changed(tmp_path):
+    """``Truth.p`` changed by a caller (the Python API's way) is the plant a study runs, with a
+    scenario's [plant] applied on top; result.json records the effective differences."""
+    from runtime.study import simulate
+    bank = Bank("eha")
+    tr = Truth("eha_truth")
+    tr.p[tr.constant_names.index("C1g")] *= 0.95
+    sc = parse_scenario({"name": "s", "duration_s": 0.5, "seed": 1,
+                         "plant": {"valve_hz": 120}}, "s")
+    data = simulate(sc, bank, tr)
+    assert data.plant["constants"]["C1g"]["rel"] == pytest.approx(-0.05)
+    assert data.plant["effects"]["valve_hz"]["value"] == 120
+    assert data.plant["effects"]["valve_damping"]["default"] is True
+    rate = data.truth[:, data.truth_names.index("i_v_rate")]
+    assert np.any(rate != 0)                        # the second-order valve ran
+    assert data.evaluation.first_flag_at is not None    # and the 5 % low C1g: a false alarm
+    nominal = simulate(parse_scenario({"name": "s", "duration_s": 0.5, "seed": 1}, "s"), bank,
+                       Truth("eha_truth"))
+    assert nominal.evaluation.first_flag_at is None and nominal.plant["nominal"] is True
