@@ -221,7 +221,7 @@ def test_a_plant_starts_at_its_own_initial_state(truth):
 def test_a_truth_whose_constants_were_changed_in_python_is_simulated_as_changed(tmp_path):
     """``Truth.p`` changed by a caller (the Python API's way) is the plant a study runs, with a
     scenario's [plant] applied on top; result.json records the effective differences."""
-    from runtime.study import simulate
+    from runtime.studies.study import simulate
     bank = Bank("eha")
     tr = Truth("eha_truth")
     tr.p[tr.constant_names.index("C1g")] *= 0.95
