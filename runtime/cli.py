@@ -61,7 +61,13 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
 
     d = sub.add_parser("diagnose", help="run the bank on a recorded CSV (t, inputs, measurements)")
-    d.add_argument("recording", help="CSV file")
+    d.add_argument("recording", help="CSV file, sampled at the model's T or an integer multiple "
+                   "of it (docs/plants-and-recordings.md)")
+    d.add_argument("--columns", metavar="MAP.toml", help="column map: signal = { column = "
+                   "\"lvdt_mm\", unit = \"mm\" } per signal (t, inputs, measurements)")
+    d.add_argument("--column", action="append", metavar="SIGNAL=COLUMN[:UNIT]",
+                   help="map one signal (repeatable; replaces that signal's entry of "
+                   "--columns), e.g. x=lvdt_mm:mm or pm=:bar")
     d.add_argument("--out", required=True, help="output folder")
     d.add_argument("--model", default="eha", help="bank to run (default eha); the recording's "
                    "columns must be its inputs and measurements")
@@ -130,13 +136,22 @@ def cmd_study(args) -> int:
 
 
 def cmd_diagnose(args) -> int:
+    from .io.columns import column_map_from_options
     from .studies.study import run_recording
+    cmap = column_map_from_options(args.columns, args.column)
     res = run_recording(args.recording, args.out, args.model, args.config,
-                        figures=not args.no_figures)
+                        figures=not args.no_figures, column_map=cmap)
     if res["ignored_columns"]:
         print(f"ehafdd diagnose: warning: columns {', '.join(res['ignored_columns'])} are not "
-              f"used by model {args.model!r} (recorded for another model? pass --model)",
-              file=sys.stderr)
+              f"used by model {args.model!r} (recorded for another model? pass --model, or "
+              "map them with --columns / --column)", file=sys.stderr)
+    info = res["recording_info"]
+    if info["model_steps_per_sample"] > 1:
+        print(f"ehafdd diagnose: recording sampled at {info['rate_hz']:.6g} Hz: the bank predicts "
+              f"{info['model_steps_per_sample']} model steps per sample", file=sys.stderr)
+    for g in info["gaps"]:
+        print(f"ehafdd diagnose: warning: line {g['line']}: {g['missing_samples']} samples missing "
+              f"after t = {g['t_s']:.6g} s (filled as missing samples)", file=sys.stderr)
     print(f"{res['scenario']}: diagnosis {res['diagnosis']} ({res['signature_text']})")
     print(f"wrote {Path(args.out) / 'result.json'}")
     return 0

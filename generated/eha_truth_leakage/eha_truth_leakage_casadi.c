@@ -23,6 +23,7 @@
 #define casadi_f0 CASADI_PREFIX(f0)
 #define casadi_f1 CASADI_PREFIX(f1)
 #define casadi_f2 CASADI_PREFIX(f2)
+#define casadi_f3 CASADI_PREFIX(f3)
 #define casadi_fabs CASADI_PREFIX(fabs)
 #define casadi_fmax CASADI_PREFIX(fmax)
 #define casadi_fmin CASADI_PREFIX(fmin)
@@ -30,6 +31,7 @@
 #define casadi_s1 CASADI_PREFIX(s1)
 #define casadi_s2 CASADI_PREFIX(s2)
 #define casadi_s3 CASADI_PREFIX(s3)
+#define casadi_s4 CASADI_PREFIX(s4)
 #define casadi_sq CASADI_PREFIX(sq)
 
 casadi_real casadi_sq(casadi_real x) { return x*x;}
@@ -70,17 +72,19 @@ void eha_truth_leakage_casadi_casadi_version(int* major, int* minor, int* patch)
 int eha_truth_leakage_casadi_casadi_int_size(void) { return (int) sizeof(casadi_int); }
 int eha_truth_leakage_casadi_casadi_real_size(void) { return (int) sizeof(casadi_real); }
 
-static const casadi_int casadi_s0[3] = {5, 1, 1};
+static const casadi_int casadi_s0[3] = {6, 1, 1};
 static const casadi_int casadi_s1[3] = {1, 1, 1};
 static const casadi_int casadi_s2[3] = {3, 1, 1};
-static const casadi_int casadi_s3[3] = {20, 1, 1};
+static const casadi_int casadi_s3[3] = {29, 1, 1};
+static const casadi_int casadi_s4[3] = {5, 1, 1};
 
-/* eha_truth_leakage_rk4:(xs[5],u,theta[3],p[20])->(xs_next[5]) */
+/* eha_truth_leakage_rk4:(xs[6],u,theta[3],p[29])->(xs_next[6]) */
 static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
   casadi_real a24, a25, a26, a27, a28, a29, a30, a31, a32, a33, a34, a35;
-  casadi_real a36, a37, a38, a39, a40, a41, a42, a43, a44;
+  casadi_real a36, a37, a38, a39, a40, a41, a42, a43, a44, a45, a46, a47;
+  casadi_real a48, a49, a50, a51, a52, a53, a54, a55;
   a00=arg[0][0];
   a01=1.6666666666666669e-06;
   a02=arg[0][1];
@@ -119,352 +123,459 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a14=(a14?a18:0);
   a13=(a13+a14);
   a07=(a07-a13);
-  a13=arg[3][1];
-  a07=(a07/a13);
-  a14=(a03*a07);
-  a14=(a02+a14);
-  a18=(2.*a14);
+  a13=arg[3][23];
+  a14=(a13*a02);
+  a18=casadi_sq(a02);
+  a17=arg[3][19];
+  a19=casadi_sq(a17);
+  a18=(a18+a19);
+  a18=sqrt(a18);
+  a14=(a14/a18);
+  a07=(a07-a14);
+  a14=arg[3][1];
+  a07=(a07/a14);
+  a18=(a03*a07);
   a18=(a02+a18);
-  a17=arg[2][1];
-  a19=arg[3][3];
-  a20=2.;
-  a21=(a19/a20);
-  a22=(a04*a00);
-  a21=(a21+a22);
-  a22=9.9999999999999995e-07;
-  a21=casadi_fmax(a21,a22);
-  a21=(a17/a21);
-  a23=arg[3][5];
-  a24=arg[0][4];
-  a25=(a23*a24);
-  a26=arg[3][7];
-  a27=(a20/a26);
-  a27=sqrt(a27);
-  a25=(a25*a27);
-  a27=(a11<=a24);
-  a28=(a26-a05);
-  a28=casadi_fmax(a28,a11);
-  a28=sqrt(a28);
-  a28=(a27?a28:0);
-  a29=(!a27);
-  a30=casadi_fmax(a05,a11);
+  a19=(2.*a18);
+  a19=(a02+a19);
+  a20=arg[2][1];
+  a21=arg[3][3];
+  a22=2.;
+  a23=(a21/a22);
+  a24=(a04*a00);
+  a23=(a23+a24);
+  a24=9.9999999999999995e-07;
+  a23=casadi_fmax(a23,a24);
+  a23=(a20/a23);
+  a25=arg[3][5];
+  a26=arg[0][4];
+  a27=(a25*a26);
+  a28=arg[3][7];
+  a29=(a22/a28);
+  a29=sqrt(a29);
+  a27=(a27*a29);
+  a29=(a11<=a26);
+  a30=(a28-a05);
+  a30=casadi_fmax(a30,a11);
   a30=sqrt(a30);
-  a29=(a29?a30:0);
-  a28=(a28+a29);
-  a28=(a25*a28);
-  a29=(a04*a02);
-  a28=(a28-a29);
-  a29=arg[2][2];
-  a30=(a05-a06);
-  a30=(a29*a30);
-  a28=(a28-a30);
-  a21=(a21*a28);
-  a28=(a03*a21);
-  a28=(a05+a28);
-  a31=(a19/a20);
-  a32=(a04*a00);
-  a31=(a31-a32);
-  a31=casadi_fmax(a31,a22);
-  a31=(a17/a31);
-  a32=(a04*a02);
-  a33=casadi_fmax(a06,a11);
-  a33=sqrt(a33);
-  a33=(a27?a33:0);
-  a27=(!a27);
-  a34=(a26-a06);
+  a30=(a29?a30:0);
+  a31=(!a29);
+  a32=casadi_fmax(a05,a11);
+  a32=sqrt(a32);
+  a31=(a31?a32:0);
+  a30=(a30+a31);
+  a30=(a27*a30);
+  a31=(a04*a02);
+  a30=(a30-a31);
+  a31=arg[2][2];
+  a32=(a05-a06);
+  a32=(a31*a32);
+  a30=(a30-a32);
+  a23=(a23*a30);
+  a30=(a03*a23);
+  a30=(a05+a30);
+  a33=(a21/a22);
+  a34=(a04*a00);
+  a33=(a33-a34);
+  a33=casadi_fmax(a33,a24);
+  a33=(a20/a33);
+  a34=(a04*a02);
+  a35=casadi_fmax(a06,a11);
+  a35=sqrt(a35);
+  a35=(a29?a35:0);
+  a29=(!a29);
+  a36=(a28-a06);
+  a36=casadi_fmax(a36,a11);
+  a36=sqrt(a36);
+  a29=(a29?a36:0);
+  a35=(a35+a29);
+  a27=(a27*a35);
+  a34=(a34-a27);
+  a34=(a34+a32);
+  a33=(a33*a34);
+  a34=(a03*a33);
+  a34=(a06+a34);
+  a32=(a30-a34);
+  a32=(a04*a32);
+  a27=casadi_sq(a09);
+  a27=(a08/a27);
+  a35=(a03*a02);
+  a35=(a00+a35);
+  a27=(a27*a35);
+  a32=(a32-a27);
+  a27=(a10*a18);
+  a32=(a32-a27);
+  a27=(a35-a12);
+  a29=(a11<a27);
+  a27=(a15*a27);
+  a36=(a16*a18);
+  a27=(a27+a36);
+  a27=(a29?a27:0);
+  a29=(!a29);
+  a36=(a35+a12);
+  a37=(a36<a11);
+  a36=(a15*a36);
+  a38=(a16*a18);
+  a36=(a36+a38);
+  a37=(a37?a36:0);
+  a29=(a29?a37:0);
+  a27=(a27+a29);
+  a32=(a32-a27);
+  a27=(a13*a18);
+  a29=casadi_sq(a18);
+  a37=casadi_sq(a17);
+  a29=(a29+a37);
+  a29=sqrt(a29);
+  a27=(a27/a29);
+  a32=(a32-a27);
+  a32=(a32/a14);
+  a27=(a03*a32);
+  a27=(a02+a27);
+  a29=(2.*a27);
+  a19=(a19+a29);
+  a29=1.0000000000000001e-05;
+  a37=(a21/a22);
+  a36=(a04*a35);
+  a37=(a37+a36);
+  a37=casadi_fmax(a37,a24);
+  a37=(a20/a37);
+  a36=arg[3][21];
+  a38=(a11<a36);
+  a39=arg[0][5];
+  a40=(a38?a39:0);
+  a41=(!a38);
+  a42=arg[3][8];
+  a43=arg[1][0];
+  a44=(a43-a26);
+  a44=(a42*a44);
+  a41=(a41?a44:0);
+  a40=(a40+a41);
+  a41=(a03*a40);
+  a41=(a26+a41);
+  a44=(a25*a41);
+  a45=(a22/a28);
+  a45=sqrt(a45);
+  a44=(a44*a45);
+  a45=(a11<=a41);
+  a46=(a28-a30);
+  a46=casadi_fmax(a46,a11);
+  a46=sqrt(a46);
+  a46=(a45?a46:0);
+  a47=(!a45);
+  a48=casadi_fmax(a30,a11);
+  a48=sqrt(a48);
+  a47=(a47?a48:0);
+  a46=(a46+a47);
+  a46=(a44*a46);
+  a47=(a04*a18);
+  a46=(a46-a47);
+  a30=(a30-a34);
+  a30=(a31*a30);
+  a46=(a46-a30);
+  a37=(a37*a46);
+  a46=(a03*a37);
+  a46=(a05+a46);
+  a47=(a21/a22);
+  a35=(a04*a35);
+  a47=(a47-a35);
+  a47=casadi_fmax(a47,a24);
+  a47=(a20/a47);
+  a35=(a04*a18);
+  a48=casadi_fmax(a34,a11);
+  a48=sqrt(a48);
+  a48=(a45?a48:0);
+  a45=(!a45);
+  a34=(a28-a34);
   a34=casadi_fmax(a34,a11);
   a34=sqrt(a34);
-  a27=(a27?a34:0);
-  a33=(a33+a27);
-  a25=(a25*a33);
-  a32=(a32-a25);
-  a32=(a32+a30);
-  a31=(a31*a32);
-  a32=(a03*a31);
-  a32=(a06+a32);
-  a30=(a28-a32);
+  a45=(a45?a34:0);
+  a48=(a48+a45);
+  a44=(a44*a48);
+  a35=(a35-a44);
+  a35=(a35+a30);
+  a47=(a47*a35);
+  a35=(a03*a47);
+  a35=(a06+a35);
+  a30=(a46-a35);
   a30=(a04*a30);
-  a25=casadi_sq(a09);
-  a25=(a08/a25);
-  a33=(a03*a02);
-  a33=(a00+a33);
-  a25=(a25*a33);
-  a30=(a30-a25);
-  a25=(a10*a14);
-  a30=(a30-a25);
-  a25=(a33-a12);
-  a27=(a11<a25);
-  a25=(a15*a25);
-  a34=(a16*a14);
-  a25=(a25+a34);
-  a25=(a27?a25:0);
-  a27=(!a27);
-  a34=(a33+a12);
-  a35=(a34<a11);
-  a34=(a15*a34);
-  a36=(a16*a14);
-  a34=(a34+a36);
-  a35=(a35?a34:0);
-  a27=(a27?a35:0);
-  a25=(a25+a27);
-  a30=(a30-a25);
-  a30=(a30/a13);
-  a25=(a03*a30);
-  a25=(a02+a25);
-  a27=(2.*a25);
-  a18=(a18+a27);
-  a27=1.0000000000000001e-05;
-  a35=(a19/a20);
-  a34=(a04*a33);
-  a35=(a35+a34);
-  a35=casadi_fmax(a35,a22);
-  a35=(a17/a35);
-  a34=arg[3][8];
-  a36=arg[1][0];
-  a37=(a36-a24);
-  a37=(a34*a37);
-  a38=(a03*a37);
-  a38=(a24+a38);
-  a39=(a23*a38);
-  a40=(a20/a26);
-  a40=sqrt(a40);
-  a39=(a39*a40);
-  a40=(a11<=a38);
-  a41=(a26-a28);
-  a41=casadi_fmax(a41,a11);
-  a41=sqrt(a41);
-  a41=(a40?a41:0);
-  a42=(!a40);
-  a43=casadi_fmax(a28,a11);
-  a43=sqrt(a43);
-  a42=(a42?a43:0);
-  a41=(a41+a42);
-  a41=(a39*a41);
-  a42=(a04*a14);
-  a41=(a41-a42);
-  a28=(a28-a32);
-  a28=(a29*a28);
-  a41=(a41-a28);
-  a35=(a35*a41);
-  a41=(a03*a35);
-  a41=(a05+a41);
-  a42=(a19/a20);
-  a33=(a04*a33);
-  a42=(a42-a33);
-  a42=casadi_fmax(a42,a22);
-  a42=(a17/a42);
-  a33=(a04*a14);
-  a43=casadi_fmax(a32,a11);
-  a43=sqrt(a43);
-  a43=(a40?a43:0);
-  a40=(!a40);
-  a32=(a26-a32);
-  a32=casadi_fmax(a32,a11);
-  a32=sqrt(a32);
-  a40=(a40?a32:0);
-  a43=(a43+a40);
-  a39=(a39*a43);
-  a33=(a33-a39);
-  a33=(a33+a28);
-  a42=(a42*a33);
-  a33=(a03*a42);
-  a33=(a06+a33);
-  a28=(a41-a33);
-  a28=(a04*a28);
-  a39=casadi_sq(a09);
-  a39=(a08/a39);
-  a14=(a03*a14);
-  a14=(a00+a14);
-  a39=(a39*a14);
-  a28=(a28-a39);
-  a39=(a10*a25);
-  a28=(a28-a39);
-  a39=(a14-a12);
-  a43=(a11<a39);
-  a39=(a15*a39);
-  a40=(a16*a25);
-  a39=(a39+a40);
-  a39=(a43?a39:0);
-  a43=(!a43);
-  a40=(a14+a12);
-  a32=(a40<a11);
-  a40=(a15*a40);
-  a44=(a16*a25);
-  a40=(a40+a44);
-  a32=(a32?a40:0);
-  a43=(a43?a32:0);
-  a39=(a39+a43);
-  a28=(a28-a39);
-  a28=(a28/a13);
-  a39=(a27*a28);
-  a39=(a02+a39);
-  a18=(a18+a39);
-  a18=(a01*a18);
+  a44=casadi_sq(a09);
+  a44=(a08/a44);
+  a18=(a03*a18);
   a18=(a00+a18);
-  res[0][0]=a18;
+  a44=(a44*a18);
+  a30=(a30-a44);
+  a44=(a10*a27);
+  a30=(a30-a44);
+  a44=(a18-a12);
+  a48=(a11<a44);
+  a44=(a15*a44);
+  a45=(a16*a27);
+  a44=(a44+a45);
+  a44=(a48?a44:0);
+  a48=(!a48);
+  a45=(a18+a12);
+  a34=(a45<a11);
+  a45=(a15*a45);
+  a49=(a16*a27);
+  a45=(a45+a49);
+  a34=(a34?a45:0);
+  a48=(a48?a34:0);
+  a44=(a44+a48);
+  a30=(a30-a44);
+  a44=(a13*a27);
+  a48=casadi_sq(a27);
+  a34=casadi_sq(a17);
+  a48=(a48+a34);
+  a48=sqrt(a48);
+  a44=(a44/a48);
+  a30=(a30-a44);
+  a30=(a30/a14);
+  a44=(a29*a30);
+  a44=(a02+a44);
+  a19=(a19+a44);
+  a19=(a01*a19);
+  a19=(a00+a19);
+  res[0][0]=a19;
+  a32=(2.*a32);
+  a07=(a07+a32);
   a30=(2.*a30);
   a07=(a07+a30);
-  a28=(2.*a28);
-  a07=(a07+a28);
-  a28=(a19/a20);
-  a30=(a04*a14);
-  a28=(a28+a30);
-  a28=casadi_fmax(a28,a22);
-  a28=(a17/a28);
-  a38=(a36-a38);
-  a38=(a34*a38);
-  a03=(a03*a38);
-  a03=(a24+a03);
-  a30=(a23*a03);
-  a18=(a20/a26);
-  a18=sqrt(a18);
-  a30=(a30*a18);
-  a18=(a11<=a03);
-  a43=(a26-a41);
-  a43=casadi_fmax(a43,a11);
-  a43=sqrt(a43);
-  a43=(a18?a43:0);
-  a32=(!a18);
-  a40=casadi_fmax(a41,a11);
-  a40=sqrt(a40);
-  a32=(a32?a40:0);
-  a43=(a43+a32);
-  a43=(a30*a43);
-  a32=(a04*a25);
-  a43=(a43-a32);
-  a41=(a41-a33);
-  a41=(a29*a41);
-  a43=(a43-a41);
-  a28=(a28*a43);
-  a43=(a27*a28);
-  a43=(a05+a43);
-  a32=(a19/a20);
-  a14=(a04*a14);
-  a32=(a32-a14);
-  a32=casadi_fmax(a32,a22);
-  a32=(a17/a32);
-  a14=(a04*a25);
-  a40=casadi_fmax(a33,a11);
-  a40=sqrt(a40);
-  a40=(a18?a40:0);
-  a18=(!a18);
-  a33=(a26-a33);
-  a33=casadi_fmax(a33,a11);
-  a33=sqrt(a33);
-  a18=(a18?a33:0);
-  a40=(a40+a18);
-  a30=(a30*a40);
-  a14=(a14-a30);
-  a14=(a14+a41);
-  a32=(a32*a14);
-  a14=(a27*a32);
-  a14=(a06+a14);
-  a41=(a43-a14);
-  a41=(a04*a41);
+  a30=(a21/a22);
+  a32=(a04*a18);
+  a30=(a30+a32);
+  a30=casadi_fmax(a30,a24);
+  a30=(a20/a30);
+  a32=(a11<a36);
+  a19=6.2831853071795862e+00;
+  a48=(a19*a36);
+  a34=casadi_sq(a48);
+  a45=(a43-a26);
+  a34=(a34*a45);
+  a45=arg[3][22];
+  a49=(2.*a45);
+  a49=(a49*a48);
+  a49=(a49*a39);
+  a34=(a34-a49);
+  a49=(a03*a34);
+  a49=(a38?a49:0);
+  a49=(a39+a49);
+  a48=(a32?a49:0);
+  a50=(!a32);
+  a51=(a43-a41);
+  a51=(a42*a51);
+  a50=(a50?a51:0);
+  a48=(a48+a50);
+  a50=(a03*a48);
+  a50=(a26+a50);
+  a51=(a25*a50);
+  a52=(a22/a28);
+  a52=sqrt(a52);
+  a51=(a51*a52);
+  a52=(a11<=a50);
+  a53=(a28-a46);
+  a53=casadi_fmax(a53,a11);
+  a53=sqrt(a53);
+  a53=(a52?a53:0);
+  a54=(!a52);
+  a55=casadi_fmax(a46,a11);
+  a55=sqrt(a55);
+  a54=(a54?a55:0);
+  a53=(a53+a54);
+  a53=(a51*a53);
+  a54=(a04*a27);
+  a53=(a53-a54);
+  a46=(a46-a35);
+  a46=(a31*a46);
+  a53=(a53-a46);
+  a30=(a30*a53);
+  a53=(a29*a30);
+  a53=(a05+a53);
+  a54=(a21/a22);
+  a18=(a04*a18);
+  a54=(a54-a18);
+  a54=casadi_fmax(a54,a24);
+  a54=(a20/a54);
+  a18=(a04*a27);
+  a55=casadi_fmax(a35,a11);
+  a55=sqrt(a55);
+  a55=(a52?a55:0);
+  a52=(!a52);
+  a35=(a28-a35);
+  a35=casadi_fmax(a35,a11);
+  a35=sqrt(a35);
+  a52=(a52?a35:0);
+  a55=(a55+a52);
+  a51=(a51*a55);
+  a18=(a18-a51);
+  a18=(a18+a46);
+  a54=(a54*a18);
+  a18=(a29*a54);
+  a18=(a06+a18);
+  a46=(a53-a18);
+  a46=(a04*a46);
   a09=casadi_sq(a09);
   a08=(a08/a09);
-  a25=(a27*a25);
-  a00=(a00+a25);
+  a27=(a29*a27);
+  a00=(a00+a27);
   a08=(a08*a00);
-  a41=(a41-a08);
-  a10=(a10*a39);
-  a41=(a41-a10);
+  a46=(a46-a08);
+  a10=(a10*a44);
+  a46=(a46-a10);
   a10=(a00-a12);
   a08=(a11<a10);
   a10=(a15*a10);
-  a25=(a16*a39);
-  a10=(a10+a25);
+  a27=(a16*a44);
+  a10=(a10+a27);
   a10=(a08?a10:0);
   a08=(!a08);
   a12=(a00+a12);
-  a25=(a12<a11);
+  a27=(a12<a11);
   a15=(a15*a12);
-  a16=(a16*a39);
+  a16=(a16*a44);
   a15=(a15+a16);
-  a25=(a25?a15:0);
-  a08=(a08?a25:0);
+  a27=(a27?a15:0);
+  a08=(a08?a27:0);
   a10=(a10+a08);
-  a41=(a41-a10);
-  a41=(a41/a13);
-  a07=(a07+a41);
+  a46=(a46-a10);
+  a13=(a13*a44);
+  a10=casadi_sq(a44);
+  a17=casadi_sq(a17);
+  a10=(a10+a17);
+  a10=sqrt(a10);
+  a13=(a13/a10);
+  a46=(a46-a13);
+  a46=(a46/a14);
+  a07=(a07+a46);
   a07=(a01*a07);
   a02=(a02+a07);
   res[0][1]=a02;
-  a35=(2.*a35);
-  a21=(a21+a35);
-  a28=(2.*a28);
-  a21=(a21+a28);
-  a28=(a19/a20);
-  a35=(a04*a00);
-  a28=(a28+a35);
-  a28=casadi_fmax(a28,a22);
-  a28=(a17/a28);
-  a03=(a36-a03);
-  a03=(a34*a03);
-  a27=(a27*a03);
-  a27=(a24+a27);
-  a23=(a23*a27);
-  a35=(a20/a26);
-  a35=sqrt(a35);
-  a23=(a23*a35);
-  a35=(a11<=a27);
-  a02=(a26-a43);
-  a02=casadi_fmax(a02,a11);
+  a37=(2.*a37);
+  a23=(a23+a37);
+  a30=(2.*a30);
+  a23=(a23+a30);
+  a30=(a21/a22);
+  a37=(a04*a00);
+  a30=(a30+a37);
+  a30=casadi_fmax(a30,a24);
+  a30=(a20/a30);
+  a37=(a11<a36);
+  a02=(a19*a36);
+  a07=casadi_sq(a02);
+  a41=(a43-a41);
+  a07=(a07*a41);
+  a41=(2.*a45);
+  a41=(a41*a02);
+  a41=(a41*a49);
+  a07=(a07-a41);
+  a03=(a03*a07);
+  a03=(a32?a03:0);
+  a03=(a39+a03);
+  a41=(a37?a03:0);
+  a49=(!a37);
+  a02=(a43-a50);
+  a02=(a42*a02);
+  a49=(a49?a02:0);
+  a41=(a41+a49);
+  a49=(a29*a41);
+  a49=(a26+a49);
+  a25=(a25*a49);
+  a02=(a22/a28);
   a02=sqrt(a02);
-  a02=(a35?a02:0);
-  a07=(!a35);
-  a41=casadi_fmax(a43,a11);
-  a41=sqrt(a41);
-  a07=(a07?a41:0);
-  a02=(a02+a07);
-  a02=(a23*a02);
-  a07=(a04*a39);
-  a02=(a02-a07);
-  a43=(a43-a14);
-  a29=(a29*a43);
-  a02=(a02-a29);
-  a28=(a28*a02);
-  a21=(a21+a28);
-  a21=(a01*a21);
-  a05=(a05+a21);
+  a25=(a25*a02);
+  a02=(a11<=a49);
+  a46=(a28-a53);
+  a46=casadi_fmax(a46,a11);
+  a46=sqrt(a46);
+  a46=(a02?a46:0);
+  a14=(!a02);
+  a13=casadi_fmax(a53,a11);
+  a13=sqrt(a13);
+  a14=(a14?a13:0);
+  a46=(a46+a14);
+  a46=(a25*a46);
+  a14=(a04*a44);
+  a46=(a46-a14);
+  a53=(a53-a18);
+  a31=(a31*a53);
+  a46=(a46-a31);
+  a30=(a30*a46);
+  a23=(a23+a30);
+  a23=(a01*a23);
+  a05=(a05+a23);
   res[0][2]=a05;
-  a42=(2.*a42);
-  a31=(a31+a42);
-  a32=(2.*a32);
-  a31=(a31+a32);
-  a19=(a19/a20);
+  a47=(2.*a47);
+  a33=(a33+a47);
+  a54=(2.*a54);
+  a33=(a33+a54);
+  a21=(a21/a22);
   a00=(a04*a00);
-  a19=(a19-a00);
-  a19=casadi_fmax(a19,a22);
-  a17=(a17/a19);
-  a04=(a04*a39);
-  a39=casadi_fmax(a14,a11);
-  a39=sqrt(a39);
-  a39=(a35?a39:0);
-  a35=(!a35);
-  a26=(a26-a14);
-  a26=casadi_fmax(a26,a11);
-  a26=sqrt(a26);
-  a35=(a35?a26:0);
-  a39=(a39+a35);
-  a23=(a23*a39);
-  a04=(a04-a23);
-  a04=(a04+a29);
-  a17=(a17*a04);
-  a31=(a31+a17);
-  a31=(a01*a31);
-  a06=(a06+a31);
+  a21=(a21-a00);
+  a21=casadi_fmax(a21,a24);
+  a20=(a20/a21);
+  a04=(a04*a44);
+  a44=casadi_fmax(a18,a11);
+  a44=sqrt(a44);
+  a44=(a02?a44:0);
+  a02=(!a02);
+  a28=(a28-a18);
+  a28=casadi_fmax(a28,a11);
+  a28=sqrt(a28);
+  a02=(a02?a28:0);
+  a44=(a44+a02);
+  a25=(a25*a44);
+  a04=(a04-a25);
+  a04=(a04+a31);
+  a20=(a20*a04);
+  a33=(a33+a20);
+  a33=(a01*a33);
+  a06=(a06+a33);
   res[0][3]=a06;
-  a38=(2.*a38);
-  a37=(a37+a38);
-  a03=(2.*a03);
-  a37=(a37+a03);
-  a36=(a36-a27);
-  a34=(a34*a36);
-  a37=(a37+a34);
-  a01=(a01*a37);
-  a24=(a24+a01);
-  res[0][4]=a24;
+  a48=(2.*a48);
+  a40=(a40+a48);
+  a41=(2.*a41);
+  a40=(a40+a41);
+  a11=(a11<a36);
+  a41=(a19*a36);
+  a48=casadi_sq(a41);
+  a50=(a43-a50);
+  a48=(a48*a50);
+  a50=(2.*a45);
+  a50=(a50*a41);
+  a50=(a50*a03);
+  a48=(a48-a50);
+  a29=(a29*a48);
+  a29=(a37?a29:0);
+  a29=(a39+a29);
+  a50=(a11?a29:0);
+  a03=(!a11);
+  a41=(a43-a49);
+  a42=(a42*a41);
+  a03=(a03?a42:0);
+  a50=(a50+a03);
+  a40=(a40+a50);
+  a40=(a01*a40);
+  a26=(a26+a40);
+  res[0][4]=a26;
+  a38=(a38?a34:0);
+  a07=(2.*a07);
+  a32=(a32?a07:0);
+  a38=(a38+a32);
+  a48=(2.*a48);
+  a37=(a37?a48:0);
+  a38=(a38+a37);
+  a19=(a19*a36);
+  a36=casadi_sq(a19);
+  a43=(a43-a49);
+  a36=(a36*a43);
+  a45=(2.*a45);
+  a45=(a45*a19);
+  a45=(a45*a29);
+  a36=(a36-a45);
+  a11=(a11?a36:0);
+  a38=(a38+a11);
+  a01=(a01*a38);
+  a39=(a39+a01);
+  res[0][5]=a39;
   return 0;
 }
 
@@ -545,7 +656,7 @@ int eha_truth_leakage_rk4_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, cas
   return 0;
 }
 
-/* eha_truth_leakage_sensors:(xs[5],u,theta[3],p[20])->(y[5]) */
+/* eha_truth_leakage_sensors:(xs[6],u,theta[3],p[29])->(y[5]) */
 static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2;
   a0=arg[0][0];
@@ -617,7 +728,7 @@ const casadi_int* eha_truth_leakage_sensors_sparsity_in(casadi_int i) {
 
 const casadi_int* eha_truth_leakage_sensors_sparsity_out(casadi_int i) {
   switch (i) {
-    case 0: return casadi_s0;
+    case 0: return casadi_s4;
     default: return 0;
   }
 }
@@ -638,7 +749,7 @@ int eha_truth_leakage_sensors_work_bytes(casadi_int *sz_arg, casadi_int* sz_res,
   return 0;
 }
 
-/* eha_truth_leakage_controller:(y_fb,r,integ,p[20])->(u,integ_next) */
+/* eha_truth_leakage_controller:(y_fb,r,integ,p[29])->(u,integ_next) */
 static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3, a4, a5, a6, a7;
   a0=arg[3][14];
@@ -749,6 +860,94 @@ int eha_truth_leakage_controller_work(casadi_int *sz_arg, casadi_int* sz_res, ca
 int eha_truth_leakage_controller_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
   if (sz_arg) *sz_arg = 4*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 2*sizeof(casadi_real*);
+  if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
+  if (sz_w) *sz_w = 0*sizeof(casadi_real);
+  return 0;
+}
+
+/* eha_truth_leakage_initial:(p[29])->(xs0[6]) */
+static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  casadi_real a0, a1, a2, a3;
+  a0=0.;
+  res[0][0]=a0;
+  res[0][1]=a0;
+  a1=arg[0][7];
+  a2=2.;
+  a3=(a1/a2);
+  res[0][2]=a3;
+  a1=(a1/a2);
+  res[0][3]=a1;
+  res[0][4]=a0;
+  res[0][5]=a0;
+  return 0;
+}
+
+int eha_truth_leakage_initial(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
+  return casadi_f3(arg, res, iw, w, mem);
+}
+
+int eha_truth_leakage_initial_checkout(void) {
+  return 0;
+}
+
+void eha_truth_leakage_initial_release(int mem) {
+}
+
+void eha_truth_leakage_initial_incref(void) {
+}
+
+void eha_truth_leakage_initial_decref(void) {
+}
+
+casadi_int eha_truth_leakage_initial_n_in(void) { return 1;}
+
+casadi_int eha_truth_leakage_initial_n_out(void) { return 1;}
+
+casadi_real eha_truth_leakage_initial_default_in(casadi_int i) {
+  switch (i) {
+    default: return 0;
+  }
+}
+
+const char* eha_truth_leakage_initial_name_in(casadi_int i) {
+  switch (i) {
+    case 0: return "p";
+    default: return 0;
+  }
+}
+
+const char* eha_truth_leakage_initial_name_out(casadi_int i) {
+  switch (i) {
+    case 0: return "xs0";
+    default: return 0;
+  }
+}
+
+const casadi_int* eha_truth_leakage_initial_sparsity_in(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s3;
+    default: return 0;
+  }
+}
+
+const casadi_int* eha_truth_leakage_initial_sparsity_out(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s0;
+    default: return 0;
+  }
+}
+
+int eha_truth_leakage_initial_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 1;
+  if (sz_res) *sz_res = 1;
+  if (sz_iw) *sz_iw = 0;
+  if (sz_w) *sz_w = 0;
+  return 0;
+}
+
+int eha_truth_leakage_initial_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 1*sizeof(const casadi_real*);
+  if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
   if (sz_w) *sz_w = 0*sizeof(casadi_real);
   return 0;

@@ -15,12 +15,13 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ManifestError, ScenarioError
+from .plant import draw_plant, parse_plant_draws
 from .scenario import PAPER_COMMAND, fault_catalogue, parse_scenario
 from .tomlio import read_toml
 
 MAX_RUNS = 1_000_000
 TOP_KEYS = ("name", "description", "seed", "duration_s", "model", "bank",
-            "target_false_alarms_per_hour", "command", "fault_free", "fault")
+            "target_false_alarms_per_hour", "command", "fault_free", "fault", "plant")
 FAULT_KEYS = ("name", "target", "mode", "runs", "start_s", "value", "scale", "ramp_s", "feedback",
               "command", "subset")
 COMMAND_KEYS = ("offset_deg", "amplitude_deg", "omega_rad_s")
@@ -86,6 +87,7 @@ class Campaign:
     groups: tuple[Group, ...]
     description: str = ""
     source: str = "<dict>"
+    plant: tuple = ()                     # runtime.io.plant.PlantDraw per [plant] key
 
     @property
     def n_runs(self) -> int:
@@ -262,7 +264,9 @@ def parse_campaign(data: dict, source: str = "<dict>") -> Campaign:
         raise _err(f"{w}: no runs: give [fault_free] runs = N and/or [[fault]] tables with runs")
     if n > MAX_RUNS:
         raise _err(f"{w}: {n} runs is more than the {MAX_RUNS} a campaign may hold; split it")
-    camp = Campaign(name, seed, duration, model, bank, rate, command, tuple(groups), desc, source)
+    plant = parse_plant_draws(f"{w}: plant", data.get("plant"), parse_range)
+    camp = Campaign(name, seed, duration, model, bank, rate, command, tuple(groups), desc, source,
+                    plant)
     plan_runs(camp)                            # every drawn scenario must be valid: check now
     return camp
 
@@ -306,6 +310,8 @@ def _plan_one(camp: Campaign, g: Group, index: int) -> dict:
     spec["scenario"] = {"name": f"{camp.name}-{index:05d}", "duration_s": camp.duration_s,
                         "seed": noise_seed, "model": camp.model, "command": command,
                         "fault": [fault] if fault else []}
+    if camp.plant:                             # drawn after the command: other draws unchanged
+        spec["scenario"]["plant"] = draw_plant(camp.plant, rng)
     return spec
 
 
