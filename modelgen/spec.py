@@ -19,7 +19,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Callable, Mapping
 
-from .errors import ModelSpecError
+from .errors import ModelSpecError, shown
 
 
 @dataclass(frozen=True)
@@ -231,15 +231,15 @@ def validate(spec: ModelSpec) -> None:
                 names[item.name] = group
             if isinstance(item, Quantity) and not (item.scale > 0 and math.isfinite(item.scale)):
                 raise ModelSpecError(f"{spec.name}.{group}.{item.name}.scale: expected a positive "
-                                     f"finite number, got {item.scale!r}")
+                                     f"finite number, got {shown(item.scale)}")
     for p in spec.parameters:
         if p.nominal not in {c.name for c in spec.constants}:
-            raise ModelSpecError(f"{spec.name}.parameters.{p.name}.nominal: {p.nominal!r} is not "
+            raise ModelSpecError(f"{spec.name}.parameters.{p.name}.nominal: {shown(p.nominal)} is not "
                                  "a declared constant")
         lo, hi = p.bounds
         if not (0 <= lo < 1 < hi):
             raise ModelSpecError(f"{spec.name}.parameters.{p.name}.bounds: expected lo < 1 < hi "
-                                 f"(multiples of nominal), got {p.bounds!r}")
+                                 f"(multiples of nominal), got {shown(p.bounds)}")
         if not p.fault or not p.flag:
             raise ModelSpecError(f"{spec.name}.parameters.{p.name}: fault and flag names are required")
     if len({m.name for m in spec.measurements}) != len(spec.measurements):
@@ -262,4 +262,4 @@ def validate(spec: ModelSpec) -> None:
         raise ModelSpecError(f"{spec.name}.discretisation: expected 'euler', got "
                              f"{spec.discretisation!r}")
     if not (spec.T > 0 and math.isfinite(spec.T)):
-        raise ModelSpecError(f"{spec.name}.T: expected a positive sample period, got {spec.T!r}")
+        raise ModelSpecError(f"{spec.name}.T: expected a positive sample period, got {shown(spec.T)}")

@@ -27,3 +27,19 @@ class BuildError(RuntimeError):
 
 class CompilerNotFoundError(BuildError):
     """No C compiler was found."""
+
+
+def shown(value) -> str:
+    """A value as an error message shows it: numbers as numbers (``5e-05``, ``inf``, ``3``, not
+    ``np.float64(5e-05)``), sequences element by element, anything else as its ``repr``."""
+    import numbers
+    if isinstance(value, bool) or value is None:
+        return repr(value)
+    if isinstance(value, numbers.Integral):
+        return str(int(value))
+    if isinstance(value, numbers.Real):
+        return repr(float(value))
+    if isinstance(value, (list, tuple)) or type(value).__name__ == "ndarray":
+        items = ", ".join(shown(v) for v in list(value))
+        return f"({items})" if isinstance(value, tuple) else f"[{items}]"
+    return repr(value)

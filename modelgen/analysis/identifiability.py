@@ -33,7 +33,7 @@ import casadi as ca
 import numpy as np
 
 from ..derive import symbolic
-from ..errors import ModelSpecError
+from ..errors import ModelSpecError, shown
 from ..spec import Estimator, ModelSpec, Symbols
 
 
@@ -202,7 +202,7 @@ def truth_trajectory(spec: ModelSpec, command: Command = PAPER_COMMAND, duration
         raise ModelSpecError(f"{spec.name}.T: the truth model {ts.name} samples at {ts.T} s and "
                              f"the estimator at {spec.T} s; they must agree")
     if not (duration > 0 and math.isfinite(duration)):
-        raise ModelSpecError(f"duration: expected a positive number of seconds, got {duration!r}")
+        raise ModelSpecError(f"duration: expected a positive number of seconds, got {shown(duration)}")
     n = int(round(duration / spec.T))
     values = {c.name: c.value for c in ts.constants}
     p = np.array([c.value for c in ts.constants])
@@ -481,7 +481,7 @@ def estimator_gramian(spec: ModelSpec, est: Estimator, per_measurement: np.ndarr
             sigma = float(noise_std[m.name])
             if not (sigma > 0 and math.isfinite(sigma)):
                 raise ModelSpecError(f"{spec.name}.measurements.{m.name}.noise_std: expected a "
-                                     f"positive std for the Fisher information, got {sigma!r}")
+                                     f"positive std for the Fisher information, got {shown(sigma)}")
             out += per_measurement[j] / (sigma / m.scale) ** 2
     return 0.5 * (out + out.T)
 

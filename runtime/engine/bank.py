@@ -13,6 +13,7 @@ import numpy as np
 
 from ..io.config import BankConfig, load_config
 from ..contract.loader import bind, c_ptr, load_library
+from ..errors import shown
 
 
 @dataclass(frozen=True)
@@ -172,7 +173,7 @@ class Bank:
                 or st.dtype != self.dtype):
             raise ValueError("state: expected a C-contiguous buffer from Bank.initial_state()")
         if decimate < 1:
-            raise ValueError(f"decimate: expected an integer >= 1, got {decimate!r}")
+            raise ValueError(f"decimate: expected an integer >= 1, got {shown(decimate)}")
         unknown = sorted(set(estimators or ()) - set(self.names))
         if unknown:
             raise ValueError(f"estimators: {', '.join(unknown)} not in the bank of {self.model}; "

@@ -26,6 +26,7 @@ import math
 
 import numpy as np
 
+from ..errors import shown
 from ..io.detector_config import PARAMETER_TESTS, DetectorConfig
 from .diagnosis import NONE, UNKNOWN, extended_dmatrix, isolate_columns
 from .residuals import persist
@@ -102,7 +103,7 @@ def glr_mean_shift(z: np.ndarray, window: int, dt: float, start: int = 0) -> np.
         white residual of unit spectral density (units of z^2 times seconds).  0 before ``start``.
     """
     if window < 1:
-        raise ValueError(f"window: expected >= 1 samples, got {window!r}")
+        raise ValueError(f"window: expected >= 1 samples, got {shown(window)}")
     z = _finite(z)
     out = np.zeros_like(z)
     n = len(z) - start
@@ -127,7 +128,7 @@ def windowed_mean(x: np.ndarray, window: int) -> np.ndarray:
     x = np.where(np.isnan(x), 0.0, x)
     out = np.full(x.shape, np.nan)
     if window < 1:
-        raise ValueError(f"window: expected >= 1 samples, got {window!r}")
+        raise ValueError(f"window: expected >= 1 samples, got {shown(window)}")
     if window > len(x):
         return out
     c = np.concatenate([np.zeros((1,) + x.shape[1:]), np.cumsum(x, axis=0)])
@@ -144,7 +145,7 @@ def window_min(x: np.ndarray, window: int) -> np.ndarray:
     n = len(x)
     out = np.full(x.shape, -np.inf)
     if window < 1:
-        raise ValueError(f"window: expected >= 1 samples, got {window!r}")
+        raise ValueError(f"window: expected >= 1 samples, got {shown(window)}")
     if window > n:
         return out
     m, span = x, 1

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import ManifestError, ScenarioError
+from ..errors import ManifestError, ScenarioError, shown
 from .scenario import PAPER_COMMAND, fault_catalogue, parse_scenario
 from .tomlio import read_toml
 
@@ -98,22 +98,22 @@ def _err(msg: str) -> ScenarioError:
 
 def _number(where: str, v, *, positive=False, nonneg=False) -> float:
     if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise _err(f"{where}: expected a number, got {v!r}")
+        raise _err(f"{where}: expected a number, got {shown(v)}")
     x = float(v)
     if not math.isfinite(x):
-        raise _err(f"{where}: expected a finite number, got {v!r}")
+        raise _err(f"{where}: expected a finite number, got {shown(v)}")
     if positive and not x > 0:
-        raise _err(f"{where}: expected a positive number, got {v!r}")
+        raise _err(f"{where}: expected a positive number, got {shown(v)}")
     if nonneg and x < 0:
-        raise _err(f"{where}: expected a number >= 0, got {v!r}")
+        raise _err(f"{where}: expected a number >= 0, got {shown(v)}")
     return x
 
 
 def _integer(where: str, v, lo: int = 0) -> int:
     if isinstance(v, bool) or not isinstance(v, int):
-        raise _err(f"{where}: expected an integer, got {v!r}")
+        raise _err(f"{where}: expected an integer, got {shown(v)}")
     if v < lo:
-        raise _err(f"{where}: expected an integer >= {lo}, got {v!r}")
+        raise _err(f"{where}: expected an integer >= {lo}, got {shown(v)}")
     return v
 
 

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import ConfigError
+from ..errors import ConfigError, shown
 from .tomlio import read_toml
 
 FILTER_KEYS = ("q_rate", "p0_std", "r_std", "x0")
@@ -83,11 +83,11 @@ class BankConfig:
 
 def _number(where: str, value, positive=True) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ConfigError(f"{where}: expected a number, got {value!r}")
+        raise ConfigError(f"{where}: expected a number, got {shown(value)}")
     v = float(value)
     if not math.isfinite(v) or (positive and v < 0):
         raise ConfigError(f"{where}: expected a finite {'non-negative ' if positive else ''}"
-                          f"number, got {value!r}")
+                          f"number, got {shown(value)}")
     return v
 
 

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import ConfigError
+from ..errors import ConfigError, shown
 from ..fdi.design import nominal_nis_threshold
 from ..fdi.diagnosis import extended_dmatrix
 
@@ -65,11 +65,11 @@ DEFAULTS = {
 
 def _num(where: str, value, *, positive: bool = False) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ConfigError(f"{where}: expected a number, got {value!r}")
+        raise ConfigError(f"{where}: expected a number, got {shown(value)}")
     v = float(value)
     if not math.isfinite(v) or v < 0 or (positive and v == 0):
         kind = "positive" if positive else "non-negative"
-        raise ConfigError(f"{where}: expected a finite {kind} number, got {value!r}")
+        raise ConfigError(f"{where}: expected a finite {kind} number, got {shown(value)}")
     return v
 
 

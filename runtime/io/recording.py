@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import RecordingError
+from ..errors import RecordingError, shown
 
 PERIOD_TOLERANCE = 1e-3   # relative deviation of a time step from T that is accepted
 MAX_MAGNITUDE = 1e12      # no SI signal of an actuator (A, m, Pa) comes near this
@@ -150,19 +150,19 @@ def _validated(path, values, header, columns, T):
         if np.any(dt <= 0):
             bad = int(np.flatnonzero(dt <= 0)[0])
             raise RecordingError(f"{path}, line {bad + 3}: time stamps must increase strictly "
-                                 f"(t = {t[bad + 1]!r} after {t[bad]!r}); sort the file and "
+                                 f"(t = {shown(t[bad + 1])} after {shown(t[bad])}); sort the file and "
                                  "remove duplicates")
         off = np.abs(dt - T) > PERIOD_TOLERANCE * T
         if np.any(off):
             bad = int(np.flatnonzero(off)[0])
-            raise RecordingError(f"{path}, line {bad + 3}: sample period {dt[bad]!r} s differs "
-                                 f"from the model's T = {T!r} s; resample the recording to T")
+            raise RecordingError(f"{path}, line {bad + 3}: sample period {shown(dt[bad])} s differs "
+                                 f"from the model's T = {shown(T)} s; resample the recording to T")
     data = values[:, [header.index(c) for c in columns]]
     with np.errstate(invalid="ignore"):
         bad = np.isinf(data) | (np.abs(data) > MAX_MAGNITUDE)
     if bad.any():
         i, j = (int(v[0]) for v in np.nonzero(bad))
-        raise RecordingError(f"{path}, line {i + 2}, column {columns[j]}: value {data[i, j]!r} is "
+        raise RecordingError(f"{path}, line {i + 2}, column {columns[j]}: value {shown(data[i, j])} is "
                              f"not a plausible SI value (|v| > {MAX_MAGNITUDE:g} or infinite); a "
                              "missing sample is written as NaN or left empty")
     return t, data

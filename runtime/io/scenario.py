@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..contract.loader import load_manifest
-from ..errors import ManifestError, ScenarioError
+from ..errors import ManifestError, ScenarioError, shown
 from .tomlio import read_toml
 
 NEEDS_VALUE = ("bias", "drift", "noise")      # sensor modes that need a value (truth's semantics)
@@ -125,18 +125,18 @@ class Scenario:
 
 def _num(where: str, value, *, positive=False, nonneg=False, integer=False):
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ScenarioError(f"{where}: expected a number, got {value!r}")
+        raise ScenarioError(f"{where}: expected a number, got {shown(value)}")
     if integer and not isinstance(value, int):
-        raise ScenarioError(f"{where}: expected an integer, got {value!r}")
+        raise ScenarioError(f"{where}: expected an integer, got {shown(value)}")
     v = value if integer else float(value)
     if not integer and not math.isfinite(v):
-        raise ScenarioError(f"{where}: expected a finite number, got {value!r}")
+        raise ScenarioError(f"{where}: expected a finite number, got {shown(value)}")
     if positive and not v > 0:
-        raise ScenarioError(f"{where}: expected a positive number, got {value!r}")
+        raise ScenarioError(f"{where}: expected a positive number, got {shown(value)}")
     if nonneg and v < 0:
-        raise ScenarioError(f"{where}: expected a number >= 0, got {value!r}")
+        raise ScenarioError(f"{where}: expected a number >= 0, got {shown(value)}")
     if abs(v) > 1e300:
-        raise ScenarioError(f"{where}: value {value!r} is out of range")
+        raise ScenarioError(f"{where}: value {shown(value)} is out of range")
     return v
 
 
