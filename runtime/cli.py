@@ -173,8 +173,14 @@ def cmd_campaign(args) -> int:
         for t in ("threshold", "combined"):
             v = tests[t]
             iso = "-" if v["correct_isolation"] is None else f"{100 * v['correct_isolation']:.1f} %"
-            print(f"  {name:>8} {TEST_TITLES[t]:>16}: correct isolation {iso}, "
-                  f"{v['false_alarms']} false alarm(s) in {v['fault_free_hours']} h")
+            fa = (f"{v['false_alarms']} false alarm(s) in {v['fault_free_hours']} h"
+                  if v["false_alarms"] is not None else "false alarms unknown (no fault-free "
+                  "time)")
+            print(f"  {name:>8} {TEST_TITLES[t]:>16}: correct isolation {iso}, {fa}")
+    reasons = sorted({v["reason"] for tests in s["verdict"].values() for v in tests.values()
+                      if v.get("reason")})
+    for r in reasons:
+        print(f"ehafdd campaign: note: {r}", file=sys.stderr)
     out = Path(args.out)
     print(f"wrote {out / 'summary.json'}, {out / 'summary.md'}, {out / 'bank-designed.toml'} "
           f"and {len(s['roc_png'])} ROC PNGs")

@@ -127,7 +127,9 @@ def design_detectors(columns: dict[str, tuple[str, ...]], peaks: dict[str, list[
 
     ``peaks[test]`` lists, per fault-free stretch, the per-column persisted peaks; ``current``
     the thresholds in use (the fallback where the data cannot support a design, and where the
-    predicted rate ``predicted_per_hour_in_use`` is evaluated).
+    predicted rate ``predicted_per_hour_in_use`` is evaluated).  A column without any peak (every
+    stretch shorter than the test's persistence or window) keeps its threshold, method
+    ``no_data``.
     """
     out = {}
     for test, cols in columns.items():
@@ -136,6 +138,12 @@ def design_detectors(columns: dict[str, tuple[str, ...]], peaks: dict[str, list[
         for j, c in enumerate(cols):
             pk = [p[j] for p in peaks[test]]
             fb = float(current[test][j]) if current else 0.0
+            if all(p is None for p in pk) or hours <= 0:     # nothing to design from: keep
+                out[test][c] = {"threshold": fb, "method": "no_data", "stretches": 0,
+                                "hours": hours, "empirical_per_hour": None,
+                                "upper95_per_hour": None, "fit": None,
+                                "predicted_per_hour_in_use": None}
+                continue
             d = design_threshold(pk, hours, per, fb)
             if current:
                 d["predicted_per_hour_in_use"] = predicted_rate(pk, hours, d["fit"], fb)

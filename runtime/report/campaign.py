@@ -39,9 +39,19 @@ def summary_markdown(s: dict) -> str:
             ci = v["correct_isolation_ci95"]
             iso = "-" if v["correct_isolation"] is None else f"{100 * v['correct_isolation']:.1f} %"
             cis = "-" if not ci else f"{100 * ci[0]:.1f}-{100 * ci[1]:.1f} %"
+            fa = "unknown" if v["false_alarms"] is None else v["false_alarms"]
             L.append(f"| {name} | {TEST_TITLES[t]} | {iso} | {cis} | "
-                     f"{v['false_alarms']} | {v['fault_free_hours']} | "
+                     f"{fa} | {v['fault_free_hours']} | "
                      f"{'yes' if v['meets_99_percent_and_no_false_alarm'] else 'no'} |")
+    reasons = sorted({v["reason"] for tests in s["verdict"].values() for v in tests.values()
+                      if v.get("reason")})
+    if reasons:
+        L += ["", "**Not known from these runs** (no evidence is not a result):", ""]
+        L += [f"- {r}" for r in reasons]
+    dead = {g: v for g, v in s.get("groups", {}).items() if v.get("reason")}
+    if dead:
+        L += ["", "**Groups without statistics:**", ""]
+        L += [f"- {g}: {v['reason']} ({v['failed']} of {v['runs']} runs)" for g, v in dead.items()]
     blocks = [("all runs", s["statistics"])] + [(f"subset `{k}` (and the fault-free runs)",
                                                  v["tests"]) for k, v in s["subsets"].items()]
     for title, blk in blocks:
@@ -61,10 +71,14 @@ def summary_markdown(s: dict) -> str:
                          f"| {_pct(v['first_alarm_correct'])} | {_ms(dd['median_s'])} / "
                          f"{_ms(dd['p95_s'])} | {_ms(di['median_s'])} / {_ms(di['p95_s'])} |")
             fa = b["false_alarms"]
-            L += ["", f"False alarms: {fa['false_alarms']} in {fa['hours']} h "
-                  f"({fa['per_hour']} per hour; 95 % upper bound {fa['upper95_per_hour']} per "
-                  f"hour); fault-free runs only: {fa['fault_free_runs_only']['false_alarms']} in "
-                  f"{fa['fault_free_runs_only']['hours']} h.", ""]
+            if fa.get("reason"):
+                L += ["", f"False alarms: unknown ({fa['reason']}).", ""]
+            else:
+                L += ["", f"False alarms: {fa['false_alarms']} in {fa['hours']} h "
+                      f"({fa['per_hour']} per hour; 95 % upper bound {fa['upper95_per_hour']} "
+                      f"per hour); fault-free runs only: "
+                      f"{fa['fault_free_runs_only']['false_alarms']} in "
+                      f"{fa['fault_free_runs_only']['hours']} h.", ""]
         if title == "all runs":
             L += ["### Per group (paper threshold / combined)", "",
                   "| group | runs | P(detect) | P(isolate) | isolation median / p95 [ms] | "
@@ -100,6 +114,8 @@ def summary_markdown(s: dict) -> str:
           "sweeping every threshold of a test by a common factor (1 = the thresholds in use).", ""]
     for t in TESTS:
         L.append(f"![{TEST_TITLES[t]}]({s['roc'][t]['png']})")
+        if s["roc"][t].get("reason"):
+            L.append(f"({TEST_TITLES[t]}: {s['roc'][t]['reason']}.)")
     L += ["", f"## Threshold design ({s['target_false_alarms_per_hour']} false alarm(s) per hour "
           "per test, shared equally by its flags)", "",
           "Written into `bank-designed.toml`. *empirical*: the target is within what the "
@@ -109,8 +125,11 @@ def summary_markdown(s: dict) -> str:
           "|---|---|---|---|---|---|"]
     for t, d in s["design"].items():
         for c, v in d["columns"].items():
+            pr = "-" if v["predicted_per_hour_in_use"] is None else v["predicted_per_hour_in_use"]
             L.append(f"| {TEST_TITLES[t]} | {c} | {s['tests'][t]['thresholds'][c]} | "
-                     f"{v['predicted_per_hour_in_use']} | {v['threshold']} | {v['method']} |")
+                     f"{pr} | {v['threshold']} | {v['method']} |")
+    for t, why in s.get("design_reason", {}).items():
+        L.append(f"| {TEST_TITLES[t]} | - | - | - | not designed | {why} |")
     L += ["", "| test | P(detect) in use | P(detect) designed | predicted false alarms / h in use "
           "| false alarms here at design |", "|---|---|---|---|---|"]
     for t, d in s["design"].items():
@@ -153,7 +172,13 @@ def roc_figures(summary: dict, out: Path) -> list[str]:
         a1.set_ylabel("P(detect)")
         a1.set_ylim(-0.02, 1.02)
         a1.grid(alpha=0.3)
-        a1.legend(fontsize=7, loc="center left")
+        if a1.get_legend_handles_labels()[0]:
+            a1.legend(fontsize=7, loc="center left")
+        if roc.get("reason"):                  # no faulty runs, or no fault-free time: say so
+            import textwrap
+            text = "\n".join(textwrap.fill(r, 60) for r in roc["reason"].split("; "))
+            a1.text(0.5, 0.5, text, transform=a1.transAxes, ha="center", va="center",
+                    fontsize=7, color="0.3")
         tw = a1.twinx()
         emp = np.array([np.nan if not v else v for v in roc["false_alarms_per_hour"]], float)
         lo = 1e-4 * target                     # rates below this are not worth resolving

@@ -80,13 +80,28 @@ def _class_stats(recs: list[dict], test: str) -> dict:
     return out
 
 
+def no_fault_free_time(duration: float, warmup: float) -> str:
+    """Why a campaign without fault-free operating time has no false-alarm rate."""
+    return (f"no fault-free time: no run has fault-free operation after the {warmup} s warm-up "
+            f"(runs of {duration} s; faults start before the warm-up ends, and there are no "
+            "fault-free runs), so the false-alarm rate is unknown; add [fault_free] runs, or "
+            "start the faults later")
+
+
+NO_FAULTY_RUNS = ("no faulty runs: the campaign has no [[fault]] class with an evaluated run, so "
+                  "detection and isolation are unknown")
+
+
 def _false_alarms(recs: list[dict], test: str, duration: float, warmup: float) -> dict:
     def block(rs):
         hours = sum(_stretch_s(r, duration, warmup) for r in rs) / 3600.0
         k = sum(1 for r in rs if r["tests"][test]["false_alarm"])
-        return {"runs": len(rs), "false_alarms": k, "hours": _sig(hours),
-                "per_hour": _sig(k / hours) if hours > 0 else None,
-                "upper95_per_hour": _sig(poisson_upper(k, hours)) if hours > 0 else None}
+        out = {"runs": len(rs), "false_alarms": k, "hours": _sig(hours),
+               "per_hour": _sig(k / hours) if hours > 0 else None,
+               "upper95_per_hour": _sig(poisson_upper(k, hours)) if hours > 0 else None}
+        if not hours > 0:
+            out["reason"] = no_fault_free_time(duration, warmup)
+        return out
     out = block(recs)
     out["fault_free_runs_only"] = block([r for r in recs if r["target"] is None])
     return out
@@ -106,9 +121,10 @@ def roc_scales() -> list[float]:
     return [2.0 ** (i / 8) for i in range(-36, 37)]
 
 
-def _peak_matrix(recs: list[dict], test: str, which: str) -> np.ndarray:
+def _peak_matrix(recs: list[dict], test: str, which: str, n_cols: int) -> np.ndarray:
+    """(n_runs, n_cols) persisted peaks (-inf: none); (0, n_cols) for no run."""
     rows = [[-np.inf if v is None else v for v in r["peaks"][test][which]] for r in recs]
-    return np.array(rows, dtype=float).reshape(len(recs), -1)
+    return np.array(rows, dtype=float).reshape(len(recs), n_cols)
 
 
 def _roc(recs: list[dict], test: str, h: np.ndarray, hours: float, classes: list[str]) -> dict:
@@ -119,8 +135,8 @@ def _roc(recs: list[dict], test: str, h: np.ndarray, hours: float, classes: list
     (:func:`runtime.fdi.detectors.predicted_rate`), which resolves rates below one per campaign.
     """
     faulty = [r for r in recs if r["target"] is not None]
-    post = _peak_matrix(faulty, test, "post")
-    pre = _peak_matrix(recs, test, "pre")
+    post = _peak_matrix(faulty, test, "post", len(h))
+    pre = _peak_matrix(recs, test, "pre", len(h))
     cols = [[None if not np.isfinite(v) else float(v) for v in pre[:, j]]
             for j in range(pre.shape[1])]
     fits = [tail_fit(c, hours) if hours > 0 else None for c in cols]
@@ -137,8 +153,13 @@ def _roc(recs: list[dict], test: str, h: np.ndarray, hours: float, classes: list
         fa.append(_sig(k / hours) if hours > 0 else None)
         pfa.append(_sig(sum(predicted_rate(c, hours, f, lam * hj)
                             for c, f, hj in zip(cols, fits, h))) if hours > 0 else None)
-    return {"scale": [_r(s, 9) for s in scales], "p_detect": pd, "p_detect_by_class": by,
-            "false_alarms_per_hour": fa, "predicted_false_alarms_per_hour": pfa}
+    out = {"scale": [_r(s, 9) for s in scales], "p_detect": pd, "p_detect_by_class": by,
+           "false_alarms_per_hour": fa, "predicted_false_alarms_per_hour": pfa}
+    reasons = ([NO_FAULTY_RUNS] if not faulty else []) + (
+        ["no fault-free time: false alarms per hour are unknown"] if not hours > 0 else [])
+    if reasons:
+        out["reason"] = "; ".join(reasons)
+    return out
 
 
 def _test_thresholds(bank: Bank, det: DetectorConfig, xdm) -> dict[str, np.ndarray]:
@@ -198,8 +219,18 @@ def summarize(camp: Campaign, recs: list[dict], bank: Bank, det: DetectorConfig,
                **_roc(good, t, thr[t], hours, classes), "png": f"roc-{t}.png"} for t in TESTS}
     # threshold design from every fault-free stretch (fault-free runs and the time before faults)
     peaks = {t: [r["peaks"][t]["pre"] for r in good] for t in TESTS}
-    design = design_detectors({t: tuple(columns[t]) for t in TESTS}, peaks, hours,
-                              camp.target_false_alarms_per_hour, thr) if hours > 0 else {}
+    design_reason = {}
+    if not hours > 0:
+        design_reason = {t: no_fault_free_time(camp.duration_s, rc.warmup_s) for t in TESTS}
+    else:
+        for t in TESTS:
+            if not any(v is not None for p in peaks[t] for v in p):
+                design_reason[t] = (f"no fault-free stretch after the {rc.warmup_s} s warm-up is "
+                                    "as long as the test's persistence (or window): no peak to "
+                                    "design from; run longer")
+    designable = tuple(t for t in TESTS if t not in design_reason)
+    design = design_detectors({t: tuple(columns[t]) for t in designable}, peaks, hours,
+                              camp.target_false_alarms_per_hour, thr) if designable else {}
     faulty = [r for r in good if r["target"] is not None]
     design_out = {}
     for t, cols in design.items():
@@ -208,10 +239,11 @@ def summarize(camp: Campaign, recs: list[dict], bank: Bank, det: DetectorConfig,
             n_e = len(dm.estimators)
             per_p = h_new.reshape(len(dm.parameters), n_e).max(axis=1)
             h_new = np.repeat(per_p, n_e)
-        post = _peak_matrix(faulty, t, "post")
-        pre = _peak_matrix(good, t, "pre")
+        post = _peak_matrix(faulty, t, "post", len(h_new))
+        pre = _peak_matrix(good, t, "pre", len(h_new))
         k_fa = int((pre > h_new).any(axis=1).sum())
-        in_use = sum(cols[c]["predicted_per_hour_in_use"] for c in columns[t])
+        rates = [cols[c]["predicted_per_hour_in_use"] for c in columns[t]]
+        in_use = None if None in rates else sum(rates)     # a flag without data: unknown
         design_out[t] = {
             "columns": {c: {"threshold": _sig(float(h_new[j]), 9),
                             "method": cols[c]["method"],
@@ -238,12 +270,19 @@ def summarize(camp: Campaign, recs: list[dict], bank: Bank, det: DetectorConfig,
             a = blk[test]["all_faults"]
             fa = blk[test]["false_alarms"]
             iso = a["isolation"]["p"] if a else None
-            verdicts[name][test] = {
-                "correct_isolation": iso,
-                "correct_isolation_ci95": a["isolation"]["ci95"] if a else None,
-                "false_alarms": fa["false_alarms"], "fault_free_hours": fa["hours"],
-                "meets_99_percent_and_no_false_alarm":
-                    bool(iso is not None and iso >= 0.99 and fa["false_alarms"] == 0)}
+            known_fa = fa["hours"] is not None and fa["hours"] > 0
+            v = {"correct_isolation": iso,
+                 "correct_isolation_ci95": a["isolation"]["ci95"] if a else None,
+                 "false_alarms": fa["false_alarms"] if known_fa else None,
+                 "fault_free_hours": fa["hours"],
+                 "meets_99_percent_and_no_false_alarm":
+                     bool(iso is not None and iso >= 0.99 and known_fa
+                          and fa["false_alarms"] == 0)}
+            reasons = ([NO_FAULTY_RUNS] if a is None else []) + (
+                [fa["reason"]] if not known_fa else [])
+            if reasons:                      # no evidence is not a result: say which is missing
+                v["reason"] = "; ".join(reasons)
+            verdicts[name][test] = v
     return {
         "campaign": camp.name, "description": camp.description,
         "campaign_file": Path(camp.source).name, "sha256": ident, "model": camp.model,
@@ -252,6 +291,7 @@ def summarize(camp: Campaign, recs: list[dict], bank: Bank, det: DetectorConfig,
         "runs": {"total": len(recs), "fault_free": sum(1 for r in good if r["target"] is None),
                  "faulty": len(faulty), "failed": len(errors)},
         "failed_runs": [{"run": r["run"], "error": r["error"]} for r in errors],
+        "groups": _group_runs(camp, recs),
         "fault_free_hours": _sig(hours),
         "target_false_alarms_per_hour": camp.target_false_alarms_per_hour,
         "tests": {t: {"title": TEST_TITLES[t], "columns": columns.get(t),
@@ -273,7 +313,23 @@ def summarize(camp: Campaign, recs: list[dict], bank: Bank, det: DetectorConfig,
         "subsets": subsets,
         "roc": roc,
         "design": design_out,
+        "design_reason": design_reason,
     }
+
+
+def _group_runs(camp: Campaign, recs: list[dict]) -> dict:
+    """Per group of the campaign file: runs planned, evaluated and failed (a group whose every
+    run failed is reported here, with a reason, since its statistics have no run)."""
+    out = {}
+    for g in camp.groups:
+        rs = [r for r in recs if r["group"] == g.name]
+        bad = sum(1 for r in rs if r.get("error"))
+        out[g.name] = {"target": g.target, "runs": len(rs), "evaluated": len(rs) - bad,
+                       "failed": bad}
+        if rs and bad == len(rs):
+            out[g.name]["reason"] = (f"every run of {g.name!r} failed (see failed_runs): it has "
+                                     "no statistics")
+    return out
 
 
 def _ceil_sig(x: float, n: int = 4) -> float:
@@ -290,7 +346,9 @@ def designed_config_toml(summary: dict, bank_data: dict, bank_source: str) -> st
     data = json.loads(json.dumps(bank_data))
     design = summary["design"]
     if not design:
-        return f"# {summary['campaign']}: no fault-free time, nothing designed\n"
+        why = sorted(set(summary.get("design_reason", {}).values())) or ["no fault-free time"]
+        return (f"# {summary['campaign']}: nothing could be designed, so this file holds no "
+                "configuration.\n" + "".join(f"# Why: {w}.\n" for w in why))
     data.setdefault("residuals", {})
     if "threshold" in design:
         data["residuals"]["threshold"] = dict(design["threshold"]["per_parameter"])
@@ -301,14 +359,15 @@ def designed_config_toml(summary: dict, bank_data: dict, bank_source: str) -> st
     extra = {"cusum": {"drift": st["cusum"]["drift"]}, "glr": {"window_s": st["glr"]["window_s"]},
              "nis": {"window_s": st["nis"]["window_s"]}}
     for t in ("cusum", "glr", "nis"):
-        if t in design:
-            dets[t] = {**extra[t], "persistence_s": st[t]["persistence_s"],
-                       "threshold": {c: v["threshold"] for c, v in design[t]["columns"].items()}}
+        thr = ({c: v["threshold"] for c, v in design[t]["columns"].items()} if t in design
+               else dict(summary["tests"][t]["thresholds"]))        # not designed: kept
+        dets[t] = {**extra[t], "persistence_s": st[t]["persistence_s"], "threshold": thr}
     data["detectors"] = dets
     head = (f"# Bank configuration designed by `ehafdd campaign` ({summary['campaign']}, "
             f"sha256 {summary['sha256'][:12]})\n"
             f"# from {Path(bank_source).name}: thresholds for "
             f"{summary['target_false_alarms_per_hour']} false alarm(s) per hour per test, from "
             f"{summary['fault_free_hours']} h of fault-free operation.\n"
-            "# [detectors] is read by `ehafdd campaign` (bank = \"this file\").\n")
+            "# [detectors] is read by `ehafdd campaign` (bank = \"this file\").\n" + "".join(f"# {t}: not designed ({w}); the thresholds in use are kept\n"
+                    for t, w in summary.get("design_reason", {}).items()))
     return head + tomli_w.dumps(data)
