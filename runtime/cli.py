@@ -102,6 +102,14 @@ def _summary_line(res: dict) -> str:
             f"detected {ms(det)}, isolated {ms(iso)} after the fault")
 
 
+def _warn_evidence(command: str, res: dict) -> None:
+    """Warn on the console when the data were too short for a diagnosis to mean anything."""
+    ev = res.get("evidence") or {}
+    if ev and not ev["sufficient"]:
+        print(f"ehafdd {command}: warning: too little data, diagnosis {res['diagnosis']}: "
+              f"{ev['reason']}", file=sys.stderr)
+
+
 def cmd_study(args) -> int:
     from .engine.bank import precision_model
     from .io.scenario import load_scenario
@@ -112,6 +120,7 @@ def cmd_study(args) -> int:
         scenario = dataclasses.replace(scenario, model=model)
     res = run_study(scenario, args.out, args.config, figures=not args.no_figures,
                     recording=not args.no_recording)
+    _warn_evidence("study", res)
     print(_summary_line(res))
     print(f"wrote {Path(args.out) / 'result.json'}")
     return 0
@@ -125,6 +134,7 @@ def cmd_diagnose(args) -> int:
         print(f"ehafdd diagnose: warning: columns {', '.join(res['ignored_columns'])} are not "
               f"used by model {args.model!r} (recorded for another model? pass --model)",
               file=sys.stderr)
+    _warn_evidence("diagnose", res)
     print(f"{res['scenario']}: diagnosis {res['diagnosis']} ({res['signature_text']})")
     print(f"wrote {Path(args.out) / 'result.json'}")
     return 0

@@ -19,6 +19,7 @@ waits for the pattern that holds.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -158,3 +159,65 @@ def evaluate(dm: DMatrix, t: np.ndarray, estimates: np.ndarray, nominal: np.ndar
                       first_alarm, first_alarm_at,
                       float(t[any_flag[0]]) if any_flag.size else None,
                       signature, final_flags, exact_match(dm, signature), invalid)
+
+
+def evidence(n_samples: int, period: float, t_first: float, warmup_s: float,
+             persistence_s: float, settle_s: float, fault_start: float | None = None) -> dict:
+    """Is there enough data for a ``none`` verdict to mean "no fault"?
+
+    A flag can only rise after the warm-up (``warmup_s``) and after its raw flag has held for
+    ``persistence_s``; a diagnosis only settles after holding for ``settle_s``.  A record shorter
+    than ``warmup_s + persistence_s + settle_s`` cannot show a settled fault at all, and neither
+    can a fault followed by less than that much data (the filters must first follow the faulty
+    parameter, as they converge after start-up): ``none`` there is no evidence, not a result.
+
+    Parameters
+    ----------
+    n_samples : int
+        Samples in the record (at ``period``).
+    period : float
+        Sample period, s.
+    t_first : float
+        Time of the first sample, s.
+    warmup_s, persistence_s, settle_s : float
+        The bank's residual settings.
+    fault_start : float, optional
+        Start of a (known) fault, s.
+
+    Returns
+    -------
+    dict
+        ``sufficient`` (bool), ``needed_s`` and ``needed_samples`` (the span and the samples it
+        takes), ``recorded_s``/``recorded_samples``, ``after_fault_s``/``after_fault_samples``
+        (None without a fault), and ``reason`` (None when sufficient).
+
+    Examples
+    --------
+    >>> e = evidence(1, 1e-5, 0.0, 0.03, 0.005, 0.02)
+    >>> e["sufficient"], e["needed_samples"], e["reason"][:40]
+    (False, 5501, 'the data span 0 s (1 sample); a diagnosi')
+    """
+    need = warmup_s + persistence_s + settle_s
+    need_n = int(math.ceil(need / period - 1e-6)) + 1          # samples spanning ``need``
+    span = max(0, n_samples - 1) * period
+    out = {"sufficient": True, "needed_s": round(need, 12), "needed_samples": need_n,
+           "recorded_s": round(span, 12), "recorded_samples": int(n_samples),
+           "after_fault_s": None, "after_fault_samples": None, "reason": None}
+    rule = (f"a diagnosis needs warm-up {warmup_s:g} s + persistence {persistence_s:g} s + "
+            f"settling {settle_s:g} s = {need:g} s ({need_n} samples at T = {period:g} s)")
+    if span < need - 0.5 * period:
+        out["sufficient"] = False
+        out["reason"] = (f"the data span {span:g} s ({n_samples} sample"
+                         f"{'s' if n_samples != 1 else ''}); {rule}; record (or run) at least "
+                         f"{need:g} s")
+    elif fault_start is not None:
+        t_end = t_first + span
+        after = max(0.0, t_end - max(fault_start, t_first))
+        k = int(round(after / period)) + 1 if t_end >= fault_start else 0
+        out["after_fault_s"], out["after_fault_samples"] = round(after, 12), k
+        if after < need - 0.5 * period:
+            out["sufficient"] = False
+            out["reason"] = (f"the fault at {fault_start:g} s is followed by {after:g} s "
+                             f"({k} samples) of data; {rule} after it; run at least "
+                             f"{max(fault_start, t_first) + need - t_first:g} s")
+    return out

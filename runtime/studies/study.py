@@ -24,7 +24,8 @@ from ..fdi.diagnosis import dmatrix_from_manifest
 from ..errors import ScenarioError
 from ..fdi.health import DropoutTracker, ExcitationMonitor, innovation_consistency
 from ..io.recording import RecordingWriter, read_recording
-from ..fdi.residuals import Evaluation, evaluate
+from ..fdi.diagnosis import NONE, UNKNOWN
+from ..fdi.residuals import Evaluation, evaluate, evidence
 from ..io.scenario import Scenario
 from ..engine.truth import Schedule, SensorFault, Truth
 
@@ -223,12 +224,14 @@ def _display(manifest_entry: dict, value: float) -> float:
     return value * manifest_entry["display_factor"]
 
 
-def verdict(bank: Bank, data: StudyData) -> tuple[str, str, dict, list[dict]]:
+def verdict(bank: Bank, data: StudyData, fault_start: float | None = None
+            ) -> tuple[str, str, dict, list[dict]]:
     """The final diagnosis with its reason, the dropout report and the innovation consistency.
 
     A measurement missing for longer than ``dropout_s`` is reported as a fault of its sensor
     (it is not left to the parameter flags, which a long dropout leaves untouched); a
-    numerically diverged estimator makes the diagnosis ``unknown`` unless a dropout explains it.
+    numerically diverged estimator makes the diagnosis ``unknown`` unless a dropout explains it;
+    ``none`` from too little data (:func:`runtime.fdi.residuals.evidence`) is ``unknown``.
     """
     rc = bank.config.residuals
     ev = data.evaluation
@@ -247,7 +250,18 @@ def verdict(bank: Bank, data: StudyData) -> tuple[str, str, dict, list[dict]]:
     if ev.invalid_estimators:
         return ev.diagnosis, f"estimator(s) {', '.join(ev.invalid_estimators)} diverged: their " \
             "flags are invalid", drops, consistency
+    enough = data_evidence(bank, data, fault_start)
+    if ev.diagnosis == NONE and not enough["sufficient"]:    # no evidence is not "no fault"
+        return UNKNOWN, f"too little data: {enough['reason']}", drops, consistency
     return ev.diagnosis, "flags", drops, consistency
+
+
+def data_evidence(bank: Bank, data: StudyData, fault_start: float | None = None) -> dict:
+    """:func:`runtime.fdi.residuals.evidence` of one run with the bank's residual settings."""
+    rc = bank.config.residuals
+    t0 = float(data.t[0]) if len(data.t) else 0.0
+    return evidence(data.n_samples, bank.T, t0, rc.warmup_s, rc.persistence_s, rc.settle_s,
+                    fault_start)
 
 
 def result_dict(scenario: Scenario | None, bank: Bank, data: StudyData,
@@ -266,7 +280,7 @@ def result_dict(scenario: Scenario | None, bank: Bank, data: StudyData,
                                           "unit": states[idx[j]]["display_unit"]}
                              for j in range(len(idx))} for ei, e in enumerate(bank.names)}
     fault_start = scenario.fault_start_s if scenario else None
-    diagnosis, reason, drops, consistency = verdict(bank, data)
+    diagnosis, reason, drops, consistency = verdict(bank, data, fault_start)
     rel = (lambda x: None if x is None or fault_start is None else x - fault_start)
     out = {
         "scenario": scenario.name if scenario else None,
@@ -274,6 +288,7 @@ def result_dict(scenario: Scenario | None, bank: Bank, data: StudyData,
         "expected": scenario.expected() if scenario else None,
         "diagnosis": diagnosis,
         "diagnosis_reason": reason,
+        "evidence": data_evidence(bank, data, fault_start),
         "flag_diagnosis": ev.diagnosis,
         "correct": (diagnosis == scenario.expected()) if scenario else None,
         "signature": dm.signature_dict(ev.signature),
