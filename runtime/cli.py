@@ -98,8 +98,17 @@ def _summary_line(res: dict) -> str:
     det = res.get("detection_time_s")
     iso = res.get("isolation_time_s")
     ms = (lambda v: "-" if v is None else f"{v * 1e3:.1f} ms")
-    return (f"{res['scenario']}: diagnosis {res['diagnosis']} ({res['signature_text']}), "
+    line = (f"{res['scenario']}: diagnosis {res['diagnosis']} ({res['signature_text']}), "
             f"detected {ms(det)}, isolated {ms(iso)} after the fault")
+    seq = res.get("diagnoses") or []
+    if len(seq) > 1:                          # faults in sequence: each, in order
+        line += "\n  in order: " + ", ".join(
+            f"{d['fault']} from {d['start_s']:.3f} s"
+            + (f" ({ms(d['isolation_time_s'])} after its fault)"
+               if d.get("isolation_time_s") is not None else "")
+            + (f", cleared at {d['cleared_at_s']:.3f} s" if d["cleared_at_s"] is not None else "")
+            for d in seq)
+    return line
 
 
 def _warn_evidence(command: str, res: dict) -> None:

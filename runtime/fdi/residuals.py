@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .diagnosis import NONE, UNKNOWN, DMatrix, exact_match, isolate
+from .sequence import sequence
 
 
 def persist(raw: np.ndarray, n_on: int, n_off: int) -> np.ndarray:
@@ -82,6 +83,7 @@ class Evaluation:
     final_flags: np.ndarray       # (n_params * n_est,) int: flags at the last sample
     exact: str | None             # fault whose D-matrix row equals ``signature``
     invalid_estimators: list[str]
+    sequence: dict | None = None  # faults in order (runtime.fdi.sequence.sequence)
 
 
 def evaluate(dm: DMatrix, t: np.ndarray, estimates: np.ndarray, nominal: np.ndarray,
@@ -155,10 +157,13 @@ def evaluate(dm: DMatrix, t: np.ndarray, estimates: np.ndarray, nominal: np.ndar
     invalid = [dm.estimators[e] for e in range(n_e) if not valid[:, e].all()]
     if invalid and diagnosis in (NONE, UNKNOWN):
         diagnosis = UNKNOWN
+    seq = sequence(dm, t, flags, n_settle)
+    if invalid and seq["diagnosis"] in (NONE, UNKNOWN):
+        seq["diagnosis"] = UNKNOWN
     return Evaluation(t, residual, raw, flags, valid, timeline, diagnosis, settled_at,
                       first_alarm, first_alarm_at,
                       float(t[any_flag[0]]) if any_flag.size else None,
-                      signature, final_flags, exact_match(dm, signature), invalid)
+                      signature, final_flags, exact_match(dm, signature), invalid, seq)
 
 
 def evidence(n_samples: int, period: float, t_first: float, warmup_s: float,

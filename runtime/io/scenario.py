@@ -115,12 +115,16 @@ class Scenario:
         return min((f.start_s for f in self.faults), default=None)
 
     def expected(self) -> str:
-        """The diagnosis a correct bank gives: the single fault's target, or none."""
+        """The diagnosis a correct bank gives: the single fault's target, none, or for faults
+        of several targets those targets in the order they start, joined by ``+`` (as
+        :mod:`runtime.fdi.sequence` names faults that hold together)."""
         if not self.faults:
             return "none"
-        if len({f.target for f in self.faults}) == 1:
-            return self.faults[0].target
-        return "multiple"
+        order = []
+        for f in sorted(self.faults, key=lambda f: f.start_s):
+            if f.target not in order:
+                order.append(f.target)
+        return "+".join(order)
 
 
 def _num(where: str, value, *, positive=False, nonneg=False, integer=False):

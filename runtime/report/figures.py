@@ -70,10 +70,23 @@ def study_figures(name: str, bank, data, out: Path) -> list[Path]:
     ax.set_yticks(np.arange(len(cols)) + 0.4)
     ax.set_yticklabels(cols)
     ax.set_xlabel("time [s]")
-    ax.set_title(f"diagnosis: {ev.diagnosis}"
-                 + (f" (settled from {ev.settled_at:.3f} s)" if ev.settled_at is not None else "")
+    seq = ev.sequence or {"diagnoses": [], "diagnosis": ev.diagnosis}
+    for d in seq["diagnoses"]:                 # the settled diagnoses in order (the timeline)
+        ax.axvline(d["start_s"], color="tab:blue", lw=0.9, ls="--")
+        ax.annotate(d["fault"], (d["start_s"], len(cols) - 0.2), fontsize=7, color="tab:blue",
+                    xytext=(2, -8), textcoords="offset points",
+                    bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none"})
+        if d["cleared_at_s"] is not None:
+            ax.axvline(d["cleared_at_s"], color="0.5", lw=0.7, ls=":")
+    final = seq["diagnosis"]
+    order = ", ".join(f"{d['fault']} from {d['start_s']:.3f} s" for d in seq["diagnoses"])
+    ax.set_title(f"diagnosis: {final}"
+                 + (f" (settled from {ev.settled_at:.3f} s)"
+                    if ev.settled_at is not None and len(seq["diagnoses"]) < 2 else "")
+                 + (f"; in order: {order}" if len(seq["diagnoses"]) > 1 else "")
                  + (f"; first alarm: {ev.first_alarm} at {ev.first_alarm_at:.3f} s"
-                    if ev.first_alarm and ev.first_alarm != ev.diagnosis else ""),
+                    if ev.first_alarm and ev.first_alarm != final
+                    and len(seq["diagnoses"]) < 2 else ""),
                  fontsize=9)
     fig.suptitle(name)
     fig.tight_layout()

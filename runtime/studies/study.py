@@ -247,13 +247,43 @@ def verdict(bank: Bank, data: StudyData, fault_start: float | None = None
         return dropped[0], f"dropout of {dropped[0]} longer than {rc.dropout_s} s", drops, consistency
     if len(dropped) > 1:
         return "unknown", f"dropouts of {', '.join(dropped)}", drops, consistency
+    flagged = flag_diagnosis(ev)
     if ev.invalid_estimators:
-        return ev.diagnosis, f"estimator(s) {', '.join(ev.invalid_estimators)} diverged: their " \
+        return flagged, f"estimator(s) {', '.join(ev.invalid_estimators)} diverged: their " \
             "flags are invalid", drops, consistency
     enough = data_evidence(bank, data, fault_start)
-    if ev.diagnosis == NONE and not enough["sufficient"]:    # no evidence is not "no fault"
+    if flagged == NONE and not enough["sufficient"]:         # no evidence is not "no fault"
         return UNKNOWN, f"too little data: {enough['reason']}", drops, consistency
-    return ev.diagnosis, "flags", drops, consistency
+    seq = ev.sequence or {}
+    if len(seq.get("holding", [])) > 1:
+        steps = "; ".join(f"{d['fault']} from {d['start_s']:.4f} s (isolated on "
+                          + ("its signature" if d["isolated_on"] == "signature" else
+                             f"the flags {'+'.join(d['isolated_on'])} does not explain")
+                          + ")" for d in seq["diagnoses"] if d["fault"] in seq["holding"])
+        return flagged, f"flags: faults in sequence, all holding at the end: {steps}", drops, \
+            consistency
+    return flagged, "flags", drops, consistency
+
+
+def _diagnoses(scenario: Scenario | None, ev: Evaluation) -> list[dict]:
+    """The settled diagnoses in order, each with the start of the scenario's fault on that
+    target (the first one starting before it) and the isolation delay from it."""
+    out = []
+    for d in (ev.sequence["diagnoses"] if ev.sequence else []):
+        d = dict(d)
+        if scenario is not None:
+            starts = [f.start_s for f in scenario.faults
+                      if f.target == d["fault"] and f.start_s <= d["start_s"] + 1e-12]
+            d["fault_start_s"] = max(starts) if starts else None
+            d["isolation_time_s"] = (d["start_s"] - d["fault_start_s"]) if starts else None
+        out.append(d)
+    return out
+
+
+def flag_diagnosis(ev: Evaluation) -> str:
+    """What the flags say holds at the end: faults in sequence joined by ``+``
+    (:mod:`runtime.fdi.sequence`); for a single fault the paper's single-fault logic."""
+    return ev.sequence["diagnosis"] if ev.sequence else ev.diagnosis
 
 
 def data_evidence(bank: Bank, data: StudyData, fault_start: float | None = None) -> dict:
@@ -289,7 +319,9 @@ def result_dict(scenario: Scenario | None, bank: Bank, data: StudyData,
         "diagnosis": diagnosis,
         "diagnosis_reason": reason,
         "evidence": data_evidence(bank, data, fault_start),
-        "flag_diagnosis": ev.diagnosis,
+        "flag_diagnosis": flag_diagnosis(ev),
+        "single_fault_diagnosis": ev.diagnosis,
+        "diagnoses": _diagnoses(scenario, ev),
         "correct": (diagnosis == scenario.expected()) if scenario else None,
         "signature": dm.signature_dict(ev.signature),
         "signature_text": dm.format_row(ev.signature),
@@ -303,7 +335,8 @@ def result_dict(scenario: Scenario | None, bank: Bank, data: StudyData,
         "first_alarm": ev.first_alarm,
         "first_alarm_at_s": ev.first_alarm_at,
         "false_alarm": bool(ev.first_flag_at is not None and (fault_start is None or ev.first_flag_at < fault_start)),
-        "timeline": [{"t_s": tt, "candidate": c} for tt, c in ev.timeline],
+        "timeline": [{"t_s": tt, "candidate": c} for tt, c in
+                     (ev.sequence["timeline"] if ev.sequence else ev.timeline)],
         "estimates": estimates,
         "estimates_last_sample": {e: {faults[j]: float(last[ei, j]) for j in range(len(idx))}
                                   for ei, e in enumerate(bank.names)},
