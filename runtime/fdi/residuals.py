@@ -11,6 +11,10 @@ for ``settle_s``.  Two verdicts are reported:
   on-line monitor would announce first, and when;
 * the **diagnosis**: the candidate of the last settled stretch, with the time it settled from.
 
+Beside them, :mod:`runtime.fdi.sequence` lists the settled diagnoses in order (a fault that
+follows a settled one is isolated on the flags the first does not explain), and
+:func:`evidence` says whether a record is long enough for ``none`` to mean "no fault".
+
 This is how the transient cross-coupling of the estimates is handled: after a beta step, the
 estimators that see x (E1, E2) follow within ~15 ms while E3 takes longer, and E2's Ksd dips,
 so for a while the signature resembles an LVDT failure.  The alarm may name it; the diagnosis
