@@ -234,7 +234,7 @@ def validate(spec: ModelSpec) -> None:
                                      f"finite number, got {shown(item.scale)}")
     for p in spec.parameters:
         if p.nominal not in {c.name for c in spec.constants}:
-            raise ModelSpecError(f"{spec.name}.parameters.{p.name}.nominal: {shown(p.nominal)} is not "
+            raise ModelSpecError(f"{spec.name}.parameters.{p.name}.nominal: {p.nominal!r} is not "
                                  "a declared constant")
         lo, hi = p.bounds
         if not (0 <= lo < 1 < hi):
@@ -262,4 +262,5 @@ def validate(spec: ModelSpec) -> None:
         raise ModelSpecError(f"{spec.name}.discretisation: expected 'euler', got "
                              f"{spec.discretisation!r}")
     if not (spec.T > 0 and math.isfinite(spec.T)):
-        raise ModelSpecError(f"{spec.name}.T: expected a positive sample period, got {shown(spec.T)}")
+        raise ModelSpecError(f"{spec.name}.T: expected a positive sample period, "
+                             f"got {shown(spec.T)}")

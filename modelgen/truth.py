@@ -314,7 +314,8 @@ def emit_truth(spec: TruthSpec) -> dict[str, str]:
     sim_c = _SIM_TEMPLATE.format(
         m=spec.name, n_s=len(spec.states), n_th=len(spec.scheduled), n_ch=len(spec.sensors),
         n_out=len(truth_outputs(spec)), fb=cols.index(spec.feedback),
-        off_integ=lay["integ"], off_k=lay["k"], off_u=lay["u_hold"], off_fb=lay["fb_hold"], T=float(spec.T),
+        off_integ=lay["integ"], off_k=lay["k"], off_u=lay["u_hold"], off_fb=lay["fb_hold"],
+        T=float(spec.T),
         theta_idx="(const int[]){" + ", ".join(map(str, theta_nominal)) + "}",
         sz_w_sens=max(1, fns["sensors"].sz_w()), sz_w_ctrl=max(1, fns["controller"].sz_w()),
         sz_w_rk4=max(1, fns["rk4"].sz_w()), input_channel=_input_channel(spec))

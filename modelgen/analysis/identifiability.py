@@ -202,7 +202,8 @@ def truth_trajectory(spec: ModelSpec, command: Command = PAPER_COMMAND, duration
         raise ModelSpecError(f"{spec.name}.T: the truth model {ts.name} samples at {ts.T} s and "
                              f"the estimator at {spec.T} s; they must agree")
     if not (duration > 0 and math.isfinite(duration)):
-        raise ModelSpecError(f"duration: expected a positive number of seconds, got {shown(duration)}")
+        raise ModelSpecError(f"duration: expected a positive number of seconds, "
+                             f"got {shown(duration)}")
     n = int(round(duration / spec.T))
     values = {c.name: c.value for c in ts.constants}
     p = np.array([c.value for c in ts.constants])

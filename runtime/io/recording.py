@@ -150,19 +150,20 @@ def _validated(path, values, header, columns, T):
         if np.any(dt <= 0):
             bad = int(np.flatnonzero(dt <= 0)[0])
             raise RecordingError(f"{path}, line {bad + 3}: time stamps must increase strictly "
-                                 f"(t = {shown(t[bad + 1])} after {shown(t[bad])}); sort the file and "
-                                 "remove duplicates")
+                                 f"(t = {shown(t[bad + 1])} after {shown(t[bad])}); sort the file "
+                                 "and remove duplicates")
         off = np.abs(dt - T) > PERIOD_TOLERANCE * T
         if np.any(off):
             bad = int(np.flatnonzero(off)[0])
-            raise RecordingError(f"{path}, line {bad + 3}: sample period {shown(dt[bad])} s differs "
-                                 f"from the model's T = {shown(T)} s; resample the recording to T")
+            raise RecordingError(f"{path}, line {bad + 3}: sample period {shown(dt[bad])} s "
+                                 f"differs from the model's T = {shown(T)} s; resample the "
+                                 "recording to T")
     data = values[:, [header.index(c) for c in columns]]
     with np.errstate(invalid="ignore"):
         bad = np.isinf(data) | (np.abs(data) > MAX_MAGNITUDE)
     if bad.any():
         i, j = (int(v[0]) for v in np.nonzero(bad))
-        raise RecordingError(f"{path}, line {i + 2}, column {columns[j]}: value {shown(data[i, j])} is "
-                             f"not a plausible SI value (|v| > {MAX_MAGNITUDE:g} or infinite); a "
+        raise RecordingError(f"{path}, line {i + 2}, column {columns[j]}: value "
+                             f"{shown(data[i, j])} is not a plausible SI value (|v| > {MAX_MAGNITUDE:g} or infinite); a "
                              "missing sample is written as NaN or left empty")
     return t, data

@@ -368,6 +368,7 @@ def designed_config_toml(summary: dict, bank_data: dict, bank_source: str) -> st
             f"# from {Path(bank_source).name}: thresholds for "
             f"{summary['target_false_alarms_per_hour']} false alarm(s) per hour per test, from "
             f"{summary['fault_free_hours']} h of fault-free operation.\n"
-            "# [detectors] is read by `ehafdd campaign` (bank = \"this file\").\n" + "".join(f"# {t}: not designed ({w}); the thresholds in use are kept\n"
-                    for t, w in summary.get("design_reason", {}).items()))
+            "# [detectors] is read by `ehafdd campaign` (bank = \"this file\").\n"
+            + "".join(f"# {t}: not designed ({w}); the thresholds in use are kept\n"
+                      for t, w in summary.get("design_reason", {}).items()))
     return head + tomli_w.dumps(data)

@@ -69,3 +69,19 @@ def test_numpy_values_in_scenario_and_campaign_dicts():
     with pytest.raises(ScenarioError) as exc:
         parse_campaign({"seed": 1, "duration_s": np.float64(np.inf), "fault_free": {"runs": 1}})
     assert "got inf" in str(exc.value) and "np." not in str(exc.value)
+
+
+def test_model_side_messages_print_numbers():
+    """modelgen has its own helper (the packages import nothing of each other): a model file
+    whose T is a numpy number gets it printed as a number."""
+    import dataclasses
+
+    from modelgen.errors import ModelSpecError
+    from modelgen.errors import shown as model_shown
+    from modelgen.models import MODELS
+    from modelgen.spec import validate
+
+    assert model_shown(np.float64(-1e-5)) == "-1e-05"
+    with pytest.raises(ModelSpecError) as exc:           # the spec validates when built
+        validate(dataclasses.replace(MODELS["eha"](), T=np.float64(-1e-5)))
+    assert "got -1e-05" in str(exc.value) and "np." not in str(exc.value)
