@@ -17,12 +17,13 @@ import tomllib
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 from conftest import run_cli
 from runtime.contract.loader import load_manifest
 from runtime.engine.bank import Bank
+from runtime.errors import ScenarioError
 from runtime.fdi.diagnosis import extended_dmatrix
 from runtime.io.campaign_file import parse_campaign, plan_runs
 from runtime.io.config import parse_config
@@ -36,6 +37,7 @@ from runtime.studies.campaign_stats import designed_config_toml, summarize
 MODEL = "eha"
 SENSORS = ("lvdt", "pressure", "current")        # current: an input, outside the D-matrix
 PROCESS = ("flex_seal", "bulk_modulus")
+LACKING = ("leakage",)                           # a fault of eha_leakage, not of eha
 
 
 @pytest.fixture(scope="module")
@@ -57,7 +59,7 @@ def campaign_dict(n_ff, classes, duration, seed):
     for k, (target, runs, start_frac, _fail) in enumerate(classes):
         f = {"name": f"c{k}-{target}", "target": target, "runs": runs,
              "start_s": round(start_frac * duration, 6)}
-        if target in PROCESS:
+        if target in PROCESS + LACKING:
             f.update(mode="step", scale=2.0)
         else:
             f["mode"] = "zero"
@@ -161,12 +163,12 @@ def check_summary(s, camp, recs, bank, bank_data, src, det):
                        for c in d["columns"].values())
 
 
-classes_st = st.lists(st.tuples(st.sampled_from(SENSORS + PROCESS), st.integers(1, 3),
+classes_st = st.lists(st.tuples(st.sampled_from(SENSORS + PROCESS + LACKING), st.integers(1, 3),
                                 st.sampled_from([0.0, 0.2, 0.5, 0.9]),
                                 st.sampled_from(["none", "some", "all"])), max_size=4)
 
 
-@settings(max_examples=300, deadline=None, derandomize=True,
+@settings(max_examples=400, deadline=None, derandomize=True,
           suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 @given(n_ff=st.integers(0, 3), ff_fail=st.sampled_from(["none", "some", "all"]),
        classes=classes_st, duration=st.sampled_from([0.02, 0.05, 0.5]),
@@ -175,6 +177,14 @@ def test_every_structure_gives_a_summary(setup, n_ff, ff_fail, classes, duration
     bank, det, bank_data, src, xdm, n_cols = setup
     if n_ff == 0 and not classes:
         return                                  # "no runs": refused at parse time (tested below)
+    lacking = [k for k, c in enumerate(classes) if c[0] in LACKING]
+    if lacking:                                 # refused when the file is read, naming it
+        with pytest.raises(ScenarioError) as exc:
+            parse_campaign(campaign_dict(n_ff, classes, duration, seed))
+        assert f"fault[{lacking[0]}].target: expected one of the fault targets of model 'eha'" \
+            in str(exc.value) and "got 'leakage'" in str(exc.value)
+        event("refused: a target the model lacks")
+        return
     camp = parse_campaign(campaign_dict(n_ff, classes, duration, seed))
     plan = plan_runs(camp)
     modes = {"fault-free": ff_fail, **{f"c{k}-{c[0]}": c[3] for k, c in enumerate(classes)}}
@@ -188,6 +198,16 @@ def test_every_structure_gives_a_summary(setup, n_ff, ff_fail, classes, duration
     recs = synthetic_records(camp, plan, fails, rng, labels, n_cols, bank.config.residuals.warmup_s)
     s = summarize(camp, recs, bank, det, "0" * 64)
     check_summary(s, camp, recs, bank, bank_data, src, det)
+    event("summarised")                         # the shapes reached (--hypothesis-show-statistics)
+    for what, hit in [("no faulty run", s["runs"]["faulty"] == 0),
+                      ("no fault-free time", not s["fault_free_hours"]),
+                      ("a group whose every run failed",
+                       any("reason" in g for g in s["groups"].values())),
+                      ("a class with one run", any(c[1] == 1 for c in classes)),
+                      ("one class", len(classes) == 1 and n_ff == 0),
+                      ("nothing designed", not s["design"])]:
+        if hit:
+            event(what)
 
 
 @pytest.mark.parametrize("structure", ["fault-free only", "faults only, in the warm-up",
