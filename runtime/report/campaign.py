@@ -206,7 +206,8 @@ def roc_figures(summary: dict, out: Path) -> list[str]:
         a2.set_ylabel("P(detect)")
         a2.set_ylim(-0.02, 1.02)
         a2.grid(alpha=0.3)
-        a2.legend(fontsize=7, loc="lower right")
+        if a2.get_legend_handles_labels()[0]:
+            a2.legend(fontsize=7, loc="lower right")
         fig.suptitle(f"{summary['campaign']}: {TEST_TITLES[t]} (dots: thresholds in use)",
                      fontsize=10)
         fig.tight_layout()

@@ -82,10 +82,11 @@ def _class_stats(recs: list[dict], test: str) -> dict:
 
 def no_fault_free_time(duration: float, warmup: float) -> str:
     """Why a campaign without fault-free operating time has no false-alarm rate."""
-    return (f"no fault-free time: no run has fault-free operation after the {warmup} s warm-up "
-            f"(runs of {duration} s; faults start before the warm-up ends, and there are no "
-            "fault-free runs), so the false-alarm rate is unknown; add [fault_free] runs, or "
-            "start the faults later")
+    return (f"no fault-free time: no evaluated run has fault-free operation after the {warmup} s "
+            f"warm-up (runs of {duration} s: no fault-free run was evaluated, and every fault "
+            "starts before the warm-up ends, or the runs are no longer than it), so the "
+            "false-alarm rate is unknown; add [fault_free] runs, run longer, or start the faults "
+            "later")
 
 
 NO_FAULTY_RUNS = ("no faulty runs: the campaign has no [[fault]] class with an evaluated run, so "
