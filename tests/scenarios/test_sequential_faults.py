@@ -6,12 +6,13 @@ the D-matrix's overlap table in docs/failure-behaviour.md generated from the eha
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from conftest import REPO
 from runtime.contract.loader import load_manifest
 from runtime.engine.bank import Bank
 from runtime.fdi.diagnosis import dmatrix_from_manifest
@@ -21,6 +22,7 @@ from runtime.io.scenario import parse_scenario
 from runtime.io.tomlio import read_toml
 from runtime.studies.study import run_study
 
+REPO = Path(__file__).resolve().parents[2]
 CMD = {"offset_deg": 0.5, "amplitude_deg": 0.5, "omega_rad_s": 18.0}
 FLEX = {"target": "flex_seal", "mode": "step", "scale": 2.25}       # the paper's Fig. 7 step
 PRESSURE = {"target": "pressure", "mode": "zero"}                   # the paper's Fig. 6 loss
