@@ -116,8 +116,25 @@ def _summary_line(res: dict) -> str:
     det = res.get("detection_time_s")
     iso = res.get("isolation_time_s")
     ms = (lambda v: "-" if v is None else f"{v * 1e3:.1f} ms")
-    return (f"{res['scenario']}: diagnosis {res['diagnosis']} ({res['signature_text']}), "
+    line = (f"{res['scenario']}: diagnosis {res['diagnosis']} ({res['signature_text']}), "
             f"detected {ms(det)}, isolated {ms(iso)} after the fault")
+    seq = res.get("diagnoses") or []
+    if len(seq) > 1:                          # faults in sequence: each, in order
+        line += "\n  in order: " + ", ".join(
+            f"{d['fault']} from {d['start_s']:.3f} s"
+            + (f" ({ms(d['isolation_time_s'])} after its fault)"
+               if d.get("isolation_time_s") is not None else "")
+            + (f", cleared at {d['cleared_at_s']:.3f} s" if d["cleared_at_s"] is not None else "")
+            for d in seq)
+    return line
+
+
+def _warn_evidence(command: str, res: dict) -> None:
+    """Warn on the console when the data were too short for a diagnosis to mean anything."""
+    ev = res.get("evidence") or {}
+    if ev and not ev["sufficient"]:
+        print(f"ehafdd {command}: warning: too little data, diagnosis {res['diagnosis']}: "
+              f"{ev['reason']}", file=sys.stderr)
 
 
 def cmd_study(args) -> int:
@@ -130,6 +147,7 @@ def cmd_study(args) -> int:
         scenario = dataclasses.replace(scenario, model=model)
     res = run_study(scenario, args.out, args.config, figures=not args.no_figures,
                     recording=not args.no_recording)
+    _warn_evidence("study", res)
     print(_summary_line(res))
     print(f"wrote {Path(args.out) / 'result.json'}")
     return 0
@@ -152,6 +170,7 @@ def cmd_diagnose(args) -> int:
     for g in info["gaps"]:
         print(f"ehafdd diagnose: warning: line {g['line']}: {g['missing_samples']} samples missing "
               f"after t = {g['t_s']:.6g} s (filled as missing samples)", file=sys.stderr)
+    _warn_evidence("diagnose", res)
     print(f"{res['scenario']}: diagnosis {res['diagnosis']} ({res['signature_text']})")
     print(f"wrote {Path(args.out) / 'result.json'}")
     return 0
@@ -200,8 +219,14 @@ def cmd_campaign(args) -> int:
         for t in ("threshold", "combined"):
             v = tests[t]
             iso = "-" if v["correct_isolation"] is None else f"{100 * v['correct_isolation']:.1f} %"
-            print(f"  {name:>8} {TEST_TITLES[t]:>16}: correct isolation {iso}, "
-                  f"{v['false_alarms']} false alarm(s) in {v['fault_free_hours']} h")
+            fa = (f"{v['false_alarms']} false alarm(s) in {v['fault_free_hours']} h"
+                  if v["false_alarms"] is not None else "false alarms unknown (no fault-free "
+                  "time)")
+            print(f"  {name:>8} {TEST_TITLES[t]:>16}: correct isolation {iso}, {fa}")
+    reasons = sorted({v["reason"] for tests in s["verdict"].values() for v in tests.values()
+                      if v.get("reason")})
+    for r in reasons:
+        print(f"ehafdd campaign: note: {r}", file=sys.stderr)
     out = Path(args.out)
     print(f"wrote {out / 'summary.json'}, {out / 'summary.md'}, {out / 'bank-designed.toml'} "
           f"and {len(s['roc_png'])} ROC PNGs")

@@ -25,7 +25,8 @@ from ..errors import ScenarioError
 from ..fdi.health import DropoutTracker, ExcitationMonitor, innovation_consistency
 from ..io.plant import plant_record, plant_vector
 from ..io.recording import RecordingWriter, read_recording, to_model_rate
-from ..fdi.residuals import Evaluation, evaluate
+from ..fdi.diagnosis import NONE, UNKNOWN
+from ..fdi.residuals import Evaluation, evaluate, evidence
 from ..io.scenario import Scenario
 from ..engine.truth import Schedule, SensorFault, Truth
 
@@ -258,12 +259,14 @@ def _display(manifest_entry: dict, value: float) -> float:
     return value * manifest_entry["display_factor"]
 
 
-def verdict(bank: Bank, data: StudyData) -> tuple[str, str, dict, list[dict]]:
+def verdict(bank: Bank, data: StudyData, fault_start: float | None = None
+            ) -> tuple[str, str, dict, list[dict]]:
     """The final diagnosis with its reason, the dropout report and the innovation consistency.
 
     A measurement missing for longer than ``dropout_s`` is reported as a fault of its sensor
     (it is not left to the parameter flags, which a long dropout leaves untouched); a
-    numerically diverged estimator makes the diagnosis ``unknown`` unless a dropout explains it.
+    numerically diverged estimator makes the diagnosis ``unknown`` unless a dropout explains it;
+    ``none`` from too little data (:func:`runtime.fdi.residuals.evidence`) is ``unknown``.
     """
     rc = bank.config.residuals
     ev = data.evaluation
@@ -279,10 +282,51 @@ def verdict(bank: Bank, data: StudyData) -> tuple[str, str, dict, list[dict]]:
         return dropped[0], f"dropout of {dropped[0]} longer than {rc.dropout_s} s", drops, consistency
     if len(dropped) > 1:
         return "unknown", f"dropouts of {', '.join(dropped)}", drops, consistency
+    flagged = flag_diagnosis(ev)
     if ev.invalid_estimators:
-        return ev.diagnosis, f"estimator(s) {', '.join(ev.invalid_estimators)} diverged: their " \
+        return flagged, f"estimator(s) {', '.join(ev.invalid_estimators)} diverged: their " \
             "flags are invalid", drops, consistency
-    return ev.diagnosis, "flags", drops, consistency
+    enough = data_evidence(bank, data, fault_start)
+    if flagged == NONE and not enough["sufficient"]:         # no evidence is not "no fault"
+        return UNKNOWN, f"too little data: {enough['reason']}", drops, consistency
+    seq = ev.sequence or {}
+    if len(seq.get("holding", [])) > 1:
+        steps = "; ".join(f"{d['fault']} from {d['start_s']:.4f} s (isolated on "
+                          + ("its signature" if d["isolated_on"] == "signature" else
+                             f"the flags {'+'.join(d['isolated_on'])} does not explain")
+                          + ")" for d in seq["diagnoses"] if d["fault"] in seq["holding"])
+        return flagged, f"flags: faults in sequence, all holding at the end: {steps}", drops, \
+            consistency
+    return flagged, "flags", drops, consistency
+
+
+def _diagnoses(scenario: Scenario | None, ev: Evaluation) -> list[dict]:
+    """The settled diagnoses in order, each with the start of the scenario's fault on that
+    target (the first one starting before it) and the isolation delay from it."""
+    out = []
+    for d in (ev.sequence["diagnoses"] if ev.sequence else []):
+        d = dict(d)
+        if scenario is not None:
+            starts = [f.start_s for f in scenario.faults
+                      if f.target == d["fault"] and f.start_s <= d["start_s"] + 1e-12]
+            d["fault_start_s"] = max(starts) if starts else None
+            d["isolation_time_s"] = (d["start_s"] - d["fault_start_s"]) if starts else None
+        out.append(d)
+    return out
+
+
+def flag_diagnosis(ev: Evaluation) -> str:
+    """What the flags say holds at the end: faults in sequence joined by ``+``
+    (:mod:`runtime.fdi.sequence`); for a single fault the paper's single-fault logic."""
+    return ev.sequence["diagnosis"] if ev.sequence else ev.diagnosis
+
+
+def data_evidence(bank: Bank, data: StudyData, fault_start: float | None = None) -> dict:
+    """:func:`runtime.fdi.residuals.evidence` of one run with the bank's residual settings."""
+    rc = bank.config.residuals
+    t0 = float(data.t[0]) if len(data.t) else 0.0
+    return evidence(data.n_samples, bank.T, t0, rc.warmup_s, rc.persistence_s, rc.settle_s,
+                    fault_start)
 
 
 def result_dict(scenario: Scenario | None, bank: Bank, data: StudyData,
@@ -301,7 +345,7 @@ def result_dict(scenario: Scenario | None, bank: Bank, data: StudyData,
                                           "unit": states[idx[j]]["display_unit"]}
                              for j in range(len(idx))} for ei, e in enumerate(bank.names)}
     fault_start = scenario.fault_start_s if scenario else None
-    diagnosis, reason, drops, consistency = verdict(bank, data)
+    diagnosis, reason, drops, consistency = verdict(bank, data, fault_start)
     rel = (lambda x: None if x is None or fault_start is None else x - fault_start)
     out = {
         "scenario": scenario.name if scenario else None,
@@ -309,7 +353,10 @@ def result_dict(scenario: Scenario | None, bank: Bank, data: StudyData,
         "expected": scenario.expected() if scenario else None,
         "diagnosis": diagnosis,
         "diagnosis_reason": reason,
-        "flag_diagnosis": ev.diagnosis,
+        "evidence": data_evidence(bank, data, fault_start),
+        "flag_diagnosis": flag_diagnosis(ev),
+        "single_fault_diagnosis": ev.diagnosis,
+        "diagnoses": _diagnoses(scenario, ev),
         "correct": (diagnosis == scenario.expected()) if scenario else None,
         "signature": dm.signature_dict(ev.signature),
         "signature_text": dm.format_row(ev.signature),
@@ -323,7 +370,8 @@ def result_dict(scenario: Scenario | None, bank: Bank, data: StudyData,
         "first_alarm": ev.first_alarm,
         "first_alarm_at_s": ev.first_alarm_at,
         "false_alarm": bool(ev.first_flag_at is not None and (fault_start is None or ev.first_flag_at < fault_start)),
-        "timeline": [{"t_s": tt, "candidate": c} for tt, c in ev.timeline],
+        "timeline": [{"t_s": tt, "candidate": c} for tt, c in
+                     (ev.sequence["timeline"] if ev.sequence else ev.timeline)],
         "estimates": estimates,
         "estimates_last_sample": {e: {faults[j]: float(last[ei, j]) for j in range(len(idx))}
                                   for ei, e in enumerate(bank.names)},
