@@ -58,7 +58,9 @@ def build_manifest(spec: ModelSpec, files: dict[str, str], layout: dict[str, int
                               noise_std=m.noise_std) for m in spec.measurements],
         "constants": [{"name": c.name, "value": c.value, "unit": c.unit, "why": c.why,
                        "display_unit": c.display_unit or c.unit,
-                       "display_factor": c.display_factor if c.display_unit else 1.0}
+                       "display_factor": c.display_factor if c.display_unit else 1.0,
+                       "calibrate": (None if c.calibrate is None
+                                     else [float(c.calibrate[0]), float(c.calibrate[1])])}
                       for c in spec.constants],
         "bank": [{"name": e.name, "measurements": list(e.measurements),
                   "measurement_indices": [meas_names.index(x) for x in e.measurements],

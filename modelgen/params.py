@@ -27,12 +27,37 @@ EHA_CONSTANTS: tuple[Constant, ...] = (
     Constant("C1g", 0.1257, "m^3/s/A", "servo valve flow gain at zero load pressure (151 L/min at rated 20 mA)"),
     Constant("C2g", 2.0e-11, "m^3/s/Pa", "flow-pressure coefficient (valve centre leakage plus piston leakage)"),
     Constant("Ps", 21.0e6, "Pa", "supply pressure of the hydraulic power unit"),
-    Constant("wv", 503.0, "rad/s", "servo valve first-order bandwidth, 80 Hz"),
+    Constant("wv", 503.0, "rad/s", "servo valve bandwidth as an effective first-order lag, 80 Hz "
+             "(a second-order valve is matched by the lag of equal group delay; calibrated)"),
     Constant("Ksd_nom", 800.0 * KGFM_PER_DEG, "N*m/rad", "nominal flex-seal stiffness, 800 kgf*m/deg (paper)",
              "kgf*m/deg", 1.0 / KGFM_PER_DEG),
     Constant("beta_nom", 7000.0 * KGF_PER_CM2, "Pa", "nominal bulk modulus, 7000 kgf/cm^2 (paper)",
              "kgf/cm^2", 1.0 / KGF_PER_CM2),
 )
+
+# The estimator's Coulomb friction: nominal 0 (the datasheet knows none), calibrated from a
+# recording; the model uses the smoothed sign ``tanh(v / v_coulomb)`` so the EKF Jacobian and the
+# calibration gradient exist at v = 0.
+ESTIMATOR_EXTRA_CONSTANTS: tuple[Constant, ...] = (
+    Constant("Fc", 0.0, "N", "Coulomb friction of the seals (nominal 0; calibrated)"),
+    Constant("v_coulomb", 2.0e-3, "m/s", "velocity scale of the smoothed Coulomb sign "
+             "tanh(v / v_coulomb): 2 mm/s, 1.6 % of the paper's peak rod speed"),
+)
+
+# Which estimator constants calibration may move, and in which physical range (SI).  Held: lT
+# (geometry; only Ksd/lT^2 is seen), Ps (measured by the power unit; weakly seen through the
+# orifice factor), v_coulomb (a smoothing choice), and the augmented parameters' nominals Ksd_nom
+# and beta_nom (datasheet values: calibrating them would absorb a fault into the nominal).
+CALIBRATION_BOUNDS: dict[str, tuple[float, float]] = {
+    "m": (0.5 * J_O / L_T**2, 2.0 * J_O / L_T**2),
+    "A": (0.8 * 4.5e-3, 1.25 * 4.5e-3),
+    "Vo": (0.4 * 7.28e-4, 2.5 * 7.28e-4),
+    "beq": (0.1 * 6.0e4, 5.0 * 6.0e4),
+    "C1g": (0.5 * 0.1257, 2.0 * 0.1257),
+    "C2g": (0.0, 50 * 2.0e-11),
+    "wv": (0.2 * 503.0, 3.0 * 503.0),
+    "Fc": (-2.0e3, 2.0e4),
+}
 
 TRUTH_CONSTANTS: tuple[Constant, ...] = EHA_CONSTANTS + (
     Constant("stroke", 0.070, "m", "rod stroke limit +-70 mm (+-5 deg of nozzle angle)"),

@@ -77,7 +77,12 @@ class Measurement(Quantity):
 
 @dataclass(frozen=True)
 class Constant:
-    """A constant model parameter: value in SI, unit, and a one-line justification."""
+    """A constant model parameter: value in SI, unit, and a one-line justification.
+
+    ``calibrate`` declares the constant *calibratable*: ``(lo, hi)``, the physical range in SI
+    that ``ehafdd calibrate`` may move it in (``None``, the default: held at ``value``; the
+    nominals of augmented parameters are always held, so a fault is never absorbed into them).
+    """
 
     name: str
     value: float
@@ -85,6 +90,7 @@ class Constant:
     why: str
     display_unit: str | None = None
     display_factor: float = 1.0
+    calibrate: tuple[float, float] | None = None
 
 
 @dataclass(frozen=True)
@@ -191,6 +197,10 @@ class ModelSpec:
     def constant_values(self) -> dict[str, float]:
         return {c.name: c.value for c in self.constants}
 
+    def calibratable(self) -> tuple[Constant, ...]:
+        """Constants declared calibratable (``Constant.calibrate``), in declaration order."""
+        return tuple(c for c in self.constants if c.calibrate is not None)
+
     def measurement(self, name: str) -> Measurement:
         for m in self.measurements:
             if m.name == name:
@@ -226,6 +236,22 @@ def validate(spec: ModelSpec) -> None:
             if isinstance(item, Quantity) and not (item.scale > 0 and math.isfinite(item.scale)):
                 raise ModelSpecError(f"{spec.name}.{group}.{item.name}.scale: expected a positive "
                                      f"finite number, got {item.scale!r}")
+    held = {p.nominal for p in spec.parameters}
+    for c in spec.constants:
+        if c.calibrate is None:
+            continue
+        where = f"{spec.name}.constants.{c.name}.calibrate"
+        try:
+            lo, hi = (float(b) for b in c.calibrate)
+        except (TypeError, ValueError):
+            raise ModelSpecError(f"{where}: expected (lo, hi) in SI, got {c.calibrate!r}") from None
+        if not (math.isfinite(lo) and math.isfinite(hi) and lo <= c.value <= hi and lo < hi):
+            raise ModelSpecError(f"{where}: expected finite lo <= value ({c.value!r}) <= hi with "
+                                 f"lo < hi, got {c.calibrate!r}")
+        if c.name in held:
+            raise ModelSpecError(f"{where}: {c.name!r} is the nominal of an augmented parameter; "
+                                 "it must stay at its datasheet value (a fault would be absorbed "
+                                 "into it): remove calibrate")
     for p in spec.parameters:
         if p.nominal not in {c.name for c in spec.constants}:
             raise ModelSpecError(f"{spec.name}.parameters.{p.name}.nominal: {p.nominal!r} is not "

@@ -13,7 +13,7 @@
 #define EHA_NY 2
 #define EHA_NU 1
 #define EHA_NW 1
-#define EHA_NP 11
+#define EHA_NP 13
 #define EHA_NEST 3
 #define EHA_STATE_LEN 45
 

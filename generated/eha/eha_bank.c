@@ -23,7 +23,7 @@ static inline double ehafdd_fmax(double a, double b) { return a != a ? b : b != 
 #define SZ_ARG 10
 #define SZ_RES 6
 #define SZ_IW 1
-#define SZ_W 52
+#define SZ_W 55
 #define OFF_Z 0
 #define OFF_P 5
 #define OFF_W 30

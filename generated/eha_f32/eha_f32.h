@@ -16,7 +16,7 @@
 #define EHA_F32_NY 2
 #define EHA_F32_NU 1
 #define EHA_F32_NW 1
-#define EHA_F32_NP 11
+#define EHA_F32_NP 13
 #define EHA_F32_NEST 3
 #define EHA_F32_STATE_LEN 45
 

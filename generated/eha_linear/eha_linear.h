@@ -13,7 +13,7 @@
 #define EHA_LINEAR_NY 2
 #define EHA_LINEAR_NU 1
 #define EHA_LINEAR_NW 0
-#define EHA_LINEAR_NP 11
+#define EHA_LINEAR_NP 13
 #define EHA_LINEAR_NEST 3
 #define EHA_LINEAR_STATE_LEN 44
 

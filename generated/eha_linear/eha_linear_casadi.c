@@ -79,11 +79,11 @@ static const casadi_int casadi_s1[3] = {5, 5, 1};
 static const casadi_int casadi_s2[3] = {0, 1, 1};
 static const casadi_int casadi_s3[3] = {1, 1, 1};
 static const casadi_int casadi_s4[3] = {2, 1, 1};
-static const casadi_int casadi_s5[3] = {11, 1, 1};
+static const casadi_int casadi_s5[3] = {13, 1, 1};
 static const casadi_int casadi_s6[3] = {2, 2, 1};
 static const casadi_int casadi_s7[3] = {2, 5, 1};
 
-/* eha_linear_e1_step_m0:(z[5],P[5x5],w[0],u,y[2],p[11],q[5],r[2],lo[5],hi[5])->(z_new[5],P_new[5x5],w_next[0],nu[2],S[2x2],nis) */
+/* eha_linear_e1_step_m0:(z[5],P[5x5],w[0],u,y[2],p[13],q[5],r[2],lo[5],hi[5])->(z_new[5],P_new[5x5],w_next[0],nu[2],S[2x2],nis) */
 static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
@@ -428,7 +428,7 @@ int eha_linear_e1_step_m0_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, cas
   return 0;
 }
 
-/* eha_linear_e1_step_m1:(z[5],P[5x5],w[0],u,y[2],p[11],q[5],r[2],lo[5],hi[5])->(z_new[5],P_new[5x5],w_next[0],nu[2],S[2x2],nis) */
+/* eha_linear_e1_step_m1:(z[5],P[5x5],w[0],u,y[2],p[13],q[5],r[2],lo[5],hi[5])->(z_new[5],P_new[5x5],w_next[0],nu[2],S[2x2],nis) */
 static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
@@ -904,7 +904,7 @@ int eha_linear_e1_step_m1_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, cas
   return 0;
 }
 
-/* eha_linear_e1_step_m2:(z[5],P[5x5],w[0],u,y[2],p[11],q[5],r[2],lo[5],hi[5])->(z_new[5],P_new[5x5],w_next[0],nu[2],S[2x2],nis) */
+/* eha_linear_e1_step_m2:(z[5],P[5x5],w[0],u,y[2],p[13],q[5],r[2],lo[5],hi[5])->(z_new[5],P_new[5x5],w_next[0],nu[2],S[2x2],nis) */
 static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
@@ -1376,7 +1376,7 @@ int eha_linear_e1_step_m2_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, cas
   return 0;
 }
 
-/* eha_linear_e1_step_m3:(z[5],P[5x5],w[0],u,y[2],p[11],q[5],r[2],lo[5],hi[5])->(z_new[5],P_new[5x5],w_next[0],nu[2],S[2x2],nis) */
+/* eha_linear_e1_step_m3:(z[5],P[5x5],w[0],u,y[2],p[13],q[5],r[2],lo[5],hi[5])->(z_new[5],P_new[5x5],w_next[0],nu[2],S[2x2],nis) */
 static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
@@ -2014,7 +2014,7 @@ int eha_linear_e1_step_m3_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, cas
   return 0;
 }
 
-/* eha_linear_e2_step_m0:(z[5],P[5x5],w[0],u,y[2],p[11],q[5],r[2],lo[5],hi[5])->(z_new[5],P_new[5x5],w_next[0],nu,S,nis) */
+/* eha_linear_e2_step_m0:(z[5],P[5x5],w[0],u,y[2],p[13],q[5],r[2],lo[5],hi[5])->(z_new[5],P_new[5x5],w_next[0],nu,S,nis) */
 static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
@@ -2355,7 +2355,7 @@ int eha_linear_e2_step_m0_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, cas
   return 0;
 }
 
-/* eha_linear_e2_step_m1:(z[5],P[5x5],w[0],u,y[2],p[11],q[5],r[2],lo[5],hi[5])->(z_new[5],P_new[5x5],w_next[0],nu,S,nis) */
+/* eha_linear_e2_step_m1:(z[5],P[5x5],w[0],u,y[2],p[13],q[5],r[2],lo[5],hi[5])->(z_new[5],P_new[5x5],w_next[0],nu,S,nis) */
 static int casadi_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
@@ -2826,7 +2826,7 @@ int eha_linear_e2_step_m1_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, cas
   return 0;
 }
 
-/* eha_linear_e3_step_m0:(z[5],P[5x5],w[0],u,y[2],p[11],q[5],r[2],lo[5],hi[5])->(z_new[5],P_new[5x5],w_next[0],nu,S,nis) */
+/* eha_linear_e3_step_m0:(z[5],P[5x5],w[0],u,y[2],p[13],q[5],r[2],lo[5],hi[5])->(z_new[5],P_new[5x5],w_next[0],nu,S,nis) */
 static int casadi_f6(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
@@ -3167,7 +3167,7 @@ int eha_linear_e3_step_m0_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, cas
   return 0;
 }
 
-/* eha_linear_e3_step_m1:(z[5],P[5x5],w[0],u,y[2],p[11],q[5],r[2],lo[5],hi[5])->(z_new[5],P_new[5x5],w_next[0],nu,S,nis) */
+/* eha_linear_e3_step_m1:(z[5],P[5x5],w[0],u,y[2],p[13],q[5],r[2],lo[5],hi[5])->(z_new[5],P_new[5x5],w_next[0],nu,S,nis) */
 static int casadi_f7(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
@@ -3634,7 +3634,7 @@ int eha_linear_e3_step_m1_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, cas
   return 0;
 }
 
-/* eha_linear_jacobian_F:(z[5],w[0],u,p[11])->(F[5x5]) */
+/* eha_linear_jacobian_F:(z[5],w[0],u,p[13])->(F[5x5]) */
 static int casadi_f8(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15;
@@ -3805,7 +3805,7 @@ int eha_linear_jacobian_F_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, cas
   return 0;
 }
 
-/* eha_linear_measure:(z[5],p[11])->(y[2],H[2x5]) */
+/* eha_linear_measure:(z[5],p[13])->(y[2],H[2x5]) */
 static int casadi_f9(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1;
   a0=arg[0][0];
@@ -3902,7 +3902,7 @@ int eha_linear_measure_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi
   return 0;
 }
 
-/* eha_linear_model_step:(z[5],w[0],u,p[11])->(z_next[5],w_next[0]) */
+/* eha_linear_model_step:(z[5],w[0],u,p[13])->(z_next[5],w_next[0]) */
 static int casadi_f10(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10;
   a00=arg[0][0];

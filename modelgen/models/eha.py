@@ -9,7 +9,11 @@ Two variants share one builder:
     ``sqrt(1 - sign(i_v) Pm / Ps)``; and the oil-column stiffness carries the two-chamber factor
     :func:`chamber_stiffening`.  Without the lag the beta estimate is dragged to about 0.3x
     nominal; without the orifice term Ksd is misread by up to 2x and beta can go negative;
-    without the chamber factor beta reads a few percent high.
+    without the chamber factor beta reads a few percent high.  For calibration on a real
+    actuator it also carries Coulomb friction ``Fc tanh(v / v_coulomb)`` (nominal ``Fc = 0``, so
+    the datasheet model is unchanged) and treats ``wv`` as the valve's *effective* first-order
+    bandwidth; the constants ``ehafdd calibrate`` may fit are declared with ``calibrate`` bounds
+    (``modelgen.params.CALIBRATION_BOUNDS``).
 ``eha_linear``
     The paper's purely linear model exactly (eq. 2.1-2.3, input ``i_c`` straight into the flow),
     kept so that its limits can be shown.
@@ -17,10 +21,13 @@ Two variants share one builder:
 
 from __future__ import annotations
 
+import dataclasses
+
 import casadi as ca
 
-from ..params import EHA_CONSTANTS, KGF_PER_CM2, KGFM_PER_DEG, SENSOR_NOISE_STD
-from ..spec import AugmentedParameter, Estimator, Measurement, ModelSpec, Quantity
+from ..params import (CALIBRATION_BOUNDS, EHA_CONSTANTS, ESTIMATOR_EXTRA_CONSTANTS, KGF_PER_CM2,
+                      KGFM_PER_DEG, SENSOR_NOISE_STD)
+from ..spec import AugmentedParameter, Constant, Estimator, Measurement, ModelSpec, Quantity
 
 T_SAMPLE = 10e-6   # s, the paper's sample period
 
@@ -51,6 +58,16 @@ BANK = (
     Estimator("E3", ("pm",)),
 )
 
+def calibratable_constants(constants: tuple[Constant, ...],
+                           bounds: dict[str, tuple[float, float]] = CALIBRATION_BOUNDS
+                           ) -> tuple[Constant, ...]:
+    """``constants`` with ``calibrate`` set from ``bounds`` (names not in ``bounds`` are held)."""
+    return tuple(dataclasses.replace(c, calibrate=bounds[c.name]) if c.name in bounds else c
+                 for c in constants)
+
+
+CONSTANTS = calibratable_constants(EHA_CONSTANTS + ESTIMATOR_EXTRA_CONSTANTS)
+
 ORIFICE_FLOOR = 1e-6   # keeps the square root real when |Pm| reaches Ps (valve fully loaded)
 
 
@@ -77,13 +94,19 @@ def chamber_stiffening(s):
     return 1 / ca.fmax(1 - eps**2, 0.05)
 
 
+def coulomb(s):
+    """Coulomb friction force ``Fc tanh(v / v_coulomb)`` (smoothed sign; 0 at nominal Fc = 0)."""
+    return s.Fc * ca.tanh(s.v / s.v_coulomb)
+
+
 def _dynamics(orifice: bool, valve_lag: bool):
     def dynamics(s):
         current = s.i_v if valve_lag else s.i_c
         stiff = chamber_stiffening(s) if orifice else 1
         return {
             "x": s.v,
-            "v": (-s.Ksd / s.lT**2 * s.x - s.beq * s.v + s.A * s.Pm) / s.m,
+            "v": (-s.Ksd / s.lT**2 * s.x - s.beq * s.v - (coulomb(s) if orifice else 0)
+                  + s.A * s.Pm) / s.m,
             "Pm": 4 * s.beta / s.Vo * stiff
             * (valve_flow(s, current, orifice) - s.A * s.v - s.C2g * s.Pm),
         }
@@ -113,7 +136,7 @@ def make_eha(name: str = "eha", *, orifice: bool = True, valve_lag: bool = True)
                                "mA", 1e3),) if valve_lag else (),
         input_dynamics=_valve_lag if valve_lag else None,
         measurements=MEASUREMENTS,
-        constants=EHA_CONSTANTS,
+        constants=CONSTANTS,
         dynamics=_dynamics(orifice, valve_lag),
         measure=_measure,
         bank=BANK,
