@@ -34,9 +34,19 @@ def available_models() -> list[str]:
     return sorted(p.parent.name for p in root.glob("*/manifest.json"))
 
 
-def load_manifest(model: str, verify: bool = True) -> dict:
-    """Read ``generated/<model>/manifest.json``; with ``verify``, check every file's sha256."""
-    folder = generated_dir() / model
+def model_folder(model: str | Path) -> Path:
+    """The folder of a generated model: ``generated/<model>``, or ``model`` itself when it is a
+    path to a folder (a variant generated elsewhere, e.g. a calibrated one in the cache; its last
+    component is the model's name, as in ``generated/``)."""
+    text = str(model)
+    if isinstance(model, Path) or os.sep in text or (os.altsep and os.altsep in text):
+        return Path(model)
+    return generated_dir() / text
+
+
+def load_manifest(model: str | Path, verify: bool = True) -> dict:
+    """Read ``<model folder>/manifest.json``; with ``verify``, check every file's sha256."""
+    folder = model_folder(model)
     path = folder / "manifest.json"
     if not path.is_file():
         have = ", ".join(available_models()) or "none"
@@ -50,13 +60,14 @@ def load_manifest(model: str, verify: bool = True) -> dict:
         raise StaleGeneratedError(f"{path}: format_version {manifest.get('format_version')!r}, "
                                   f"this runtime reads {FORMAT_VERSION}; {REGENERATE}")
     if verify:
+        where = f"generated/{model}" if folder == generated_dir() / str(model) else str(folder)
         for name, digest in manifest.get("files", {}).items():
             f = folder / name
             if not f.is_file():
-                raise StaleGeneratedError(f"generated/{model}/{name} is missing; {REGENERATE}")
+                raise StaleGeneratedError(f"{where}/{name} is missing; {REGENERATE}")
             if hashlib.sha256(f.read_bytes()).hexdigest() != digest:
                 raise StaleGeneratedError(
-                    f"generated/{model}/{name} does not match its manifest (edited or corrupted); "
+                    f"{where}/{name} does not match its manifest (edited or corrupted); "
                     f"{REGENERATE}")
     return manifest
 
@@ -75,14 +86,14 @@ def _load_cdll(path: str) -> ctypes.CDLL:
     return ctypes.CDLL(path)
 
 
-def library_path(model: str, manifest: dict | None = None) -> Path:
+def library_path(model: str | Path, manifest: dict | None = None) -> Path:
     """Build (or find in the cache) the shared library of ``model``; return its path."""
     manifest = manifest or load_manifest(model)
-    folder = generated_dir() / model
-    return build_library(model, folder, manifest["library"]["sources"])
+    folder = model_folder(model)
+    return build_library(folder.name, folder, manifest["library"]["sources"])
 
 
-def load_library(model: str, path: str | Path | None = None) -> tuple[ctypes.CDLL, dict, Path]:
+def load_library(model: str | Path, path: str | Path | None = None) -> tuple[ctypes.CDLL, dict, Path]:
     """Load ``model``'s library (built if needed) and return ``(cdll, manifest, path)``.
 
     Workers in other processes pass the ``path`` they were given (ctypes handles do not pickle).

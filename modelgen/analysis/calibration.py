@@ -1,0 +1,855 @@
+"""Calibration: grey-box identification of a model's constants from fault-free recordings.
+
+Takes arrays (time, inputs, measurements) and a :class:`~modelgen.spec.ModelSpec`; never the
+runtime.  The method (justified in ``docs/calibration.md``):
+
+1. **Grid.**  The recording (e.g. 100 kHz) is block-averaged onto a grid of step ``h`` (default
+   100 us): inputs are averaged over the block they act on, measurements over the block they
+   observe, and the model output is compared with the matching linear interpolation of the
+   simulated output, so the averaging costs no bias and divides the sensor noise by sqrt(h/T).
+2. **Model.**  The estimator's continuous-time dynamics with every augmented parameter held at its
+   nominal constant (``Ksd = Ksd_nom``, ``beta = beta_nom``: a fault is never absorbed into the
+   constants), integrated by RK4 on the grid.
+3. **Equation-error start.**  States that are measured, or are the derivative of a measured state,
+   are reconstructed with Savitzky-Golay filters; the constants minimising the error of the state
+   equations (a small bounded least-squares problem, scipy) start the output-error fit.
+4. **Output error, multiple shooting.**  Node states every ``node_s`` (default 1 ms) are free;
+   continuity is a constraint; the weighted sum of squared output errors is minimised by IPOPT
+   (CasADi, exact Hessian) with every constant scaled to O(1) and bounded by its declared range.
+5. **What the data identifies.**  The scaled, noise-weighted output sensitivity of every constant
+   (the fitted ones, the held ones and the augmented parameters' nominals) is decomposed by SVD:
+   near-null directions are the symmetries (``{beta_nom, Vo}``: only ``beta/Vo`` is seen) and
+   calibratable constants whose direction the data does not resolve are held and reported.
+6. **Honest uncertainty.**  The residuals at 100 kHz are strongly autocorrelated (model error and
+   the closed loop), so the Gauss-Newton covariance is replaced by the sandwich
+   ``B^-1 Omega B^-1`` with ``Omega`` the Newey-West (Bartlett) long-run covariance of the score
+   contributions, bandwidth by Andrews' AR(1) plug-in rule; intervals are +-1.96 std.
+7. **Checks.**  Fit % per channel (``100 (1 - |y - y_hat| / |y - mean y|)``) and the coloured part
+   of the residual relative to the sensor noise, on the fit and the validation recordings; a poor
+   fit or coloured residuals is a warning (a fault in the recording must not become the nominal).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import time
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from ..errors import ModelSpecError
+from ..spec import ModelSpec, Symbols
+
+
+class CalibrationRefused(ModelSpecError):
+    """The data cannot calibrate what was asked (too short, not excited, unknown constant)."""
+
+
+@dataclass(frozen=True)
+class Data:
+    """One recording as arrays: ``t`` (n,) s, ``u`` (n, n_u) inputs, ``y`` (n, n_y) measurements,
+    in the spec's order and SI units; ``name`` and ``sha256`` identify it in the report."""
+
+    name: str
+    t: np.ndarray
+    u: np.ndarray
+    y: np.ndarray
+    sha256: str = ""
+
+
+@dataclass(frozen=True)
+class Options:
+    """Numerical choices (defaults justified in docs/calibration.md)."""
+
+    grid_s: float = 1e-4          # RK4 step and comparison grid
+    node_s: float = 1e-3          # multiple-shooting node spacing
+    min_duration_s: float = 0.1   # shorter recordings are refused
+    max_scaled_std: float = 0.05  # a constant is identified when its std <= this x its scale
+    max_condition: float = 1e4    # condition number of the fitted sensitivity columns
+    min_fit_pct: float = 90.0     # fit % per channel below which the fit is called poor
+    max_colour: float = 3.0       # coloured residual RMS / white residual RMS above which it warns
+    max_iter: int = 200
+    excitation_factor: float = 5.0   # input std must exceed this x its sensor noise
+
+
+@dataclass
+class _Prepared:
+    name: str
+    U: np.ndarray        # (n_u, G) block-mean inputs on the grid
+    Y: np.ndarray        # (n_y, G) block-mean measurements, block j observing (t_j, t_j+1]
+    S0: np.ndarray       # (n_s, G + 1) reconstructed states on the grid (scaled), NaN unknown
+    N: int               # shooting intervals
+    h: float
+    sub: int
+    t0: float
+    sha256: str
+
+
+# -- the model as CasADi functions ----------------------------------------------------------------
+
+@dataclass
+class _Model:
+    spec: ModelSpec
+    names: list[str]           # integrated states: physical states then input states
+    scales: np.ndarray         # their scales
+    n_phys: int
+    const_names: list[str]
+    const_scales: np.ndarray
+    ode: ca.Function           # (s SI, u, p SI) -> sdot SI
+    out: ca.Function           # (s SI, p SI) -> y SI
+    sigma: np.ndarray          # declared per-sample noise std of each measurement
+
+
+def _const_scale(c) -> float:
+    if c.value != 0:
+        return abs(c.value)
+    if c.calibrate is not None:
+        return max(abs(c.calibrate[0]), abs(c.calibrate[1])) / 10 or 1.0
+    return 1.0
+
+
+def _model(spec: ModelSpec) -> _Model:
+    phys = list(spec.states)
+    inst = list(spec.input_states)
+    names = [q.name for q in phys + inst]
+    s = ca.SX.sym("s", len(names))
+    u = ca.SX.sym("u", len(spec.inputs))
+    p = ca.SX.sym("p", len(spec.constants))
+    const_index = {c.name: i for i, c in enumerate(spec.constants)}
+    sym = {n: s[i] for i, n in enumerate(names)}
+    sym.update({q.name: p[const_index[q.nominal]] for q in spec.parameters})
+    sym.update({q.name: u[i] for i, q in enumerate(spec.inputs)})
+    sym.update({c.name: p[i] for i, c in enumerate(spec.constants)})
+    ns = Symbols(sym)
+    dyn = spec.dynamics(ns)
+    rates = [dyn[q.name] for q in phys]
+    if inst:
+        idyn = spec.input_dynamics(ns)
+        rates += [idyn[q.name] for q in inst]
+    meas = spec.measure(ns)
+    y = [meas[m.name] for m in spec.measurements]
+    return _Model(spec, names, np.array([q.scale for q in phys + inst]), len(phys),
+                  [c.name for c in spec.constants],
+                  np.array([_const_scale(c) for c in spec.constants]),
+                  ca.Function("ode", [s, u, p], [ca.vertcat(*rates)]),
+                  ca.Function("out", [s, p], [ca.vertcat(*y)]),
+                  np.array([max(m.noise_std, 1e-12 * m.scale) for m in spec.measurements]))
+
+
+def _interval(md: _Model, M: int, h: float, sub: int) -> ca.Function:
+    """RK4 over M grid steps from scaled node state; returns (end state scaled, outputs matched
+    to the M measurement blocks of the interval, in SI)."""
+    n_s, n_u, n_p = len(md.names), len(md.spec.inputs), len(md.const_names)
+    z = ca.SX.sym("z", n_s)
+    U = ca.SX.sym("U", n_u, M)
+    q = ca.SX.sym("q", n_p)                    # scaled constants
+    S = ca.DM(md.scales)
+    p = ca.DM(md.const_scales) * q
+
+    def f(a, uj):
+        return md.ode(a, uj, p)
+    x = S * z
+    ys = [md.out(x, p)]
+    for j in range(M):
+        k1 = f(x, U[:, j])
+        k2 = f(x + h / 2 * k1, U[:, j])
+        k3 = f(x + h / 2 * k2, U[:, j])
+        k4 = f(x + h * k3, U[:, j])
+        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        ys.append(md.out(x, p))
+    a = (sub + 1) / (2 * sub)                  # mean offset of the block's samples
+    Yhat = ca.horzcat(*[(1 - a) * ys[j] + a * ys[j + 1] for j in range(M)])
+    return ca.Function("interval", [z, U, q], [x / S, Yhat])
+
+
+# -- data preparation -----------------------------------------------------------------------------
+
+def _block_mean(a: np.ndarray, sub: int, G: int, offset: int = 0) -> np.ndarray:
+    return a[offset:offset + G * sub].reshape(G, sub, -1).mean(axis=1)
+
+
+def recording_sha256(path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _check_data(spec: ModelSpec, d: Data, opt: Options) -> float:
+    n_u, n_y = len(spec.inputs), len(spec.measurements)
+    t, u, y = np.asarray(d.t, float), np.asarray(d.u, float), np.asarray(d.y, float)
+    if u.ndim != 2 or u.shape[1] != n_u or y.ndim != 2 or y.shape[1] != n_y or \
+            not (len(t) == len(u) == len(y)):
+        raise CalibrationRefused(f"{d.name}: expected t (n,), inputs (n, {n_u}) and measurements "
+                                 f"(n, {n_y}); got {t.shape}, {u.shape}, {y.shape}")
+    if len(t) < 3:
+        raise CalibrationRefused(f"{d.name}: {len(t)} samples; record at least "
+                                 f"{opt.min_duration_s} s")
+    dt = float(np.median(np.diff(t)))
+    duration = t[-1] - t[0]
+    if duration < opt.min_duration_s * (1 - 1e-9):
+        raise CalibrationRefused(
+            f"{d.name}: the recording is {duration:.4g} s long; calibration needs at least "
+            f"{opt.min_duration_s} s of fault-free motion (record longer, e.g. a study with "
+            "duration_s = 0.5)")
+    if not (np.all(np.isfinite(u)) and np.all(np.isfinite(y))):
+        raise CalibrationRefused(f"{d.name}: non-finite values; calibration needs a complete "
+                                 "recording (cut the gap out or record again)")
+    for i, q in enumerate(spec.inputs):
+        noise = getattr(q, "noise_std", 0.0) or 0.0
+        spread = float(np.std(u[:, i]))
+        if spread <= opt.excitation_factor * max(noise, 1e-12 * q.scale):
+            raise CalibrationRefused(
+                f"{d.name}: input {q.name} barely moves (std {spread:.3g} {q.unit}, sensor noise "
+                f"{noise:.3g} {q.unit}): the recording does not excite the actuator. Record a "
+                "moving command, e.g. a study with [command] offset_deg = 0.3, amplitude_deg = "
+                "1.0, omega_rad_s = 25 for 0.5 s or more")
+    return dt
+
+
+def _prepare(md: _Model, d: Data, opt: Options) -> _Prepared:
+    dt = _check_data(md.spec, d, opt)
+    sub = max(1, int(round(opt.grid_s / dt)))
+    h = sub * dt
+    M = max(1, int(round(opt.node_s / h)))
+    n = len(d.t)
+    G = ((n - 1) // sub) // M * M
+    N = G // M
+    U = _block_mean(np.asarray(d.u, float), sub, G).T
+    Y = _block_mean(np.asarray(d.y, float), sub, G, offset=1).T
+    S0 = _reconstruct(md, d, sub, G, h, U)
+    return _Prepared(d.name, U, Y, S0, N, h, sub, float(d.t[0]), d.sha256)
+
+
+def _reconstruct(md: _Model, d: Data, sub: int, G: int, h: float, U: np.ndarray) -> np.ndarray:
+    """Grid-point states (scaled) from the measurements where the structure allows; else NaN.
+
+    A state is reconstructed when a measurement is that state (Savitzky-Golay smoothing over
+    about 2 ms); a state that is the derivative of a reconstructed one (``d x / dt = v``) by the
+    Savitzky-Golay derivative; input states by simulating their input-driven dynamics with the
+    nominal constants.
+    """
+    from scipy.signal import savgol_filter
+    n_s = len(md.names)
+    y = np.asarray(d.y, float)
+    dt = h / sub
+    win = max(7, int(round(2e-3 / dt)) | 1)
+    win = min(win, (len(y) - 1) | 1 if len(y) % 2 == 0 else len(y))
+    idx = np.arange(G + 1) * sub
+    X = np.full((n_s, G + 1), np.nan)
+    p0 = np.array([c.value for c in md.spec.constants])
+    rng = np.random.default_rng(0)
+    probes = [md.scales * rng.standard_normal(n_s) for _ in range(3)]
+    for j, _ in enumerate(md.spec.measurements):
+        i = _unit_row([_out_row(md, pr, p0, j) for pr in probes])
+        if i is not None and np.all(np.isnan(X[i])):
+            X[i] = savgol_filter(y[:, j], win, 3, mode="interp")[idx]
+            for k in range(md.n_phys):     # d s_i / dt = s_k exactly -> s_k = derivative
+                if k != i and _unit_row([_ode_row(md, pr, p0, i) for pr in probes]) == k \
+                        and np.all(np.isnan(X[k])):
+                    X[k] = savgol_filter(y[:, j], win, 3, deriv=1, delta=dt, mode="interp")[idx]
+    if md.n_phys < n_s:               # input states: simulate with nominal constants
+        X[md.n_phys:] = _input_states(md, U, h, p0)
+    return X / md.scales[:, None]
+
+
+def _input_states(md: _Model, U: np.ndarray, h: float, p: np.ndarray) -> np.ndarray:
+    """Input states on the grid (n_w, G + 1) from zero, RK4 with the inputs held per block.
+
+    Valid because input dynamics depend on inputs, input states and constants only."""
+    n_s, n_w = len(md.names), len(md.names) - md.n_phys
+    w = ca.SX.sym("w", n_w)
+    u = ca.SX.sym("u", U.shape[0])
+    f = lambda a: md.ode(ca.vertcat(ca.DM.zeros(md.n_phys), a), u, p)[md.n_phys:]  # noqa: E731
+    k1 = f(w)
+    k2 = f(w + h / 2 * k1)
+    k3 = f(w + h / 2 * k2)
+    k4 = f(w + h * k3)
+    step = ca.Function("w_step", [w, u], [w + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
+    W = np.array(step.mapaccum(U.shape[1])(np.zeros(n_w), U))
+    return np.hstack([np.zeros((n_w, 1)), W])
+
+
+def _unit_row(rows) -> int | None:
+    """The index i when every row is the unit vector e_i (the expression is that state)."""
+    if not all(np.allclose(r, rows[0]) for r in rows):
+        return None
+    nz = np.flatnonzero(np.abs(rows[0]) > 0)
+    if len(nz) == 1 and np.isclose(rows[0][nz[0]], 1.0):
+        return int(nz[0])
+    return None
+
+
+def _out_row(md, s, p, j):
+    a = ca.SX.sym("a", len(md.names))
+    return np.array(ca.Function("j", [a], [ca.jacobian(md.out(a, p)[j], a)])(s)).ravel()
+
+
+def _ode_row(md, s, p, i):
+    a = ca.SX.sym("a", len(md.names))
+    u = ca.DM.zeros(len(md.spec.inputs))
+    return np.array(ca.Function("j", [a], [ca.jacobian(md.ode(a, u, p)[i], a)])(s)).ravel()
+
+
+# -- equation-error start -------------------------------------------------------------------------
+
+def _equation_error(md: _Model, data: list[_Prepared], free: list[int], q0: np.ndarray,
+                    lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, str]:
+    """Constants minimising the state-equation error on reconstructed states (scaled)."""
+    from scipy.optimize import least_squares
+    from scipy.signal import savgol_filter
+    if not free:
+        return q0, "nothing to fit"
+    rows = []
+    for d in data:
+        S = d.S0 * md.scales[:, None]
+        if np.any(np.isnan(S[:md.n_phys])):
+            return q0, "skipped: not every state can be reconstructed from the measurements"
+        win = max(5, int(round(2e-3 / d.h)) | 1)
+        dS = savgol_filter(S, win, 3, deriv=1, delta=d.h, axis=1, mode="interp")
+        k = slice(win, S.shape[1] - win - 1)
+        rows.append((S[:, k], d.U[:, k], dS[:md.n_phys, k]))
+    Sx = np.hstack([r[0] for r in rows])
+    Ux = np.hstack([r[1] for r in rows])
+    dX = np.hstack([r[2] for r in rows])
+    stride = max(1, Sx.shape[1] // 1500)
+    Sx, Ux, dX = Sx[:, ::stride], Ux[:, ::stride], dX[:, ::stride]
+    n = Sx.shape[1]
+    w = 1.0 / (np.sqrt(np.mean(dX ** 2, axis=1)) + 1e-30)
+    ss, us, xd = ca.SX.sym("s", Sx.shape[0]), ca.SX.sym("u", Ux.shape[0]), ca.SX.sym("d", md.n_phys)
+    qs = ca.SX.sym("q", len(free))
+    qfull = ca.SX(ca.DM(q0))
+    for j, i in enumerate(free):
+        qfull[i] = qs[j]
+    e = (md.ode(ss, us, ca.DM(md.const_scales) * qfull)[:md.n_phys] - xd) * ca.DM(w)
+    one = ca.Function("ee", [ss, us, xd, qs], [e, ca.jacobian(e, qs)])
+    many = one.map(n, "thread", 2)
+
+    def both(x):
+        r, jac = many(Sx, Ux, dX, x)
+        return (np.array(r).ravel(order="F"),
+                np.array(jac).reshape(md.n_phys, n, len(free))
+                .transpose(1, 0, 2).reshape(n * md.n_phys, len(free)))
+    fr = lambda x: both(x)  # noqa: E731
+    def fun(x):
+        return fr(x)[0]
+
+    def jac(x):
+        return fr(x)[1]
+    x0 = np.clip(q0[free], lo[free] + 1e-9, hi[free] - 1e-9)
+    sol = least_squares(fun, x0, jac=jac, bounds=(lo[free], hi[free]), method="trf",
+                        x_scale=1.0, max_nfev=20)
+    q = q0.copy()
+    q[free] = sol.x
+    return q, f"{sol.nfev} evaluations, cost {sol.cost:.4g} -> relative state-equation RMS " \
+              f"{math.sqrt(2 * sol.cost / max(len(sol.fun), 1)):.3g}"
+
+
+# -- output-error fit by multiple shooting --------------------------------------------------------
+
+@dataclass
+class _Solution:
+    q: np.ndarray
+    Z: list[np.ndarray]          # node states per recording (n_s, N + 1), scaled
+    Yhat: list[np.ndarray]       # (n_y, G) simulated, SI
+    iterations: int
+    status: str
+    seconds: float
+
+
+def _jac_interval(fn: ca.Function) -> ca.Function:
+    """(z, U, q) -> (end, vec Yhat, d end/dz, d end/dq, d vecY/dz, d vecY/dq), all SX."""
+    z = ca.SX.sym("z", fn.size1_in(0))
+    U = ca.SX.sym("U", fn.size1_in(1), fn.size2_in(1))
+    q = ca.SX.sym("q", fn.size1_in(2))
+    e, Y = fn(z, U, q)
+    y = ca.vec(Y)
+    return ca.Function("jf", [z, U, q], [e, y, ca.jacobian(e, z), ca.jacobian(e, q),
+                                         ca.jacobian(y, z), ca.jacobian(y, q)])
+
+
+def _evaluate(md: _Model, d: _Prepared, jf: ca.Function, Z: np.ndarray, q: np.ndarray):
+    """Interval ends, outputs and Jacobians of one recording at nodes Z, constants q."""
+    n_s, n_p, n_y = len(md.names), len(md.const_names), d.Y.shape[0]
+    M = d.U.shape[1] // d.N
+    e, y, Ez, Eq, Yz, Yq = (np.array(a) for a in jf.map(d.N, "thread", 2)(Z[:, :-1], d.U, q))
+    return (e, y.reshape(n_y * M, d.N, order="F").T,
+            Ez.reshape(n_s, d.N, n_s).transpose(1, 0, 2),
+            Eq.reshape(n_s, d.N, n_p).transpose(1, 0, 2),
+            Yz.reshape(n_y * M, d.N, n_s).transpose(1, 0, 2),
+            Yq.reshape(n_y * M, d.N, n_p).transpose(1, 0, 2))
+
+
+def _weights(md: _Model, d: _Prepared) -> np.ndarray:
+    M = d.U.shape[1] // d.N
+    return np.tile(math.sqrt(d.sub) / md.sigma, M)        # vec order: channel fastest
+
+
+def _fit(md: _Model, data: list[_Prepared], Phi: dict, q0, lo, hi, opt: Options) -> _Solution:
+    """Multiple-shooting Gauss-Newton (Bock): linearise every interval, condense the node
+    increments onto (initial states, constants), solve the bounded linear least-squares step
+    (scipy ``lsq_linear``), take it with a backtracking line search on the merit
+    ``cost + rho * |defects|^2``.  Iterates may be discontinuous; the solution is not."""
+    from scipy.optimize import lsq_linear
+    t0 = time.perf_counter()
+    n_s, n_p = len(md.names), len(md.const_names)
+    free = [i for i in range(n_p) if hi[i] > lo[i]]
+    R = len(data)
+    jfs = [_jac_interval(Phi[(d.U.shape[1] // d.N, d.h, d.sub)]) for d in data]
+    Zs = [_node_init(md, d, d.U.shape[1] // d.N) for d in data]
+    q = np.clip(np.asarray(q0, float), lo, hi)
+    ws = [_weights(md, d) for d in data]
+    rho = 1e4
+
+    def merit(Zs, q):
+        total, evals = 0.0, []
+        for d, jf, Z, w in zip(data, jfs, Zs, ws):
+            ev = _evaluate(md, d, jf, Z, q)
+            M = d.U.shape[1] // d.N
+            r = (_blocks(d, M) - ev[1]) * w
+            dfx = ev[0] - Z[:, 1:]
+            total += 0.5 * float(np.sum(r ** 2)) + rho * float(np.sum(dfx ** 2))
+            evals.append((ev, r, dfx))
+        return total, evals
+
+    phi, evals = merit(Zs, q)
+    it, status = 0, "max_iter"
+    for it in range(1, opt.max_iter + 1):
+        rows, rhs, cvecs = [], [], []
+        nd = R * n_s + len(free)
+        for i, (d, (ev, r, dfx)) in enumerate(zip(data, evals)):
+            e, y, Ez, Eq, Yz, Yq = ev
+            w = ws[i]
+            D = np.zeros((n_s, nd))
+            D[:, i * n_s:(i + 1) * n_s] = np.eye(n_s)
+            c = np.zeros(n_s)
+            A = np.empty((d.N, Yz.shape[1], nd))
+            b = np.empty((d.N, Yz.shape[1]))
+            cs = np.empty((d.N + 1, n_s))
+            cs[0] = c
+            Eqf = Eq[:, :, free]
+            Yqf = Yq[:, :, free]
+            for k in range(d.N):
+                A[k] = Yz[k] @ D
+                A[k][:, R * n_s:] += Yqf[k]
+                b[k] = r[k] - w * (Yz[k] @ c)
+                D = Ez[k] @ D
+                D[:, R * n_s:] += Eqf[k]
+                c = dfx[:, k] + Ez[k] @ c
+                cs[k + 1] = c
+            rows.append((A * w[None, :, None]).reshape(-1, nd))
+            rhs.append(b.reshape(-1))
+            cvecs.append(cs)
+        A = np.vstack(rows)
+        b = np.concatenate(rhs)
+        lb = np.full(nd, -np.inf)
+        ub = np.full(nd, np.inf)
+        lb[R * n_s:] = lo[free] - q[free]
+        ub[R * n_s:] = hi[free] - q[free]
+        step = lsq_linear(A, b, bounds=(lb, ub), method="bvls" if nd <= 40 else "trf",
+                          lsmr_tol="auto").x
+        # node increments from the condensed step
+        alpha, accepted = 1.0, False
+        for _ in range(12):
+            newZ = []
+            for i, (d, (ev, r, dfx)) in enumerate(zip(data, evals)):
+                e, y, Ez, Eq, Yz, Yq = ev
+                dz = np.empty((n_s, d.N + 1))
+                dz[:, 0] = step[i * n_s:(i + 1) * n_s]
+                dq = step[R * n_s:]
+                Eqf = Eq[:, :, free]
+                for k in range(d.N):
+                    dz[:, k + 1] = dfx[:, k] + Ez[k] @ dz[:, k] + Eqf[k] @ dq
+                newZ.append(Zs[i] + alpha * dz)
+            newq = q.copy()
+            newq[free] = np.clip(q[free] + alpha * step[R * n_s:], lo[free], hi[free])
+            phi_new, evals_new = merit(newZ, newq)
+            if phi_new <= phi * (1 - 1e-12) or (alpha < 1e-3 and phi_new <= phi * (1 + 1e-12)):
+                accepted = True
+                break
+            alpha *= 0.5
+        if not accepted:
+            status = "line search failed"
+            break
+        rel = (phi - phi_new) / max(phi, 1e-300)
+        Zs, q, phi, evals = newZ, newq, phi_new, evals_new
+        small = float(np.max(np.abs(alpha * step))) if step.size else 0.0
+        if rel < 1e-10 or small < 1e-9:
+            status = "converged"
+            break
+    Ys = []
+    for d, (ev, r, dfx) in zip(data, evals):
+        M = d.U.shape[1] // d.N
+        Ys.append(ev[1].reshape(d.N, M, d.Y.shape[0]).reshape(d.N * M, d.Y.shape[0]).T)
+    return _Solution(q, Zs, Ys, it, status, time.perf_counter() - t0)
+
+
+def _blocks(d: _Prepared, M: int) -> np.ndarray:
+    """Measurement blocks per interval: (N, n_y * M), channel fastest (matches vec Yhat)."""
+    n_y = d.Y.shape[0]
+    return d.Y[:, :d.N * M].T.reshape(d.N, M * n_y)
+
+
+def _node_init(md: _Model, d: _Prepared, M: int) -> np.ndarray:
+    Z = d.S0[:, ::M][:, :d.N + 1].copy()
+    Z[np.isnan(Z)] = 0.0
+    return Z
+
+
+# -- sensitivities, covariance, identifiability ---------------------------------------------------
+
+def _sensitivities(md: _Model, data: list[_Prepared], sol: _Solution, Phi: dict):
+    """Per recording: weighted residuals (G, n_y) and their Jacobian (G, n_y, n_s + n_p) w.r.t.
+    (initial state scaled, every constant scaled), chained through the shooting intervals."""
+    n_s, n_p = len(md.names), len(md.const_names)
+    out = []
+    for d, Z in zip(data, sol.Z):
+        M = d.U.shape[1] // d.N
+        n_y = d.Y.shape[0]
+        jf = _jac_interval(Phi[(M, d.h, d.sub)])
+        e, y, Ez, Eq, Yz, Yq = _evaluate(md, d, jf, Z, sol.q)
+        w = _weights(md, d)
+        D = np.hstack([np.eye(n_s), np.zeros((n_s, n_p))])
+        Jr = np.empty((d.N, n_y * M, n_s + n_p))
+        for k in range(d.N):
+            Jr[k] = Yz[k] @ D
+            Jr[k][:, n_s:] += Yq[k]
+            D = Ez[k] @ D
+            D[:, n_s:] += Eq[k]
+        Jw = -(Jr * w[None, :, None]).reshape(d.N * M, n_y, n_s + n_p)
+        r = ((_blocks(d, M) - y) * w).reshape(d.N * M, n_y)
+        out.append((r, Jw))
+    return out
+
+
+def _bartlett_bandwidth(g: np.ndarray) -> int:
+    """Andrews (1991) AR(1) plug-in bandwidth for the Bartlett kernel."""
+    n = g.shape[0]
+    num = den = 0.0
+    for a in range(g.shape[1]):
+        x = g[:, a]
+        if not np.any(x):
+            continue
+        rho = float(np.dot(x[1:], x[:-1]) / max(np.dot(x[:-1], x[:-1]), 1e-300))
+        rho = min(max(rho, -0.999), 0.999)
+        s2 = float(np.var(x[1:] - rho * x[:-1]))
+        num += 4 * rho**2 * s2**2 / ((1 - rho) ** 6 * (1 + rho) ** 2)
+        den += s2**2 / (1 - rho) ** 4
+    alpha = num / den if den > 0 else 0.0
+    return int(min(max(1, math.ceil(1.1447 * (alpha * n) ** (1 / 3))), n // 4))
+
+
+def _long_run(g: np.ndarray, L: int) -> np.ndarray:
+    """Newey-West long-run covariance sum_{|l| < L} (1 - |l|/L) Gamma_l, via FFT."""
+    n, k = g.shape
+    nfft = 1 << int(math.ceil(math.log2(2 * n)))
+    Fg = np.fft.rfft(g, nfft, axis=0)
+    cross = np.fft.irfft(Fg[:, :, None].conj() * Fg[:, None, :], nfft, axis=0)  # (lag, a, b)
+    lags = np.arange(L)
+    w = 1 - lags / L
+    gam = cross[:L]                                  # Gamma_l[a, b] = sum_t g[t, a] g[t+l, b]
+    omega = w[0] * gam[0]
+    omega = omega + np.einsum("l,lab->ab", w[1:], gam[1:] + gam[1:].transpose(0, 2, 1))
+    return 0.5 * (omega + omega.T)
+
+
+def _svd_report(md: _Model, Jall: np.ndarray, names: list[str]) -> dict:
+    """SVD of the column-normalised sensitivity matrix over ``names`` (constants)."""
+    norms = np.linalg.norm(Jall, axis=0)
+    keep = norms > 0
+    Jn = Jall[:, keep] / norms[keep]
+    kept = [n for n, k in zip(names, keep) if k]
+    _, sv, Vt = np.linalg.svd(Jn, full_matrices=False)
+    dirs = []
+    for s, v in zip(sv, Vt):
+        if s / sv[0] < 1e-3:
+            big = [(kept[i], float(v[i])) for i in np.argsort(-np.abs(v)) if abs(v[i]) > 0.2]
+            dirs.append({"sigma_rel": float(s / sv[0]), "direction": dict(big)})
+    return {"constants": kept, "unseen": [n for n, k in zip(names, keep) if not k],
+            "singular_values_rel": [float(s / sv[0]) for s in sv], "near_null": dirs}
+
+
+def _select(md: _Model, sens, candidates: list[int], opt: Options):
+    """Drop, one by one, the candidate with the largest scaled std until the rest is resolved."""
+    n_s = len(md.names)
+    free = list(candidates)
+    held = []
+    while free:
+        cols = []
+        for r, Jw in sens:
+            cols.append(Jw.reshape(-1, Jw.shape[2]))
+        nrec = len(sens)
+        blocks = []
+        for i, (r, Jw) in enumerate(sens):
+            Ji = Jw.reshape(-1, Jw.shape[2])
+            B = np.zeros((Ji.shape[0], nrec * n_s + len(free)))
+            B[:, i * n_s:(i + 1) * n_s] = Ji[:, :n_s]
+            B[:, nrec * n_s:] = Ji[:, [n_s + f for f in free]]
+            blocks.append(B)
+        J = np.vstack(blocks)
+        norms = np.linalg.norm(J, axis=0)
+        norms[norms == 0] = 1.0
+        Jn = J / norms
+        sv = np.linalg.svd(Jn, compute_uv=False)
+        cond = float(sv[0] / max(sv[-1], 1e-300))
+        s2 = float(np.mean(np.concatenate([r.ravel() for r, _ in sens]) ** 2))
+        try:
+            cov = np.linalg.inv(J.T @ J) * s2
+            std = np.sqrt(np.maximum(np.diag(cov)[nrec * n_s:], 0))
+        except np.linalg.LinAlgError:
+            std = np.full(len(free), np.inf)
+        worst = int(np.argmax(std))
+        if std[worst] <= opt.max_scaled_std and cond <= opt.max_condition:
+            break
+        name = md.const_names[free[worst]]
+        held.append({"name": name, "scaled_std": float(std[worst]),
+                     "condition": cond,
+                     "why": (f"not resolved by this recording: its std would be "
+                             f"{std[worst]:.3g} x its scale (limit {opt.max_scaled_std}) with the "
+                             f"others fitted (condition number {cond:.3g})")})
+        free.pop(worst)
+    return free, held
+
+
+@dataclass
+class Result:
+    """Everything the report, constants.toml and the CLI need (SI)."""
+
+    model: str
+    fitted: dict                 # name -> {value, std, interval, nominal, unit, ...}
+    held: dict                   # name -> {value, why}
+    correlation: dict
+    symmetries: list
+    fit_pct: dict                # recording -> {measurement: pct}
+    colour: dict                 # recording -> {measurement: coloured/white}
+    warnings: list
+    method: dict
+    recordings: list
+    validation: list
+    traces: dict = field(default_factory=dict)   # recording -> arrays for the figure
+    seconds: float = 0.0
+
+    def as_json(self) -> dict:
+        d = {k: v for k, v in self.__dict__.items() if k != "traces"}
+        return d
+
+
+def _channel_stats(md, d: _Prepared, Yhat: np.ndarray) -> tuple[dict, dict]:
+    fit, colour = {}, {}
+    for j, m in enumerate(md.spec.measurements):
+        y, e = d.Y[j], d.Y[j] - Yhat[j]
+        den = np.linalg.norm(y - y.mean())
+        fit[m.name] = float(100 * (1 - np.linalg.norm(e) / den)) if den > 0 else float("nan")
+        white = math.sqrt(max(np.var(np.diff(e)) / 2, 1e-300))
+        colour[m.name] = float(np.std(e) / white)
+    return fit, colour
+
+
+def calibrate(spec: ModelSpec, recordings: list[Data], fit: list[str] | None = None,
+              validation: list[Data] = (), options: Options | None = None) -> Result:
+    """Fit the calibratable constants of ``spec`` to fault-free recordings; see the module doc."""
+    t_start = time.perf_counter()
+    opt = options or Options()
+    md = _model(spec)
+    if not recordings:
+        raise CalibrationRefused("give at least one fault-free recording")
+    calib = [c.name for c in spec.calibratable()]
+    held_fixed = {q.nominal for q in spec.parameters}
+    if fit:
+        for name in fit:
+            if name not in md.const_names:
+                raise CalibrationRefused(
+                    f"--fit: model {spec.name!r} has no constant {name!r}; calibratable: "
+                    f"{', '.join(calib) or 'none'}")
+            if name in held_fixed:
+                raise CalibrationRefused(
+                    f"--fit: {name!r} is the nominal of an augmented parameter; it stays at its "
+                    "datasheet value so that calibration cannot absorb a fault into it")
+            if name not in calib:
+                raise CalibrationRefused(
+                    f"--fit: {name!r} is not declared calibratable in model {spec.name!r} "
+                    f"(calibratable: {', '.join(calib)}); declare Constant(..., calibrate=(lo, hi))")
+        candidates = list(dict.fromkeys(fit))
+    else:
+        candidates = calib
+    if not candidates:
+        raise CalibrationRefused(f"model {spec.name!r} declares no calibratable constant")
+    prep = [_prepare(md, d, opt) for d in recordings]
+    vprep = [_prepare(md, d, opt) for d in validation]
+    Phi = {}
+    for d in prep + vprep:
+        M = d.U.shape[1] // d.N
+        Phi.setdefault((M, d.h, d.sub), _interval(md, M, d.h, d.sub))
+    n_s = len(md.names)
+    nominal = np.array([c.value for c in spec.constants]) / md.const_scales
+    bounds = {c.name: c.calibrate for c in spec.constants if c.calibrate is not None}
+
+    def box(free_idx):
+        lo, hi = nominal.copy(), nominal.copy()
+        for i in free_idx:
+            b = bounds[md.const_names[i]]
+            lo[i], hi[i] = b[0] / md.const_scales[i], b[1] / md.const_scales[i]
+        return lo, hi
+
+    cand_idx = [md.const_names.index(n) for n in candidates]
+    lo, hi = box(cand_idx)
+    q_ee, ee_note = _equation_error(md, prep, cand_idx, nominal, lo, hi)
+    sol = _fit(md, prep, Phi, q_ee, lo, hi, opt)
+    sens = _sensitivities(md, prep, sol, Phi)
+    free, held_info = _select(md, sens, cand_idx, opt)
+    if fit and held_info:
+        names = ", ".join(h["name"] for h in held_info)
+        raise CalibrationRefused(
+            f"--fit: the recordings do not identify {names} ({held_info[0]['why']}). Record a "
+            "richer motion (a larger amplitude and a faster command, e.g. amplitude_deg = 1.0, "
+            "omega_rad_s = 25, and include a direction reversal) or drop it from --fit")
+    if not free:
+        raise CalibrationRefused(
+            "the recordings identify none of the calibratable constants: record a moving command "
+            "(e.g. a study with [command] offset_deg = 0.3, amplitude_deg = 1.0, omega_rad_s = 25)")
+    if held_info:     # refit with the unresolved constants back at their nominals
+        lo, hi = box(free)
+        q_start = np.clip(sol.q, lo, hi)
+        sol = _fit(md, prep, Phi, q_start, lo, hi, opt)
+        sens = _sensitivities(md, prep, sol, Phi)
+    return _assemble(spec, md, prep, vprep, Phi, sol, sens, free, held_info, opt, ee_note,
+                     nominal, recordings, validation, t_start)
+
+
+def _assemble(spec, md, prep, vprep, Phi, sol, sens, free, held_info, opt, ee_note, nominal,
+              recordings, validation, t_start) -> Result:
+    n_s = len(md.names)
+    nrec = len(prep)
+    # covariance: sandwich with Newey-West meat, per recording, nuisance initial states included
+    k = nrec * n_s + len(free)
+    B = np.zeros((k, k))
+    Om = np.zeros((k, k))
+    Lmax = 0
+    for i, (r, Jw) in enumerate(sens):
+        G = Jw.shape[0]
+        Jb = np.zeros((G, Jw.shape[1], k))
+        Jb[:, :, i * n_s:(i + 1) * n_s] = Jw[:, :, :n_s]
+        Jb[:, :, nrec * n_s:] = Jw[:, :, [n_s + f for f in free]]
+        B += np.einsum("tca,tcb->ab", Jb, Jb)
+        g = np.einsum("tca,tc->ta", Jb, r)
+        L = _bartlett_bandwidth(g[:, nrec * n_s:])
+        Lmax = max(Lmax, L)
+        Om += _long_run(g, L)
+    Binv = np.linalg.inv(B)
+    cov_nw = Binv @ Om @ Binv
+    s2 = float(np.mean(np.concatenate([r.ravel() for r, _ in sens]) ** 2))
+    cov_gn = Binv * s2
+    sl = slice(nrec * n_s, k)
+    C = cov_nw[sl, sl]
+    std_s = np.sqrt(np.maximum(np.diag(C), 0))
+    std_gn = np.sqrt(np.maximum(np.diag(cov_gn[sl, sl]), 0))
+    corr = C / np.outer(std_s, std_s)
+    fitted = {}
+    cons = {c.name: c for c in spec.constants}
+    for j, i in enumerate(free):
+        name = md.const_names[i]
+        sc = md.const_scales[i]
+        v, s = float(sol.q[i] * sc), float(std_s[j] * sc)
+        lo_b, hi_b = cons[name].calibrate
+        at_bound = bool(min(v - lo_b, hi_b - v) <= 1e-6 * max(abs(sc), 1e-300))
+        fitted[name] = {"value": v, "std": s, "interval95": [v - 1.96 * s, v + 1.96 * s],
+                        "nominal": cons[name].value, "unit": cons[name].unit,
+                        "change_rel": (v / cons[name].value - 1) if cons[name].value else None,
+                        "std_gauss_newton": float(std_gn[j] * sc),
+                        "inflation": float(std_s[j] / std_gn[j]) if std_gn[j] > 0 else None,
+                        "at_bound": at_bound, "bounds": [lo_b, hi_b]}
+    held = {}
+    for c in spec.constants:
+        if c.name in fitted:
+            continue
+        why = "declared held (no calibrate bounds)"
+        if c.name in {q.nominal for q in spec.parameters}:
+            why = ("nominal of an augmented parameter: held at the datasheet value so a fault "
+                   "cannot be absorbed into it")
+        for h in held_info:
+            if h["name"] == c.name:
+                why = h["why"]
+        held[c.name] = {"value": c.value, "unit": c.unit, "why": why}
+    # symmetries over every constant the model has
+    Jall = np.vstack([Jw[:, :, n_s:].reshape(-1, Jw.shape[2] - n_s) for _, Jw in sens])
+    svd = _svd_report(md, Jall, md.const_names)
+    symmetries = []
+    for dct in svd["near_null"]:
+        names = sorted(dct["direction"])
+        symmetries.append({"constants": names, "sigma_rel": dct["sigma_rel"],
+                           "direction": dct["direction"],
+                           "meaning": _symmetry_text(spec, dct["direction"], fitted)})
+    fit_pct, colour, traces, warnings = {}, {}, {}, []
+    for d, Y in zip(prep, sol.Yhat):
+        fit_pct[d.name], colour[d.name] = _channel_stats(md, d, Y)
+        traces[d.name] = _trace(md, d, Y, "fit")
+    vals = []
+    for d in vprep:
+        qv = sol.q
+        vsol = _fit(md, [d], Phi, qv, qv, qv, opt)
+        fit_pct[d.name], colour[d.name] = _channel_stats(md, d, vsol.Yhat[0])
+        traces[d.name] = _trace(md, d, vsol.Yhat[0], "validation")
+        vals.append(d.name)
+    for rec, f in fit_pct.items():
+        for ch, pct in f.items():
+            if not pct >= opt.min_fit_pct:
+                warnings.append(f"{rec}: fit of {ch} is {pct:.1f} % (< {opt.min_fit_pct} %): the "
+                                "model does not explain this recording -- a fault in it, or an "
+                                "unmodelled effect; do not use these constants as the nominal")
+        for ch, c in colour[rec].items():
+            if not c <= opt.max_colour:
+                warnings.append(f"{rec}: the {ch} residual is not white (coloured/white RMS "
+                                f"{c:.2f} > {opt.max_colour}): systematic misfit -- a fault in "
+                                "the recording, or an effect the model lacks")
+    if sol.status not in ("Solve_Succeeded", "Solved_To_Acceptable_Level"):
+        warnings.append(f"the optimiser stopped with {sol.status} after {sol.iterations} "
+                        "iterations")
+    for name, f in fitted.items():
+        if f["at_bound"]:
+            warnings.append(f"{name} ended at its bound {f['value']:.6g} {f['unit']}: the "
+                            "recording pulls it outside the declared physical range")
+    method = {"kind": "output error, multiple shooting, IPOPT (CasADi), equation-error start",
+              "grid_s": prep[0].h, "samples_per_grid_step": prep[0].sub,
+              "node_s": prep[0].h * (prep[0].U.shape[1] // prep[0].N),
+              "intervals": [d.N for d in prep], "iterations": sol.iterations,
+              "status": sol.status, "solve_s": round(sol.seconds, 3),
+              "equation_error": ee_note, "newey_west_bandwidth_grid_steps": Lmax,
+              "candidates": [md.const_names[i] for i in sorted(set(free) | {
+                  md.const_names.index(h["name"]) for h in held_info})],
+              "svd": svd}
+    recs = [{"name": d.name, "sha256": d.sha256, "samples": len(d.t),
+             "duration_s": float(d.t[-1] - d.t[0])} for d in recordings]
+    vrecs = [{"name": d.name, "sha256": d.sha256, "samples": len(d.t),
+              "duration_s": float(d.t[-1] - d.t[0])} for d in validation]
+    names = list(fitted)
+    return Result(spec.name, fitted, held,
+                  {"names": names, "matrix": [[float(x) for x in row] for row in corr]},
+                  symmetries, fit_pct, colour, warnings, method, recs, vrecs, traces,
+                  time.perf_counter() - t_start)
+
+
+def _trace(md, d: _Prepared, Yhat, role) -> dict:
+    t = d.t0 + (np.arange(d.Y.shape[1]) + 0.5) * d.h
+    return {"t": t, "y": d.Y, "yhat": Yhat, "names": [m.name for m in md.spec.measurements],
+            "role": role}
+
+
+def _symmetry_text(spec: ModelSpec, direction: dict, fitted: dict) -> str:
+    names = sorted(direction)
+    nominals = {q.nominal: q.name for q in spec.parameters}
+    parts = " and ".join(names)
+    held = [n for n in names if n not in fitted]
+    moved = [n for n in names if n in fitted]
+    txt = f"the recordings see only a combination of {parts}"
+    if held and moved:
+        aug = [nominals[n] for n in held if n in nominals]
+        txt += (f"; with {', '.join(held)} held at its datasheet value, "
+                f"{', '.join(moved)} absorbs any deviation of {', '.join(held)}")
+        if aug:
+            txt += (f" (so a plant whose {', '.join(aug)} differs from the datasheet is "
+                    f"calibrated to an effective {', '.join(moved)}, and the bank's {', '.join(aug)}"
+                    " estimate stays at nominal)")
+    return txt
