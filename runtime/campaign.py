@@ -16,6 +16,7 @@ models: the same bytes on any executor and any number of workers, except its las
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import math
@@ -526,7 +527,7 @@ class Progress:
 
 def _bank_files(camp: Campaign) -> tuple[dict, dict | None, str]:
     """The bank configuration data (without ``[detectors]``), the detectors table, its source."""
-    path = Path(camp.bank) if camp.bank else default_config_path(camp.model)
+    path = Path(camp.bank) if camp.bank else default_config_path(Path(camp.model).name)
     if camp.bank is None and not path.is_file():
         return {}, None, f"defaults for {camp.model}"
     data = read_toml(path, ConfigError)
@@ -936,7 +937,8 @@ def summarize(camp: Campaign, recs: list[dict], bank: Bank, det: DetectorConfig,
                     bool(iso is not None and iso >= 0.99 and fa["false_alarms"] == 0)}
     return {
         "campaign": camp.name, "description": camp.description,
-        "campaign_file": Path(camp.source).name, "sha256": ident, "model": camp.model,
+        "campaign_file": Path(camp.source).name, "sha256": ident,
+        "model": bank.manifest["model"], "constants_file": bank.manifest.get("constants_file"),
         "bank_config": Path(bank.config.source).name if bank.config.source else None,
         "seed": camp.seed, "duration_s": camp.duration_s,
         "runs": {"total": len(recs), "fault_free": sum(1 for r in good if r["target"] is None),
@@ -1225,6 +1227,8 @@ def roc_figures(summary: dict, out: Path) -> list[str]:
 
 def cli_campaign(args) -> int:
     camp = load_campaign(args.config)
+    if getattr(args, "model_folder", None):      # --constants: the calibrated variant's folder
+        camp = dataclasses.replace(camp, model=args.model_folder)
     if args.workers is not None and args.scheduler:
         print("ehafdd campaign: error: give --workers or --scheduler, not both", file=sys.stderr)
         return 2

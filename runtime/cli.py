@@ -13,6 +13,46 @@ import sys
 from .errors import (BuildError, ConfigError, ManifestError, RecordingError, ScenarioError)
 
 USAGE_ERRORS = (ScenarioError, ConfigError, RecordingError)
+CONSTANTS_HELP = ("constants file written by `ehafdd calibrate` (DIR/constants.toml): run the "
+                  "bank generated with those constants (compiled into the cache)")
+
+
+def _calibrate(args) -> int:
+    """Read the recordings (runtime), fit (modelgen), write and print."""
+    from modelgen.analysis.calibration import Data, calibrate
+    from modelgen.analysis.calibration_report import write_outputs
+    from modelgen.cli_calibrate import resolve_spec
+    from .calibrate_cmd import check_paths, print_calibration, read_arrays
+    spec = resolve_spec(args.model)
+    fit = [x.strip() for x in args.fit.split(",") if x.strip()] if args.fit else None
+    paths, val_paths = check_paths(args.recordings, args.validate)
+    names = ([q.name for q in spec.inputs], [m.name for m in spec.measurements], spec.T)
+    recs = [read_arrays(p, *names) for p in paths]
+    vals = [read_arrays(p, *names) for p in val_paths]
+    as_data = (lambda r: Data(r["name"], r["t"], r["u"], r["y"], r["sha256"]))  # noqa: E731
+    res = calibrate(spec, [as_data(r) for r in recs], fit, [as_data(r) for r in vals])
+    files = [{"path": r["path"], "sha256": r["sha256"], "role": role,
+              "duration_s": r["duration_s"]}
+             for role, rs in (("fit", recs), ("validation", vals)) for r in rs]
+    return print_calibration(res, write_outputs(res, args.out, files,
+                                                figures=not args.no_figures))
+
+
+def _constants_folder(args, model: str, precision: str = "double") -> str:
+    """With ``--constants``: the calibrated variant's folder (emitted by modelgen into the
+    cache), which the runtime loads like a generated/ model; else ``model`` unchanged."""
+    if not getattr(args, "constants", None):
+        return model
+    from modelgen.errors import ModelSpecError
+    from modelgen.variant import variant_folder
+    from .calibrate_cmd import accepted
+    if accepted(args.constants) is False:
+        raise ModelSpecError(f"--constants: {args.constants} was not accepted by `ehafdd "
+                             "calibrate` (see the warnings in its report.md); recalibrate on a "
+                             "fault-free recording")
+    if model.endswith("_f32"):
+        model, precision = model[:-4], "float"
+    return str(variant_folder(model, args.constants, precision))
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -36,6 +76,7 @@ def _parser() -> argparse.ArgumentParser:
     o.add_argument("--md", help="write the report as Markdown to this path (PNG beside it)")
     o.add_argument("--config", help="bank configuration TOML for the EKF runs (default: the "
                    "model's shipped one)")
+    o.add_argument("--constants", help=CONSTANTS_HELP)
 
     s = sub.add_parser("study", help="run one fault study from a scenario file")
     s.add_argument("scenario", help="scenario TOML file")
@@ -46,6 +87,7 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--model", help="the bank to run (default: the scenario's model)")
     s.add_argument("--precision", choices=("double", "float"), default="double",
                    help="float runs the single-precision build <model>_f32")
+    s.add_argument("--constants", help=CONSTANTS_HELP)
 
     p = sub.add_parser("paper", help="reproduce the paper's four fault studies and its D-matrix")
     p.add_argument("--out", required=True, help="output folder")
@@ -54,6 +96,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="float runs the single-precision build <model>_f32")
     p.add_argument("--config", help="bank configuration TOML")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    p.add_argument("--constants", help=CONSTANTS_HELP)
 
     d = sub.add_parser("diagnose", help="run the bank on a recorded CSV (t, i_c, x, pm)")
     d.add_argument("recording", help="CSV file")
@@ -62,6 +105,19 @@ def _parser() -> argparse.ArgumentParser:
                    "columns must be its inputs and measurements")
     d.add_argument("--config", help="bank configuration TOML")
     d.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    d.add_argument("--constants", help=CONSTANTS_HELP)
+
+    k = sub.add_parser("calibrate", help="fit the model's calibratable constants to fault-free "
+                       "recordings; write constants.toml for --constants")
+    k.add_argument("recordings", nargs="+", metavar="RECORDING.csv",
+                   help="fault-free recordings (t and the model's inputs and measurements)")
+    k.add_argument("--model", default="eha", help="model name or .py file (default eha)")
+    k.add_argument("--out", required=True, help="output folder")
+    k.add_argument("--fit", help="comma-separated constants to fit (default: every calibratable "
+                   "constant the recordings identify)")
+    k.add_argument("--validate", action="append", metavar="RECORDING.csv",
+                   help="a recording to validate on (repeatable; not used in the fit)")
+    k.add_argument("--no-figures", action="store_true", help="skip the PNG figure")
 
     b = sub.add_parser("bench", help="time the generated bank and the full pipeline against peers")
     b.add_argument("--json", help="write the measurements as JSON to this path")
@@ -72,6 +128,7 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--out", required=True, help="output folder (rerun with the same folder to resume)")
     c.add_argument("--workers", type=int, help="local worker processes (default: CPU count)")
     c.add_argument("--scheduler", help="address of a Dask distributed scheduler")
+    c.add_argument("--constants", help=CONSTANTS_HELP)
     return ap
 
 
@@ -79,18 +136,35 @@ def _dispatch(args) -> int:
     if args.command == "generate":
         from modelgen.cli import generate
         return generate(args.model, args.out, args.check, precision=args.precision)
+    if args.command == "calibrate":
+        return _calibrate(args)
     if args.command == "observability":
         from modelgen.observability import ReportOptions, cli as observability_cli
         options = ReportOptions(config=args.config) if args.config else None
+        if args.constants:
+            from modelgen.cli_calibrate import observability_with_constants
+            return observability_with_constants(observability_cli, args.model, args.constants,
+                                                args.json, args.md, options)
         return observability_cli(args.model, args.json, args.md, options)
     if args.command == "bench":
         from .bench import cli_bench
         return cli_bench(args)
     if args.command == "campaign":
         from .campaign import cli_campaign
+        if args.constants:
+            from .campaign import load_campaign
+            args.model_folder = _constants_folder(args, load_campaign(args.config).model)
         return cli_campaign(args)
     from . import study
+    if args.command in ("paper", "diagnose"):
+        args.model = _constants_folder(args, study.precision_model(
+            args.model, getattr(args, "precision", "double")))
+        args.precision = "double"       # the variant folder already has the precision
     if args.command == "study":
+        if args.constants:
+            scenario = study.load_scenario(args.scenario)
+            model = study.precision_model(args.model or scenario.model, args.precision)
+            args.model_folder = _constants_folder(args, model)
         return study.cli_study(args)
     if args.command == "paper":
         return study.cli_paper(args)

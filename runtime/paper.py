@@ -155,6 +155,7 @@ def run_paper(out: str | Path, model: str = "eha", config=None, figures: bool = 
     """Run the paper's cases (and the other sensor modes); write dmatrix.md / dmatrix.json."""
     out = Path(out)
     bank = Bank(model, config)
+    model = bank.manifest["model"]           # a folder path (calibrated variant) -> its name
     dm = dmatrix_from_manifest(bank.manifest)
     derived = {f: dm.signature_dict(dm.row(f)) for f in dm.faults}
     sensors = tuple(f for f, k in zip(dm.faults, dm.kinds) if k == "sensor")
@@ -174,7 +175,8 @@ def run_paper(out: str | Path, model: str = "eha", config=None, figures: bool = 
     table = {"model": model, "all_match": all_match, "rows": rows, "other_modes": others,
              "derived_dmatrix": derived, "paper_dmatrix": PAPER_TABLE,
              "derived_equals_paper": all(derived.get(f) == PAPER_TABLE[f] for f in PAPER_TABLE),
-             "config": bank.config.source}
+             "config": bank.config.source,
+             "constants_file": bank.manifest.get("constants_file")}
     write_text(out / "dmatrix.md", md)
     write_json(out / "dmatrix.json", table)
     table["markdown_table"] = md.split("\n## ", 2)[1] if "\n## " in md else md

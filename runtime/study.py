@@ -271,7 +271,8 @@ def result_dict(scenario: Scenario | None, bank: Bank, data: StudyData,
     rel = (lambda x: None if x is None or fault_start is None else x - fault_start)
     out = {
         "scenario": scenario.name if scenario else None,
-        "model": bank.model,
+        "model": bank.manifest["model"],
+        "constants_file": bank.manifest.get("constants_file"),
         "expected": scenario.expected() if scenario else None,
         "diagnosis": diagnosis,
         "diagnosis_reason": reason,
@@ -403,8 +404,10 @@ def cli_study(args) -> int:
                             getattr(args, "precision", "double"))
     if model != scenario.model:          # --model / --precision override the scenario's model
         scenario = dataclasses.replace(scenario, model=model)
+    folder = getattr(args, "model_folder", None)      # --constants: the calibrated variant
     res = run_study(scenario, args.out, args.config, figures=not args.no_figures,
-                    recording=not args.no_recording)
+                    recording=not args.no_recording,
+                    bank=Bank(folder, args.config) if folder else None)
     print(_summary_line(res))
     print(f"wrote {Path(args.out) / 'result.json'}")
     return 0
@@ -416,7 +419,7 @@ def cli_diagnose(args) -> int:
     if res["ignored_columns"]:
         import sys
         print(f"ehafdd diagnose: warning: columns {', '.join(res['ignored_columns'])} are not "
-              f"used by model {args.model!r} (recorded for another model? pass --model)",
+              f"used by model {res['model']!r} (recorded for another model? pass --model)",
               file=sys.stderr)
     print(f"{res['scenario']}: diagnosis {res['diagnosis']} ({res['signature_text']})")
     print(f"wrote {Path(args.out) / 'result.json'}")

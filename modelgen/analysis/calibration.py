@@ -72,6 +72,7 @@ class Options:
     max_colour: float = 3.0       # coloured residual RMS / white residual RMS above which it warns
     max_iter: int = 200
     excitation_factor: float = 5.0   # input std must exceed this x its sensor noise
+    nw_min_lag_s: float = 0.005   # Newey-West bandwidth at least this long (the plant's memory)
 
 
 @dataclass
@@ -243,14 +244,20 @@ def _reconstruct(md: _Model, d: Data, sub: int, G: int, h: float, U: np.ndarray)
     p0 = np.array([c.value for c in md.spec.constants])
     rng = np.random.default_rng(0)
     probes = [md.scales * rng.standard_normal(n_s) for _ in range(3)]
+    a = ca.SX.sym("a", n_s)
+    u0 = ca.DM.zeros(len(md.spec.inputs))
+    jac_out = ca.Function("jo", [a], [ca.jacobian(md.out(a, p0), a)])
+    jac_ode = ca.Function("jd", [a], [ca.jacobian(md.ode(a, u0, p0), a)])
+    Jo = [np.array(jac_out(pr)) for pr in probes]
+    Jd = [np.array(jac_ode(pr)) for pr in probes]
     for j, _ in enumerate(md.spec.measurements):
-        i = _unit_row([_out_row(md, pr, p0, j) for pr in probes])
+        i = _unit_row([J[j] for J in Jo])
         if i is not None and np.all(np.isnan(X[i])):
             X[i] = savgol_filter(y[:, j], win, 3, mode="interp")[idx]
-            for k in range(md.n_phys):     # d s_i / dt = s_k exactly -> s_k = derivative
-                if k != i and _unit_row([_ode_row(md, pr, p0, i) for pr in probes]) == k \
-                        and np.all(np.isnan(X[k])):
-                    X[k] = savgol_filter(y[:, j], win, 3, deriv=1, delta=dt, mode="interp")[idx]
+            k = _unit_row([J[i] for J in Jd]) if i < md.n_phys else None
+            if k is not None and k != i and k < md.n_phys and np.all(np.isnan(X[k])):
+                # d s_i / dt = s_k exactly -> s_k is the derivative of the measured s_i
+                X[k] = savgol_filter(y[:, j], win, 3, deriv=1, delta=dt, mode="interp")[idx]
     if md.n_phys < n_s:               # input states: simulate with nominal constants
         X[md.n_phys:] = _input_states(md, U, h, p0)
     return X / md.scales[:, None]
@@ -281,17 +288,6 @@ def _unit_row(rows) -> int | None:
     if len(nz) == 1 and np.isclose(rows[0][nz[0]], 1.0):
         return int(nz[0])
     return None
-
-
-def _out_row(md, s, p, j):
-    a = ca.SX.sym("a", len(md.names))
-    return np.array(ca.Function("j", [a], [ca.jacobian(md.out(a, p)[j], a)])(s)).ravel()
-
-
-def _ode_row(md, s, p, i):
-    a = ca.SX.sym("a", len(md.names))
-    u = ca.DM.zeros(len(md.spec.inputs))
-    return np.array(ca.Function("j", [a], [ca.jacobian(md.ode(a, u, p)[i], a)])(s)).ravel()
 
 
 # -- equation-error start -------------------------------------------------------------------------
@@ -371,6 +367,12 @@ def _jac_interval(fn: ca.Function) -> ca.Function:
                                          ca.jacobian(y, z), ca.jacobian(y, q)])
 
 
+def _jac_cached(Phi: dict, key) -> ca.Function:
+    if ("jac",) + key not in Phi:
+        Phi[("jac",) + key] = _jac_interval(Phi[key])
+    return Phi[("jac",) + key]
+
+
 def _evaluate(md: _Model, d: _Prepared, jf: ca.Function, Z: np.ndarray, q: np.ndarray):
     """Interval ends, outputs and Jacobians of one recording at nodes Z, constants q."""
     n_s, n_p, n_y = len(md.names), len(md.const_names), d.Y.shape[0]
@@ -398,7 +400,7 @@ def _fit(md: _Model, data: list[_Prepared], Phi: dict, q0, lo, hi, opt: Options)
     n_s, n_p = len(md.names), len(md.const_names)
     free = [i for i in range(n_p) if hi[i] > lo[i]]
     R = len(data)
-    jfs = [_jac_interval(Phi[(d.U.shape[1] // d.N, d.h, d.sub)]) for d in data]
+    jfs = [_jac_cached(Phi, (d.U.shape[1] // d.N, d.h, d.sub)) for d in data]
     Zs = [_node_init(md, d, d.U.shape[1] // d.N) for d in data]
     q = np.clip(np.asarray(q0, float), lo, hi)
     ws = [_weights(md, d) for d in data]
@@ -471,8 +473,8 @@ def _fit(md: _Model, data: list[_Prepared], Phi: dict, q0, lo, hi, opt: Options)
                 accepted = True
                 break
             alpha *= 0.5
-        if not accepted:
-            status = "line search failed"
+        if not accepted:     # no step lowers the merit: at the optimum to working precision
+            status = "converged" if float(np.max(np.abs(step))) < 1e-3 else "line search failed"
             break
         rel = (phi - phi_new) / max(phi, 1e-300)
         Zs, q, phi, evals = newZ, newq, phi_new, evals_new
@@ -509,7 +511,7 @@ def _sensitivities(md: _Model, data: list[_Prepared], sol: _Solution, Phi: dict)
     for d, Z in zip(data, sol.Z):
         M = d.U.shape[1] // d.N
         n_y = d.Y.shape[0]
-        jf = _jac_interval(Phi[(M, d.h, d.sub)])
+        jf = _jac_cached(Phi, (M, d.h, d.sub))
         e, y, Ez, Eq, Yz, Yq = _evaluate(md, d, jf, Z, sol.q)
         w = _weights(md, d)
         D = np.hstack([np.eye(n_s), np.zeros((n_s, n_p))])
@@ -525,8 +527,8 @@ def _sensitivities(md: _Model, data: list[_Prepared], sol: _Solution, Phi: dict)
     return out
 
 
-def _bartlett_bandwidth(g: np.ndarray) -> int:
-    """Andrews (1991) AR(1) plug-in bandwidth for the Bartlett kernel."""
+def _bartlett_bandwidth(g: np.ndarray, minimum: int = 1) -> int:
+    """Andrews (1991) AR(1) plug-in bandwidth for the Bartlett kernel, at least ``minimum``."""
     n = g.shape[0]
     num = den = 0.0
     for a in range(g.shape[1]):
@@ -539,7 +541,7 @@ def _bartlett_bandwidth(g: np.ndarray) -> int:
         num += 4 * rho**2 * s2**2 / ((1 - rho) ** 6 * (1 + rho) ** 2)
         den += s2**2 / (1 - rho) ** 4
     alpha = num / den if den > 0 else 0.0
-    return int(min(max(1, math.ceil(1.1447 * (alpha * n) ** (1 / 3))), n // 4))
+    return int(min(max(minimum, math.ceil(1.1447 * (alpha * n) ** (1 / 3))), n // 4))
 
 
 def _long_run(g: np.ndarray, L: int) -> np.ndarray:
@@ -735,7 +737,8 @@ def _assemble(spec, md, prep, vprep, Phi, sol, sens, free, held_info, opt, ee_no
         Jb[:, :, nrec * n_s:] = Jw[:, :, [n_s + f for f in free]]
         B += np.einsum("tca,tcb->ab", Jb, Jb)
         g = np.einsum("tca,tc->ta", Jb, r)
-        L = _bartlett_bandwidth(g[:, nrec * n_s:])
+        L = _bartlett_bandwidth(g[:, nrec * n_s:],
+                                max(1, int(round(opt.nw_min_lag_s / prep[i].h))))
         Lmax = max(Lmax, L)
         Om += _long_run(g, L)
     Binv = np.linalg.inv(B)
@@ -743,9 +746,14 @@ def _assemble(spec, md, prep, vprep, Phi, sol, sens, free, held_info, opt, ee_no
     s2 = float(np.mean(np.concatenate([r.ravel() for r, _ in sens]) ** 2))
     cov_gn = Binv * s2
     sl = slice(nrec * n_s, k)
+    # The sandwich at the optimum is biased low in short records (the scores sum to zero), so
+    # no std is allowed below its Gauss-Newton value: C = D C_nw D, D = max(1, std_gn / std_nw).
     C = cov_nw[sl, sl]
-    std_s = np.sqrt(np.maximum(np.diag(C), 0))
     std_gn = np.sqrt(np.maximum(np.diag(cov_gn[sl, sl]), 0))
+    std_nw = np.sqrt(np.maximum(np.diag(C), 0))
+    Dm = np.maximum(1.0, std_gn / np.maximum(std_nw, 1e-300))
+    C = C * np.outer(Dm, Dm)
+    std_s = np.sqrt(np.maximum(np.diag(C), 0))
     corr = C / np.outer(std_s, std_s)
     fitted = {}
     cons = {c.name: c for c in spec.constants}
@@ -804,7 +812,7 @@ def _assemble(spec, md, prep, vprep, Phi, sol, sens, free, held_info, opt, ee_no
                 warnings.append(f"{rec}: the {ch} residual is not white (coloured/white RMS "
                                 f"{c:.2f} > {opt.max_colour}): systematic misfit -- a fault in "
                                 "the recording, or an effect the model lacks")
-    if sol.status not in ("Solve_Succeeded", "Solved_To_Acceptable_Level"):
+    if sol.status != "converged":
         warnings.append(f"the optimiser stopped with {sol.status} after {sol.iterations} "
                         "iterations")
     for name, f in fitted.items():

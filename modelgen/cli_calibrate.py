@@ -1,0 +1,33 @@
+"""Model-side helpers of ``ehafdd calibrate`` and ``--constants`` (called by runtime/cli.py)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from .spec import ModelSpec
+
+
+def resolve_spec(model: str) -> ModelSpec:
+    """A shipped model by name, or ``path.py`` / ``path.py:NAME`` of a user's model file."""
+    from .observability import resolve_model
+    return resolve_model(model)
+
+
+def observability_with_constants(cli, model: str, constants: str, json_path, md_path,
+                                 options) -> int:
+    """``ehafdd observability --constants``: the report of the model with the calibrated
+    constants; the JSON and Markdown name the constants file (path and sha256)."""
+    from .generate import write
+    from .variant import constants_spec
+    spec, ident = constants_spec(resolve_spec(model), constants)
+    code = cli(spec, json_path, md_path, options)
+    if json_path and Path(json_path).is_file():
+        data = json.loads(Path(json_path).read_text())
+        data["constants_file"] = ident
+        write({Path(json_path).name: json.dumps(data, indent=2) + "\n"}, Path(json_path).parent)
+    if md_path and Path(md_path).is_file():
+        text = Path(md_path).read_text()
+        note = (f"\n\nConstants from `{ident['path']}` (sha256 {ident['sha256']}).\n")
+        write({Path(md_path).name: text.rstrip("\n") + note}, Path(md_path).parent)
+    return code
