@@ -36,12 +36,13 @@ EHA_CONSTANTS: tuple[Constant, ...] = (
 )
 
 # The estimator's Coulomb friction: nominal 0 (the datasheet knows none), calibrated from a
-# recording; the model uses the smoothed sign ``tanh(v / v_coulomb)`` so the EKF Jacobian and the
-# calibration gradient exist at v = 0.
+# recording; the model uses the algebraic smoothed sign ``v / sqrt(v^2 + v_coulomb^2)`` so the
+# EKF Jacobian and the calibration gradient exist at v = 0.
 ESTIMATOR_EXTRA_CONSTANTS: tuple[Constant, ...] = (
     Constant("Fc", 0.0, "N", "Coulomb friction of the seals (nominal 0; calibrated)"),
-    Constant("v_coulomb", 2.0e-3, "m/s", "velocity scale of the smoothed Coulomb sign "
-             "tanh(v / v_coulomb): 2 mm/s, 1.6 % of the paper's peak rod speed"),
+    Constant("v_coulomb", 0.5e-3, "m/s", "velocity scale of the smoothed Coulomb sign "
+             "v / sqrt(v^2 + v_coulomb^2): 0.5 mm/s, 0.4 % of the paper's peak rod speed; the "
+             "EKF Jacobian's friction slope Fc / (m v_coulomb) is 1.3e3 1/s at 600 N (x T = 0.013)"),
 )
 
 # Which estimator constants calibration may move, and in which physical range (SI).  Held: lT

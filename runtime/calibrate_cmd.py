@@ -25,7 +25,8 @@ def sha256_file(path) -> str:
 
 def read_arrays(path: str, inputs: list[str], measurements: list[str], T: float) -> dict:
     """One recording as the arrays calibration takes (t, inputs, measurements) and its sha256."""
-    t, values = read_recording(path, inputs + measurements, T)
+    rec = read_recording(path, inputs + measurements, T)
+    t, values = rec.t, rec.data
     n_u = len(inputs)
     return {"name": str(path), "t": t, "u": values[:, :n_u], "y": values[:, n_u:],
             "sha256": sha256_file(path), "path": str(Path(path).resolve()),

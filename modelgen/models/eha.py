@@ -10,7 +10,7 @@ Two variants share one builder:
     :func:`chamber_stiffening`.  Without the lag the beta estimate is dragged to about 0.3x
     nominal; without the orifice term Ksd is misread by up to 2x and beta can go negative;
     without the chamber factor beta reads a few percent high.  For calibration on a real
-    actuator it also carries Coulomb friction ``Fc tanh(v / v_coulomb)`` (nominal ``Fc = 0``, so
+    actuator it also carries Coulomb friction ``Fc v / sqrt(v^2 + v_coulomb^2)`` (nominal ``Fc = 0``, so
     the datasheet model is unchanged) and treats ``wv`` as the valve's *effective* first-order
     bandwidth; the constants ``ehafdd calibrate`` may fit are declared with ``calibrate`` bounds
     (``modelgen.params.CALIBRATION_BOUNDS``).
@@ -95,8 +95,9 @@ def chamber_stiffening(s):
 
 
 def coulomb(s):
-    """Coulomb friction force ``Fc tanh(v / v_coulomb)`` (smoothed sign; 0 at nominal Fc = 0)."""
-    return s.Fc * ca.tanh(s.v / s.v_coulomb)
+    """Coulomb friction force ``Fc v / sqrt(v^2 + v_coulomb^2)`` (algebraic smoothed sign, as
+    the truth's; 0 at the nominal Fc = 0)."""
+    return s.Fc * s.v / ca.sqrt(s.v**2 + s.v_coulomb**2)
 
 
 def _dynamics(orifice: bool, valve_lag: bool):

@@ -137,7 +137,7 @@ def test_float_sources_are_plain_single_precision_c99(repo, cc, tmp_path):
         if nm:
             undefined = set(subprocess.run([nm, "-u", str(obj)], capture_output=True, text=True,
                                            timeout=60).stdout.split()) - {"U"}
-            assert undefined <= {"sqrtf", "fmaxf", "fminf", "fabsf", "tanhf"}, undefined
+            assert undefined <= {"sqrtf", "fmaxf", "fminf", "fabsf"}, undefined
 
 
 def test_float_build_of_a_model_is_its_double_build_in_float(repo):
