@@ -68,7 +68,7 @@ class Options:
     min_duration_s: float = 0.1   # shorter recordings are refused
     max_scaled_std: float = 0.05  # a constant is identified when its std <= this x its scale
     max_condition: float = 1e4    # condition number of the fitted sensitivity columns
-    min_fit_pct: float = 90.0     # fit % per channel below which the fit is called poor
+    min_fit_pct: float = 98.0     # fit % per channel below which the fit is called poor
     max_colour: float = 3.0       # coloured residual RMS / white residual RMS above which it warns
     max_iter: int = 200
     excitation_factor: float = 5.0   # input std must exceed this x its sensor noise
@@ -639,15 +639,20 @@ class Result:
         return d
 
 
-def _channel_stats(md, d: _Prepared, Yhat: np.ndarray) -> tuple[dict, dict]:
-    fit, colour = {}, {}
+def _channel_stats(md, d: _Prepared, Yhat: np.ndarray) -> tuple[dict, dict, dict]:
+    """Per measurement: fit %, colour (residual RMS / its white part) and stationarity (the
+    largest over the smallest residual RMS of five equal windows: a fault in the recording
+    makes the best compromise fit one part of it and miss the other)."""
+    fit, colour, station = {}, {}, {}
     for j, m in enumerate(md.spec.measurements):
         y, e = d.Y[j], d.Y[j] - Yhat[j]
         den = np.linalg.norm(y - y.mean())
         fit[m.name] = float(100 * (1 - np.linalg.norm(e) / den)) if den > 0 else float("nan")
         white = math.sqrt(max(np.var(np.diff(e)) / 2, 1e-300))
         colour[m.name] = float(np.std(e) / white)
-    return fit, colour
+        w = [float(np.sqrt(np.mean(c ** 2))) for c in np.array_split(e, 5)]
+        station[m.name] = max(w) / max(min(w), 1e-300)
+    return fit, colour, station
 
 
 def calibrate(spec: ModelSpec, recordings: list[Data], fit: list[str] | None = None,
@@ -790,15 +795,15 @@ def _assemble(spec, md, prep, vprep, Phi, sol, sens, free, held_info, opt, ee_no
         symmetries.append({"constants": names, "sigma_rel": dct["sigma_rel"],
                            "direction": dct["direction"],
                            "meaning": _symmetry_text(spec, dct["direction"], fitted)})
-    fit_pct, colour, traces, warnings = {}, {}, {}, []
+    fit_pct, colour, station, traces, warnings = {}, {}, {}, {}, []
     for d, Y in zip(prep, sol.Yhat):
-        fit_pct[d.name], colour[d.name] = _channel_stats(md, d, Y)
+        fit_pct[d.name], colour[d.name], station[d.name] = _channel_stats(md, d, Y)
         traces[d.name] = _trace(md, d, Y, "fit")
     vals = []
     for d in vprep:
         qv = sol.q
         vsol = _fit(md, [d], Phi, qv, qv, qv, opt)
-        fit_pct[d.name], colour[d.name] = _channel_stats(md, d, vsol.Yhat[0])
+        fit_pct[d.name], colour[d.name], station[d.name] = _channel_stats(md, d, vsol.Yhat[0])
         traces[d.name] = _trace(md, d, vsol.Yhat[0], "validation")
         vals.append(d.name)
     for rec, f in fit_pct.items():
@@ -819,7 +824,7 @@ def _assemble(spec, md, prep, vprep, Phi, sol, sens, free, held_info, opt, ee_no
         if f["at_bound"]:
             warnings.append(f"{name} ended at its bound {f['value']:.6g} {f['unit']}: the "
                             "recording pulls it outside the declared physical range")
-    method = {"kind": "output error, multiple shooting, IPOPT (CasADi), equation-error start",
+    method = {"stationarity": station, "kind": "output error, multiple shooting, IPOPT (CasADi), equation-error start",
               "grid_s": prep[0].h, "samples_per_grid_step": prep[0].sub,
               "node_s": prep[0].h * (prep[0].U.shape[1] // prep[0].N),
               "intervals": [d.N for d in prep], "iterations": sol.iterations,
