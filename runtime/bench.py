@@ -983,10 +983,17 @@ def format_report(res: dict) -> str:
     return "\n".join(lines)
 
 
-def cli_bench(args) -> int:
-    """``ehafdd bench [--json PATH] [--quick]``: exit 0, or 1 when a method disagrees."""
+def cli_bench(args, extra=None) -> int:
+    """``ehafdd bench [--json PATH] [--quick]``: exit 0, or 1 when a method disagrees.
+
+    ``extra(quick) -> (key, data, text)`` adds measurements made elsewhere (the CLI's
+    calibration rows) to the result and the report."""
     res = run_bench(quick=args.quick)
     print(format_report(res))
+    if extra is not None:
+        key, data, text = extra(args.quick)
+        res[key] = data
+        print(text)
     if args.json:
         write_json(args.json, res)
         print(f"wrote {args.json}")

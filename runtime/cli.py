@@ -38,6 +38,15 @@ def _calibrate(args) -> int:
                                                 figures=not args.no_figures))
 
 
+def _calibration_bench(quick: bool):
+    """Calibration rows of ``ehafdd bench``: the runtime records, modelgen calibrates."""
+    from modelgen.analysis.calibration_bench import time_calibration
+    from modelgen.models import get_model
+    from .bench_calibration import bench_recordings, format_rows
+    rows = [time_calibration(get_model("eha"), t, u, y) for t, u, y in bench_recordings(quick)]
+    return "calibration", rows, format_rows(rows)
+
+
 def _constants_folder(args, model: str, precision: str = "double") -> str:
     """With ``--constants``: the calibrated variant's folder (emitted by modelgen into the
     cache), which the runtime loads like a generated/ model; else ``model`` unchanged."""
@@ -154,7 +163,7 @@ def _dispatch(args) -> int:
         return observability_cli(args.model, args.json, args.md, options)
     if args.command == "bench":
         from .bench import cli_bench
-        return cli_bench(args)
+        return cli_bench(args, extra=_calibration_bench)
     if args.command == "campaign":
         from .campaign import cli_campaign
         if args.constants:
