@@ -451,35 +451,50 @@ def _fit(md: _Model, data: list[_Prepared], Phi: dict, q0, lo, hi, opt: Options)
         ub = np.full(nd, np.inf)
         lb[R * n_s:] = lo[free] - q[free]
         ub[R * n_s:] = hi[free] - q[free]
-        step = lsq_linear(A, b, bounds=(lb, ub), method="bvls" if nd <= 40 else "trf",
-                          lsmr_tol="auto").x
-        # node increments from the condensed step
-        alpha, accepted = 1.0, False
-        for _ in range(12):
+        method = "bvls" if nd <= 40 else "trf"
+        colnorm = np.linalg.norm(A, axis=0)
+        colnorm[colnorm == 0] = 1.0
+
+        def trial(step, alpha):
             newZ = []
             for i, (d, (ev, r, dfx)) in enumerate(zip(data, evals)):
-                e, y, Ez, Eq, Yz, Yq = ev
+                Ez, Eq = ev[2], ev[3]
                 dz = np.empty((n_s, d.N + 1))
                 dz[:, 0] = step[i * n_s:(i + 1) * n_s]
                 dq = step[R * n_s:]
                 Eqf = Eq[:, :, free]
-                for k in range(d.N):
+                for k in range(d.N):   # node increments from the condensed step
                     dz[:, k + 1] = dfx[:, k] + Ez[k] @ dz[:, k] + Eqf[k] @ dq
                 newZ.append(Zs[i] + alpha * dz)
             newq = q.copy()
             newq[free] = np.clip(q[free] + alpha * step[R * n_s:], lo[free], hi[free])
-            phi_new, evals_new = merit(newZ, newq)
-            if phi_new <= phi * (1 - 1e-12) or (alpha < 1e-3 and phi_new <= phi * (1 + 1e-12)):
-                accepted = True
+            return (*merit(newZ, newq), newZ, newq)
+
+        # Gauss-Newton step; if no step length lowers the merit, Levenberg-Marquardt damping
+        # (rows sqrt(lambda) * column norms) of growing weight
+        accepted, pred0 = False, None
+        for lam in (0.0, 1e-4, 1e-3, 1e-2, 1e-1, 1.0, 10.0):
+            if lam == 0.0:
+                Al, bl = A, b
+            else:
+                Al = np.vstack([A, np.diag(math.sqrt(lam) * colnorm)])
+                bl = np.concatenate([b, np.zeros(nd)])
+            step = lsq_linear(Al, bl, bounds=(lb, ub), method=method, lsmr_tol="auto").x
+            if pred0 is None:
+                pred0 = 0.5 * float(b @ b) - 0.5 * float(np.sum((b - A @ step) ** 2))
+            for alpha in ((1.0, 0.5, 0.25) if lam == 0.0 else (1.0,)):
+                phi_new, evals_new, newZ, newq = trial(step, alpha)
+                if phi_new < phi:
+                    accepted = True
+                    break
+            if accepted:
                 break
-            alpha *= 0.5
         if not accepted:
             # no step lowers the merit: converged when the Gauss-Newton model itself predicts
-            # no material decrease (the optimum to working precision), else a real failure
-            pred = 0.5 * float(b @ b) - 0.5 * float(np.sum((b - A @ step) ** 2))
-            # (fault-free recordings: pred ~ 3e-4 phi; faulty ones: pred > phi, the
-            # linearisation no longer describes the recording)
-            status = "converged" if pred <= 1e-3 * phi else "line search failed"
+            # no material decrease (<= 5 % of the cost: the optimum to the accuracy of the
+            # linearisation; measured: fault-free recordings 3e-4 .. 0.02, recordings with a
+            # fault 200 .. 260), else a failure
+            status = "converged" if pred0 <= 0.05 * phi else "no descent"
             break
         rel = (phi - phi_new) / max(phi, 1e-300)
         Zs, q, phi, evals = newZ, newq, phi_new, evals_new
