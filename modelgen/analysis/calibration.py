@@ -324,11 +324,18 @@ def _equation_error(md: _Model, data: list[_Prepared], free: list[int], q0: np.n
     one = ca.Function("ee", [ss, us, xd, qs], [e, ca.jacobian(e, qs)])
     many = one.map(n, "thread", 2)
 
+    memo = {}
+
     def both(x):
+        key = x.tobytes()
+        if key in memo:
+            return memo[key]
+        memo.clear()
         r, jac = many(Sx, Ux, dX, x)
-        return (np.array(r).ravel(order="F"),
-                np.array(jac).reshape(md.n_phys, n, len(free))
-                .transpose(1, 0, 2).reshape(n * md.n_phys, len(free)))
+        memo[key] = (np.array(r).ravel(order="F"),
+                     np.array(jac).reshape(md.n_phys, n, len(free))
+                     .transpose(1, 0, 2).reshape(n * md.n_phys, len(free)))
+        return memo[key]
     fr = lambda x: both(x)  # noqa: E731
     def fun(x):
         return fr(x)[0]
@@ -337,7 +344,7 @@ def _equation_error(md: _Model, data: list[_Prepared], free: list[int], q0: np.n
         return fr(x)[1]
     x0 = np.clip(q0[free], lo[free] + 1e-9, hi[free] - 1e-9)
     sol = least_squares(fun, x0, jac=jac, bounds=(lo[free], hi[free]), method="trf",
-                        x_scale=1.0, max_nfev=20)
+                        x_scale=1.0, max_nfev=12)
     q = q0.copy()
     q[free] = sol.x
     return q, f"{sol.nfev} evaluations, cost {sol.cost:.4g} -> relative state-equation RMS " \
@@ -406,6 +413,18 @@ def _fit(md: _Model, data: list[_Prepared], Phi: dict, q0, lo, hi, opt: Options)
     ws = [_weights(md, d) for d in data]
     rho = 1e4
 
+    fns = [Phi[(d.U.shape[1] // d.N, d.h, d.sub)].map(d.N, "thread", 2) for d in data]
+
+    def cost_only(Zs, q):
+        total = 0.0
+        for d, fn, Z, w in zip(data, fns, Zs, ws):
+            M = d.U.shape[1] // d.N
+            e, Y = (np.array(a) for a in fn(Z[:, :-1], d.U, q))
+            y = Y.reshape(d.Y.shape[0], d.N, M).transpose(1, 2, 0).reshape(d.N, M * d.Y.shape[0])
+            total += 0.5 * float(np.sum(((_blocks(d, M) - y) * w) ** 2)) \
+                + rho * float(np.sum((e - Z[:, 1:]) ** 2))
+        return total
+
     def merit(Zs, q):
         total, evals = 0.0, []
         for d, jf, Z, w in zip(data, jfs, Zs, ws):
@@ -468,7 +487,7 @@ def _fit(md: _Model, data: list[_Prepared], Phi: dict, q0, lo, hi, opt: Options)
                 newZ.append(Zs[i] + alpha * dz)
             newq = q.copy()
             newq[free] = np.clip(q[free] + alpha * step[R * n_s:], lo[free], hi[free])
-            return (*merit(newZ, newq), newZ, newq)
+            return cost_only(newZ, newq), newZ, newq
 
         # Gauss-Newton step; if no step length lowers the merit, Levenberg-Marquardt damping
         # (rows sqrt(lambda) * column norms) of growing weight
@@ -483,7 +502,7 @@ def _fit(md: _Model, data: list[_Prepared], Phi: dict, q0, lo, hi, opt: Options)
             if pred0 is None:
                 pred0 = 0.5 * float(b @ b) - 0.5 * float(np.sum((b - A @ step) ** 2))
             for alpha in ((1.0, 0.5, 0.25) if lam == 0.0 else (1.0,)):
-                phi_new, evals_new, newZ, newq = trial(step, alpha)
+                phi_new, newZ, newq = trial(step, alpha)
                 if phi_new < phi:
                     accepted = True
                     break
@@ -497,7 +516,8 @@ def _fit(md: _Model, data: list[_Prepared], Phi: dict, q0, lo, hi, opt: Options)
             status = "converged" if pred0 <= 0.05 * phi else "no descent"
             break
         rel = (phi - phi_new) / max(phi, 1e-300)
-        Zs, q, phi, evals = newZ, newq, phi_new, evals_new
+        Zs, q = newZ, newq
+        phi, evals = merit(Zs, q)
         small = float(np.max(np.abs(alpha * step))) if step.size else 0.0
         if rel < 1e-10 or small < 1e-9:
             status = "converged"

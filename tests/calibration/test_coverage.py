@@ -15,12 +15,13 @@ import pytest
 
 from runtime.truth import Truth
 
-from modelgen.analysis.calibration import Data, calibrate
+from modelgen.analysis.calibration import Data, Options, calibrate
 from modelgen.models import get_model
 
 CHANGE = dict(A=0.985, Vo=1.05, m=0.96, beq=1.2, C1g=0.95, C2g=0.75, wv=0.8)
 SEEDS = 20
 DURATION = 0.2
+CHEAP = Options(grid_s=2e-4, node_s=2e-3)   # decimated: half the cost
 
 
 def _plant(ic: np.ndarray, T: float, p: dict) -> np.ndarray:
@@ -66,7 +67,7 @@ def test_intervals_cover_the_true_constants():
         rng = np.random.default_rng(seed)
         y = clean + rng.standard_normal(clean.shape) * [noise["x"], noise["pm"]]
         u = (ic + rng.standard_normal(n) * spec.inputs[0].noise_std)[:, None]
-        res = calibrate(spec, [Data(f"seed{seed}", t, u, y)])
+        res = calibrate(spec, [Data(f"seed{seed}", t, u, y)], options=CHEAP)
         assert set(res.fitted) == set(CHANGE) | {"Fc"}
         for name, f in res.fitted.items():
             lo, hi = f["interval95"]
