@@ -599,19 +599,49 @@ def _long_run(g: np.ndarray, L: int) -> np.ndarray:
 
 
 def _svd_report(md: _Model, Jall: np.ndarray, names: list[str]) -> dict:
-    """SVD of the column-normalised sensitivity matrix over ``names`` (constants)."""
+    """What the data cannot separate, over every constant (fitted, held, nominals).
+
+    Columns are sensitivities to relative changes (``q = value / scale``), so a null direction
+    is the vector of exponents of an unseen product: ``(beta_nom +1, Vo +1)`` means only
+    ``beta_nom / Vo`` is seen.  Reported: directions of the SVD with relative singular value
+    below 1e-3, and pairs of constants whose sensitivity columns are parallel to 0.995 or
+    better (a pair the recording sees only as a ratio or product, e.g. beta_nom and Vo: the
+    two-chamber stiffening separates them only weakly).
+    """
     norms = np.linalg.norm(Jall, axis=0)
-    keep = norms > 0
-    Jn = Jall[:, keep] / norms[keep]
+    keep = norms > 1e-12 * max(norms.max(), 1e-300)
     kept = [n for n, k in zip(names, keep) if k]
-    _, sv, Vt = np.linalg.svd(Jn, full_matrices=False)
+    J = Jall[:, keep]
+    _, sv, Vt = np.linalg.svd(J, full_matrices=False)
     dirs = []
-    for s, v in zip(sv, Vt):
-        if s / sv[0] < 1e-3:
-            big = [(kept[i], float(v[i])) for i in np.argsort(-np.abs(v)) if abs(v[i]) > 0.2]
-            dirs.append({"sigma_rel": float(s / sv[0]), "direction": dict(big)})
+    for sval, v in zip(sv, Vt):
+        if sval / sv[0] < 1e-3:
+            v = v / np.max(np.abs(v))
+            big = {kept[i]: float(v[i]) for i in np.argsort(-np.abs(v)) if abs(v[i]) > 0.05}
+            dirs.append({"sigma_rel": float(sval / sv[0]), "direction": big})
+    Jn = J / norms[keep]
+    cos = Jn.T @ Jn
+    pairs = []
+    for i in range(len(kept)):
+        for j in range(i + 1, len(kept)):
+            if abs(cos[i, j]) >= 0.995:
+                ratio = -float(J[:, i] @ J[:, j]) / float(J[:, j] @ J[:, j])
+                pairs.append({"constants": [kept[i], kept[j]], "cosine": float(cos[i, j]),
+                              "direction": {kept[i]: 1.0, kept[j]: ratio}})
+    partners = {}
+    for nom in [q.nominal for q in md.spec.parameters]:
+        if nom not in kept:
+            continue
+        i = kept.index(nom)
+        c = np.abs(cos[i]).copy()
+        c[i] = 0
+        j = int(np.argmax(c))
+        ratio = -float(J[:, i] @ J[:, j]) / float(J[:, j] @ J[:, j])
+        partners[nom] = {"constants": [nom, kept[j]], "cosine": float(cos[i, j]),
+                         "direction": {nom: 1.0, kept[j]: ratio}}
     return {"constants": kept, "unseen": [n for n, k in zip(names, keep) if not k],
-            "singular_values_rel": [float(s / sv[0]) for s in sv], "near_null": dirs}
+            "singular_values_rel": [float(x / sv[0]) for x in sv], "near_null": dirs,
+            "parallel_pairs": pairs, "nominal_partners": partners}
 
 
 def _select(md: _Model, sens, candidates: list[int], opt: Options):
@@ -830,11 +860,21 @@ def _assemble(spec, md, prep, vprep, Phi, sol, sens, free, held_info, opt, ee_no
     Jall = np.vstack([Jw[:, :, n_s:].reshape(-1, Jw.shape[2] - n_s) for _, Jw in sens])
     svd = _svd_report(md, Jall, md.const_names)
     symmetries = []
+    pairs = list(svd["parallel_pairs"])
+    for pr in svd["nominal_partners"].values():
+        if abs(pr["cosine"]) >= 0.95 and \
+                set(pr["constants"]) not in [set(q["constants"]) for q in pairs]:
+            pairs.append(pr)
+    for pr in pairs:
+        a, b = pr["constants"]
+        direction = {k: round(v, 2) for k, v in pr["direction"].items()}
+        symmetries.append({"constants": [a, b], "cosine": pr["cosine"], "direction": direction,
+                           "meaning": _symmetry_text(spec, direction, fitted)})
     for dct in svd["near_null"]:
-        names = sorted(dct["direction"])
-        symmetries.append({"constants": names, "sigma_rel": dct["sigma_rel"],
-                           "direction": dct["direction"],
-                           "meaning": _symmetry_text(spec, dct["direction"], fitted)})
+        direction = {k: round(v, 2) for k, v in dct["direction"].items() if abs(v) >= 0.05}
+        symmetries.append({"constants": sorted(direction), "sigma_rel": dct["sigma_rel"],
+                           "direction": direction,
+                           "meaning": _symmetry_text(spec, direction, fitted)})
     fit_pct, colour, station, traces, warnings = {}, {}, {}, {}, []
     for d, Y in zip(prep, sol.Yhat):
         fit_pct[d.name], colour[d.name], station[d.name] = _channel_stats(md, d, Y)
@@ -865,7 +905,10 @@ def _assemble(spec, md, prep, vprep, Phi, sol, sens, free, held_info, opt, ee_no
         if f["at_bound"]:
             warnings.append(f"{name} ended at its bound {f['value']:.6g} {f['unit']}: the "
                             "recording pulls it outside the declared physical range")
-    method = {"stationarity": station, "kind": "output error, multiple shooting, IPOPT (CasADi), equation-error start",
+    method = {"stationarity": station,
+              "kind": "output error; multiple-shooting Gauss-Newton (Bock) on CasADi "
+                      "sensitivities, bounded steps by scipy lsq_linear, Levenberg-Marquardt "
+                      "fallback; equation-error start",
               "grid_s": prep[0].h, "samples_per_grid_step": prep[0].sub,
               "node_s": prep[0].h * (prep[0].U.shape[1] // prep[0].N),
               "intervals": [d.N for d in prep], "iterations": sol.iterations,
@@ -892,18 +935,30 @@ def _trace(md, d: _Prepared, Yhat, role) -> dict:
 
 
 def _symmetry_text(spec: ModelSpec, direction: dict, fitted: dict) -> str:
-    names = sorted(direction)
+    """Plain words for an unseen direction (exponents of relative changes)."""
+    names = sorted(direction, key=lambda n: -abs(direction[n]))
+    if len(names) == 2:
+        a, b = names
+        r = direction[a] / direction[b]       # invariant: a / b^r
+        seen = f"{a} / {b}" if abs(r - 1) < 0.05 else f"{a} / {b}^{r:.3g}"
+        seen = f"only {seen} is seen"
+    elif len(names) == 1:
+        seen = f"{names[0]} is not seen"
+    else:
+        seen = ("moving them together along these relative changes leaves the outputs "
+                "unchanged; only combinations invariant under it are seen")
     nominals = {q.nominal: q.name for q in spec.parameters}
-    parts = " and ".join(names)
     held = [n for n in names if n not in fitted]
     moved = [n for n in names if n in fitted]
-    txt = f"the recordings see only a combination of {parts}"
+    txt = seen
     if held and moved:
+        txt += (f"; with {', '.join(held)} held, {', '.join(moved)} absorbs any deviation of "
+                f"{', '.join(held)} from its value")
         aug = [nominals[n] for n in held if n in nominals]
-        txt += (f"; with {', '.join(held)} held at its datasheet value, "
-                f"{', '.join(moved)} absorbs any deviation of {', '.join(held)}")
         if aug:
-            txt += (f" (so a plant whose {', '.join(aug)} differs from the datasheet is "
-                    f"calibrated to an effective {', '.join(moved)}, and the bank's {', '.join(aug)}"
-                    " estimate stays at nominal)")
+            txt += (f": on a plant whose {', '.join(aug)} differs from the datasheet, the "
+                    f"calibrated {', '.join(moved)} is an effective value and the bank's "
+                    f"{', '.join(aug)} estimate stays at nominal")
+    elif held:
+        txt += "; all of them are held, so nothing is lost"
     return txt

@@ -117,10 +117,11 @@ def report_markdown(res: Result, figure: str | None) -> str:
     L += ["", "## Symmetries (what the data cannot separate)", ""]
     if res.symmetries:
         for s in res.symmetries:
+            how = (f"sensitivities parallel to {abs(s['cosine']):.4f}" if "cosine" in s
+                   else f"relative singular value {s['sigma_rel']:.2g}")
             dirs = ", ".join(f"{k} {v:+.2f}" for k, v in s["direction"].items())
-            L.append(f"- {{{', '.join(s['constants'])}}} (relative singular value "
-                     f"{s['sigma_rel']:.2g}; direction in relative changes: {dirs}): "
-                     f"{s['meaning']}")
+            L.append(f"- {{{', '.join(s['constants'])}}} ({how}; unseen direction of relative "
+                     f"changes: {dirs}): {s['meaning']}")
     else:
         L.append("- none found")
     L += ["", "## Correlation of the fitted constants", "",
