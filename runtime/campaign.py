@@ -16,7 +16,6 @@ models: the same bytes on any executor and any number of workers, except its las
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import json
 import math
@@ -534,7 +533,7 @@ class Progress:
 
 def _bank_files(camp: Campaign) -> tuple[dict, dict | None, str]:
     """The bank configuration data (without ``[detectors]``), the detectors table, its source."""
-    path = Path(camp.bank) if camp.bank else default_config_path(Path(camp.model).name)
+    path = Path(camp.bank) if camp.bank else default_config_path(camp.model)
     if camp.bank is None and not path.is_file():
         return {}, None, f"defaults for {camp.model}"
     data = read_toml(path, ConfigError)
@@ -581,8 +580,12 @@ def _default_workers() -> int:
 
 def run_campaign(camp: Campaign, out: str | Path, *, workers: int | None = None,
                  scheduler: str | None = None, executor: Executor | None = None,
-                 chunk: int | None = None, progress: bool | None = None) -> dict:
+                 chunk: int | None = None, progress: bool | None = None,
+                 bank_folder: str | None = None) -> dict:
     """Run (or resume) a campaign into ``out``; write and return the summary.
+
+    ``bank_folder``: the generated folder of the bank to run instead of ``camp.model``'s (a
+    calibrated variant, ``--constants``); the scenarios still name ``camp.model``.
 
     Parameters
     ----------
@@ -608,14 +611,17 @@ def run_campaign(camp: Campaign, out: str | Path, *, workers: int | None = None,
     t0 = time.perf_counter()
     out = Path(out)
     bank_data, det_data, bank_source = _bank_files(camp)
-    manifest = load_manifest(camp.model)
+    model = bank_folder or camp.model
+    manifest = load_manifest(model)
     cfg = parse_config(bank_data, manifest, bank_source)
     det = parse_detectors(det_data, manifest, cfg.residuals, bank_source)
-    bank = Bank(camp.model, cfg)               # builds (or finds) the libraries once, here
+    bank = Bank(model, cfg)                    # builds (or finds) the libraries once, here
     truth = Truth(bank.manifest["truth"])
     plan = plan_runs(camp)
-    ident = campaign_identity(camp, plan, bank_data, det,
-                              _generated_hashes(camp.model, truth.model))
+    generated = _generated_hashes(model, truth.model)
+    if manifest.get("constants_file"):         # calibrated constants enter the identity
+        generated["constants_file"] = manifest["constants_file"]
+    ident = campaign_identity(camp, plan, bank_data, det, generated)
     out.mkdir(parents=True, exist_ok=True)
     lock = _Lock(out / ".lock")
     try:
@@ -635,7 +641,7 @@ def run_campaign(camp: Campaign, out: str | Path, *, workers: int | None = None,
         results = out / RESULTS
         done = read_results(results, truncate=True)
         pending = [s for s in plan if s["run"] not in done]
-        job = {"key": ident, "model": camp.model, "bank_data": bank_data,
+        job = {"key": ident, "model": model, "bank_data": bank_data,
                "bank_source": bank_source, "detectors": det_data,
                "bank_library": str(bank.library_path), "truth_model": truth.model,
                "truth_library": str(truth.library_path)}
@@ -1234,8 +1240,7 @@ def roc_figures(summary: dict, out: Path) -> list[str]:
 
 def cli_campaign(args) -> int:
     camp = load_campaign(args.config)
-    if getattr(args, "model_folder", None):      # --constants: the calibrated variant's folder
-        camp = dataclasses.replace(camp, model=args.model_folder)
+    folder = getattr(args, "model_folder", None)      # --constants: the calibrated variant
     if args.workers is not None and args.scheduler:
         print("ehafdd campaign: error: give --workers or --scheduler, not both", file=sys.stderr)
         return 2
@@ -1244,7 +1249,8 @@ def cli_campaign(args) -> int:
               file=sys.stderr)
         return 2
     try:
-        s = run_campaign(camp, args.out, workers=args.workers, scheduler=args.scheduler)
+        s = run_campaign(camp, args.out, workers=args.workers, scheduler=args.scheduler,
+                         bank_folder=folder)
     except ImportError as exc:
         print(f"ehafdd campaign: error: --scheduler needs dask.distributed ({exc}); "
               "install it with: pip install 'dask[distributed]'", file=sys.stderr)
