@@ -45,14 +45,6 @@ def cache_root() -> Path:
     return (Path(xdg) if xdg else Path.home() / ".cache") / "ehafdd"
 
 
-def sha256_file(path: str | Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def read_constants(path: str | Path) -> dict:
     """Parse a constants file (as ``ehafdd calibrate`` writes it); errors name the file and field.
 

@@ -14,8 +14,13 @@ runtime.  The method (justified in ``docs/calibration.md``):
    are reconstructed with Savitzky-Golay filters; the constants minimising the error of the state
    equations (a small bounded least-squares problem, scipy) start the output-error fit.
 4. **Output error, multiple shooting.**  Node states every ``node_s`` (default 1 ms) are free;
-   continuity is a constraint; the weighted sum of squared output errors is minimised by IPOPT
-   (CasADi, exact Hessian) with every constant scaled to O(1) and bounded by its declared range.
+   continuity is a constraint; the weighted sum of squared output errors is minimised by
+   multiple-shooting Gauss-Newton (Bock): CasADi gives each interval's exact Jacobians, the node
+   increments are condensed onto (initial state, constants), and the bounded linear
+   least-squares step is scipy's ``lsq_linear`` (line search, Levenberg-Marquardt fallback).
+   Every constant is scaled to O(1) and bounded by its declared range.  (IPOPT on the same NLP
+   reaches the same optimum, but building it grows quadratically with the intervals: 150 s for
+   a 5 s recording against 16 s here.)
 5. **What the data identifies.**  The scaled, noise-weighted output sensitivity of every constant
    (the fitted ones, the held ones and the augmented parameters' nominals) is decomposed by SVD:
    near-null directions are the symmetries (``{beta_nom, Vo}``: only ``beta/Vo`` is seen) and
@@ -31,7 +36,6 @@ runtime.  The method (justified in ``docs/calibration.md``):
 
 from __future__ import annotations
 
-import hashlib
 import math
 import time
 from dataclasses import dataclass, field
@@ -169,14 +173,6 @@ def _interval(md: _Model, M: int, h: float, sub: int) -> ca.Function:
 
 def _block_mean(a: np.ndarray, sub: int, G: int, offset: int = 0) -> np.ndarray:
     return a[offset:offset + G * sub].reshape(G, sub, -1).mean(axis=1)
-
-
-def recording_sha256(path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def _check_data(spec: ModelSpec, d: Data, opt: Options) -> float:
@@ -650,9 +646,6 @@ def _select(md: _Model, sens, candidates: list[int], opt: Options):
     free = list(candidates)
     held = []
     while free:
-        cols = []
-        for r, Jw in sens:
-            cols.append(Jw.reshape(-1, Jw.shape[2]))
         nrec = len(sens)
         blocks = []
         for i, (r, Jw) in enumerate(sens):
