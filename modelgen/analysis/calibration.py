@@ -72,7 +72,7 @@ class Options:
     min_duration_s: float = 0.1   # shorter recordings are refused
     max_scaled_std: float = 0.05  # a constant is identified when its std <= this x its scale
     max_condition: float = 1e4    # condition number of the fitted sensitivity columns
-    min_fit_pct: float = 98.0     # fit % per channel below which the fit is called poor
+    min_fit_pct: float = 98.0     # fit % (sensor noise removed) below which the fit is poor
     max_colour: float = 3.0       # coloured residual RMS / white residual RMS above which it warns
     max_iter: int = 200
     excitation_factor: float = 5.0   # input std must exceed this x its sensor noise
@@ -702,20 +702,25 @@ class Result:
         return d
 
 
-def _channel_stats(md, d: _Prepared, Yhat: np.ndarray) -> tuple[dict, dict, dict]:
+def _channel_stats(md, d: _Prepared, Yhat: np.ndarray) -> tuple[dict, dict, dict, dict]:
     """Per measurement: fit %, colour (residual RMS / its white part) and stationarity (the
     largest over the smallest residual RMS of five equal windows: a fault in the recording
     makes the best compromise fit one part of it and miss the other)."""
-    fit, colour, station = {}, {}, {}
+    fit, colour, station, model_fit = {}, {}, {}, {}
     for j, m in enumerate(md.spec.measurements):
         y, e = d.Y[j], d.Y[j] - Yhat[j]
         den = np.linalg.norm(y - y.mean())
         fit[m.name] = float(100 * (1 - np.linalg.norm(e) / den)) if den > 0 else float("nan")
+        # the same with the declared sensor noise's share of the residual removed: what the
+        # model misses, independent of the sample rate and the noise level
+        noise2 = len(e) * (md.sigma[j] ** 2 / d.sub)
+        miss = math.sqrt(max(float(e @ e) - noise2, 0.0))
+        model_fit[m.name] = float(100 * (1 - miss / den)) if den > 0 else float("nan")
         white = math.sqrt(max(np.var(np.diff(e)) / 2, 1e-300))
         colour[m.name] = float(np.std(e) / white)
         w = [float(np.sqrt(np.mean(c ** 2))) for c in np.array_split(e, 5)]
         station[m.name] = max(w) / max(min(w), 1e-300)
-    return fit, colour, station
+    return fit, colour, station, model_fit
 
 
 def calibrate(spec: ModelSpec, recordings: list[Data], fit: list[str] | None = None,
@@ -868,21 +873,24 @@ def _assemble(spec, md, prep, vprep, Phi, sol, sens, free, held_info, opt, ee_no
         symmetries.append({"constants": sorted(direction), "sigma_rel": dct["sigma_rel"],
                            "direction": direction,
                            "meaning": _symmetry_text(spec, direction, fitted)})
-    fit_pct, colour, station, traces, warnings = {}, {}, {}, {}, []
+    fit_pct, colour, station, model_fit, traces, warnings = {}, {}, {}, {}, {}, []
     for d, Y in zip(prep, sol.Yhat):
-        fit_pct[d.name], colour[d.name], station[d.name] = _channel_stats(md, d, Y)
+        fit_pct[d.name], colour[d.name], station[d.name], model_fit[d.name] = \
+            _channel_stats(md, d, Y)
         traces[d.name] = _trace(md, d, Y, "fit")
     vals = []
     for d in vprep:
         qv = sol.q
         vsol = _fit(md, [d], Phi, qv, qv, qv, opt)
-        fit_pct[d.name], colour[d.name], station[d.name] = _channel_stats(md, d, vsol.Yhat[0])
+        fit_pct[d.name], colour[d.name], station[d.name], model_fit[d.name] = \
+            _channel_stats(md, d, vsol.Yhat[0])
         traces[d.name] = _trace(md, d, vsol.Yhat[0], "validation")
         vals.append(d.name)
     for rec, f in fit_pct.items():
-        for ch, pct in f.items():
+        for ch, pct in model_fit[rec].items():
             if not pct >= opt.min_fit_pct:
-                warnings.append(f"{rec}: fit of {ch} is {pct:.1f} % (< {opt.min_fit_pct} %): the "
+                warnings.append(f"{rec}: fit of {ch} without the sensor noise is {pct:.1f} % "
+                                f"(< {opt.min_fit_pct} %; with it {f[ch]:.1f} %): the "
                                 "model does not explain this recording -- a fault in it, or an "
                                 "unmodelled effect; do not use these constants as the nominal")
         for ch, c in colour[rec].items():
@@ -898,7 +906,7 @@ def _assemble(spec, md, prep, vprep, Phi, sol, sens, free, held_info, opt, ee_no
         if f["at_bound"]:
             warnings.append(f"{name} ended at its bound {f['value']:.6g} {f['unit']}: the "
                             "recording pulls it outside the declared physical range")
-    method = {"stationarity": station,
+    method = {"stationarity": station, "fit_without_noise_pct": model_fit,
               "kind": "output error; multiple-shooting Gauss-Newton (Bock) on CasADi "
                       "sensitivities, bounded steps by scipy lsq_linear, Levenberg-Marquardt "
                       "fallback; equation-error start",

@@ -129,16 +129,21 @@ def report_markdown(res: Result, figure: str | None) -> str:
           "|---" * (len(res.correlation["names"]) + 1) + "|"]
     for n, row in zip(res.correlation["names"], res.correlation["matrix"]):
         L.append(f"| {n} | " + " | ".join(f"{x:+.2f}" for x in row) + " |")
+    chans = list(next(iter(res.fit_pct.values())))
     L += ["", "## Fit", "", "| recording | role | " +
-          " | ".join(f"fit {m} [%] | colour {m}" for m in next(iter(res.fit_pct.values()))) +
-          " |", "|---|---|" + "---|---|" * len(next(iter(res.fit_pct.values())))]
+          " | ".join(f"fit {m} [%] | without noise | colour {m}" for m in chans) + " |",
+          "|---|---|" + "---|---|---|" * len(chans)]
     roles = {r["name"]: "fit" for r in res.recordings}
     roles.update({r["name"]: "validation" for r in res.validation})
+    clean = res.method.get("fit_without_noise_pct", {})
     for rec, f in res.fit_pct.items():
-        cells = " | ".join(f"{f[m]:.2f} | {res.colour[rec][m]:.2f}" for m in f)
+        cells = " | ".join(f"{f[m]:.2f} | {clean.get(rec, {}).get(m, float('nan')):.2f} | "
+                           f"{res.colour[rec][m]:.2f}" for m in f)
         L.append(f"| {rec} | {roles.get(rec, '')} | {cells} |")
-    L += ["", "fit % = 100 (1 - |y - y_sim| / |y - mean y|) on the block-averaged grid; colour = "
-          "residual RMS / its white part (1 for white residuals).", ""]
+    L += ["", "fit % = 100 (1 - |y - y_sim| / |y - mean y|) on the block-averaged grid; without "
+          "noise: the same with the declared sensor noise's share of |y - y_sim|^2 removed (what "
+          "the model misses; the acceptance test, >= 98 %); colour = residual RMS / its white "
+          "part (1 for white residuals).", ""]
     m = res.method
     L += ["## Method", "", f"- {m['kind']}; grid {m['grid_s'] * 1e6:.0f} us "
           f"({m['samples_per_grid_step']} samples per step), shooting nodes every "
