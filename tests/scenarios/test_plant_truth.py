@@ -184,3 +184,55 @@ def test_uncalibrated_bank_misdiagnoses_a_fault_free_plant(tmp_path):
     assert plant["diagnosis"] != "none" and plant["false_alarm"]
     assert plant["plant"]["constants"]["C1g"]["rel"] == pytest.approx(-0.05)
     assert nominal["plant"]["nominal"] is True
+
+
+def test_a_campaign_run_simulates_and_records_its_drawn_plant():
+    """The campaign hook end to end: a drawn plant reaches the truth (its fault-free run on a
+    5 % low C1g is not clean, as above) and the run's record names it."""
+    from runtime.campaign import parse_campaign, plan_runs, run_one
+    from runtime.detectors import parse_detectors
+    camp = parse_campaign({"name": "c", "seed": 1, "duration_s": 0.5, "fault_free": {"runs": 1},
+                           "plant": {"C1g": {"rel": [-0.05, -0.05]}}})
+    spec = plan_runs(camp)[0]
+    bank = Bank("eha")
+    det = parse_detectors(None, bank.manifest, bank.config.residuals)
+    rec = run_one(spec, bank, Truth("eha_truth"), det)
+    assert rec["plant"] == {"C1g": {"rel": -0.05}} and rec["error"] is None
+    nominal = run_one({**spec, "scenario": {**spec["scenario"], "plant": {}}}, bank,
+                      Truth("eha_truth"), det)
+    assert nominal["plant"] is None
+    assert rec["tests"]["threshold"]["false_alarm"] and rec["tests"]["threshold"]["diagnosis"] != "none"
+    assert not nominal["tests"]["threshold"]["false_alarm"]
+    assert nominal["tests"]["threshold"]["diagnosis"] == "none"
+
+
+def test_a_plant_starts_at_its_own_initial_state(truth):
+    """The initial state is a function of the plant's constants (generated with the truth): a
+    supply 10 % high puts both chambers at its own Ps / 2, not the nominal's."""
+    p = plant_vector(parse_plant("plant", {"Ps": {"rel": 0.1}}), truth.manifest)
+    st = truth.start(np.random.SeedSequence(1), p=p)["state"]
+    names = [s["name"] for s in truth.manifest["states"]]
+    assert st[names.index("P1")] == st[names.index("P2")] == pytest.approx(1.1 * truth.constant("Ps") / 2, rel=1e-15)
+    nominal = truth.start(np.random.SeedSequence(1))["state"]
+    assert np.array_equal(nominal[:len(names)], truth.manifest["initial_state"])
+
+
+def test_a_truth_whose_constants_were_changed_in_python_is_simulated_as_changed(tmp_path):
+    """``Truth.p`` changed by a caller (the Python API's way) is the plant a study runs, with a
+    scenario's [plant] applied on top; result.json records the effective differences."""
+    from runtime.study import simulate
+    bank = Bank("eha")
+    tr = Truth("eha_truth")
+    tr.p[tr.constant_names.index("C1g")] *= 0.95
+    sc = parse_scenario({"name": "s", "duration_s": 0.5, "seed": 1,
+                         "plant": {"valve_hz": 120}}, "s")
+    data = simulate(sc, bank, tr)
+    assert data.plant["constants"]["C1g"]["rel"] == pytest.approx(-0.05)
+    assert data.plant["effects"]["valve_hz"]["value"] == 120
+    assert data.plant["effects"]["valve_damping"]["default"] is True
+    rate = data.truth[:, data.truth_names.index("i_v_rate")]
+    assert np.any(rate != 0)                        # the second-order valve ran
+    assert data.evaluation.first_flag_at is not None    # and the 5 % low C1g: a false alarm
+    nominal = simulate(parse_scenario({"name": "s", "duration_s": 0.5, "seed": 1}, "s"), bank,
+                       Truth("eha_truth"))
+    assert nominal.evaluation.first_flag_at is None and nominal.plant["nominal"] is True
