@@ -186,8 +186,12 @@ def _default_workers() -> int:
 
 def run_campaign(camp: Campaign, out: str | Path, *, workers: int | None = None,
                  scheduler: str | None = None, executor: Executor | None = None,
-                 chunk: int | None = None, progress: bool | None = None) -> dict:
+                 chunk: int | None = None, progress: bool | None = None,
+                 bank_folder: str | None = None) -> dict:
     """Run (or resume) a campaign into ``out``; write and return the summary.
+
+    ``bank_folder``: the generated folder of the bank to run instead of ``camp.model``'s (a
+    calibrated variant, ``--constants``); the scenarios still name ``camp.model``.
 
     Parameters
     ----------
@@ -213,14 +217,17 @@ def run_campaign(camp: Campaign, out: str | Path, *, workers: int | None = None,
     t0 = time.perf_counter()
     out = Path(out)
     bank_data, det_data, bank_source = _bank_files(camp)
-    manifest = load_manifest(camp.model)
+    model = bank_folder or camp.model
+    manifest = load_manifest(model)
     cfg = parse_config(bank_data, manifest, bank_source)
     det = parse_detectors(det_data, manifest, cfg.residuals, bank_source)
-    bank = Bank(camp.model, cfg)               # builds (or finds) the libraries once, here
+    bank = Bank(model, cfg)               # builds (or finds) the libraries once, here
     truth = Truth(bank.manifest["truth"])
     plan = plan_runs(camp)
-    ident = campaign_identity(camp, plan, bank_data, det,
-                              _generated_hashes(camp.model, truth.model))
+    generated = _generated_hashes(model, truth.model)
+    if manifest.get("constants_file"):         # calibrated constants enter the identity
+        generated["constants_file"] = manifest["constants_file"]
+    ident = campaign_identity(camp, plan, bank_data, det, generated)
     out.mkdir(parents=True, exist_ok=True)
     lock = FolderLock(out / ".lock")
     try:
@@ -240,7 +247,7 @@ def run_campaign(camp: Campaign, out: str | Path, *, workers: int | None = None,
         results = out / RESULTS
         done = read_results(results, truncate=True)
         pending = [s for s in plan if s["run"] not in done]
-        job = {"key": ident, "model": camp.model, "bank_data": bank_data,
+        job = {"key": ident, "model": model, "bank_data": bank_data,
                "bank_source": bank_source, "detectors": det_data,
                "bank_library": str(bank.library_path), "truth_model": truth.model,
                "truth_library": str(truth.library_path)}

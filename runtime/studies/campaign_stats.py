@@ -246,7 +246,8 @@ def summarize(camp: Campaign, recs: list[dict], bank: Bank, det: DetectorConfig,
                     bool(iso is not None and iso >= 0.99 and fa["false_alarms"] == 0)}
     return {
         "campaign": camp.name, "description": camp.description,
-        "campaign_file": Path(camp.source).name, "sha256": ident, "model": camp.model,
+        "campaign_file": Path(camp.source).name, "sha256": ident,
+        "model": bank.manifest["model"], "constants_file": bank.manifest.get("constants_file"),
         "bank_config": Path(bank.config.source).name if bank.config.source else None,
         "seed": camp.seed, "duration_s": camp.duration_s,
         "runs": {"total": len(recs), "fault_free": sum(1 for r in good if r["target"] is None),

@@ -160,6 +160,7 @@ def run_paper(out: str | Path, model: str = "eha", config=None, figures: bool = 
     paper = load_paper(cases)
     t2 = paper.table2
     bank = Bank(model, config)
+    model = bank.manifest["model"]           # a folder path (calibrated variant) -> its name
     dm = dmatrix_from_manifest(bank.manifest)
     derived = {f: dm.signature_dict(dm.row(f)) for f in dm.faults}
     sensors = tuple(f for f, k in zip(dm.faults, dm.kinds) if k == "sensor")
@@ -181,6 +182,7 @@ def run_paper(out: str | Path, model: str = "eha", config=None, figures: bool = 
              "derived_dmatrix": derived, "paper_dmatrix": t2,
              "derived_equals_paper": all(derived.get(f) == t2[f] for f in t2),
              "config": bank.config.source,
+             "constants_file": bank.manifest.get("constants_file"),
              "not_simulated": unsimulated}
     write_text(out / "dmatrix.md", md)
     write_json(out / "dmatrix.json", table)
