@@ -16,6 +16,55 @@ from pathlib import Path
 from .errors import BuildError, ConfigError, ManifestError, RecordingError, ScenarioError
 
 USAGE_ERRORS = (ScenarioError, ConfigError, RecordingError)
+CONSTANTS_HELP = ("constants file written by `ehafdd calibrate` (DIR/constants.toml): run the "
+                  "bank generated with those constants (compiled into the cache)")
+
+
+def _calibrate(args) -> int:
+    """Read the recordings (runtime), fit (modelgen), write and print."""
+    from modelgen.analysis.calibration import Data, calibrate
+    from modelgen.analysis.calibration_report import write_outputs
+    from modelgen.cli_calibrate import resolve_spec
+    from .calibrate_cmd import check_paths, print_calibration, read_arrays
+    spec = resolve_spec(args.model)
+    fit = [x.strip() for x in args.fit.split(",") if x.strip()] if args.fit else None
+    paths, val_paths = check_paths(args.recordings, args.validate)
+    names = ([q.name for q in spec.inputs], [m.name for m in spec.measurements], spec.T)
+    recs = [read_arrays(p, *names) for p in paths]
+    vals = [read_arrays(p, *names) for p in val_paths]
+    as_data = (lambda r: Data(r["name"], r["t"], r["u"], r["y"], r["sha256"]))  # noqa: E731
+    res = calibrate(spec, [as_data(r) for r in recs], fit, [as_data(r) for r in vals])
+    files = [{"path": r["path"], "sha256": r["sha256"], "role": role,
+              "duration_s": r["duration_s"]}
+             for role, rs in (("fit", recs), ("validation", vals)) for r in rs]
+    return print_calibration(res, write_outputs(res, args.out, files,
+                                                figures=not args.no_figures))
+
+
+def _calibration_bench(quick: bool):
+    """Calibration rows of ``ehafdd bench``: the runtime records, modelgen calibrates."""
+    from modelgen.analysis.calibration_bench import time_calibration
+    from modelgen.models import get_model
+    from .bench_calibration import bench_recordings, format_rows
+    rows = [time_calibration(get_model("eha"), t, u, y) for t, u, y in bench_recordings(quick)]
+    return "calibration", rows, format_rows(rows)
+
+
+def _constants_folder(args, model: str, precision: str = "double") -> str:
+    """With ``--constants``: the calibrated variant's folder (emitted by modelgen into the
+    cache), which the runtime loads like a generated/ model; else ``model`` unchanged."""
+    if not getattr(args, "constants", None):
+        return model
+    from modelgen.errors import ModelSpecError
+    from modelgen.variant import variant_folder
+    from .calibrate_cmd import accepted
+    if accepted(args.constants) is False:
+        raise ModelSpecError(f"--constants: {args.constants} was not accepted by `ehafdd "
+                             "calibrate` (see the warnings in its report.md); recalibrate on a "
+                             "fault-free recording")
+    if model.endswith("_f32"):
+        model, precision = model[:-4], "float"
+    return str(variant_folder(model, args.constants, precision))
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -39,6 +88,7 @@ def _parser() -> argparse.ArgumentParser:
     o.add_argument("--md", help="write the report as Markdown to this path (PNG beside it)")
     o.add_argument("--config", help="bank configuration TOML for the EKF runs (default: the "
                    "model's declared tuning)")
+    o.add_argument("--constants", help=CONSTANTS_HELP)
 
     s = sub.add_parser("study", help="run one fault study from a scenario file")
     s.add_argument("scenario", help="scenario TOML file")
@@ -49,6 +99,7 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--model", help="the bank to run (default: the scenario's model)")
     s.add_argument("--precision", choices=("double", "float"), default="double",
                    help="float runs the single-precision build <model>_f32")
+    s.add_argument("--constants", help=CONSTANTS_HELP)
 
     p = sub.add_parser("paper", help="reproduce the paper's four fault studies and its D-matrix")
     p.add_argument("--out", required=True, help="output folder")
@@ -59,6 +110,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--cases", help="folder with paper.toml and the paper's scenario files "
                    "(default: examples/paper of the source, or the installed copy)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    p.add_argument("--constants", help=CONSTANTS_HELP)
 
     d = sub.add_parser("diagnose", help="run the bank on a recorded CSV (t, inputs, measurements)")
     d.add_argument("recording", help="CSV file, sampled at the model's T or an integer multiple "
@@ -73,6 +125,19 @@ def _parser() -> argparse.ArgumentParser:
                    "columns must be its inputs and measurements")
     d.add_argument("--config", help="bank configuration TOML")
     d.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    d.add_argument("--constants", help=CONSTANTS_HELP)
+
+    k = sub.add_parser("calibrate", help="fit the model's calibratable constants to fault-free "
+                       "recordings; write constants.toml for --constants")
+    k.add_argument("recordings", nargs="+", metavar="RECORDING.csv",
+                   help="fault-free recordings (t and the model's inputs and measurements)")
+    k.add_argument("--model", default="eha", help="model name or .py file (default eha)")
+    k.add_argument("--out", required=True, help="output folder")
+    k.add_argument("--fit", help="comma-separated constants to fit (default: every calibratable "
+                   "constant the recordings identify)")
+    k.add_argument("--validate", action="append", metavar="RECORDING.csv",
+                   help="a recording to validate on (repeatable; not used in the fit)")
+    k.add_argument("--no-figures", action="store_true", help="skip the PNG figure")
 
     b = sub.add_parser("bench", help="time the generated bank and the full pipeline against peers")
     b.add_argument("--json", help="write the measurements as JSON to this path")
@@ -97,6 +162,7 @@ def _parser() -> argparse.ArgumentParser:
     where.add_argument("--workers", type=_positive_int, help="local worker processes (default: "
                        "CPU count)")
     where.add_argument("--scheduler", help="address of a Dask distributed scheduler")
+    c.add_argument("--constants", help=CONSTANTS_HELP)
     return ap
 
 
@@ -145,8 +211,12 @@ def cmd_study(args) -> int:
     model = precision_model(args.model or scenario.model, args.precision)
     if model != scenario.model:          # --model / --precision override the scenario's model
         scenario = dataclasses.replace(scenario, model=model)
+    bank = None
+    if args.constants:                   # the calibrated variant's folder, from modelgen
+        from .engine.bank import Bank
+        bank = Bank(_constants_folder(args, model), args.config)
     res = run_study(scenario, args.out, args.config, figures=not args.no_figures,
-                    recording=not args.no_recording)
+                    recording=not args.no_recording, bank=bank)
     _warn_evidence("study", res)
     print(_summary_line(res))
     print(f"wrote {Path(args.out) / 'result.json'}")
@@ -157,11 +227,11 @@ def cmd_diagnose(args) -> int:
     from .io.columns import column_map_from_options
     from .studies.study import run_recording
     cmap = column_map_from_options(args.columns, args.column)
-    res = run_recording(args.recording, args.out, args.model, args.config,
-                        figures=not args.no_figures, column_map=cmap)
+    res = run_recording(args.recording, args.out, _constants_folder(args, args.model),
+                        args.config, figures=not args.no_figures, column_map=cmap)
     if res["ignored_columns"]:
         print(f"ehafdd diagnose: warning: columns {', '.join(res['ignored_columns'])} are not "
-              f"used by model {args.model!r} (recorded for another model? pass --model, or "
+              f"used by model {res['model']!r} (recorded for another model? pass --model, or "
               "map them with --columns / --column)", file=sys.stderr)
     info = res["recording_info"]
     if info["model_steps_per_sample"] > 1:
@@ -179,7 +249,8 @@ def cmd_diagnose(args) -> int:
 def cmd_paper(args) -> int:
     from .engine.bank import precision_model
     from .studies.paper import run_paper
-    table = run_paper(args.out, model=precision_model(args.model, args.precision),
+    model = _constants_folder(args, precision_model(args.model, args.precision))
+    table = run_paper(args.out, model=model,
                       config=args.config, figures=not args.no_figures, cases=args.cases)
     print(table["markdown_table"])
     print(f"wrote {Path(args.out) / 'dmatrix.md'} and {Path(args.out) / 'dmatrix.json'}")
@@ -191,8 +262,10 @@ def cmd_campaign(args) -> int:
     from .io.detector_config import TEST_TITLES
     from .studies.campaign import run_campaign
     camp = load_campaign(args.config)
+    folder = _constants_folder(args, camp.model) if args.constants else None
     try:
-        s = run_campaign(camp, args.out, workers=args.workers, scheduler=args.scheduler)
+        s = run_campaign(camp, args.out, workers=args.workers, scheduler=args.scheduler,
+                         bank_folder=folder)
     except ImportError as exc:
         print(f"ehafdd campaign: error: --scheduler needs dask.distributed ({exc}); "
               "install it with: pip install 'dask[distributed]'", file=sys.stderr)
@@ -239,6 +312,9 @@ def cmd_bench(args) -> int:
     from .io.atomic import write_json
     res = run_bench(quick=args.quick)
     print(format_report(res))
+    key, rows, text = _calibration_bench(args.quick)
+    res[key] = rows
+    print(text)
     if args.json:
         write_json(args.json, res)
         print(f"wrote {args.json}")
@@ -246,12 +322,16 @@ def cmd_bench(args) -> int:
 
 
 def cmd_export(args) -> int:
+    from .engine.bank import precision_model
     from .export import export_package
+    source = args.source
     if args.constants:
-        raise ConfigError("--constants: calibrated constants are not available in this build "
-                          "yet; export the generated folder of the variant with --source DIR")
+        if args.source:
+            raise ConfigError("--constants and --source: give one (--constants exports the "
+                              "calibrated variant's generated folder)")
+        source = _constants_folder(args, precision_model(args.model, args.precision))
     summary = export_package(args.out, args.model, args.precision, args.config,
-                             source_dir=args.source, conformance=not args.no_conformance,
+                             source_dir=source, conformance=not args.no_conformance,
                              measure=not args.no_measure)
     n = len(summary["conformance"])
     print(f"wrote {args.out}: {summary['generated']} ({summary['precision']}), "
@@ -270,6 +350,10 @@ def cmd_observability(args) -> int:
     tuning = None
     if args.config:
         tuning = _tuning_for_modelgen(args.model, args.config)
+    if args.constants:
+        from modelgen.cli_calibrate import observability_with_constants
+        return observability_with_constants(observability, args.model, args.constants,
+                                            args.json, args.md, tuning=tuning)
     return observability(args.model, args.json, args.md, tuning=tuning)
 
 
@@ -283,7 +367,7 @@ def _tuning_for_modelgen(model: str, path: str) -> dict:
 
 HANDLERS = {"generate": cmd_generate, "observability": cmd_observability, "study": cmd_study,
             "paper": cmd_paper, "diagnose": cmd_diagnose, "bench": cmd_bench,
-            "campaign": cmd_campaign, "export": cmd_export}
+            "campaign": cmd_campaign, "export": cmd_export, "calibrate": _calibrate}
 
 
 def main(argv=None) -> int:

@@ -13,7 +13,7 @@
 #define EHA_FLOW_NY 2
 #define EHA_FLOW_NU 1
 #define EHA_FLOW_NW 1
-#define EHA_FLOW_NP 12
+#define EHA_FLOW_NP 14
 #define EHA_FLOW_NEST 3
 #define EHA_FLOW_STATE_LEN 60
 

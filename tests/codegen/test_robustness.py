@@ -25,8 +25,9 @@ def eha_report():
     truth = idf.truth_trajectory(spec, idf.PAPER_COMMAND, 0.5, idf.truth_spec(spec))
     k0 = round(K0_S / spec.T)
     n = round(2 * math.pi / 18.0 / spec.T)
-    return spec, rob.robustness(spec, truth, idf.filter_tuning(spec), k0, n, nonlinear_check=1), \
-        (k0, n)
+    constants = rob.default_constants(spec) + ["lT"]     # lT is not calibrated: its symmetry is
+    return spec, rob.robustness(spec, truth, idf.filter_tuning(spec), k0, n, constants,
+                                nonlinear_check=1), (k0, n)
 
 
 @pytest.fixture(scope="module")
