@@ -163,6 +163,11 @@ def _parser() -> argparse.ArgumentParser:
                        "CPU count)")
     where.add_argument("--scheduler", help="address of a Dask distributed scheduler")
     c.add_argument("--constants", help=CONSTANTS_HELP)
+    c.add_argument("--model", help="run this bank instead of the file's model (e.g. a changed "
+                   "model beside the paper's, on the same drawn runs)")
+    c.add_argument("--no-calibration", action="store_true", help="ignore the file's "
+                   "[calibration]: the fleet's units run the model's nominal bank (what "
+                   "calibration buys, side by side)")
     return ap
 
 
@@ -262,10 +267,22 @@ def cmd_campaign(args) -> int:
     from .io.detector_config import TEST_TITLES
     from .studies.campaign import run_campaign
     camp = load_campaign(args.config)
+    if args.model or args.no_calibration:
+        import dataclasses
+        from .io.campaign_file import plan_runs
+        camp = dataclasses.replace(camp, model=args.model or camp.model,
+                                   calibration=None if args.no_calibration else camp.calibration)
+        plan_runs(camp)                        # every drawn scenario valid for this bank too
     folder = _constants_folder(args, camp.model) if args.constants else None
+    if camp.calibration is not None and args.constants:
+        raise ConfigError("--constants: this campaign calibrates each unit of its fleet "
+                          "([calibration]); drop --constants or the [calibration] table")
+    unit_folders, calibrations = (_calibrate_units(camp, args.out)
+                                  if camp.calibration is not None else (None, None))
     try:
         s = run_campaign(camp, args.out, workers=args.workers, scheduler=args.scheduler,
-                         bank_folder=folder)
+                         bank_folder=folder, unit_folders=unit_folders,
+                         calibrations=calibrations)
     except ImportError as exc:
         print(f"ehafdd campaign: error: --scheduler needs dask.distributed ({exc}); "
               "install it with: pip install 'dask[distributed]'", file=sys.stderr)
@@ -319,6 +336,57 @@ def cmd_bench(args) -> int:
         write_json(args.json, res)
         print(f"wrote {args.json}")
     return 0 if res["all_agree"] else 1
+
+
+def _calibrate_units(camp, out) -> tuple[dict, dict]:
+    """Calibrate every unit of a fleet on its own fault-free recording (the runtime simulates
+    and reads it, modelgen fits it); reuse what ``out`` already holds for an unchanged unit.
+
+    Returns ``(unit -> calibrated bank folder, unit -> what the calibration found)``; a unit
+    whose calibration is not accepted runs the model's nominal bank, and says so.
+    """
+    from modelgen.analysis.calibration import CalibrationRefused, Data, calibrate
+    from modelgen.analysis.calibration_report import write_outputs
+    from modelgen.cli_calibrate import resolve_spec
+    from modelgen.variant import variant_folder
+    from .calibrate_cmd import read_arrays
+    from .contract.loader import load_manifest
+    from .engine.bank import Bank
+    from .engine.truth import Truth
+    from .studies import fleet
+    manifest = load_manifest(camp.model)
+    spec = resolve_spec(camp.model)
+    bank = Bank(camp.model)
+    truth = Truth(manifest["truth"])
+    names = ([q.name for q in spec.inputs], [m.name for m in spec.measurements], spec.T)
+    folders, found = {}, {}
+    for u in range(camp.units):
+        rec = fleet.reusable(camp, u, manifest, out)
+        if rec is None:
+            d = fleet.unit_dir(out, u)
+            path = fleet.unit_recording(camp, u, bank, truth, d / "recording.csv")
+            r = read_arrays(str(path), *names)
+            try:
+                res = calibrate(spec, [Data(r["name"], r["t"], r["u"], r["y"], r["sha256"])])
+            except CalibrationRefused as exc:
+                rec = fleet.record_calibration(camp, u, manifest, out, d / "none", False, {},
+                                               [str(exc)])
+            else:
+                files = write_outputs(res, d, [{"path": r["path"], "sha256": r["sha256"],
+                                                "role": "fit", "duration_s": r["duration_s"]}],
+                                      figures=False)
+                fitted = {k: {"value": v["value"], "std": v["std"], "change_rel": v["change_rel"]}
+                          for k, v in res.fitted.items()}
+                rec = fleet.record_calibration(camp, u, manifest, out, Path(files["constants"]),
+                                               not res.warnings, fitted, list(res.warnings))
+            path.unlink(missing_ok=True)            # the recording is re-made on demand
+        found[u] = {k: rec[k] for k in ("accepted", "fitted", "warnings")}
+        if rec["accepted"]:
+            folders[u] = str(variant_folder(camp.model, rec["constants"]))
+        print(f"{camp.name}: unit {u}: calibration "
+              + ("accepted" if rec["accepted"] else "NOT accepted (runs the nominal bank)"),
+              file=sys.stderr)
+    return folders, found
 
 
 def cmd_export(args) -> int:

@@ -21,7 +21,10 @@ from .tomlio import read_toml
 
 MAX_RUNS = 1_000_000
 TOP_KEYS = ("name", "description", "seed", "duration_s", "model", "bank",
-            "target_false_alarms_per_hour", "command", "fault_free", "fault", "plant")
+            "target_false_alarms_per_hour", "command", "fault_free", "fault", "plant",
+            "calibration")
+CALIBRATION_KEYS = ("duration_s", "command", "seed")
+MAX_UNITS = 10_000
 FAULT_KEYS = ("name", "target", "mode", "runs", "start_s", "value", "scale", "ramp_s", "feedback",
               "command", "subset")
 COMMAND_KEYS = ("offset_deg", "amplitude_deg", "omega_rad_s")
@@ -88,10 +91,26 @@ class Campaign:
     description: str = ""
     source: str = "<dict>"
     plant: tuple = ()                     # runtime.io.plant.PlantDraw per [plant] key
+    units: int = 0                        # [plant] units: a fleet (0: a plant drawn per run)
+    drift: tuple = ()                     # [plant.drift]: PlantDraw per key, drawn per run
+    calibration: "Calibration | None" = None
 
     @property
     def n_runs(self) -> int:
         return sum(g.runs for g in self.groups)
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """``[calibration]``: each unit of a fleet is calibrated once, before its runs, on a
+    fault-free recording of it (``duration_s`` with ``command``, noise ``seed``)."""
+
+    duration_s: float
+    command: dict                         # offset_deg, amplitude_deg, omega_rad_s (numbers)
+    seed: int
+
+    def as_json(self) -> dict:
+        return {"duration_s": self.duration_s, "command": dict(self.command), "seed": self.seed}
 
 
 def _err(msg: str) -> ScenarioError:
@@ -264,9 +283,40 @@ def parse_campaign(data: dict, source: str = "<dict>") -> Campaign:
         raise _err(f"{w}: no runs: give [fault_free] runs = N and/or [[fault]] tables with runs")
     if n > MAX_RUNS:
         raise _err(f"{w}: {n} runs is more than the {MAX_RUNS} a campaign may hold; split it")
-    plant = parse_plant_draws(f"{w}: plant", data.get("plant"), parse_range)
+    plant_table = data.get("plant")
+    units, drift = 0, ()
+    if isinstance(plant_table, dict):
+        plant_table = dict(plant_table)
+        if "units" in plant_table:
+            units = _integer(f"{w}: plant.units", plant_table.pop("units"), 1)
+            if units > MAX_UNITS:
+                raise _err(f"{w}: plant.units: {units} units is more than the {MAX_UNITS} a "
+                           "fleet may hold")
+        if "drift" in plant_table:
+            if not units:
+                raise _err(f"{w}: plant.drift: a drift is the day-to-day change of a fleet's "
+                           "units; give [plant] units = N")
+            drift = parse_plant_draws(f"{w}: plant.drift", plant_table.pop("drift"), parse_range)
+            for d in drift:
+                if not d.rel:
+                    raise _err(f"{w}: plant.drift.{d.name}: a drift is relative: write "
+                               f"{d.name} = {{ rel = [lo, hi] }}")
+    plant = parse_plant_draws(f"{w}: plant", plant_table, parse_range)
+    calibration = None
+    if "calibration" in data:
+        cw = f"{w}: calibration"
+        c = _keys(cw, data["calibration"], CALIBRATION_KEYS)
+        if not units:
+            raise _err(f"{cw}: calibration is per unit of a fleet: give [plant] units = N")
+        cd = _number(f"{cw}.duration_s", c.get("duration_s", 1.0), positive=True)
+        if cd > 60:
+            raise _err(f"{cw}.duration_s: {cd} s is longer than the 60 s a calibration "
+                       "recording may last")
+        cc = _keys(f"{cw}.command", c.get("command", {}), COMMAND_KEYS)
+        ccmd = {k: _number(f"{cw}.command.{k}", cc.get(k, COMMAND_DEFAULT[k])) for k in COMMAND_KEYS}
+        calibration = Calibration(cd, ccmd, _integer(f"{cw}.seed", c.get("seed", seed + 1)))
     camp = Campaign(name, seed, duration, model, bank, rate, command, tuple(groups), desc, source,
-                    plant)
+                    plant, units, drift, calibration)
     plan_runs(camp)                            # every drawn scenario must be valid: check now
     return camp
 
@@ -310,9 +360,38 @@ def _plan_one(camp: Campaign, g: Group, index: int) -> dict:
     spec["scenario"] = {"name": f"{camp.name}-{index:05d}", "duration_s": camp.duration_s,
                         "seed": noise_seed, "model": camp.model, "command": command,
                         "fault": [fault] if fault else []}
-    if camp.plant:                             # drawn after the command: other draws unchanged
+    if camp.units:                             # a fleet: the run's unit, its plant and the drift
+        unit = int(rng.integers(camp.units))
+        spec["unit"] = unit
+        table = combine_drift(unit_plant(camp, unit), draw_plant(camp.drift, rng))
+        if table:
+            spec["scenario"]["plant"] = table
+    elif camp.plant:                           # drawn after the command: other draws unchanged
         spec["scenario"]["plant"] = draw_plant(camp.plant, rng)
     return spec
+
+
+def unit_plant(camp: Campaign, unit: int) -> dict:
+    """The ``[plant]`` table of unit ``unit`` of a fleet, drawn from its own stream
+    (``SeedSequence(seed, spawn_key=(2**32, unit))``): the same whatever the runs are."""
+    ss = np.random.SeedSequence(camp.seed, spawn_key=(2 ** 32, unit))
+    return draw_plant(camp.plant, np.random.Generator(np.random.PCG64(ss)))
+
+
+def combine_drift(unit: dict, drift: dict) -> dict:
+    """A unit's plant with a run's relative drift on top: ``{rel = r}`` and a drift ``d`` give
+    ``{rel = (1 + r)(1 + d) - 1}``; a value ``v`` gives ``v (1 + d)``; absent, ``{rel = d}``."""
+    out = dict(unit)
+    for name, d in drift.items():
+        dr = d["rel"]
+        base = out.get(name)
+        if base is None:
+            out[name] = {"rel": dr}
+        elif isinstance(base, dict):
+            out[name] = {"rel": (1.0 + base["rel"]) * (1.0 + dr) - 1.0}
+        else:
+            out[name] = base * (1.0 + dr)
+    return out
 
 
 def plan_runs(camp: Campaign) -> list[dict]:

@@ -140,7 +140,65 @@ def summary_markdown(s: dict) -> str:
     if s["failed_runs"]:
         L += ["", "## Failed runs", ""] + [f"- run {f['run']}: {f['error']}"
                                            for f in s["failed_runs"]]
+    L += fleet_markdown(s)
     return "\n".join(L) + "\n"
+
+
+def fleet_markdown(s: dict) -> list[str]:
+    """The fleet section: per unit, isolation and false alarms, and its calibration."""
+    f = s.get("fleet")
+    if not f:
+        return []
+    L = ["", "## Fleet", "",
+         ("Each unit was calibrated on its own fault-free recording before its runs."
+          if f["calibrated"] else "The bank runs with the model's nominal constants (no "
+          "calibration)."), "",
+         "| unit | runs | isolation (paper) | false alarms (paper) | isolation (combined) | "
+         "false alarms (combined) | calibration | plant |", "|---|---|---|---|---|---|---|---|"]
+    for u, e in f["units"].items():
+        th, co = e["threshold"], e["combined"]
+        cal = e.get("calibration")
+        ctext = "-" if not cal else ("accepted" if cal["accepted"] else "**not accepted**")
+        plant = ", ".join(f"{k} {100 * v['rel']:+.2g} %" if isinstance(v, dict) else f"{k} {v:g}"
+                          for k, v in (e["plant"] or {}).items()) or "nominal"
+        iso = (lambda x: "-" if x is None else f"{100 * x:.1f} %")
+        L.append(f"| {u} | {e['runs']} | {iso(th['correct_isolation'])} | {th['false_alarms']} | "
+                 f"{iso(co['correct_isolation'])} | {co['false_alarms']} | {ctext} | {plant} |")
+    L += ["", "`fleet.png` plots every run's relative constant errors (unit and drift) against "
+          "its outcome: which constant causes the false alarms and the misses.", ""]
+    return L
+
+
+def fleet_figure(summary: dict, out: Path) -> str | None:
+    """fleet.png: per relative constant, the runs' errors and outcomes (paper's test)."""
+    f = summary.get("fleet")
+    if not f or not f["relative_constants"]:
+        return None
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    names = f["relative_constants"]
+    fig, axes = plt.subplots(1, len(names), figsize=(3.2 * len(names), 3.2), squeeze=False)
+    for ax, name in zip(axes[0], names):
+        pts = np.array([[np.nan if p[0] is None else p[0], p[1], p[2], p[3]]
+                        for p in f["points"][name]], dtype=float).reshape(-1, 4)
+        x = 100 * pts[:, 0]
+        ff, fa, ok = pts[:, 1] > 0, pts[:, 2] > 0, pts[:, 3] > 0
+        ax.scatter(x[ff & ~fa], np.zeros((ff & ~fa).sum()), s=6, c="0.6", label="fault-free, clean")
+        ax.scatter(x[fa], np.ones(fa.sum()), s=10, c="tab:red", marker="x", label="false alarm")
+        ax.scatter(x[~ff & ok], np.full((~ff & ok).sum(), 2), s=6, c="tab:green",
+                   label="fault isolated")
+        ax.scatter(x[~ff & ~ok], np.full((~ff & ~ok).sum(), 3), s=10, c="tab:orange", marker="x",
+                   label="fault missed")
+        ax.set_yticks([0, 1, 2, 3], ["clean", "false\nalarm", "isolated", "missed"])
+        ax.set_xlabel(f"{name} error of the plant [%]")
+    axes[0][0].legend(fontsize=6, loc="upper left")
+    fig.suptitle(f"{summary['campaign']}: outcomes against the drawn constant errors", fontsize=9)
+    fig.tight_layout()
+    path = Path(out) / "fleet.png"
+    savefig(fig, path)
+    plt.close(fig)
+    return str(path)
 
 
 def roc_figures(summary: dict, out: Path) -> list[str]:

@@ -40,9 +40,9 @@ from ..io.config import parse_config
 from ..io.detector_config import DetectorConfig, parse_detectors
 from ..io.scenario import parse_scenario
 from ..io.tomlio import read_toml
-from ..report.campaign import roc_figures, summary_markdown
+from ..report.campaign import fleet_figure, roc_figures, summary_markdown
 from .campaign_records import Appender, FolderLock, read_results
-from .campaign_stats import designed_config_toml, summarize
+from .campaign_stats import designed_config_toml, fleet_summary, summarize
 from .study import FINAL_WINDOW_S, simulate
 
 RESULTS = "runs.jsonl"
@@ -81,9 +81,15 @@ def _setup(job: dict):
     tlib = job["truth_library"] if Path(job["truth_library"]).is_file() else None
     truth = Truth(job["truth_model"], library=tlib)
     det = parse_detectors(job["detectors"], bank.manifest, cfg.residuals, job["bank_source"])
+    units = {}
+    for u, ub in (job.get("unit_banks") or {}).items():      # a fleet: each unit's calibrated bank
+        ulib = ub["library"] if Path(ub["library"]).is_file() else None
+        units[int(u)] = Bank(ub["model"], parse_config(job["bank_data"],
+                                                       load_manifest(ub["model"]),
+                                                       job["bank_source"]), library=ulib)
     with _WORKER_LOCK:
-        _WORKER_CACHE[key] = (bank, truth, det)
-    return bank, truth, det
+        _WORKER_CACHE[key] = (bank, truth, det, units)
+    return bank, truth, det, units
 
 
 def _estimate_error(data, bank, target: str) -> dict | None:
@@ -109,7 +115,7 @@ def run_one(spec: dict, bank: Bank, truth: Truth, detectors: DetectorConfig) -> 
            "value": f.value if f else None, "scale": f.scale if f else None,
            "end_s": f.end_s if f else None,
            "command": [sc.command.offset_deg, sc.command.amplitude_deg, sc.command.omega_rad_s],
-           "plant": sc.plant.as_table() or None}
+           "plant": sc.plant.as_table() or None, "unit": spec.get("unit")}
     try:
         data = simulate(sc, bank, truth)
     except FloatingPointError as exc:          # the truth became non-finite: a result, not a crash
@@ -129,8 +135,8 @@ def record_line(rec: dict) -> bytes:
 
 def run_chunk(job: dict, specs: list[dict]) -> list[bytes]:
     """Worker entry point: run the specs in order; return one complete JSON line per run."""
-    bank, truth, det = _setup(job)
-    return [record_line(run_one(s, bank, truth, det)) for s in specs]
+    bank, truth, det, units = _setup(job)
+    return [record_line(run_one(s, units.get(s.get("unit"), bank), truth, det)) for s in specs]
 
 
 # -- running --------------------------------------------------------------------------------------
@@ -187,11 +193,15 @@ def _default_workers() -> int:
 def run_campaign(camp: Campaign, out: str | Path, *, workers: int | None = None,
                  scheduler: str | None = None, executor: Executor | None = None,
                  chunk: int | None = None, progress: bool | None = None,
-                 bank_folder: str | None = None) -> dict:
+                 bank_folder: str | None = None, unit_folders: dict | None = None,
+                 calibrations: dict | None = None) -> dict:
     """Run (or resume) a campaign into ``out``; write and return the summary.
 
     ``bank_folder``: the generated folder of the bank to run instead of ``camp.model``'s (a
     calibrated variant, ``--constants``); the scenarios still name ``camp.model``.
+    ``unit_folders``: for a fleet with ``[calibration]``, unit -> the generated folder of the
+    bank calibrated on that unit (its runs use it); ``calibrations`` unit -> what the
+    calibration found (recorded in the summary).
 
     Parameters
     ----------
@@ -227,6 +237,11 @@ def run_campaign(camp: Campaign, out: str | Path, *, workers: int | None = None,
     generated = _generated_hashes(model, truth.model)
     if manifest.get("constants_file"):         # calibrated constants enter the identity
         generated["constants_file"] = manifest["constants_file"]
+    unit_banks = {}
+    for u, folder in sorted((unit_folders or {}).items()):
+        ub = Bank(folder, parse_config(bank_data, load_manifest(folder), bank_source))
+        unit_banks[str(u)] = {"model": folder, "library": str(ub.library_path)}
+        generated[f"unit_{u}"] = load_manifest(folder).get("constants_file")
     ident = campaign_identity(camp, plan, bank_data, det, generated)
     out.mkdir(parents=True, exist_ok=True)
     lock = FolderLock(out / ".lock")
@@ -250,7 +265,7 @@ def run_campaign(camp: Campaign, out: str | Path, *, workers: int | None = None,
         job = {"key": ident, "model": model, "bank_data": bank_data,
                "bank_source": bank_source, "detectors": det_data,
                "bank_library": str(bank.library_path), "truth_model": truth.model,
-               "truth_library": str(truth.library_path)}
+               "truth_library": str(truth.library_path), "unit_banks": unit_banks}
         t_run = time.perf_counter()
         info = _execute(job, pending, results, len(done), len(plan), workers=workers,
                         scheduler=scheduler, executor=executor, chunk=chunk, progress=progress)
@@ -262,8 +277,13 @@ def run_campaign(camp: Campaign, out: str | Path, *, workers: int | None = None,
     if missing:
         raise RuntimeError(f"internal: runs {missing[:10]} have no result in {results}")
     summary = summarize(camp, [records[s["run"]] for s in plan], bank, det, ident)
+    if camp.units:
+        summary["fleet"] = fleet_summary(camp, [records[s["run"]] for s in plan],
+                                         calibrations or {}, bank.config.residuals.warmup_s)
     figures = roc_figures(summary, out)
     summary["roc_png"] = figures
+    if camp.units:
+        summary["fleet"]["png"] = fleet_figure(summary, out)
     write_text(out / "summary.md", summary_markdown(summary))
     write_text(out / "bank-designed.toml", designed_config_toml(summary, bank_data, bank_source))
     info.update({"wall_time_s": round(time.perf_counter() - t0, 3),

@@ -17,7 +17,7 @@ from ..engine.bank import Bank
 from ..fdi.design import design_detectors, predicted_rate, tail_fit
 from ..fdi.diagnosis import NONE, UNKNOWN, extended_dmatrix
 from ..fdi.stats import poisson_upper, wilson_interval
-from ..io.campaign_file import Campaign
+from ..io.campaign_file import Campaign, unit_plant
 from ..io.detector_config import ALL_TESTS, TEST_TITLES, TESTS, DetectorConfig
 
 
@@ -374,3 +374,48 @@ def designed_config_toml(summary: dict, bank_data: dict, bank_source: str) -> st
             + "".join(f"# {t}: not designed ({w}); the thresholds in use are kept\n"
                       for t, w in summary.get("design_reason", {}).items()))
     return head + tomli_w.dumps(data)
+
+
+# -- fleets ---------------------------------------------------------------------------------------
+
+FLEET_TESTS = ("threshold", "combined")
+
+
+def _run_rel(rec: dict, name: str) -> float | None:
+    """The run's relative difference of a plant constant from the model's (None: not drawn)."""
+    v = (rec.get("plant") or {}).get(name)
+    return v["rel"] if isinstance(v, dict) else None
+
+
+def fleet_summary(camp: Campaign, recs: list[dict], calibrations: dict, warmup: float) -> dict:
+    """Per unit of a fleet and overall: correct isolation of the faulty runs and false alarms of
+    the fault-free time, for the paper's test and the combined one; the units' drawn plants and
+    what their calibration found; and, per drawn relative constant, the runs' errors beside
+    their outcome (what the figure plots: which constant causes the misses)."""
+    good = [r for r in recs if not r.get("error")]
+    units = {}
+    for u in range(camp.units):
+        rs = [r for r in good if r.get("unit") == u]
+        entry = {"runs": len(rs), "plant": unit_plant(camp, u) or None,
+                 "calibration": calibrations.get(u)}
+        hours = sum(_stretch_s(r, camp.duration_s, warmup) for r in rs) / 3600.0
+        for test in FLEET_TESTS:
+            faulty = [r for r in rs if r["target"] is not None]
+            iso = sum(1 for r in faulty if r["tests"][test]["diagnosis"] == r["expected"])
+            fa = sum(1 for r in rs if r["tests"][test]["false_alarm"])
+            entry[test] = {"faulty_runs": len(faulty),
+                           "correct_isolation": _r(iso / len(faulty)) if faulty else None,
+                           "false_alarms": fa, "fault_free_hours": _sig(hours)}
+        units[str(u)] = entry
+    names = sorted({k for r in good for k, v in (r.get("plant") or {}).items()
+                    if isinstance(v, dict)})
+    points = {n: [[_r(_run_rel(r, n)), r["target"] is None,
+                   bool(r["tests"]["threshold"]["false_alarm"]),
+                   r["target"] is not None and r["tests"]["threshold"]["diagnosis"] == r["expected"]]
+                  for r in good] for n in names}
+    worst = sorted(units.items(), key=lambda kv: (-kv[1]["threshold"]["false_alarms"],
+                                                  kv[1]["threshold"]["correct_isolation"] or 0))
+    return {"units": units, "relative_constants": names,
+            "points_columns": ["rel_error", "fault_free", "false_alarm", "correct_isolation"],
+            "points": points, "calibrated": bool(calibrations),
+            "worst_units": [u for u, _ in worst[:5]]}
