@@ -46,7 +46,7 @@ def default_cases(manifest: dict) -> list[dict]:
 
 def simulate_recording(case: dict, bank: Bank, path: Path, truth: Truth | None = None) -> Path:
     """Simulate one scenario dict with the runtime's truth and write its recording CSV."""
-    data = dict(case, model=bank.model)
+    data = dict(case, model=bank.manifest["model"])      # a variant folder keeps its model name
     scenario = parse_scenario(data, f"conformance case {case.get('name')}")
     simulate(scenario, bank, truth or Truth(bank.manifest["truth"]), Path(path))
     return Path(path)
@@ -102,13 +102,10 @@ def expected_text(res: dict, bank: Bank, rtol: float) -> str:
 
 def write_conformance(folder: Path, manifest: dict, config, source_dir=None,
                       cases: list[dict] | None = None) -> list[dict]:
-    """Simulate the cases into ``folder`` and write each one's expected outputs."""
-    from ..errors import ConfigError
-    if source_dir is not None:
-        raise ConfigError("conformance data for a --source folder needs the runtime to load that "
-                          "folder (issue #13); pass --no-conformance")
+    """Simulate the cases into ``folder`` and write each one's expected outputs (with the bank
+    of ``source_dir`` when given: a calibrated variant's folder is loaded like a model)."""
     folder.mkdir(parents=True, exist_ok=True)
-    bank = Bank(manifest["model"], config)
+    bank = Bank(str(source_dir) if source_dir is not None else manifest["model"], config)
     truth = Truth(manifest["truth"])
     precision = "float" if manifest.get("precision") == "float32" else "double"
     out = []

@@ -381,3 +381,32 @@ def test_bench_hook_reports_the_ratio(needs_cc):
     assert cost["fdd_ns_per_sample"] > 0 and cost["bank_ns_per_sample"] > 0
     assert res["targets"][-1]["name"] == "ratio_export_to_bank"
     assert res["targets"][-1]["met"] in (True, False)
+
+
+@pytest.mark.codegen
+def test_export_with_calibrated_constants(needs_cc, tmp_path):
+    """``export --constants``: the calibrated variant is exported with its own conformance data
+    (the runtime loads the variant's folder), builds, passes make check, and says which
+    constants it carries."""
+    import hashlib
+    import shutil
+    import subprocess
+    import sys
+    src = (REPO / "generated" / "eha" / "manifest.json").read_text()
+    values = {c["name"]: c["value"] for c in json.loads(src)["constants"]}
+    const = tmp_path / "constants.toml"
+    const.write_text('[calibration]\nmodel = "eha"\naccepted = true\n\n'
+                     f'[constants.C1g]\nvalue = {values["C1g"] * 1.02!r}\nunit = "m^3/s/A"\n\n'
+                     f'[constants.A]\nvalue = {values["A"] * 0.997!r}\nunit = "m^2"\n')
+    out = tmp_path / "pkg"
+    r = subprocess.run([sys.executable, "-m", "runtime", "export", "--model", "eha",
+                        "--constants", str(const), "--out", str(out), "--no-measure"],
+                       cwd=REPO, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    info = json.loads((out / "export.json").read_text())
+    assert info["constants_file"]["sha256"] == hashlib.sha256(const.read_bytes()).hexdigest()
+    if shutil.which("make"):
+        subprocess.run(["make", "-s"], cwd=out, check=True, capture_output=True, timeout=600)
+        chk = subprocess.run(["make", "-s", "check"], cwd=out, capture_output=True, text=True,
+                             timeout=600)
+        assert chk.returncode == 0 and "agree with the ehafdd runtime" in chk.stdout, chk.stdout
