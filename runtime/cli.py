@@ -23,7 +23,7 @@ CONSTANTS_HELP = ("constants file written by `ehafdd calibrate` (DIR/constants.t
 def _calibrate(args) -> int:
     """Read the recordings (runtime), fit (modelgen), write and print."""
     from modelgen.analysis.calibration import Data, calibrate
-    from modelgen.analysis.calibration_report import write_outputs
+    from modelgen.report.calibration import write_outputs
     from modelgen.cli_calibrate import resolve_spec
     from .calibrate_cmd import check_paths, print_calibration, read_arrays
     spec = resolve_spec(args.model)
@@ -346,7 +346,7 @@ def _calibrate_units(camp, out) -> tuple[dict, dict]:
     whose calibration is not accepted runs the model's nominal bank, and says so.
     """
     from modelgen.analysis.calibration import CalibrationRefused, Data, calibrate
-    from modelgen.analysis.calibration_report import write_outputs
+    from modelgen.report.calibration import write_outputs
     from modelgen.cli_calibrate import resolve_spec
     from modelgen.variant import variant_folder
     from .calibrate_cmd import read_arrays

@@ -26,6 +26,24 @@ def file_mode() -> int:
     return 0o666 & ~mask
 
 
+def write_atomic(path: str | Path, data: bytes) -> Path:
+    """Write ``data`` to ``path`` atomically (temporary file beside it, then ``os.replace``),
+    with the umask's permissions: modelgen's one writer of reports and generated files."""
+    import tempfile
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.chmod(tmp, file_mode())
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return path
+
+
 def emit_all(specs: list[ModelSpec]) -> dict[str, str]:
     files: dict[str, str] = {}
     for spec in specs:

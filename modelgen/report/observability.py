@@ -4,14 +4,12 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 
-from ..emit.generate import file_mode
+from ..emit.generate import write_atomic
 
 # -- output ---------------------------------------------------------------------------------------
 
@@ -44,19 +42,6 @@ def _drop_arrays(obj):
 def to_json(report: dict) -> str:
     """The report as JSON text (no NaN or inf: an unbounded value is null)."""
     return json.dumps(_clean(_drop_arrays(report)), indent=2, allow_nan=False) + "\n"
-
-
-def _write_atomic(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.chmod(tmp, file_mode())
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def write_figure(report: dict, path: Path) -> Path:
@@ -98,17 +83,13 @@ def write_figure(report: dict, path: Path) -> Path:
             ax.legend(fontsize=8, ncol=4)
     axes[-1].set_xlabel("t [s]")
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".png")
-    os.chmod(tmp, file_mode())
-    os.close(fd)
+    import io
+    buf = io.BytesIO()
     try:
-        fig.savefig(tmp, dpi=110)
-        os.replace(tmp, path)
+        fig.savefig(buf, format="png", dpi=110)
     finally:
         plt.close(fig)
-        Path(tmp).unlink(missing_ok=True)
-    return path
+    return write_atomic(path, buf.getvalue())
 
 
 def _fmt(x, digits: int = 3) -> str:
@@ -391,13 +372,13 @@ def write_report(report: dict, json_path: str | Path | None = None,
     written = []
     if json_path:
         p = Path(json_path)
-        _write_atomic(p, to_json(report).encode("utf-8"))
+        write_atomic(p, to_json(report).encode("utf-8"))
         written.append(p)
     if md_path:
         p = Path(md_path)
         png = p.with_name(f"{p.stem}_gramian.png")
         write_figure(report, png)
-        _write_atomic(p, to_markdown(report, png.name).encode("utf-8"))
+        write_atomic(p, to_markdown(report, png.name).encode("utf-8"))
         written += [p, png]
     return written
 

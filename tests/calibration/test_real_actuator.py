@@ -22,7 +22,7 @@ from runtime.studies.study import run_study
 from runtime.io.tomlio import read_toml
 
 from modelgen.analysis.calibration import Data, calibrate
-from modelgen.analysis.calibration_report import write_outputs
+from modelgen.report.calibration import write_outputs
 from modelgen.models import get_model
 from modelgen.variant import read_constants, variant_folder
 

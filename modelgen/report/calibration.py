@@ -11,29 +11,14 @@ import io
 import json
 import math
 import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
-from ..emit.generate import file_mode
-from .calibration import Result
+from ..emit.generate import write_atomic
+from ..analysis.calibration import Result
 
 FIGURE = "calibration.png"
-
-
-def _write_bytes(path: Path, data: bytes) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.chmod(tmp, file_mode())
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-    return path
 
 
 def _clean(obj):
@@ -180,7 +165,7 @@ def write_figure(res: Result, path: Path) -> Path:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=100)
     plt.close(fig)
-    return _write_bytes(path, buf.getvalue())
+    return write_atomic(path, buf.getvalue())
 
 
 def write_outputs(res: Result, out: str | Path, recordings: list[dict], figures: bool = True
@@ -196,7 +181,7 @@ def write_outputs(res: Result, out: str | Path, recordings: list[dict], figures:
         paths["figure"] = str(write_figure(res, out / FIGURE))
         fig = FIGURE
     name = "constants.toml" if accepted else "constants.rejected.toml"
-    paths["constants"] = str(_write_bytes(out / name, constants_toml(res, recordings,
+    paths["constants"] = str(write_atomic(out / name, constants_toml(res, recordings,
                                                                       accepted).encode()))
     if accepted and (out / "constants.rejected.toml").exists():
         os.unlink(out / "constants.rejected.toml")
@@ -204,8 +189,8 @@ def write_outputs(res: Result, out: str | Path, recordings: list[dict], figures:
         os.unlink(out / "constants.toml")   # a stale accepted file must not survive a bad refit
     data = _clean(dict(res.as_json(), accepted=accepted, files=paths,
                        recording_files=recordings, seconds=res.seconds))
-    paths["json"] = str(_write_bytes(out / "report.json",
+    paths["json"] = str(write_atomic(out / "report.json",
                                      (json.dumps(data, indent=2) + "\n").encode()))
-    paths["markdown"] = str(_write_bytes(out / "report.md",
+    paths["markdown"] = str(write_atomic(out / "report.md",
                                          report_markdown(res, fig).encode()))
     return paths
