@@ -181,7 +181,7 @@ static inline int eha_e1_step_m0(double *st, const double *y, const double *c, d
   const double v38 = c[5] * v0;
   const double v39 = v38 * v38;
   const double v40 = 1.0 - v39;
-  const double v42 = fmax(v40, 0.05);
+  const double v42 = (v40 > 0.05) ? v40 : 0.05;
   const double v294 = 1.0 / v42;
   const double v43 = v34 * v294;
   const double v45 = st[OFF_W + 0];
@@ -190,7 +190,7 @@ static inline int eha_e1_step_m0(double *st, const double *y, const double *c, d
   const double v48 = v47 * v9;
   const double v50 = c[7] * v48;
   const double v51 = 1.0 - v50;
-  const double v53 = fmax(v51, 1.0e-06);
+  const double v53 = (v51 > 1.0e-06) ? v51 : 1.0e-06;
   const double v54 = sqrt(v53);
   const double v55 = v46 * v54;
   const double v56 = c[8] * v2;
@@ -374,7 +374,7 @@ static inline int eha_e1_step_m0(double *st, const double *y, const double *c, d
   const double v269 = c[28] * v267;
   const double v270 = v45 + v269;
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v4) && isfinite(v28) && isfinite(v63) && isfinite(v67) && isfinite(v71)) || !(v82 > 0.0 && v198 > 0.0 && v252 > 0.0 && v261 > 0.0 && v263 > 0.0)) return 1;
+  if (!((v4 - v4) + (v28 - v28) + (v63 - v63) + (v67 - v67) + (v71 - v71) == 0.0) || !(v82 > 0.0 && v198 > 0.0 && v252 > 0.0 && v261 > 0.0 && v263 > 0.0)) return 1;
   st[OFF_Z + 0] = v4;
   st[OFF_Z + 1] = v28;
   st[OFF_Z + 2] = v63;
@@ -518,7 +518,7 @@ static inline int eha_e1_step_m1(double *st, const double *y, const double *c, d
   const double v17 = v15 + c[1];
   const double v18 = sqrt(v17);
   const double v19 = 1.0 / v18;
-  const double v21 = fmin(v19, 1.0e+300);
+  const double v21 = (v19 < 1.0e+300) ? v19 : 1.0e+300;
   const double v22 = v15 * v21;
   const double v23 = v22 * v21;
   const double v25 = y[0];
@@ -564,7 +564,7 @@ static inline int eha_e1_step_m1(double *st, const double *y, const double *c, d
   const double v96 = c[11] * v0;
   const double v97 = v96 * v96;
   const double v98 = 1.0 - v97;
-  const double v100 = fmax(v98, 0.05);
+  const double v100 = (v98 > 0.05) ? v98 : 0.05;
   const double v424 = 1.0 / v100;
   const double v101 = v93 * v424;
   const double v103 = st[OFF_W + 0];
@@ -573,7 +573,7 @@ static inline int eha_e1_step_m1(double *st, const double *y, const double *c, d
   const double v106 = v105 * v34;
   const double v108 = c[13] * v106;
   const double v109 = 1.0 - v108;
-  const double v111 = fmax(v109, 1.0e-06);
+  const double v111 = (v109 > 1.0e-06) ? v109 : 1.0e-06;
   const double v112 = sqrt(v111);
   const double v113 = v104 * v112;
   const double v114 = c[14] * v2;
@@ -842,7 +842,7 @@ static inline int eha_e1_step_m1(double *st, const double *y, const double *c, d
   const double v400 = v27 * v21;
   const double v401 = v400 * v400;
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v29) && isfinite(v87) && isfinite(v172) && isfinite(v180) && isfinite(v188)) || !(v194 > 0.0 && v263 > 0.0 && v344 > 0.0 && v374 > 0.0 && v391 > 0.0)) return 1;
+  if (!((v29 - v29) + (v87 - v87) + (v172 - v172) + (v180 - v180) + (v188 - v188) == 0.0) || !(v194 > 0.0 && v263 > 0.0 && v344 > 0.0 && v374 > 0.0 && v391 > 0.0)) return 1;
   st[OFF_Z + 0] = v29;
   st[OFF_Z + 1] = v87;
   st[OFF_Z + 2] = v172;
@@ -986,7 +986,7 @@ static inline int eha_e1_step_m2(double *st, const double *y, const double *c, d
   const double v18 = v14 * v17;
   const double v20 = c[1] * v18;
   const double v21 = 1.0 - v20;
-  const double v23 = fmax(v21, 1.0e-06);
+  const double v23 = (v21 > 1.0e-06) ? v21 : 1.0e-06;
   const double v24 = sqrt(v23);
   const double v25 = v12 * v24;
   const double v29 = c[2] * v2;
@@ -999,7 +999,7 @@ static inline int eha_e1_step_m2(double *st, const double *y, const double *c, d
   const double v42 = c[5] * v0;
   const double v43 = v42 * v42;
   const double v44 = 1.0 - v43;
-  const double v46 = fmax(v44, 0.05);
+  const double v46 = (v44 > 0.05) ? v44 : 0.05;
   const double v419 = 1.0 / v46;
   const double v47 = v38 * v419;
   const double v48 = v47 * v419;
@@ -1088,7 +1088,7 @@ static inline int eha_e1_step_m2(double *st, const double *y, const double *c, d
   const double v143 = v141 + c[12];
   const double v144 = sqrt(v143);
   const double v145 = 1.0 / v144;
-  const double v147 = fmin(v145, 1.0e+300);
+  const double v147 = (v145 < 1.0e+300) ? v145 : 1.0e+300;
   const double v148 = v101 * v147;
   const double v149 = v148 * v147;
   const double v150 = y[1];
@@ -1307,7 +1307,7 @@ static inline int eha_e1_step_m2(double *st, const double *y, const double *c, d
   const double v395 = v155 * v147;
   const double v396 = v395 * v395;
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v157) && isfinite(v231) && isfinite(v235) && isfinite(v250) && isfinite(v258)) || !(v271 > 0.0 && v328 > 0.0 && v348 > 0.0 && v369 > 0.0 && v386 > 0.0)) return 1;
+  if (!((v157 - v157) + (v231 - v231) + (v235 - v235) + (v250 - v250) + (v258 - v258) == 0.0) || !(v271 > 0.0 && v328 > 0.0 && v348 > 0.0 && v369 > 0.0 && v386 > 0.0)) return 1;
   st[OFF_Z + 0] = v157;
   st[OFF_Z + 1] = v231;
   st[OFF_Z + 2] = v235;
@@ -1454,7 +1454,7 @@ static inline int eha_e1_step_m3(double *st, const double *y, const double *c, d
   const double v17 = v15 + c[1];
   const double v18 = sqrt(v17);
   const double v19 = 1.0 / v18;
-  const double v21 = fmin(v19, 1.0e+300);
+  const double v21 = (v19 < 1.0e+300) ? v19 : 1.0e+300;
   const double v22 = v15 * v21;
   const double v25 = st[OFF_W + 0];
   const double v26 = c[2] * v25;
@@ -1464,7 +1464,7 @@ static inline int eha_e1_step_m3(double *st, const double *y, const double *c, d
   const double v32 = v28 * v31;
   const double v34 = c[3] * v32;
   const double v35 = 1.0 - v34;
-  const double v37 = fmax(v35, 1.0e-06);
+  const double v37 = (v35 > 1.0e-06) ? v35 : 1.0e-06;
   const double v38 = sqrt(v37);
   const double v39 = v26 * v38;
   const double v43 = c[4] * v2;
@@ -1477,7 +1477,7 @@ static inline int eha_e1_step_m3(double *st, const double *y, const double *c, d
   const double v56 = c[7] * v0;
   const double v57 = v56 * v56;
   const double v58 = 1.0 - v57;
-  const double v60 = fmax(v58, 0.05);
+  const double v60 = (v58 > 0.05) ? v58 : 0.05;
   const double v584 = 1.0 / v60;
   const double v61 = v52 * v584;
   const double v62 = v61 * v584;
@@ -1568,7 +1568,7 @@ static inline int eha_e1_step_m3(double *st, const double *y, const double *c, d
   const double v159 = v157 - v158;
   const double v160 = sqrt(v159);
   const double v161 = 1.0 / v160;
-  const double v162 = fmin(v161, 1.0e+300);
+  const double v162 = (v161 < 1.0e+300) ? v161 : 1.0e+300;
   const double v163 = v115 * v162;
   const double v164 = v163 * v162;
   const double v165 = v113 * v164;
@@ -1938,7 +1938,7 @@ static inline int eha_e1_step_m3(double *st, const double *y, const double *c, d
   const double v560 = v559 * v559;
   const double v561 = v556 + v560;
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v181) && isfinite(v272) && isfinite(v284) && isfinite(v307) && isfinite(v323)) || !(v339 > 0.0 && v419 > 0.0 && v465 > 0.0 && v511 > 0.0 && v547 > 0.0)) return 1;
+  if (!((v181 - v181) + (v272 - v272) + (v284 - v284) + (v307 - v307) + (v323 - v323) == 0.0) || !(v339 > 0.0 && v419 > 0.0 && v465 > 0.0 && v511 > 0.0 && v547 > 0.0)) return 1;
   st[OFF_Z + 0] = v181;
   st[OFF_Z + 1] = v272;
   st[OFF_Z + 2] = v284;
@@ -2112,7 +2112,7 @@ static inline int eha_e2_step_m0(double *st, const double *y, const double *c, d
   const double v38 = c[5] * v0;
   const double v39 = v38 * v38;
   const double v40 = 1.0 - v39;
-  const double v42 = fmax(v40, 0.05);
+  const double v42 = (v40 > 0.05) ? v40 : 0.05;
   const double v294 = 1.0 / v42;
   const double v43 = v34 * v294;
   const double v45 = st[OFF_W + 0];
@@ -2121,7 +2121,7 @@ static inline int eha_e2_step_m0(double *st, const double *y, const double *c, d
   const double v48 = v47 * v9;
   const double v50 = c[7] * v48;
   const double v51 = 1.0 - v50;
-  const double v53 = fmax(v51, 1.0e-06);
+  const double v53 = (v51 > 1.0e-06) ? v51 : 1.0e-06;
   const double v54 = sqrt(v53);
   const double v55 = v46 * v54;
   const double v56 = c[8] * v2;
@@ -2305,7 +2305,7 @@ static inline int eha_e2_step_m0(double *st, const double *y, const double *c, d
   const double v269 = c[28] * v267;
   const double v270 = v45 + v269;
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v4) && isfinite(v28) && isfinite(v63) && isfinite(v67) && isfinite(v71)) || !(v82 > 0.0 && v198 > 0.0 && v252 > 0.0 && v261 > 0.0 && v263 > 0.0)) return 1;
+  if (!((v4 - v4) + (v28 - v28) + (v63 - v63) + (v67 - v67) + (v71 - v71) == 0.0) || !(v82 > 0.0 && v198 > 0.0 && v252 > 0.0 && v261 > 0.0 && v263 > 0.0)) return 1;
   st[OFF_Z + 0] = v4;
   st[OFF_Z + 1] = v28;
   st[OFF_Z + 2] = v63;
@@ -2449,7 +2449,7 @@ static inline int eha_e2_step_m1(double *st, const double *y, const double *c, d
   const double v17 = v15 + c[1];
   const double v18 = sqrt(v17);
   const double v19 = 1.0 / v18;
-  const double v21 = fmin(v19, 1.0e+300);
+  const double v21 = (v19 < 1.0e+300) ? v19 : 1.0e+300;
   const double v22 = v15 * v21;
   const double v23 = v22 * v21;
   const double v25 = y[0];
@@ -2495,7 +2495,7 @@ static inline int eha_e2_step_m1(double *st, const double *y, const double *c, d
   const double v96 = c[11] * v0;
   const double v97 = v96 * v96;
   const double v98 = 1.0 - v97;
-  const double v100 = fmax(v98, 0.05);
+  const double v100 = (v98 > 0.05) ? v98 : 0.05;
   const double v423 = 1.0 / v100;
   const double v101 = v93 * v423;
   const double v103 = st[OFF_W + 0];
@@ -2504,7 +2504,7 @@ static inline int eha_e2_step_m1(double *st, const double *y, const double *c, d
   const double v106 = v105 * v34;
   const double v108 = c[13] * v106;
   const double v109 = 1.0 - v108;
-  const double v111 = fmax(v109, 1.0e-06);
+  const double v111 = (v109 > 1.0e-06) ? v109 : 1.0e-06;
   const double v112 = sqrt(v111);
   const double v113 = v104 * v112;
   const double v114 = c[14] * v2;
@@ -2773,7 +2773,7 @@ static inline int eha_e2_step_m1(double *st, const double *y, const double *c, d
   const double v399 = v27 * v21;
   const double v400 = v399 * v399;
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v29) && isfinite(v87) && isfinite(v172) && isfinite(v180) && isfinite(v188)) || !(v194 > 0.0 && v263 > 0.0 && v344 > 0.0 && v374 > 0.0 && v391 > 0.0)) return 1;
+  if (!((v29 - v29) + (v87 - v87) + (v172 - v172) + (v180 - v180) + (v188 - v188) == 0.0) || !(v194 > 0.0 && v263 > 0.0 && v344 > 0.0 && v374 > 0.0 && v391 > 0.0)) return 1;
   st[OFF_Z + 0] = v29;
   st[OFF_Z + 1] = v87;
   st[OFF_Z + 2] = v172;
@@ -2941,7 +2941,7 @@ static inline int eha_e3_step_m0(double *st, const double *y, const double *c, d
   const double v38 = c[5] * v0;
   const double v39 = v38 * v38;
   const double v40 = 1.0 - v39;
-  const double v42 = fmax(v40, 0.05);
+  const double v42 = (v40 > 0.05) ? v40 : 0.05;
   const double v294 = 1.0 / v42;
   const double v43 = v34 * v294;
   const double v45 = st[OFF_W + 0];
@@ -2950,7 +2950,7 @@ static inline int eha_e3_step_m0(double *st, const double *y, const double *c, d
   const double v48 = v47 * v9;
   const double v50 = c[7] * v48;
   const double v51 = 1.0 - v50;
-  const double v53 = fmax(v51, 1.0e-06);
+  const double v53 = (v51 > 1.0e-06) ? v51 : 1.0e-06;
   const double v54 = sqrt(v53);
   const double v55 = v46 * v54;
   const double v56 = c[8] * v2;
@@ -3134,7 +3134,7 @@ static inline int eha_e3_step_m0(double *st, const double *y, const double *c, d
   const double v269 = c[28] * v267;
   const double v270 = v45 + v269;
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v4) && isfinite(v28) && isfinite(v63) && isfinite(v67) && isfinite(v71)) || !(v82 > 0.0 && v198 > 0.0 && v252 > 0.0 && v261 > 0.0 && v263 > 0.0)) return 1;
+  if (!((v4 - v4) + (v28 - v28) + (v63 - v63) + (v67 - v67) + (v71 - v71) == 0.0) || !(v82 > 0.0 && v198 > 0.0 && v252 > 0.0 && v261 > 0.0 && v263 > 0.0)) return 1;
   st[OFF_Z + 0] = v4;
   st[OFF_Z + 1] = v28;
   st[OFF_Z + 2] = v63;
@@ -3277,7 +3277,7 @@ static inline int eha_e3_step_m1(double *st, const double *y, const double *c, d
   const double v18 = v14 * v17;
   const double v20 = c[1] * v18;
   const double v21 = 1.0 - v20;
-  const double v23 = fmax(v21, 1.0e-06);
+  const double v23 = (v21 > 1.0e-06) ? v21 : 1.0e-06;
   const double v24 = sqrt(v23);
   const double v25 = v12 * v24;
   const double v29 = c[2] * v2;
@@ -3290,7 +3290,7 @@ static inline int eha_e3_step_m1(double *st, const double *y, const double *c, d
   const double v42 = c[5] * v0;
   const double v43 = v42 * v42;
   const double v44 = 1.0 - v43;
-  const double v46 = fmax(v44, 0.05);
+  const double v46 = (v44 > 0.05) ? v44 : 0.05;
   const double v418 = 1.0 / v46;
   const double v47 = v38 * v418;
   const double v48 = v47 * v418;
@@ -3379,7 +3379,7 @@ static inline int eha_e3_step_m1(double *st, const double *y, const double *c, d
   const double v143 = v141 + c[12];
   const double v144 = sqrt(v143);
   const double v145 = 1.0 / v144;
-  const double v147 = fmin(v145, 1.0e+300);
+  const double v147 = (v145 < 1.0e+300) ? v145 : 1.0e+300;
   const double v148 = v101 * v147;
   const double v149 = v148 * v147;
   const double v150 = y[1];
@@ -3598,7 +3598,7 @@ static inline int eha_e3_step_m1(double *st, const double *y, const double *c, d
   const double v394 = v155 * v147;
   const double v395 = v394 * v394;
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v157) && isfinite(v231) && isfinite(v235) && isfinite(v250) && isfinite(v258)) || !(v271 > 0.0 && v328 > 0.0 && v348 > 0.0 && v369 > 0.0 && v386 > 0.0)) return 1;
+  if (!((v157 - v157) + (v231 - v231) + (v235 - v235) + (v250 - v250) + (v258 - v258) == 0.0) || !(v271 > 0.0 && v328 > 0.0 && v348 > 0.0 && v369 > 0.0 && v386 > 0.0)) return 1;
   st[OFF_Z + 0] = v157;
   st[OFF_Z + 1] = v231;
   st[OFF_Z + 2] = v235;

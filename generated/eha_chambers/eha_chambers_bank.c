@@ -192,7 +192,7 @@ static inline int eha_chambers_e1_step_m0(double *st, const double *y, const dou
   const double v35 = 686465500.0 * v34;
   const double v39 = c[4] * v0;
   const double v40 = c[5] + v39;
-  const double v42 = fmax(v40, 1.0e-06);
+  const double v42 = (v40 > 1.0e-06) ? v40 : 1.0e-06;
   const double v610 = 1.0 / v42;
   const double v43 = v35 * v610;
   const double v45 = st[OFF_W + 0];
@@ -220,7 +220,7 @@ static inline int eha_chambers_e1_step_m0(double *st, const double *y, const dou
   const double v74 = v8 + v73;
   const double v76 = c[4] * v0;
   const double v77 = c[10] - v76;
-  const double v78 = fmax(v77, 1.0e-06);
+  const double v78 = (v77 > 1.0e-06) ? v77 : 1.0e-06;
   const double v611 = 1.0 / v78;
   const double v79 = v35 * v611;
   const double v80 = c[9] * v2;
@@ -690,7 +690,7 @@ static inline int eha_chambers_e1_step_m0(double *st, const double *y, const dou
   const double v591 = c[33] * v589;
   const double v592 = v45 + v591;
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v4) && isfinite(v31) && isfinite(v74) && isfinite(v95) && isfinite(v99) && isfinite(v103) && isfinite(v107)) || !(v118 > 0.0 && v339 > 0.0 && v467 > 0.0 && v568 > 0.0 && v581 > 0.0 && v583 > 0.0 && v585 > 0.0)) return 1;
+  if (!((v4 - v4) + (v31 - v31) + (v74 - v74) + (v95 - v95) + (v99 - v99) + (v103 - v103) + (v107 - v107) == 0.0) || !(v118 > 0.0 && v339 > 0.0 && v467 > 0.0 && v568 > 0.0 && v581 > 0.0 && v583 > 0.0 && v585 > 0.0)) return 1;
   st[OFF_Z + 0] = v4;
   st[OFF_Z + 1] = v31;
   st[OFF_Z + 2] = v74;
@@ -869,7 +869,7 @@ static inline int eha_chambers_e1_step_m1(double *st, const double *y, const dou
   const double v17 = v15 + c[1];
   const double v18 = sqrt(v17);
   const double v19 = 1.0 / v18;
-  const double v21 = fmin(v19, 1.0e+300);
+  const double v21 = (v19 < 1.0e+300) ? v19 : 1.0e+300;
   const double v22 = v15 * v21;
   const double v23 = v22 * v21;
   const double v25 = y[0];
@@ -923,7 +923,7 @@ static inline int eha_chambers_e1_step_m1(double *st, const double *y, const dou
   const double v104 = 686465500.0 * v103;
   const double v108 = c[11] * v0;
   const double v109 = c[12] + v108;
-  const double v111 = fmax(v109, 1.0e-06);
+  const double v111 = (v109 > 1.0e-06) ? v109 : 1.0e-06;
   const double v830 = 1.0 / v111;
   const double v112 = v104 * v830;
   const double v114 = st[OFF_W + 0];
@@ -1013,7 +1013,7 @@ static inline int eha_chambers_e1_step_m1(double *st, const double *y, const dou
   const double v213 = v143 + v212;
   const double v215 = c[11] * v0;
   const double v216 = c[19] - v215;
-  const double v217 = fmax(v216, 1.0e-06);
+  const double v217 = (v216 > 1.0e-06) ? v216 : 1.0e-06;
   const double v831 = 1.0 / v217;
   const double v218 = v104 * v831;
   const double v219 = c[16] * v2;
@@ -1590,7 +1590,7 @@ static inline int eha_chambers_e1_step_m1(double *st, const double *y, const dou
   const double v811 = v27 * v21;
   const double v812 = v811 * v811;
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v29) && isfinite(v100) && isfinite(v213) && isfinite(v291) && isfinite(v299) && isfinite(v307) && isfinite(v315)) || !(v321 > 0.0 && v422 > 0.0 && v589 > 0.0 && v723 > 0.0 && v763 > 0.0 && v786 > 0.0 && v803 > 0.0)) return 1;
+  if (!((v29 - v29) + (v100 - v100) + (v213 - v213) + (v291 - v291) + (v299 - v299) + (v307 - v307) + (v315 - v315) == 0.0) || !(v321 > 0.0 && v422 > 0.0 && v589 > 0.0 && v723 > 0.0 && v763 > 0.0 && v786 > 0.0 && v803 > 0.0)) return 1;
   st[OFF_Z + 0] = v29;
   st[OFF_Z + 1] = v100;
   st[OFF_Z + 2] = v213;
@@ -1766,7 +1766,7 @@ static inline int eha_chambers_e1_step_m2(double *st, const double *y, const dou
   const double v18 = 0.001 * v0;
   const double v19 = c[0] * v0;
   const double v20 = c[1] + v19;
-  const double v22 = fmax(v20, 1.0e-06);
+  const double v22 = (v20 > 1.0e-06) ? v20 : 1.0e-06;
   const double v825 = 1.0 / v22;
   const double v23 = v13 * v825;
   const double v25 = st[OFF_W + 0];
@@ -1953,7 +1953,7 @@ static inline int eha_chambers_e1_step_m2(double *st, const double *y, const dou
   const double v227 = v225 + c[9];
   const double v228 = sqrt(v227);
   const double v229 = 1.0 / v228;
-  const double v231 = fmin(v229, 1.0e+300);
+  const double v231 = (v229 < 1.0e+300) ? v229 : 1.0e+300;
   const double v232 = v136 * v231;
   const double v233 = v232 * v231;
   const double v234 = y[1];
@@ -2057,7 +2057,7 @@ static inline int eha_chambers_e1_step_m2(double *st, const double *y, const dou
   const double v355 = v238 + v354;
   const double v357 = c[0] * v0;
   const double v358 = c[19] - v357;
-  const double v359 = fmax(v358, 1.0e-06);
+  const double v359 = (v358 > 1.0e-06) ? v358 : 1.0e-06;
   const double v826 = 1.0 / v359;
   const double v360 = v13 * v826;
   const double v361 = c[5] * v2;
@@ -2487,7 +2487,7 @@ static inline int eha_chambers_e1_step_m2(double *st, const double *y, const dou
   const double v806 = v239 * v231;
   const double v807 = v806 * v806;
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v241) && isfinite(v351) && isfinite(v355) && isfinite(v433) && isfinite(v452) && isfinite(v460) && isfinite(v468)) || !(v481 > 0.0 && v567 > 0.0 && v610 > 0.0 && v718 > 0.0 && v758 > 0.0 && v781 > 0.0 && v798 > 0.0)) return 1;
+  if (!((v241 - v241) + (v351 - v351) + (v355 - v355) + (v433 - v433) + (v452 - v452) + (v460 - v460) + (v468 - v468) == 0.0) || !(v481 > 0.0 && v567 > 0.0 && v610 > 0.0 && v718 > 0.0 && v758 > 0.0 && v781 > 0.0 && v798 > 0.0)) return 1;
   st[OFF_Z + 0] = v241;
   st[OFF_Z + 1] = v351;
   st[OFF_Z + 2] = v355;
@@ -2669,7 +2669,7 @@ static inline int eha_chambers_e1_step_m3(double *st, const double *y, const dou
   const double v17 = v15 + c[1];
   const double v18 = sqrt(v17);
   const double v19 = 1.0 / v18;
-  const double v21 = fmin(v19, 1.0e+300);
+  const double v21 = (v19 < 1.0e+300) ? v19 : 1.0e+300;
   const double v22 = v15 * v21;
   const double v23 = st[OFF_P + 14];
   const double v24 = st[OFF_P + 15];
@@ -2680,7 +2680,7 @@ static inline int eha_chambers_e1_step_m3(double *st, const double *y, const dou
   const double v36 = 0.001 * v0;
   const double v37 = c[2] * v0;
   const double v38 = c[3] + v37;
-  const double v40 = fmax(v38, 1.0e-06);
+  const double v40 = (v38 > 1.0e-06) ? v38 : 1.0e-06;
   const double v1097 = 1.0 / v40;
   const double v41 = v31 * v1097;
   const double v43 = st[OFF_W + 0];
@@ -2865,7 +2865,7 @@ static inline int eha_chambers_e1_step_m3(double *st, const double *y, const dou
   const double v243 = v241 - v242;
   const double v244 = sqrt(v243);
   const double v245 = 1.0 / v244;
-  const double v246 = fmin(v245, 1.0e+300);
+  const double v246 = (v245 < 1.0e+300) ? v245 : 1.0e+300;
   const double v247 = v150 * v246;
   const double v248 = v247 * v246;
   const double v249 = v148 * v248;
@@ -3004,7 +3004,7 @@ static inline int eha_chambers_e1_step_m3(double *st, const double *y, const dou
   const double v406 = v261 + v405;
   const double v408 = c[2] * v0;
   const double v409 = c[21] - v408;
-  const double v410 = fmax(v409, 1.0e-06);
+  const double v410 = (v409 > 1.0e-06) ? v409 : 1.0e-06;
   const double v1098 = 1.0 / v410;
   const double v411 = v31 * v1098;
   const double v412 = c[7] * v2;
@@ -3656,7 +3656,7 @@ static inline int eha_chambers_e1_step_m3(double *st, const double *y, const dou
   const double v1078 = v1077 * v1077;
   const double v1079 = v1074 + v1078;
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v265) && isfinite(v394) && isfinite(v406) && isfinite(v503) && isfinite(v530) && isfinite(v546) && isfinite(v562)) || !(v578 > 0.0 && v684 > 0.0 && v765 > 0.0 && v910 > 0.0 && v981 > 0.0 && v1029 > 0.0 && v1065 > 0.0)) return 1;
+  if (!((v265 - v265) + (v394 - v394) + (v406 - v406) + (v503 - v503) + (v530 - v530) + (v546 - v546) + (v562 - v562) == 0.0) || !(v578 > 0.0 && v684 > 0.0 && v765 > 0.0 && v910 > 0.0 && v981 > 0.0 && v1029 > 0.0 && v1065 > 0.0)) return 1;
   st[OFF_Z + 0] = v265;
   st[OFF_Z + 1] = v394;
   st[OFF_Z + 2] = v406;
@@ -3867,7 +3867,7 @@ static inline int eha_chambers_e2_step_m0(double *st, const double *y, const dou
   const double v35 = 686465500.0 * v34;
   const double v39 = c[4] * v0;
   const double v40 = c[5] + v39;
-  const double v42 = fmax(v40, 1.0e-06);
+  const double v42 = (v40 > 1.0e-06) ? v40 : 1.0e-06;
   const double v610 = 1.0 / v42;
   const double v43 = v35 * v610;
   const double v45 = st[OFF_W + 0];
@@ -3895,7 +3895,7 @@ static inline int eha_chambers_e2_step_m0(double *st, const double *y, const dou
   const double v74 = v8 + v73;
   const double v76 = c[4] * v0;
   const double v77 = c[10] - v76;
-  const double v78 = fmax(v77, 1.0e-06);
+  const double v78 = (v77 > 1.0e-06) ? v77 : 1.0e-06;
   const double v611 = 1.0 / v78;
   const double v79 = v35 * v611;
   const double v80 = c[9] * v2;
@@ -4365,7 +4365,7 @@ static inline int eha_chambers_e2_step_m0(double *st, const double *y, const dou
   const double v591 = c[33] * v589;
   const double v592 = v45 + v591;
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v4) && isfinite(v31) && isfinite(v74) && isfinite(v95) && isfinite(v99) && isfinite(v103) && isfinite(v107)) || !(v118 > 0.0 && v339 > 0.0 && v467 > 0.0 && v568 > 0.0 && v581 > 0.0 && v583 > 0.0 && v585 > 0.0)) return 1;
+  if (!((v4 - v4) + (v31 - v31) + (v74 - v74) + (v95 - v95) + (v99 - v99) + (v103 - v103) + (v107 - v107) == 0.0) || !(v118 > 0.0 && v339 > 0.0 && v467 > 0.0 && v568 > 0.0 && v581 > 0.0 && v583 > 0.0 && v585 > 0.0)) return 1;
   st[OFF_Z + 0] = v4;
   st[OFF_Z + 1] = v31;
   st[OFF_Z + 2] = v74;
@@ -4544,7 +4544,7 @@ static inline int eha_chambers_e2_step_m1(double *st, const double *y, const dou
   const double v17 = v15 + c[1];
   const double v18 = sqrt(v17);
   const double v19 = 1.0 / v18;
-  const double v21 = fmin(v19, 1.0e+300);
+  const double v21 = (v19 < 1.0e+300) ? v19 : 1.0e+300;
   const double v22 = v15 * v21;
   const double v23 = v22 * v21;
   const double v25 = y[0];
@@ -4598,7 +4598,7 @@ static inline int eha_chambers_e2_step_m1(double *st, const double *y, const dou
   const double v104 = 686465500.0 * v103;
   const double v108 = c[11] * v0;
   const double v109 = c[12] + v108;
-  const double v111 = fmax(v109, 1.0e-06);
+  const double v111 = (v109 > 1.0e-06) ? v109 : 1.0e-06;
   const double v830 = 1.0 / v111;
   const double v112 = v104 * v830;
   const double v114 = st[OFF_W + 0];
@@ -4688,7 +4688,7 @@ static inline int eha_chambers_e2_step_m1(double *st, const double *y, const dou
   const double v213 = v143 + v212;
   const double v215 = c[11] * v0;
   const double v216 = c[19] - v215;
-  const double v217 = fmax(v216, 1.0e-06);
+  const double v217 = (v216 > 1.0e-06) ? v216 : 1.0e-06;
   const double v831 = 1.0 / v217;
   const double v218 = v104 * v831;
   const double v219 = c[16] * v2;
@@ -5265,7 +5265,7 @@ static inline int eha_chambers_e2_step_m1(double *st, const double *y, const dou
   const double v811 = v27 * v21;
   const double v812 = v811 * v811;
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v29) && isfinite(v100) && isfinite(v213) && isfinite(v291) && isfinite(v299) && isfinite(v307) && isfinite(v315)) || !(v321 > 0.0 && v422 > 0.0 && v589 > 0.0 && v723 > 0.0 && v763 > 0.0 && v786 > 0.0 && v803 > 0.0)) return 1;
+  if (!((v29 - v29) + (v100 - v100) + (v213 - v213) + (v291 - v291) + (v299 - v299) + (v307 - v307) + (v315 - v315) == 0.0) || !(v321 > 0.0 && v422 > 0.0 && v589 > 0.0 && v723 > 0.0 && v763 > 0.0 && v786 > 0.0 && v803 > 0.0)) return 1;
   st[OFF_Z + 0] = v29;
   st[OFF_Z + 1] = v100;
   st[OFF_Z + 2] = v213;
@@ -5465,7 +5465,7 @@ static inline int eha_chambers_e2_step_m2(double *st, const double *y, const dou
   const double v53 = 0.001 * v0;
   const double v54 = c[4] * v0;
   const double v55 = c[5] - v54;
-  const double v56 = fmax(v55, 1.0e-06);
+  const double v56 = (v55 > 1.0e-06) ? v55 : 1.0e-06;
   const double v823 = 1.0 / v56;
   const double v57 = v50 * v823;
   const double v58 = v57 * v823;
@@ -5628,7 +5628,7 @@ static inline int eha_chambers_e2_step_m2(double *st, const double *y, const dou
   const double v227 = v225 + c[9];
   const double v228 = sqrt(v227);
   const double v229 = 1.0 / v228;
-  const double v231 = fmin(v229, 1.0e+300);
+  const double v231 = (v229 < 1.0e+300) ? v229 : 1.0e+300;
   const double v232 = v136 * v231;
   const double v233 = v232 * v231;
   const double v234 = y[2];
@@ -5728,7 +5728,7 @@ static inline int eha_chambers_e2_step_m2(double *st, const double *y, const dou
   const double v351 = v259 + v350;
   const double v353 = c[4] * v0;
   const double v354 = c[19] + v353;
-  const double v355 = fmax(v354, 1.0e-06);
+  const double v355 = (v354 > 1.0e-06) ? v354 : 1.0e-06;
   const double v824 = 1.0 / v355;
   const double v356 = v50 * v824;
   const double v357 = c[3] - v44;
@@ -6160,7 +6160,7 @@ static inline int eha_chambers_e2_step_m2(double *st, const double *y, const dou
   const double v804 = v239 * v231;
   const double v805 = v804 * v804;
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v241) && isfinite(v351) && isfinite(v495) && isfinite(v499) && isfinite(v518) && isfinite(v526) && isfinite(v534)) || !(v547 > 0.0 && v633 > 0.0 && v693 > 0.0 && v730 > 0.0 && v756 > 0.0 && v779 > 0.0 && v796 > 0.0)) return 1;
+  if (!((v241 - v241) + (v351 - v351) + (v495 - v495) + (v499 - v499) + (v518 - v518) + (v526 - v526) + (v534 - v534) == 0.0) || !(v547 > 0.0 && v633 > 0.0 && v693 > 0.0 && v730 > 0.0 && v756 > 0.0 && v779 > 0.0 && v796 > 0.0)) return 1;
   st[OFF_Z + 0] = v241;
   st[OFF_Z + 1] = v351;
   st[OFF_Z + 2] = v495;
@@ -6342,7 +6342,7 @@ static inline int eha_chambers_e2_step_m3(double *st, const double *y, const dou
   const double v17 = v15 + c[1];
   const double v18 = sqrt(v17);
   const double v19 = 1.0 / v18;
-  const double v21 = fmin(v19, 1.0e+300);
+  const double v21 = (v19 < 1.0e+300) ? v19 : 1.0e+300;
   const double v22 = v15 * v21;
   const double v27 = c[2] * v2;
   const double v29 = st[OFF_W + 0];
@@ -6373,7 +6373,7 @@ static inline int eha_chambers_e2_step_m3(double *st, const double *y, const dou
   const double v67 = 0.001 * v0;
   const double v68 = c[6] * v0;
   const double v69 = c[7] - v68;
-  const double v70 = fmax(v69, 1.0e-06);
+  const double v70 = (v69 > 1.0e-06) ? v69 : 1.0e-06;
   const double v1093 = 1.0 / v70;
   const double v71 = v64 * v1093;
   const double v72 = v71 * v1093;
@@ -6538,7 +6538,7 @@ static inline int eha_chambers_e2_step_m3(double *st, const double *y, const dou
   const double v243 = v241 - v242;
   const double v244 = sqrt(v243);
   const double v245 = 1.0 / v244;
-  const double v246 = fmin(v245, 1.0e+300);
+  const double v246 = (v245 < 1.0e+300) ? v245 : 1.0e+300;
   const double v247 = v150 * v246;
   const double v248 = v247 * v246;
   const double v249 = v148 * v248;
@@ -6665,7 +6665,7 @@ static inline int eha_chambers_e2_step_m3(double *st, const double *y, const dou
   const double v394 = v283 + v393;
   const double v396 = c[6] * v0;
   const double v397 = c[21] + v396;
-  const double v398 = fmax(v397, 1.0e-06);
+  const double v398 = (v397 > 1.0e-06) ? v397 : 1.0e-06;
   const double v1094 = 1.0 / v398;
   const double v399 = v64 * v1094;
   const double v400 = c[5] - v58;
@@ -7325,7 +7325,7 @@ static inline int eha_chambers_e2_step_m3(double *st, const double *y, const dou
   const double v1074 = v1073 * v1073;
   const double v1075 = v1070 + v1074;
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v265) && isfinite(v394) && isfinite(v557) && isfinite(v569) && isfinite(v596) && isfinite(v612) && isfinite(v628)) || !(v644 > 0.0 && v750 > 0.0 && v851 > 0.0 && v920 > 0.0 && v977 > 0.0 && v1025 > 0.0 && v1061 > 0.0)) return 1;
+  if (!((v265 - v265) + (v394 - v394) + (v557 - v557) + (v569 - v569) + (v596 - v596) + (v612 - v612) + (v628 - v628) == 0.0) || !(v644 > 0.0 && v750 > 0.0 && v851 > 0.0 && v920 > 0.0 && v977 > 0.0 && v1025 > 0.0 && v1061 > 0.0)) return 1;
   st[OFF_Z + 0] = v265;
   st[OFF_Z + 1] = v394;
   st[OFF_Z + 2] = v557;
@@ -7536,7 +7536,7 @@ static inline int eha_chambers_e3_step_m0(double *st, const double *y, const dou
   const double v35 = 686465500.0 * v34;
   const double v39 = c[4] * v0;
   const double v40 = c[5] + v39;
-  const double v42 = fmax(v40, 1.0e-06);
+  const double v42 = (v40 > 1.0e-06) ? v40 : 1.0e-06;
   const double v610 = 1.0 / v42;
   const double v43 = v35 * v610;
   const double v45 = st[OFF_W + 0];
@@ -7564,7 +7564,7 @@ static inline int eha_chambers_e3_step_m0(double *st, const double *y, const dou
   const double v74 = v8 + v73;
   const double v76 = c[4] * v0;
   const double v77 = c[10] - v76;
-  const double v78 = fmax(v77, 1.0e-06);
+  const double v78 = (v77 > 1.0e-06) ? v77 : 1.0e-06;
   const double v611 = 1.0 / v78;
   const double v79 = v35 * v611;
   const double v80 = c[9] * v2;
@@ -8034,7 +8034,7 @@ static inline int eha_chambers_e3_step_m0(double *st, const double *y, const dou
   const double v591 = c[33] * v589;
   const double v592 = v45 + v591;
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v4) && isfinite(v31) && isfinite(v74) && isfinite(v95) && isfinite(v99) && isfinite(v103) && isfinite(v107)) || !(v118 > 0.0 && v339 > 0.0 && v467 > 0.0 && v568 > 0.0 && v581 > 0.0 && v583 > 0.0 && v585 > 0.0)) return 1;
+  if (!((v4 - v4) + (v31 - v31) + (v74 - v74) + (v95 - v95) + (v99 - v99) + (v103 - v103) + (v107 - v107) == 0.0) || !(v118 > 0.0 && v339 > 0.0 && v467 > 0.0 && v568 > 0.0 && v581 > 0.0 && v583 > 0.0 && v585 > 0.0)) return 1;
   st[OFF_Z + 0] = v4;
   st[OFF_Z + 1] = v31;
   st[OFF_Z + 2] = v74;
@@ -8209,7 +8209,7 @@ static inline int eha_chambers_e3_step_m1(double *st, const double *y, const dou
   const double v18 = 0.001 * v0;
   const double v19 = c[0] * v0;
   const double v20 = c[1] + v19;
-  const double v22 = fmax(v20, 1.0e-06);
+  const double v22 = (v20 > 1.0e-06) ? v20 : 1.0e-06;
   const double v825 = 1.0 / v22;
   const double v23 = v13 * v825;
   const double v25 = st[OFF_W + 0];
@@ -8396,7 +8396,7 @@ static inline int eha_chambers_e3_step_m1(double *st, const double *y, const dou
   const double v227 = v225 + c[9];
   const double v228 = sqrt(v227);
   const double v229 = 1.0 / v228;
-  const double v231 = fmin(v229, 1.0e+300);
+  const double v231 = (v229 < 1.0e+300) ? v229 : 1.0e+300;
   const double v232 = v136 * v231;
   const double v233 = v232 * v231;
   const double v234 = y[1];
@@ -8500,7 +8500,7 @@ static inline int eha_chambers_e3_step_m1(double *st, const double *y, const dou
   const double v355 = v238 + v354;
   const double v357 = c[0] * v0;
   const double v358 = c[19] - v357;
-  const double v359 = fmax(v358, 1.0e-06);
+  const double v359 = (v358 > 1.0e-06) ? v358 : 1.0e-06;
   const double v826 = 1.0 / v359;
   const double v360 = v13 * v826;
   const double v361 = c[5] * v2;
@@ -8930,7 +8930,7 @@ static inline int eha_chambers_e3_step_m1(double *st, const double *y, const dou
   const double v806 = v239 * v231;
   const double v807 = v806 * v806;
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v241) && isfinite(v351) && isfinite(v355) && isfinite(v433) && isfinite(v452) && isfinite(v460) && isfinite(v468)) || !(v481 > 0.0 && v567 > 0.0 && v610 > 0.0 && v718 > 0.0 && v758 > 0.0 && v781 > 0.0 && v798 > 0.0)) return 1;
+  if (!((v241 - v241) + (v351 - v351) + (v355 - v355) + (v433 - v433) + (v452 - v452) + (v460 - v460) + (v468 - v468) == 0.0) || !(v481 > 0.0 && v567 > 0.0 && v610 > 0.0 && v718 > 0.0 && v758 > 0.0 && v781 > 0.0 && v798 > 0.0)) return 1;
   st[OFF_Z + 0] = v241;
   st[OFF_Z + 1] = v351;
   st[OFF_Z + 2] = v355;
@@ -9130,7 +9130,7 @@ static inline int eha_chambers_e3_step_m2(double *st, const double *y, const dou
   const double v53 = 0.001 * v0;
   const double v54 = c[4] * v0;
   const double v55 = c[5] - v54;
-  const double v56 = fmax(v55, 1.0e-06);
+  const double v56 = (v55 > 1.0e-06) ? v55 : 1.0e-06;
   const double v823 = 1.0 / v56;
   const double v57 = v50 * v823;
   const double v58 = v57 * v823;
@@ -9293,7 +9293,7 @@ static inline int eha_chambers_e3_step_m2(double *st, const double *y, const dou
   const double v227 = v225 + c[9];
   const double v228 = sqrt(v227);
   const double v229 = 1.0 / v228;
-  const double v231 = fmin(v229, 1.0e+300);
+  const double v231 = (v229 < 1.0e+300) ? v229 : 1.0e+300;
   const double v232 = v136 * v231;
   const double v233 = v232 * v231;
   const double v234 = y[2];
@@ -9393,7 +9393,7 @@ static inline int eha_chambers_e3_step_m2(double *st, const double *y, const dou
   const double v351 = v259 + v350;
   const double v353 = c[4] * v0;
   const double v354 = c[19] + v353;
-  const double v355 = fmax(v354, 1.0e-06);
+  const double v355 = (v354 > 1.0e-06) ? v354 : 1.0e-06;
   const double v824 = 1.0 / v355;
   const double v356 = v50 * v824;
   const double v357 = c[3] - v44;
@@ -9825,7 +9825,7 @@ static inline int eha_chambers_e3_step_m2(double *st, const double *y, const dou
   const double v804 = v239 * v231;
   const double v805 = v804 * v804;
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v241) && isfinite(v351) && isfinite(v495) && isfinite(v499) && isfinite(v518) && isfinite(v526) && isfinite(v534)) || !(v547 > 0.0 && v633 > 0.0 && v693 > 0.0 && v730 > 0.0 && v756 > 0.0 && v779 > 0.0 && v796 > 0.0)) return 1;
+  if (!((v241 - v241) + (v351 - v351) + (v495 - v495) + (v499 - v499) + (v518 - v518) + (v526 - v526) + (v534 - v534) == 0.0) || !(v547 > 0.0 && v633 > 0.0 && v693 > 0.0 && v730 > 0.0 && v756 > 0.0 && v779 > 0.0 && v796 > 0.0)) return 1;
   st[OFF_Z + 0] = v241;
   st[OFF_Z + 1] = v351;
   st[OFF_Z + 2] = v495;
@@ -10003,7 +10003,7 @@ static inline int eha_chambers_e3_step_m3(double *st, const double *y, const dou
   const double v18 = 0.001 * v0;
   const double v19 = c[0] * v0;
   const double v20 = c[1] + v19;
-  const double v22 = fmax(v20, 1.0e-06);
+  const double v22 = (v20 > 1.0e-06) ? v20 : 1.0e-06;
   const double v1084 = 1.0 / v22;
   const double v23 = v13 * v1084;
   const double v25 = st[OFF_W + 0];
@@ -10190,7 +10190,7 @@ static inline int eha_chambers_e3_step_m3(double *st, const double *y, const dou
   const double v227 = v225 + c[9];
   const double v228 = sqrt(v227);
   const double v229 = 1.0 / v228;
-  const double v231 = fmin(v229, 1.0e+300);
+  const double v231 = (v229 < 1.0e+300) ? v229 : 1.0e+300;
   const double v232 = v136 * v231;
   const double v233 = c[5] * v2;
   const double v234 = fmax(v85, c[4]);
@@ -10207,7 +10207,7 @@ static inline int eha_chambers_e3_step_m3(double *st, const double *y, const dou
   const double v245 = v244 + v87;
   const double v247 = c[0] * v0;
   const double v248 = c[10] - v247;
-  const double v249 = fmax(v248, 1.0e-06);
+  const double v249 = (v248 > 1.0e-06) ? v248 : 1.0e-06;
   const double v1085 = 1.0 / v249;
   const double v250 = v13 * v1085;
   const double v251 = v250 * v1085;
@@ -10354,7 +10354,7 @@ static inline int eha_chambers_e3_step_m3(double *st, const double *y, const dou
   const double v400 = v398 - v399;
   const double v401 = sqrt(v400);
   const double v402 = 1.0 / v401;
-  const double v403 = fmin(v402, 1.0e+300);
+  const double v403 = (v402 < 1.0e+300) ? v402 : 1.0e+300;
   const double v404 = v317 * v403;
   const double v405 = v404 * v403;
   const double v406 = v304 * v405;
@@ -10982,7 +10982,7 @@ static inline int eha_chambers_e3_step_m3(double *st, const double *y, const dou
   const double v1065 = v1064 * v1064;
   const double v1066 = v1061 + v1065;
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v424) && isfinite(v553) && isfinite(v565) && isfinite(v577) && isfinite(v615) && isfinite(v631) && isfinite(v647)) || !(v673 > 0.0 && v791 > 0.0 && v856 > 0.0 && v911 > 0.0 && v968 > 0.0 && v1016 > 0.0 && v1052 > 0.0)) return 1;
+  if (!((v424 - v424) + (v553 - v553) + (v565 - v565) + (v577 - v577) + (v615 - v615) + (v631 - v631) + (v647 - v647) == 0.0) || !(v673 > 0.0 && v791 > 0.0 && v856 > 0.0 && v911 > 0.0 && v968 > 0.0 && v1016 > 0.0 && v1052 > 0.0)) return 1;
   st[OFF_Z + 0] = v424;
   st[OFF_Z + 1] = v553;
   st[OFF_Z + 2] = v565;

@@ -227,7 +227,7 @@ static inline int eha_current_e1_step_m0(double *st, const double *y, const doub
   const double v38 = c[5] * v0;
   const double v39 = v38 * v38;
   const double v40 = 1.0 - v39;
-  const double v42 = fmax(v40, 0.05);
+  const double v42 = (v40 > 0.05) ? v40 : 0.05;
   const double v485 = 1.0 / v42;
   const double v43 = v34 * v485;
   const double v45 = st[OFF_Z + 3];
@@ -237,7 +237,7 @@ static inline int eha_current_e1_step_m0(double *st, const double *y, const doub
   const double v49 = v48 * v9;
   const double v51 = c[7] * v49;
   const double v52 = 1.0 - v51;
-  const double v54 = fmax(v52, 1.0e-06);
+  const double v54 = (v52 > 1.0e-06) ? v52 : 1.0e-06;
   const double v55 = sqrt(v54);
   const double v56 = v47 * v55;
   const double v57 = c[8] * v2;
@@ -572,7 +572,7 @@ static inline int eha_current_e1_step_m0(double *st, const double *y, const doub
   const double v451 = v267 + c[42];
   const double v453 = v369 + c[43];
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v4) && isfinite(v28) && isfinite(v64) && isfinite(v91) && isfinite(v102) && isfinite(v106) && isfinite(v110)) || !(v121 > 0.0 && v273 > 0.0 && v375 > 0.0 && v425 > 0.0 && v445 > 0.0 && v451 > 0.0 && v453 > 0.0)) return 1;
+  if (!((v4 - v4) + (v28 - v28) + (v64 - v64) + (v91 - v91) + (v102 - v102) + (v106 - v106) + (v110 - v110) == 0.0) || !(v121 > 0.0 && v273 > 0.0 && v375 > 0.0 && v425 > 0.0 && v445 > 0.0 && v451 > 0.0 && v453 > 0.0)) return 1;
   st[OFF_Z + 0] = v4;
   st[OFF_Z + 1] = v28;
   st[OFF_Z + 2] = v64;
@@ -788,7 +788,7 @@ static inline int eha_current_e1_step_m1(double *st, const double *y, const doub
   const double v17 = v15 + c[1];
   const double v18 = sqrt(v17);
   const double v19 = 1.0 / v18;
-  const double v21 = fmin(v19, 1.0e+300);
+  const double v21 = (v19 < 1.0e+300) ? v19 : 1.0e+300;
   const double v22 = v15 * v21;
   const double v23 = v22 * v21;
   const double v25 = y[0];
@@ -834,7 +834,7 @@ static inline int eha_current_e1_step_m1(double *st, const double *y, const doub
   const double v96 = c[11] * v0;
   const double v97 = v96 * v96;
   const double v98 = 1.0 - v97;
-  const double v100 = fmax(v98, 0.05);
+  const double v100 = (v98 > 0.05) ? v98 : 0.05;
   const double v705 = 1.0 / v100;
   const double v101 = v93 * v705;
   const double v103 = st[OFF_Z + 3];
@@ -844,7 +844,7 @@ static inline int eha_current_e1_step_m1(double *st, const double *y, const doub
   const double v107 = v106 * v34;
   const double v109 = c[13] * v107;
   const double v110 = 1.0 - v109;
-  const double v112 = fmax(v110, 1.0e-06);
+  const double v112 = (v110 > 1.0e-06) ? v110 : 1.0e-06;
   const double v113 = sqrt(v112);
   const double v114 = v105 * v113;
   const double v115 = c[14] * v2;
@@ -1354,7 +1354,7 @@ static inline int eha_current_e1_step_m1(double *st, const double *y, const doub
   const double v673 = v27 * v21;
   const double v674 = v673 * v673;
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v29) && isfinite(v87) && isfinite(v183) && isfinite(v235) && isfinite(v255) && isfinite(v263) && isfinite(v271)) || !(v277 > 0.0 && v356 > 0.0 && v497 > 0.0 && v580 > 0.0 && v627 > 0.0 && v654 > 0.0 && v671 > 0.0)) return 1;
+  if (!((v29 - v29) + (v87 - v87) + (v183 - v183) + (v235 - v235) + (v255 - v255) + (v263 - v263) + (v271 - v271) == 0.0) || !(v277 > 0.0 && v356 > 0.0 && v497 > 0.0 && v580 > 0.0 && v627 > 0.0 && v654 > 0.0 && v671 > 0.0)) return 1;
   st[OFF_Z + 0] = v29;
   st[OFF_Z + 1] = v87;
   st[OFF_Z + 2] = v183;
@@ -1571,7 +1571,7 @@ static inline int eha_current_e1_step_m2(double *st, const double *y, const doub
   const double v19 = v15 * v18;
   const double v21 = c[1] * v19;
   const double v22 = 1.0 - v21;
-  const double v24 = fmax(v22, 1.0e-06);
+  const double v24 = (v22 > 1.0e-06) ? v22 : 1.0e-06;
   const double v25 = sqrt(v24);
   const double v26 = v13 * v25;
   const double v30 = c[2] * v2;
@@ -1584,7 +1584,7 @@ static inline int eha_current_e1_step_m2(double *st, const double *y, const doub
   const double v43 = c[5] * v0;
   const double v44 = v43 * v43;
   const double v45 = 1.0 - v44;
-  const double v47 = fmax(v45, 0.05);
+  const double v47 = (v45 > 0.05) ? v45 : 0.05;
   const double v700 = 1.0 / v47;
   const double v48 = v39 * v700;
   const double v49 = v48 * v700;
@@ -1704,7 +1704,7 @@ static inline int eha_current_e1_step_m2(double *st, const double *y, const doub
   const double v176 = v174 + c[13];
   const double v177 = sqrt(v176);
   const double v178 = 1.0 / v177;
-  const double v180 = fmin(v178, 1.0e+300);
+  const double v180 = (v178 < 1.0e+300) ? v178 : 1.0e+300;
   const double v181 = v112 * v180;
   const double v182 = v181 * v180;
   const double v183 = y[1];
@@ -2133,7 +2133,7 @@ static inline int eha_current_e1_step_m2(double *st, const double *y, const doub
   const double v668 = v188 * v180;
   const double v669 = v668 * v668;
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v190) && isfinite(v274) && isfinite(v278) && isfinite(v340) && isfinite(v360) && isfinite(v377) && isfinite(v385)) || !(v398 > 0.0 && v476 > 0.0 && v523 > 0.0 && v575 > 0.0 && v622 > 0.0 && v649 > 0.0 && v666 > 0.0)) return 1;
+  if (!((v190 - v190) + (v274 - v274) + (v278 - v278) + (v340 - v340) + (v360 - v360) + (v377 - v377) + (v385 - v385) == 0.0) || !(v398 > 0.0 && v476 > 0.0 && v523 > 0.0 && v575 > 0.0 && v622 > 0.0 && v649 > 0.0 && v666 > 0.0)) return 1;
   st[OFF_Z + 0] = v190;
   st[OFF_Z + 1] = v274;
   st[OFF_Z + 2] = v278;
@@ -2352,7 +2352,7 @@ static inline int eha_current_e1_step_m3(double *st, const double *y, const doub
   const double v17 = v15 + c[1];
   const double v18 = sqrt(v17);
   const double v19 = 1.0 / v18;
-  const double v21 = fmin(v19, 1.0e+300);
+  const double v21 = (v19 < 1.0e+300) ? v19 : 1.0e+300;
   const double v22 = v15 * v21;
   const double v25 = st[OFF_Z + 3];
   const double v26 = 0.001 * v25;
@@ -2363,7 +2363,7 @@ static inline int eha_current_e1_step_m3(double *st, const double *y, const doub
   const double v33 = v29 * v32;
   const double v35 = c[3] * v33;
   const double v36 = 1.0 - v35;
-  const double v38 = fmax(v36, 1.0e-06);
+  const double v38 = (v36 > 1.0e-06) ? v36 : 1.0e-06;
   const double v39 = sqrt(v38);
   const double v40 = v27 * v39;
   const double v44 = c[4] * v2;
@@ -2376,7 +2376,7 @@ static inline int eha_current_e1_step_m3(double *st, const double *y, const doub
   const double v57 = c[7] * v0;
   const double v58 = v57 * v57;
   const double v59 = 1.0 - v58;
-  const double v61 = fmax(v59, 0.05);
+  const double v61 = (v59 > 0.05) ? v59 : 0.05;
   const double v971 = 1.0 / v61;
   const double v62 = v53 * v971;
   const double v63 = v62 * v971;
@@ -2498,7 +2498,7 @@ static inline int eha_current_e1_step_m3(double *st, const double *y, const doub
   const double v192 = v190 - v191;
   const double v193 = sqrt(v192);
   const double v194 = 1.0 / v193;
-  const double v195 = fmin(v194, 1.0e+300);
+  const double v195 = (v194 < 1.0e+300) ? v194 : 1.0e+300;
   const double v196 = v126 * v195;
   const double v197 = v196 * v195;
   const double v198 = v124 * v197;
@@ -3184,7 +3184,7 @@ static inline int eha_current_e1_step_m3(double *st, const double *y, const doub
   const double v939 = v938 * v938;
   const double v940 = v935 + v939;
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v214) && isfinite(v315) && isfinite(v327) && isfinite(v404) && isfinite(v434) && isfinite(v459) && isfinite(v475)) || !(v491 > 0.0 && v593 > 0.0 && v678 > 0.0 && v767 > 0.0 && v845 > 0.0 && v897 > 0.0 && v933 > 0.0)) return 1;
+  if (!((v214 - v214) + (v315 - v315) + (v327 - v327) + (v404 - v404) + (v434 - v434) + (v459 - v459) + (v475 - v475) == 0.0) || !(v491 > 0.0 && v593 > 0.0 && v678 > 0.0 && v767 > 0.0 && v845 > 0.0 && v897 > 0.0 && v933 > 0.0)) return 1;
   st[OFF_Z + 0] = v214;
   st[OFF_Z + 1] = v315;
   st[OFF_Z + 2] = v327;
@@ -3430,7 +3430,7 @@ static inline int eha_current_e2_step_m0(double *st, const double *y, const doub
   const double v38 = c[5] * v0;
   const double v39 = v38 * v38;
   const double v40 = 1.0 - v39;
-  const double v42 = fmax(v40, 0.05);
+  const double v42 = (v40 > 0.05) ? v40 : 0.05;
   const double v485 = 1.0 / v42;
   const double v43 = v34 * v485;
   const double v45 = st[OFF_Z + 3];
@@ -3440,7 +3440,7 @@ static inline int eha_current_e2_step_m0(double *st, const double *y, const doub
   const double v49 = v48 * v9;
   const double v51 = c[7] * v49;
   const double v52 = 1.0 - v51;
-  const double v54 = fmax(v52, 1.0e-06);
+  const double v54 = (v52 > 1.0e-06) ? v52 : 1.0e-06;
   const double v55 = sqrt(v54);
   const double v56 = v47 * v55;
   const double v57 = c[8] * v2;
@@ -3775,7 +3775,7 @@ static inline int eha_current_e2_step_m0(double *st, const double *y, const doub
   const double v451 = v267 + c[42];
   const double v453 = v369 + c[43];
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v4) && isfinite(v28) && isfinite(v64) && isfinite(v91) && isfinite(v102) && isfinite(v106) && isfinite(v110)) || !(v121 > 0.0 && v273 > 0.0 && v375 > 0.0 && v425 > 0.0 && v445 > 0.0 && v451 > 0.0 && v453 > 0.0)) return 1;
+  if (!((v4 - v4) + (v28 - v28) + (v64 - v64) + (v91 - v91) + (v102 - v102) + (v106 - v106) + (v110 - v110) == 0.0) || !(v121 > 0.0 && v273 > 0.0 && v375 > 0.0 && v425 > 0.0 && v445 > 0.0 && v451 > 0.0 && v453 > 0.0)) return 1;
   st[OFF_Z + 0] = v4;
   st[OFF_Z + 1] = v28;
   st[OFF_Z + 2] = v64;
@@ -3991,7 +3991,7 @@ static inline int eha_current_e2_step_m1(double *st, const double *y, const doub
   const double v17 = v15 + c[1];
   const double v18 = sqrt(v17);
   const double v19 = 1.0 / v18;
-  const double v21 = fmin(v19, 1.0e+300);
+  const double v21 = (v19 < 1.0e+300) ? v19 : 1.0e+300;
   const double v22 = v15 * v21;
   const double v23 = v22 * v21;
   const double v25 = y[0];
@@ -4037,7 +4037,7 @@ static inline int eha_current_e2_step_m1(double *st, const double *y, const doub
   const double v96 = c[11] * v0;
   const double v97 = v96 * v96;
   const double v98 = 1.0 - v97;
-  const double v100 = fmax(v98, 0.05);
+  const double v100 = (v98 > 0.05) ? v98 : 0.05;
   const double v705 = 1.0 / v100;
   const double v101 = v93 * v705;
   const double v103 = st[OFF_Z + 3];
@@ -4047,7 +4047,7 @@ static inline int eha_current_e2_step_m1(double *st, const double *y, const doub
   const double v107 = v106 * v34;
   const double v109 = c[13] * v107;
   const double v110 = 1.0 - v109;
-  const double v112 = fmax(v110, 1.0e-06);
+  const double v112 = (v110 > 1.0e-06) ? v110 : 1.0e-06;
   const double v113 = sqrt(v112);
   const double v114 = v105 * v113;
   const double v115 = c[14] * v2;
@@ -4557,7 +4557,7 @@ static inline int eha_current_e2_step_m1(double *st, const double *y, const doub
   const double v673 = v27 * v21;
   const double v674 = v673 * v673;
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v29) && isfinite(v87) && isfinite(v183) && isfinite(v235) && isfinite(v255) && isfinite(v263) && isfinite(v271)) || !(v277 > 0.0 && v356 > 0.0 && v497 > 0.0 && v580 > 0.0 && v627 > 0.0 && v654 > 0.0 && v671 > 0.0)) return 1;
+  if (!((v29 - v29) + (v87 - v87) + (v183 - v183) + (v235 - v235) + (v255 - v255) + (v263 - v263) + (v271 - v271) == 0.0) || !(v277 > 0.0 && v356 > 0.0 && v497 > 0.0 && v580 > 0.0 && v627 > 0.0 && v654 > 0.0 && v671 > 0.0)) return 1;
   st[OFF_Z + 0] = v29;
   st[OFF_Z + 1] = v87;
   st[OFF_Z + 2] = v183;
@@ -4799,7 +4799,7 @@ static inline int eha_current_e2_step_m2(double *st, const double *y, const doub
   const double v50 = v48 + c[4];
   const double v51 = sqrt(v50);
   const double v52 = 1.0 / v51;
-  const double v54 = fmin(v52, 1.0e+300);
+  const double v54 = (v52 < 1.0e+300) ? v52 : 1.0e+300;
   const double v55 = v35 * v54;
   const double v56 = v55 * v54;
   const double v58 = y[2];
@@ -4879,7 +4879,7 @@ static inline int eha_current_e2_step_m2(double *st, const double *y, const doub
   const double v168 = c[18] * v0;
   const double v169 = v168 * v168;
   const double v170 = 1.0 - v169;
-  const double v172 = fmax(v170, 0.05);
+  const double v172 = (v170 > 0.05) ? v170 : 0.05;
   const double v860 = 1.0 / v172;
   const double v173 = v165 * v860;
   const double v175 = st[OFF_Z + 3];
@@ -4889,7 +4889,7 @@ static inline int eha_current_e2_step_m2(double *st, const double *y, const doub
   const double v179 = v178 * v87;
   const double v181 = c[20] * v179;
   const double v182 = 1.0 - v181;
-  const double v184 = fmax(v182, 1.0e-06);
+  const double v184 = (v182 > 1.0e-06) ? v182 : 1.0e-06;
   const double v185 = sqrt(v184);
   const double v186 = v177 * v185;
   const double v187 = c[21] * v2;
@@ -5496,7 +5496,7 @@ static inline int eha_current_e2_step_m2(double *st, const double *y, const doub
   const double v827 = v80 * v54;
   const double v828 = v827 * v827;
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v82) && isfinite(v159) && isfinite(v279) && isfinite(v331) && isfinite(v335) && isfinite(v347) && isfinite(v359)) || !(v373 > 0.0 && v482 > 0.0 && v628 > 0.0 && v708 > 0.0 && v755 > 0.0 && v794 > 0.0 && v825 > 0.0)) return 1;
+  if (!((v82 - v82) + (v159 - v159) + (v279 - v279) + (v331 - v331) + (v335 - v335) + (v347 - v347) + (v359 - v359) == 0.0) || !(v373 > 0.0 && v482 > 0.0 && v628 > 0.0 && v708 > 0.0 && v755 > 0.0 && v794 > 0.0 && v825 > 0.0)) return 1;
   st[OFF_Z + 0] = v82;
   st[OFF_Z + 1] = v159;
   st[OFF_Z + 2] = v279;
@@ -5720,7 +5720,7 @@ static inline int eha_current_e2_step_m3(double *st, const double *y, const doub
   const double v17 = v15 + c[1];
   const double v18 = sqrt(v17);
   const double v19 = 1.0 / v18;
-  const double v21 = fmin(v19, 1.0e+300);
+  const double v21 = (v19 < 1.0e+300) ? v19 : 1.0e+300;
   const double v22 = v15 * v21;
   const double v33 = c[2] * v8;
   const double v34 = st[OFF_P + 28];
@@ -5754,7 +5754,7 @@ static inline int eha_current_e2_step_m3(double *st, const double *y, const doub
   const double v67 = v65 - v66;
   const double v68 = sqrt(v67);
   const double v69 = 1.0 / v68;
-  const double v70 = fmin(v69, 1.0e+300);
+  const double v70 = (v69 < 1.0e+300) ? v69 : 1.0e+300;
   const double v71 = v50 * v70;
   const double v72 = v71 * v70;
   const double v73 = v48 * v72;
@@ -5850,7 +5850,7 @@ static inline int eha_current_e2_step_m3(double *st, const double *y, const doub
   const double v200 = c[19] * v0;
   const double v201 = v200 * v200;
   const double v202 = 1.0 - v201;
-  const double v204 = fmax(v202, 0.05);
+  const double v204 = (v202 > 0.05) ? v202 : 0.05;
   const double v1008 = 1.0 / v204;
   const double v205 = v197 * v1008;
   const double v207 = st[OFF_Z + 3];
@@ -5860,7 +5860,7 @@ static inline int eha_current_e2_step_m3(double *st, const double *y, const doub
   const double v211 = v210 * v111;
   const double v213 = c[21] * v211;
   const double v214 = 1.0 - v213;
-  const double v216 = fmax(v214, 1.0e-06);
+  const double v216 = (v214 > 1.0e-06) ? v214 : 1.0e-06;
   const double v217 = sqrt(v216);
   const double v218 = v209 * v217;
   const double v219 = c[22] * v2;
@@ -6582,7 +6582,7 @@ static inline int eha_current_e2_step_m3(double *st, const double *y, const doub
   const double v975 = v974 * v974;
   const double v976 = v971 + v975;
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v106) && isfinite(v191) && isfinite(v319) && isfinite(v379) && isfinite(v391) && isfinite(v411) && isfinite(v431)) || !(v449 > 0.0 && v579 > 0.0 && v738 > 0.0 && v829 > 0.0 && v885 > 0.0 && v931 > 0.0 && v967 > 0.0)) return 1;
+  if (!((v106 - v106) + (v191 - v191) + (v319 - v319) + (v379 - v379) + (v391 - v391) + (v411 - v411) + (v431 - v431) == 0.0) || !(v449 > 0.0 && v579 > 0.0 && v738 > 0.0 && v829 > 0.0 && v885 > 0.0 && v931 > 0.0 && v967 > 0.0)) return 1;
   st[OFF_Z + 0] = v106;
   st[OFF_Z + 1] = v191;
   st[OFF_Z + 2] = v319;
@@ -6828,7 +6828,7 @@ static inline int eha_current_e3_step_m0(double *st, const double *y, const doub
   const double v38 = c[5] * v0;
   const double v39 = v38 * v38;
   const double v40 = 1.0 - v39;
-  const double v42 = fmax(v40, 0.05);
+  const double v42 = (v40 > 0.05) ? v40 : 0.05;
   const double v485 = 1.0 / v42;
   const double v43 = v34 * v485;
   const double v45 = st[OFF_Z + 3];
@@ -6838,7 +6838,7 @@ static inline int eha_current_e3_step_m0(double *st, const double *y, const doub
   const double v49 = v48 * v9;
   const double v51 = c[7] * v49;
   const double v52 = 1.0 - v51;
-  const double v54 = fmax(v52, 1.0e-06);
+  const double v54 = (v52 > 1.0e-06) ? v52 : 1.0e-06;
   const double v55 = sqrt(v54);
   const double v56 = v47 * v55;
   const double v57 = c[8] * v2;
@@ -7173,7 +7173,7 @@ static inline int eha_current_e3_step_m0(double *st, const double *y, const doub
   const double v451 = v267 + c[42];
   const double v453 = v369 + c[43];
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v4) && isfinite(v28) && isfinite(v64) && isfinite(v91) && isfinite(v102) && isfinite(v106) && isfinite(v110)) || !(v121 > 0.0 && v273 > 0.0 && v375 > 0.0 && v425 > 0.0 && v445 > 0.0 && v451 > 0.0 && v453 > 0.0)) return 1;
+  if (!((v4 - v4) + (v28 - v28) + (v64 - v64) + (v91 - v91) + (v102 - v102) + (v106 - v106) + (v110 - v110) == 0.0) || !(v121 > 0.0 && v273 > 0.0 && v375 > 0.0 && v425 > 0.0 && v445 > 0.0 && v451 > 0.0 && v453 > 0.0)) return 1;
   st[OFF_Z + 0] = v4;
   st[OFF_Z + 1] = v28;
   st[OFF_Z + 2] = v64;
@@ -7389,7 +7389,7 @@ static inline int eha_current_e3_step_m1(double *st, const double *y, const doub
   const double v19 = v15 * v18;
   const double v21 = c[1] * v19;
   const double v22 = 1.0 - v21;
-  const double v24 = fmax(v22, 1.0e-06);
+  const double v24 = (v22 > 1.0e-06) ? v22 : 1.0e-06;
   const double v25 = sqrt(v24);
   const double v26 = v13 * v25;
   const double v30 = c[2] * v2;
@@ -7402,7 +7402,7 @@ static inline int eha_current_e3_step_m1(double *st, const double *y, const doub
   const double v43 = c[5] * v0;
   const double v44 = v43 * v43;
   const double v45 = 1.0 - v44;
-  const double v47 = fmax(v45, 0.05);
+  const double v47 = (v45 > 0.05) ? v45 : 0.05;
   const double v700 = 1.0 / v47;
   const double v48 = v39 * v700;
   const double v49 = v48 * v700;
@@ -7522,7 +7522,7 @@ static inline int eha_current_e3_step_m1(double *st, const double *y, const doub
   const double v176 = v174 + c[13];
   const double v177 = sqrt(v176);
   const double v178 = 1.0 / v177;
-  const double v180 = fmin(v178, 1.0e+300);
+  const double v180 = (v178 < 1.0e+300) ? v178 : 1.0e+300;
   const double v181 = v112 * v180;
   const double v182 = v181 * v180;
   const double v183 = y[1];
@@ -7951,7 +7951,7 @@ static inline int eha_current_e3_step_m1(double *st, const double *y, const doub
   const double v668 = v188 * v180;
   const double v669 = v668 * v668;
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v190) && isfinite(v274) && isfinite(v278) && isfinite(v340) && isfinite(v360) && isfinite(v377) && isfinite(v385)) || !(v398 > 0.0 && v476 > 0.0 && v523 > 0.0 && v575 > 0.0 && v622 > 0.0 && v649 > 0.0 && v666 > 0.0)) return 1;
+  if (!((v190 - v190) + (v274 - v274) + (v278 - v278) + (v340 - v340) + (v360 - v360) + (v377 - v377) + (v385 - v385) == 0.0) || !(v398 > 0.0 && v476 > 0.0 && v523 > 0.0 && v575 > 0.0 && v622 > 0.0 && v649 > 0.0 && v666 > 0.0)) return 1;
   st[OFF_Z + 0] = v190;
   st[OFF_Z + 1] = v274;
   st[OFF_Z + 2] = v278;
@@ -8193,7 +8193,7 @@ static inline int eha_current_e3_step_m2(double *st, const double *y, const doub
   const double v50 = v48 + c[4];
   const double v51 = sqrt(v50);
   const double v52 = 1.0 / v51;
-  const double v54 = fmin(v52, 1.0e+300);
+  const double v54 = (v52 < 1.0e+300) ? v52 : 1.0e+300;
   const double v55 = v35 * v54;
   const double v56 = v55 * v54;
   const double v58 = y[2];
@@ -8273,7 +8273,7 @@ static inline int eha_current_e3_step_m2(double *st, const double *y, const doub
   const double v168 = c[18] * v0;
   const double v169 = v168 * v168;
   const double v170 = 1.0 - v169;
-  const double v172 = fmax(v170, 0.05);
+  const double v172 = (v170 > 0.05) ? v170 : 0.05;
   const double v860 = 1.0 / v172;
   const double v173 = v165 * v860;
   const double v175 = st[OFF_Z + 3];
@@ -8283,7 +8283,7 @@ static inline int eha_current_e3_step_m2(double *st, const double *y, const doub
   const double v179 = v178 * v87;
   const double v181 = c[20] * v179;
   const double v182 = 1.0 - v181;
-  const double v184 = fmax(v182, 1.0e-06);
+  const double v184 = (v182 > 1.0e-06) ? v182 : 1.0e-06;
   const double v185 = sqrt(v184);
   const double v186 = v177 * v185;
   const double v187 = c[21] * v2;
@@ -8890,7 +8890,7 @@ static inline int eha_current_e3_step_m2(double *st, const double *y, const doub
   const double v827 = v80 * v54;
   const double v828 = v827 * v827;
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v82) && isfinite(v159) && isfinite(v279) && isfinite(v331) && isfinite(v335) && isfinite(v347) && isfinite(v359)) || !(v373 > 0.0 && v482 > 0.0 && v628 > 0.0 && v708 > 0.0 && v755 > 0.0 && v794 > 0.0 && v825 > 0.0)) return 1;
+  if (!((v82 - v82) + (v159 - v159) + (v279 - v279) + (v331 - v331) + (v335 - v335) + (v347 - v347) + (v359 - v359) == 0.0) || !(v373 > 0.0 && v482 > 0.0 && v628 > 0.0 && v708 > 0.0 && v755 > 0.0 && v794 > 0.0 && v825 > 0.0)) return 1;
   st[OFF_Z + 0] = v82;
   st[OFF_Z + 1] = v159;
   st[OFF_Z + 2] = v279;
@@ -9114,7 +9114,7 @@ static inline int eha_current_e3_step_m3(double *st, const double *y, const doub
   const double v19 = v15 * v18;
   const double v21 = c[1] * v19;
   const double v22 = 1.0 - v21;
-  const double v24 = fmax(v22, 1.0e-06);
+  const double v24 = (v22 > 1.0e-06) ? v22 : 1.0e-06;
   const double v25 = sqrt(v24);
   const double v26 = v13 * v25;
   const double v30 = c[2] * v2;
@@ -9127,7 +9127,7 @@ static inline int eha_current_e3_step_m3(double *st, const double *y, const doub
   const double v43 = c[5] * v0;
   const double v44 = v43 * v43;
   const double v45 = 1.0 - v44;
-  const double v47 = fmax(v45, 0.05);
+  const double v47 = (v45 > 0.05) ? v45 : 0.05;
   const double v1144 = 1.0 / v47;
   const double v48 = v39 * v1144;
   const double v49 = v48 * v1144;
@@ -9247,7 +9247,7 @@ static inline int eha_current_e3_step_m3(double *st, const double *y, const doub
   const double v176 = v174 + c[13];
   const double v177 = sqrt(v176);
   const double v178 = 1.0 / v177;
-  const double v180 = fmin(v178, 1.0e+300);
+  const double v180 = (v178 < 1.0e+300) ? v178 : 1.0e+300;
   const double v181 = v112 * v180;
   const double v192 = c[14] * v121;
   const double v193 = st[OFF_P + 28];
@@ -9300,7 +9300,7 @@ static inline int eha_current_e3_step_m3(double *st, const double *y, const doub
   const double v246 = v244 - v245;
   const double v247 = sqrt(v246);
   const double v248 = 1.0 / v247;
-  const double v249 = fmin(v248, 1.0e+300);
+  const double v249 = (v248 < 1.0e+300) ? v248 : 1.0e+300;
   const double v250 = v229 * v249;
   const double v251 = v250 * v249;
   const double v252 = v217 * v251;
@@ -10112,7 +10112,7 @@ static inline int eha_current_e3_step_m3(double *st, const double *y, const doub
   const double v1111 = v1110 * v1110;
   const double v1112 = v1107 + v1111;
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v287) && isfinite(v400) && isfinite(v412) && isfinite(v477) && isfinite(v489) && isfinite(v518) && isfinite(v538)) || !(v566 > 0.0 && v705 > 0.0 && v802 > 0.0 && v904 > 0.0 && v981 > 0.0 && v1049 > 0.0 && v1103 > 0.0)) return 1;
+  if (!((v287 - v287) + (v400 - v400) + (v412 - v412) + (v477 - v477) + (v489 - v489) + (v518 - v518) + (v538 - v538) == 0.0) || !(v566 > 0.0 && v705 > 0.0 && v802 > 0.0 && v904 > 0.0 && v981 > 0.0 && v1049 > 0.0 && v1103 > 0.0)) return 1;
   st[OFF_Z + 0] = v287;
   st[OFF_Z + 1] = v400;
   st[OFF_Z + 2] = v412;

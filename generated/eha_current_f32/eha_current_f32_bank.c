@@ -232,7 +232,7 @@ static inline int eha_current_f32_e1_step_m0(float *st, const float *y, const fl
   const float v38 = c[5] * v0;
   const float v39 = v38 * v38;
   const float v40 = 1.0f - v39;
-  const float v42 = fmaxf(v40, 0.05f);
+  const float v42 = (v40 > 0.05f) ? v40 : 0.05f;
   const float v485 = 1.0f / v42;
   const float v43 = v34 * v485;
   const float v45 = st[OFF_Z + 3];
@@ -242,7 +242,7 @@ static inline int eha_current_f32_e1_step_m0(float *st, const float *y, const fl
   const float v49 = v48 * v9;
   const float v51 = c[7] * v49;
   const float v52 = 1.0f - v51;
-  const float v54 = fmaxf(v52, 1.0e-06f);
+  const float v54 = (v52 > 1.0e-06f) ? v52 : 1.0e-06f;
   const float v55 = sqrtf(v54);
   const float v56 = v47 * v55;
   const float v57 = c[8] * v2;
@@ -577,7 +577,7 @@ static inline int eha_current_f32_e1_step_m0(float *st, const float *y, const fl
   const float v451 = v267 + c[42];
   const float v453 = v369 + c[43];
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v4) && isfinite(v28) && isfinite(v64) && isfinite(v91) && isfinite(v102) && isfinite(v106) && isfinite(v110)) || !(v121 > 0.0f && v273 > 0.0f && v375 > 0.0f && v425 > 0.0f && v445 > 0.0f && v451 > 0.0f && v453 > 0.0f)) return 1;
+  if (!((v4 - v4) + (v28 - v28) + (v64 - v64) + (v91 - v91) + (v102 - v102) + (v106 - v106) + (v110 - v110) == 0.0f) || !(v121 > 0.0f && v273 > 0.0f && v375 > 0.0f && v425 > 0.0f && v445 > 0.0f && v451 > 0.0f && v453 > 0.0f)) return 1;
   st[OFF_Z + 0] = v4;
   st[OFF_Z + 1] = v28;
   st[OFF_Z + 2] = v64;
@@ -793,7 +793,7 @@ static inline int eha_current_f32_e1_step_m1(float *st, const float *y, const fl
   const float v17 = v15 + c[1];
   const float v18 = sqrtf(v17);
   const float v19 = 1.0f / v18;
-  const float v21 = fminf(v19, 3.40282347e+38f);
+  const float v21 = (v19 < 3.40282347e+38f) ? v19 : 3.40282347e+38f;
   const float v22 = v15 * v21;
   const float v23 = v22 * v21;
   const float v25 = y[0];
@@ -839,7 +839,7 @@ static inline int eha_current_f32_e1_step_m1(float *st, const float *y, const fl
   const float v96 = c[11] * v0;
   const float v97 = v96 * v96;
   const float v98 = 1.0f - v97;
-  const float v100 = fmaxf(v98, 0.05f);
+  const float v100 = (v98 > 0.05f) ? v98 : 0.05f;
   const float v705 = 1.0f / v100;
   const float v101 = v93 * v705;
   const float v103 = st[OFF_Z + 3];
@@ -849,7 +849,7 @@ static inline int eha_current_f32_e1_step_m1(float *st, const float *y, const fl
   const float v107 = v106 * v34;
   const float v109 = c[13] * v107;
   const float v110 = 1.0f - v109;
-  const float v112 = fmaxf(v110, 1.0e-06f);
+  const float v112 = (v110 > 1.0e-06f) ? v110 : 1.0e-06f;
   const float v113 = sqrtf(v112);
   const float v114 = v105 * v113;
   const float v115 = c[14] * v2;
@@ -1359,7 +1359,7 @@ static inline int eha_current_f32_e1_step_m1(float *st, const float *y, const fl
   const float v673 = v27 * v21;
   const float v674 = v673 * v673;
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v29) && isfinite(v87) && isfinite(v183) && isfinite(v235) && isfinite(v255) && isfinite(v263) && isfinite(v271)) || !(v277 > 0.0f && v356 > 0.0f && v497 > 0.0f && v580 > 0.0f && v627 > 0.0f && v654 > 0.0f && v671 > 0.0f)) return 1;
+  if (!((v29 - v29) + (v87 - v87) + (v183 - v183) + (v235 - v235) + (v255 - v255) + (v263 - v263) + (v271 - v271) == 0.0f) || !(v277 > 0.0f && v356 > 0.0f && v497 > 0.0f && v580 > 0.0f && v627 > 0.0f && v654 > 0.0f && v671 > 0.0f)) return 1;
   st[OFF_Z + 0] = v29;
   st[OFF_Z + 1] = v87;
   st[OFF_Z + 2] = v183;
@@ -1576,7 +1576,7 @@ static inline int eha_current_f32_e1_step_m2(float *st, const float *y, const fl
   const float v19 = v15 * v18;
   const float v21 = c[1] * v19;
   const float v22 = 1.0f - v21;
-  const float v24 = fmaxf(v22, 1.0e-06f);
+  const float v24 = (v22 > 1.0e-06f) ? v22 : 1.0e-06f;
   const float v25 = sqrtf(v24);
   const float v26 = v13 * v25;
   const float v30 = c[2] * v2;
@@ -1589,7 +1589,7 @@ static inline int eha_current_f32_e1_step_m2(float *st, const float *y, const fl
   const float v43 = c[5] * v0;
   const float v44 = v43 * v43;
   const float v45 = 1.0f - v44;
-  const float v47 = fmaxf(v45, 0.05f);
+  const float v47 = (v45 > 0.05f) ? v45 : 0.05f;
   const float v700 = 1.0f / v47;
   const float v48 = v39 * v700;
   const float v49 = v48 * v700;
@@ -1709,7 +1709,7 @@ static inline int eha_current_f32_e1_step_m2(float *st, const float *y, const fl
   const float v176 = v174 + c[13];
   const float v177 = sqrtf(v176);
   const float v178 = 1.0f / v177;
-  const float v180 = fminf(v178, 3.40282347e+38f);
+  const float v180 = (v178 < 3.40282347e+38f) ? v178 : 3.40282347e+38f;
   const float v181 = v112 * v180;
   const float v182 = v181 * v180;
   const float v183 = y[1];
@@ -2138,7 +2138,7 @@ static inline int eha_current_f32_e1_step_m2(float *st, const float *y, const fl
   const float v668 = v188 * v180;
   const float v669 = v668 * v668;
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v190) && isfinite(v274) && isfinite(v278) && isfinite(v340) && isfinite(v360) && isfinite(v377) && isfinite(v385)) || !(v398 > 0.0f && v476 > 0.0f && v523 > 0.0f && v575 > 0.0f && v622 > 0.0f && v649 > 0.0f && v666 > 0.0f)) return 1;
+  if (!((v190 - v190) + (v274 - v274) + (v278 - v278) + (v340 - v340) + (v360 - v360) + (v377 - v377) + (v385 - v385) == 0.0f) || !(v398 > 0.0f && v476 > 0.0f && v523 > 0.0f && v575 > 0.0f && v622 > 0.0f && v649 > 0.0f && v666 > 0.0f)) return 1;
   st[OFF_Z + 0] = v190;
   st[OFF_Z + 1] = v274;
   st[OFF_Z + 2] = v278;
@@ -2357,7 +2357,7 @@ static inline int eha_current_f32_e1_step_m3(float *st, const float *y, const fl
   const float v17 = v15 + c[1];
   const float v18 = sqrtf(v17);
   const float v19 = 1.0f / v18;
-  const float v21 = fminf(v19, 3.40282347e+38f);
+  const float v21 = (v19 < 3.40282347e+38f) ? v19 : 3.40282347e+38f;
   const float v22 = v15 * v21;
   const float v25 = st[OFF_Z + 3];
   const float v26 = 0.001f * v25;
@@ -2368,7 +2368,7 @@ static inline int eha_current_f32_e1_step_m3(float *st, const float *y, const fl
   const float v33 = v29 * v32;
   const float v35 = c[3] * v33;
   const float v36 = 1.0f - v35;
-  const float v38 = fmaxf(v36, 1.0e-06f);
+  const float v38 = (v36 > 1.0e-06f) ? v36 : 1.0e-06f;
   const float v39 = sqrtf(v38);
   const float v40 = v27 * v39;
   const float v44 = c[4] * v2;
@@ -2381,7 +2381,7 @@ static inline int eha_current_f32_e1_step_m3(float *st, const float *y, const fl
   const float v57 = c[7] * v0;
   const float v58 = v57 * v57;
   const float v59 = 1.0f - v58;
-  const float v61 = fmaxf(v59, 0.05f);
+  const float v61 = (v59 > 0.05f) ? v59 : 0.05f;
   const float v971 = 1.0f / v61;
   const float v62 = v53 * v971;
   const float v63 = v62 * v971;
@@ -2503,7 +2503,7 @@ static inline int eha_current_f32_e1_step_m3(float *st, const float *y, const fl
   const float v192 = v190 - v191;
   const float v193 = sqrtf(v192);
   const float v194 = 1.0f / v193;
-  const float v195 = fminf(v194, 3.40282347e+38f);
+  const float v195 = (v194 < 3.40282347e+38f) ? v194 : 3.40282347e+38f;
   const float v196 = v126 * v195;
   const float v197 = v196 * v195;
   const float v198 = v124 * v197;
@@ -3189,7 +3189,7 @@ static inline int eha_current_f32_e1_step_m3(float *st, const float *y, const fl
   const float v939 = v938 * v938;
   const float v940 = v935 + v939;
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v214) && isfinite(v315) && isfinite(v327) && isfinite(v404) && isfinite(v434) && isfinite(v459) && isfinite(v475)) || !(v491 > 0.0f && v593 > 0.0f && v678 > 0.0f && v767 > 0.0f && v845 > 0.0f && v897 > 0.0f && v933 > 0.0f)) return 1;
+  if (!((v214 - v214) + (v315 - v315) + (v327 - v327) + (v404 - v404) + (v434 - v434) + (v459 - v459) + (v475 - v475) == 0.0f) || !(v491 > 0.0f && v593 > 0.0f && v678 > 0.0f && v767 > 0.0f && v845 > 0.0f && v897 > 0.0f && v933 > 0.0f)) return 1;
   st[OFF_Z + 0] = v214;
   st[OFF_Z + 1] = v315;
   st[OFF_Z + 2] = v327;
@@ -3435,7 +3435,7 @@ static inline int eha_current_f32_e2_step_m0(float *st, const float *y, const fl
   const float v38 = c[5] * v0;
   const float v39 = v38 * v38;
   const float v40 = 1.0f - v39;
-  const float v42 = fmaxf(v40, 0.05f);
+  const float v42 = (v40 > 0.05f) ? v40 : 0.05f;
   const float v485 = 1.0f / v42;
   const float v43 = v34 * v485;
   const float v45 = st[OFF_Z + 3];
@@ -3445,7 +3445,7 @@ static inline int eha_current_f32_e2_step_m0(float *st, const float *y, const fl
   const float v49 = v48 * v9;
   const float v51 = c[7] * v49;
   const float v52 = 1.0f - v51;
-  const float v54 = fmaxf(v52, 1.0e-06f);
+  const float v54 = (v52 > 1.0e-06f) ? v52 : 1.0e-06f;
   const float v55 = sqrtf(v54);
   const float v56 = v47 * v55;
   const float v57 = c[8] * v2;
@@ -3780,7 +3780,7 @@ static inline int eha_current_f32_e2_step_m0(float *st, const float *y, const fl
   const float v451 = v267 + c[42];
   const float v453 = v369 + c[43];
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v4) && isfinite(v28) && isfinite(v64) && isfinite(v91) && isfinite(v102) && isfinite(v106) && isfinite(v110)) || !(v121 > 0.0f && v273 > 0.0f && v375 > 0.0f && v425 > 0.0f && v445 > 0.0f && v451 > 0.0f && v453 > 0.0f)) return 1;
+  if (!((v4 - v4) + (v28 - v28) + (v64 - v64) + (v91 - v91) + (v102 - v102) + (v106 - v106) + (v110 - v110) == 0.0f) || !(v121 > 0.0f && v273 > 0.0f && v375 > 0.0f && v425 > 0.0f && v445 > 0.0f && v451 > 0.0f && v453 > 0.0f)) return 1;
   st[OFF_Z + 0] = v4;
   st[OFF_Z + 1] = v28;
   st[OFF_Z + 2] = v64;
@@ -3996,7 +3996,7 @@ static inline int eha_current_f32_e2_step_m1(float *st, const float *y, const fl
   const float v17 = v15 + c[1];
   const float v18 = sqrtf(v17);
   const float v19 = 1.0f / v18;
-  const float v21 = fminf(v19, 3.40282347e+38f);
+  const float v21 = (v19 < 3.40282347e+38f) ? v19 : 3.40282347e+38f;
   const float v22 = v15 * v21;
   const float v23 = v22 * v21;
   const float v25 = y[0];
@@ -4042,7 +4042,7 @@ static inline int eha_current_f32_e2_step_m1(float *st, const float *y, const fl
   const float v96 = c[11] * v0;
   const float v97 = v96 * v96;
   const float v98 = 1.0f - v97;
-  const float v100 = fmaxf(v98, 0.05f);
+  const float v100 = (v98 > 0.05f) ? v98 : 0.05f;
   const float v705 = 1.0f / v100;
   const float v101 = v93 * v705;
   const float v103 = st[OFF_Z + 3];
@@ -4052,7 +4052,7 @@ static inline int eha_current_f32_e2_step_m1(float *st, const float *y, const fl
   const float v107 = v106 * v34;
   const float v109 = c[13] * v107;
   const float v110 = 1.0f - v109;
-  const float v112 = fmaxf(v110, 1.0e-06f);
+  const float v112 = (v110 > 1.0e-06f) ? v110 : 1.0e-06f;
   const float v113 = sqrtf(v112);
   const float v114 = v105 * v113;
   const float v115 = c[14] * v2;
@@ -4562,7 +4562,7 @@ static inline int eha_current_f32_e2_step_m1(float *st, const float *y, const fl
   const float v673 = v27 * v21;
   const float v674 = v673 * v673;
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v29) && isfinite(v87) && isfinite(v183) && isfinite(v235) && isfinite(v255) && isfinite(v263) && isfinite(v271)) || !(v277 > 0.0f && v356 > 0.0f && v497 > 0.0f && v580 > 0.0f && v627 > 0.0f && v654 > 0.0f && v671 > 0.0f)) return 1;
+  if (!((v29 - v29) + (v87 - v87) + (v183 - v183) + (v235 - v235) + (v255 - v255) + (v263 - v263) + (v271 - v271) == 0.0f) || !(v277 > 0.0f && v356 > 0.0f && v497 > 0.0f && v580 > 0.0f && v627 > 0.0f && v654 > 0.0f && v671 > 0.0f)) return 1;
   st[OFF_Z + 0] = v29;
   st[OFF_Z + 1] = v87;
   st[OFF_Z + 2] = v183;
@@ -4804,7 +4804,7 @@ static inline int eha_current_f32_e2_step_m2(float *st, const float *y, const fl
   const float v50 = v48 + c[4];
   const float v51 = sqrtf(v50);
   const float v52 = 1.0f / v51;
-  const float v54 = fminf(v52, 3.40282347e+38f);
+  const float v54 = (v52 < 3.40282347e+38f) ? v52 : 3.40282347e+38f;
   const float v55 = v35 * v54;
   const float v56 = v55 * v54;
   const float v58 = y[2];
@@ -4884,7 +4884,7 @@ static inline int eha_current_f32_e2_step_m2(float *st, const float *y, const fl
   const float v168 = c[18] * v0;
   const float v169 = v168 * v168;
   const float v170 = 1.0f - v169;
-  const float v172 = fmaxf(v170, 0.05f);
+  const float v172 = (v170 > 0.05f) ? v170 : 0.05f;
   const float v860 = 1.0f / v172;
   const float v173 = v165 * v860;
   const float v175 = st[OFF_Z + 3];
@@ -4894,7 +4894,7 @@ static inline int eha_current_f32_e2_step_m2(float *st, const float *y, const fl
   const float v179 = v178 * v87;
   const float v181 = c[20] * v179;
   const float v182 = 1.0f - v181;
-  const float v184 = fmaxf(v182, 1.0e-06f);
+  const float v184 = (v182 > 1.0e-06f) ? v182 : 1.0e-06f;
   const float v185 = sqrtf(v184);
   const float v186 = v177 * v185;
   const float v187 = c[21] * v2;
@@ -5501,7 +5501,7 @@ static inline int eha_current_f32_e2_step_m2(float *st, const float *y, const fl
   const float v827 = v80 * v54;
   const float v828 = v827 * v827;
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v82) && isfinite(v159) && isfinite(v279) && isfinite(v331) && isfinite(v335) && isfinite(v347) && isfinite(v359)) || !(v373 > 0.0f && v482 > 0.0f && v628 > 0.0f && v708 > 0.0f && v755 > 0.0f && v794 > 0.0f && v825 > 0.0f)) return 1;
+  if (!((v82 - v82) + (v159 - v159) + (v279 - v279) + (v331 - v331) + (v335 - v335) + (v347 - v347) + (v359 - v359) == 0.0f) || !(v373 > 0.0f && v482 > 0.0f && v628 > 0.0f && v708 > 0.0f && v755 > 0.0f && v794 > 0.0f && v825 > 0.0f)) return 1;
   st[OFF_Z + 0] = v82;
   st[OFF_Z + 1] = v159;
   st[OFF_Z + 2] = v279;
@@ -5725,7 +5725,7 @@ static inline int eha_current_f32_e2_step_m3(float *st, const float *y, const fl
   const float v17 = v15 + c[1];
   const float v18 = sqrtf(v17);
   const float v19 = 1.0f / v18;
-  const float v21 = fminf(v19, 3.40282347e+38f);
+  const float v21 = (v19 < 3.40282347e+38f) ? v19 : 3.40282347e+38f;
   const float v22 = v15 * v21;
   const float v33 = c[2] * v8;
   const float v34 = st[OFF_P + 28];
@@ -5759,7 +5759,7 @@ static inline int eha_current_f32_e2_step_m3(float *st, const float *y, const fl
   const float v67 = v65 - v66;
   const float v68 = sqrtf(v67);
   const float v69 = 1.0f / v68;
-  const float v70 = fminf(v69, 3.40282347e+38f);
+  const float v70 = (v69 < 3.40282347e+38f) ? v69 : 3.40282347e+38f;
   const float v71 = v50 * v70;
   const float v72 = v71 * v70;
   const float v73 = v48 * v72;
@@ -5855,7 +5855,7 @@ static inline int eha_current_f32_e2_step_m3(float *st, const float *y, const fl
   const float v200 = c[19] * v0;
   const float v201 = v200 * v200;
   const float v202 = 1.0f - v201;
-  const float v204 = fmaxf(v202, 0.05f);
+  const float v204 = (v202 > 0.05f) ? v202 : 0.05f;
   const float v1008 = 1.0f / v204;
   const float v205 = v197 * v1008;
   const float v207 = st[OFF_Z + 3];
@@ -5865,7 +5865,7 @@ static inline int eha_current_f32_e2_step_m3(float *st, const float *y, const fl
   const float v211 = v210 * v111;
   const float v213 = c[21] * v211;
   const float v214 = 1.0f - v213;
-  const float v216 = fmaxf(v214, 1.0e-06f);
+  const float v216 = (v214 > 1.0e-06f) ? v214 : 1.0e-06f;
   const float v217 = sqrtf(v216);
   const float v218 = v209 * v217;
   const float v219 = c[22] * v2;
@@ -6587,7 +6587,7 @@ static inline int eha_current_f32_e2_step_m3(float *st, const float *y, const fl
   const float v975 = v974 * v974;
   const float v976 = v971 + v975;
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v106) && isfinite(v191) && isfinite(v319) && isfinite(v379) && isfinite(v391) && isfinite(v411) && isfinite(v431)) || !(v449 > 0.0f && v579 > 0.0f && v738 > 0.0f && v829 > 0.0f && v885 > 0.0f && v931 > 0.0f && v967 > 0.0f)) return 1;
+  if (!((v106 - v106) + (v191 - v191) + (v319 - v319) + (v379 - v379) + (v391 - v391) + (v411 - v411) + (v431 - v431) == 0.0f) || !(v449 > 0.0f && v579 > 0.0f && v738 > 0.0f && v829 > 0.0f && v885 > 0.0f && v931 > 0.0f && v967 > 0.0f)) return 1;
   st[OFF_Z + 0] = v106;
   st[OFF_Z + 1] = v191;
   st[OFF_Z + 2] = v319;
@@ -6833,7 +6833,7 @@ static inline int eha_current_f32_e3_step_m0(float *st, const float *y, const fl
   const float v38 = c[5] * v0;
   const float v39 = v38 * v38;
   const float v40 = 1.0f - v39;
-  const float v42 = fmaxf(v40, 0.05f);
+  const float v42 = (v40 > 0.05f) ? v40 : 0.05f;
   const float v485 = 1.0f / v42;
   const float v43 = v34 * v485;
   const float v45 = st[OFF_Z + 3];
@@ -6843,7 +6843,7 @@ static inline int eha_current_f32_e3_step_m0(float *st, const float *y, const fl
   const float v49 = v48 * v9;
   const float v51 = c[7] * v49;
   const float v52 = 1.0f - v51;
-  const float v54 = fmaxf(v52, 1.0e-06f);
+  const float v54 = (v52 > 1.0e-06f) ? v52 : 1.0e-06f;
   const float v55 = sqrtf(v54);
   const float v56 = v47 * v55;
   const float v57 = c[8] * v2;
@@ -7178,7 +7178,7 @@ static inline int eha_current_f32_e3_step_m0(float *st, const float *y, const fl
   const float v451 = v267 + c[42];
   const float v453 = v369 + c[43];
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v4) && isfinite(v28) && isfinite(v64) && isfinite(v91) && isfinite(v102) && isfinite(v106) && isfinite(v110)) || !(v121 > 0.0f && v273 > 0.0f && v375 > 0.0f && v425 > 0.0f && v445 > 0.0f && v451 > 0.0f && v453 > 0.0f)) return 1;
+  if (!((v4 - v4) + (v28 - v28) + (v64 - v64) + (v91 - v91) + (v102 - v102) + (v106 - v106) + (v110 - v110) == 0.0f) || !(v121 > 0.0f && v273 > 0.0f && v375 > 0.0f && v425 > 0.0f && v445 > 0.0f && v451 > 0.0f && v453 > 0.0f)) return 1;
   st[OFF_Z + 0] = v4;
   st[OFF_Z + 1] = v28;
   st[OFF_Z + 2] = v64;
@@ -7394,7 +7394,7 @@ static inline int eha_current_f32_e3_step_m1(float *st, const float *y, const fl
   const float v19 = v15 * v18;
   const float v21 = c[1] * v19;
   const float v22 = 1.0f - v21;
-  const float v24 = fmaxf(v22, 1.0e-06f);
+  const float v24 = (v22 > 1.0e-06f) ? v22 : 1.0e-06f;
   const float v25 = sqrtf(v24);
   const float v26 = v13 * v25;
   const float v30 = c[2] * v2;
@@ -7407,7 +7407,7 @@ static inline int eha_current_f32_e3_step_m1(float *st, const float *y, const fl
   const float v43 = c[5] * v0;
   const float v44 = v43 * v43;
   const float v45 = 1.0f - v44;
-  const float v47 = fmaxf(v45, 0.05f);
+  const float v47 = (v45 > 0.05f) ? v45 : 0.05f;
   const float v700 = 1.0f / v47;
   const float v48 = v39 * v700;
   const float v49 = v48 * v700;
@@ -7527,7 +7527,7 @@ static inline int eha_current_f32_e3_step_m1(float *st, const float *y, const fl
   const float v176 = v174 + c[13];
   const float v177 = sqrtf(v176);
   const float v178 = 1.0f / v177;
-  const float v180 = fminf(v178, 3.40282347e+38f);
+  const float v180 = (v178 < 3.40282347e+38f) ? v178 : 3.40282347e+38f;
   const float v181 = v112 * v180;
   const float v182 = v181 * v180;
   const float v183 = y[1];
@@ -7956,7 +7956,7 @@ static inline int eha_current_f32_e3_step_m1(float *st, const float *y, const fl
   const float v668 = v188 * v180;
   const float v669 = v668 * v668;
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v190) && isfinite(v274) && isfinite(v278) && isfinite(v340) && isfinite(v360) && isfinite(v377) && isfinite(v385)) || !(v398 > 0.0f && v476 > 0.0f && v523 > 0.0f && v575 > 0.0f && v622 > 0.0f && v649 > 0.0f && v666 > 0.0f)) return 1;
+  if (!((v190 - v190) + (v274 - v274) + (v278 - v278) + (v340 - v340) + (v360 - v360) + (v377 - v377) + (v385 - v385) == 0.0f) || !(v398 > 0.0f && v476 > 0.0f && v523 > 0.0f && v575 > 0.0f && v622 > 0.0f && v649 > 0.0f && v666 > 0.0f)) return 1;
   st[OFF_Z + 0] = v190;
   st[OFF_Z + 1] = v274;
   st[OFF_Z + 2] = v278;
@@ -8198,7 +8198,7 @@ static inline int eha_current_f32_e3_step_m2(float *st, const float *y, const fl
   const float v50 = v48 + c[4];
   const float v51 = sqrtf(v50);
   const float v52 = 1.0f / v51;
-  const float v54 = fminf(v52, 3.40282347e+38f);
+  const float v54 = (v52 < 3.40282347e+38f) ? v52 : 3.40282347e+38f;
   const float v55 = v35 * v54;
   const float v56 = v55 * v54;
   const float v58 = y[2];
@@ -8278,7 +8278,7 @@ static inline int eha_current_f32_e3_step_m2(float *st, const float *y, const fl
   const float v168 = c[18] * v0;
   const float v169 = v168 * v168;
   const float v170 = 1.0f - v169;
-  const float v172 = fmaxf(v170, 0.05f);
+  const float v172 = (v170 > 0.05f) ? v170 : 0.05f;
   const float v860 = 1.0f / v172;
   const float v173 = v165 * v860;
   const float v175 = st[OFF_Z + 3];
@@ -8288,7 +8288,7 @@ static inline int eha_current_f32_e3_step_m2(float *st, const float *y, const fl
   const float v179 = v178 * v87;
   const float v181 = c[20] * v179;
   const float v182 = 1.0f - v181;
-  const float v184 = fmaxf(v182, 1.0e-06f);
+  const float v184 = (v182 > 1.0e-06f) ? v182 : 1.0e-06f;
   const float v185 = sqrtf(v184);
   const float v186 = v177 * v185;
   const float v187 = c[21] * v2;
@@ -8895,7 +8895,7 @@ static inline int eha_current_f32_e3_step_m2(float *st, const float *y, const fl
   const float v827 = v80 * v54;
   const float v828 = v827 * v827;
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v82) && isfinite(v159) && isfinite(v279) && isfinite(v331) && isfinite(v335) && isfinite(v347) && isfinite(v359)) || !(v373 > 0.0f && v482 > 0.0f && v628 > 0.0f && v708 > 0.0f && v755 > 0.0f && v794 > 0.0f && v825 > 0.0f)) return 1;
+  if (!((v82 - v82) + (v159 - v159) + (v279 - v279) + (v331 - v331) + (v335 - v335) + (v347 - v347) + (v359 - v359) == 0.0f) || !(v373 > 0.0f && v482 > 0.0f && v628 > 0.0f && v708 > 0.0f && v755 > 0.0f && v794 > 0.0f && v825 > 0.0f)) return 1;
   st[OFF_Z + 0] = v82;
   st[OFF_Z + 1] = v159;
   st[OFF_Z + 2] = v279;
@@ -9119,7 +9119,7 @@ static inline int eha_current_f32_e3_step_m3(float *st, const float *y, const fl
   const float v19 = v15 * v18;
   const float v21 = c[1] * v19;
   const float v22 = 1.0f - v21;
-  const float v24 = fmaxf(v22, 1.0e-06f);
+  const float v24 = (v22 > 1.0e-06f) ? v22 : 1.0e-06f;
   const float v25 = sqrtf(v24);
   const float v26 = v13 * v25;
   const float v30 = c[2] * v2;
@@ -9132,7 +9132,7 @@ static inline int eha_current_f32_e3_step_m3(float *st, const float *y, const fl
   const float v43 = c[5] * v0;
   const float v44 = v43 * v43;
   const float v45 = 1.0f - v44;
-  const float v47 = fmaxf(v45, 0.05f);
+  const float v47 = (v45 > 0.05f) ? v45 : 0.05f;
   const float v1144 = 1.0f / v47;
   const float v48 = v39 * v1144;
   const float v49 = v48 * v1144;
@@ -9252,7 +9252,7 @@ static inline int eha_current_f32_e3_step_m3(float *st, const float *y, const fl
   const float v176 = v174 + c[13];
   const float v177 = sqrtf(v176);
   const float v178 = 1.0f / v177;
-  const float v180 = fminf(v178, 3.40282347e+38f);
+  const float v180 = (v178 < 3.40282347e+38f) ? v178 : 3.40282347e+38f;
   const float v181 = v112 * v180;
   const float v192 = c[14] * v121;
   const float v193 = st[OFF_P + 28];
@@ -9305,7 +9305,7 @@ static inline int eha_current_f32_e3_step_m3(float *st, const float *y, const fl
   const float v246 = v244 - v245;
   const float v247 = sqrtf(v246);
   const float v248 = 1.0f / v247;
-  const float v249 = fminf(v248, 3.40282347e+38f);
+  const float v249 = (v248 < 3.40282347e+38f) ? v248 : 3.40282347e+38f;
   const float v250 = v229 * v249;
   const float v251 = v250 * v249;
   const float v252 = v217 * v251;
@@ -10117,7 +10117,7 @@ static inline int eha_current_f32_e3_step_m3(float *st, const float *y, const fl
   const float v1111 = v1110 * v1110;
   const float v1112 = v1107 + v1111;
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v287) && isfinite(v400) && isfinite(v412) && isfinite(v477) && isfinite(v489) && isfinite(v518) && isfinite(v538)) || !(v566 > 0.0f && v705 > 0.0f && v802 > 0.0f && v904 > 0.0f && v981 > 0.0f && v1049 > 0.0f && v1103 > 0.0f)) return 1;
+  if (!((v287 - v287) + (v400 - v400) + (v412 - v412) + (v477 - v477) + (v489 - v489) + (v518 - v518) + (v538 - v538) == 0.0f) || !(v566 > 0.0f && v705 > 0.0f && v802 > 0.0f && v904 > 0.0f && v981 > 0.0f && v1049 > 0.0f && v1103 > 0.0f)) return 1;
   st[OFF_Z + 0] = v287;
   st[OFF_Z + 1] = v400;
   st[OFF_Z + 2] = v412;

@@ -186,7 +186,7 @@ static inline int eha_f32_e1_step_m0(float *st, const float *y, const float *c, 
   const float v38 = c[5] * v0;
   const float v39 = v38 * v38;
   const float v40 = 1.0f - v39;
-  const float v42 = fmaxf(v40, 0.05f);
+  const float v42 = (v40 > 0.05f) ? v40 : 0.05f;
   const float v294 = 1.0f / v42;
   const float v43 = v34 * v294;
   const float v45 = st[OFF_W + 0];
@@ -195,7 +195,7 @@ static inline int eha_f32_e1_step_m0(float *st, const float *y, const float *c, 
   const float v48 = v47 * v9;
   const float v50 = c[7] * v48;
   const float v51 = 1.0f - v50;
-  const float v53 = fmaxf(v51, 1.0e-06f);
+  const float v53 = (v51 > 1.0e-06f) ? v51 : 1.0e-06f;
   const float v54 = sqrtf(v53);
   const float v55 = v46 * v54;
   const float v56 = c[8] * v2;
@@ -379,7 +379,7 @@ static inline int eha_f32_e1_step_m0(float *st, const float *y, const float *c, 
   const float v269 = c[28] * v267;
   const float v270 = v45 + v269;
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v4) && isfinite(v28) && isfinite(v63) && isfinite(v67) && isfinite(v71)) || !(v82 > 0.0f && v198 > 0.0f && v252 > 0.0f && v261 > 0.0f && v263 > 0.0f)) return 1;
+  if (!((v4 - v4) + (v28 - v28) + (v63 - v63) + (v67 - v67) + (v71 - v71) == 0.0f) || !(v82 > 0.0f && v198 > 0.0f && v252 > 0.0f && v261 > 0.0f && v263 > 0.0f)) return 1;
   st[OFF_Z + 0] = v4;
   st[OFF_Z + 1] = v28;
   st[OFF_Z + 2] = v63;
@@ -523,7 +523,7 @@ static inline int eha_f32_e1_step_m1(float *st, const float *y, const float *c, 
   const float v17 = v15 + c[1];
   const float v18 = sqrtf(v17);
   const float v19 = 1.0f / v18;
-  const float v21 = fminf(v19, 3.40282347e+38f);
+  const float v21 = (v19 < 3.40282347e+38f) ? v19 : 3.40282347e+38f;
   const float v22 = v15 * v21;
   const float v23 = v22 * v21;
   const float v25 = y[0];
@@ -569,7 +569,7 @@ static inline int eha_f32_e1_step_m1(float *st, const float *y, const float *c, 
   const float v96 = c[11] * v0;
   const float v97 = v96 * v96;
   const float v98 = 1.0f - v97;
-  const float v100 = fmaxf(v98, 0.05f);
+  const float v100 = (v98 > 0.05f) ? v98 : 0.05f;
   const float v424 = 1.0f / v100;
   const float v101 = v93 * v424;
   const float v103 = st[OFF_W + 0];
@@ -578,7 +578,7 @@ static inline int eha_f32_e1_step_m1(float *st, const float *y, const float *c, 
   const float v106 = v105 * v34;
   const float v108 = c[13] * v106;
   const float v109 = 1.0f - v108;
-  const float v111 = fmaxf(v109, 1.0e-06f);
+  const float v111 = (v109 > 1.0e-06f) ? v109 : 1.0e-06f;
   const float v112 = sqrtf(v111);
   const float v113 = v104 * v112;
   const float v114 = c[14] * v2;
@@ -847,7 +847,7 @@ static inline int eha_f32_e1_step_m1(float *st, const float *y, const float *c, 
   const float v400 = v27 * v21;
   const float v401 = v400 * v400;
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v29) && isfinite(v87) && isfinite(v172) && isfinite(v180) && isfinite(v188)) || !(v194 > 0.0f && v263 > 0.0f && v344 > 0.0f && v374 > 0.0f && v391 > 0.0f)) return 1;
+  if (!((v29 - v29) + (v87 - v87) + (v172 - v172) + (v180 - v180) + (v188 - v188) == 0.0f) || !(v194 > 0.0f && v263 > 0.0f && v344 > 0.0f && v374 > 0.0f && v391 > 0.0f)) return 1;
   st[OFF_Z + 0] = v29;
   st[OFF_Z + 1] = v87;
   st[OFF_Z + 2] = v172;
@@ -991,7 +991,7 @@ static inline int eha_f32_e1_step_m2(float *st, const float *y, const float *c, 
   const float v18 = v14 * v17;
   const float v20 = c[1] * v18;
   const float v21 = 1.0f - v20;
-  const float v23 = fmaxf(v21, 1.0e-06f);
+  const float v23 = (v21 > 1.0e-06f) ? v21 : 1.0e-06f;
   const float v24 = sqrtf(v23);
   const float v25 = v12 * v24;
   const float v29 = c[2] * v2;
@@ -1004,7 +1004,7 @@ static inline int eha_f32_e1_step_m2(float *st, const float *y, const float *c, 
   const float v42 = c[5] * v0;
   const float v43 = v42 * v42;
   const float v44 = 1.0f - v43;
-  const float v46 = fmaxf(v44, 0.05f);
+  const float v46 = (v44 > 0.05f) ? v44 : 0.05f;
   const float v419 = 1.0f / v46;
   const float v47 = v38 * v419;
   const float v48 = v47 * v419;
@@ -1093,7 +1093,7 @@ static inline int eha_f32_e1_step_m2(float *st, const float *y, const float *c, 
   const float v143 = v141 + c[12];
   const float v144 = sqrtf(v143);
   const float v145 = 1.0f / v144;
-  const float v147 = fminf(v145, 3.40282347e+38f);
+  const float v147 = (v145 < 3.40282347e+38f) ? v145 : 3.40282347e+38f;
   const float v148 = v101 * v147;
   const float v149 = v148 * v147;
   const float v150 = y[1];
@@ -1312,7 +1312,7 @@ static inline int eha_f32_e1_step_m2(float *st, const float *y, const float *c, 
   const float v395 = v155 * v147;
   const float v396 = v395 * v395;
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v157) && isfinite(v231) && isfinite(v235) && isfinite(v250) && isfinite(v258)) || !(v271 > 0.0f && v328 > 0.0f && v348 > 0.0f && v369 > 0.0f && v386 > 0.0f)) return 1;
+  if (!((v157 - v157) + (v231 - v231) + (v235 - v235) + (v250 - v250) + (v258 - v258) == 0.0f) || !(v271 > 0.0f && v328 > 0.0f && v348 > 0.0f && v369 > 0.0f && v386 > 0.0f)) return 1;
   st[OFF_Z + 0] = v157;
   st[OFF_Z + 1] = v231;
   st[OFF_Z + 2] = v235;
@@ -1459,7 +1459,7 @@ static inline int eha_f32_e1_step_m3(float *st, const float *y, const float *c, 
   const float v17 = v15 + c[1];
   const float v18 = sqrtf(v17);
   const float v19 = 1.0f / v18;
-  const float v21 = fminf(v19, 3.40282347e+38f);
+  const float v21 = (v19 < 3.40282347e+38f) ? v19 : 3.40282347e+38f;
   const float v22 = v15 * v21;
   const float v25 = st[OFF_W + 0];
   const float v26 = c[2] * v25;
@@ -1469,7 +1469,7 @@ static inline int eha_f32_e1_step_m3(float *st, const float *y, const float *c, 
   const float v32 = v28 * v31;
   const float v34 = c[3] * v32;
   const float v35 = 1.0f - v34;
-  const float v37 = fmaxf(v35, 1.0e-06f);
+  const float v37 = (v35 > 1.0e-06f) ? v35 : 1.0e-06f;
   const float v38 = sqrtf(v37);
   const float v39 = v26 * v38;
   const float v43 = c[4] * v2;
@@ -1482,7 +1482,7 @@ static inline int eha_f32_e1_step_m3(float *st, const float *y, const float *c, 
   const float v56 = c[7] * v0;
   const float v57 = v56 * v56;
   const float v58 = 1.0f - v57;
-  const float v60 = fmaxf(v58, 0.05f);
+  const float v60 = (v58 > 0.05f) ? v58 : 0.05f;
   const float v584 = 1.0f / v60;
   const float v61 = v52 * v584;
   const float v62 = v61 * v584;
@@ -1573,7 +1573,7 @@ static inline int eha_f32_e1_step_m3(float *st, const float *y, const float *c, 
   const float v159 = v157 - v158;
   const float v160 = sqrtf(v159);
   const float v161 = 1.0f / v160;
-  const float v162 = fminf(v161, 3.40282347e+38f);
+  const float v162 = (v161 < 3.40282347e+38f) ? v161 : 3.40282347e+38f;
   const float v163 = v115 * v162;
   const float v164 = v163 * v162;
   const float v165 = v113 * v164;
@@ -1943,7 +1943,7 @@ static inline int eha_f32_e1_step_m3(float *st, const float *y, const float *c, 
   const float v560 = v559 * v559;
   const float v561 = v556 + v560;
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v181) && isfinite(v272) && isfinite(v284) && isfinite(v307) && isfinite(v323)) || !(v339 > 0.0f && v419 > 0.0f && v465 > 0.0f && v511 > 0.0f && v547 > 0.0f)) return 1;
+  if (!((v181 - v181) + (v272 - v272) + (v284 - v284) + (v307 - v307) + (v323 - v323) == 0.0f) || !(v339 > 0.0f && v419 > 0.0f && v465 > 0.0f && v511 > 0.0f && v547 > 0.0f)) return 1;
   st[OFF_Z + 0] = v181;
   st[OFF_Z + 1] = v272;
   st[OFF_Z + 2] = v284;
@@ -2117,7 +2117,7 @@ static inline int eha_f32_e2_step_m0(float *st, const float *y, const float *c, 
   const float v38 = c[5] * v0;
   const float v39 = v38 * v38;
   const float v40 = 1.0f - v39;
-  const float v42 = fmaxf(v40, 0.05f);
+  const float v42 = (v40 > 0.05f) ? v40 : 0.05f;
   const float v294 = 1.0f / v42;
   const float v43 = v34 * v294;
   const float v45 = st[OFF_W + 0];
@@ -2126,7 +2126,7 @@ static inline int eha_f32_e2_step_m0(float *st, const float *y, const float *c, 
   const float v48 = v47 * v9;
   const float v50 = c[7] * v48;
   const float v51 = 1.0f - v50;
-  const float v53 = fmaxf(v51, 1.0e-06f);
+  const float v53 = (v51 > 1.0e-06f) ? v51 : 1.0e-06f;
   const float v54 = sqrtf(v53);
   const float v55 = v46 * v54;
   const float v56 = c[8] * v2;
@@ -2310,7 +2310,7 @@ static inline int eha_f32_e2_step_m0(float *st, const float *y, const float *c, 
   const float v269 = c[28] * v267;
   const float v270 = v45 + v269;
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v4) && isfinite(v28) && isfinite(v63) && isfinite(v67) && isfinite(v71)) || !(v82 > 0.0f && v198 > 0.0f && v252 > 0.0f && v261 > 0.0f && v263 > 0.0f)) return 1;
+  if (!((v4 - v4) + (v28 - v28) + (v63 - v63) + (v67 - v67) + (v71 - v71) == 0.0f) || !(v82 > 0.0f && v198 > 0.0f && v252 > 0.0f && v261 > 0.0f && v263 > 0.0f)) return 1;
   st[OFF_Z + 0] = v4;
   st[OFF_Z + 1] = v28;
   st[OFF_Z + 2] = v63;
@@ -2454,7 +2454,7 @@ static inline int eha_f32_e2_step_m1(float *st, const float *y, const float *c, 
   const float v17 = v15 + c[1];
   const float v18 = sqrtf(v17);
   const float v19 = 1.0f / v18;
-  const float v21 = fminf(v19, 3.40282347e+38f);
+  const float v21 = (v19 < 3.40282347e+38f) ? v19 : 3.40282347e+38f;
   const float v22 = v15 * v21;
   const float v23 = v22 * v21;
   const float v25 = y[0];
@@ -2500,7 +2500,7 @@ static inline int eha_f32_e2_step_m1(float *st, const float *y, const float *c, 
   const float v96 = c[11] * v0;
   const float v97 = v96 * v96;
   const float v98 = 1.0f - v97;
-  const float v100 = fmaxf(v98, 0.05f);
+  const float v100 = (v98 > 0.05f) ? v98 : 0.05f;
   const float v423 = 1.0f / v100;
   const float v101 = v93 * v423;
   const float v103 = st[OFF_W + 0];
@@ -2509,7 +2509,7 @@ static inline int eha_f32_e2_step_m1(float *st, const float *y, const float *c, 
   const float v106 = v105 * v34;
   const float v108 = c[13] * v106;
   const float v109 = 1.0f - v108;
-  const float v111 = fmaxf(v109, 1.0e-06f);
+  const float v111 = (v109 > 1.0e-06f) ? v109 : 1.0e-06f;
   const float v112 = sqrtf(v111);
   const float v113 = v104 * v112;
   const float v114 = c[14] * v2;
@@ -2778,7 +2778,7 @@ static inline int eha_f32_e2_step_m1(float *st, const float *y, const float *c, 
   const float v399 = v27 * v21;
   const float v400 = v399 * v399;
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v29) && isfinite(v87) && isfinite(v172) && isfinite(v180) && isfinite(v188)) || !(v194 > 0.0f && v263 > 0.0f && v344 > 0.0f && v374 > 0.0f && v391 > 0.0f)) return 1;
+  if (!((v29 - v29) + (v87 - v87) + (v172 - v172) + (v180 - v180) + (v188 - v188) == 0.0f) || !(v194 > 0.0f && v263 > 0.0f && v344 > 0.0f && v374 > 0.0f && v391 > 0.0f)) return 1;
   st[OFF_Z + 0] = v29;
   st[OFF_Z + 1] = v87;
   st[OFF_Z + 2] = v172;
@@ -2946,7 +2946,7 @@ static inline int eha_f32_e3_step_m0(float *st, const float *y, const float *c, 
   const float v38 = c[5] * v0;
   const float v39 = v38 * v38;
   const float v40 = 1.0f - v39;
-  const float v42 = fmaxf(v40, 0.05f);
+  const float v42 = (v40 > 0.05f) ? v40 : 0.05f;
   const float v294 = 1.0f / v42;
   const float v43 = v34 * v294;
   const float v45 = st[OFF_W + 0];
@@ -2955,7 +2955,7 @@ static inline int eha_f32_e3_step_m0(float *st, const float *y, const float *c, 
   const float v48 = v47 * v9;
   const float v50 = c[7] * v48;
   const float v51 = 1.0f - v50;
-  const float v53 = fmaxf(v51, 1.0e-06f);
+  const float v53 = (v51 > 1.0e-06f) ? v51 : 1.0e-06f;
   const float v54 = sqrtf(v53);
   const float v55 = v46 * v54;
   const float v56 = c[8] * v2;
@@ -3139,7 +3139,7 @@ static inline int eha_f32_e3_step_m0(float *st, const float *y, const float *c, 
   const float v269 = c[28] * v267;
   const float v270 = v45 + v269;
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v4) && isfinite(v28) && isfinite(v63) && isfinite(v67) && isfinite(v71)) || !(v82 > 0.0f && v198 > 0.0f && v252 > 0.0f && v261 > 0.0f && v263 > 0.0f)) return 1;
+  if (!((v4 - v4) + (v28 - v28) + (v63 - v63) + (v67 - v67) + (v71 - v71) == 0.0f) || !(v82 > 0.0f && v198 > 0.0f && v252 > 0.0f && v261 > 0.0f && v263 > 0.0f)) return 1;
   st[OFF_Z + 0] = v4;
   st[OFF_Z + 1] = v28;
   st[OFF_Z + 2] = v63;
@@ -3282,7 +3282,7 @@ static inline int eha_f32_e3_step_m1(float *st, const float *y, const float *c, 
   const float v18 = v14 * v17;
   const float v20 = c[1] * v18;
   const float v21 = 1.0f - v20;
-  const float v23 = fmaxf(v21, 1.0e-06f);
+  const float v23 = (v21 > 1.0e-06f) ? v21 : 1.0e-06f;
   const float v24 = sqrtf(v23);
   const float v25 = v12 * v24;
   const float v29 = c[2] * v2;
@@ -3295,7 +3295,7 @@ static inline int eha_f32_e3_step_m1(float *st, const float *y, const float *c, 
   const float v42 = c[5] * v0;
   const float v43 = v42 * v42;
   const float v44 = 1.0f - v43;
-  const float v46 = fmaxf(v44, 0.05f);
+  const float v46 = (v44 > 0.05f) ? v44 : 0.05f;
   const float v418 = 1.0f / v46;
   const float v47 = v38 * v418;
   const float v48 = v47 * v418;
@@ -3384,7 +3384,7 @@ static inline int eha_f32_e3_step_m1(float *st, const float *y, const float *c, 
   const float v143 = v141 + c[12];
   const float v144 = sqrtf(v143);
   const float v145 = 1.0f / v144;
-  const float v147 = fminf(v145, 3.40282347e+38f);
+  const float v147 = (v145 < 3.40282347e+38f) ? v145 : 3.40282347e+38f;
   const float v148 = v101 * v147;
   const float v149 = v148 * v147;
   const float v150 = y[1];
@@ -3603,7 +3603,7 @@ static inline int eha_f32_e3_step_m1(float *st, const float *y, const float *c, 
   const float v394 = v155 * v147;
   const float v395 = v394 * v394;
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v157) && isfinite(v231) && isfinite(v235) && isfinite(v250) && isfinite(v258)) || !(v271 > 0.0f && v328 > 0.0f && v348 > 0.0f && v369 > 0.0f && v386 > 0.0f)) return 1;
+  if (!((v157 - v157) + (v231 - v231) + (v235 - v235) + (v250 - v250) + (v258 - v258) == 0.0f) || !(v271 > 0.0f && v328 > 0.0f && v348 > 0.0f && v369 > 0.0f && v386 > 0.0f)) return 1;
   st[OFF_Z + 0] = v157;
   st[OFF_Z + 1] = v231;
   st[OFF_Z + 2] = v235;

@@ -182,7 +182,7 @@ static inline int eha_leakage_e1_step_m0(double *st, const double *y, const doub
   const double v38 = c[5] * v0;
   const double v39 = v38 * v38;
   const double v40 = 1.0 - v39;
-  const double v42 = fmax(v40, 0.05);
+  const double v42 = (v40 > 0.05) ? v40 : 0.05;
   const double v345 = 1.0 / v42;
   const double v43 = v34 * v345;
   const double v45 = st[OFF_W + 0];
@@ -191,7 +191,7 @@ static inline int eha_leakage_e1_step_m0(double *st, const double *y, const doub
   const double v48 = v47 * v9;
   const double v50 = c[7] * v48;
   const double v51 = 1.0 - v50;
-  const double v53 = fmax(v51, 1.0e-06);
+  const double v53 = (v51 > 1.0e-06) ? v51 : 1.0e-06;
   const double v54 = sqrt(v53);
   const double v55 = v46 * v54;
   const double v56 = c[8] * v2;
@@ -424,7 +424,7 @@ static inline int eha_leakage_e1_step_m0(double *st, const double *y, const doub
   const double v321 = c[29] * v319;
   const double v322 = v45 + v321;
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v4) && isfinite(v28) && isfinite(v65) && isfinite(v69) && isfinite(v73) && isfinite(v77)) || !(v88 > 0.0 && v214 > 0.0 && v300 > 0.0 && v311 > 0.0 && v313 > 0.0 && v315 > 0.0)) return 1;
+  if (!((v4 - v4) + (v28 - v28) + (v65 - v65) + (v69 - v69) + (v73 - v73) + (v77 - v77) == 0.0) || !(v88 > 0.0 && v214 > 0.0 && v300 > 0.0 && v311 > 0.0 && v313 > 0.0 && v315 > 0.0)) return 1;
   st[OFF_Z + 0] = v4;
   st[OFF_Z + 1] = v28;
   st[OFF_Z + 2] = v65;
@@ -581,7 +581,7 @@ static inline int eha_leakage_e1_step_m1(double *st, const double *y, const doub
   const double v17 = v15 + c[1];
   const double v18 = sqrt(v17);
   const double v19 = 1.0 / v18;
-  const double v21 = fmin(v19, 1.0e+300);
+  const double v21 = (v19 < 1.0e+300) ? v19 : 1.0e+300;
   const double v22 = v15 * v21;
   const double v23 = v22 * v21;
   const double v25 = y[0];
@@ -627,7 +627,7 @@ static inline int eha_leakage_e1_step_m1(double *st, const double *y, const doub
   const double v96 = c[11] * v0;
   const double v97 = v96 * v96;
   const double v98 = 1.0 - v97;
-  const double v100 = fmax(v98, 0.05);
+  const double v100 = (v98 > 0.05) ? v98 : 0.05;
   const double v517 = 1.0 / v100;
   const double v101 = v93 * v517;
   const double v103 = st[OFF_W + 0];
@@ -636,7 +636,7 @@ static inline int eha_leakage_e1_step_m1(double *st, const double *y, const doub
   const double v106 = v105 * v34;
   const double v108 = c[13] * v106;
   const double v109 = 1.0 - v108;
-  const double v111 = fmax(v109, 1.0e-06);
+  const double v111 = (v109 > 1.0e-06) ? v109 : 1.0e-06;
   const double v112 = sqrt(v111);
   const double v113 = v104 * v112;
   const double v114 = c[14] * v2;
@@ -996,7 +996,7 @@ static inline int eha_leakage_e1_step_m1(double *st, const double *y, const doub
   const double v494 = v27 * v21;
   const double v495 = v494 * v494;
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v29) && isfinite(v87) && isfinite(v184) && isfinite(v192) && isfinite(v200) && isfinite(v208)) || !(v214 > 0.0 && v288 > 0.0 && v407 > 0.0 && v445 > 0.0 && v468 > 0.0 && v485 > 0.0)) return 1;
+  if (!((v29 - v29) + (v87 - v87) + (v184 - v184) + (v192 - v192) + (v200 - v200) + (v208 - v208) == 0.0) || !(v214 > 0.0 && v288 > 0.0 && v407 > 0.0 && v445 > 0.0 && v468 > 0.0 && v485 > 0.0)) return 1;
   st[OFF_Z + 0] = v29;
   st[OFF_Z + 1] = v87;
   st[OFF_Z + 2] = v184;
@@ -1153,7 +1153,7 @@ static inline int eha_leakage_e1_step_m2(double *st, const double *y, const doub
   const double v18 = v14 * v17;
   const double v20 = c[1] * v18;
   const double v21 = 1.0 - v20;
-  const double v23 = fmax(v21, 1.0e-06);
+  const double v23 = (v21 > 1.0e-06) ? v21 : 1.0e-06;
   const double v24 = sqrt(v23);
   const double v25 = v12 * v24;
   const double v29 = c[2] * v2;
@@ -1168,7 +1168,7 @@ static inline int eha_leakage_e1_step_m2(double *st, const double *y, const doub
   const double v44 = c[4] * v0;
   const double v45 = v44 * v44;
   const double v46 = 1.0 - v45;
-  const double v48 = fmax(v46, 0.05);
+  const double v48 = (v46 > 0.05) ? v46 : 0.05;
   const double v512 = 1.0 / v48;
   const double v49 = v40 * v512;
   const double v50 = v49 * v512;
@@ -1289,7 +1289,7 @@ static inline int eha_leakage_e1_step_m2(double *st, const double *y, const doub
   const double v177 = v175 + c[10];
   const double v178 = sqrt(v177);
   const double v179 = 1.0 / v178;
-  const double v181 = fmin(v179, 1.0e+300);
+  const double v181 = (v179 < 1.0e+300) ? v179 : 1.0e+300;
   const double v182 = v113 * v181;
   const double v183 = v182 * v181;
   const double v184 = y[1];
@@ -1565,7 +1565,7 @@ static inline int eha_leakage_e1_step_m2(double *st, const double *y, const doub
   const double v489 = v189 * v181;
   const double v490 = v489 * v489;
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v191) && isfinite(v275) && isfinite(v279) && isfinite(v296) && isfinite(v304) && isfinite(v312)) || !(v325 > 0.0 && v388 > 0.0 && v414 > 0.0 && v440 > 0.0 && v463 > 0.0 && v480 > 0.0)) return 1;
+  if (!((v191 - v191) + (v275 - v275) + (v279 - v279) + (v296 - v296) + (v304 - v304) + (v312 - v312) == 0.0) || !(v325 > 0.0 && v388 > 0.0 && v414 > 0.0 && v440 > 0.0 && v463 > 0.0 && v480 > 0.0)) return 1;
   st[OFF_Z + 0] = v191;
   st[OFF_Z + 1] = v275;
   st[OFF_Z + 2] = v279;
@@ -1725,7 +1725,7 @@ static inline int eha_leakage_e1_step_m3(double *st, const double *y, const doub
   const double v17 = v15 + c[1];
   const double v18 = sqrt(v17);
   const double v19 = 1.0 / v18;
-  const double v21 = fmin(v19, 1.0e+300);
+  const double v21 = (v19 < 1.0e+300) ? v19 : 1.0e+300;
   const double v22 = v15 * v21;
   const double v25 = st[OFF_W + 0];
   const double v26 = c[2] * v25;
@@ -1735,7 +1735,7 @@ static inline int eha_leakage_e1_step_m3(double *st, const double *y, const doub
   const double v32 = v28 * v31;
   const double v34 = c[3] * v32;
   const double v35 = 1.0 - v34;
-  const double v37 = fmax(v35, 1.0e-06);
+  const double v37 = (v35 > 1.0e-06) ? v35 : 1.0e-06;
   const double v38 = sqrt(v37);
   const double v39 = v26 * v38;
   const double v43 = c[4] * v2;
@@ -1750,7 +1750,7 @@ static inline int eha_leakage_e1_step_m3(double *st, const double *y, const doub
   const double v58 = c[6] * v0;
   const double v59 = v58 * v58;
   const double v60 = 1.0 - v59;
-  const double v62 = fmax(v60, 0.05);
+  const double v62 = (v60 > 0.05) ? v60 : 0.05;
   const double v727 = 1.0 / v62;
   const double v63 = v54 * v727;
   const double v64 = v63 * v727;
@@ -1873,7 +1873,7 @@ static inline int eha_leakage_e1_step_m3(double *st, const double *y, const doub
   const double v193 = v191 - v192;
   const double v194 = sqrt(v193);
   const double v195 = 1.0 / v194;
-  const double v196 = fmin(v195, 1.0e+300);
+  const double v196 = (v195 < 1.0e+300) ? v195 : 1.0e+300;
   const double v197 = v127 * v196;
   const double v198 = v197 * v196;
   const double v199 = v125 * v198;
@@ -2350,7 +2350,7 @@ static inline int eha_leakage_e1_step_m3(double *st, const double *y, const doub
   const double v704 = v703 * v703;
   const double v705 = v700 + v704;
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v215) && isfinite(v316) && isfinite(v328) && isfinite(v353) && isfinite(v369) && isfinite(v385)) || !(v401 > 0.0 && v492 > 0.0 && v550 > 0.0 && v607 > 0.0 && v655 > 0.0 && v691 > 0.0)) return 1;
+  if (!((v215 - v215) + (v316 - v316) + (v328 - v328) + (v353 - v353) + (v369 - v369) + (v385 - v385) == 0.0) || !(v401 > 0.0 && v492 > 0.0 && v550 > 0.0 && v607 > 0.0 && v655 > 0.0 && v691 > 0.0)) return 1;
   st[OFF_Z + 0] = v215;
   st[OFF_Z + 1] = v316;
   st[OFF_Z + 2] = v328;
@@ -2537,7 +2537,7 @@ static inline int eha_leakage_e2_step_m0(double *st, const double *y, const doub
   const double v38 = c[5] * v0;
   const double v39 = v38 * v38;
   const double v40 = 1.0 - v39;
-  const double v42 = fmax(v40, 0.05);
+  const double v42 = (v40 > 0.05) ? v40 : 0.05;
   const double v345 = 1.0 / v42;
   const double v43 = v34 * v345;
   const double v45 = st[OFF_W + 0];
@@ -2546,7 +2546,7 @@ static inline int eha_leakage_e2_step_m0(double *st, const double *y, const doub
   const double v48 = v47 * v9;
   const double v50 = c[7] * v48;
   const double v51 = 1.0 - v50;
-  const double v53 = fmax(v51, 1.0e-06);
+  const double v53 = (v51 > 1.0e-06) ? v51 : 1.0e-06;
   const double v54 = sqrt(v53);
   const double v55 = v46 * v54;
   const double v56 = c[8] * v2;
@@ -2779,7 +2779,7 @@ static inline int eha_leakage_e2_step_m0(double *st, const double *y, const doub
   const double v321 = c[29] * v319;
   const double v322 = v45 + v321;
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v4) && isfinite(v28) && isfinite(v65) && isfinite(v69) && isfinite(v73) && isfinite(v77)) || !(v88 > 0.0 && v214 > 0.0 && v300 > 0.0 && v311 > 0.0 && v313 > 0.0 && v315 > 0.0)) return 1;
+  if (!((v4 - v4) + (v28 - v28) + (v65 - v65) + (v69 - v69) + (v73 - v73) + (v77 - v77) == 0.0) || !(v88 > 0.0 && v214 > 0.0 && v300 > 0.0 && v311 > 0.0 && v313 > 0.0 && v315 > 0.0)) return 1;
   st[OFF_Z + 0] = v4;
   st[OFF_Z + 1] = v28;
   st[OFF_Z + 2] = v65;
@@ -2936,7 +2936,7 @@ static inline int eha_leakage_e2_step_m1(double *st, const double *y, const doub
   const double v17 = v15 + c[1];
   const double v18 = sqrt(v17);
   const double v19 = 1.0 / v18;
-  const double v21 = fmin(v19, 1.0e+300);
+  const double v21 = (v19 < 1.0e+300) ? v19 : 1.0e+300;
   const double v22 = v15 * v21;
   const double v23 = v22 * v21;
   const double v25 = y[0];
@@ -2982,7 +2982,7 @@ static inline int eha_leakage_e2_step_m1(double *st, const double *y, const doub
   const double v96 = c[11] * v0;
   const double v97 = v96 * v96;
   const double v98 = 1.0 - v97;
-  const double v100 = fmax(v98, 0.05);
+  const double v100 = (v98 > 0.05) ? v98 : 0.05;
   const double v516 = 1.0 / v100;
   const double v101 = v93 * v516;
   const double v103 = st[OFF_W + 0];
@@ -2991,7 +2991,7 @@ static inline int eha_leakage_e2_step_m1(double *st, const double *y, const doub
   const double v106 = v105 * v34;
   const double v108 = c[13] * v106;
   const double v109 = 1.0 - v108;
-  const double v111 = fmax(v109, 1.0e-06);
+  const double v111 = (v109 > 1.0e-06) ? v109 : 1.0e-06;
   const double v112 = sqrt(v111);
   const double v113 = v104 * v112;
   const double v114 = c[14] * v2;
@@ -3351,7 +3351,7 @@ static inline int eha_leakage_e2_step_m1(double *st, const double *y, const doub
   const double v493 = v27 * v21;
   const double v494 = v493 * v493;
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v29) && isfinite(v87) && isfinite(v184) && isfinite(v192) && isfinite(v200) && isfinite(v208)) || !(v214 > 0.0 && v288 > 0.0 && v407 > 0.0 && v445 > 0.0 && v468 > 0.0 && v485 > 0.0)) return 1;
+  if (!((v29 - v29) + (v87 - v87) + (v184 - v184) + (v192 - v192) + (v200 - v200) + (v208 - v208) == 0.0) || !(v214 > 0.0 && v288 > 0.0 && v407 > 0.0 && v445 > 0.0 && v468 > 0.0 && v485 > 0.0)) return 1;
   st[OFF_Z + 0] = v29;
   st[OFF_Z + 1] = v87;
   st[OFF_Z + 2] = v184;
@@ -3532,7 +3532,7 @@ static inline int eha_leakage_e3_step_m0(double *st, const double *y, const doub
   const double v38 = c[5] * v0;
   const double v39 = v38 * v38;
   const double v40 = 1.0 - v39;
-  const double v42 = fmax(v40, 0.05);
+  const double v42 = (v40 > 0.05) ? v40 : 0.05;
   const double v345 = 1.0 / v42;
   const double v43 = v34 * v345;
   const double v45 = st[OFF_W + 0];
@@ -3541,7 +3541,7 @@ static inline int eha_leakage_e3_step_m0(double *st, const double *y, const doub
   const double v48 = v47 * v9;
   const double v50 = c[7] * v48;
   const double v51 = 1.0 - v50;
-  const double v53 = fmax(v51, 1.0e-06);
+  const double v53 = (v51 > 1.0e-06) ? v51 : 1.0e-06;
   const double v54 = sqrt(v53);
   const double v55 = v46 * v54;
   const double v56 = c[8] * v2;
@@ -3774,7 +3774,7 @@ static inline int eha_leakage_e3_step_m0(double *st, const double *y, const doub
   const double v321 = c[29] * v319;
   const double v322 = v45 + v321;
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v4) && isfinite(v28) && isfinite(v65) && isfinite(v69) && isfinite(v73) && isfinite(v77)) || !(v88 > 0.0 && v214 > 0.0 && v300 > 0.0 && v311 > 0.0 && v313 > 0.0 && v315 > 0.0)) return 1;
+  if (!((v4 - v4) + (v28 - v28) + (v65 - v65) + (v69 - v69) + (v73 - v73) + (v77 - v77) == 0.0) || !(v88 > 0.0 && v214 > 0.0 && v300 > 0.0 && v311 > 0.0 && v313 > 0.0 && v315 > 0.0)) return 1;
   st[OFF_Z + 0] = v4;
   st[OFF_Z + 1] = v28;
   st[OFF_Z + 2] = v65;
@@ -3930,7 +3930,7 @@ static inline int eha_leakage_e3_step_m1(double *st, const double *y, const doub
   const double v18 = v14 * v17;
   const double v20 = c[1] * v18;
   const double v21 = 1.0 - v20;
-  const double v23 = fmax(v21, 1.0e-06);
+  const double v23 = (v21 > 1.0e-06) ? v21 : 1.0e-06;
   const double v24 = sqrt(v23);
   const double v25 = v12 * v24;
   const double v29 = c[2] * v2;
@@ -3945,7 +3945,7 @@ static inline int eha_leakage_e3_step_m1(double *st, const double *y, const doub
   const double v44 = c[4] * v0;
   const double v45 = v44 * v44;
   const double v46 = 1.0 - v45;
-  const double v48 = fmax(v46, 0.05);
+  const double v48 = (v46 > 0.05) ? v46 : 0.05;
   const double v511 = 1.0 / v48;
   const double v49 = v40 * v511;
   const double v50 = v49 * v511;
@@ -4066,7 +4066,7 @@ static inline int eha_leakage_e3_step_m1(double *st, const double *y, const doub
   const double v177 = v175 + c[10];
   const double v178 = sqrt(v177);
   const double v179 = 1.0 / v178;
-  const double v181 = fmin(v179, 1.0e+300);
+  const double v181 = (v179 < 1.0e+300) ? v179 : 1.0e+300;
   const double v182 = v113 * v181;
   const double v183 = v182 * v181;
   const double v184 = y[1];
@@ -4342,7 +4342,7 @@ static inline int eha_leakage_e3_step_m1(double *st, const double *y, const doub
   const double v488 = v189 * v181;
   const double v489 = v488 * v488;
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v191) && isfinite(v275) && isfinite(v279) && isfinite(v296) && isfinite(v304) && isfinite(v312)) || !(v325 > 0.0 && v388 > 0.0 && v414 > 0.0 && v440 > 0.0 && v463 > 0.0 && v480 > 0.0)) return 1;
+  if (!((v191 - v191) + (v275 - v275) + (v279 - v279) + (v296 - v296) + (v304 - v304) + (v312 - v312) == 0.0) || !(v325 > 0.0 && v388 > 0.0 && v414 > 0.0 && v440 > 0.0 && v463 > 0.0 && v480 > 0.0)) return 1;
   st[OFF_Z + 0] = v191;
   st[OFF_Z + 1] = v275;
   st[OFF_Z + 2] = v279;

@@ -302,7 +302,7 @@ static inline int eha_linear_e1_step_m0(double *st, const double *y, const doubl
   const double v197 = v147 + c[22];
   const double v199 = v184 + c[23];
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v4) && isfinite(v28) && isfinite(v45) && isfinite(v49) && isfinite(v53)) || !(v64 > 0.0 && v153 > 0.0 && v190 > 0.0 && v197 > 0.0 && v199 > 0.0)) return 1;
+  if (!((v4 - v4) + (v28 - v28) + (v45 - v45) + (v49 - v49) + (v53 - v53) == 0.0) || !(v64 > 0.0 && v153 > 0.0 && v190 > 0.0 && v197 > 0.0 && v199 > 0.0)) return 1;
   st[OFF_Z + 0] = v4;
   st[OFF_Z + 1] = v28;
   st[OFF_Z + 2] = v45;
@@ -434,7 +434,7 @@ static inline int eha_linear_e1_step_m1(double *st, const double *y, const doubl
   const double v17 = v15 + c[1];
   const double v18 = sqrt(v17);
   const double v19 = 1.0 / v18;
-  const double v21 = fmin(v19, 1.0e+300);
+  const double v21 = (v19 < 1.0e+300) ? v19 : 1.0e+300;
   const double v22 = v15 * v21;
   const double v23 = v22 * v21;
   const double v25 = y[0];
@@ -697,7 +697,7 @@ static inline int eha_linear_e1_step_m1(double *st, const double *y, const doubl
   const double v329 = v27 * v21;
   const double v330 = v329 * v329;
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v29) && isfinite(v87) && isfinite(v127) && isfinite(v135) && isfinite(v143)) || !(v149 > 0.0 && v218 > 0.0 && v282 > 0.0 && v310 > 0.0 && v327 > 0.0)) return 1;
+  if (!((v29 - v29) + (v87 - v87) + (v127 - v127) + (v135 - v135) + (v143 - v143) == 0.0) || !(v149 > 0.0 && v218 > 0.0 && v282 > 0.0 && v310 > 0.0 && v327 > 0.0)) return 1;
   st[OFF_Z + 0] = v29;
   st[OFF_Z + 1] = v87;
   st[OFF_Z + 2] = v127;
@@ -874,7 +874,7 @@ static inline int eha_linear_e1_step_m2(double *st, const double *y, const doubl
   const double v79 = v77 + c[8];
   const double v80 = sqrt(v79);
   const double v81 = 1.0 / v80;
-  const double v83 = fmin(v81, 1.0e+300);
+  const double v83 = (v81 < 1.0e+300) ? v81 : 1.0e+300;
   const double v84 = v52 * v83;
   const double v85 = v84 * v83;
   const double v87 = y[1];
@@ -1089,7 +1089,7 @@ static inline int eha_linear_e1_step_m2(double *st, const double *y, const doubl
   const double v325 = v92 * v83;
   const double v326 = v325 * v325;
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v94) && isfinite(v159) && isfinite(v163) && isfinite(v176) && isfinite(v184)) || !(v200 > 0.0 && v265 > 0.0 && v285 > 0.0 && v306 > 0.0 && v323 > 0.0)) return 1;
+  if (!((v94 - v94) + (v159 - v159) + (v163 - v163) + (v176 - v176) + (v184 - v184) == 0.0) || !(v200 > 0.0 && v265 > 0.0 && v285 > 0.0 && v306 > 0.0 && v323 > 0.0)) return 1;
   st[OFF_Z + 0] = v94;
   st[OFF_Z + 1] = v159;
   st[OFF_Z + 2] = v163;
@@ -1224,7 +1224,7 @@ static inline int eha_linear_e1_step_m3(double *st, const double *y, const doubl
   const double v17 = v15 + c[1];
   const double v18 = sqrt(v17);
   const double v19 = 1.0 / v18;
-  const double v21 = fmin(v19, 1.0e+300);
+  const double v21 = (v19 < 1.0e+300) ? v19 : 1.0e+300;
   const double v22 = v15 * v21;
   const double v23 = st[OFF_P + 10];
   const double v24 = st[OFF_P + 11];
@@ -1284,7 +1284,7 @@ static inline int eha_linear_e1_step_m3(double *st, const double *y, const doubl
   const double v98 = v96 - v97;
   const double v99 = sqrt(v98);
   const double v100 = 1.0 / v99;
-  const double v101 = fmin(v100, 1.0e+300);
+  const double v101 = (v100 < 1.0e+300) ? v100 : 1.0e+300;
   const double v102 = v69 * v101;
   const double v103 = v102 * v101;
   const double v104 = v67 * v103;
@@ -1647,7 +1647,7 @@ static inline int eha_linear_e1_step_m3(double *st, const double *y, const doubl
   const double v490 = v489 * v489;
   const double v491 = v486 + v490;
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v121) && isfinite(v204) && isfinite(v216) && isfinite(v237) && isfinite(v253)) || !(v269 > 0.0 && v356 > 0.0 && v402 > 0.0 && v448 > 0.0 && v484 > 0.0)) return 1;
+  if (!((v121 - v121) + (v204 - v204) + (v216 - v216) + (v237 - v237) + (v253 - v253) == 0.0) || !(v269 > 0.0 && v356 > 0.0 && v402 > 0.0 && v448 > 0.0 && v484 > 0.0)) return 1;
   st[OFF_Z + 0] = v121;
   st[OFF_Z + 1] = v204;
   st[OFF_Z + 2] = v216;
@@ -1941,7 +1941,7 @@ static inline int eha_linear_e2_step_m0(double *st, const double *y, const doubl
   const double v197 = v147 + c[22];
   const double v199 = v184 + c[23];
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v4) && isfinite(v28) && isfinite(v45) && isfinite(v49) && isfinite(v53)) || !(v64 > 0.0 && v153 > 0.0 && v190 > 0.0 && v197 > 0.0 && v199 > 0.0)) return 1;
+  if (!((v4 - v4) + (v28 - v28) + (v45 - v45) + (v49 - v49) + (v53 - v53) == 0.0) || !(v64 > 0.0 && v153 > 0.0 && v190 > 0.0 && v197 > 0.0 && v199 > 0.0)) return 1;
   st[OFF_Z + 0] = v4;
   st[OFF_Z + 1] = v28;
   st[OFF_Z + 2] = v45;
@@ -2073,7 +2073,7 @@ static inline int eha_linear_e2_step_m1(double *st, const double *y, const doubl
   const double v17 = v15 + c[1];
   const double v18 = sqrt(v17);
   const double v19 = 1.0 / v18;
-  const double v21 = fmin(v19, 1.0e+300);
+  const double v21 = (v19 < 1.0e+300) ? v19 : 1.0e+300;
   const double v22 = v15 * v21;
   const double v23 = v22 * v21;
   const double v25 = y[0];
@@ -2336,7 +2336,7 @@ static inline int eha_linear_e2_step_m1(double *st, const double *y, const doubl
   const double v328 = v27 * v21;
   const double v329 = v328 * v328;
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v29) && isfinite(v87) && isfinite(v127) && isfinite(v135) && isfinite(v143)) || !(v149 > 0.0 && v218 > 0.0 && v282 > 0.0 && v310 > 0.0 && v327 > 0.0)) return 1;
+  if (!((v29 - v29) + (v87 - v87) + (v127 - v127) + (v135 - v135) + (v143 - v143) == 0.0) || !(v149 > 0.0 && v218 > 0.0 && v282 > 0.0 && v310 > 0.0 && v327 > 0.0)) return 1;
   st[OFF_Z + 0] = v29;
   st[OFF_Z + 1] = v87;
   st[OFF_Z + 2] = v127;
@@ -2624,7 +2624,7 @@ static inline int eha_linear_e3_step_m0(double *st, const double *y, const doubl
   const double v197 = v147 + c[22];
   const double v199 = v184 + c[23];
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v4) && isfinite(v28) && isfinite(v45) && isfinite(v49) && isfinite(v53)) || !(v64 > 0.0 && v153 > 0.0 && v190 > 0.0 && v197 > 0.0 && v199 > 0.0)) return 1;
+  if (!((v4 - v4) + (v28 - v28) + (v45 - v45) + (v49 - v49) + (v53 - v53) == 0.0) || !(v64 > 0.0 && v153 > 0.0 && v190 > 0.0 && v197 > 0.0 && v199 > 0.0)) return 1;
   st[OFF_Z + 0] = v4;
   st[OFF_Z + 1] = v28;
   st[OFF_Z + 2] = v45;
@@ -2800,7 +2800,7 @@ static inline int eha_linear_e3_step_m1(double *st, const double *y, const doubl
   const double v79 = v77 + c[8];
   const double v80 = sqrt(v79);
   const double v81 = 1.0 / v80;
-  const double v83 = fmin(v81, 1.0e+300);
+  const double v83 = (v81 < 1.0e+300) ? v81 : 1.0e+300;
   const double v84 = v52 * v83;
   const double v85 = v84 * v83;
   const double v87 = y[1];
@@ -3015,7 +3015,7 @@ static inline int eha_linear_e3_step_m1(double *st, const double *y, const doubl
   const double v324 = v92 * v83;
   const double v325 = v324 * v324;
   /* a non-finite entry anywhere reaches z or the diagonal of P within a step or two */
-  if (!(isfinite(v94) && isfinite(v159) && isfinite(v163) && isfinite(v176) && isfinite(v184)) || !(v200 > 0.0 && v265 > 0.0 && v285 > 0.0 && v306 > 0.0 && v323 > 0.0)) return 1;
+  if (!((v94 - v94) + (v159 - v159) + (v163 - v163) + (v176 - v176) + (v184 - v184) == 0.0) || !(v200 > 0.0 && v265 > 0.0 && v285 > 0.0 && v306 > 0.0 && v323 > 0.0)) return 1;
   st[OFF_Z + 0] = v94;
   st[OFF_Z + 1] = v159;
   st[OFF_Z + 2] = v163;

@@ -68,6 +68,13 @@ def literal(v: float) -> str:
     return f"({text})" if text.startswith("-") else text
 
 
+def _is_number(text: str) -> bool:
+    try:
+        return not math.isnan(float(text.strip("()")))
+    except ValueError:
+        return False
+
+
 def c_operation(op: int, a: list[str]) -> str:
     """The C expression of one SX operation on operand texts ``a`` (CasADi's semantics)."""
     name = _OPS.get(op, str(op))
@@ -79,6 +86,10 @@ def c_operation(op: int, a: list[str]) -> str:
         return f"-{a[0]}"
     if name in _UNARY_CALL:
         return f"{_UNARY_CALL[name]}({a[0]})"
+    if name in ("FMIN", "FMAX") and _is_number(a[1]):
+        # C99 fmin/fmax against a number: a NaN first operand yields the number, as the
+        # comparison does (one minsd/maxsd instead of the NaN-tests of the general form)
+        return f"({a[0]} {'<' if name == 'FMIN' else '>'} {a[1]}) ? {a[0]} : {a[1]}"
     if name in _BINARY_CALL:
         return f"{_BINARY_CALL[name]}({a[0]}, {a[1]})"
     if name == "SQ":
@@ -312,7 +323,8 @@ def emit_step(f: ca.Function, prefix: str, members: list[int], idx: list[int], n
     res = {(o, nz): operand(n, False) for o, nz, n in wanted}
     z_new = [res[(OUT_Z, i)] for i in range(n_x)]
     diag = [res[(OUT_P, i * n_x + i)] for i in range(n_x)]
-    finite = " && ".join(f"isfinite({t})" for t in z_new)
+    # x - x is 0 for a finite x and NaN otherwise: one comparison for the whole state
+    finite = " + ".join(f"({t} - {t})" for t in z_new) + " == 0.0"
     positive = " && ".join(f"{t} > 0.0" for t in diag)
     lines = [f"static inline int {prefix}(double *st, const double *y, const double *c,"
              " double *nu_row, double *nis) {",
