@@ -1,0 +1,121 @@
+"""The bank's fused steps (emitted by modelgen/emit/stepgen.py from the SX algorithm) against
+CasADi's own evaluation of the same step functions, sample for sample, every measurement subset.
+
+The reference is CasADi's virtual machine running ``ekf_step_function`` (no generated C), fed the
+bank's own carried state rule (sample 0 initialises; sample k predicts with the input of k-1 and
+updates with the channels of y[k] that are finite).  The emitted code folds scalings and
+divisions by constants into per-call coefficients, so the two agree to rounding, not bit for bit.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from modelgen.derive.symbolic import (discrete_model, ekf_step_function, mask_members, masks,
+                                      measurement_indices, model_functions)
+from modelgen.emit.stepgen import c_operation, emit_step, literal
+from modelgen.errors import ModelSpecError
+from modelgen.models import get_model
+from runtime.engine.bank import Bank
+
+N = 240
+
+
+def _data(spec, seed: int):
+    """Inputs, and measurements from the model itself with noise and missing samples."""
+    dm = discrete_model(spec, scaled=True)
+    fns = model_functions(dm)
+    rng = np.random.default_rng(seed)
+    p = np.array([c.value for c in spec.constants])
+    z = np.ones(spec.n_x) * 0.0
+    z[len(spec.states):] = 1.0
+    w = np.zeros(len(spec.input_states))
+    t = np.arange(N) * spec.T
+    n_u = len(spec.inputs)
+    u = np.column_stack([0.02 * np.sin(2 * np.pi * (40 + 10 * i) * t) for i in range(n_u)])
+    scale_y = np.array([m.scale for m in spec.measurements])
+    y = np.empty((N, len(spec.measurements)))
+    for k in range(N):
+        h, _ = fns["measure"](z, p)
+        y[k] = np.array(h).ravel() * scale_y * (1 + 1e-3 * rng.standard_normal(y.shape[1]))
+        zn, wn = fns["model_step"](z, w, u[k], p)
+        z, w = np.array(zn).ravel(), np.array(wn).ravel()
+    missing = rng.random(y.shape) < 0.15
+    y[missing] = np.nan
+    return u, y, p
+
+
+def _reference(spec, bank, u, y, p):
+    """CasADi's evaluation of the step functions with the bank's sample rule."""
+    dm = discrete_model(spec, scaled=True)
+    cfg = bank.config
+    big = 1e300
+    lo, hi = np.clip(cfg.lo, -big, big), np.clip(cfg.hi, -big, big)
+    out_z = np.full((N, len(spec.bank), spec.n_x), np.nan)
+    out_P = np.full((N, len(spec.bank), spec.n_x, spec.n_x), np.nan)
+    for e, est in enumerate(spec.bank):
+        fs = {m: ekf_step_function(dm, est, m) for m in masks(est)}
+        idx = measurement_indices(spec, est)
+        z, P = cfg.z0[e].copy(), cfg.p0[e].copy()
+        w = np.zeros(len(spec.input_states))
+        u_prev = u[0]
+        out_z[0, e], out_P[0, e] = z, P
+        for k in range(1, N):
+            mask = sum(1 << j for j, i in enumerate(idx) if np.isfinite(y[k, i]))
+            yk = np.nan_to_num(y[k])      # absent channels are not read by their step
+            res = fs[mask](z, P, w, u_prev, yk, p, cfg.q[e], cfg.r[e], lo, hi)
+            z, P = np.array(res[0]).ravel(), np.array(res[1])
+            w = np.array(res[2]).ravel()
+            u_prev = u[k]
+            out_z[k, e], out_P[k, e] = z, P
+    return out_z, out_P
+
+
+@pytest.mark.parametrize("model, seed", [("eha", 3), ("eha_current", 4), ("eha_leakage", 5)])
+def test_emitted_steps_match_casadi_evaluation(needs_cc, model, seed):
+    spec = get_model(model)
+    bank = Bank(model)
+    u, y, p = _data(spec, seed)
+    run = bank.run(u, y, p=p)
+    z_ref, P_ref = _reference(spec, bank, u, y, p)
+    assert np.all(run.status == 0)
+    # the data exercised every subset of every estimator
+    for est in spec.bank:
+        idx = measurement_indices(spec, est)
+        seen = {sum(1 << j for j, i in enumerate(idx) if np.isfinite(y[k, i])) for k in range(1, N)}
+        assert seen == set(masks(est)), (est.name, seen)
+    dz = np.abs(run.z - z_ref) / np.maximum(np.abs(z_ref), 1e-3)
+    sd = np.sqrt(np.abs(np.diagonal(P_ref, axis1=2, axis2=3)))
+    dP = np.abs(run.P - P_ref) / np.maximum(sd[..., :, None] * sd[..., None, :], 1e-300)
+    assert np.max(dz) < 1e-11 and np.max(dP) < 1e-11, (np.max(dz), np.max(dP))
+    # and the filters moved: not two idle copies of z0
+    assert np.max(np.abs(z_ref[-1] - bank.config.z0)) > 1e-6
+
+
+def test_invariants_leave_the_sample_loop():
+    """Divisions by constants become products with per-call coefficients."""
+    spec = get_model("eha")
+    dm = discrete_model(spec, scaled=True)
+    est = spec.bank[0]
+    mask = masks(est)[-1]
+    f = ekf_step_function(dm, est, mask)
+    code = emit_step(f, "t_e1_step_m3", mask_members(est, mask), measurement_indices(spec, est),
+                     spec.n_x, len(spec.input_states))
+    casadi_divisions = sum(f.instruction_id(k) == ca.OP_DIV for k in range(f.n_instructions()))
+    step_divisions = code.step.count(" / ")
+    assert casadi_divisions >= 10 and step_divisions <= 6, (casadi_divisions, step_divisions)
+    assert "p[" not in code.step and "p[" in code.coef
+    assert code.counts["per_sample"] < f.n_instructions()
+
+
+def test_literals_and_operations():
+    for v in (0.001, 1e300, -2.5, 3.0, 1e-7, 449503.72492957494):
+        text = literal(v)
+        assert float(text.strip("()")) == v
+    assert literal(float("inf")) == "INFINITY"
+    assert c_operation(ca.OP_FMIN, ["a", "1e+300"]) == "(a < 1e+300) ? a : 1e+300"
+    assert c_operation(ca.OP_FMAX, ["a", "c[2]"]) == "fmax(a, c[2])"
+    with pytest.raises(ModelSpecError, match="OP_"):
+        c_operation(ca.OP_ERFINV, ["a"])
