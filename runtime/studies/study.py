@@ -29,6 +29,7 @@ from ..io.scenario import Scenario
 from ..engine.truth import Schedule, SensorFault, Truth
 
 CHUNK = 100_000            # samples per compiled call
+PIPELINE_CHUNK = 25_000    # samples per call when the truth runs ahead on a second thread
 MAX_STORED = 100_000       # decimate histories so that a run keeps at most this many samples
 FINAL_WINDOW_S = 0.05      # final estimates are averaged over this window at the end of a run
 
@@ -138,36 +139,43 @@ def simulate(scenario: Scenario, bank: Bank, truth: Truth, recording_path: Path 
     exc, excited = excitation_monitor(bank), []
     writer = (RecordingWriter(recording_path, bank.input_names + bank.measurement_names, T)
               if recording_path is not None else None)
-    done = 0
-    # Multi-chunk runs simulate the next truth chunk on a second thread while the bank works on
-    # this one (both are C calls that release the GIL): the pipeline costs max(truth, bank).
-    pool = ThreadPoolExecutor(1) if n > CHUNK else None
-    ahead = None
+    # Multi-chunk runs simulate the truth on a second thread, PIPELINE_CHUNK samples ahead of the
+    # bank, and do the per-chunk Python work on its inputs there too (signals, dropouts, the
+    # excitation at the samples the bank will store, the recording): the C calls release the
+    # GIL, so the main thread only runs the bank and the pipeline costs about max(truth, bank).
+    # The chunks carry every state, so the results do not depend on the chunk length.
+    size = PIPELINE_CHUNK if n > CHUNK else n
+    starts = list(range(0, n, size))
 
-    def next_truth(start):
-        return truth.run(carry, min(CHUNK, n - start), command, sensor_faults, schedules,
-                         decimate=d)
-
-    while done < n:
-        rec, tr = ahead.result() if ahead is not None else next_truth(done)
-        m = rec.shape[0]
-        ahead = pool.submit(next_truth, done + m) if pool is not None and done + m < n else None
+    def produce(a: int):
+        m = min(size, n - a)
+        rec, tr = truth.run(carry, m, command, sensor_faults, schedules, decimate=d)
         # inputs and measurements by name: sensor columns, or the truth's known reference
-        u = truth.signals(bank.input_names, rec, done, command)
-        y = truth.signals(bank.measurement_names, rec, done, command)
-        run = bank.run(u, y, state=state, decimate=d, keep_P=False, flags=fset)
-        fl.append(run.flags)
-        drop.update(np.column_stack([u, y]))
-        excited.append(exc.update(u, run.k))
-        est.append(run.x)
-        nis.append(run.nis)
-        tru.append(tr)
-        ks.append(run.k)
+        u = truth.signals(bank.input_names, rec, a, command)
+        y = truth.signals(bank.measurement_names, rec, a, command)
+        uy = np.column_stack([u, y])
+        drop.update(uy)
+        excited.append(exc.update(u, np.arange(a + (-a) % d, a + m, d)))
         if writer is not None:
-            writer.write(np.column_stack([u, y]))
-        done += m
-    if pool is not None:
-        pool.shutdown()
+            writer.write(uy)
+        return u, y, tr
+
+    pool = ThreadPoolExecutor(1) if len(starts) > 1 else None
+    try:
+        ahead = pool.submit(produce, 0) if pool is not None else None
+        for i, a in enumerate(starts):
+            u, y, tr = ahead.result() if pool is not None else produce(a)
+            if pool is not None and i + 1 < len(starts):
+                ahead = pool.submit(produce, starts[i + 1])
+            run = bank.run(u, y, state=state, decimate=d, keep_P=False, flags=fset)
+            fl.append(run.flags)
+            est.append(run.x)
+            nis.append(run.nis)
+            tru.append(tr)
+            ks.append(run.k)
+    finally:
+        if pool is not None:
+            pool.shutdown()
     k = np.concatenate(ks)
     t = k * T
     estimates = np.concatenate(est)
