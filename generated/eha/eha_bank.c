@@ -3665,6 +3665,7 @@ static int bank_loop(int n, const double *u, const double *y, const double *p,
     unsigned char *flag_hist) {
   int k, e, j, stored = 0;
   bank_coefs cf;
+  const double on = (double)n_on, off = (double)n_off;
   cf.c0.have = 0;
   cf.c1.have = 0;
   cf.c2.have = 0;
@@ -3672,6 +3673,7 @@ static int bank_loop(int n, const double *u, const double *y, const double *p,
     const double *uk = u + (long)k * NU, *yk = y + (long)k * NY;
     long kg = (long)state[OFF_K];
     int store = decim > 0 && kg % decim == 0;
+    int warm = (double)kg >= warmup;
     for (e = 0; e < NEST; ++e) {
       double *st = state + (long)e * ST_LEN;
       double nu_row[NY], nis = NAN;
@@ -3697,17 +3699,18 @@ static int bank_loop(int n, const double *u, const double *y, const double *p,
       }
       if (fl_thr) {
         /* residual r = theta / nominal - 1 of each parameter; a flag rises after n_on
-         * samples above threshold and falls after n_off below (hysteresis in time) */
-        int ok = (active >> e & 1) && st[OFF_STATUS] == 0.0 && (double)kg >= warmup;
+         * samples above threshold and falls after n_off below (hysteresis in time);
+         * the flag state (0/1, run length) is kept as doubles: no conversions */
+        int ok = (active >> e & 1) && st[OFF_STATUS] == 0.0 && warm;
         for (j = 0; j < NPAR; ++j) {
           double res = st[OFF_Z + NSTATE + j] * fl_ref[j] - 1.0;
-          int raw = ok && fabs(res) > fl_thr[j];
-          if (raw == (int)st[OFF_FLAG_RAW + j]) st[OFF_FLAG_RUN + j] += 1.0;
+          double raw = (ok && fabs(res) > fl_thr[j]) ? 1.0 : 0.0;
+          if (raw == st[OFF_FLAG_RAW + j]) st[OFF_FLAG_RUN + j] += 1.0;
           else { st[OFF_FLAG_RAW + j] = raw; st[OFF_FLAG_RUN + j] = 1.0; }
-          if (raw != (int)st[OFF_FLAG + j] && st[OFF_FLAG_RUN + j] >= (raw ? n_on : n_off))
+          if (raw != st[OFF_FLAG + j] && st[OFF_FLAG_RUN + j] >= (raw != 0.0 ? on : off))
             st[OFF_FLAG + j] = raw;
           if (store && flag_hist)
-            flag_hist[((long)stored * NEST + e) * NPAR + j] = (unsigned char)st[OFF_FLAG + j];
+            flag_hist[((long)stored * NEST + e) * NPAR + j] = (unsigned char)(st[OFF_FLAG + j] != 0.0);
         }
       }
       st[OFF_K] += 1.0;
