@@ -73,6 +73,7 @@ TARGETS = {   # name: (comparison, goal, unit, description)
     "ratio_filterpy_e1_step_to_bank": (">=", 300.0, "x",
                                        "the same, one filterpy E1 step against a bank sample"),
     "pipeline_x_realtime": (">=", 100.0, "x", "full pipeline >= 100x real time"),
+    "pipeline_efficiency": (">=", 0.8, "", "pipeline: max(truth, bank) / pipeline per sample"),
     "study_cli_s": ("<=", 1.0, "s", "10 s study end to end, no recording, warm cache"),
     "study_cli_recording_s": ("<=", 3.0, "s", "10 s study end to end with the recording"),
     "regenerate_compile_s": ("<=", 5.0, "s", "regenerate + compile the EHA model from scratch"),
@@ -418,15 +419,25 @@ def time_pipeline(bank: Bank, truth: Truth, duration_s: float, repeats: int) -> 
     data = {"name": "bench-fault-free", "duration_s": duration_s, "seed": SEED, "model": MODEL,
             "command": dict(zip(("offset_deg", "amplitude_deg", "omega_rad_s"), COMMAND))}
     scenario = parse_scenario(data, "ehafdd bench")
-    walls, res = [], None
+    walls, cpus, res = [], [], None
     for _ in range(repeats):
+        c0 = _process_cpu_s()
         t0 = time.perf_counter()
         sd = simulate(scenario, bank, truth)
         res = result_dict(scenario, bank, sd, None, time.perf_counter() - t0)
         walls.append(time.perf_counter() - t0)
+        cpus.append(_process_cpu_s() - c0)
     return {"duration_s": duration_s, "samples": int(res["samples"]), "wall_s": summary(walls),
+            # CPU time of the process (both threads): wall ~ cpu / 2 when two cores are free
+            "cpu_s": summary(cpus), "load_average": list(os.getloadavg()),
             "diagnosis": res["diagnosis"], "false_alarm": res["false_alarm"],
             "x_realtime": duration_s / statistics.median(walls)}
+
+
+def _process_cpu_s() -> float:
+    import resource
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    return ru.ru_utime + ru.ru_stime
 
 
 def time_truth(truth: Truth, n: int, repeats: int) -> list[float]:
@@ -658,6 +669,7 @@ def _assemble(cfg, quick, bank, methods, pipeline, truth_ns, cli, memory, regen,
             "x_realtime": (T * 1e9 / m.median) if m.available else None,
             "agreement": m.agree}
     floor_ns = methods["floor"].median
+    pipeline_ns = pipeline["wall_s"]["median"] * 1e9 / pipeline["samples"]
     fp, fp1 = methods["filterpy"].median, methods["filterpy_e1"].median
     full_study = cfg["study_s"] == FULL["study_s"]
     res = {
@@ -689,6 +701,10 @@ def _assemble(cfg, quick, bank, methods, pipeline, truth_ns, cli, memory, regen,
         "truth_ns_per_sample": summary(truth_ns),
         "pipeline": pipeline,
         "pipeline_x_realtime": pipeline["x_realtime"],
+        # the pipeline's limit is its slowest compiled stage (truth and bank on two cores)
+        "pipeline_ns_per_sample": pipeline_ns,
+        "pipeline_efficiency": (max(bank_ns, statistics.median(truth_ns)) / pipeline_ns
+                                if pipeline_ns else None),
         "study_cli": cli,
         "study_cli_s": cli["no_recording_s"]["median"],
         "study_cli_recording_s": cli["recording_s"]["median"],
@@ -764,7 +780,11 @@ def format_report(res: dict) -> str:
               f"{_fmt_ns(res['truth_ns_per_sample']['median'])} ns per sample",
               f"pipeline (truth + bank + evaluation, {p['duration_s']:g} s study in process, "
               f"{p['samples']:,} samples): {p['wall_s']['median']:.3f} s = "
-              f"{p['x_realtime']:.1f}x real time (diagnosis {p['diagnosis']})",
+              f"{p['x_realtime']:.1f}x real time (diagnosis {p['diagnosis']}); "
+              f"{_fmt_ns(res['pipeline_ns_per_sample'])} ns per sample = "
+              f"{res['pipeline_efficiency']:.2f} of max(truth, bank); process CPU "
+              f"{p['cpu_s']['median']:.3f} s (load average {p['load_average'][0]:.1f} on "
+              f"{res['machine']['cpus']} CPUs)",
               f"ehafdd study {cli['duration_s']:g} s end to end, warm cache: "
               f"{cli['no_recording_s']['median']:.3f} s without recording, "
               f"{cli['recording_s']['median']:.3f} s with it",

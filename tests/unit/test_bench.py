@@ -23,7 +23,7 @@ pytestmark = pytest.mark.slow
 REQUIRED_KEYS = ("bank_ns_per_sample", "floor_ns_per_sample", "ratio_bank_to_floor",
                  "ratio_filterpy_to_bank", "pipeline_x_realtime", "regenerate_compile_s",
                  "study_100s_peak_rss_mb", "targets", "methods", "all_agree",
-                 "ratio_export_to_bank")
+                 "ratio_export_to_bank", "pipeline_efficiency", "pipeline_ns_per_sample")
 
 
 def _compiler() -> str | None:
@@ -63,6 +63,12 @@ def test_quick_bench_runs_and_every_method_agrees(quick_run):
     for key in REQUIRED_KEYS:
         assert key in res, key
     assert res["quick"] is True and res["all_agree"] is True and res["disagree"] == []
+    # the pipeline's efficiency: its slowest compiled stage over its own time per sample
+    pipe = res["pipeline"]
+    per_sample = pipe["wall_s"]["median"] * 1e9 / pipe["samples"]
+    limit = max(res["bank_ns_per_sample"], res["truth_ns_per_sample"]["median"])
+    assert res["pipeline_efficiency"] == pytest.approx(limit / per_sample, rel=1e-12)
+    assert 0 < res["pipeline_efficiency"] < 3 and pipe["cpu_s"]["median"] > 0
     expected = {"floor", "bank", "floor_e1", "bank_e1", "ctypes_call", "bank_api_call", "casadi",
                 "casadi_e1", "numpy", "numpy_e1", "filterpy", "filterpy_e1"}
     assert set(res["methods"]) == expected
@@ -82,7 +88,7 @@ def test_quick_bench_runs_and_every_method_agrees(quick_run):
     names = [t["name"] for t in res["targets"]]
     assert names == ["ratio_bank_to_floor", "ratio_filterpy_to_bank",
                      "ratio_filterpy_e1_step_to_bank", "pipeline_x_realtime",
-                     "study_cli_s", "study_cli_recording_s", "regenerate_compile_s",
+                     "pipeline_efficiency", "study_cli_s", "study_cli_recording_s", "regenerate_compile_s",
                      "study_100s_peak_rss_mb", "ratio_export_to_bank"]
     for t in res["targets"]:
         assert t["met"] in (True, False, None)
