@@ -45,28 +45,49 @@ static int all_finite(const double *a, int n) {
   return 1;
 }
 
-/* Cholesky test of positive definiteness of a symmetric NX x NX matrix (no allocation). */
-static int positive_definite(const double *P) {
-  double L[NX * NX];
-  int i, j, k;
-  for (i = 0; i < NX; ++i) {
-    for (j = 0; j <= i; ++j) {
-      double s = P[i * NX + j];
-      for (k = 0; k < j; ++k) s -= L[i * NX + k] * L[j * NX + k];
-      if (i == j) {
-        if (!(s > 0.0)) return 0;
-        L[i * NX + i] = sqrt(s);
-      } else {
-        L[i * NX + j] = s / L[j * NX + j];
-      }
-    }
-  }
-  return 1;
-}
-
 static void mark_diverged(double *st, int bit) {
   if (!((int)st[OFF_STATUS])) st[OFF_DIVERGED_K] = st[OFF_K];
   st[OFF_STATUS] = (double)((int)st[OFF_STATUS] | bit);
+}
+
+/* Positive definiteness of a symmetric NX x NX matrix: every pivot of its LDL'
+ * factorisation positive (a NaN fails); written out, no loops, no square roots. */
+static int positive_definite(const double *P) {
+  const double d0 = P[0];
+  if (!(d0 > 0.0)) return 0;
+  const double i0 = 1.0 / d0;
+  const double w1_0 = P[5];
+  const double l1_0 = w1_0 * i0;
+  const double w2_0 = P[10];
+  const double l2_0 = w2_0 * i0;
+  const double w3_0 = P[15];
+  const double l3_0 = w3_0 * i0;
+  const double w4_0 = P[20];
+  const double l4_0 = w4_0 * i0;
+  const double d1 = P[6] - w1_0 * l1_0;
+  if (!(d1 > 0.0)) return 0;
+  const double i1 = 1.0 / d1;
+  const double w2_1 = P[11] - w2_0 * l1_0;
+  const double l2_1 = w2_1 * i1;
+  const double w3_1 = P[16] - w3_0 * l1_0;
+  const double l3_1 = w3_1 * i1;
+  const double w4_1 = P[21] - w4_0 * l1_0;
+  const double l4_1 = w4_1 * i1;
+  const double d2 = P[12] - w2_0 * l2_0 - w2_1 * l2_1;
+  if (!(d2 > 0.0)) return 0;
+  const double i2 = 1.0 / d2;
+  const double w3_2 = P[17] - w3_0 * l2_0 - w3_1 * l2_1;
+  const double l3_2 = w3_2 * i2;
+  const double w4_2 = P[22] - w4_0 * l2_0 - w4_1 * l2_1;
+  const double l4_2 = w4_2 * i2;
+  const double d3 = P[18] - w3_0 * l3_0 - w3_1 * l3_1 - w3_2 * l3_2;
+  if (!(d3 > 0.0)) return 0;
+  const double i3 = 1.0 / d3;
+  const double w4_3 = P[23] - w4_0 * l3_0 - w4_1 * l3_1 - w4_2 * l3_2;
+  const double l4_3 = w4_3 * i3;
+  const double d4 = P[24] - w4_0 * l4_0 - w4_1 * l4_1 - w4_2 * l4_2 - w4_3 * l4_3;
+  if (!(d4 > 0.0)) return 0;
+  return 1;
 }
 
 /* E1: measurements x, pm */

@@ -210,6 +210,7 @@ def _bank_source(spec: ModelSpec, steps: dict[str, list[ca.Function]]) -> str:
         out.append(f"#define STATUS_{key.upper()} {bit}")
     out.append("")
     out.append(_HELPERS)
+    out.append(positive_definite_source(n_x))
     cases, coef_members = [], []
     for ei, e in enumerate(spec.bank):
         idx = measurement_indices(spec, e)
@@ -265,30 +266,34 @@ _HELPERS = r"""static int all_finite(const double *a, int n) {
   return 1;
 }
 
-/* Cholesky test of positive definiteness of a symmetric NX x NX matrix (no allocation). */
-static int positive_definite(const double *P) {
-  double L[NX * NX];
-  int i, j, k;
-  for (i = 0; i < NX; ++i) {
-    for (j = 0; j <= i; ++j) {
-      double s = P[i * NX + j];
-      for (k = 0; k < j; ++k) s -= L[i * NX + k] * L[j * NX + k];
-      if (i == j) {
-        if (!(s > 0.0)) return 0;
-        L[i * NX + i] = sqrt(s);
-      } else {
-        L[i * NX + j] = s / L[j * NX + j];
-      }
-    }
-  }
-  return 1;
-}
-
 static void mark_diverged(double *st, int bit) {
   if (!((int)st[OFF_STATUS])) st[OFF_DIVERGED_K] = st[OFF_K];
   st[OFF_STATUS] = (double)((int)st[OFF_STATUS] | bit);
 }
 """
+
+
+def positive_definite_source(n: int) -> str:
+    """The test of positive definiteness of a symmetric n x n matrix (lower triangle read),
+    written out for this n: the pivots of its LDL' factorisation, ``d_j = P_jj - sum_k W_jk
+    L_jk`` with ``W_ij = L_ij d_j``, must all be positive.  The same pivots as a Cholesky
+    factor's squared diagonal, without its square roots; one division per pivot."""
+    lines = ["/* Positive definiteness of a symmetric NX x NX matrix: every pivot of its LDL'",
+             " * factorisation positive (a NaN fails); written out, no loops, no square roots. */",
+             "static int positive_definite(const double *P) {"]
+    for j in range(n):
+        acc = " - ".join([f"P[{j * n + j}]"] + [f"w{j}_{k} * l{j}_{k}" for k in range(j)])
+        lines.append(f"  const double d{j} = {acc};")
+        lines.append(f"  if (!(d{j} > 0.0)) return 0;")
+        if j == n - 1:
+            break
+        lines.append(f"  const double i{j} = 1.0 / d{j};")
+        for i in range(j + 1, n):
+            acc = " - ".join([f"P[{i * n + j}]"] + [f"w{i}_{k} * l{j}_{k}" for k in range(j)])
+            lines.append(f"  const double w{i}_{j} = {acc};")
+            lines.append(f"  const double l{i}_{j} = w{i}_{j} * i{j};")
+    lines += ["  return 1;", "}", ""]
+    return "\n".join(lines)
 
 
 def _bank_run(spec: ModelSpec, cases: list[str]) -> str:

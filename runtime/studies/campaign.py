@@ -66,6 +66,33 @@ _WORKER_CACHE: dict = {}
 _WORKER_LOCK = threading.Lock()
 
 
+# glibc's malloc returns every freed block above its mmap threshold (and the top of the heap
+# above its trim threshold) to the system, so each run's histories (megabytes) were fresh pages:
+# page faults cost a sixth of a 0.5 s run.  A worker keeps them instead (32 MiB is glibc's
+# largest mmap threshold on 64-bit); nothing changes where mallopt is not glibc's.
+M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3
+MALLOC_SETTINGS = ((M_MMAP_THRESHOLD, 32 * 1024 * 1024), (M_TRIM_THRESHOLD, 256 * 1024 * 1024))
+_MALLOC_TUNED: list = []
+
+
+def keep_freed_memory() -> bool:
+    """Once per process: let malloc keep freed blocks for reuse (glibc ``mallopt``)."""
+    if _MALLOC_TUNED:
+        return _MALLOC_TUNED[0]
+    ok = False
+    try:
+        import ctypes
+        import ctypes.util
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        mallopt = getattr(libc, "mallopt", None)
+        if mallopt is not None:
+            ok = all(mallopt(param, value) == 1 for param, value in MALLOC_SETTINGS)
+    except OSError:
+        ok = False
+    _MALLOC_TUNED.append(ok)
+    return ok
+
+
 def _setup(job: dict):
     """The worker's Bank, Truth and detector configuration, built once per process and thread
     from the paths and data the parent shipped (ctypes handles do not pickle)."""
@@ -74,6 +101,7 @@ def _setup(job: dict):
         hit = _WORKER_CACHE.get(key)
     if hit is not None:
         return hit
+    keep_freed_memory()
     manifest = load_manifest(job["model"])
     cfg = parse_config(job["bank_data"], manifest, job["bank_source"])
     lib = job["bank_library"] if Path(job["bank_library"]).is_file() else None

@@ -119,3 +119,31 @@ def test_literals_and_operations():
     assert c_operation(ca.OP_FMAX, ["a", "c[2]"]) == "fmax(a, c[2])"
     with pytest.raises(ModelSpecError, match="OP_"):
         c_operation(ca.OP_ERFINV, ["a"])
+
+
+def test_positive_definite_test_agrees_with_numpy_cholesky(needs_cc):
+    """The written-out LDL' pivot test marks exactly the matrices numpy cannot factor."""
+    bank = Bank("eha")
+    n_x, n_est = bank.dims["n_x"], bank.dims["n_est"]
+    rng = np.random.default_rng(7)
+    u = np.zeros((1, bank.dims["n_u"]))
+    y = np.zeros((1, bank.dims["n_y"]))
+    verdicts = []
+    for trial in range(40):
+        Q, _ = np.linalg.qr(rng.standard_normal((n_x, n_x)))
+        eig = 10.0 ** rng.uniform(-8, 1, n_x)
+        if trial % 2:
+            eig[rng.integers(n_x)] *= -1e-3 if trial % 4 == 1 else -1.0
+        P = Q @ np.diag(eig) @ Q.T
+        P = 0.5 * (P + P.T)
+        try:
+            np.linalg.cholesky(P)
+            pd = True
+        except np.linalg.LinAlgError:
+            pd = False
+        st = bank.initial_state(P0=np.broadcast_to(P, (n_est, n_x, n_x)))
+        run = bank.run(u, y, state=st, decimate=1)     # sample 0 stores: the test runs on P0
+        verdicts.append(pd)
+        expected = 0 if pd else bank.manifest["status_bits"]["not_positive_definite"]
+        assert np.all(run.status == expected), (trial, eig, run.status)
+    assert 10 < sum(verdicts) < 30
