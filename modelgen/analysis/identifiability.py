@@ -33,7 +33,7 @@ import casadi as ca
 import numpy as np
 
 from ..derive import symbolic
-from ..errors import ModelSpecError
+from ..errors import ModelSpecError, shown
 from ..spec import Estimator, ModelSpec, Symbols
 
 
@@ -68,14 +68,14 @@ def _compiled(spec: ModelSpec) -> _Compiled:
 @functools.lru_cache(maxsize=16)
 def _truth_step(ts):
     """One closed-loop truth sample as a CasADi function, and the sensor function."""
-    from ..truth import truth_functions
+    from ..truth import n_p, truth_functions
     fns = truth_functions(ts)
     n_s = len(ts.states)
     cols = [s.column for s in ts.sensors]
     st = ca.SX.sym("st", n_s + 1)
     r = ca.SX.sym("r")
     theta = ca.SX.sym("theta", len(ts.scheduled))
-    p = ca.SX.sym("p", len(ts.constants))
+    p = ca.SX.sym("p", n_p(ts))             # constants, then the effects (off: nominal_p)
     xs, integ = st[:n_s], st[n_s]
     y_fb = fns["sensors"](xs, 0, theta, p)[cols.index(ts.feedback)]
     u, integ_next = fns["controller"](y_fb, r, integ, p)
@@ -202,10 +202,12 @@ def truth_trajectory(spec: ModelSpec, command: Command = PAPER_COMMAND, duration
         raise ModelSpecError(f"{spec.name}.T: the truth model {ts.name} samples at {ts.T} s and "
                              f"the estimator at {spec.T} s; they must agree")
     if not (duration > 0 and math.isfinite(duration)):
-        raise ModelSpecError(f"duration: expected a positive number of seconds, got {duration!r}")
+        raise ModelSpecError(f"duration: expected a positive number of seconds, "
+                             f"got {shown(duration)}")
     n = int(round(duration / spec.T))
     values = {c.name: c.value for c in ts.constants}
-    p = np.array([c.value for c in ts.constants])
+    from ..truth import nominal_p
+    p = np.array(nominal_p(ts))
     theta = np.array([values.get(f"{q.name}_nom", np.nan) for q in ts.scheduled])
     if np.isnan(theta).any():
         missing = [q.name for q, v in zip(ts.scheduled, theta) if np.isnan(v)]
@@ -481,7 +483,7 @@ def estimator_gramian(spec: ModelSpec, est: Estimator, per_measurement: np.ndarr
             sigma = float(noise_std[m.name])
             if not (sigma > 0 and math.isfinite(sigma)):
                 raise ModelSpecError(f"{spec.name}.measurements.{m.name}.noise_std: expected a "
-                                     f"positive std for the Fisher information, got {sigma!r}")
+                                     f"positive std for the Fisher information, got {shown(sigma)}")
             out += per_measurement[j] / (sigma / m.scale) ** 2
     return 0.5 * (out + out.T)
 

@@ -58,11 +58,12 @@ def runtime_outputs(bank: Bank, path: Path) -> dict:
     Returns result.json's dict plus ``flag_changes`` [(k, column, value)], ``first_alarm_k``,
     ``first_flag_k``, ``settled_k`` (-1 when absent), the signature and final flags as lists.
     """
-    t, data = read_recording(path, bank.input_names + bank.measurement_names, bank.T)
+    rec = read_recording(path, bank.input_names + bank.measurement_names, bank.T)
+    t, data = rec.t, rec.data
     if len(t) > MAX_STORED:
         raise ValueError(f"{path}: {len(t)} samples; the runtime decimates runs longer than "
                          f"{MAX_STORED} samples, so conformance needs shorter recordings")
-    sd = replay(bank, t, data)
+    sd = replay(bank, t, data, rec.ratio)
     res = result_dict(None, bank, sd, str(path), 0.0)
     ev = sd.evaluation
     T, t0 = bank.T, float(sd.t[0])

@@ -15,7 +15,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..contract.loader import load_manifest
-from ..errors import ManifestError, ScenarioError
+from ..errors import ManifestError, ScenarioError, shown
+from .plant import PlantSpec, parse_plant, plant_vector
 from .tomlio import read_toml
 
 NEEDS_VALUE = ("bias", "drift", "noise")      # sensor modes that need a value (truth's semantics)
@@ -109,34 +110,39 @@ class Scenario:
     faults: tuple[Fault, ...] = ()
     description: str = ""
     source: str = field(default="<dict>", compare=False)
+    plant: PlantSpec = PlantSpec()        # the simulated plant's differences from the model
 
     @property
     def fault_start_s(self) -> float | None:
         return min((f.start_s for f in self.faults), default=None)
 
     def expected(self) -> str:
-        """The diagnosis a correct bank gives: the single fault's target, or none."""
+        """The diagnosis a correct bank gives: the single fault's target, none, or for faults
+        of several targets those targets in the order they start, joined by ``+`` (as
+        :mod:`runtime.fdi.sequence` names faults that hold together)."""
         if not self.faults:
             return "none"
-        if len({f.target for f in self.faults}) == 1:
-            return self.faults[0].target
-        return "multiple"
+        order = []
+        for f in sorted(self.faults, key=lambda f: f.start_s):
+            if f.target not in order:
+                order.append(f.target)
+        return "+".join(order)
 
 
 def _num(where: str, value, *, positive=False, nonneg=False, integer=False):
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ScenarioError(f"{where}: expected a number, got {value!r}")
+        raise ScenarioError(f"{where}: expected a number, got {shown(value)}")
     if integer and not isinstance(value, int):
-        raise ScenarioError(f"{where}: expected an integer, got {value!r}")
+        raise ScenarioError(f"{where}: expected an integer, got {shown(value)}")
     v = value if integer else float(value)
     if not integer and not math.isfinite(v):
-        raise ScenarioError(f"{where}: expected a finite number, got {value!r}")
+        raise ScenarioError(f"{where}: expected a finite number, got {shown(value)}")
     if positive and not v > 0:
-        raise ScenarioError(f"{where}: expected a positive number, got {value!r}")
+        raise ScenarioError(f"{where}: expected a positive number, got {shown(value)}")
     if nonneg and v < 0:
-        raise ScenarioError(f"{where}: expected a number >= 0, got {value!r}")
+        raise ScenarioError(f"{where}: expected a number >= 0, got {shown(value)}")
     if abs(v) > 1e300:
-        raise ScenarioError(f"{where}: value {value!r} is out of range")
+        raise ScenarioError(f"{where}: value {shown(value)} is out of range")
     return v
 
 
@@ -216,7 +222,8 @@ def parse_scenario(data: dict, source: str = "<dict>",
     model, read from the generated manifests).
     """
     where = source
-    _keys(where, data, ("name", "description", "duration_s", "seed", "model", "command", "fault"))
+    _keys(where, data, ("name", "description", "duration_s", "seed", "model", "command", "fault",
+                        "plant"))
     if "duration_s" not in data:
         raise ScenarioError(f"{where}: duration_s: missing (required, seconds)")
     duration = _num(f"{where}: duration_s", data["duration_s"], positive=True)
@@ -263,7 +270,20 @@ def parse_scenario(data: dict, source: str = "<dict>",
     desc = data.get("description", "")
     if not isinstance(desc, str):
         raise ScenarioError(f"{where}: description: expected a string")
-    return Scenario(name, duration, seed, model, command, faults, desc, source)
+    plant = parse_plant(f"{where}: plant", data.get("plant"))
+    if plant:
+        _check_plant_names(plant, model, where)
+    return Scenario(name, duration, seed, model, command, faults, desc, source, plant)
+
+
+def _check_plant_names(plant: PlantSpec, model: str, where: str) -> None:
+    """Check ``[plant]`` against the truth of ``model`` now, when its manifest can be read (the
+    study checks it again against the truth it runs)."""
+    try:
+        truth = load_manifest(load_manifest(model, verify=False)["truth"], verify=False)
+    except (ManifestError, KeyError):
+        return                                   # reported by the study, which needs the model
+    plant_vector(plant, truth, f"{where}: plant")
 
 
 def load_scenario(path: str | Path) -> Scenario:

@@ -23,8 +23,10 @@ from ..io.config import BankConfig
 from ..fdi.diagnosis import dmatrix_from_manifest
 from ..errors import ScenarioError
 from ..fdi.health import DropoutTracker, ExcitationMonitor, innovation_consistency
-from ..io.recording import RecordingWriter, read_recording
-from ..fdi.residuals import Evaluation, evaluate
+from ..io.plant import plant_record, plant_vector
+from ..io.recording import RecordingWriter, read_recording, to_model_rate
+from ..fdi.diagnosis import NONE, UNKNOWN
+from ..fdi.residuals import Evaluation, evaluate, evidence
 from ..io.scenario import Scenario
 from ..engine.truth import Schedule, SensorFault, Truth
 
@@ -51,14 +53,19 @@ class StudyData:
     n_samples: int
     dropouts: DropoutTracker | None = None
     excitation: ExcitationMonitor | None = None
+    plant: dict | None = None     # the simulated plant (runtime.io.plant.plant_record); None: recorded
 
 
 def _decimation(n: int) -> int:
     return max(1, math.ceil(n / MAX_STORED))
 
 
-def fault_records(scenario: Scenario, truth: Truth, bank: Bank):
-    """Translate scenario faults into the truth's sensor-fault and schedule records."""
+def fault_records(scenario: Scenario, truth: Truth, bank: Bank, p: np.ndarray | None = None):
+    """Translate scenario faults into the truth's sensor-fault and schedule records.
+
+    A process fault's ``scale`` multiplies the plant's own nominal (``p``, default the truth's).
+    """
+    p = truth.p if p is None else p
     modes = truth.manifest["fault_modes"]
     param_of = {s["fault"]: s["name"] for s in bank.manifest["states"] if s["kind"] == "parameter"}
     sensor_faults, schedules = [], []
@@ -77,7 +84,7 @@ def fault_records(scenario: Scenario, truth: Truth, bank: Bank):
             if name is None or name not in truth.scheduled:
                 raise ScenarioError(f"{scenario.source}: fault[{i}].target: {f.target!r} is not a "
                                     f"parameter of model {bank.model!r}")
-            nominal = truth.constant(f"{name}_nom")
+            nominal = float(p[truth.constant_names.index(f"{name}_nom")])
             new = f.value if f.value is not None else f.scale * nominal
             t1 = f.start_s if f.mode == "step" else f.end_s
             schedules.append(Schedule(truth.scheduled.index(name), f.start_s, t1, nominal, new))
@@ -128,8 +135,9 @@ def simulate(scenario: Scenario, bank: Bank, truth: Truth, recording_path: Path 
                             f"has T = {T}; regenerate both")
     n = int(round(scenario.duration_s / T)) + 1
     d = decimate or _decimation(n)
-    sensor_faults, schedules = fault_records(scenario, truth, bank)
-    carry = truth.start(np.random.SeedSequence(scenario.seed))
+    p = plant_vector(scenario.plant, truth.manifest, f"{scenario.source}: plant", base=truth.p)
+    sensor_faults, schedules = fault_records(scenario, truth, bank, p)
+    carry = truth.start(np.random.SeedSequence(scenario.seed), p=p)
     state = bank.initial_state()
     command = (scenario.command.offset_deg, scenario.command.amplitude_deg,
                scenario.command.omega_rad_s)
@@ -184,26 +192,37 @@ def simulate(scenario: Scenario, bank: Bank, truth: Truth, recording_path: Path 
     ev = evaluate_bank(bank, t, estimates, run.status, run.diverged_k, k, d * T,
                        np.concatenate(excited), np.concatenate(fl))
     return StudyData(t, estimates, np.concatenate(nis), np.concatenate(tru), truth.outputs, ev,
-                     run.status, run.diverged_k, run.missing, d, n, drop, exc)
+                     run.status, run.diverged_k, run.missing, d, n, drop, exc,
+                     plant_record(scenario.plant, truth.manifest, p))
 
 
-def replay(bank: Bank, t: np.ndarray, data: np.ndarray) -> StudyData:
-    """Run the bank on recorded data (columns: the bank's inputs, then its measurements)."""
+def replay(bank: Bank, t: np.ndarray, data: np.ndarray, ratio: int = 1) -> StudyData:
+    """Run the bank on recorded data (columns: the bank's inputs, then its measurements).
+
+    ``ratio`` is the recording's sample period in model steps T: between two recorded samples
+    the bank takes ``ratio - 1`` prediction steps without a measurement, its inputs interpolated
+    (:func:`runtime.recording.to_model_rate`).  Those steps are not missing samples: the
+    ``missing`` counters and the dropout tracker count recorded samples only.
+    """
     n_u = len(bank.input_names)
-    n = len(t)
+    n_rec = len(t)
+    n = (n_rec - 1) * ratio + 1 if n_rec else 0
     d = _decimation(n)
     state = bank.initial_state()
     est, nis, ks, fl = [], [], [], []
     fset = bank.flag_settings()
-    drop = DropoutTracker(bank.input_names + bank.measurement_names, bank.T)
+    drop = DropoutTracker(bank.input_names + bank.measurement_names, bank.T * ratio)
     exc, excited = excitation_monitor(bank), []
-    for a in range(0, n, CHUNK):
-        b = min(n, a + CHUNK)
-        run = bank.run(data[a:b, :n_u], data[a:b, n_u:], state=state, decimate=d, keep_P=False,
-                       flags=fset)
+    rows = max(1, CHUNK // ratio)
+    u_hold = np.full(n_u, np.nan)
+    for a in range(0, n_rec, rows):
+        b = min(n_rec, a + rows)
+        u_next = data[b, :n_u] if b < n_rec else None
+        u, y, _, u_hold = to_model_rate(data[a:b, :n_u], data[a:b, n_u:], ratio, u_hold, u_next)
+        run = bank.run(u, y, state=state, decimate=d, keep_P=False, flags=fset)
         fl.append(run.flags)
         drop.update(data[a:b])
-        excited.append(exc.update(data[a:b, :n_u], run.k))
+        excited.append(exc.update(u, run.k))
         est.append(run.x)
         nis.append(run.nis)
         ks.append(run.k)
@@ -212,8 +231,25 @@ def replay(bank: Bank, t: np.ndarray, data: np.ndarray) -> StudyData:
     ts = t[0] + k * bank.T
     ev = evaluate_bank(bank, ts, estimates, run.status, run.diverged_k, k, d * bank.T,
                        np.concatenate(excited), np.concatenate(fl))
+    missing = run.missing if ratio == 1 else _recorded_missing(bank, data[:, n_u:], ratio, n,
+                                                                run.status, run.diverged_k)
     return StudyData(ts, estimates, np.concatenate(nis), None, [], ev, run.status, run.diverged_k,
-                     run.missing, d, n, drop, exc)
+                     missing, d, n, drop, exc)
+
+
+def _recorded_missing(bank: Bank, y: np.ndarray, ratio: int, n: int, status,
+                      diverged_k) -> np.ndarray:
+    """Per estimator and measurement, the missing recorded samples it met (as the compiled loop
+    counts them at the model rate: updates from the second step on, until it diverged)."""
+    missing = np.zeros((len(bank.names), len(bank.measurement_names)), dtype=np.int64)
+    step = np.arange(len(y)) * ratio
+    for e, entry in enumerate(bank.manifest["bank"]):
+        end = int(diverged_k[e]) if status[e] else n
+        rows = (step >= 1) & (step < end)
+        for name in entry["measurements"]:
+            j = bank.measurement_names.index(name)
+            missing[e, j] = int(np.isnan(y[rows, j]).sum())
+    return missing
 
 
 # -- results ------------------------------------------------------------------------------------
@@ -231,12 +267,14 @@ def _display(manifest_entry: dict, value: float) -> float:
     return value * manifest_entry["display_factor"]
 
 
-def verdict(bank: Bank, data: StudyData) -> tuple[str, str, dict, list[dict]]:
+def verdict(bank: Bank, data: StudyData, fault_start: float | None = None
+            ) -> tuple[str, str, dict, list[dict]]:
     """The final diagnosis with its reason, the dropout report and the innovation consistency.
 
     A measurement missing for longer than ``dropout_s`` is reported as a fault of its sensor
     (it is not left to the parameter flags, which a long dropout leaves untouched); a
-    numerically diverged estimator makes the diagnosis ``unknown`` unless a dropout explains it.
+    numerically diverged estimator makes the diagnosis ``unknown`` unless a dropout explains it;
+    ``none`` from too little data (:func:`runtime.fdi.residuals.evidence`) is ``unknown``.
     """
     rc = bank.config.residuals
     ev = data.evaluation
@@ -252,10 +290,51 @@ def verdict(bank: Bank, data: StudyData) -> tuple[str, str, dict, list[dict]]:
         return dropped[0], f"dropout of {dropped[0]} longer than {rc.dropout_s} s", drops, consistency
     if len(dropped) > 1:
         return "unknown", f"dropouts of {', '.join(dropped)}", drops, consistency
+    flagged = flag_diagnosis(ev)
     if ev.invalid_estimators:
-        return ev.diagnosis, f"estimator(s) {', '.join(ev.invalid_estimators)} diverged: their " \
+        return flagged, f"estimator(s) {', '.join(ev.invalid_estimators)} diverged: their " \
             "flags are invalid", drops, consistency
-    return ev.diagnosis, "flags", drops, consistency
+    enough = data_evidence(bank, data, fault_start)
+    if flagged == NONE and not enough["sufficient"]:         # no evidence is not "no fault"
+        return UNKNOWN, f"too little data: {enough['reason']}", drops, consistency
+    seq = ev.sequence or {}
+    if len(seq.get("holding", [])) > 1:
+        steps = "; ".join(f"{d['fault']} from {d['start_s']:.4f} s (isolated on "
+                          + ("its signature" if d["isolated_on"] == "signature" else
+                             f"the flags {'+'.join(d['isolated_on'])} does not explain")
+                          + ")" for d in seq["diagnoses"] if d["fault"] in seq["holding"])
+        return flagged, f"flags: faults in sequence, all holding at the end: {steps}", drops, \
+            consistency
+    return flagged, "flags", drops, consistency
+
+
+def _diagnoses(scenario: Scenario | None, ev: Evaluation) -> list[dict]:
+    """The settled diagnoses in order, each with the start of the scenario's fault on that
+    target (the first one starting before it) and the isolation delay from it."""
+    out = []
+    for d in (ev.sequence["diagnoses"] if ev.sequence else []):
+        d = dict(d)
+        if scenario is not None:
+            starts = [f.start_s for f in scenario.faults
+                      if f.target == d["fault"] and f.start_s <= d["start_s"] + 1e-12]
+            d["fault_start_s"] = max(starts) if starts else None
+            d["isolation_time_s"] = (d["start_s"] - d["fault_start_s"]) if starts else None
+        out.append(d)
+    return out
+
+
+def flag_diagnosis(ev: Evaluation) -> str:
+    """What the flags say holds at the end: faults in sequence joined by ``+``
+    (:mod:`runtime.fdi.sequence`); for a single fault the paper's single-fault logic."""
+    return ev.sequence["diagnosis"] if ev.sequence else ev.diagnosis
+
+
+def data_evidence(bank: Bank, data: StudyData, fault_start: float | None = None) -> dict:
+    """:func:`runtime.fdi.residuals.evidence` of one run with the bank's residual settings."""
+    rc = bank.config.residuals
+    t0 = float(data.t[0]) if len(data.t) else 0.0
+    return evidence(data.n_samples, bank.T, t0, rc.warmup_s, rc.persistence_s, rc.settle_s,
+                    fault_start)
 
 
 def result_dict(scenario: Scenario | None, bank: Bank, data: StudyData,
@@ -274,7 +353,7 @@ def result_dict(scenario: Scenario | None, bank: Bank, data: StudyData,
                                           "unit": states[idx[j]]["display_unit"]}
                              for j in range(len(idx))} for ei, e in enumerate(bank.names)}
     fault_start = scenario.fault_start_s if scenario else None
-    diagnosis, reason, drops, consistency = verdict(bank, data)
+    diagnosis, reason, drops, consistency = verdict(bank, data, fault_start)
     rel = (lambda x: None if x is None or fault_start is None else x - fault_start)
     out = {
         "scenario": scenario.name if scenario else None,
@@ -282,7 +361,10 @@ def result_dict(scenario: Scenario | None, bank: Bank, data: StudyData,
         "expected": scenario.expected() if scenario else None,
         "diagnosis": diagnosis,
         "diagnosis_reason": reason,
-        "flag_diagnosis": ev.diagnosis,
+        "evidence": data_evidence(bank, data, fault_start),
+        "flag_diagnosis": flag_diagnosis(ev),
+        "single_fault_diagnosis": ev.diagnosis,
+        "diagnoses": _diagnoses(scenario, ev),
         "correct": (diagnosis == scenario.expected()) if scenario else None,
         "signature": dm.signature_dict(ev.signature),
         "signature_text": dm.format_row(ev.signature),
@@ -296,7 +378,8 @@ def result_dict(scenario: Scenario | None, bank: Bank, data: StudyData,
         "first_alarm": ev.first_alarm,
         "first_alarm_at_s": ev.first_alarm_at,
         "false_alarm": bool(ev.first_flag_at is not None and (fault_start is None or ev.first_flag_at < fault_start)),
-        "timeline": [{"t_s": tt, "candidate": c} for tt, c in ev.timeline],
+        "timeline": [{"t_s": tt, "candidate": c} for tt, c in
+                     (ev.sequence["timeline"] if ev.sequence else ev.timeline)],
         "estimates": estimates,
         "estimates_last_sample": {e: {faults[j]: float(last[ei, j]) for j in range(len(idx))}
                                   for ei, e in enumerate(bank.names)},
@@ -318,6 +401,7 @@ def result_dict(scenario: Scenario | None, bank: Bank, data: StudyData,
                        if data.excitation else None,
                        "note": "flags are suppressed where the inputs do not excite the plant"},
         "innovations": {e: consistency[i] for i, e in enumerate(bank.names)},
+        "plant": data.plant,
         "recording": recording,
         "samples": data.n_samples,
         "stored_every": data.decimate,
@@ -326,16 +410,16 @@ def result_dict(scenario: Scenario | None, bank: Bank, data: StudyData,
     }
     if data.truth is not None:
         names = data.truth_names
-        truth_final = {}
+        truth_final = {}          # parameters the truth simulates (a nuisance one may not be)
         for j, f in enumerate(faults):
-            col = names.index(states[idx[j]]["name"])
-            truth_final[f] = float(data.truth[-1, col])
+            if states[idx[j]]["name"] in names:
+                truth_final[f] = float(data.truth[-1, names.index(states[idx[j]]["name"])])
         out["truth"] = truth_final
         out["truth_display"] = {f: {"value": _display(states[idx[j]], truth_final[f]),
                                     "unit": states[idx[j]]["display_unit"]}
-                                for j, f in enumerate(faults)}
-        out["estimate_error_rel"] = {e: {f: estimates[e][f] / truth_final[f] - 1 for f in faults}
-                                     for e in bank.names}
+                                for j, f in enumerate(faults) if f in truth_final}
+        out["estimate_error_rel"] = {e: {f: estimates[e][f] / truth_final[f] - 1
+                                         for f in truth_final} for e in bank.names}
     return out
 
 
@@ -373,20 +457,25 @@ def run_study(scenario: Scenario, out: str | Path, config: BankConfig | str | No
 
 
 def run_recording(path: str | Path, out: str | Path, model: str = "eha", config=None,
-                  figures: bool = True) -> dict:
-    """Diagnose a recorded CSV; write ``result.json`` and figures to ``out``."""
+                  figures: bool = True, column_map: dict | None = None) -> dict:
+    """Diagnose a recorded CSV; write ``result.json`` and figures to ``out``.
+
+    ``column_map`` (signal -> {column, unit}, :mod:`runtime.io.columns`) names the columns and units
+    of a test stand's file; the sample period may be any integer multiple of the model's T.
+    """
     t0 = time.perf_counter()
     bank = Bank(model, config)
-    t, data = read_recording(path, bank.input_names + bank.measurement_names, bank.T)
-    sd = replay(bank, t, data)
-    with open(path, encoding="utf-8") as fh:
-        header = [h.strip() for h in fh.readline().split(",")]
-    ignored = [h for h in header if h not in ["t", *bank.input_names, *bank.measurement_names]]
+    units = {q["name"]: q["unit"] for q in bank.manifest["inputs"] + bank.manifest["measurements"]}
+    signals = {name: units[name] for name in bank.input_names + bank.measurement_names}
+    rec = read_recording(path, signals, bank.T, column_map,
+                         max_gap_s=bank.config.residuals.dropout_s)
+    sd = replay(bank, rec.t, rec.data, rec.ratio)
     out = Path(out)
     with staged_directory(out) as stage:
         res = result_dict(None, bank, sd, str(path), time.perf_counter() - t0)
         res["scenario"] = Path(path).stem
-        res["ignored_columns"] = ignored
+        res["ignored_columns"] = list(rec.ignored)
+        res["recording_info"] = rec.info()
         if figures:
             from ..report.figures import study_figures
             res["figures"] = [str(out / p.name) for p in study_figures(Path(path).stem, bank, sd, stage)]
