@@ -3743,8 +3743,16 @@ static int bank_loop(int n, const float *u, const float *y, const float *p,
       if (store) {
         long row = (long)stored * NEST + e;
         int ok = (active >> e & 1) && st[OFF_STATUS] == 0.0f;
-        if (z_hist) for (j = 0; j < NX; ++j) z_hist[row * NX + j] = ok ? st[OFF_Z + j] : NAN;
-        if (P_hist) for (j = 0; j < NX * NX; ++j) P_hist[row * NX * NX + j] = ok ? st[OFF_P + j] : NAN;
+        if (z_hist) {
+          float *zr = z_hist + row * NX;
+          if (ok) for (j = 0; j < NX; ++j) zr[j] = st[OFF_Z + j];
+          else for (j = 0; j < NX; ++j) zr[j] = NAN;
+        }
+        if (P_hist) {
+          float *Pr = P_hist + row * NX * NX;
+          if (ok) for (j = 0; j < NX * NX; ++j) Pr[j] = st[OFF_P + j];
+          else for (j = 0; j < NX * NX; ++j) Pr[j] = NAN;
+        }
         if (nu_hist) for (j = 0; j < NY; ++j) nu_hist[row * NY + j] = nu_row[j];
         if (nis_hist) nis_hist[row] = nis;
       }

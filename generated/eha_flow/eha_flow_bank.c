@@ -4547,8 +4547,16 @@ static int bank_loop(int n, const double *u, const double *y, const double *p,
       if (store) {
         long row = (long)stored * NEST + e;
         int ok = (active >> e & 1) && st[OFF_STATUS] == 0.0;
-        if (z_hist) for (j = 0; j < NX; ++j) z_hist[row * NX + j] = ok ? st[OFF_Z + j] : NAN;
-        if (P_hist) for (j = 0; j < NX * NX; ++j) P_hist[row * NX * NX + j] = ok ? st[OFF_P + j] : NAN;
+        if (z_hist) {
+          double *zr = z_hist + row * NX;
+          if (ok) for (j = 0; j < NX; ++j) zr[j] = st[OFF_Z + j];
+          else for (j = 0; j < NX; ++j) zr[j] = NAN;
+        }
+        if (P_hist) {
+          double *Pr = P_hist + row * NX * NX;
+          if (ok) for (j = 0; j < NX * NX; ++j) Pr[j] = st[OFF_P + j];
+          else for (j = 0; j < NX * NX; ++j) Pr[j] = NAN;
+        }
         if (nu_hist) for (j = 0; j < NY; ++j) nu_hist[row * NY + j] = nu_row[j];
         if (nis_hist) nis_hist[row] = nis;
       }
