@@ -51,6 +51,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="fewer steps and repeats")
     ap.add_argument("--json", help="write the measurements as JSON to this path")
+    ap.add_argument("--campaign", action="store_true",
+                    help="also time the 1,000-run campaign (serial, pool, Dask; minutes)")
     ap.add_argument("--profile-data", metavar="PATH",
                     help="write the data file of benchmarks/profile_driver.c and exit")
     ap.add_argument("--n", type=int, default=100_000, help="samples for --profile-data")
@@ -58,8 +60,8 @@ def main(argv=None) -> int:
     if args.profile_data:
         print(f"wrote {write_profile_data(args.profile_data, args.n)} ({args.n} samples)")
         return 0
-    from runtime.bench import cli_bench
-    return cli_bench(args)
+    from runtime.cli import cmd_bench
+    return cmd_bench(args)
 
 
 if __name__ == "__main__":

@@ -545,7 +545,7 @@ def _met(key: str, value) -> bool | None:
     return value <= goal if op == "<=" else value >= goal
 
 
-def run_bench(quick: bool = False) -> dict:
+def run_bench(quick: bool = False, campaign: bool = False) -> dict:
     """Run every measurement; return the JSON-ready result (see the module docstring)."""
     cfg = QUICK if quick else FULL
     n, n_py = cfg["n"], cfg["n_py"]
@@ -650,7 +650,12 @@ def run_bench(quick: bool = False) -> dict:
     res = _assemble(cfg, quick, bank, methods, pipeline, truth_ns, cli, memory, regen, notes)
     from .export.bench import add_export_cost     # issue #16: the exported C step's cost
     _progress("the exported FDD step against the bank alone")
-    return add_export_cost(res, MODEL, quick)
+    res = add_export_cost(res, MODEL, quick)
+    if campaign:
+        from .bench_campaign import add_campaign_row
+        _progress("the campaign: one worker, the local pool, a local Dask cluster (minutes)")
+        res = add_campaign_row(res, quick)
+    return res
 
 
 def _assemble(cfg, quick, bank, methods, pipeline, truth_ns, cli, memory, regen, notes) -> dict:
@@ -738,6 +743,13 @@ def _fmt_ns(v: float | None) -> str:
     return f"{v:,.1f}" if v < 1e5 else f"{v:,.0f}"
 
 
+def _campaign_lines(row) -> list[str]:
+    if not row:
+        return []
+    from .bench_campaign import format_campaign
+    return format_campaign(row)
+
+
 def format_report(res: dict) -> str:
     """The printed tables: methods, derived multiples, targets."""
     mach = res["machine"]
@@ -793,6 +805,7 @@ def format_report(res: dict) -> str:
               f"regenerate + compile from scratch: {regen['total_s']:.2f} s (generate "
               f"{regen['generate_s']:.2f} s, compile {regen['compile_s']:.2f} s; regenerated "
               f"files {'match' if regen['matches_committed'] else 'DIFFER FROM'} generated/)",
+              *_campaign_lines(res.get("campaign")),
               "",
               f"{'target':<58} {'goal':>10} {'measured':>12}  met"]
     for t in res["targets"]:

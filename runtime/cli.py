@@ -77,6 +77,9 @@ def _parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bench", help="time the generated bank and the full pipeline against peers")
     b.add_argument("--json", help="write the measurements as JSON to this path")
     b.add_argument("--quick", action="store_true", help="fewer steps and repeats (a smoke run)")
+    b.add_argument("--campaign", action="store_true",
+                   help="also run the 1,000-run campaign on one worker, the local pool and a "
+                        "local Dask cluster (minutes; with --quick the 40-run campaign)")
 
     x = sub.add_parser("export", help="write the on-line FDD of a model as a C99 package")
     x.add_argument("--model", default="eha", help="model to export (default eha)")
@@ -234,10 +237,11 @@ def cmd_campaign(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    """``ehafdd bench [--json PATH] [--quick]``: exit 0, or 1 when a method disagrees."""
+    """``ehafdd bench [--json PATH] [--quick] [--campaign]``: exit 0, or 1 when a method
+    disagrees (or the campaign summaries differ between executors)."""
     from .bench import format_report, run_bench
     from .io.atomic import write_json
-    res = run_bench(quick=args.quick)
+    res = run_bench(quick=args.quick, campaign=getattr(args, "campaign", False))
     print(format_report(res))
     if args.json:
         write_json(args.json, res)

@@ -22,7 +22,8 @@ static inline double ehafdd_sign(double x) { return x < 0.0 ? -1.0 : x > 0.0 ? 1
 #define NEST 3
 #define NSTATE 5
 #define NPAR 2
-#define ST_LEN 72
+#define ST_LEN 296
+#define NP 15
 #define OFF_Z 0
 #define OFF_P 7
 #define OFF_W 56
@@ -36,6 +37,9 @@ static inline double ehafdd_sign(double x) { return x < 0.0 ? -1.0 : x > 0.0 ? 1
 #define OFF_FLAG_RUN 66
 #define OFF_FLAG_RAW 68
 #define OFF_FLAG 70
+#define OFF_COEF_HAVE 72
+#define OFF_COEF_KEY 73
+#define OFF_COEF 112
 #define STATUS_NONFINITE 1
 #define STATUS_NOT_POSITIVE_DEFINITE 2
 
@@ -118,8 +122,35 @@ static int positive_definite(const double *P) {
   return 1;
 }
 
+/* The coefficients cached in an estimator's state hold for the inputs in its key (the
+ * constants, its q and r, the bounds); other inputs (or a fresh buffer) clear them. */
+static int same_reals(const double *a, const double *b, int n) {
+  int i, same = 1;
+  for (i = 0; i < n; ++i) same &= a[i] == b[i];
+  return same;
+}
+
+static void copy_reals(double *dst, const double *src, int n) {
+  int i;
+  for (i = 0; i < n; ++i) dst[i] = src[i];
+}
+
+static void check_coef_key(double *st, const double *p, const double *q, const double *r,
+    const double *lo, const double *hi) {
+  double *key = st + OFF_COEF_KEY;
+  if (st[OFF_COEF_HAVE] != 0.0 && same_reals(key, p, NP) && same_reals(key + NP, q, NX)
+      && same_reals(key + NP + NX, r, NY) && same_reals(key + NP + NX + NY, lo, NX)
+      && same_reals(key + NP + 2 * NX + NY, hi, NX)) return;
+  copy_reals(key, p, NP);
+  copy_reals(key + NP, q, NX);
+  copy_reals(key + NP + NX, r, NY);
+  copy_reals(key + NP + NX + NY, lo, NX);
+  copy_reals(key + NP + 2 * NX + NY, hi, NX);
+  st[OFF_COEF_HAVE] = 0.0;
+}
+
 /* E1: measurements x, pm */
-/* eha_current_e1_step_m0: prediction only; 365 operations per sample, 86 per call into 44 coefficients */
+/* eha_current_e1_step_m0: prediction only; 365 operations per sample, 86 per call into 44 coefficients (state[OFF_COEF + 0]) */
 static void eha_current_e1_coef_m0(const double *p, const double *q, const double *r, const double *lo, const double *hi, double *c) {
   (void)p; (void)q; (void)r; (void)lo; (void)hi; (void)c;
   const double v6 = p[2];
@@ -682,7 +713,7 @@ static inline int eha_current_e1_step_m0(double *st, const double *y, const doub
   *nis = 0.0;
   return 0;
 }
-/* eha_current_e1_step_m1: x; 582 operations per sample, 87 per call into 45 coefficients */
+/* eha_current_e1_step_m1: x; 582 operations per sample, 87 per call into 45 coefficients (state[OFF_COEF + 44]) */
 static void eha_current_e1_coef_m1(const double *p, const double *q, const double *r, const double *lo, const double *hi, double *c) {
   (void)p; (void)q; (void)r; (void)lo; (void)hi; (void)c;
   const double v14 = q[0];
@@ -1465,7 +1496,7 @@ static inline int eha_current_e1_step_m1(double *st, const double *y, const doub
   *nis = v674;
   return 0;
 }
-/* eha_current_e1_step_m2: pm; 578 operations per sample, 87 per call into 45 coefficients */
+/* eha_current_e1_step_m2: pm; 578 operations per sample, 87 per call into 45 coefficients (state[OFF_COEF + 89]) */
 static void eha_current_e1_coef_m2(const double *p, const double *q, const double *r, const double *lo, const double *hi, double *c) {
   (void)p; (void)q; (void)r; (void)lo; (void)hi; (void)c;
   const double v10 = p[5];
@@ -2244,7 +2275,7 @@ static inline int eha_current_e1_step_m2(double *st, const double *y, const doub
   *nis = v669;
   return 0;
 }
-/* eha_current_e1_step_m3: x, pm; 848 operations per sample, 88 per call into 46 coefficients */
+/* eha_current_e1_step_m3: x, pm; 848 operations per sample, 88 per call into 46 coefficients (state[OFF_COEF + 134]) */
 static void eha_current_e1_coef_m3(const double *p, const double *q, const double *r, const double *lo, const double *hi, double *c) {
   (void)p; (void)q; (void)r; (void)lo; (void)hi; (void)c;
   const double v14 = q[0];
@@ -3296,33 +3327,34 @@ static inline int eha_current_e1_step_m3(double *st, const double *y, const doub
   *nis = v940;
   return 0;
 }
-typedef struct { int have; double m0[44]; double m1[45]; double m2[45]; double m3[46]; } eha_current_e1_coefs;
 static int eha_current_e1_advance(double *st, const double *y, const double *p, const double *q,
-    const double *r, const double *lo, const double *hi, eha_current_e1_coefs *cf, double *nu_row, double *nis) {
-  int mask = 0;
+    const double *r, const double *lo, const double *hi, double *nu_row, double *nis) {
+  int mask = 0, have;
   if (isfinite(y[0])) mask |= 1; else st[OFF_MISSING + 0] += 1.0;
   if (isfinite(y[1])) mask |= 2; else st[OFF_MISSING + 1] += 1.0;
-  if (!(cf->have >> mask & 1)) {
-    cf->have |= 1 << mask;
+  /* this subset's coefficients, computed at its first use with these inputs */
+  have = (int)st[OFF_COEF_HAVE];
+  if (!(have >> mask & 1)) {
     switch (mask) {
-      case 0: eha_current_e1_coef_m0(p, q, r, lo, hi, cf->m0); break;
-      case 1: eha_current_e1_coef_m1(p, q, r, lo, hi, cf->m1); break;
-      case 2: eha_current_e1_coef_m2(p, q, r, lo, hi, cf->m2); break;
-      case 3: eha_current_e1_coef_m3(p, q, r, lo, hi, cf->m3); break;
+      case 0: eha_current_e1_coef_m0(p, q, r, lo, hi, st + OFF_COEF + 0); break;
+      case 1: eha_current_e1_coef_m1(p, q, r, lo, hi, st + OFF_COEF + 44); break;
+      case 2: eha_current_e1_coef_m2(p, q, r, lo, hi, st + OFF_COEF + 89); break;
+      case 3: eha_current_e1_coef_m3(p, q, r, lo, hi, st + OFF_COEF + 134); break;
       default: break;
     }
+    st[OFF_COEF_HAVE] = (double)(have | 1 << mask);
   }
   switch (mask) {
-    case 0: return eha_current_e1_step_m0(st, y, cf->m0, nu_row, nis);
-    case 1: return eha_current_e1_step_m1(st, y, cf->m1, nu_row, nis);
-    case 2: return eha_current_e1_step_m2(st, y, cf->m2, nu_row, nis);
-    case 3: return eha_current_e1_step_m3(st, y, cf->m3, nu_row, nis);
+    case 0: return eha_current_e1_step_m0(st, y, st + OFF_COEF + 0, nu_row, nis);
+    case 1: return eha_current_e1_step_m1(st, y, st + OFF_COEF + 44, nu_row, nis);
+    case 2: return eha_current_e1_step_m2(st, y, st + OFF_COEF + 89, nu_row, nis);
+    case 3: return eha_current_e1_step_m3(st, y, st + OFF_COEF + 134, nu_row, nis);
     default: return 1;
   }
 }
 
 /* E2: measurements x, i_c */
-/* eha_current_e2_step_m0: prediction only; 365 operations per sample, 86 per call into 44 coefficients */
+/* eha_current_e2_step_m0: prediction only; 365 operations per sample, 86 per call into 44 coefficients (state[OFF_COEF + 0]) */
 static void eha_current_e2_coef_m0(const double *p, const double *q, const double *r, const double *lo, const double *hi, double *c) {
   (void)p; (void)q; (void)r; (void)lo; (void)hi; (void)c;
   const double v6 = p[2];
@@ -3885,7 +3917,7 @@ static inline int eha_current_e2_step_m0(double *st, const double *y, const doub
   *nis = 0.0;
   return 0;
 }
-/* eha_current_e2_step_m1: x; 582 operations per sample, 87 per call into 45 coefficients */
+/* eha_current_e2_step_m1: x; 582 operations per sample, 87 per call into 45 coefficients (state[OFF_COEF + 44]) */
 static void eha_current_e2_coef_m1(const double *p, const double *q, const double *r, const double *lo, const double *hi, double *c) {
   (void)p; (void)q; (void)r; (void)lo; (void)hi; (void)c;
   const double v14 = q[0];
@@ -4668,7 +4700,7 @@ static inline int eha_current_e2_step_m1(double *st, const double *y, const doub
   *nis = v674;
   return 0;
 }
-/* eha_current_e2_step_m2: i_c; 733 operations per sample, 90 per call into 47 coefficients */
+/* eha_current_e2_step_m2: i_c; 733 operations per sample, 90 per call into 47 coefficients (state[OFF_COEF + 89]) */
 static void eha_current_e2_coef_m2(const double *p, const double *q, const double *r, const double *lo, const double *hi, double *c) {
   (void)p; (void)q; (void)r; (void)lo; (void)hi; (void)c;
   const double v10 = p[11];
@@ -5607,7 +5639,7 @@ static inline int eha_current_e2_step_m2(double *st, const double *y, const doub
   *nis = v828;
   return 0;
 }
-/* eha_current_e2_step_m3: x, i_c; 878 operations per sample, 91 per call into 48 coefficients */
+/* eha_current_e2_step_m3: x, i_c; 878 operations per sample, 91 per call into 48 coefficients (state[OFF_COEF + 136]) */
 static void eha_current_e2_coef_m3(const double *p, const double *q, const double *r, const double *lo, const double *hi, double *c) {
   (void)p; (void)q; (void)r; (void)lo; (void)hi; (void)c;
   const double v14 = q[0];
@@ -6694,33 +6726,34 @@ static inline int eha_current_e2_step_m3(double *st, const double *y, const doub
   *nis = v976;
   return 0;
 }
-typedef struct { int have; double m0[44]; double m1[45]; double m2[47]; double m3[48]; } eha_current_e2_coefs;
 static int eha_current_e2_advance(double *st, const double *y, const double *p, const double *q,
-    const double *r, const double *lo, const double *hi, eha_current_e2_coefs *cf, double *nu_row, double *nis) {
-  int mask = 0;
+    const double *r, const double *lo, const double *hi, double *nu_row, double *nis) {
+  int mask = 0, have;
   if (isfinite(y[0])) mask |= 1; else st[OFF_MISSING + 0] += 1.0;
   if (isfinite(y[2])) mask |= 2; else st[OFF_MISSING + 2] += 1.0;
-  if (!(cf->have >> mask & 1)) {
-    cf->have |= 1 << mask;
+  /* this subset's coefficients, computed at its first use with these inputs */
+  have = (int)st[OFF_COEF_HAVE];
+  if (!(have >> mask & 1)) {
     switch (mask) {
-      case 0: eha_current_e2_coef_m0(p, q, r, lo, hi, cf->m0); break;
-      case 1: eha_current_e2_coef_m1(p, q, r, lo, hi, cf->m1); break;
-      case 2: eha_current_e2_coef_m2(p, q, r, lo, hi, cf->m2); break;
-      case 3: eha_current_e2_coef_m3(p, q, r, lo, hi, cf->m3); break;
+      case 0: eha_current_e2_coef_m0(p, q, r, lo, hi, st + OFF_COEF + 0); break;
+      case 1: eha_current_e2_coef_m1(p, q, r, lo, hi, st + OFF_COEF + 44); break;
+      case 2: eha_current_e2_coef_m2(p, q, r, lo, hi, st + OFF_COEF + 89); break;
+      case 3: eha_current_e2_coef_m3(p, q, r, lo, hi, st + OFF_COEF + 136); break;
       default: break;
     }
+    st[OFF_COEF_HAVE] = (double)(have | 1 << mask);
   }
   switch (mask) {
-    case 0: return eha_current_e2_step_m0(st, y, cf->m0, nu_row, nis);
-    case 1: return eha_current_e2_step_m1(st, y, cf->m1, nu_row, nis);
-    case 2: return eha_current_e2_step_m2(st, y, cf->m2, nu_row, nis);
-    case 3: return eha_current_e2_step_m3(st, y, cf->m3, nu_row, nis);
+    case 0: return eha_current_e2_step_m0(st, y, st + OFF_COEF + 0, nu_row, nis);
+    case 1: return eha_current_e2_step_m1(st, y, st + OFF_COEF + 44, nu_row, nis);
+    case 2: return eha_current_e2_step_m2(st, y, st + OFF_COEF + 89, nu_row, nis);
+    case 3: return eha_current_e2_step_m3(st, y, st + OFF_COEF + 136, nu_row, nis);
     default: return 1;
   }
 }
 
 /* E3: measurements pm, i_c */
-/* eha_current_e3_step_m0: prediction only; 365 operations per sample, 86 per call into 44 coefficients */
+/* eha_current_e3_step_m0: prediction only; 365 operations per sample, 86 per call into 44 coefficients (state[OFF_COEF + 0]) */
 static void eha_current_e3_coef_m0(const double *p, const double *q, const double *r, const double *lo, const double *hi, double *c) {
   (void)p; (void)q; (void)r; (void)lo; (void)hi; (void)c;
   const double v6 = p[2];
@@ -7283,7 +7316,7 @@ static inline int eha_current_e3_step_m0(double *st, const double *y, const doub
   *nis = 0.0;
   return 0;
 }
-/* eha_current_e3_step_m1: pm; 578 operations per sample, 87 per call into 45 coefficients */
+/* eha_current_e3_step_m1: pm; 578 operations per sample, 87 per call into 45 coefficients (state[OFF_COEF + 44]) */
 static void eha_current_e3_coef_m1(const double *p, const double *q, const double *r, const double *lo, const double *hi, double *c) {
   (void)p; (void)q; (void)r; (void)lo; (void)hi; (void)c;
   const double v10 = p[5];
@@ -8062,7 +8095,7 @@ static inline int eha_current_e3_step_m1(double *st, const double *y, const doub
   *nis = v669;
   return 0;
 }
-/* eha_current_e3_step_m2: i_c; 733 operations per sample, 90 per call into 47 coefficients */
+/* eha_current_e3_step_m2: i_c; 733 operations per sample, 90 per call into 47 coefficients (state[OFF_COEF + 89]) */
 static void eha_current_e3_coef_m2(const double *p, const double *q, const double *r, const double *lo, const double *hi, double *c) {
   (void)p; (void)q; (void)r; (void)lo; (void)hi; (void)c;
   const double v10 = p[11];
@@ -9001,7 +9034,7 @@ static inline int eha_current_e3_step_m2(double *st, const double *y, const doub
   *nis = v828;
   return 0;
 }
-/* eha_current_e3_step_m3: pm, i_c; 1014 operations per sample, 91 per call into 48 coefficients */
+/* eha_current_e3_step_m3: pm, i_c; 1014 operations per sample, 91 per call into 48 coefficients (state[OFF_COEF + 136]) */
 static void eha_current_e3_coef_m3(const double *p, const double *q, const double *r, const double *lo, const double *hi, double *c) {
   (void)p; (void)q; (void)r; (void)lo; (void)hi; (void)c;
   const double v10 = p[5];
@@ -10224,33 +10257,31 @@ static inline int eha_current_e3_step_m3(double *st, const double *y, const doub
   *nis = v1112;
   return 0;
 }
-typedef struct { int have; double m0[44]; double m1[45]; double m2[47]; double m3[48]; } eha_current_e3_coefs;
 static int eha_current_e3_advance(double *st, const double *y, const double *p, const double *q,
-    const double *r, const double *lo, const double *hi, eha_current_e3_coefs *cf, double *nu_row, double *nis) {
-  int mask = 0;
+    const double *r, const double *lo, const double *hi, double *nu_row, double *nis) {
+  int mask = 0, have;
   if (isfinite(y[1])) mask |= 1; else st[OFF_MISSING + 1] += 1.0;
   if (isfinite(y[2])) mask |= 2; else st[OFF_MISSING + 2] += 1.0;
-  if (!(cf->have >> mask & 1)) {
-    cf->have |= 1 << mask;
+  /* this subset's coefficients, computed at its first use with these inputs */
+  have = (int)st[OFF_COEF_HAVE];
+  if (!(have >> mask & 1)) {
     switch (mask) {
-      case 0: eha_current_e3_coef_m0(p, q, r, lo, hi, cf->m0); break;
-      case 1: eha_current_e3_coef_m1(p, q, r, lo, hi, cf->m1); break;
-      case 2: eha_current_e3_coef_m2(p, q, r, lo, hi, cf->m2); break;
-      case 3: eha_current_e3_coef_m3(p, q, r, lo, hi, cf->m3); break;
+      case 0: eha_current_e3_coef_m0(p, q, r, lo, hi, st + OFF_COEF + 0); break;
+      case 1: eha_current_e3_coef_m1(p, q, r, lo, hi, st + OFF_COEF + 44); break;
+      case 2: eha_current_e3_coef_m2(p, q, r, lo, hi, st + OFF_COEF + 89); break;
+      case 3: eha_current_e3_coef_m3(p, q, r, lo, hi, st + OFF_COEF + 136); break;
       default: break;
     }
+    st[OFF_COEF_HAVE] = (double)(have | 1 << mask);
   }
   switch (mask) {
-    case 0: return eha_current_e3_step_m0(st, y, cf->m0, nu_row, nis);
-    case 1: return eha_current_e3_step_m1(st, y, cf->m1, nu_row, nis);
-    case 2: return eha_current_e3_step_m2(st, y, cf->m2, nu_row, nis);
-    case 3: return eha_current_e3_step_m3(st, y, cf->m3, nu_row, nis);
+    case 0: return eha_current_e3_step_m0(st, y, st + OFF_COEF + 0, nu_row, nis);
+    case 1: return eha_current_e3_step_m1(st, y, st + OFF_COEF + 44, nu_row, nis);
+    case 2: return eha_current_e3_step_m2(st, y, st + OFF_COEF + 89, nu_row, nis);
+    case 3: return eha_current_e3_step_m3(st, y, st + OFF_COEF + 136, nu_row, nis);
     default: return 1;
   }
 }
-
-/* the coefficients of every estimator and subset, computed at their first use in a call */
-typedef struct { eha_current_e1_coefs c0; eha_current_e2_coefs c1; eha_current_e3_coefs c2; } bank_coefs;
 
 static int bank_loop(int n, const double *u, const double *y, const double *p,
     const double *q, const double *r, const double *lo, const double *hi, int active,
@@ -10259,11 +10290,9 @@ static int bank_loop(int n, const double *u, const double *y, const double *p,
     const double *fl_ref, const double *fl_thr, int n_on, int n_off, double warmup,
     unsigned char *flag_hist) {
   int k, e, j, stored = 0;
-  bank_coefs cf;
   const double on = (double)n_on, off = (double)n_off;
-  cf.c0.have = 0;
-  cf.c1.have = 0;
-  cf.c2.have = 0;
+  for (e = 0; e < NEST; ++e)
+    if (active >> e & 1) check_coef_key(state + (long)e * ST_LEN, p, q + e * NX, r + e * NY, lo, hi);
   for (k = 0; k < n; ++k) {
     const double *uk = u + (long)k * NU, *yk = y + (long)k * NY;
     long kg = (long)state[OFF_K];
@@ -10279,9 +10308,9 @@ static int bank_loop(int n, const double *u, const double *y, const double *p,
         } else if (st[OFF_STATUS] == 0.0) {
           int bad = 1;
           switch (e) {
-        case 0: bad = eha_current_e1_advance(st, yk, p, q + 0 * NX, r + 0 * NY, lo, hi, &cf.c0, nu_row, &nis); break;
-        case 1: bad = eha_current_e2_advance(st, yk, p, q + 1 * NX, r + 1 * NY, lo, hi, &cf.c1, nu_row, &nis); break;
-        case 2: bad = eha_current_e3_advance(st, yk, p, q + 2 * NX, r + 2 * NY, lo, hi, &cf.c2, nu_row, &nis); break;
+        case 0: bad = eha_current_e1_advance(st, yk, p, q + 0 * NX, r + 0 * NY, lo, hi, nu_row, &nis); break;
+        case 1: bad = eha_current_e2_advance(st, yk, p, q + 1 * NX, r + 1 * NY, lo, hi, nu_row, &nis); break;
+        case 2: bad = eha_current_e3_advance(st, yk, p, q + 2 * NX, r + 2 * NY, lo, hi, nu_row, &nis); break;
           default: break;
           }
           if (bad) mark_diverged(st, STATUS_NONFINITE);

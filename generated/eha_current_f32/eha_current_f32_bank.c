@@ -27,7 +27,8 @@ static inline float ehafdd_sign(float x) { return x < 0.0f ? -1.0f : x > 0.0f ? 
 #define NEST 3
 #define NSTATE 5
 #define NPAR 2
-#define ST_LEN 72
+#define ST_LEN 296
+#define NP 15
 #define OFF_Z 0
 #define OFF_P 7
 #define OFF_W 56
@@ -41,6 +42,9 @@ static inline float ehafdd_sign(float x) { return x < 0.0f ? -1.0f : x > 0.0f ? 
 #define OFF_FLAG_RUN 66
 #define OFF_FLAG_RAW 68
 #define OFF_FLAG 70
+#define OFF_COEF_HAVE 72
+#define OFF_COEF_KEY 73
+#define OFF_COEF 112
 #define STATUS_NONFINITE 1
 #define STATUS_NOT_POSITIVE_DEFINITE 2
 
@@ -123,8 +127,35 @@ static int positive_definite(const float *P) {
   return 1;
 }
 
+/* The coefficients cached in an estimator's state hold for the inputs in its key (the
+ * constants, its q and r, the bounds); other inputs (or a fresh buffer) clear them. */
+static int same_reals(const float *a, const float *b, int n) {
+  int i, same = 1;
+  for (i = 0; i < n; ++i) same &= a[i] == b[i];
+  return same;
+}
+
+static void copy_reals(float *dst, const float *src, int n) {
+  int i;
+  for (i = 0; i < n; ++i) dst[i] = src[i];
+}
+
+static void check_coef_key(float *st, const float *p, const float *q, const float *r,
+    const float *lo, const float *hi) {
+  float *key = st + OFF_COEF_KEY;
+  if (st[OFF_COEF_HAVE] != 0.0f && same_reals(key, p, NP) && same_reals(key + NP, q, NX)
+      && same_reals(key + NP + NX, r, NY) && same_reals(key + NP + NX + NY, lo, NX)
+      && same_reals(key + NP + 2 * NX + NY, hi, NX)) return;
+  copy_reals(key, p, NP);
+  copy_reals(key + NP, q, NX);
+  copy_reals(key + NP + NX, r, NY);
+  copy_reals(key + NP + NX + NY, lo, NX);
+  copy_reals(key + NP + 2 * NX + NY, hi, NX);
+  st[OFF_COEF_HAVE] = 0.0f;
+}
+
 /* E1: measurements x, pm */
-/* eha_current_f32_e1_step_m0: prediction only; 365 operations per sample, 86 per call into 44 coefficients */
+/* eha_current_f32_e1_step_m0: prediction only; 365 operations per sample, 86 per call into 44 coefficients (state[OFF_COEF + 0]) */
 static void eha_current_f32_e1_coef_m0(const float *p, const float *q, const float *r, const float *lo, const float *hi, float *c) {
   (void)p; (void)q; (void)r; (void)lo; (void)hi; (void)c;
   const float v6 = p[2];
@@ -687,7 +718,7 @@ static inline int eha_current_f32_e1_step_m0(float *st, const float *y, const fl
   *nis = 0.0f;
   return 0;
 }
-/* eha_current_f32_e1_step_m1: x; 582 operations per sample, 87 per call into 45 coefficients */
+/* eha_current_f32_e1_step_m1: x; 582 operations per sample, 87 per call into 45 coefficients (state[OFF_COEF + 44]) */
 static void eha_current_f32_e1_coef_m1(const float *p, const float *q, const float *r, const float *lo, const float *hi, float *c) {
   (void)p; (void)q; (void)r; (void)lo; (void)hi; (void)c;
   const float v14 = q[0];
@@ -1470,7 +1501,7 @@ static inline int eha_current_f32_e1_step_m1(float *st, const float *y, const fl
   *nis = v674;
   return 0;
 }
-/* eha_current_f32_e1_step_m2: pm; 578 operations per sample, 87 per call into 45 coefficients */
+/* eha_current_f32_e1_step_m2: pm; 578 operations per sample, 87 per call into 45 coefficients (state[OFF_COEF + 89]) */
 static void eha_current_f32_e1_coef_m2(const float *p, const float *q, const float *r, const float *lo, const float *hi, float *c) {
   (void)p; (void)q; (void)r; (void)lo; (void)hi; (void)c;
   const float v10 = p[5];
@@ -2249,7 +2280,7 @@ static inline int eha_current_f32_e1_step_m2(float *st, const float *y, const fl
   *nis = v669;
   return 0;
 }
-/* eha_current_f32_e1_step_m3: x, pm; 848 operations per sample, 88 per call into 46 coefficients */
+/* eha_current_f32_e1_step_m3: x, pm; 848 operations per sample, 88 per call into 46 coefficients (state[OFF_COEF + 134]) */
 static void eha_current_f32_e1_coef_m3(const float *p, const float *q, const float *r, const float *lo, const float *hi, float *c) {
   (void)p; (void)q; (void)r; (void)lo; (void)hi; (void)c;
   const float v14 = q[0];
@@ -3301,33 +3332,34 @@ static inline int eha_current_f32_e1_step_m3(float *st, const float *y, const fl
   *nis = v940;
   return 0;
 }
-typedef struct { int have; float m0[44]; float m1[45]; float m2[45]; float m3[46]; } eha_current_f32_e1_coefs;
 static int eha_current_f32_e1_advance(float *st, const float *y, const float *p, const float *q,
-    const float *r, const float *lo, const float *hi, eha_current_f32_e1_coefs *cf, float *nu_row, float *nis) {
-  int mask = 0;
+    const float *r, const float *lo, const float *hi, float *nu_row, float *nis) {
+  int mask = 0, have;
   if (isfinite(y[0])) mask |= 1; else st[OFF_MISSING + 0] += 1.0f;
   if (isfinite(y[1])) mask |= 2; else st[OFF_MISSING + 1] += 1.0f;
-  if (!(cf->have >> mask & 1)) {
-    cf->have |= 1 << mask;
+  /* this subset's coefficients, computed at its first use with these inputs */
+  have = (int)st[OFF_COEF_HAVE];
+  if (!(have >> mask & 1)) {
     switch (mask) {
-      case 0: eha_current_f32_e1_coef_m0(p, q, r, lo, hi, cf->m0); break;
-      case 1: eha_current_f32_e1_coef_m1(p, q, r, lo, hi, cf->m1); break;
-      case 2: eha_current_f32_e1_coef_m2(p, q, r, lo, hi, cf->m2); break;
-      case 3: eha_current_f32_e1_coef_m3(p, q, r, lo, hi, cf->m3); break;
+      case 0: eha_current_f32_e1_coef_m0(p, q, r, lo, hi, st + OFF_COEF + 0); break;
+      case 1: eha_current_f32_e1_coef_m1(p, q, r, lo, hi, st + OFF_COEF + 44); break;
+      case 2: eha_current_f32_e1_coef_m2(p, q, r, lo, hi, st + OFF_COEF + 89); break;
+      case 3: eha_current_f32_e1_coef_m3(p, q, r, lo, hi, st + OFF_COEF + 134); break;
       default: break;
     }
+    st[OFF_COEF_HAVE] = (float)(have | 1 << mask);
   }
   switch (mask) {
-    case 0: return eha_current_f32_e1_step_m0(st, y, cf->m0, nu_row, nis);
-    case 1: return eha_current_f32_e1_step_m1(st, y, cf->m1, nu_row, nis);
-    case 2: return eha_current_f32_e1_step_m2(st, y, cf->m2, nu_row, nis);
-    case 3: return eha_current_f32_e1_step_m3(st, y, cf->m3, nu_row, nis);
+    case 0: return eha_current_f32_e1_step_m0(st, y, st + OFF_COEF + 0, nu_row, nis);
+    case 1: return eha_current_f32_e1_step_m1(st, y, st + OFF_COEF + 44, nu_row, nis);
+    case 2: return eha_current_f32_e1_step_m2(st, y, st + OFF_COEF + 89, nu_row, nis);
+    case 3: return eha_current_f32_e1_step_m3(st, y, st + OFF_COEF + 134, nu_row, nis);
     default: return 1;
   }
 }
 
 /* E2: measurements x, i_c */
-/* eha_current_f32_e2_step_m0: prediction only; 365 operations per sample, 86 per call into 44 coefficients */
+/* eha_current_f32_e2_step_m0: prediction only; 365 operations per sample, 86 per call into 44 coefficients (state[OFF_COEF + 0]) */
 static void eha_current_f32_e2_coef_m0(const float *p, const float *q, const float *r, const float *lo, const float *hi, float *c) {
   (void)p; (void)q; (void)r; (void)lo; (void)hi; (void)c;
   const float v6 = p[2];
@@ -3890,7 +3922,7 @@ static inline int eha_current_f32_e2_step_m0(float *st, const float *y, const fl
   *nis = 0.0f;
   return 0;
 }
-/* eha_current_f32_e2_step_m1: x; 582 operations per sample, 87 per call into 45 coefficients */
+/* eha_current_f32_e2_step_m1: x; 582 operations per sample, 87 per call into 45 coefficients (state[OFF_COEF + 44]) */
 static void eha_current_f32_e2_coef_m1(const float *p, const float *q, const float *r, const float *lo, const float *hi, float *c) {
   (void)p; (void)q; (void)r; (void)lo; (void)hi; (void)c;
   const float v14 = q[0];
@@ -4673,7 +4705,7 @@ static inline int eha_current_f32_e2_step_m1(float *st, const float *y, const fl
   *nis = v674;
   return 0;
 }
-/* eha_current_f32_e2_step_m2: i_c; 733 operations per sample, 90 per call into 47 coefficients */
+/* eha_current_f32_e2_step_m2: i_c; 733 operations per sample, 90 per call into 47 coefficients (state[OFF_COEF + 89]) */
 static void eha_current_f32_e2_coef_m2(const float *p, const float *q, const float *r, const float *lo, const float *hi, float *c) {
   (void)p; (void)q; (void)r; (void)lo; (void)hi; (void)c;
   const float v10 = p[11];
@@ -5612,7 +5644,7 @@ static inline int eha_current_f32_e2_step_m2(float *st, const float *y, const fl
   *nis = v828;
   return 0;
 }
-/* eha_current_f32_e2_step_m3: x, i_c; 878 operations per sample, 91 per call into 48 coefficients */
+/* eha_current_f32_e2_step_m3: x, i_c; 878 operations per sample, 91 per call into 48 coefficients (state[OFF_COEF + 136]) */
 static void eha_current_f32_e2_coef_m3(const float *p, const float *q, const float *r, const float *lo, const float *hi, float *c) {
   (void)p; (void)q; (void)r; (void)lo; (void)hi; (void)c;
   const float v14 = q[0];
@@ -6699,33 +6731,34 @@ static inline int eha_current_f32_e2_step_m3(float *st, const float *y, const fl
   *nis = v976;
   return 0;
 }
-typedef struct { int have; float m0[44]; float m1[45]; float m2[47]; float m3[48]; } eha_current_f32_e2_coefs;
 static int eha_current_f32_e2_advance(float *st, const float *y, const float *p, const float *q,
-    const float *r, const float *lo, const float *hi, eha_current_f32_e2_coefs *cf, float *nu_row, float *nis) {
-  int mask = 0;
+    const float *r, const float *lo, const float *hi, float *nu_row, float *nis) {
+  int mask = 0, have;
   if (isfinite(y[0])) mask |= 1; else st[OFF_MISSING + 0] += 1.0f;
   if (isfinite(y[2])) mask |= 2; else st[OFF_MISSING + 2] += 1.0f;
-  if (!(cf->have >> mask & 1)) {
-    cf->have |= 1 << mask;
+  /* this subset's coefficients, computed at its first use with these inputs */
+  have = (int)st[OFF_COEF_HAVE];
+  if (!(have >> mask & 1)) {
     switch (mask) {
-      case 0: eha_current_f32_e2_coef_m0(p, q, r, lo, hi, cf->m0); break;
-      case 1: eha_current_f32_e2_coef_m1(p, q, r, lo, hi, cf->m1); break;
-      case 2: eha_current_f32_e2_coef_m2(p, q, r, lo, hi, cf->m2); break;
-      case 3: eha_current_f32_e2_coef_m3(p, q, r, lo, hi, cf->m3); break;
+      case 0: eha_current_f32_e2_coef_m0(p, q, r, lo, hi, st + OFF_COEF + 0); break;
+      case 1: eha_current_f32_e2_coef_m1(p, q, r, lo, hi, st + OFF_COEF + 44); break;
+      case 2: eha_current_f32_e2_coef_m2(p, q, r, lo, hi, st + OFF_COEF + 89); break;
+      case 3: eha_current_f32_e2_coef_m3(p, q, r, lo, hi, st + OFF_COEF + 136); break;
       default: break;
     }
+    st[OFF_COEF_HAVE] = (float)(have | 1 << mask);
   }
   switch (mask) {
-    case 0: return eha_current_f32_e2_step_m0(st, y, cf->m0, nu_row, nis);
-    case 1: return eha_current_f32_e2_step_m1(st, y, cf->m1, nu_row, nis);
-    case 2: return eha_current_f32_e2_step_m2(st, y, cf->m2, nu_row, nis);
-    case 3: return eha_current_f32_e2_step_m3(st, y, cf->m3, nu_row, nis);
+    case 0: return eha_current_f32_e2_step_m0(st, y, st + OFF_COEF + 0, nu_row, nis);
+    case 1: return eha_current_f32_e2_step_m1(st, y, st + OFF_COEF + 44, nu_row, nis);
+    case 2: return eha_current_f32_e2_step_m2(st, y, st + OFF_COEF + 89, nu_row, nis);
+    case 3: return eha_current_f32_e2_step_m3(st, y, st + OFF_COEF + 136, nu_row, nis);
     default: return 1;
   }
 }
 
 /* E3: measurements pm, i_c */
-/* eha_current_f32_e3_step_m0: prediction only; 365 operations per sample, 86 per call into 44 coefficients */
+/* eha_current_f32_e3_step_m0: prediction only; 365 operations per sample, 86 per call into 44 coefficients (state[OFF_COEF + 0]) */
 static void eha_current_f32_e3_coef_m0(const float *p, const float *q, const float *r, const float *lo, const float *hi, float *c) {
   (void)p; (void)q; (void)r; (void)lo; (void)hi; (void)c;
   const float v6 = p[2];
@@ -7288,7 +7321,7 @@ static inline int eha_current_f32_e3_step_m0(float *st, const float *y, const fl
   *nis = 0.0f;
   return 0;
 }
-/* eha_current_f32_e3_step_m1: pm; 578 operations per sample, 87 per call into 45 coefficients */
+/* eha_current_f32_e3_step_m1: pm; 578 operations per sample, 87 per call into 45 coefficients (state[OFF_COEF + 44]) */
 static void eha_current_f32_e3_coef_m1(const float *p, const float *q, const float *r, const float *lo, const float *hi, float *c) {
   (void)p; (void)q; (void)r; (void)lo; (void)hi; (void)c;
   const float v10 = p[5];
@@ -8067,7 +8100,7 @@ static inline int eha_current_f32_e3_step_m1(float *st, const float *y, const fl
   *nis = v669;
   return 0;
 }
-/* eha_current_f32_e3_step_m2: i_c; 733 operations per sample, 90 per call into 47 coefficients */
+/* eha_current_f32_e3_step_m2: i_c; 733 operations per sample, 90 per call into 47 coefficients (state[OFF_COEF + 89]) */
 static void eha_current_f32_e3_coef_m2(const float *p, const float *q, const float *r, const float *lo, const float *hi, float *c) {
   (void)p; (void)q; (void)r; (void)lo; (void)hi; (void)c;
   const float v10 = p[11];
@@ -9006,7 +9039,7 @@ static inline int eha_current_f32_e3_step_m2(float *st, const float *y, const fl
   *nis = v828;
   return 0;
 }
-/* eha_current_f32_e3_step_m3: pm, i_c; 1014 operations per sample, 91 per call into 48 coefficients */
+/* eha_current_f32_e3_step_m3: pm, i_c; 1014 operations per sample, 91 per call into 48 coefficients (state[OFF_COEF + 136]) */
 static void eha_current_f32_e3_coef_m3(const float *p, const float *q, const float *r, const float *lo, const float *hi, float *c) {
   (void)p; (void)q; (void)r; (void)lo; (void)hi; (void)c;
   const float v10 = p[5];
@@ -10229,33 +10262,31 @@ static inline int eha_current_f32_e3_step_m3(float *st, const float *y, const fl
   *nis = v1112;
   return 0;
 }
-typedef struct { int have; float m0[44]; float m1[45]; float m2[47]; float m3[48]; } eha_current_f32_e3_coefs;
 static int eha_current_f32_e3_advance(float *st, const float *y, const float *p, const float *q,
-    const float *r, const float *lo, const float *hi, eha_current_f32_e3_coefs *cf, float *nu_row, float *nis) {
-  int mask = 0;
+    const float *r, const float *lo, const float *hi, float *nu_row, float *nis) {
+  int mask = 0, have;
   if (isfinite(y[1])) mask |= 1; else st[OFF_MISSING + 1] += 1.0f;
   if (isfinite(y[2])) mask |= 2; else st[OFF_MISSING + 2] += 1.0f;
-  if (!(cf->have >> mask & 1)) {
-    cf->have |= 1 << mask;
+  /* this subset's coefficients, computed at its first use with these inputs */
+  have = (int)st[OFF_COEF_HAVE];
+  if (!(have >> mask & 1)) {
     switch (mask) {
-      case 0: eha_current_f32_e3_coef_m0(p, q, r, lo, hi, cf->m0); break;
-      case 1: eha_current_f32_e3_coef_m1(p, q, r, lo, hi, cf->m1); break;
-      case 2: eha_current_f32_e3_coef_m2(p, q, r, lo, hi, cf->m2); break;
-      case 3: eha_current_f32_e3_coef_m3(p, q, r, lo, hi, cf->m3); break;
+      case 0: eha_current_f32_e3_coef_m0(p, q, r, lo, hi, st + OFF_COEF + 0); break;
+      case 1: eha_current_f32_e3_coef_m1(p, q, r, lo, hi, st + OFF_COEF + 44); break;
+      case 2: eha_current_f32_e3_coef_m2(p, q, r, lo, hi, st + OFF_COEF + 89); break;
+      case 3: eha_current_f32_e3_coef_m3(p, q, r, lo, hi, st + OFF_COEF + 136); break;
       default: break;
     }
+    st[OFF_COEF_HAVE] = (float)(have | 1 << mask);
   }
   switch (mask) {
-    case 0: return eha_current_f32_e3_step_m0(st, y, cf->m0, nu_row, nis);
-    case 1: return eha_current_f32_e3_step_m1(st, y, cf->m1, nu_row, nis);
-    case 2: return eha_current_f32_e3_step_m2(st, y, cf->m2, nu_row, nis);
-    case 3: return eha_current_f32_e3_step_m3(st, y, cf->m3, nu_row, nis);
+    case 0: return eha_current_f32_e3_step_m0(st, y, st + OFF_COEF + 0, nu_row, nis);
+    case 1: return eha_current_f32_e3_step_m1(st, y, st + OFF_COEF + 44, nu_row, nis);
+    case 2: return eha_current_f32_e3_step_m2(st, y, st + OFF_COEF + 89, nu_row, nis);
+    case 3: return eha_current_f32_e3_step_m3(st, y, st + OFF_COEF + 136, nu_row, nis);
     default: return 1;
   }
 }
-
-/* the coefficients of every estimator and subset, computed at their first use in a call */
-typedef struct { eha_current_f32_e1_coefs c0; eha_current_f32_e2_coefs c1; eha_current_f32_e3_coefs c2; } bank_coefs;
 
 static int bank_loop(int n, const float *u, const float *y, const float *p,
     const float *q, const float *r, const float *lo, const float *hi, int active,
@@ -10264,11 +10295,9 @@ static int bank_loop(int n, const float *u, const float *y, const float *p,
     const float *fl_ref, const float *fl_thr, int n_on, int n_off, float warmup,
     unsigned char *flag_hist) {
   int k, e, j, stored = 0;
-  bank_coefs cf;
   const float on = (float)n_on, off = (float)n_off;
-  cf.c0.have = 0;
-  cf.c1.have = 0;
-  cf.c2.have = 0;
+  for (e = 0; e < NEST; ++e)
+    if (active >> e & 1) check_coef_key(state + (long)e * ST_LEN, p, q + e * NX, r + e * NY, lo, hi);
   for (k = 0; k < n; ++k) {
     const float *uk = u + (long)k * NU, *yk = y + (long)k * NY;
     long kg = (long)state[OFF_K];
@@ -10284,9 +10313,9 @@ static int bank_loop(int n, const float *u, const float *y, const float *p,
         } else if (st[OFF_STATUS] == 0.0f) {
           int bad = 1;
           switch (e) {
-        case 0: bad = eha_current_f32_e1_advance(st, yk, p, q + 0 * NX, r + 0 * NY, lo, hi, &cf.c0, nu_row, &nis); break;
-        case 1: bad = eha_current_f32_e2_advance(st, yk, p, q + 1 * NX, r + 1 * NY, lo, hi, &cf.c1, nu_row, &nis); break;
-        case 2: bad = eha_current_f32_e3_advance(st, yk, p, q + 2 * NX, r + 2 * NY, lo, hi, &cf.c2, nu_row, &nis); break;
+        case 0: bad = eha_current_f32_e1_advance(st, yk, p, q + 0 * NX, r + 0 * NY, lo, hi, nu_row, &nis); break;
+        case 1: bad = eha_current_f32_e2_advance(st, yk, p, q + 1 * NX, r + 1 * NY, lo, hi, nu_row, &nis); break;
+        case 2: bad = eha_current_f32_e3_advance(st, yk, p, q + 2 * NX, r + 2 * NY, lo, hi, nu_row, &nis); break;
           default: break;
           }
           if (bad) mark_diverged(st, STATUS_NONFINITE);

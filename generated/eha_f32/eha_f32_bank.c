@@ -27,7 +27,8 @@ static inline float ehafdd_sign(float x) { return x < 0.0f ? -1.0f : x > 0.0f ? 
 #define NEST 3
 #define NSTATE 3
 #define NPAR 2
-#define ST_LEN 45
+#define ST_LEN 194
+#define NP 11
 #define OFF_Z 0
 #define OFF_P 5
 #define OFF_W 30
@@ -41,6 +42,9 @@ static inline float ehafdd_sign(float x) { return x < 0.0f ? -1.0f : x > 0.0f ? 
 #define OFF_FLAG_RUN 39
 #define OFF_FLAG_RAW 41
 #define OFF_FLAG 43
+#define OFF_COEF_HAVE 45
+#define OFF_COEF_KEY 46
+#define OFF_COEF 74
 #define STATUS_NONFINITE 1
 #define STATUS_NOT_POSITIVE_DEFINITE 2
 
@@ -95,8 +99,35 @@ static int positive_definite(const float *P) {
   return 1;
 }
 
+/* The coefficients cached in an estimator's state hold for the inputs in its key (the
+ * constants, its q and r, the bounds); other inputs (or a fresh buffer) clear them. */
+static int same_reals(const float *a, const float *b, int n) {
+  int i, same = 1;
+  for (i = 0; i < n; ++i) same &= a[i] == b[i];
+  return same;
+}
+
+static void copy_reals(float *dst, const float *src, int n) {
+  int i;
+  for (i = 0; i < n; ++i) dst[i] = src[i];
+}
+
+static void check_coef_key(float *st, const float *p, const float *q, const float *r,
+    const float *lo, const float *hi) {
+  float *key = st + OFF_COEF_KEY;
+  if (st[OFF_COEF_HAVE] != 0.0f && same_reals(key, p, NP) && same_reals(key + NP, q, NX)
+      && same_reals(key + NP + NX, r, NY) && same_reals(key + NP + NX + NY, lo, NX)
+      && same_reals(key + NP + 2 * NX + NY, hi, NX)) return;
+  copy_reals(key, p, NP);
+  copy_reals(key + NP, q, NX);
+  copy_reals(key + NP + NX, r, NY);
+  copy_reals(key + NP + NX + NY, lo, NX);
+  copy_reals(key + NP + 2 * NX + NY, hi, NX);
+  st[OFF_COEF_HAVE] = 0.0f;
+}
+
 /* E1: measurements x, pm */
-/* eha_f32_e1_step_m0: prediction only; 213 operations per sample, 55 per call into 29 coefficients */
+/* eha_f32_e1_step_m0: prediction only; 213 operations per sample, 55 per call into 29 coefficients (state[OFF_COEF + 0]) */
 static void eha_f32_e1_coef_m0(const float *p, const float *q, const float *r, const float *lo, const float *hi, float *c) {
   (void)p; (void)q; (void)r; (void)lo; (void)hi; (void)c;
   const float v6 = p[2];
@@ -435,7 +466,7 @@ static inline int eha_f32_e1_step_m0(float *st, const float *y, const float *c, 
   *nis = 0.0f;
   return 0;
 }
-/* eha_f32_e1_step_m1: x; 340 operations per sample, 56 per call into 30 coefficients */
+/* eha_f32_e1_step_m1: x; 340 operations per sample, 56 per call into 30 coefficients (state[OFF_COEF + 29]) */
 static void eha_f32_e1_coef_m1(const float *p, const float *q, const float *r, const float *lo, const float *hi, float *c) {
   (void)p; (void)q; (void)r; (void)lo; (void)hi; (void)c;
   const float v14 = q[0];
@@ -904,7 +935,7 @@ static inline int eha_f32_e1_step_m1(float *st, const float *y, const float *c, 
   *nis = v401;
   return 0;
 }
-/* eha_f32_e1_step_m2: pm; 336 operations per sample, 56 per call into 30 coefficients */
+/* eha_f32_e1_step_m2: pm; 336 operations per sample, 56 per call into 30 coefficients (state[OFF_COEF + 59]) */
 static void eha_f32_e1_coef_m2(const float *p, const float *q, const float *r, const float *lo, const float *hi, float *c) {
   (void)p; (void)q; (void)r; (void)lo; (void)hi; (void)c;
   const float v10 = p[5];
@@ -1369,7 +1400,7 @@ static inline int eha_f32_e1_step_m2(float *st, const float *y, const float *c, 
   *nis = v396;
   return 0;
 }
-/* eha_f32_e1_step_m3: x, pm; 500 operations per sample, 57 per call into 31 coefficients */
+/* eha_f32_e1_step_m3: x, pm; 500 operations per sample, 57 per call into 31 coefficients (state[OFF_COEF + 89]) */
 static void eha_f32_e1_coef_m3(const float *p, const float *q, const float *r, const float *lo, const float *hi, float *c) {
   (void)p; (void)q; (void)r; (void)lo; (void)hi; (void)c;
   const float v14 = q[0];
@@ -2001,33 +2032,34 @@ static inline int eha_f32_e1_step_m3(float *st, const float *y, const float *c, 
   *nis = v561;
   return 0;
 }
-typedef struct { int have; float m0[29]; float m1[30]; float m2[30]; float m3[31]; } eha_f32_e1_coefs;
 static int eha_f32_e1_advance(float *st, const float *y, const float *p, const float *q,
-    const float *r, const float *lo, const float *hi, eha_f32_e1_coefs *cf, float *nu_row, float *nis) {
-  int mask = 0;
+    const float *r, const float *lo, const float *hi, float *nu_row, float *nis) {
+  int mask = 0, have;
   if (isfinite(y[0])) mask |= 1; else st[OFF_MISSING + 0] += 1.0f;
   if (isfinite(y[1])) mask |= 2; else st[OFF_MISSING + 1] += 1.0f;
-  if (!(cf->have >> mask & 1)) {
-    cf->have |= 1 << mask;
+  /* this subset's coefficients, computed at its first use with these inputs */
+  have = (int)st[OFF_COEF_HAVE];
+  if (!(have >> mask & 1)) {
     switch (mask) {
-      case 0: eha_f32_e1_coef_m0(p, q, r, lo, hi, cf->m0); break;
-      case 1: eha_f32_e1_coef_m1(p, q, r, lo, hi, cf->m1); break;
-      case 2: eha_f32_e1_coef_m2(p, q, r, lo, hi, cf->m2); break;
-      case 3: eha_f32_e1_coef_m3(p, q, r, lo, hi, cf->m3); break;
+      case 0: eha_f32_e1_coef_m0(p, q, r, lo, hi, st + OFF_COEF + 0); break;
+      case 1: eha_f32_e1_coef_m1(p, q, r, lo, hi, st + OFF_COEF + 29); break;
+      case 2: eha_f32_e1_coef_m2(p, q, r, lo, hi, st + OFF_COEF + 59); break;
+      case 3: eha_f32_e1_coef_m3(p, q, r, lo, hi, st + OFF_COEF + 89); break;
       default: break;
     }
+    st[OFF_COEF_HAVE] = (float)(have | 1 << mask);
   }
   switch (mask) {
-    case 0: return eha_f32_e1_step_m0(st, y, cf->m0, nu_row, nis);
-    case 1: return eha_f32_e1_step_m1(st, y, cf->m1, nu_row, nis);
-    case 2: return eha_f32_e1_step_m2(st, y, cf->m2, nu_row, nis);
-    case 3: return eha_f32_e1_step_m3(st, y, cf->m3, nu_row, nis);
+    case 0: return eha_f32_e1_step_m0(st, y, st + OFF_COEF + 0, nu_row, nis);
+    case 1: return eha_f32_e1_step_m1(st, y, st + OFF_COEF + 29, nu_row, nis);
+    case 2: return eha_f32_e1_step_m2(st, y, st + OFF_COEF + 59, nu_row, nis);
+    case 3: return eha_f32_e1_step_m3(st, y, st + OFF_COEF + 89, nu_row, nis);
     default: return 1;
   }
 }
 
 /* E2: measurements x */
-/* eha_f32_e2_step_m0: prediction only; 213 operations per sample, 55 per call into 29 coefficients */
+/* eha_f32_e2_step_m0: prediction only; 213 operations per sample, 55 per call into 29 coefficients (state[OFF_COEF + 0]) */
 static void eha_f32_e2_coef_m0(const float *p, const float *q, const float *r, const float *lo, const float *hi, float *c) {
   (void)p; (void)q; (void)r; (void)lo; (void)hi; (void)c;
   const float v6 = p[2];
@@ -2366,7 +2398,7 @@ static inline int eha_f32_e2_step_m0(float *st, const float *y, const float *c, 
   *nis = 0.0f;
   return 0;
 }
-/* eha_f32_e2_step_m1: x; 340 operations per sample, 56 per call into 30 coefficients */
+/* eha_f32_e2_step_m1: x; 340 operations per sample, 56 per call into 30 coefficients (state[OFF_COEF + 29]) */
 static void eha_f32_e2_coef_m1(const float *p, const float *q, const float *r, const float *lo, const float *hi, float *c) {
   (void)p; (void)q; (void)r; (void)lo; (void)hi; (void)c;
   const float v14 = q[0];
@@ -2835,28 +2867,29 @@ static inline int eha_f32_e2_step_m1(float *st, const float *y, const float *c, 
   *nis = v400;
   return 0;
 }
-typedef struct { int have; float m0[29]; float m1[30]; } eha_f32_e2_coefs;
 static int eha_f32_e2_advance(float *st, const float *y, const float *p, const float *q,
-    const float *r, const float *lo, const float *hi, eha_f32_e2_coefs *cf, float *nu_row, float *nis) {
-  int mask = 0;
+    const float *r, const float *lo, const float *hi, float *nu_row, float *nis) {
+  int mask = 0, have;
   if (isfinite(y[0])) mask |= 1; else st[OFF_MISSING + 0] += 1.0f;
-  if (!(cf->have >> mask & 1)) {
-    cf->have |= 1 << mask;
+  /* this subset's coefficients, computed at its first use with these inputs */
+  have = (int)st[OFF_COEF_HAVE];
+  if (!(have >> mask & 1)) {
     switch (mask) {
-      case 0: eha_f32_e2_coef_m0(p, q, r, lo, hi, cf->m0); break;
-      case 1: eha_f32_e2_coef_m1(p, q, r, lo, hi, cf->m1); break;
+      case 0: eha_f32_e2_coef_m0(p, q, r, lo, hi, st + OFF_COEF + 0); break;
+      case 1: eha_f32_e2_coef_m1(p, q, r, lo, hi, st + OFF_COEF + 29); break;
       default: break;
     }
+    st[OFF_COEF_HAVE] = (float)(have | 1 << mask);
   }
   switch (mask) {
-    case 0: return eha_f32_e2_step_m0(st, y, cf->m0, nu_row, nis);
-    case 1: return eha_f32_e2_step_m1(st, y, cf->m1, nu_row, nis);
+    case 0: return eha_f32_e2_step_m0(st, y, st + OFF_COEF + 0, nu_row, nis);
+    case 1: return eha_f32_e2_step_m1(st, y, st + OFF_COEF + 29, nu_row, nis);
     default: return 1;
   }
 }
 
 /* E3: measurements pm */
-/* eha_f32_e3_step_m0: prediction only; 213 operations per sample, 55 per call into 29 coefficients */
+/* eha_f32_e3_step_m0: prediction only; 213 operations per sample, 55 per call into 29 coefficients (state[OFF_COEF + 0]) */
 static void eha_f32_e3_coef_m0(const float *p, const float *q, const float *r, const float *lo, const float *hi, float *c) {
   (void)p; (void)q; (void)r; (void)lo; (void)hi; (void)c;
   const float v6 = p[2];
@@ -3195,7 +3228,7 @@ static inline int eha_f32_e3_step_m0(float *st, const float *y, const float *c, 
   *nis = 0.0f;
   return 0;
 }
-/* eha_f32_e3_step_m1: pm; 336 operations per sample, 56 per call into 30 coefficients */
+/* eha_f32_e3_step_m1: pm; 336 operations per sample, 56 per call into 30 coefficients (state[OFF_COEF + 29]) */
 static void eha_f32_e3_coef_m1(const float *p, const float *q, const float *r, const float *lo, const float *hi, float *c) {
   (void)p; (void)q; (void)r; (void)lo; (void)hi; (void)c;
   const float v10 = p[5];
@@ -3660,28 +3693,26 @@ static inline int eha_f32_e3_step_m1(float *st, const float *y, const float *c, 
   *nis = v395;
   return 0;
 }
-typedef struct { int have; float m0[29]; float m1[30]; } eha_f32_e3_coefs;
 static int eha_f32_e3_advance(float *st, const float *y, const float *p, const float *q,
-    const float *r, const float *lo, const float *hi, eha_f32_e3_coefs *cf, float *nu_row, float *nis) {
-  int mask = 0;
+    const float *r, const float *lo, const float *hi, float *nu_row, float *nis) {
+  int mask = 0, have;
   if (isfinite(y[1])) mask |= 1; else st[OFF_MISSING + 1] += 1.0f;
-  if (!(cf->have >> mask & 1)) {
-    cf->have |= 1 << mask;
+  /* this subset's coefficients, computed at its first use with these inputs */
+  have = (int)st[OFF_COEF_HAVE];
+  if (!(have >> mask & 1)) {
     switch (mask) {
-      case 0: eha_f32_e3_coef_m0(p, q, r, lo, hi, cf->m0); break;
-      case 1: eha_f32_e3_coef_m1(p, q, r, lo, hi, cf->m1); break;
+      case 0: eha_f32_e3_coef_m0(p, q, r, lo, hi, st + OFF_COEF + 0); break;
+      case 1: eha_f32_e3_coef_m1(p, q, r, lo, hi, st + OFF_COEF + 29); break;
       default: break;
     }
+    st[OFF_COEF_HAVE] = (float)(have | 1 << mask);
   }
   switch (mask) {
-    case 0: return eha_f32_e3_step_m0(st, y, cf->m0, nu_row, nis);
-    case 1: return eha_f32_e3_step_m1(st, y, cf->m1, nu_row, nis);
+    case 0: return eha_f32_e3_step_m0(st, y, st + OFF_COEF + 0, nu_row, nis);
+    case 1: return eha_f32_e3_step_m1(st, y, st + OFF_COEF + 29, nu_row, nis);
     default: return 1;
   }
 }
-
-/* the coefficients of every estimator and subset, computed at their first use in a call */
-typedef struct { eha_f32_e1_coefs c0; eha_f32_e2_coefs c1; eha_f32_e3_coefs c2; } bank_coefs;
 
 static int bank_loop(int n, const float *u, const float *y, const float *p,
     const float *q, const float *r, const float *lo, const float *hi, int active,
@@ -3690,11 +3721,9 @@ static int bank_loop(int n, const float *u, const float *y, const float *p,
     const float *fl_ref, const float *fl_thr, int n_on, int n_off, float warmup,
     unsigned char *flag_hist) {
   int k, e, j, stored = 0;
-  bank_coefs cf;
   const float on = (float)n_on, off = (float)n_off;
-  cf.c0.have = 0;
-  cf.c1.have = 0;
-  cf.c2.have = 0;
+  for (e = 0; e < NEST; ++e)
+    if (active >> e & 1) check_coef_key(state + (long)e * ST_LEN, p, q + e * NX, r + e * NY, lo, hi);
   for (k = 0; k < n; ++k) {
     const float *uk = u + (long)k * NU, *yk = y + (long)k * NY;
     long kg = (long)state[OFF_K];
@@ -3710,9 +3739,9 @@ static int bank_loop(int n, const float *u, const float *y, const float *p,
         } else if (st[OFF_STATUS] == 0.0f) {
           int bad = 1;
           switch (e) {
-        case 0: bad = eha_f32_e1_advance(st, yk, p, q + 0 * NX, r + 0 * NY, lo, hi, &cf.c0, nu_row, &nis); break;
-        case 1: bad = eha_f32_e2_advance(st, yk, p, q + 1 * NX, r + 1 * NY, lo, hi, &cf.c1, nu_row, &nis); break;
-        case 2: bad = eha_f32_e3_advance(st, yk, p, q + 2 * NX, r + 2 * NY, lo, hi, &cf.c2, nu_row, &nis); break;
+        case 0: bad = eha_f32_e1_advance(st, yk, p, q + 0 * NX, r + 0 * NY, lo, hi, nu_row, &nis); break;
+        case 1: bad = eha_f32_e2_advance(st, yk, p, q + 1 * NX, r + 1 * NY, lo, hi, nu_row, &nis); break;
+        case 2: bad = eha_f32_e3_advance(st, yk, p, q + 2 * NX, r + 2 * NY, lo, hi, nu_row, &nis); break;
           default: break;
           }
           if (bad) mark_diverged(st, STATUS_NONFINITE);

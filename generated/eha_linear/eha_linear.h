@@ -15,7 +15,7 @@
 #define EHA_LINEAR_NW 0
 #define EHA_LINEAR_NP 11
 #define EHA_LINEAR_NEST 3
-#define EHA_LINEAR_STATE_LEN 44
+#define EHA_LINEAR_STATE_LEN 173
 
 /* Run the bank over n samples (sample period 1e-05 s).
  *   u        (n, NU)   inputs at each sample, SI; a non-finite input sample is replaced by
@@ -29,8 +29,10 @@
  *   lo, hi   (NX)      bounds of the scaled state (parameters are clipped to them)
  *   active   bit mask of the estimators to run (bit e: estimator e)
  *   state    (NEST, STATE_LEN) carried state, in/out; see manifest "state_layout".  A fresh
- *            buffer holds z0, P0 and w0 with started = 0.  Sample k >= 1 predicts from sample
- *            k-1 with its input and updates with y[k]; the first sample only initialises.
+ *            buffer holds z0, P0 and w0 with started = 0 (and zeros elsewhere).  Sample k >= 1
+ *            predicts from sample k-1 with its input and updates with y[k]; the first sample
+ *            only initialises.  The buffer also caches the steps' coefficients (what depends
+ *            only on p, q, r, lo, hi), recomputed when those change.
  *   decim    store the estimate at every global sample index divisible by decim (0: none)
  *   z_hist   (n_out, NEST, NX), P_hist (n_out, NEST, NX, NX), nu_hist (n_out, NEST, NY),
  *   nis_hist (n_out, NEST): histories, each may be NULL; NaN after an estimator diverged.

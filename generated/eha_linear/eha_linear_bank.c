@@ -22,7 +22,8 @@ static inline double ehafdd_sign(double x) { return x < 0.0 ? -1.0 : x > 0.0 ? 1
 #define NEST 3
 #define NSTATE 3
 #define NPAR 2
-#define ST_LEN 44
+#define ST_LEN 173
+#define NP 11
 #define OFF_Z 0
 #define OFF_P 5
 #define OFF_W 30
@@ -36,6 +37,9 @@ static inline double ehafdd_sign(double x) { return x < 0.0 ? -1.0 : x > 0.0 ? 1
 #define OFF_FLAG_RUN 38
 #define OFF_FLAG_RAW 40
 #define OFF_FLAG 42
+#define OFF_COEF_HAVE 44
+#define OFF_COEF_KEY 45
+#define OFF_COEF 73
 #define STATUS_NONFINITE 1
 #define STATUS_NOT_POSITIVE_DEFINITE 2
 
@@ -90,8 +94,35 @@ static int positive_definite(const double *P) {
   return 1;
 }
 
+/* The coefficients cached in an estimator's state hold for the inputs in its key (the
+ * constants, its q and r, the bounds); other inputs (or a fresh buffer) clear them. */
+static int same_reals(const double *a, const double *b, int n) {
+  int i, same = 1;
+  for (i = 0; i < n; ++i) same &= a[i] == b[i];
+  return same;
+}
+
+static void copy_reals(double *dst, const double *src, int n) {
+  int i;
+  for (i = 0; i < n; ++i) dst[i] = src[i];
+}
+
+static void check_coef_key(double *st, const double *p, const double *q, const double *r,
+    const double *lo, const double *hi) {
+  double *key = st + OFF_COEF_KEY;
+  if (st[OFF_COEF_HAVE] != 0.0 && same_reals(key, p, NP) && same_reals(key + NP, q, NX)
+      && same_reals(key + NP + NX, r, NY) && same_reals(key + NP + NX + NY, lo, NX)
+      && same_reals(key + NP + 2 * NX + NY, hi, NX)) return;
+  copy_reals(key, p, NP);
+  copy_reals(key + NP, q, NX);
+  copy_reals(key + NP + NX, r, NY);
+  copy_reals(key + NP + NX + NY, lo, NX);
+  copy_reals(key + NP + 2 * NX + NY, hi, NX);
+  st[OFF_COEF_HAVE] = 0.0;
+}
+
 /* E1: measurements x, pm */
-/* eha_linear_e1_step_m0: prediction only; 152 operations per sample, 49 per call into 24 coefficients */
+/* eha_linear_e1_step_m0: prediction only; 152 operations per sample, 49 per call into 24 coefficients (state[OFF_COEF + 0]) */
 static void eha_linear_e1_coef_m0(const double *p, const double *q, const double *r, const double *lo, const double *hi, double *c) {
   (void)p; (void)q; (void)r; (void)lo; (void)hi; (void)c;
   const double v6 = p[2];
@@ -357,7 +388,7 @@ static inline int eha_linear_e1_step_m0(double *st, const double *y, const doubl
   *nis = 0.0;
   return 0;
 }
-/* eha_linear_e1_step_m1: x; 279 operations per sample, 50 per call into 25 coefficients */
+/* eha_linear_e1_step_m1: x; 279 operations per sample, 50 per call into 25 coefficients (state[OFF_COEF + 24]) */
 static void eha_linear_e1_coef_m1(const double *p, const double *q, const double *r, const double *lo, const double *hi, double *c) {
   (void)p; (void)q; (void)r; (void)lo; (void)hi; (void)c;
   const double v14 = q[0];
@@ -753,7 +784,7 @@ static inline int eha_linear_e1_step_m1(double *st, const double *y, const doubl
   *nis = v330;
   return 0;
 }
-/* eha_linear_e1_step_m2: pm; 275 operations per sample, 50 per call into 25 coefficients */
+/* eha_linear_e1_step_m2: pm; 275 operations per sample, 50 per call into 25 coefficients (state[OFF_COEF + 49]) */
 static void eha_linear_e1_coef_m2(const double *p, const double *q, const double *r, const double *lo, const double *hi, double *c) {
   (void)p; (void)q; (void)r; (void)lo; (void)hi; (void)c;
   const double v14 = p[3];
@@ -1145,7 +1176,7 @@ static inline int eha_linear_e1_step_m2(double *st, const double *y, const doubl
   *nis = v326;
   return 0;
 }
-/* eha_linear_e1_step_m3: x, pm; 439 operations per sample, 51 per call into 26 coefficients */
+/* eha_linear_e1_step_m3: x, pm; 439 operations per sample, 51 per call into 26 coefficients (state[OFF_COEF + 74]) */
 static void eha_linear_e1_coef_m3(const double *p, const double *q, const double *r, const double *lo, const double *hi, double *c) {
   (void)p; (void)q; (void)r; (void)lo; (void)hi; (void)c;
   const double v14 = q[0];
@@ -1704,33 +1735,34 @@ static inline int eha_linear_e1_step_m3(double *st, const double *y, const doubl
   *nis = v491;
   return 0;
 }
-typedef struct { int have; double m0[24]; double m1[25]; double m2[25]; double m3[26]; } eha_linear_e1_coefs;
 static int eha_linear_e1_advance(double *st, const double *y, const double *p, const double *q,
-    const double *r, const double *lo, const double *hi, eha_linear_e1_coefs *cf, double *nu_row, double *nis) {
-  int mask = 0;
+    const double *r, const double *lo, const double *hi, double *nu_row, double *nis) {
+  int mask = 0, have;
   if (isfinite(y[0])) mask |= 1; else st[OFF_MISSING + 0] += 1.0;
   if (isfinite(y[1])) mask |= 2; else st[OFF_MISSING + 1] += 1.0;
-  if (!(cf->have >> mask & 1)) {
-    cf->have |= 1 << mask;
+  /* this subset's coefficients, computed at its first use with these inputs */
+  have = (int)st[OFF_COEF_HAVE];
+  if (!(have >> mask & 1)) {
     switch (mask) {
-      case 0: eha_linear_e1_coef_m0(p, q, r, lo, hi, cf->m0); break;
-      case 1: eha_linear_e1_coef_m1(p, q, r, lo, hi, cf->m1); break;
-      case 2: eha_linear_e1_coef_m2(p, q, r, lo, hi, cf->m2); break;
-      case 3: eha_linear_e1_coef_m3(p, q, r, lo, hi, cf->m3); break;
+      case 0: eha_linear_e1_coef_m0(p, q, r, lo, hi, st + OFF_COEF + 0); break;
+      case 1: eha_linear_e1_coef_m1(p, q, r, lo, hi, st + OFF_COEF + 24); break;
+      case 2: eha_linear_e1_coef_m2(p, q, r, lo, hi, st + OFF_COEF + 49); break;
+      case 3: eha_linear_e1_coef_m3(p, q, r, lo, hi, st + OFF_COEF + 74); break;
       default: break;
     }
+    st[OFF_COEF_HAVE] = (double)(have | 1 << mask);
   }
   switch (mask) {
-    case 0: return eha_linear_e1_step_m0(st, y, cf->m0, nu_row, nis);
-    case 1: return eha_linear_e1_step_m1(st, y, cf->m1, nu_row, nis);
-    case 2: return eha_linear_e1_step_m2(st, y, cf->m2, nu_row, nis);
-    case 3: return eha_linear_e1_step_m3(st, y, cf->m3, nu_row, nis);
+    case 0: return eha_linear_e1_step_m0(st, y, st + OFF_COEF + 0, nu_row, nis);
+    case 1: return eha_linear_e1_step_m1(st, y, st + OFF_COEF + 24, nu_row, nis);
+    case 2: return eha_linear_e1_step_m2(st, y, st + OFF_COEF + 49, nu_row, nis);
+    case 3: return eha_linear_e1_step_m3(st, y, st + OFF_COEF + 74, nu_row, nis);
     default: return 1;
   }
 }
 
 /* E2: measurements x */
-/* eha_linear_e2_step_m0: prediction only; 152 operations per sample, 49 per call into 24 coefficients */
+/* eha_linear_e2_step_m0: prediction only; 152 operations per sample, 49 per call into 24 coefficients (state[OFF_COEF + 0]) */
 static void eha_linear_e2_coef_m0(const double *p, const double *q, const double *r, const double *lo, const double *hi, double *c) {
   (void)p; (void)q; (void)r; (void)lo; (void)hi; (void)c;
   const double v6 = p[2];
@@ -1996,7 +2028,7 @@ static inline int eha_linear_e2_step_m0(double *st, const double *y, const doubl
   *nis = 0.0;
   return 0;
 }
-/* eha_linear_e2_step_m1: x; 279 operations per sample, 50 per call into 25 coefficients */
+/* eha_linear_e2_step_m1: x; 279 operations per sample, 50 per call into 25 coefficients (state[OFF_COEF + 24]) */
 static void eha_linear_e2_coef_m1(const double *p, const double *q, const double *r, const double *lo, const double *hi, double *c) {
   (void)p; (void)q; (void)r; (void)lo; (void)hi; (void)c;
   const double v14 = q[0];
@@ -2392,28 +2424,29 @@ static inline int eha_linear_e2_step_m1(double *st, const double *y, const doubl
   *nis = v329;
   return 0;
 }
-typedef struct { int have; double m0[24]; double m1[25]; } eha_linear_e2_coefs;
 static int eha_linear_e2_advance(double *st, const double *y, const double *p, const double *q,
-    const double *r, const double *lo, const double *hi, eha_linear_e2_coefs *cf, double *nu_row, double *nis) {
-  int mask = 0;
+    const double *r, const double *lo, const double *hi, double *nu_row, double *nis) {
+  int mask = 0, have;
   if (isfinite(y[0])) mask |= 1; else st[OFF_MISSING + 0] += 1.0;
-  if (!(cf->have >> mask & 1)) {
-    cf->have |= 1 << mask;
+  /* this subset's coefficients, computed at its first use with these inputs */
+  have = (int)st[OFF_COEF_HAVE];
+  if (!(have >> mask & 1)) {
     switch (mask) {
-      case 0: eha_linear_e2_coef_m0(p, q, r, lo, hi, cf->m0); break;
-      case 1: eha_linear_e2_coef_m1(p, q, r, lo, hi, cf->m1); break;
+      case 0: eha_linear_e2_coef_m0(p, q, r, lo, hi, st + OFF_COEF + 0); break;
+      case 1: eha_linear_e2_coef_m1(p, q, r, lo, hi, st + OFF_COEF + 24); break;
       default: break;
     }
+    st[OFF_COEF_HAVE] = (double)(have | 1 << mask);
   }
   switch (mask) {
-    case 0: return eha_linear_e2_step_m0(st, y, cf->m0, nu_row, nis);
-    case 1: return eha_linear_e2_step_m1(st, y, cf->m1, nu_row, nis);
+    case 0: return eha_linear_e2_step_m0(st, y, st + OFF_COEF + 0, nu_row, nis);
+    case 1: return eha_linear_e2_step_m1(st, y, st + OFF_COEF + 24, nu_row, nis);
     default: return 1;
   }
 }
 
 /* E3: measurements pm */
-/* eha_linear_e3_step_m0: prediction only; 152 operations per sample, 49 per call into 24 coefficients */
+/* eha_linear_e3_step_m0: prediction only; 152 operations per sample, 49 per call into 24 coefficients (state[OFF_COEF + 0]) */
 static void eha_linear_e3_coef_m0(const double *p, const double *q, const double *r, const double *lo, const double *hi, double *c) {
   (void)p; (void)q; (void)r; (void)lo; (void)hi; (void)c;
   const double v6 = p[2];
@@ -2679,7 +2712,7 @@ static inline int eha_linear_e3_step_m0(double *st, const double *y, const doubl
   *nis = 0.0;
   return 0;
 }
-/* eha_linear_e3_step_m1: pm; 275 operations per sample, 50 per call into 25 coefficients */
+/* eha_linear_e3_step_m1: pm; 275 operations per sample, 50 per call into 25 coefficients (state[OFF_COEF + 24]) */
 static void eha_linear_e3_coef_m1(const double *p, const double *q, const double *r, const double *lo, const double *hi, double *c) {
   (void)p; (void)q; (void)r; (void)lo; (void)hi; (void)c;
   const double v14 = p[3];
@@ -3071,28 +3104,26 @@ static inline int eha_linear_e3_step_m1(double *st, const double *y, const doubl
   *nis = v325;
   return 0;
 }
-typedef struct { int have; double m0[24]; double m1[25]; } eha_linear_e3_coefs;
 static int eha_linear_e3_advance(double *st, const double *y, const double *p, const double *q,
-    const double *r, const double *lo, const double *hi, eha_linear_e3_coefs *cf, double *nu_row, double *nis) {
-  int mask = 0;
+    const double *r, const double *lo, const double *hi, double *nu_row, double *nis) {
+  int mask = 0, have;
   if (isfinite(y[1])) mask |= 1; else st[OFF_MISSING + 1] += 1.0;
-  if (!(cf->have >> mask & 1)) {
-    cf->have |= 1 << mask;
+  /* this subset's coefficients, computed at its first use with these inputs */
+  have = (int)st[OFF_COEF_HAVE];
+  if (!(have >> mask & 1)) {
     switch (mask) {
-      case 0: eha_linear_e3_coef_m0(p, q, r, lo, hi, cf->m0); break;
-      case 1: eha_linear_e3_coef_m1(p, q, r, lo, hi, cf->m1); break;
+      case 0: eha_linear_e3_coef_m0(p, q, r, lo, hi, st + OFF_COEF + 0); break;
+      case 1: eha_linear_e3_coef_m1(p, q, r, lo, hi, st + OFF_COEF + 24); break;
       default: break;
     }
+    st[OFF_COEF_HAVE] = (double)(have | 1 << mask);
   }
   switch (mask) {
-    case 0: return eha_linear_e3_step_m0(st, y, cf->m0, nu_row, nis);
-    case 1: return eha_linear_e3_step_m1(st, y, cf->m1, nu_row, nis);
+    case 0: return eha_linear_e3_step_m0(st, y, st + OFF_COEF + 0, nu_row, nis);
+    case 1: return eha_linear_e3_step_m1(st, y, st + OFF_COEF + 24, nu_row, nis);
     default: return 1;
   }
 }
-
-/* the coefficients of every estimator and subset, computed at their first use in a call */
-typedef struct { eha_linear_e1_coefs c0; eha_linear_e2_coefs c1; eha_linear_e3_coefs c2; } bank_coefs;
 
 static int bank_loop(int n, const double *u, const double *y, const double *p,
     const double *q, const double *r, const double *lo, const double *hi, int active,
@@ -3101,11 +3132,9 @@ static int bank_loop(int n, const double *u, const double *y, const double *p,
     const double *fl_ref, const double *fl_thr, int n_on, int n_off, double warmup,
     unsigned char *flag_hist) {
   int k, e, j, stored = 0;
-  bank_coefs cf;
   const double on = (double)n_on, off = (double)n_off;
-  cf.c0.have = 0;
-  cf.c1.have = 0;
-  cf.c2.have = 0;
+  for (e = 0; e < NEST; ++e)
+    if (active >> e & 1) check_coef_key(state + (long)e * ST_LEN, p, q + e * NX, r + e * NY, lo, hi);
   for (k = 0; k < n; ++k) {
     const double *uk = u + (long)k * NU, *yk = y + (long)k * NY;
     long kg = (long)state[OFF_K];
@@ -3121,9 +3150,9 @@ static int bank_loop(int n, const double *u, const double *y, const double *p,
         } else if (st[OFF_STATUS] == 0.0) {
           int bad = 1;
           switch (e) {
-        case 0: bad = eha_linear_e1_advance(st, yk, p, q + 0 * NX, r + 0 * NY, lo, hi, &cf.c0, nu_row, &nis); break;
-        case 1: bad = eha_linear_e2_advance(st, yk, p, q + 1 * NX, r + 1 * NY, lo, hi, &cf.c1, nu_row, &nis); break;
-        case 2: bad = eha_linear_e3_advance(st, yk, p, q + 2 * NX, r + 2 * NY, lo, hi, &cf.c2, nu_row, &nis); break;
+        case 0: bad = eha_linear_e1_advance(st, yk, p, q + 0 * NX, r + 0 * NY, lo, hi, nu_row, &nis); break;
+        case 1: bad = eha_linear_e2_advance(st, yk, p, q + 1 * NX, r + 1 * NY, lo, hi, nu_row, &nis); break;
+        case 2: bad = eha_linear_e3_advance(st, yk, p, q + 2 * NX, r + 2 * NY, lo, hi, nu_row, &nis); break;
           default: break;
           }
           if (bad) mark_diverged(st, STATUS_NONFINITE);

@@ -1,0 +1,141 @@
+"""``ehafdd bench --campaign``: the shipped 1,000-run campaign on one worker, the local pool and a
+local Dask cluster, in the same run (minutes: off by default).
+
+Each executor runs the whole campaign into a fresh folder (``run_campaign``, no progress bar); the
+row reports each one's wall time (``wall_time_s``: plan, runs, summary, figures; and
+``runs_wall_time_s``: the runs alone), the efficiency of ``n`` workers against one,
+``T_1 / (n T_n)`` of the runs, Dask against the pool, and whether ``summary.json`` is byte-identical
+across the three once ``run_info`` (executor, times, host) is removed.  ``--quick`` runs the
+40-run ``examples/campaign-small.toml`` instead.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import time
+from pathlib import Path
+
+FULL_FILE = "campaign-1000.toml"
+QUICK_FILE = "campaign-small.toml"
+WORKERS = 2
+TARGETS = {   # name: (comparison, goal, unit, description)
+    "campaign_pool_s": ("<=", 20.0, "s", "1,000-run campaign, --workers 2"),
+    "campaign_dask_efficiency": (">=", 0.9, "", "Dask, 2 workers, against one worker"),
+    "campaign_dask_to_pool": ("<=", 1.1, "x", "Dask against the local pool"),
+}
+
+
+def examples_dir() -> Path | None:
+    """``examples/`` of the source checkout (or ``$EHAFDD_EXAMPLES_DIR``), None if absent."""
+    env = os.environ.get("EHAFDD_EXAMPLES_DIR")
+    folder = Path(env) if env else Path(__file__).resolve().parent.parent / "examples"
+    return folder if folder.is_dir() else None
+
+
+def _comparable(folder: Path) -> str:
+    summary = json.loads((folder / "summary.json").read_text())
+    summary.pop("run_info", None)
+    return json.dumps(summary, sort_keys=True)
+
+
+def time_campaigns(quick: bool = False, workers: int = WORKERS) -> dict:
+    """Run the campaign serially, on the pool and on a local Dask cluster; the campaign row."""
+    from .contract.loader import load_manifest
+    from .io.campaign_file import load_campaign, plan_runs
+    from .studies.campaign import run_campaign
+
+    folder = examples_dir()
+    name = QUICK_FILE if quick else FULL_FILE
+    if folder is None or not (folder / name).is_file():
+        return {"available": False, "reason": f"examples/{name} not found (run from a source "
+                                              "checkout or set EHAFDD_EXAMPLES_DIR)"}
+    camp = load_campaign(folder / name)
+    out: dict = {"available": True, "file": f"examples/{name}", "workers": workers,
+                 "load_average_before": list(os.getloadavg())}
+    with tempfile.TemporaryDirectory(prefix="ehafdd-bench-campaign-") as tmp_s:
+        tmp = Path(tmp_s)
+        runs = {}
+        info = run_campaign(camp, tmp / "serial", workers=1, progress=False)["run_info"]
+        runs["serial"] = info
+        info = run_campaign(camp, tmp / "pool", workers=workers, progress=False)["run_info"]
+        runs["pool"] = info
+        try:
+            from distributed import LocalCluster
+        except ImportError as exc:                     # pragma: no cover - a test dependency
+            runs["dask"] = None
+            out["dask_reason"] = f"dask.distributed is not installed: {exc}"
+        else:
+            t0 = time.perf_counter()
+            with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                              dashboard_address=None) as cluster:
+                out["dask_cluster_start_s"] = time.perf_counter() - t0
+                info = run_campaign(camp, tmp / "dask", scheduler=cluster.scheduler_address,
+                                    progress=False)["run_info"]
+            runs["dask"] = info
+        texts = {k: _comparable(tmp / k) for k, v in runs.items() if v is not None}
+        out["summaries_identical"] = len(set(texts.values())) == 1
+        out["compared"] = sorted(texts)
+    out["load_average_after"] = list(os.getloadavg())
+    plan = plan_runs(camp)
+    T = load_manifest(camp.model)["T"]
+    out["runs"] = len(plan)
+    out["samples"] = sum(int(round(s["scenario"]["duration_s"] / T)) + 1 for s in plan)
+    out["executors"] = {k: None if v is None else {
+        "executor": v["executor"], "workers": v["workers"], "chunk": v.get("chunk"),
+        "wall_s": v["wall_time_s"], "runs_s": v["runs_wall_time_s"]} for k, v in runs.items()}
+    t1 = runs["serial"]["runs_wall_time_s"]
+    for k in ("pool", "dask"):
+        v = runs.get(k)
+        out[f"{k}_efficiency"] = None if v is None else t1 / (workers * v["runs_wall_time_s"])
+    out["dask_to_pool"] = (None if runs.get("dask") is None else
+                           runs["dask"]["runs_wall_time_s"] / runs["pool"]["runs_wall_time_s"])
+    return out
+
+
+def add_campaign_row(res: dict, quick: bool) -> dict:
+    """Time the campaigns and add their row and targets to the bench result ``res``."""
+    row = time_campaigns(quick)
+    res["campaign"] = row
+    if not row["available"]:
+        return res
+    res["campaign_pool_s"] = row["executors"]["pool"]["wall_s"]
+    res["campaign_dask_efficiency"] = row["dask_efficiency"]
+    res["campaign_dask_to_pool"] = row["dask_to_pool"]
+    for key, (op, goal, unit, text) in TARGETS.items():
+        value = res.get(key)
+        met = None if (value is None or quick) else (value <= goal if op == "<=" else
+                                                     value >= goal)
+        res["targets"].append({"name": key, "description": text, "goal": f"{op} {goal:g} {unit}",
+                               "measured": value, "unit": unit, "met": met,
+                               "note": "not checked: --quick runs the 40-run campaign"
+                               if quick else None})
+    if not row["summaries_identical"]:
+        res["all_agree"] = False
+        res["disagree"] = res.get("disagree", []) + ["campaign summaries"]
+    return res
+
+
+def format_campaign(row: dict | None) -> list[str]:
+    """The campaign row of the printed report."""
+    if not row:
+        return []
+    if not row["available"]:
+        return [f"campaign: n/a ({row['reason']})"]
+    lines = [f"campaign {row['file']} ({row['runs']:,} runs, {row['samples']:,} samples), "
+             f"load average {row['load_average_before'][0]:.1f} before, "
+             f"{row['load_average_after'][0]:.1f} after:"]
+    for k, v in row["executors"].items():
+        if v is None:
+            lines.append(f"  {k:<7} n/a ({row.get('dask_reason')})")
+            continue
+        eff = row.get(f"{k}_efficiency")
+        lines.append(f"  {k:<7} {v['executor']:<13} {v['workers']} worker(s): "
+                     f"{v['wall_s']:.2f} s wall ({v['runs_s']:.2f} s of runs)"
+                     + (f", efficiency {eff:.2f} against one worker" if eff is not None else ""))
+    if row.get("dask_to_pool") is not None:
+        lines.append(f"  Dask / pool: {row['dask_to_pool']:.2f}x; summaries (minus run_info) "
+                     f"{'identical' if row['summaries_identical'] else 'DIFFER'} across "
+                     f"{', '.join(row['compared'])}")
+    return lines
