@@ -15,7 +15,7 @@
 #define EHA_LINEAR_NW 0
 #define EHA_LINEAR_NP 11
 #define EHA_LINEAR_NEST 3
-#define EHA_LINEAR_STATE_LEN 173
+#define EHA_LINEAR_STATE_LEN 187
 
 /* Run the bank over n samples (sample period 1e-05 s).
  *   u        (n, NU)   inputs at each sample, SI; a non-finite input sample is replaced by

@@ -22,7 +22,7 @@ static inline double ehafdd_sign(double x) { return x < 0.0 ? -1.0 : x > 0.0 ? 1
 #define NEST 3
 #define NSTATE 3
 #define NPAR 2
-#define ST_LEN 173
+#define ST_LEN 187
 #define NP 11
 #define OFF_Z 0
 #define OFF_P 5
@@ -39,7 +39,7 @@ static inline double ehafdd_sign(double x) { return x < 0.0 ? -1.0 : x > 0.0 ? 1
 #define OFF_FLAG 42
 #define OFF_COEF_HAVE 44
 #define OFF_COEF_KEY 45
-#define OFF_COEF 73
+#define OFF_COEF 87
 #define STATUS_NONFINITE 1
 #define STATUS_NOT_POSITIVE_DEFINITE 2
 
@@ -94,31 +94,98 @@ static int positive_definite(const double *P) {
   return 1;
 }
 
-/* The coefficients cached in an estimator's state hold for the inputs in its key (the
- * constants, its q and r, the bounds); other inputs (or a fresh buffer) clear them. */
-static int same_reals(const double *a, const double *b, int n) {
-  int i, same = 1;
-  for (i = 0; i < n; ++i) same &= a[i] == b[i];
-  return same;
-}
-
-static void copy_reals(double *dst, const double *src, int n) {
-  int i;
-  for (i = 0; i < n; ++i) dst[i] = src[i];
-}
-
-static void check_coef_key(double *st, const double *p, const double *q, const double *r,
-    const double *lo, const double *hi) {
-  double *key = st + OFF_COEF_KEY;
-  if (st[OFF_COEF_HAVE] != 0.0 && same_reals(key, p, NP) && same_reals(key + NP, q, NX)
-      && same_reals(key + NP + NX, r, NY) && same_reals(key + NP + NX + NY, lo, NX)
-      && same_reals(key + NP + 2 * NX + NY, hi, NX)) return;
-  copy_reals(key, p, NP);
-  copy_reals(key + NP, q, NX);
-  copy_reals(key + NP + NX, r, NY);
-  copy_reals(key + NP + NX + NY, lo, NX);
-  copy_reals(key + NP + 2 * NX + NY, hi, NX);
-  st[OFF_COEF_HAVE] = 0.0;
+/* The coefficients cached in the state hold for the inputs in the key (kept in estimator
+ * 0's row: the constants, q and r of every estimator, the bounds); other inputs clear
+ * every estimator's coefficients.  A fresh (zero) buffer has none. */
+static void check_coef_key(double *state, const double *p, const double *q,
+    const double *r, const double *lo, const double *hi) {
+  double *key = state + OFF_COEF_KEY;
+  int e;
+  if (key[0] == p[0] &&
+      key[1] == p[1] &&
+      key[2] == p[2] &&
+      key[3] == p[3] &&
+      key[4] == p[4] &&
+      key[5] == p[5] &&
+      key[6] == p[6] &&
+      key[7] == p[7] &&
+      key[8] == p[8] &&
+      key[9] == p[9] &&
+      key[10] == p[10] &&
+      key[11] == q[0] &&
+      key[12] == q[1] &&
+      key[13] == q[2] &&
+      key[14] == q[3] &&
+      key[15] == q[4] &&
+      key[16] == q[5] &&
+      key[17] == q[6] &&
+      key[18] == q[7] &&
+      key[19] == q[8] &&
+      key[20] == q[9] &&
+      key[21] == q[10] &&
+      key[22] == q[11] &&
+      key[23] == q[12] &&
+      key[24] == q[13] &&
+      key[25] == q[14] &&
+      key[26] == r[0] &&
+      key[27] == r[1] &&
+      key[28] == r[2] &&
+      key[29] == r[3] &&
+      key[30] == r[4] &&
+      key[31] == r[5] &&
+      key[32] == lo[0] &&
+      key[33] == lo[1] &&
+      key[34] == lo[2] &&
+      key[35] == lo[3] &&
+      key[36] == lo[4] &&
+      key[37] == hi[0] &&
+      key[38] == hi[1] &&
+      key[39] == hi[2] &&
+      key[40] == hi[3] &&
+      key[41] == hi[4]) return;
+  key[0] = p[0];
+  key[1] = p[1];
+  key[2] = p[2];
+  key[3] = p[3];
+  key[4] = p[4];
+  key[5] = p[5];
+  key[6] = p[6];
+  key[7] = p[7];
+  key[8] = p[8];
+  key[9] = p[9];
+  key[10] = p[10];
+  key[11] = q[0];
+  key[12] = q[1];
+  key[13] = q[2];
+  key[14] = q[3];
+  key[15] = q[4];
+  key[16] = q[5];
+  key[17] = q[6];
+  key[18] = q[7];
+  key[19] = q[8];
+  key[20] = q[9];
+  key[21] = q[10];
+  key[22] = q[11];
+  key[23] = q[12];
+  key[24] = q[13];
+  key[25] = q[14];
+  key[26] = r[0];
+  key[27] = r[1];
+  key[28] = r[2];
+  key[29] = r[3];
+  key[30] = r[4];
+  key[31] = r[5];
+  key[32] = lo[0];
+  key[33] = lo[1];
+  key[34] = lo[2];
+  key[35] = lo[3];
+  key[36] = lo[4];
+  key[37] = hi[0];
+  key[38] = hi[1];
+  key[39] = hi[2];
+  key[40] = hi[3];
+  key[41] = hi[4];
+  for (e = 0; e < NEST; ++e) state[(long)e * ST_LEN + OFF_COEF_HAVE] = 0.0;
 }
 
 /* E1: measurements x, pm */
@@ -3133,8 +3200,7 @@ static int bank_loop(int n, const double *u, const double *y, const double *p,
     unsigned char *flag_hist) {
   int k, e, j, stored = 0;
   const double on = (double)n_on, off = (double)n_off;
-  for (e = 0; e < NEST; ++e)
-    if (active >> e & 1) check_coef_key(state + (long)e * ST_LEN, p, q + e * NX, r + e * NY, lo, hi);
+  check_coef_key(state, p, q, r, lo, hi);
   for (k = 0; k < n; ++k) {
     const double *uk = u + (long)k * NU, *yk = y + (long)k * NY;
     long kg = (long)state[OFF_K];

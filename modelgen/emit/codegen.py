@@ -155,8 +155,10 @@ def coef_length(emitted: dict) -> int:
 
 
 def coef_key_length(spec: ModelSpec) -> int:
-    """The inputs the coefficients derive from: p, this estimator's q and r, lo, hi."""
-    return len(spec.constants) + 3 * spec.n_x + len(spec.measurements)
+    """The inputs the coefficients derive from: p, q and r of every estimator, lo, hi (the key
+    is kept in estimator 0's row; the other rows leave the space unused)."""
+    return (len(spec.constants) + len(spec.bank) * (spec.n_x + len(spec.measurements))
+            + 2 * spec.n_x)
 
 
 def state_layout(spec: ModelSpec, n_coef: int = 0) -> dict[str, int]:
@@ -247,7 +249,7 @@ def _bank_source(spec: ModelSpec, emitted: dict) -> str:
     out.append("")
     out.append(_HELPERS)
     out.append(positive_definite_source(n_x))
-    out.append(_COEF_KEY)
+    out.append(coef_key_source(spec))
     cases = []
     for ei, e in enumerate(spec.bank):
         idx = measurement_indices(spec, e)
@@ -303,33 +305,32 @@ static void mark_diverged(double *st, int bit) {
 """
 
 
-_COEF_KEY = r"""/* The coefficients cached in an estimator's state hold for the inputs in its key (the
- * constants, its q and r, the bounds); other inputs (or a fresh buffer) clear them. */
-static int same_reals(const double *a, const double *b, int n) {
-  int i, same = 1;
-  for (i = 0; i < n; ++i) same &= a[i] == b[i];
-  return same;
-}
-
-static void copy_reals(double *dst, const double *src, int n) {
-  int i;
-  for (i = 0; i < n; ++i) dst[i] = src[i];
-}
-
-static void check_coef_key(double *st, const double *p, const double *q, const double *r,
-    const double *lo, const double *hi) {
-  double *key = st + OFF_COEF_KEY;
-  if (st[OFF_COEF_HAVE] != 0.0 && same_reals(key, p, NP) && same_reals(key + NP, q, NX)
-      && same_reals(key + NP + NX, r, NY) && same_reals(key + NP + NX + NY, lo, NX)
-      && same_reals(key + NP + 2 * NX + NY, hi, NX)) return;
-  copy_reals(key, p, NP);
-  copy_reals(key + NP, q, NX);
-  copy_reals(key + NP + NX, r, NY);
-  copy_reals(key + NP + NX + NY, lo, NX);
-  copy_reals(key + NP + 2 * NX + NY, hi, NX);
-  st[OFF_COEF_HAVE] = 0.0;
-}
-"""
+def coef_key_source(spec: ModelSpec) -> str:
+    """``check_coef_key``: keep the cached coefficients only while the inputs they derive from are
+    the ones in the key (one compare per input, written out: the exported step calls the bank once
+    per sample, so this runs at every sample there)."""
+    n_x, n_y, n_e = spec.n_x, len(spec.measurements), len(spec.bank)
+    parts = [("p", len(spec.constants)), ("q", n_e * n_x), ("r", n_e * n_y), ("lo", n_x),
+             ("hi", n_x)]
+    compares, copies, off = [], [], 0
+    for name, n in parts:
+        for i in range(n):
+            compares.append(f"key[{off + i}] == {name}[{i}]")
+            copies.append(f"  key[{off + i}] = {name}[{i}];")
+        off += n
+    chain = " &&\n      ".join(compares)
+    return "\n".join([
+        "/* The coefficients cached in the state hold for the inputs in the key (kept in estimator",
+        " * 0's row: the constants, q and r of every estimator, the bounds); other inputs clear",
+        " * every estimator's coefficients.  A fresh (zero) buffer has none. */",
+        "static void check_coef_key(double *state, const double *p, const double *q,",
+        "    const double *r, const double *lo, const double *hi) {",
+        "  double *key = state + OFF_COEF_KEY;",
+        "  int e;",
+        f"  if ({chain}) return;",
+        *copies,
+        "  for (e = 0; e < NEST; ++e) state[(long)e * ST_LEN + OFF_COEF_HAVE] = 0.0;",
+        "}", ""])
 
 
 def positive_definite_source(n: int) -> str:
@@ -367,8 +368,7 @@ def _bank_run(spec: ModelSpec, cases: list[str]) -> str:
              "    unsigned char *flag_hist) {",
              "  int k, e, j, stored = 0;",
              "  const double on = (double)n_on, off = (double)n_off;",
-             "  for (e = 0; e < NEST; ++e)",
-             "    if (active >> e & 1) check_coef_key(state + (long)e * ST_LEN, p, q + e * NX, r + e * NY, lo, hi);",
+             "  check_coef_key(state, p, q, r, lo, hi);",
              "  for (k = 0; k < n; ++k) {",
              "    const double *uk = u + (long)k * NU, *yk = y + (long)k * NY;",
              "    long kg = (long)state[OFF_K];",

@@ -147,3 +147,23 @@ def test_positive_definite_test_agrees_with_numpy_cholesky(needs_cc):
         expected = 0 if pd else bank.manifest["status_bits"]["not_positive_definite"]
         assert np.all(run.status == expected), (trial, eig, run.status)
     assert 10 < sum(verdicts) < 30
+
+
+def test_cached_coefficients_follow_the_inputs(needs_cc):
+    """The state caches the steps' coefficients; new constants or tuning recompute them."""
+    spec = get_model("eha")
+    bank = Bank("eha")
+    u, y, p = _data(spec, 8)
+    lay = bank.layout
+    have = [e * lay["length"] + lay["coef_have"] for e in range(bank.dims["n_est"])]
+    p2 = bank.constants(**{spec.constants[0].name: spec.constants[0].value * 1.2})
+    a = bank.initial_state()
+    bank.run(u[:120], y[:120], state=a, p=p)
+    assert np.all(a.reshape(-1)[have] > 0)            # coefficients cached
+    b, c = a.copy(), a.copy()
+    b.reshape(-1)[have] = 0.0                         # forgotten: recomputed from p2
+    run_a = bank.run(u[120:], y[120:], state=a, p=p2)
+    run_b = bank.run(u[120:], y[120:], state=b, p=p2)
+    run_c = bank.run(u[120:], y[120:], state=c, p=p)
+    np.testing.assert_array_equal(run_a.z, run_b.z)
+    assert np.max(np.abs(run_a.z - run_c.z)) > 1e-9   # p2 mattered
