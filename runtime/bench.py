@@ -193,10 +193,10 @@ def floor_bank(bank: Bank):
 def casadi_steps(bank: Bank) -> tuple[dict, str]:
     """``casadi.external`` of each estimator's full-measurement step; returns ``(functions, note)``.
 
-    The step functions ``<m>_<e>_step_m<mask>`` are exported by the bank's library.  When
-    ``casadi.external`` cannot read them there (the generated code is emitted with
-    ``casadi_int = int``, casadi reads 64-bit sparsity patterns) the generated ``<m>_casadi.c``
-    alone is compiled again with ``-Dcasadi_int=long long`` for this peer; nothing is generated.
+    The bank's library holds its own emitted steps (static, not CasADi's calling convention), so
+    ``casadi.external`` finds no ``<m>_<e>_step_m<mask>`` there; the generated ``<m>_casadi.c``
+    (CasADi's code of the same steps) is then compiled alone with ``-Dcasadi_int=long long``
+    (casadi reads 64-bit sparsity patterns) for this peer; nothing is generated.
     """
     import casadi
 
@@ -215,8 +215,8 @@ def casadi_steps(bank: Bank) -> tuple[dict, str]:
     lib = build_library(f"{bank.model}_casadi_ext", src.parent, [src.name],
                         extra_flags=("-Dcasadi_int=long long",))
     return {e: casadi.external(s, str(lib)) for e, s in names.items()}, \
-        (f"casadi.external failed on the bank library ({first}): the generated C uses "
-         f"casadi_int = int; {src.name} rebuilt with -Dcasadi_int='long long' ({lib.name})")
+        (f"not in the bank library ({first}): CasADi's own {src.name} built with "
+         f"-Dcasadi_int='long long' ({lib.name})")
 
 
 def casadi_run(fn, bank: Bank, e: int, u, y):
