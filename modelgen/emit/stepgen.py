@@ -8,17 +8,19 @@ estimator and measurement subset:
 
 ``<m>_<e>_coef_m<mask>(p, q, r, lo, hi, c)``
     every loop-invariant value the step needs (an instruction whose operands are all constants or
-    ``p, q, r, lo, hi``), computed once per ``bank_run`` call and mask, into ``c``;
+    ``p, q, r, lo, hi``), computed at the first use of the mask into ``c``, a cache in the
+    carried state that the bank keeps while those inputs stay the same;
 ``<m>_<e>_step_m<mask>(st, y, c, nu_row, nis)``
     the rest, as single-assignment ``const`` locals read straight from the estimator's carried
     state ``st`` (z, P, w, the previous input), the divergence test (a non-finite state or a
     non-positive variance: the step returns 1 and leaves ``st`` untouched) and the results written
     in place.
 
-The operations, their order and their operands are CasADi's, so the results are the ones the
-CasADi-generated function computes (the CasADi file is still generated beside it, for
-``casadi.external`` and as the reference the tests compare against).  Deterministic: the text
-depends only on the algorithm.
+The operations and their operands are CasADi's; the rewrites (:class:`_Rewriter`) reassociate
+products with constants, so the results agree with CasADi's evaluation of the same function to
+rounding (``tests/codegen/test_stepgen.py``).  CasADi's own C of the steps is still generated
+beside the bank (``<m>_casadi.c``, for ``casadi.external``).  Deterministic: the text depends only
+on the algorithm.
 """
 
 from __future__ import annotations
@@ -338,5 +340,6 @@ def emit_step(f: ca.Function, prefix: str, members: list[int], idx: list[int], n
         lines.append(f"  nu_row[{idx[j]}] = {res[(OUT_NU, j)]};")
     lines.append(f"  *nis = {res[(OUT_NIS, 0)] if members else '0.0'};")
     lines += ["  return 0;", "}"]
-    counts = {"per_sample": len(body), "per_call": len(cbody) - len(coef), "coefficients": len(coef)}
+    counts = {"per_sample": len(body), "per_call": len(cbody) - len(coef),
+              "coefficients": len(coef)}
     return StepCode("\n".join(coef_fn), "\n".join(lines), len(coef), counts)
