@@ -13,9 +13,9 @@
 #define EHA_FLOW_NY 2
 #define EHA_FLOW_NU 1
 #define EHA_FLOW_NW 1
-#define EHA_FLOW_NP 12
+#define EHA_FLOW_NP 14
 #define EHA_FLOW_NEST 3
-#define EHA_FLOW_STATE_LEN 241
+#define EHA_FLOW_STATE_LEN 255
 
 /* Run the bank over n samples (sample period 1e-05 s).
  *   u        (n, NU)   inputs at each sample, SI; a non-finite input sample is replaced by

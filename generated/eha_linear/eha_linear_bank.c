@@ -22,8 +22,8 @@ static inline double ehafdd_sign(double x) { return x < 0.0 ? -1.0 : x > 0.0 ? 1
 #define NEST 3
 #define NSTATE 3
 #define NPAR 2
-#define ST_LEN 187
-#define NP 11
+#define ST_LEN 189
+#define NP 13
 #define OFF_Z 0
 #define OFF_P 5
 #define OFF_W 30
@@ -39,7 +39,7 @@ static inline double ehafdd_sign(double x) { return x < 0.0 ? -1.0 : x > 0.0 ? 1
 #define OFF_FLAG 42
 #define OFF_COEF_HAVE 44
 #define OFF_COEF_KEY 45
-#define OFF_COEF 87
+#define OFF_COEF 89
 #define STATUS_NONFINITE 1
 #define STATUS_NOT_POSITIVE_DEFINITE 2
 
@@ -112,37 +112,39 @@ static void check_coef_key(double *state, const double *p, const double *q,
       key[8] == p[8] &&
       key[9] == p[9] &&
       key[10] == p[10] &&
-      key[11] == q[0] &&
-      key[12] == q[1] &&
-      key[13] == q[2] &&
-      key[14] == q[3] &&
-      key[15] == q[4] &&
-      key[16] == q[5] &&
-      key[17] == q[6] &&
-      key[18] == q[7] &&
-      key[19] == q[8] &&
-      key[20] == q[9] &&
-      key[21] == q[10] &&
-      key[22] == q[11] &&
-      key[23] == q[12] &&
-      key[24] == q[13] &&
-      key[25] == q[14] &&
-      key[26] == r[0] &&
-      key[27] == r[1] &&
-      key[28] == r[2] &&
-      key[29] == r[3] &&
-      key[30] == r[4] &&
-      key[31] == r[5] &&
-      key[32] == lo[0] &&
-      key[33] == lo[1] &&
-      key[34] == lo[2] &&
-      key[35] == lo[3] &&
-      key[36] == lo[4] &&
-      key[37] == hi[0] &&
-      key[38] == hi[1] &&
-      key[39] == hi[2] &&
-      key[40] == hi[3] &&
-      key[41] == hi[4]) return;
+      key[11] == p[11] &&
+      key[12] == p[12] &&
+      key[13] == q[0] &&
+      key[14] == q[1] &&
+      key[15] == q[2] &&
+      key[16] == q[3] &&
+      key[17] == q[4] &&
+      key[18] == q[5] &&
+      key[19] == q[6] &&
+      key[20] == q[7] &&
+      key[21] == q[8] &&
+      key[22] == q[9] &&
+      key[23] == q[10] &&
+      key[24] == q[11] &&
+      key[25] == q[12] &&
+      key[26] == q[13] &&
+      key[27] == q[14] &&
+      key[28] == r[0] &&
+      key[29] == r[1] &&
+      key[30] == r[2] &&
+      key[31] == r[3] &&
+      key[32] == r[4] &&
+      key[33] == r[5] &&
+      key[34] == lo[0] &&
+      key[35] == lo[1] &&
+      key[36] == lo[2] &&
+      key[37] == lo[3] &&
+      key[38] == lo[4] &&
+      key[39] == hi[0] &&
+      key[40] == hi[1] &&
+      key[41] == hi[2] &&
+      key[42] == hi[3] &&
+      key[43] == hi[4]) return;
   key[0] = p[0];
   key[1] = p[1];
   key[2] = p[2];
@@ -154,37 +156,39 @@ static void check_coef_key(double *state, const double *p, const double *q,
   key[8] = p[8];
   key[9] = p[9];
   key[10] = p[10];
-  key[11] = q[0];
-  key[12] = q[1];
-  key[13] = q[2];
-  key[14] = q[3];
-  key[15] = q[4];
-  key[16] = q[5];
-  key[17] = q[6];
-  key[18] = q[7];
-  key[19] = q[8];
-  key[20] = q[9];
-  key[21] = q[10];
-  key[22] = q[11];
-  key[23] = q[12];
-  key[24] = q[13];
-  key[25] = q[14];
-  key[26] = r[0];
-  key[27] = r[1];
-  key[28] = r[2];
-  key[29] = r[3];
-  key[30] = r[4];
-  key[31] = r[5];
-  key[32] = lo[0];
-  key[33] = lo[1];
-  key[34] = lo[2];
-  key[35] = lo[3];
-  key[36] = lo[4];
-  key[37] = hi[0];
-  key[38] = hi[1];
-  key[39] = hi[2];
-  key[40] = hi[3];
-  key[41] = hi[4];
+  key[11] = p[11];
+  key[12] = p[12];
+  key[13] = q[0];
+  key[14] = q[1];
+  key[15] = q[2];
+  key[16] = q[3];
+  key[17] = q[4];
+  key[18] = q[5];
+  key[19] = q[6];
+  key[20] = q[7];
+  key[21] = q[8];
+  key[22] = q[9];
+  key[23] = q[10];
+  key[24] = q[11];
+  key[25] = q[12];
+  key[26] = q[13];
+  key[27] = q[14];
+  key[28] = r[0];
+  key[29] = r[1];
+  key[30] = r[2];
+  key[31] = r[3];
+  key[32] = r[4];
+  key[33] = r[5];
+  key[34] = lo[0];
+  key[35] = lo[1];
+  key[36] = lo[2];
+  key[37] = lo[3];
+  key[38] = lo[4];
+  key[39] = hi[0];
+  key[40] = hi[1];
+  key[41] = hi[2];
+  key[42] = hi[3];
+  key[43] = hi[4];
   for (e = 0; e < NEST; ++e) state[(long)e * ST_LEN + OFF_COEF_HAVE] = 0.0;
 }
 

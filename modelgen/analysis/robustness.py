@@ -44,13 +44,13 @@ from . import identifiability as idf
 
 def default_constants(spec: ModelSpec) -> list[str]:
     """The constants the report covers: those the spec declares calibratable, else every constant
-    that is neither an augmented parameter's nominal value nor zero (a zero constant has no
-    relative error)."""
-    declared = [c.name for c in spec.constants if getattr(c, "calibratable", False)]
-    if declared:
-        return declared
+    that is not an augmented parameter's nominal value; a constant whose value is zero (the
+    Coulomb friction of a model that neglects it) has no relative error and is left out."""
+    declared = [c.name for c in spec.constants if c.calibrate is not None]
     nominals = {q.nominal for q in spec.parameters}
-    return [c.name for c in spec.constants if c.name not in nominals and c.value != 0]
+    names = declared or [c.name for c in spec.constants if c.name not in nominals]
+    values = spec.constant_values()
+    return [c for c in names if values[c] != 0]
 
 
 def _functions(spec: ModelSpec) -> ca.Function:

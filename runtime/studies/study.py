@@ -357,7 +357,8 @@ def result_dict(scenario: Scenario | None, bank: Bank, data: StudyData,
     rel = (lambda x: None if x is None or fault_start is None else x - fault_start)
     out = {
         "scenario": scenario.name if scenario else None,
-        "model": bank.model,
+        "model": bank.manifest["model"],
+        "constants_file": bank.manifest.get("constants_file"),
         "expected": scenario.expected() if scenario else None,
         "diagnosis": diagnosis,
         "diagnosis_reason": reason,
