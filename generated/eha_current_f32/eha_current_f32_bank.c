@@ -10397,7 +10397,11 @@ static int bank_loop(int n, const float *u, const float *y, const float *p,
     unsigned char *flag_hist) {
   int k, e, j, stored = 0;
   const float on = (float)n_on, off = (float)n_off;
+  /* an embedding whose p, q, r, lo, hi never change defines BANK_INPUTS_FIXED and
+   * calls check_coef_key once itself (the exported FDD: one sample per call) */
+#ifndef BANK_INPUTS_FIXED
   check_coef_key(state, p, q, r, lo, hi);
+#endif
   for (k = 0; k < n; ++k) {
     const float *uk = u + (long)k * NU, *yk = y + (long)k * NY;
     long kg = (long)state[OFF_K];

@@ -13,6 +13,8 @@
 #pragma GCC diagnostic push
 #pragma GCC diagnostic ignored "-Wunused-parameter"
 #endif
+#define BANK_INPUTS_FIXED 1   /* the constants and tuning are baked in: the bank's coefficient
+                                 cache is keyed once, in @P@_fdd_init, not at every sample */
 #include "@P@_bank.c"
 #if defined(__GNUC__)
 #pragma GCC diagnostic pop
@@ -82,6 +84,7 @@ void @P@_fdd_init(@P@_fdd_state *s) {
     for (i = 0; i < FDD_NX; ++i) st[FDD_OFF_Z + i] = CONST_Z0[e * FDD_NX + i];
     for (i = 0; i < FDD_NX * FDD_NX; ++i) st[FDD_OFF_P + i] = CONST_P0[e * FDD_NX * FDD_NX + i];
   }
+  check_coef_key(s->bank, CONST_P, CONST_Q, CONST_R, CONST_LO, CONST_HI);
   for (i = 0; i < FDD_EXC_WINDOW * FDD_NU; ++i) s->exc_buf[i] = @ZERO@;
   for (i = 0; i < FDD_NU; ++i) s->exc_ref[i] = s->exc_s1[i] = s->exc_s2[i] = @ZERO@;
   s->exc_pos = 0;
