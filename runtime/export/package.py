@@ -21,7 +21,6 @@ import math
 import re
 import shutil
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -31,26 +30,8 @@ from ..engine.bank import precision_model
 from ..io.config import BankConfig, load_config
 from ..fdi.diagnosis import NONE, UNKNOWN, dmatrix_from_manifest
 from ..errors import ConfigError
+from .template import fill, template_text
 from ..contract.loader import generated_dir, load_manifest
-
-TEMPLATES = "templates"
-PLACEHOLDER = re.compile(r"@([A-Z0-9_]+)@")
-
-
-def template_text(name: str) -> str:
-    return (resources.files("runtime.export") / TEMPLATES / name).read_text(encoding="utf-8")
-
-
-def fill(text: str, subs: dict[str, str], where: str) -> str:
-    """Replace every ``@NAME@``; a placeholder without a value is an internal error."""
-    def one(m):
-        key = m.group(1)
-        if key not in subs:
-            raise KeyError(f"internal: template {where} uses @{key}@, which the emitter does not "
-                           "define")
-        return str(subs[key])
-    return PLACEHOLDER.sub(one, text)
-
 
 def c_ident(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9]", "_", name).upper()

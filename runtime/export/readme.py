@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from .package import fill, template_text
+from .template import fill, template_text
 
 
 def _table(meas: dict | None) -> str:
