@@ -101,7 +101,8 @@ def _parser() -> argparse.ArgumentParser:
                    help="float runs the single-precision build <model>_f32")
     s.add_argument("--constants", help=CONSTANTS_HELP)
 
-    p = sub.add_parser("paper", help="reproduce the paper's four fault studies and its D-matrix")
+    p = sub.add_parser("paper", help="reproduce the paper's five cases (fault-free and four "
+                       "faults) and its D-matrix")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--model", default="eha", help="bank to run (default eha)")
     p.add_argument("--precision", choices=("double", "float"), default="double",
@@ -446,6 +447,10 @@ def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     try:
         return HANDLERS[args.command](args)
+    except BrokenPipeError:                  # output piped into e.g. `head`: not an error of ours
+        import os
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except USAGE_ERRORS as exc:
         print(f"ehafdd {args.command}: error: {exc}", file=sys.stderr)
         return 2

@@ -8,9 +8,7 @@ repository paths, and a runner for the ``python -m runtime`` command line.
 
 from __future__ import annotations
 
-import os
 import shutil
-import subprocess
 import sys
 from pathlib import Path
 
@@ -24,17 +22,7 @@ except ImportError:  # not installed: test the source tree
     sys.path.insert(0, str(REPO))
 
 
-def clean_env(**overrides: str) -> dict[str, str]:
-    """The environment for a subprocess: ours, without a redirected generated/, plus overrides."""
-    env = {k: v for k, v in os.environ.items() if k != "EHAFDD_GENERATED_DIR"}
-    env.update(overrides)
-    return env
-
-
-def run_cli(args: list[str], timeout: float = 300, **env: str) -> subprocess.CompletedProcess:
-    """Run ``python -m runtime ARGS`` from the repository root (``-m`` puts it on sys.path)."""
-    return subprocess.run([sys.executable, "-m", "runtime", *args], cwd=REPO, capture_output=True,
-                          text=True, timeout=timeout, env=clean_env(**env))
+from cli_support import REPO, clean_env, run_cli  # noqa: E402,F401 -- re-exported
 
 
 @pytest.fixture

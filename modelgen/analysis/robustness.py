@@ -219,7 +219,7 @@ def nonlinear_tolerance(spec: ModelSpec, traj: idf.Trajectory, tuning: idf.Filte
             hi, e, f = mid, e_mid, f_mid
         else:
             lo = mid
-    return {**result, "estimator": e, "fault": f, "tolerance": hi,
+    return {**result, "estimator": e, "fault": f, "tolerance": 0.5 * (lo + hi),
             "method": f"nonlinear (bisection, {steps} steps: within [{lo:.3g}, {hi:.3g}])"}
 
 

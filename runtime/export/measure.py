@@ -130,6 +130,7 @@ def bench(pkg: Path, P: str, real: str, recording: Path, repeats: int = BENCH_RE
           work: Path | None = None) -> dict:
     """Build the replay tool at -O2 and time the step against the bank alone on ``recording``."""
     import json
+    pkg, recording = Path(pkg).resolve(), Path(recording).resolve()
     cc = find_compiler()
     with tempfile.TemporaryDirectory() as tmp:
         exe = Path(work or tmp) / f"{P}_replay"
@@ -141,6 +142,7 @@ def bench(pkg: Path, P: str, real: str, recording: Path, repeats: int = BENCH_RE
 
 def measure_package(pkg: Path, P: str, real: str) -> dict:
     """Measure the package in ``pkg`` on the host and, if installed, for ARM."""
+    pkg = Path(pkg).resolve()        # the compilers run in a temporary folder
     cc = find_compiler()
     targets = []
     with tempfile.TemporaryDirectory() as tmp:

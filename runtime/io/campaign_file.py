@@ -191,7 +191,11 @@ def _command(where: str, table, base: dict) -> dict:
 def parse_campaign(data: dict, source: str = "<dict>") -> Campaign:
     """Validate a campaign dict (as read from TOML); errors name the field."""
     w = source
-    _keys(w, data, TOP_KEYS)
+    if not isinstance(data, dict):
+        raise _err(f"{w}: expected a table of campaign keys, got {data!r}")
+    for k in data:
+        if k not in TOP_KEYS:
+            raise _err(f"{w}: {k}: unknown key; expected one of {', '.join(TOP_KEYS)}")
     name = data.get("name", Path(source).stem if source != "<dict>" else "campaign")
     if not isinstance(name, str) or not name or any(c in name for c in "/\\\0"):
         raise _err(f"{w}: name: expected a non-empty string without slashes, got {name!r}")
@@ -287,6 +291,9 @@ def parse_campaign(data: dict, source: str = "<dict>") -> Campaign:
     units, drift = 0, ()
     if isinstance(plant_table, dict):
         plant_table = dict(plant_table)
+        if "unit" in plant_table:
+            raise _err(f"{w}: plant.unit: unknown key; the number of a fleet's actuators is "
+                       "units = N")
         if "units" in plant_table:
             units = _integer(f"{w}: plant.units", plant_table.pop("units"), 1)
             if units > MAX_UNITS:

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import REPO, clean_env, run_cli
+from cli_support import REPO, clean_env, run_cli
 from runtime.io.campaign_file import load_campaign, parse_campaign, plan_runs
 from runtime.studies.campaign import progress_bar, run_campaign
 from runtime.studies.campaign_records import read_results

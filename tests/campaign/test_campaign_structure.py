@@ -20,7 +20,7 @@ import pytest
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
-from conftest import run_cli
+from cli_support import run_cli
 from runtime.contract.loader import load_manifest
 from runtime.engine.bank import Bank
 from runtime.errors import ScenarioError
