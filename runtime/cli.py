@@ -13,9 +13,10 @@ import dataclasses
 import sys
 from pathlib import Path
 
-from .errors import BuildError, ConfigError, ManifestError, RecordingError, ScenarioError
+from .errors import (BuildError, ConfigError, ManifestError, RecordingError, ScenarioError,
+                     UnknownModelError)
 
-USAGE_ERRORS = (ScenarioError, ConfigError, RecordingError)
+USAGE_ERRORS = (ScenarioError, ConfigError, RecordingError, UnknownModelError)
 CONSTANTS_HELP = ("constants file written by `ehafdd calibrate` (DIR/constants.toml): run the "
                   "bank generated with those constants (compiled into the cache)")
 

@@ -17,6 +17,10 @@ class ManifestError(RuntimeError):
     """generated/<model>/manifest.json is missing or unreadable, or its files do not match it."""
 
 
+class UnknownModelError(ManifestError):
+    """No generated model of that name: a usage error (the CLI exits 2)."""
+
+
 class StaleGeneratedError(ManifestError):
     """generated/ does not match the manifest or this runtime; regenerate it."""
 

@@ -15,7 +15,7 @@ from importlib import resources
 from pathlib import Path
 
 from .build import build_library
-from ..errors import ManifestError, StaleGeneratedError
+from ..errors import ManifestError, StaleGeneratedError, UnknownModelError
 
 FORMAT_VERSION = 2
 REGENERATE = "run `ehafdd generate` (from a source checkout) or reinstall ehafdd"
@@ -29,9 +29,20 @@ def generated_dir() -> Path:
     return Path(str(resources.files("generated")))
 
 
-def available_models() -> list[str]:
+def available_models(kind: str | None = None) -> list[str]:
+    """The generated models (``kind``: only those whose manifest says ``estimator_bank`` or
+    ``truth``)."""
     root = generated_dir()
-    return sorted(p.parent.name for p in root.glob("*/manifest.json"))
+    out = []
+    for p in sorted(root.glob("*/manifest.json")):
+        if kind is not None:
+            try:
+                if json.loads(p.read_text()).get("kind") != kind:
+                    continue
+            except (OSError, ValueError):
+                continue
+        out.append(p.parent.name)
+    return out
 
 
 def model_folder(model: str | Path) -> Path:
@@ -49,8 +60,8 @@ def load_manifest(model: str | Path, verify: bool = True) -> dict:
     folder = model_folder(model)
     path = folder / "manifest.json"
     if not path.is_file():
-        have = ", ".join(available_models()) or "none"
-        raise ManifestError(f"model {model!r}: no {path}; generated models available: {have}. "
+        have = ", ".join(available_models("estimator_bank")) or "none"
+        raise UnknownModelError(f"model {model!r}: no {path}; generated banks available: {have}. "
                             f"To add a model, declare it and {REGENERATE}.")
     try:
         manifest = json.loads(path.read_text())

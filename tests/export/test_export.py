@@ -342,7 +342,7 @@ def test_stack_of_follows_the_deepest_chain():
 
 def test_cli_errors(cli, tmp_path):
     bad = cli(["export", "--model", "no_such_model", "--out", str(tmp_path / "x")])
-    assert bad.returncode == 1 and "no_such_model" in bad.stderr and "Traceback" not in bad.stderr
+    assert bad.returncode == 2 and "no_such_model" in bad.stderr and "Traceback" not in bad.stderr
     const = cli(["export", "--constants", "c.toml", "--out", str(tmp_path / "y")])
     assert const.returncode == 2 and "--constants" in const.stderr
     cfg = tmp_path / "bad.toml"
