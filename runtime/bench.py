@@ -545,7 +545,7 @@ def _met(key: str, value) -> bool | None:
     return value <= goal if op == "<=" else value >= goal
 
 
-def run_bench(quick: bool = False, campaign: bool = False) -> dict:
+def run_bench(quick: bool = False, campaign: bool = False, fleet: bool = False) -> dict:
     """Run every measurement; return the JSON-ready result (see the module docstring)."""
     cfg = QUICK if quick else FULL
     n, n_py = cfg["n"], cfg["n_py"]
@@ -651,6 +651,10 @@ def run_bench(quick: bool = False, campaign: bool = False) -> dict:
     from .export.bench import add_export_cost     # issue #16: the exported C step's cost
     _progress("the exported FDD step against the bank alone")
     res = add_export_cost(res, MODEL, quick)
+    if fleet:
+        from .bench_campaign import add_fleet_row
+        _progress("the fleet campaign: 20 calibrations, then its runs (minutes)")
+        res = add_fleet_row(res, quick)
     if campaign:
         from .bench_campaign import add_campaign_row
         _progress("the campaign: one worker, the local pool, a local Dask cluster (minutes)")
@@ -743,6 +747,11 @@ def _fmt_ns(v: float | None) -> str:
     return f"{v:,.1f}" if v < 1e5 else f"{v:,.0f}"
 
 
+def _fleet_lines(row) -> list[str]:
+    from .bench_campaign import format_fleet
+    return format_fleet(row)
+
+
 def _campaign_lines(row) -> list[str]:
     if not row:
         return []
@@ -806,6 +815,7 @@ def format_report(res: dict) -> str:
               f"{regen['generate_s']:.2f} s, compile {regen['compile_s']:.2f} s; regenerated "
               f"files {'match' if regen['matches_committed'] else 'DIFFER FROM'} generated/)",
               *_campaign_lines(res.get("campaign")),
+              *_fleet_lines(res.get("fleet")),
               "",
               f"{'target':<58} {'goal':>10} {'measured':>12}  met"]
     for t in res["targets"]:

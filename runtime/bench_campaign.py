@@ -139,3 +139,75 @@ def format_campaign(row: dict | None) -> list[str]:
                      f"{'identical' if row['summaries_identical'] else 'DIFFER'} across "
                      f"{', '.join(row['compared'])}")
     return lines
+
+
+FLEET_FILE = "campaign-fleet.toml"
+FLEET_TARGET_S = 600.0
+
+
+def time_fleet(quick: bool = False, workers: int = WORKERS) -> dict:
+    """``ehafdd bench --fleet``: the shipped fleet campaign (20 units calibrated one by one, then
+    2,440 runs) end to end through the command line, as a user runs it: its wall time against
+    the 10 minutes asked, and what it found.  ``--quick``: the same file cut to 2 units and 24
+    runs.  The campaign runs in a subprocess (its calibrations are model-side: the CLI hands them
+    to modelgen)."""
+    import subprocess
+    import sys
+    folder = examples_dir()
+    if folder is None or not (folder / FLEET_FILE).is_file():
+        return {"available": False, "reason": f"examples/{FLEET_FILE} not found (run from a "
+                                              "source checkout or set EHAFDD_EXAMPLES_DIR)"}
+    text = (folder / FLEET_FILE).read_text()
+    if quick:
+        text = (text.replace("units = 20 ", "units = 2 ").replace("runs = 2200", "runs = 12")
+                .replace("runs = 60", "runs = 3"))
+    out: dict = {"available": True, "file": f"examples/{FLEET_FILE}", "quick": quick,
+                 "workers": workers, "load_average_before": list(os.getloadavg())}
+    with tempfile.TemporaryDirectory(prefix="ehafdd-bench-fleet-") as tmp_s:
+        tmp = Path(tmp_s)
+        (tmp / FLEET_FILE).write_text(text)
+        t0 = time.perf_counter()
+        proc = subprocess.run([sys.executable, "-m", "runtime", "campaign", str(tmp / FLEET_FILE),
+                               "--out", str(tmp / "out"), "--workers", str(workers)],
+                              capture_output=True, text=True)
+        out["wall_s"] = round(time.perf_counter() - t0, 2)
+        if proc.returncode != 0:
+            out.update(available=False, reason=f"the campaign failed: {proc.stderr[-500:]}")
+            return out
+        s = json.loads((tmp / "out" / "summary.json").read_text())
+    out["load_average_after"] = list(os.getloadavg())
+    v = s["verdict"]["all"]["threshold"]
+    out.update({"runs": s["runs"]["total"], "units": len(s["fleet"]["units"]),
+                "calibrations_accepted": sum(1 for u in s["fleet"]["units"].values()
+                                             if u["calibration"] and u["calibration"]["accepted"]),
+                "correct_isolation": v["correct_isolation"], "false_alarms": v["false_alarms"],
+                "fault_free_hours": v["fault_free_hours"],
+                "runs_wall_s": s["run_info"]["runs_wall_time_s"]})
+    return out
+
+
+def add_fleet_row(res: dict, quick: bool) -> dict:
+    row = time_fleet(quick)
+    res["fleet"] = row
+    if row["available"]:
+        res["fleet_campaign_s"] = row["wall_s"]
+        res["targets"].append({"name": "fleet_campaign_s", "description":
+                               "the fleet campaign with per-unit calibration, --workers 2",
+                               "goal": f"<= {FLEET_TARGET_S:g} s", "measured": row["wall_s"],
+                               "unit": "s", "met": None if quick else
+                               row["wall_s"] <= FLEET_TARGET_S,
+                               "note": "not checked: --quick cuts the fleet" if quick else None})
+    return res
+
+
+def format_fleet(row: dict | None) -> list[str]:
+    if not row:
+        return []
+    if not row["available"]:
+        return [f"fleet: n/a ({row['reason']})"]
+    return [f"fleet {row['file']}{' (cut for --quick)' if row['quick'] else ''}: {row['units']} "
+            f"units ({row['calibrations_accepted']} calibrations accepted), {row['runs']:,} runs "
+            f"in {row['wall_s']:.1f} s wall ({row['runs_wall_s']:.1f} s of runs), load average "
+            f"{row['load_average_before'][0]:.1f}; paper's test: correct isolation "
+            f"{100 * (row['correct_isolation'] or 0):.1f} %, {row['false_alarms']} false alarm(s) "
+            f"in {row['fault_free_hours']} h"]

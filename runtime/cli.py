@@ -147,6 +147,9 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--campaign", action="store_true",
                    help="also run the 1,000-run campaign on one worker, the local pool and a "
                         "local Dask cluster (minutes; with --quick the 40-run campaign)")
+    b.add_argument("--fleet", action="store_true", help="also time the fleet campaign "
+                   "(examples/campaign-fleet.toml: 20 per-unit calibrations and 2,440 runs; "
+                   "minutes, off by default)")
 
     x = sub.add_parser("export", help="write the on-line FDD of a model as a C99 package")
     x.add_argument("--model", default="eha", help="model to export (default eha)")
@@ -333,7 +336,8 @@ def cmd_bench(args) -> int:
     disagrees (or the campaign summaries differ between executors)."""
     from .bench import format_report, run_bench
     from .io.atomic import write_json
-    res = run_bench(quick=args.quick, campaign=getattr(args, "campaign", False))
+    res = run_bench(quick=args.quick, campaign=getattr(args, "campaign", False),
+                    fleet=getattr(args, "fleet", False))
     print(format_report(res))
     key, rows, text = _calibration_bench(args.quick)
     res[key] = rows

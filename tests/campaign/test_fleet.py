@@ -97,3 +97,14 @@ def test_a_fleet_is_calibrated_per_unit_and_resumes(cli, tmp_path):
     assert r.returncode == 0, r.stderr
     n = json.loads((tmp_path / "nominal" / "summary.json").read_text())
     assert not n["fleet"]["calibrated"] and n["runs"]["total"] == 4
+
+
+def test_bench_fleet_row_quick():
+    """``ehafdd bench --fleet --quick``'s row: the shipped fleet file cut to 2 units, run through
+    the command line; no timing is asserted (a benchmark, not a timed test)."""
+    from runtime.bench_campaign import format_fleet, time_fleet
+    row = time_fleet(quick=True)
+    assert row["available"], row.get("reason")
+    assert row["units"] == 2 and row["runs"] == 24 and row["calibrations_accepted"] <= 2
+    assert row["wall_s"] > 0 and 0 <= row["correct_isolation"] <= 1
+    assert "units" in format_fleet(row)[0]
