@@ -133,8 +133,9 @@ def _estimate_error(data, bank, target: str) -> dict | None:
             for k, e in enumerate(bank.names)}
 
 
-def run_one(spec: dict, bank: Bank, truth: Truth, detectors: DetectorConfig) -> dict:
-    """Simulate one planned run and evaluate every test: the run's record (deterministic)."""
+def plan_record(spec: dict) -> tuple[dict, object]:
+    """The fields of a run's record that come from its plan (before it is simulated), and its
+    parsed scenario: what ``run_one`` writes first, and what tests build records from."""
     sc = parse_scenario(spec["scenario"], f"run {spec['run']}")
     f = sc.faults[0] if sc.faults else None
     rec = {"run": spec["run"], "group": spec["group"], "subset": spec["subset"],
@@ -144,6 +145,13 @@ def run_one(spec: dict, bank: Bank, truth: Truth, detectors: DetectorConfig) -> 
            "end_s": f.end_s if f else None,
            "command": [sc.command.offset_deg, sc.command.amplitude_deg, sc.command.omega_rad_s],
            "plant": sc.plant.as_table() or None, "unit": spec.get("unit")}
+    return rec, sc
+
+
+def run_one(spec: dict, bank: Bank, truth: Truth, detectors: DetectorConfig) -> dict:
+    """Simulate one planned run and evaluate every test: the run's record (deterministic)."""
+    rec, sc = plan_record(spec)
+    f = sc.faults[0] if sc.faults else None
     try:
         data = simulate(sc, bank, truth)
     except FloatingPointError as exc:          # the truth became non-finite: a result, not a crash

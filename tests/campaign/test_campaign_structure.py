@@ -28,10 +28,9 @@ from runtime.fdi.diagnosis import extended_dmatrix
 from runtime.io.campaign_file import parse_campaign, plan_runs
 from runtime.io.config import parse_config
 from runtime.io.detector_config import ALL_TESTS, TESTS, parse_detectors
-from runtime.io.scenario import parse_scenario
 from runtime.report.campaign import summary_markdown
 from runtime.studies import campaign as campaign_mod
-from runtime.studies.campaign import _bank_files, run_campaign
+from runtime.studies.campaign import _bank_files, plan_record, run_campaign
 from runtime.studies.campaign_stats import designed_config_toml, summarize
 
 MODEL = "eha"
@@ -72,13 +71,8 @@ def synthetic_records(camp, plan, fails, rng, labels, n_cols, warmup):
     drawn at random (peaks before the fault only where there is fault-free time after warm-up)."""
     recs = []
     for spec in plan:
-        sc = parse_scenario(spec["scenario"], f"run {spec['run']}")
+        rec, sc = plan_record(spec)
         f = sc.faults[0] if sc.faults else None
-        rec = {"run": spec["run"], "group": spec["group"], "subset": spec["subset"],
-               "seed": spec["seed"], "target": spec["target"], "mode": spec["mode"],
-               "expected": sc.expected(), "start_s": f.start_s if f else None,
-               "value": f.value if f else None, "scale": f.scale if f else None,
-               "end_s": f.end_s if f else None, "command": [0.5, 0.5, 18.0]}
         if fails[spec["group"]](spec["run"]):
             rec["error"] = "truth became non-finite at t = 0.01 s (synthetic)"
             recs.append(rec)
