@@ -15,7 +15,7 @@ from .errors import ModelSpecError
 from .emit.codegen import FLOAT_SUFFIX, emit
 from .emit.generate import check, default_generated_dir, emit_all, write
 from .models import (CHANGED_MODELS, FLOAT_BUILDS, MODELS, TRUTH_MODELS, get_model,
-                     load_model_file, load_truths_file, shipped_models)
+                     FILE_TRUTHS, load_model_file, shipped_models)
 from .analysis.observability import ReportOptions, observability_report
 from .report.observability import to_markdown, write_report
 from .spec import ModelSpec
@@ -33,8 +33,8 @@ def resolve_models(names: list[str] | None):
         return specs, truths
     for name in names:
         if name.endswith(".py") or "/" in name:
-            specs.extend(load_model_file(name))
-            truths.extend(load_truths_file(name))
+            specs.extend(load_model_file(name))     # imports the file once, TRUTHS too
+            truths.extend(FILE_TRUTHS[str(Path(name))])
         elif name in TRUTH_MODELS:
             truths.append(TRUTH_MODELS[name]())
         else:

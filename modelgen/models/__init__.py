@@ -117,27 +117,35 @@ def load_model_file(path: str | Path) -> list[ModelSpec]:
     if not isinstance(builders, dict) or not builders:
         raise ModelSpecError(f"{path}: define MODELS = {{name: builder}} or a function model() "
                              "returning a ModelSpec")
-    specs = []
-    for name, build in sorted(builders.items()):
-        try:
-            spec = build()
-        except ModelSpecError:
-            raise
-        except Exception as exc:
-            raise ModelSpecError(f"{path}: building model {name!r} raised "
-                                 f"{type(exc).__name__}: {exc}") from None
-        if not isinstance(spec, ModelSpec):
-            raise ModelSpecError(f"{path}: model {name!r} returned {type(spec).__name__}, "
-                                 "expected a ModelSpec")
-        specs.append(spec)
-    for truth in load_truths_file(path, module):
+    specs = _build_all(path, builders, "model", ModelSpec)
+    FILE_TRUTHS[str(path)] = load_truths_file(path, module)
+    for truth in FILE_TRUTHS[str(path)]:
         USER_TRUTHS[truth.name] = truth
     return specs
+
+
+def _build_all(path: Path, builders: dict, what: str, cls) -> list:
+    """Call each builder of a user's file (name order); its errors become model errors."""
+    out = []
+    for name, build in sorted(builders.items()):
+        try:
+            obj = build()
+        except ModelSpecError:
+            raise
+        except Exception as exc:  # the user's code: report it as a model error, not a traceback
+            raise ModelSpecError(f"{path}: building {what} {name!r} raised "
+                                 f"{type(exc).__name__}: {exc}") from None
+        if not isinstance(obj, cls):
+            raise ModelSpecError(f"{path}: {what} {name!r} returned {type(obj).__name__}, "
+                                 f"expected a {cls.__name__}")
+        out.append(obj)
+    return out
 
 
 # Truth models declared in user model files loaded in this process (``TRUTHS``), by name: a
 # user's estimator model may name its own truth (``truth=``) for its reports and studies.
 USER_TRUTHS: dict = {}
+FILE_TRUTHS: dict = {}        # path of a loaded model file -> the truths it declared
 
 
 def truth_model(name: str):
@@ -159,17 +167,4 @@ def load_truths_file(path: str | Path, module=None) -> list:
     builders = getattr(module, "TRUTHS", None) or {}
     if not isinstance(builders, dict):
         raise ModelSpecError(f"{path}: TRUTHS must be a dict {{name: builder}}")
-    truths = []
-    for name, build in sorted(builders.items()):
-        try:
-            truth = build()
-        except ModelSpecError:
-            raise
-        except Exception as exc:
-            raise ModelSpecError(f"{path}: building truth {name!r} raised "
-                                 f"{type(exc).__name__}: {exc}") from None
-        if not isinstance(truth, TruthSpec):
-            raise ModelSpecError(f"{path}: truth {name!r} returned {type(truth).__name__}, "
-                                 "expected a TruthSpec")
-        truths.append(truth)
-    return truths
+    return _build_all(path, builders, "truth", TruthSpec)
