@@ -128,6 +128,10 @@ def _parser() -> argparse.ArgumentParser:
     d.add_argument("--config", help="bank configuration TOML")
     d.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     d.add_argument("--constants", help=CONSTANTS_HELP)
+    d.add_argument("--fault-start", type=float, metavar="S",
+                   help="when the fault is known to have begun (s, on the recording's time "
+                   "axis, e.g. from the test log): detection and isolation delays and false "
+                   "alarms are reported against it")
 
     k = sub.add_parser("calibrate", help="fit the model's calibratable constants to fault-free "
                        "recordings; write constants.toml for --constants")
@@ -241,7 +245,8 @@ def cmd_diagnose(args) -> int:
     from .studies.study import run_recording
     cmap = column_map_from_options(args.columns, args.column)
     res = run_recording(args.recording, args.out, _constants_folder(args, args.model),
-                        args.config, figures=not args.no_figures, column_map=cmap)
+                        args.config, figures=not args.no_figures, column_map=cmap,
+                        fault_start_s=args.fault_start)
     if res["ignored_columns"]:
         print(f"ehafdd diagnose: warning: columns {', '.join(res['ignored_columns'])} are not "
               f"used by model {res['model']!r} (recorded for another model? pass --model, or "
@@ -254,7 +259,11 @@ def cmd_diagnose(args) -> int:
         print(f"ehafdd diagnose: warning: line {g['line']}: {g['missing_samples']} samples missing "
               f"after t = {g['t_s']:.6g} s (filled as missing samples)", file=sys.stderr)
     _warn_evidence("diagnose", res)
-    print(f"{res['scenario']}: diagnosis {res['diagnosis']} ({res['signature_text']})")
+    if args.fault_start is None:
+        print(f"{res['scenario']}: diagnosis {res['diagnosis']} ({res['signature_text']})")
+    else:
+        print(_summary_line(res) + (" (false alarm: flagged before it)"
+                                    if res["false_alarm"] else ""))
     print(f"wrote {Path(args.out) / 'result.json'}")
     return 0
 

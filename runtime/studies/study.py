@@ -21,7 +21,7 @@ from ..io.atomic import staged_directory, write_json
 from ..engine.bank import Bank
 from ..io.config import BankConfig
 from ..fdi.diagnosis import dmatrix_from_manifest
-from ..errors import ScenarioError
+from ..errors import ConfigError, ScenarioError
 from ..fdi.health import DropoutTracker, ExcitationMonitor, innovation_consistency
 from ..io.plant import plant_record, plant_vector
 from ..io.recording import RecordingWriter, read_recording, to_model_rate
@@ -308,13 +308,20 @@ def verdict(bank: Bank, data: StudyData, fault_start: float | None = None
     return flagged, "flags", drops, consistency
 
 
-def _diagnoses(scenario: Scenario | None, ev: Evaluation) -> list[dict]:
+def _diagnoses(scenario: Scenario | None, ev: Evaluation,
+               fault_start: float | None = None) -> list[dict]:
     """The settled diagnoses in order, each with the start of the scenario's fault on that
-    target (the first one starting before it) and the isolation delay from it."""
+    target (the first one starting before it) and the isolation delay from it.  Without a
+    scenario (a recording), ``fault_start`` -- the time the user knows the fault began -- is the
+    start for a diagnosis that settles after it."""
     out = []
     for d in (ev.sequence["diagnoses"] if ev.sequence else []):
         d = dict(d)
-        if scenario is not None:
+        if scenario is None and fault_start is not None:
+            after = d["start_s"] >= fault_start - 1e-12
+            d["fault_start_s"] = fault_start if after else None
+            d["isolation_time_s"] = (d["start_s"] - fault_start) if after else None
+        elif scenario is not None:
             starts = [f.start_s for f in scenario.faults
                       if f.target == d["fault"] and f.start_s <= d["start_s"] + 1e-12]
             d["fault_start_s"] = max(starts) if starts else None
@@ -338,8 +345,12 @@ def data_evidence(bank: Bank, data: StudyData, fault_start: float | None = None)
 
 
 def result_dict(scenario: Scenario | None, bank: Bank, data: StudyData,
-                recording: str | None, wall_s: float) -> dict:
-    """The ``result.json`` content of one study (SI, with the paper's units beside)."""
+                recording: str | None, wall_s: float, fault_start_s: float | None = None) -> dict:
+    """The ``result.json`` content of one study (SI, with the paper's units beside).
+
+    ``fault_start_s`` is for a recording (no scenario): when the fault is known to have begun
+    (from the test log), so that detection and isolation delays and false alarms are reported
+    against it as for a study."""
     ev = data.evaluation
     dm = dmatrix_from_manifest(bank.manifest)
     idx, nominal, faults = _parameter_columns(bank)
@@ -352,7 +363,7 @@ def result_dict(scenario: Scenario | None, bank: Bank, data: StudyData,
     estimates_display = {e: {faults[j]: {"value": _display(states[idx[j]], final[ei, j]),
                                           "unit": states[idx[j]]["display_unit"]}
                              for j in range(len(idx))} for ei, e in enumerate(bank.names)}
-    fault_start = scenario.fault_start_s if scenario else None
+    fault_start = scenario.fault_start_s if scenario else fault_start_s
     diagnosis, reason, drops, consistency = verdict(bank, data, fault_start)
     rel = (lambda x: None if x is None or fault_start is None else x - fault_start)
     out = {
@@ -365,7 +376,7 @@ def result_dict(scenario: Scenario | None, bank: Bank, data: StudyData,
         "evidence": data_evidence(bank, data, fault_start),
         "flag_diagnosis": flag_diagnosis(ev),
         "single_fault_diagnosis": ev.diagnosis,
-        "diagnoses": _diagnoses(scenario, ev),
+        "diagnoses": _diagnoses(scenario, ev, fault_start),
         "correct": (diagnosis == scenario.expected()) if scenario else None,
         "signature": dm.signature_dict(ev.signature),
         "signature_text": dm.format_row(ev.signature),
@@ -458,11 +469,14 @@ def run_study(scenario: Scenario, out: str | Path, config: BankConfig | str | No
 
 
 def run_recording(path: str | Path, out: str | Path, model: str = "eha", config=None,
-                  figures: bool = True, column_map: dict | None = None) -> dict:
+                  figures: bool = True, column_map: dict | None = None,
+                  fault_start_s: float | None = None) -> dict:
     """Diagnose a recorded CSV; write ``result.json`` and figures to ``out``.
 
     ``column_map`` (signal -> {column, unit}, :mod:`runtime.io.columns`) names the columns and units
     of a test stand's file; the sample period may be any integer multiple of the model's T.
+    ``fault_start_s``: when the fault is known to have begun (seconds on the recording's time
+    axis); the delays and false alarms are then reported against it.
     """
     t0 = time.perf_counter()
     bank = Bank(model, config)
@@ -470,10 +484,14 @@ def run_recording(path: str | Path, out: str | Path, model: str = "eha", config=
     signals = {name: units[name] for name in bank.input_names + bank.measurement_names}
     rec = read_recording(path, signals, bank.T, column_map,
                          max_gap_s=bank.config.residuals.dropout_s)
+    if fault_start_s is not None and not (rec.t[0] <= fault_start_s <= rec.t[-1]):
+        raise ConfigError(f"--fault-start {fault_start_s:g} s is outside the recording "
+                          f"({rec.t[0]:g} to {rec.t[-1]:g} s): give the fault's start on the "
+                          "recording's time axis")
     sd = replay(bank, rec.t, rec.data, rec.ratio)
     out = Path(out)
     with staged_directory(out) as stage:
-        res = result_dict(None, bank, sd, str(path), time.perf_counter() - t0)
+        res = result_dict(None, bank, sd, str(path), time.perf_counter() - t0, fault_start_s)
         res["scenario"] = Path(path).stem
         res["ignored_columns"] = list(rec.ignored)
         res["recording_info"] = rec.info()

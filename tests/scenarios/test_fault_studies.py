@@ -160,3 +160,26 @@ def test_recording_replays_to_the_same_diagnosis(bank, tmp_path):
             assert rep["estimates"][e][p] == pytest.approx(v, rel=1e-12)
     saved = json.loads((tmp_path / case["name"] / "result.json").read_text())
     assert saved["diagnosis"] == "lvdt" and saved["recording"].endswith("recording.csv")
+
+
+def test_recording_with_a_known_fault_start_reports_the_studys_delays(bank, tmp_path):
+    """``diagnose --fault-start``: a recording has no scenario, so the delays need the time the
+    fault began; given it, the replay reports the study's detection and isolation delays."""
+    case = PAPER_CASES[3]                                 # flex-seal step at 0.15 s
+    res = study(bank, tmp_path, case, recording=True)
+    start = res["fault_start_s"]
+    rep = run_recording(res["recording"], tmp_path / "replay", figures=False,
+                        fault_start_s=start)
+    assert rep["detection_time_s"] == pytest.approx(res["detection_time_s"], abs=1e-9)
+    assert rep["isolation_time_s"] == pytest.approx(res["isolation_time_s"], abs=1e-9)
+    assert rep["false_alarm"] is False and rep["diagnosis"] == "flex_seal"
+    assert rep["diagnoses"][-1]["isolation_time_s"] == pytest.approx(
+        res["diagnoses"][-1]["isolation_time_s"], abs=1e-9)
+    # a start after the first flag: the flag is a false alarm against it
+    late = run_recording(res["recording"], tmp_path / "late", figures=False,
+                         fault_start_s=start + 0.1)
+    assert late["false_alarm"] is True and late["detection_time_s"] is None
+    without = run_recording(res["recording"], tmp_path / "plain", figures=False)
+    assert without["detection_time_s"] is None and without["fault_start_s"] is None
+    with pytest.raises(ValueError, match="--fault-start 9 s is outside the recording"):
+        run_recording(res["recording"], tmp_path / "bad", figures=False, fault_start_s=9.0)

@@ -128,3 +128,25 @@ def test_the_command_line_in_a_subprocess(runs, cli):
     assert bad.returncode == 2 and "Traceback" not in bad.stderr
     assert "x (column 'lvdt_mm'): unit 'bar' is in Pa, but x is in m" in bad.stderr
     assert not (d / "bad").exists()
+
+
+def test_fault_start_gives_the_delays_on_a_10_khz_recording(runs, capsys):
+    """``diagnose --fault-start``: the test log's fault time gives the delays; at 10 kHz they are
+    the 100 kHz study's within 2 ms (measured: detected 7.5 / isolated 9.6 ms against 6.7 / 8.1
+    ms -- with a tenth of the samples the stiffness estimate reaches its threshold later)."""
+    res, rec, si, d = runs["flex-seal-fault"]
+    slow = derive(rec, d / "fs-start-10k.csv", 10)
+    r10 = diagnose(slow, d / "fs-start-10k", "--columns", str(d / "map.toml"),
+                   "--fault-start", str(res["fault_start_s"]))
+    out = capsys.readouterr().out
+    assert r10["diagnosis"] == "flex_seal" and r10["false_alarm"] is False
+    start = res["fault_start_s"]
+    assert r10["detection_time_s"] == pytest.approx(r10["first_flag_at_s"] - start, abs=1e-12)
+    assert r10["isolation_time_s"] == pytest.approx(r10["diagnosis_settled_at_s"] - start,
+                                                    abs=1e-12)
+    assert res["detection_time_s"] <= r10["detection_time_s"] <= res["detection_time_s"] + 2e-3
+    assert res["isolation_time_s"] <= r10["isolation_time_s"] <= res["isolation_time_s"] + 2e-3
+    assert f"isolated {r10['isolation_time_s'] * 1e3:.1f} ms after the fault" in out
+    assert main(["diagnose", str(slow), "--out", str(d / "bad"), "--no-figures", "--columns",
+                 str(d / "map.toml"), "--fault-start", "-1"]) == 2
+    assert "outside the recording" in capsys.readouterr().err
