@@ -45,6 +45,20 @@ ESTIMATOR_EXTRA_CONSTANTS: tuple[Constant, ...] = (
              "EKF Jacobian's friction slope Fc / (m v_coulomb) is 1.3e3 1/s at 600 N (x T = 0.013)"),
 )
 
+# The servo valve as the second-order system of a datasheet (model ``eha_valve2``).  Nominals:
+# the project's datasheet valve is the 80 Hz first-order lag (wv, the nominal truth's); the
+# second-order valve that matches it is overdamped -- group delay 2 zeta / wn = 2.0 ms = 1 / wv,
+# and zeta = 1.3, where the pressure-only estimator E3 reads beta at 1.01x on the nominal truth
+# (zeta 0.8: 1.8x, zeta 1.0: 1.45x, zeta 1.5: 0.94x; E3 sees the valve's phase near the 46 Hz
+# hydraulic mode).  A real valve's values come from calibration.
+VALVE2_CONSTANTS: tuple[Constant, ...] = (
+    Constant("valve_wn", 1300.0, "rad/s", "servo valve natural frequency, 207 Hz (overdamped: "
+             "poles at 610 and 2770 rad/s; -3 dB at 93 Hz, group delay 2 zeta / wn = 2.0 ms "
+             "as the first-order 80 Hz lag's; calibrated)"),
+    Constant("valve_zeta", 1.3, "1", "servo valve damping ratio (matches the 80 Hz lag, see "
+             "above; calibrated where the recording shows the valve's transient)"),
+)
+
 # Which estimator constants calibration may move, and in which physical range (SI).  Held: lT
 # (geometry; only Ksd/lT^2 is seen), Ps (measured by the power unit; weakly seen through the
 # orifice factor), v_coulomb (a smoothing choice), and the augmented parameters' nominals Ksd_nom
@@ -58,6 +72,11 @@ CALIBRATION_BOUNDS: dict[str, tuple[float, float]] = {
     "C2g": (0.0, 50 * 2.0e-11),
     "wv": (0.2 * 503.0, 3.0 * 503.0),
     "Fc": (-2.0e3, 2.0e4),
+    # the second-order valve: 32-480 Hz (RK4 of the calibration at 100 us: wn h <= 0.3, and
+    # 2 zeta wn h <= 1.5 inside RK4's real stability limit 2.78) and a damping from lightly damped
+    # to overdamped
+    "valve_wn": (200.0, 3000.0),
+    "valve_zeta": (0.3, 2.5),
 }
 
 TRUTH_CONSTANTS: tuple[Constant, ...] = EHA_CONSTANTS + (

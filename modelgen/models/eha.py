@@ -14,6 +14,15 @@ Two variants share one builder:
     the datasheet model is unchanged) and treats ``wv`` as the valve's *effective* first-order
     bandwidth; the constants ``ehafdd calibrate`` may fit are declared with ``calibrate`` bounds
     (``modelgen.params.CALIBRATION_BOUNDS``).
+``eha_valve2``
+    ``eha`` with the servo valve as the second-order system a datasheet gives (known input
+    dynamics, states ``i_v`` and ``i_v_rate``): ``i_v'' = wn^2 (i_c - i_v) - 2 zeta wn i_v'``
+    with ``wn = valve_wn``, ``zeta = valve_zeta`` instead of the effective lag ``wv``.  The
+    first-order lag matches a second-order valve's group delay ``2 zeta / wn`` at the command's
+    frequencies but not its transient: on a plant with a second-order valve the calibrated
+    ``eha`` bank isolates a flex-seal step 2.2x later than on the nominal plant (its beta
+    estimates swing past threshold after the step); this model is the one to calibrate on a real
+    actuator (docs/calibration.md).
 ``eha_linear``
     The paper's purely linear model exactly (eq. 2.1-2.3, input ``i_c`` straight into the flow),
     kept so that its limits can be shown.
@@ -26,7 +35,7 @@ import dataclasses
 import casadi as ca
 
 from ..params import (CALIBRATION_BOUNDS, EHA_CONSTANTS, ESTIMATOR_EXTRA_CONSTANTS, KGF_PER_CM2,
-                      KGFM_PER_DEG, SENSOR_NOISE_STD)
+                      KGFM_PER_DEG, SENSOR_NOISE_STD, VALVE2_CONSTANTS)
 from ..spec import AugmentedParameter, Constant, Estimator, Measurement, ModelSpec, Quantity
 
 T_SAMPLE = 10e-6   # s, the paper's sample period
@@ -67,6 +76,10 @@ def calibratable_constants(constants: tuple[Constant, ...],
 
 
 CONSTANTS = calibratable_constants(EHA_CONSTANTS + ESTIMATOR_EXTRA_CONSTANTS)
+# the second-order valve's model: its natural frequency and damping replace the effective lag wv
+VALVE2_MODEL_CONSTANTS = calibratable_constants(
+    tuple(c for c in EHA_CONSTANTS if c.name != "wv") + VALVE2_CONSTANTS
+    + ESTIMATOR_EXTRA_CONSTANTS)
 
 ORIFICE_FLOOR = 1e-6   # keeps the square root real when |Pm| reaches Ps (valve fully loaded)
 
@@ -122,23 +135,55 @@ def _valve_lag(s):
     return {"i_v": s.wv * (s.i_c - s.i_v)}
 
 
-def make_eha(name: str = "eha", *, orifice: bool = True, valve_lag: bool = True) -> ModelSpec:
-    """Build an EHA estimator spec; see the module docstring for the variants."""
+def _valve_second_order(s):
+    """``i_v'' = wn^2 (i_c - i_v) - 2 zeta wn i_v'`` as two first-order input states (the
+    truth's second-order valve, with the model's constants ``valve_wn`` and ``valve_zeta``)."""
+    return {"i_v": s.i_v_rate,
+            "i_v_rate": s.valve_wn**2 * (s.i_c - s.i_v) - 2 * s.valve_zeta * s.valve_wn * s.i_v_rate}
+
+
+# The valve's input states.  The spool rate is scaled by 1 A/s (1 mA/ms): a 2 mA swing through
+# a valve pole near 600 rad/s moves at ~1.2 A/s, so both input states are O(1) in the
+# calibration's node states (scaled by 1 mA like i_v, the rate would be ~1e3).
+VALVE_STATES = {
+    "lag": (Quantity("i_v", "A", 1e-3, "spool position as equivalent current (valve lag)",
+                     "mA", 1e3),),
+    "second_order": (Quantity("i_v", "A", 1e-3, "spool position as equivalent current "
+                              "(second-order valve)", "mA", 1e3),
+                     Quantity("i_v_rate", "A/s", 1.0, "spool velocity as equivalent current rate "
+                              "(second-order valve)", "mA/ms", 1.0)),
+    "none": (),
+}
+VALVE_DYNAMICS = {"lag": _valve_lag, "second_order": _valve_second_order, "none": None}
+
+
+def make_eha(name: str = "eha", *, orifice: bool = True, valve_lag: bool = True,
+             valve: str | None = None) -> ModelSpec:
+    """Build an EHA estimator spec; see the module docstring for the variants.
+
+    ``valve`` is ``"lag"`` (first-order, constant ``wv``), ``"second_order"`` (constants
+    ``valve_wn``, ``valve_zeta``) or ``"none"`` (``i_c`` straight into the flow); absent, it
+    follows ``valve_lag``.
+    """
+    valve = valve or ("lag" if valve_lag else "none")
+    if valve not in VALVE_STATES:
+        raise ValueError(f"make_eha: valve expected one of {', '.join(VALVE_STATES)}; "
+                         f"got {valve!r}")
     return ModelSpec(
         name=name,
         description=("EHA, 3rd order + Ksd, beta random walks"
-                     + (", servo valve lag on i_c" if valve_lag else "")
+                     + {"lag": ", servo valve lag on i_c",
+                        "second_order": ", second-order servo valve on i_c", "none": ""}[valve]
                      + (", square-root orifice flow, two-chamber stiffness" if orifice
                         else ", linear valve flow")),
         states=STATES,
         parameters=PARAMETERS,
         inputs=INPUTS,
-        input_states=(Quantity("i_v", "A", 1e-3, "spool position as equivalent current (valve lag)",
-                               "mA", 1e3),) if valve_lag else (),
-        input_dynamics=_valve_lag if valve_lag else None,
+        input_states=VALVE_STATES[valve],
+        input_dynamics=VALVE_DYNAMICS[valve],
         measurements=MEASUREMENTS,
-        constants=CONSTANTS,
-        dynamics=_dynamics(orifice, valve_lag),
+        constants=VALVE2_MODEL_CONSTANTS if valve == "second_order" else CONSTANTS,
+        dynamics=_dynamics(orifice, valve != "none"),
         measure=_measure,
         bank=BANK,
         T=T_SAMPLE,
@@ -148,6 +193,10 @@ def make_eha(name: str = "eha", *, orifice: bool = True, valve_lag: bool = True)
 
 def eha() -> ModelSpec:
     return make_eha("eha")
+
+
+def eha_valve2() -> ModelSpec:
+    return make_eha("eha_valve2", valve="second_order")
 
 
 def eha_linear() -> ModelSpec:
