@@ -49,8 +49,8 @@ ESTIMATOR_EXTRA_CONSTANTS: tuple[Constant, ...] = (
 # the project's datasheet valve is the 80 Hz first-order lag (wv, the nominal truth's); the
 # second-order valve that matches it is overdamped -- group delay 2 zeta / wn = 2.0 ms = 1 / wv,
 # and zeta = 1.3, where the pressure-only estimator E3 reads beta at 1.01x on the nominal truth
-# (zeta 0.8: 1.8x, zeta 1.0: 1.45x, zeta 1.5: 0.94x; E3 sees the valve's phase near the 46 Hz
-# hydraulic mode).  A real valve's values come from calibration.
+# (zeta 0.8: 1.8x, zeta 1.0: 1.45x, zeta 1.5: 0.94x, eha: 0.92x; E3 sees the valve's phase near
+# the 46 Hz hydraulic mode).  A real valve's values come from calibration (docs/calibration.md).
 VALVE2_CONSTANTS: tuple[Constant, ...] = (
     Constant("valve_wn", 1300.0, "rad/s", "servo valve natural frequency, 207 Hz (overdamped: "
              "poles at 610 and 2770 rad/s; -3 dB at 93 Hz, group delay 2 zeta / wn = 2.0 ms "

@@ -16,7 +16,7 @@ Two variants share one builder:
     (``modelgen.params.CALIBRATION_BOUNDS``).
 ``eha_valve2``
     ``eha`` with the servo valve as the second-order system a datasheet gives (known input
-    dynamics, states ``i_v`` and ``i_v_rate``): ``i_v'' = wn^2 (i_c - i_v) - 2 zeta wn i_v'``
+    dynamics, states ``i_v`` and ``i_v_dot``): ``i_v'' = wn^2 (i_c - i_v) - 2 zeta wn i_v'``
     with ``wn = valve_wn``, ``zeta = valve_zeta`` instead of the effective lag ``wv``.  The
     first-order lag matches a second-order valve's group delay ``2 zeta / wn`` at the command's
     frequencies but not its transient: on a plant with a second-order valve the calibrated
@@ -138,19 +138,24 @@ def _valve_lag(s):
 def _valve_second_order(s):
     """``i_v'' = wn^2 (i_c - i_v) - 2 zeta wn i_v'`` as two first-order input states (the
     truth's second-order valve, with the model's constants ``valve_wn`` and ``valve_zeta``)."""
-    return {"i_v": s.i_v_rate,
-            "i_v_rate": s.valve_wn**2 * (s.i_c - s.i_v) - 2 * s.valve_zeta * s.valve_wn * s.i_v_rate}
+    return {"i_v": s.i_v_dot,
+            "i_v_dot": (s.valve_wn**2 * (s.i_c - s.i_v)
+                        - 2 * s.valve_zeta * s.valve_wn * s.i_v_dot)}
 
 
 # The valve's input states.  The spool rate is scaled by 1 A/s (1 mA/ms): a 2 mA swing through
 # a valve pole near 600 rad/s moves at ~1.2 A/s, so both input states are O(1) in the
-# calibration's node states (scaled by 1 mA like i_v, the rate would be ~1e3).
+# calibration's node states (scaled by 1 mA like i_v, the rate would be ~1e3).  Named apart from
+# the truth's ``i_v_rate`` on purpose: the analyses (observability, robustness) take an input
+# state named like a truth state from the truth's trajectory, and the nominal truth's valve is
+# the first-order lag, whose ``i_v_rate`` is 0 -- that would zero every sensitivity to
+# ``valve_zeta``; ``i_v_dot`` is propagated by the model's own valve from the truth's ``i_v``.
 VALVE_STATES = {
     "lag": (Quantity("i_v", "A", 1e-3, "spool position as equivalent current (valve lag)",
                      "mA", 1e3),),
     "second_order": (Quantity("i_v", "A", 1e-3, "spool position as equivalent current "
                               "(second-order valve)", "mA", 1e3),
-                     Quantity("i_v_rate", "A/s", 1.0, "spool velocity as equivalent current rate "
+                     Quantity("i_v_dot", "A/s", 1.0, "spool velocity as equivalent current rate "
                               "(second-order valve)", "mA/ms", 1.0)),
     "none": (),
 }
