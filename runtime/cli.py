@@ -46,8 +46,15 @@ def _calibration_bench(quick: bool):
     """Calibration rows of ``ehafdd bench``: the runtime records, modelgen calibrates."""
     from modelgen.analysis.calibration_bench import time_calibration
     from modelgen.models import get_model
-    from .bench_calibration import bench_recordings, format_rows
-    rows = [time_calibration(get_model("eha"), t, u, y) for t, u, y in bench_recordings(quick)]
+    from .bench_calibration import bench_recordings, format_rows, plant_text
+    rows = []
+    # the default model on the plant's constants; the second-order valve's model on the whole
+    # plant (its valve and Coulomb friction too), as docs/calibration.md calibrates them
+    for model, whole in (("eha", False), ("eha_valve2", True)):
+        for k, (t, u, y) in enumerate(bench_recordings(quick, whole)):
+            row = time_calibration(get_model(model), t, u, y)
+            row.update(model=model, plant=plant_text(whole), header=k == 0)
+            rows.append(row)
     return "calibration", rows, format_rows(rows)
 
 
