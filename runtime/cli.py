@@ -176,6 +176,9 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--no-calibration", action="store_true", help="ignore the file's "
                    "[calibration]: the fleet's units run the model's nominal bank (what "
                    "calibration buys, side by side)")
+    c.add_argument("--bank", help="bank configuration TOML instead of the file's `bank` (e.g. "
+                   "examples/banks/eha_flow-drift.toml with --model eha_flow: the drift-tolerant "
+                   "thresholds beside the paper's, on the same drawn runs)")
     return ap
 
 
@@ -275,10 +278,14 @@ def cmd_campaign(args) -> int:
     from .io.detector_config import TEST_TITLES
     from .studies.campaign import run_campaign
     camp = load_campaign(args.config)
-    if args.model or args.no_calibration:
+    if args.model or args.no_calibration or args.bank:
         import dataclasses
         from .io.campaign_file import plan_runs
+        if args.bank and not Path(args.bank).is_file():
+            raise ConfigError(f"--bank: {args.bank} is not a file; pass a bank configuration "
+                              "TOML (e.g. examples/banks/eha_flow-drift.toml)")
         camp = dataclasses.replace(camp, model=args.model or camp.model,
+                                   bank=str(Path(args.bank)) if args.bank else camp.bank,
                                    calibration=None if args.no_calibration else camp.calibration)
         plan_runs(camp)                        # every drawn scenario valid for this bank too
     folder = _constants_folder(args, camp.model) if args.constants else None

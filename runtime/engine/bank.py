@@ -129,9 +129,29 @@ class Bank:
             st[:, lay["w"]:lay["w"] + d["n_w"]] = w0
         return st
 
-    def flag_settings(self) -> dict:
-        """The configuration's flag evaluation in samples, for ``run(..., flags=...)``."""
+    def threshold_matrix(self) -> np.ndarray:
+        """(n_params, n_est) thresholds of the configuration (``inf``: that flag is off)."""
+        return self.config.residuals.threshold_matrix(self.parameter_names, self.names)
+
+    def dmatrix(self):
+        """The manifest's D-matrix restricted to the flags this configuration raises
+        (:func:`runtime.fdi.diagnosis.restrict`; the manifest's own where every flag is on)."""
+        from ..fdi.diagnosis import dmatrix_from_manifest, restrict
+        return restrict(dmatrix_from_manifest(self.manifest),
+                        np.isfinite(self.threshold_matrix()).reshape(-1))
+
+    def extended_dmatrix(self):
+        """:meth:`dmatrix` with one NIS column per estimator (the campaign tests')."""
+        from ..fdi.diagnosis import extended_dmatrix
+        return extended_dmatrix(self.manifest, np.isfinite(self.threshold_matrix()).reshape(-1))
+
+    def flag_settings(self) -> dict | None:
+        """The configuration's flag evaluation in samples, for ``run(..., flags=...)``; None
+        where the thresholds differ between estimators (the compiled loop takes one threshold
+        per parameter: the flags are then evaluated from the stored estimates)."""
         rc = self.config.residuals
+        if rc.per_estimator:
+            return None
         return {"thresholds": np.array([rc.threshold[n] for n in self.parameter_names]),
                 "n_on": max(1, round(rc.persistence_s / self.T)),
                 "n_off": max(1, round(rc.clear_s / self.T)),

@@ -158,6 +158,11 @@ def substitutions(manifest: dict, config: BankConfig, pd_stride: int = PD_STRIDE
     hi = np.clip(config.hi, -big, big)
     scale = np.array([s["scale"] for s in states])
     flag_ref = np.array([states[i]["scale"] / states[i]["nominal"] for i in params])
+    if rc.per_estimator:
+        raise ConfigError(f"{config.source}: residuals.threshold: the exported FDD takes one "
+                          "threshold per parameter; this configuration gives one per estimator "
+                          f"({', '.join(sorted(rc.per_estimator))}): export a configuration with "
+                          "one number per parameter")
     thr = np.array([rc.threshold[states[i]["name"]] for i in params])
     n_on = max(1, round(rc.persistence_s / T))
     n_off = max(1, round(rc.clear_s / T))

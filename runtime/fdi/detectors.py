@@ -28,7 +28,7 @@ import numpy as np
 
 from ..errors import shown
 from ..io.detector_config import PARAMETER_TESTS, DetectorConfig
-from .diagnosis import NONE, UNKNOWN, extended_dmatrix, isolate_columns
+from .diagnosis import NONE, UNKNOWN, isolate_columns
 from .residuals import persist
 
 
@@ -265,7 +265,7 @@ def evaluate_run(data, bank, detectors: DetectorConfig, fault_start: float | Non
     idx = [i for i, s in enumerate(states) if s["kind"] == "parameter"]
     nominal = np.array([states[i]["nominal"] for i in idx])
     scale = np.array([detectors.scale[states[i]["name"]] for i in idx])
-    xdm = extended_dmatrix(man)
+    xdm = bank.extended_dmatrix()      # less any flag the configuration switched off
     dm = xdm.base
     n_e, n_p = len(dm.estimators), len(dm.parameters)
     n_pc = n_p * n_e

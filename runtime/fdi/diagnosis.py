@@ -33,6 +33,8 @@ class DMatrix:
     flags: tuple[str, ...]                 # flag prefix per parameter
     matrix: np.ndarray                     # (n_faults, n_params * n_est), int
     uses: np.ndarray                       # (n_sensors, n_est) bool: estimator uses sensor
+    active: np.ndarray | None = None       # (n_params * n_est,) bool: flags the bank raises
+                                           # (None: all; see :func:`restrict`)
 
     @property
     def columns(self) -> list[str]:
@@ -48,6 +50,43 @@ class DMatrix:
     def format_row(self, row) -> str:
         return " / ".join(f"{f} {''.join(str(int(v)) for v in bits)}"
                           for f, bits in self.signature_dict(row).items())
+
+    def voiced(self) -> np.ndarray:
+        """(n_est,) bool: estimators that raise at least one flag."""
+        n_e = len(self.estimators)
+        if self.active is None:
+            return np.ones(n_e, dtype=bool)
+        return self.active.reshape(len(self.parameters), n_e).any(axis=0)
+
+
+def restrict(dm: DMatrix, active) -> DMatrix:
+    """The D-matrix of a bank configured to raise only the flags ``active`` (a threshold of
+    ``inf`` switches a flag off): each row keeps the flags of the derived row that the bank
+    still raises.  An estimator with no flag left cannot show a sensor fault, so the sensor rows
+    ask only the estimators that still have a flag (:func:`isolate`).
+
+    Raises ``ValueError`` naming the faults when the remaining flags no longer detect a fault
+    or no longer tell two faults apart (the configuration is then not a diagnosis).
+    """
+    active = np.asarray(active, dtype=bool).reshape(-1)
+    if active.shape != (dm.matrix.shape[1],):
+        raise ValueError(f"active: expected {dm.matrix.shape[1]} flags, got {active.size}")
+    if active.all():
+        return dm
+    matrix = dm.matrix * active[None, :]
+    off = [c for c, a in zip(dm.columns, active) if not a]
+    dead = [f for i, f in enumerate(dm.faults) if not matrix[i].any()]
+    if dead:
+        raise ValueError(f"with the flags {', '.join(off)} switched off, {', '.join(dead)} raises "
+                         "no flag: keep at least one of its flags")
+    same = [(dm.faults[i], dm.faults[j]) for i in range(len(dm.faults))
+            for j in range(i + 1, len(dm.faults)) if np.array_equal(matrix[i], matrix[j])]
+    if same:
+        raise ValueError(f"with the flags {', '.join(off)} switched off, "
+                         + ", ".join(f"{a} and {b}" for a, b in same)
+                         + " raise the same flags: keep a flag that tells them apart")
+    return DMatrix(dm.faults, dm.kinds, dm.estimators, dm.parameters, dm.flags, matrix, dm.uses,
+                   active.copy())
 
 
 def dmatrix_from_manifest(manifest: dict) -> DMatrix:
@@ -79,19 +118,24 @@ def isolate(dm: DMatrix, signature) -> str:
     Returns a fault name, ``none`` (no flag) or ``unknown`` (no single fault explains it).
     """
     sig = np.asarray(signature, dtype=bool)
+    if dm.active is not None:
+        sig = sig & dm.active
     if not sig.any():
         return NONE
     n_e = len(dm.estimators)
     per_param = sig.reshape(len(dm.parameters), n_e)
+    on = (np.ones_like(per_param) if dm.active is None
+          else dm.active.reshape(len(dm.parameters), n_e))
     flagged_est = per_param.any(axis=0)
+    voiced = dm.voiced()
     candidates = []
     for i, fault in enumerate(dm.faults):
         if dm.kinds[i] == "process":
             p = i - int(np.sum(np.array(dm.kinds) == "sensor"))
-            if per_param[p].all():
+            if on[p].any() and per_param[p][on[p]].all():
                 candidates.append(fault)
         else:
-            users = dm.uses[i]
+            users = dm.uses[i] & voiced
             if flagged_est[users].all() and not flagged_est[~users].any() and users.any():
                 candidates.append(fault)
     if len(candidates) == 1:
@@ -105,6 +149,8 @@ def isolate(dm: DMatrix, signature) -> str:
 def exact_match(dm: DMatrix, signature) -> str | None:
     """The fault whose D-matrix row equals the signature exactly, else None."""
     sig = np.asarray(signature, dtype=int)
+    if dm.active is not None:
+        sig = sig * dm.active
     for i, f in enumerate(dm.faults):
         if np.array_equal(dm.matrix[i], sig):
             return f
@@ -136,6 +182,7 @@ class ExtendedDMatrix:
     matrix: np.ndarray           # (n_faults, n_params * n_est + n_est), int
     estimator_of: np.ndarray     # (n_cols,) estimator index of each column
     parameter_of: np.ndarray     # (n_cols,) parameter index, -1 for a NIS column
+    active: np.ndarray | None = None   # (n_cols,) bool: columns the configuration raises
 
     @property
     def n_parameter_columns(self) -> int:
@@ -145,10 +192,11 @@ class ExtendedDMatrix:
         """Boolean column mask of the columns a set of tests uses."""
         names = set(names)
         par = any(t != "nis" for t in names)           # every test but NIS flags the parameters
-        return np.where(self.parameter_of >= 0, par, "nis" in names).astype(bool)
+        m = np.where(self.parameter_of >= 0, par, "nis" in names).astype(bool)
+        return m if self.active is None else m & self.active
 
 
-def extended_dmatrix(manifest: dict) -> ExtendedDMatrix:
+def extended_dmatrix(manifest: dict, active=None) -> ExtendedDMatrix:
     """Derive the D-matrix with NIS columns from which estimator uses which sensor and state.
 
     Notes
@@ -159,8 +207,13 @@ def extended_dmatrix(manifest: dict) -> ExtendedDMatrix:
     followed, the innovations stay consistent.  Its NIS column is 1 only for an estimator that
     does *not* carry the parameter (none in a bank where every filter estimates every parameter,
     as the EHA bank does).
+
+    ``active``: the parameter flags the bank's configuration raises (:func:`restrict`); a flag
+    switched off is left out of every test's columns.
     """
     dm = dmatrix_from_manifest(manifest)
+    if active is not None:
+        dm = restrict(dm, active)
     n_e, n_p = len(dm.estimators), len(dm.parameters)
     carries = np.ones((n_p, n_e), dtype=bool)
     for e, est in enumerate(manifest["bank"]):
@@ -178,7 +231,9 @@ def extended_dmatrix(manifest: dict) -> ExtendedDMatrix:
     columns = tuple(dm.columns) + tuple(f"NIS{e + 1}" for e in range(n_e))
     est_of = np.concatenate([np.tile(np.arange(n_e), n_p), np.arange(n_e)])
     par_of = np.concatenate([np.repeat(np.arange(n_p), n_e), np.full(n_e, -1)])
-    return ExtendedDMatrix(dm, columns, matrix, est_of, par_of)
+    on = np.concatenate([np.ones(n_p * n_e, dtype=bool) if dm.active is None else dm.active,
+                         np.ones(n_e, dtype=bool)])
+    return ExtendedDMatrix(dm, columns, matrix, est_of, par_of, on)
 
 
 def isolate_columns(xdm: ExtendedDMatrix, signature, mask) -> str:
@@ -197,6 +252,8 @@ def isolate_columns(xdm: ExtendedDMatrix, signature, mask) -> str:
     n_e = len(dm.estimators)
     flagged = np.zeros(n_e, dtype=bool)
     flagged[xdm.estimator_of[sig]] = True
+    voiced = np.zeros(n_e, dtype=bool)             # estimators with a column in this test
+    voiced[xdm.estimator_of[mask]] = True
     n_s = int(np.sum(np.array(dm.kinds) == "sensor"))
     candidates = []
     for i, fault in enumerate(dm.faults):
@@ -205,7 +262,7 @@ def isolate_columns(xdm: ExtendedDMatrix, signature, mask) -> str:
             if cols.any() and sig[cols].all():
                 candidates.append(fault)
         else:
-            users = dm.uses[i]
+            users = dm.uses[i] & voiced
             if users.any() and flagged[users].all() and not flagged[~users].any():
                 candidates.append(fault)
     if len(candidates) == 1:

@@ -101,7 +101,7 @@ def evaluate(dm: DMatrix, t: np.ndarray, estimates: np.ndarray, nominal: np.ndar
     t : (n_t,) sample times, s (uniform step ``dt``)
     estimates : (n_t, n_est, n_params) parameter estimates, SI
     nominal : (n_params,) nominal values, SI
-    thresholds : (n_params,) relative thresholds
+    thresholds : (n_params,) or (n_params, n_est) relative thresholds (``inf``: no flag)
     valid : (n_t, n_est) False where an estimator has diverged
     enabled : (n_t,) optional, False where flags are suppressed (insufficient excitation)
     flags : (n_t, n_params * n_est) bool, optional
@@ -111,8 +111,10 @@ def evaluate(dm: DMatrix, t: np.ndarray, estimates: np.ndarray, nominal: np.ndar
     """
     n_t, n_e, n_p = estimates.shape
     residual = np.transpose(estimates / nominal - 1.0, (0, 2, 1))       # (n_t, n_p, n_e)
+    thr = np.asarray(thresholds, dtype=float)
+    thr = thr[:, None] if thr.ndim == 1 else thr                         # (n_p, n_e)
     with np.errstate(invalid="ignore"):
-        raw = np.abs(residual) > thresholds[None, :, None]
+        raw = np.abs(residual) > thr[None, :, :]
     raw &= valid[:, None, :]
     if enabled is not None:                 # no flag where the inputs do not excite the plant
         raw &= np.asarray(enabled, dtype=bool)[:, None, None]

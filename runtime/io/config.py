@@ -43,6 +43,19 @@ class ResidualConfig:
     nis_duration_s: float = 0.02
     excitation_window_s: float = 0.2
     excitation_factor: float = 5.0
+    per_estimator: dict[str, dict[str, float]] = field(default_factory=dict)
+    # parameter -> estimator -> threshold, where a file gives a table per estimator
+    # (``inf``: that estimator raises no flag for the parameter); ``threshold`` then holds the
+    # smallest finite one (the scale the other tests normalise by)
+
+    def threshold_matrix(self, parameters, estimators) -> np.ndarray:
+        """(n_params, n_est) thresholds on ``|theta / nominal - 1|`` (``inf``: no flag)."""
+        return np.array([[self.per_estimator.get(p, {}).get(e, self.threshold[p])
+                          for e in estimators] for p in parameters], dtype=float)
+
+    def active_flags(self, parameters, estimators) -> np.ndarray:
+        """(n_params * n_est,) bool in D-matrix column order: the flags this bank raises."""
+        return np.isfinite(self.threshold_matrix(parameters, estimators)).reshape(-1)
 
 
 @dataclass(frozen=True)
@@ -175,10 +188,30 @@ def parse_config(data: dict, manifest: dict, source: str = "<dict>") -> BankConf
             raise ConfigError(f"{source}: residuals.{key}: unknown key; expected "
                               f"{', '.join(sorted(known))}")
     thr = dict(thr_default)
+    per_est: dict[str, dict[str, float]] = {}
     for key, val in _table(f"{source}: residuals.threshold", res.get("threshold", {})).items():
         if key not in thr:
             raise ConfigError(f"{source}: residuals.threshold.{key}: unknown parameter; expected "
                               f"{', '.join(thr)}")
+        if isinstance(val, dict):                  # one threshold per estimator
+            w = f"{source}: residuals.threshold.{key}"
+            missing = [e for e in est_names if e not in val]
+            extra = [e for e in val if e not in est_names]
+            if missing or extra:
+                raise ConfigError(f"{w}: expected one threshold per estimator "
+                                  f"({', '.join(est_names)}; inf: no flag), "
+                                  + (f"missing {', '.join(missing)}" if missing else
+                                     f"unknown {', '.join(map(str, extra))}"))
+            per_est[key] = {}
+            for e in est_names:
+                v = val[e]
+                if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0:
+                    raise ConfigError(f"{w}.{e}: expected a positive number or inf (no flag), "
+                                      f"got {shown(v)}")
+                per_est[key][e] = float(v)
+            finite = [v for v in per_est[key].values() if math.isfinite(v)]
+            thr[key] = min(finite) if finite else thr[key]
+            continue
         thr[key] = _number(f"{source}: residuals.threshold.{key}", val)
         if thr[key] <= 0:
             raise ConfigError(f"{source}: residuals.threshold.{key}: must be positive")
@@ -196,7 +229,15 @@ def parse_config(data: dict, manifest: dict, source: str = "<dict>") -> BankConf
                                     res.get("excitation_window_s", 0.2)),
         excitation_factor=_number(f"{source}: residuals.excitation_factor",
                                   res.get("excitation_factor", 5.0)),
+        per_estimator=per_est,
     )
+    if per_est:                                   # the flags left must still isolate the faults
+        from ..fdi.diagnosis import dmatrix_from_manifest, restrict
+        try:
+            restrict(dmatrix_from_manifest(manifest),
+                     rc.active_flags([s["name"] for s in params], est_names))
+        except ValueError as exc:
+            raise ConfigError(f"{source}: residuals.threshold: {exc}") from None
     r_std_si = np.sqrt(r) * np.array([m["scale"] for m in manifest["measurements"]])
     return BankConfig(model, q, r, p0, z0, lo, hi, rc, r_std_si, source, data)
 

@@ -15,7 +15,7 @@ import tomli_w
 
 from ..engine.bank import Bank
 from ..fdi.design import design_detectors, predicted_rate, tail_fit
-from ..fdi.diagnosis import NONE, UNKNOWN, extended_dmatrix
+from ..fdi.diagnosis import NONE, UNKNOWN
 from ..fdi.stats import poisson_upper, wilson_interval
 from ..io.campaign_file import Campaign, unit_plant
 from ..io.detector_config import ALL_TESTS, TEST_TITLES, TESTS, DetectorConfig
@@ -167,7 +167,9 @@ def _test_thresholds(bank: Bank, det: DetectorConfig, xdm) -> dict[str, np.ndarr
     rc = bank.config.residuals
     dm = xdm.base
     n_e = len(dm.estimators)
-    thr = {"threshold": np.repeat([rc.threshold[p] for p in dm.parameters], n_e).astype(float)}
+    thr = {"threshold": rc.threshold_matrix(dm.parameters, dm.estimators).reshape(-1)}
+    if not rc.per_estimator:
+        thr["threshold"] = np.repeat([rc.threshold[p] for p in dm.parameters], n_e).astype(float)
     for t in ("cusum", "glr", "nis"):
         thr[t] = det.test(t).threshold.astype(float)
     return thr
@@ -176,7 +178,7 @@ def _test_thresholds(bank: Bank, det: DetectorConfig, xdm) -> dict[str, np.ndarr
 def summarize(camp: Campaign, recs: list[dict], bank: Bank, det: DetectorConfig,
               ident: str) -> dict:
     """The campaign's statistics from its records (in run order); deterministic."""
-    xdm = extended_dmatrix(bank.manifest)
+    xdm = bank.extended_dmatrix()
     dm = xdm.base
     rc = bank.config.residuals
     errors = [r for r in recs if r.get("error")]
@@ -236,7 +238,9 @@ def summarize(camp: Campaign, recs: list[dict], bank: Bank, det: DetectorConfig,
     design_out = {}
     for t, cols in design.items():
         h_new = np.array([_ceil_sig(cols[c]["threshold"]) for c in columns[t]])
-        if t == "threshold":                    # the paper's test: one threshold per parameter
+        if t == "threshold" and rc.per_estimator:   # one threshold per flag; off stays off
+            h_new = np.where(np.isfinite(thr[t]), h_new, np.inf)
+        elif t == "threshold":                  # the paper's test: one threshold per parameter
             n_e = len(dm.estimators)
             per_p = h_new.reshape(len(dm.parameters), n_e).max(axis=1)
             h_new = np.repeat(per_p, n_e)
@@ -258,7 +262,12 @@ def summarize(camp: Campaign, recs: list[dict], bank: Bank, det: DetectorConfig,
             "false_alarms": k_fa,
             "false_alarms_per_hour": _sig(k_fa / hours) if hours > 0 else None,
             "predicted_false_alarms_per_hour_in_use": _sig(in_use)}
-    if "threshold" in design_out:
+    if "threshold" in design_out and rc.per_estimator:
+        n_e = len(dm.estimators)
+        design_out["threshold"]["per_estimator"] = {
+            p: {e: design_out["threshold"]["columns"][f"{dm.flags[i]}{k + 1}"]["threshold"]
+                for k, e in enumerate(dm.estimators)} for i, p in enumerate(dm.parameters)}
+    elif "threshold" in design_out:
         design_out["threshold"]["per_parameter"] = {
             p: design_out["threshold"]["columns"][f"{dm.flags[i]}1"]["threshold"]
             for i, p in enumerate(dm.parameters)}
@@ -352,7 +361,11 @@ def designed_config_toml(summary: dict, bank_data: dict, bank_source: str) -> st
         return (f"# {summary['campaign']}: nothing could be designed, so this file holds no "
                 "configuration.\n" + "".join(f"# Why: {w}.\n" for w in why))
     data.setdefault("residuals", {})
-    if "threshold" in design:
+    if "threshold" in design and "per_estimator" in design["threshold"]:
+        data["residuals"]["threshold"] = {       # None in the summary: the flag is off (inf)
+            p: {e: (math.inf if v is None else v) for e, v in per.items()}
+            for p, per in design["threshold"]["per_estimator"].items()}
+    elif "threshold" in design:
         data["residuals"]["threshold"] = dict(design["threshold"]["per_parameter"])
     st = summary["detector_settings"]
     dets = {"period_s": st["period_s"], "combine": summary["combine"],

@@ -20,7 +20,6 @@ from pathlib import Path
 
 from ..engine.bank import Bank
 from ..errors import ScenarioError
-from ..fdi.diagnosis import dmatrix_from_manifest
 from ..io.atomic import write_json, write_text
 from ..io.scenario import PAPER_COMMAND, fault_catalogue, parse_scenario
 from ..io.tomlio import read_toml
@@ -122,13 +121,16 @@ def _flagged_estimators(sig: dict) -> list[bool]:
 
 
 def _row(res: dict, fault: str | None, derived: dict | None = None,
-         sensors: tuple[str, ...] = (), table2: dict | None = None) -> dict:
+         sensors: tuple[str, ...] = (), table2: dict | None = None,
+         restricted: bool = False) -> dict:
     """One table row.  ``match``: the right diagnosis with the reference row (the paper's where
-    it applies, else the derived D-matrix's) -- exactly (``match_kind`` ``exact``) or, for a
+    it applies, else the derived D-matrix's; always the derived one for a bank configured to
+    raise fewer flags, ``restricted``) -- exactly (``match_kind`` ``exact``) or, for a
     sensor fault, by the paper's estimator-level logic: flags in exactly the estimators that use
     the sensor (``by_estimator``)."""
     paper = _paper_row(fault, res["signature"], table2 or {})
-    reference = paper or ((derived or {}).get(fault) if fault else None)
+    derived_row = (derived or {}).get(fault) if fault else None
+    reference = derived_row if restricted else (paper or derived_row)
     ms = (lambda v: None if v is None else round(v * 1e3, 2))
     kind = None
     if fault is None:
@@ -161,7 +163,8 @@ def run_paper(out: str | Path, model: str = "eha", config=None, figures: bool = 
     t2 = paper.table2
     bank = Bank(model, config)
     model = bank.manifest["model"]           # a folder path (calibrated variant) -> its name
-    dm = dmatrix_from_manifest(bank.manifest)
+    dm = bank.dmatrix()                      # the manifest's, less any flag switched off
+    restricted = dm.active is not None
     derived = {f: dm.signature_dict(dm.row(f)) for f in dm.faults}
     sensors = tuple(f for f, k in zip(dm.faults, dm.kinds) if k == "sensor")
     rows, others = [], []
@@ -170,12 +173,13 @@ def run_paper(out: str | Path, model: str = "eha", config=None, figures: bool = 
     for case in paper_cases(dm, paper, simulated):
         sc = parse_scenario({**case, "model": model}, f"paper:{case['name']}")
         res = run_study(sc, out / sc.name, figures=figures, bank=bank)
-        rows.append(_row(res, sc.expected() if sc.faults else None, derived, sensors, t2))
+        rows.append(_row(res, sc.expected() if sc.faults else None, derived, sensors, t2,
+                         restricted))
     if other_modes:
         for case in other_mode_cases(dm, paper):
             sc = parse_scenario({**case, "model": model}, f"paper:{case['name']}")
             res = run_study(sc, out / sc.name, figures=figures, recording=False, bank=bank)
-            others.append(_row(res, sc.expected(), derived, sensors, t2))
+            others.append(_row(res, sc.expected(), derived, sensors, t2, restricted))
     all_match = all(r["match"] for r in rows)
     md = paper_markdown(rows, others, derived, bank)
     table = {"model": model, "all_match": all_match, "rows": rows, "other_modes": others,

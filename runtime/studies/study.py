@@ -20,7 +20,6 @@ import numpy as np
 from ..io.atomic import staged_directory, write_json
 from ..engine.bank import Bank
 from ..io.config import BankConfig
-from ..fdi.diagnosis import dmatrix_from_manifest
 from ..errors import ScenarioError
 from ..fdi.health import DropoutTracker, ExcitationMonitor, innovation_consistency
 from ..io.plant import plant_record, plant_vector
@@ -109,12 +108,12 @@ def evaluate_bank(bank: Bank, t: np.ndarray, estimates: np.ndarray, status, dive
                   flags: np.ndarray | None = None) -> Evaluation:
     idx, nominal, _ = _parameter_columns(bank)
     rc = bank.config.residuals
-    thresholds = np.array([rc.threshold[bank.state_names[i]] for i in idx])
+    thresholds = bank.threshold_matrix()            # (n_params, n_est)
     valid = np.ones((len(t), len(bank.names)), dtype=bool)
     for e, s in enumerate(status):
         if s:
             valid[k >= diverged_k[e], e] = False
-    return evaluate(dmatrix_from_manifest(bank.manifest), t, estimates[:, :, idx], nominal,
+    return evaluate(bank.dmatrix(), t, estimates[:, :, idx], nominal,
                     thresholds, valid, rc.persistence_s, rc.clear_s, rc.settle_s, dt,
                     rc.warmup_s, enabled, _column_order(flags))
 
@@ -190,7 +189,7 @@ def simulate(scenario: Scenario, bank: Bank, truth: Truth, recording_path: Path 
     if writer is not None:
         writer.close()
     ev = evaluate_bank(bank, t, estimates, run.status, run.diverged_k, k, d * T,
-                       np.concatenate(excited), np.concatenate(fl))
+                       np.concatenate(excited), np.concatenate(fl) if fset is not None else None)
     return StudyData(t, estimates, np.concatenate(nis), np.concatenate(tru), truth.outputs, ev,
                      run.status, run.diverged_k, run.missing, d, n, drop, exc,
                      plant_record(scenario.plant, truth.manifest, p))
@@ -230,7 +229,7 @@ def replay(bank: Bank, t: np.ndarray, data: np.ndarray, ratio: int = 1) -> Study
     estimates = np.concatenate(est)
     ts = t[0] + k * bank.T
     ev = evaluate_bank(bank, ts, estimates, run.status, run.diverged_k, k, d * bank.T,
-                       np.concatenate(excited), np.concatenate(fl))
+                       np.concatenate(excited), np.concatenate(fl) if fset is not None else None)
     missing = run.missing if ratio == 1 else _recorded_missing(bank, data[:, n_u:], ratio, n,
                                                                 run.status, run.diverged_k)
     return StudyData(ts, estimates, np.concatenate(nis), None, [], ev, run.status, run.diverged_k,
@@ -341,7 +340,7 @@ def result_dict(scenario: Scenario | None, bank: Bank, data: StudyData,
                 recording: str | None, wall_s: float) -> dict:
     """The ``result.json`` content of one study (SI, with the paper's units beside)."""
     ev = data.evaluation
-    dm = dmatrix_from_manifest(bank.manifest)
+    dm = bank.dmatrix()
     idx, nominal, faults = _parameter_columns(bank)
     states = bank.manifest["states"]
     window = min(FINAL_WINDOW_S, (data.t[-1] - data.t[0]) / 5) if len(data.t) > 1 else 0.0
@@ -389,6 +388,10 @@ def result_dict(scenario: Scenario | None, bank: Bank, data: StudyData,
         "nominal": {faults[j]: float(nominal[j]) for j in range(len(idx))},
         "thresholds_rel": {faults[j]: bank.config.residuals.threshold[states[idx[j]]["name"]]
                            for j in range(len(idx))},
+        "thresholds_rel_per_estimator": {
+            faults[j]: {e: (float(v) if np.isfinite(v) else None)       # None: no flag
+                        for e, v in zip(bank.names, bank.threshold_matrix()[j])}
+            for j in range(len(idx))},
         "filter_health": {e: {"status": int(data.status[ei]),
                               "diverged": bool(data.status[ei]),
                               "diverged_at_s": float(data.diverged_k[ei] * bank.T) if data.status[ei] else None,
