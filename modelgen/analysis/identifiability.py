@@ -563,6 +563,7 @@ class FilterTuning:
     hi: np.ndarray         # (n_x,)
     threshold: dict        # parameter name -> relative residual threshold
     source: str
+    flags_off: tuple = ()  # flags (``FS3``, ...) the configuration switches off (threshold inf)
 
 
 def filter_tuning(spec: ModelSpec, tuning: Mapping | None = None) -> FilterTuning:
@@ -585,7 +586,8 @@ def filter_tuning(spec: ModelSpec, tuning: Mapping | None = None) -> FilterTunin
     if tuning is not None and "q" in tuning:
         arr = {k: np.asarray(tuning[k], dtype=float) for k in ("q", "p0", "z0", "r_std", "lo", "hi")}
         return FilterTuning(**arr, threshold=dict(tuning["threshold"]),
-                            source=str(tuning.get("source", "configuration")))
+                            source=str(tuning.get("source", "configuration")),
+                            flags_off=tuple(tuning.get("flags_off", ())))
     data = dict(spec.tuning if tuning is None else tuning)
     source = f"declared tuning of {spec.name}" if data else "defaults"
     names_x = [q.name for q in spec.estimator_states]

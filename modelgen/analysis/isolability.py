@@ -99,6 +99,30 @@ def fault_signature_matrix(spec: ModelSpec, observable: Mapping[str, Mapping[str
                            tuple(rows))
 
 
+def without_flags(sig: SignatureMatrix, off) -> SignatureMatrix:
+    """The signature matrix of a bank configured not to raise the flags ``off`` (names such as
+    ``BM1``: a threshold of ``inf`` in its configuration): each row keeps the flags it still
+    raises.  :func:`isolability` of it says whether the flags left still detect and tell apart
+    every fault.
+
+    Examples
+    --------
+    >>> from modelgen.models import get_model
+    >>> sig = without_flags(fault_signature_matrix(get_model("eha")), ["FS3", "BM1", "BM3"])
+    >>> sig.row("bulk_modulus"), isolability(sig)["isolable"]["bulk_modulus"]
+    ((0, 0, 0, 0, 1, 0), True)
+    """
+    off = set(off)
+    unknown = sorted(off - set(sig.flags))
+    if unknown:
+        raise ModelSpecError(f"flags {', '.join(unknown)}: not flags of the bank; expected some "
+                             f"of {', '.join(sig.flags)}")
+    keep = tuple(int(f not in off) for f in sig.flags)
+    rows = tuple(tuple(v * k for v, k in zip(r, keep)) for r in sig.matrix)
+    return SignatureMatrix(sig.faults, sig.kinds, sig.flags, sig.flag_estimator,
+                           sig.flag_parameter, rows)
+
+
 def isolability(sig: SignatureMatrix) -> dict:
     """Which faults are detectable and which pairs are distinguishable.
 

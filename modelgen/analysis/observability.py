@@ -614,7 +614,7 @@ def observability_report(spec: ModelSpec, options: ReportOptions | None = None) 
     phys = idf.physical_parameters(spec)
     observable_map = {e.name: {q.name: estimators[e.name]["parameters_observable"][q.fault]
                                for q in spec.parameters} for e in spec.bank}
-    sig = iso.fault_signature_matrix(spec, observable_map)
+    sig = iso.without_flags(iso.fault_signature_matrix(spec, observable_map), tuning.flags_off)
     isol = iso.isolability(sig)
     warnings = list(isol["warnings"])
     for name, e in estimators.items():

@@ -10,7 +10,9 @@ bank (kind ``sensor``), then each augmented parameter's process fault (kind ``pr
 
 Isolation follows the paper's logic: a parameter fault when all flags of one parameter are up; a
 sensor fault when the estimators that use that sensor are flagged and those that do not are clean.
-The exact row match is reported beside it.
+Where several faults qualify, the one whose row equals the flags, else the one whose row holds
+every raised flag (a single fault that explains them all), else ``unknown``.  The exact row
+match is reported beside it.
 """
 
 from __future__ import annotations
@@ -143,7 +145,14 @@ def isolate(dm: DMatrix, signature) -> str:
     exact = [f for i, f in enumerate(dm.faults) if np.array_equal(dm.matrix[i].astype(bool), sig)]
     if len(exact) == 1:
         return exact[0]
-    return UNKNOWN
+    return _explaining(dm.faults, dm.matrix.astype(bool), candidates, sig)
+
+
+def _explaining(faults, rows, candidates, sig) -> str:
+    """Of several candidates, the one single fault whose row holds every raised flag (the others
+    would need a second fault to explain the flags); else ``unknown``."""
+    whole = [f for f in candidates if not (sig & ~rows[faults.index(f)]).any()]
+    return whole[0] if len(whole) == 1 else UNKNOWN
 
 
 def exact_match(dm: DMatrix, signature) -> str | None:
@@ -271,4 +280,4 @@ def isolate_columns(xdm: ExtendedDMatrix, signature, mask) -> str:
              if np.array_equal(xdm.matrix[i, mask].astype(bool), sig[mask])]
     if len(exact) == 1:
         return exact[0]
-    return UNKNOWN
+    return _explaining(dm.faults, xdm.matrix.astype(bool) & mask, candidates, sig)

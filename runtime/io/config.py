@@ -73,6 +73,7 @@ class BankConfig:
     r_std: np.ndarray    # (n_est, n_y) measurement noise std, SI
     source: str = "defaults"
     raw: dict = field(default_factory=dict, repr=False, compare=False)
+    flags_off: tuple[str, ...] = ()   # flags (``<flag><k>``, e.g. ``BM3``) switched off (inf)
 
     def with_r_std(self, r_std: dict[str, float], manifest: dict) -> "BankConfig":
         r = self.r.copy()
@@ -89,6 +90,7 @@ class BankConfig:
         return {"q": self.q.copy(), "p0": np.array([np.diag(p) for p in self.p0]),
                 "z0": self.z0.copy(), "r_std": self.r_std.copy(), "lo": self.lo.copy(),
                 "hi": self.hi.copy(), "threshold": dict(self.residuals.threshold),
+                "flags_off": list(self.flags_off),
                 "source": self.source}
 
 
@@ -239,7 +241,10 @@ def parse_config(data: dict, manifest: dict, source: str = "<dict>") -> BankConf
         except ValueError as exc:
             raise ConfigError(f"{source}: residuals.threshold: {exc}") from None
     r_std_si = np.sqrt(r) * np.array([m["scale"] for m in manifest["measurements"]])
-    return BankConfig(model, q, r, p0, z0, lo, hi, rc, r_std_si, source, data)
+    on = rc.active_flags([s["name"] for s in params], est_names)
+    flags = [f"{s['flag']}{k + 1}" for s in params for k in range(len(est_names))]
+    off = tuple(f for f, a in zip(flags, on) if not a)
+    return BankConfig(model, q, r, p0, z0, lo, hi, rc, r_std_si, source, data, off)
 
 
 def load_config(manifest: dict, path: str | Path | None = None) -> BankConfig:

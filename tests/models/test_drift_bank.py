@@ -132,3 +132,22 @@ def test_the_shipped_file_is_eha_flows_tuning_apart_from_the_residuals():
     mine = read_toml(DRIFT_BANK, ConfigError)
     assert mine["filter"] == declared["filter"]
     assert mine["residuals"]["threshold"] != declared["residuals"]["threshold"]
+
+
+def test_the_model_side_isolability_of_the_flags_left_agrees():
+    """modelgen's signature matrix without the switched-off flags (what ``ehafdd observability
+    --config`` reports) equals the runtime's restricted D-matrix, and keeps all five faults
+    isolable; E1 alone would not."""
+    from modelgen.analysis import isolability as iso
+    from modelgen.models import get_model
+    man = load_manifest("eha_flow", verify=False)
+    cfg = load_config(man, DRIFT_BANK)
+    assert cfg.flags_off == ("FS3", "BM1", "BM3", "FG3")
+    sig = iso.without_flags(iso.fault_signature_matrix(get_model("eha_flow")),
+                            cfg.as_arrays()["flags_off"])
+    dm = Bank("eha_flow", str(DRIFT_BANK)).dmatrix()
+    assert [list(r) for r in sig.matrix] == dm.matrix.tolist()
+    assert all(iso.isolability(sig)["isolable"].values())
+    e1 = iso.without_flags(iso.fault_signature_matrix(get_model("eha_flow")),
+                           [f for f in sig.flags if not f.endswith("1")])
+    assert ["lvdt", "pressure"] in iso.isolability(e1)["not_isolable_pairs"]
