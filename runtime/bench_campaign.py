@@ -84,7 +84,9 @@ def time_campaigns(quick: bool = False, workers: int = WORKERS) -> dict:
     out["samples"] = sum(int(round(s["scenario"]["duration_s"] / T)) + 1 for s in plan)
     out["executors"] = {k: None if v is None else {
         "executor": v["executor"], "workers": v["workers"], "chunk": v.get("chunk"),
-        "wall_s": v["wall_time_s"], "runs_s": v["runs_wall_time_s"]} for k, v in runs.items()}
+        "wall_s": v["wall_time_s"], "runs_s": v["runs_wall_time_s"],
+        "runs_cpu_s": v.get("runs_cpu_s"), "cpu_ms_per_run": v.get("cpu_ms_per_run")}
+        for k, v in runs.items()}
     t1 = runs["serial"]["runs_wall_time_s"]
     for k in ("pool", "dask"):
         v = runs.get(k)
@@ -101,6 +103,8 @@ def add_campaign_row(res: dict, quick: bool) -> dict:
     if not row["available"]:
         return res
     res["campaign_pool_s"] = row["executors"]["pool"]["wall_s"]
+    # what one run costs (one worker's process CPU): the figure to read when the machine is shared
+    res["campaign_cpu_ms_per_run"] = row["executors"]["serial"]["cpu_ms_per_run"]
     res["campaign_dask_efficiency"] = row["dask_efficiency"]
     res["campaign_dask_to_pool"] = row["dask_to_pool"]
     for key, (op, goal, unit, text) in TARGETS.items():
@@ -131,8 +135,10 @@ def format_campaign(row: dict | None) -> list[str]:
             lines.append(f"  {k:<7} n/a ({row.get('dask_reason')})")
             continue
         eff = row.get(f"{k}_efficiency")
+        cpu = v.get("cpu_ms_per_run")
         lines.append(f"  {k:<7} {v['executor']:<13} {v['workers']} worker(s): "
-                     f"{v['wall_s']:.2f} s wall ({v['runs_s']:.2f} s of runs)"
+                     f"{v['wall_s']:.2f} s wall ({v['runs_s']:.2f} s of runs"
+                     + (f"; {cpu:.1f} ms of CPU per run" if cpu is not None else "") + ")"
                      + (f", efficiency {eff:.2f} against one worker" if eff is not None else ""))
     if row.get("dask_to_pool") is not None:
         lines.append(f"  Dask / pool: {row['dask_to_pool']:.2f}x; summaries (minus run_info) "

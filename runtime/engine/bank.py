@@ -22,7 +22,7 @@ class BankRun:
 
     ``z`` (n_t, n_est, n_x) scaled estimates; ``x`` the same in SI; ``P`` (n_t, n_est, n_x, n_x)
     scaled covariance or None; ``nu`` (n_t, n_est, n_y) scaled innovations (NaN where the
-    estimator does not use a measurement or it was missing); ``nis`` (n_t, n_est) normalised
+    estimator does not use a measurement or it was missing; None unless kept); ``nis`` (n_t, n_est) normalised
     innovation squared; ``status`` (n_est,) divergence bits; ``diverged_k`` (n_est,) sample index
     of divergence or -1; ``missing`` (n_est, n_y) counts of skipped measurement updates;
     ``missing_inputs`` (n_est, n_u) counts of input samples replaced by the previous one.
@@ -32,7 +32,7 @@ class BankRun:
     z: np.ndarray
     x: np.ndarray
     P: np.ndarray | None
-    nu: np.ndarray
+    nu: np.ndarray | None
     nis: np.ndarray
     status: np.ndarray
     diverged_k: np.ndarray
@@ -138,7 +138,7 @@ class Bank:
                 "warmup": round(rc.warmup_s / self.T)}
 
     def run(self, u, y, *, state=None, decimate: int = 1, keep_P: bool = True,
-            estimators=None, p=None, flags: dict | None = None) -> BankRun:
+            estimators=None, p=None, flags: dict | None = None, keep_nu: bool = True) -> BankRun:
         """Run the bank over ``n`` samples.
 
         Parameters
@@ -153,6 +153,8 @@ class Bank:
             Keep every ``decimate``-th sample of the histories (global index).
         keep_P : bool
             Return covariance histories.
+        keep_nu : bool
+            Return innovation histories (``BankRun.nu`` is None without).
         estimators : sequence of str, optional
             Run only these (others return NaN).
         p : (n_p,) array_like, optional
@@ -195,7 +197,7 @@ class Bank:
         real = self.dtype
         z = np.empty((n_out, d["n_est"], d["n_x"]), dtype=real)
         P = np.empty((n_out, d["n_est"], d["n_x"], d["n_x"]), dtype=real) if keep_P else None
-        nu = np.empty((n_out, d["n_est"], d["n_y"]), dtype=real)
+        nu = np.empty((n_out, d["n_est"], d["n_y"]), dtype=real) if keep_nu else None
         nis = np.empty((n_out, d["n_est"]), dtype=real)
         pv = np.ascontiguousarray(self.p if p is None else p, dtype=real)
         c = self.config
@@ -217,7 +219,8 @@ class Bank:
         if got != n_out:
             raise RuntimeError(f"internal: bank stored {got} samples, expected {n_out}")
         if real is not np.float64:        # histories in float64 for the numerics downstream
-            z, nu, nis = z.astype(float), nu.astype(float), nis.astype(float)
+            z, nis = z.astype(float), nis.astype(float)
+            nu = nu.astype(float) if nu is not None else None
             P = P.astype(float) if P is not None else None
         lay = self.layout
         status = st[:, lay["status"]].astype(int)

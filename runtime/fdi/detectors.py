@@ -176,7 +176,7 @@ def persisted_peaks(stat: np.ndarray, n_on: int, split: int) -> tuple[np.ndarray
 
 
 def settle(t: np.ndarray, flags: np.ndarray, isolate_fn, n_settle: int,
-           invalid: bool = False) -> dict:
+           invalid: bool = False, compiled: bool = False) -> dict:
     """The settled diagnosis of a flag history, by the rule of :func:`runtime.fdi.residuals.evaluate`.
 
     Parameters
@@ -189,6 +189,8 @@ def settle(t: np.ndarray, flags: np.ndarray, isolate_fn, n_settle: int,
         Samples a candidate must hold to settle.
     invalid : bool
         An estimator diverged: a ``none`` verdict becomes ``unknown``.
+    compiled : bool
+        Find the changes of the flags in C (:func:`runtime.fdi.compiled.gate_flags`; the same).
 
     Returns
     -------
@@ -201,12 +203,21 @@ def settle(t: np.ndarray, flags: np.ndarray, isolate_fn, n_settle: int,
     if n_t == 0:
         return {"diagnosis": NONE, "settled_at": None, "alarm": None, "alarm_at": None,
                 "first_flag_at": None}
-    f8 = flags.astype(np.int8)
-    change = np.flatnonzero(np.any(np.diff(f8, axis=0) != 0, axis=1)) + 1
+    if compiled and flags.shape[1] <= 64:
+        from .compiled import changes, gate_flags
+        _, code = gate_flags(flags)
+        change, anyf = changes(code), np.flatnonzero(code)
+    else:
+        f8 = flags.astype(np.int8)
+        change = np.flatnonzero(np.any(np.diff(f8, axis=0) != 0, axis=1)) + 1
+        anyf = np.flatnonzero(flags.any(axis=1))
     idx = np.concatenate([[0], change])
-    cands, starts = [], []
+    cands, starts, seen = [], [], {}
     for i in idx:
-        c = isolate_fn(flags[i])
+        key = flags[i].tobytes()            # a signature seen before has the same candidate
+        c = seen.get(key)
+        if c is None:
+            c = seen[key] = isolate_fn(flags[i])
         if not cands or cands[-1] != c:
             cands.append(c)
             starts.append(int(i))
@@ -220,7 +231,6 @@ def settle(t: np.ndarray, flags: np.ndarray, isolate_fn, n_settle: int,
         diagnosis, settled_at = isolate_fn(flags[-1]), None
     if invalid and diagnosis in (NONE, UNKNOWN):
         diagnosis = UNKNOWN
-    anyf = np.flatnonzero(flags.any(axis=1))
     return {"diagnosis": diagnosis, "settled_at": settled_at,
             "alarm": alarm[2] if alarm else None,
             "alarm_at": float(t[alarm[0] + n_settle - 1]) if alarm else None,
@@ -238,7 +248,8 @@ def _peaks(pre, post) -> dict:
     return {"pre": conv(pre), "post": conv(post)}
 
 
-def evaluate_run(data, bank, detectors: DetectorConfig, fault_start: float | None) -> dict:
+def evaluate_run(data, bank, detectors: DetectorConfig, fault_start: float | None,
+                 compiled: bool = True) -> dict:
     """Every test's verdict on one run, and the peaks the ROC sweep and threshold design need.
 
     Parameters
@@ -249,6 +260,9 @@ def evaluate_run(data, bank, detectors: DetectorConfig, fault_start: float | Non
     detectors : DetectorConfig
     fault_start : float or None
         Start of the fault, s (None for a fault-free run).
+    compiled : bool
+        Compute the statistics, peaks and flags in C (:mod:`runtime.fdi.compiled`, the same
+        numbers); False: with the numpy functions of this module (the reference).
 
     Returns
     -------
@@ -273,14 +287,77 @@ def evaluate_run(data, bank, detectors: DetectorConfig, fault_start: float | Non
     n_t = len(t)
     dt = data.decimate * bank.T
     ev = data.evaluation
-    valid = np.ones((n_t, n_e), dtype=bool)
+    first_invalid = np.full(n_e, n_t, dtype=np.int64)
     for e in range(n_e):
         if data.status[e]:
-            valid[t >= data.diverged_k[e] * bank.T - 0.5 * bank.T, e] = False
-    invalid = bool((~valid).any())
+            first_invalid[e] = np.searchsorted(t, data.diverged_k[e] * bank.T - 0.5 * bank.T,
+                                               side="left")
+    invalid = bool((first_invalid < n_t).any())
     k_warm = int(np.searchsorted(t, t[0] + rc.warmup_s, side="left")) if n_t else 0
     start = fault_start if fault_start is not None else math.inf
     split = int(np.searchsorted(t, start, side="left"))
+    n_on_thr = max(1, int(round(rc.persistence_s / dt)))
+
+    # the other tests on the detector grid (every d-th stored sample)
+    d = max(1, int(round(detectors.period_s / dt)))
+    tg = t[::d]
+    n_g = len(tg)
+    dtg = d * dt
+    kw = -(-k_warm // d)                                   # first grid sample after warm-up
+    split_g = int(np.searchsorted(tg, start, side="left"))
+    n_settle = max(1, int(round(rc.settle_s / dtg)))
+    cfg = {name: detectors.test(name) for name in ("cusum", "glr", "nis")}
+    n_on = {name: max(1, int(round(c.persistence_s / dtg))) for name, c in cfg.items()}
+    n_off = {name: max(1, int(round(c.clear_s / dtg))) for name, c in cfg.items()}
+    glr_w = max(1, int(round(detectors.glr.window_s / dtg)))
+    nis_w = max(1, int(round(detectors.nis.window_s / dt)))
+    if compiled and n_t:
+        from .compiled import detector_statistics
+        peaks, flags = detector_statistics(
+            data.estimates, data.nis, idx, nominal, scale, first_invalid, k_warm, split,
+            n_on_thr, d, kw, split_g, detectors.cusum.drift, dtg, glr_w, nis_w,
+            {name: c.threshold for name, c in cfg.items()}, n_on, n_off)
+    else:
+        valid = np.arange(n_t)[:, None] < first_invalid[None, :]
+        peaks, flags = _statistics(data.estimates, data.nis, idx, nominal, scale, valid,
+                                   invalid, k_warm, split, n_on_thr, d, kw, split_g,
+                                   detectors.cusum.drift, dtg, glr_w, nis_w, cfg, n_on, n_off)
+
+    def first_after(tt, fl, sp):
+        hit = np.flatnonzero(fl[sp:].any(axis=1))
+        return _t(tt[sp + hit[0]]) if hit.size else None
+
+    out_peaks = {name: _peaks(*peaks[name]) for name in ("threshold", "cusum", "glr", "nis")}
+    out_tests = {"threshold": {
+        "diagnosis": ev.diagnosis, "alarm": ev.first_alarm, "alarm_at_s": _t(ev.first_alarm_at),
+        "settled_at_s": _t(ev.settled_at), "first_flag_at_s": _t(ev.first_flag_at),
+        "detect_at_s": first_after(ev.t, ev.flags, split),
+        "false_alarm": bool(ev.flags[:split].any())}}
+    flags["threshold"] = ev.flags[::d]
+    full = {}
+    for name in PARAMETER_TESTS:
+        full[name] = np.hstack([flags[name], np.zeros((n_g, n_e), dtype=bool)])
+    full["nis"] = np.hstack([np.zeros((n_g, n_pc), dtype=bool), flags["nis"]])
+    full["combined"] = np.logical_or.reduce([full[c] for c in detectors.combine])
+    for name in ("cusum", "glr", "nis", "combined"):
+        cols = xdm.mask([name] if name != "combined" else detectors.combine)
+        fl = full[name]
+        v = settle(tg, fl, lambda row, m=cols: isolate_columns(xdm, row, m), n_settle, invalid,
+                   compiled)
+        out_tests[name] = {
+            "diagnosis": v["diagnosis"], "alarm": v["alarm"], "alarm_at_s": _t(v["alarm_at"]),
+            "settled_at_s": _t(v["settled_at"]), "first_flag_at_s": _t(v["first_flag_at"]),
+            "detect_at_s": first_after(tg, fl, split_g), "false_alarm": bool(fl[:split_g].any())}
+    return {"tests": out_tests, "peaks": out_peaks,
+            "invalid_estimators": [dm.estimators[e] for e in range(n_e) if first_invalid[e] < n_t]}
+
+
+def _statistics(estimates, nis, idx, nominal, scale, valid, invalid, k_warm, split, n_on_thr, d,
+                kw, split_g, drift, dtg, glr_w, nis_w, cfg, n_on, n_off):
+    """The numpy reference of :func:`runtime.fdi.compiled.detector_statistics` (same arguments
+    but ``valid`` (n_t, n_e) bool and ``invalid`` for ``first_invalid``; ``cfg`` the tests)."""
+    n_e, n_p = valid.shape[1], len(idx)
+    n_pc = n_p * n_e
 
     def residuals(est):
         """(n, n_p * n_e) residual r in D-matrix column order (column p * n_e + e)."""
@@ -298,70 +375,33 @@ def evaluate_run(data, bank, detectors: DetectorConfig, fault_start: float | Non
     def col_valid(v):
         return None if not invalid else np.tile(v, n_p)
 
-    def first_after(tt, fl, sp):
-        hit = np.flatnonzero(fl[sp:].any(axis=1))
-        return _t(tt[sp + hit[0]]) if hit.size else None
-
-    out_tests, out_peaks = {}, {}
-    # the paper's test: the run's own evaluation; peaks of |r| at the stored rate (the exact
-    # boundary of its flags: |r| > threshold held for persistence_s)
-    r_full = residuals(data.estimates)
+    peaks = {}
+    # the paper's test: peaks of |r| at the stored rate (the exact boundary of its flags: |r| >
+    # threshold held for persistence_s); its flags are the run's own evaluation
+    r_full = residuals(estimates)
     with np.errstate(invalid="ignore"):
         stat = np.abs(r_full)
     stat[np.isnan(stat)] = -np.inf
     stat = mask(stat, k_warm, col_valid(valid))
-    n_on = max(1, int(round(rc.persistence_s / dt)))
-    out_peaks["threshold"] = _peaks(*persisted_peaks(stat, n_on, split))
-    out_tests["threshold"] = {
-        "diagnosis": ev.diagnosis, "alarm": ev.first_alarm, "alarm_at_s": _t(ev.first_alarm_at),
-        "settled_at_s": _t(ev.settled_at), "first_flag_at_s": _t(ev.first_flag_at),
-        "detect_at_s": first_after(ev.t, ev.flags, split),
-        "false_alarm": bool(ev.flags[:split].any())}
+    peaks["threshold"] = persisted_peaks(stat, n_on_thr, split)
 
-    # the other tests on the detector grid (every d-th stored sample)
-    d = max(1, int(round(detectors.period_s / dt)))
-    tg = t[::d]
-    n_g = len(tg)
-    dtg = d * dt
-    kw = -(-k_warm // d)                                   # first grid sample after warm-up
-    split_g = int(np.searchsorted(tg, start, side="left"))
-    n_settle = max(1, int(round(rc.settle_s / dtg)))
     validg = valid[::d]
     okg = col_valid(validg)
-    zg = residuals(data.estimates[::d]) / np.repeat(scale, n_e)
+    zg = residuals(estimates[::d]) / np.repeat(scale, n_e)
     zg[~np.isfinite(zg)] = 0.0
     if okg is not None:
         zg[~okg] = 0.0
-    stats = {"cusum": cusum(zg, detectors.cusum.drift, dtg, kw),
-             "glr": glr_mean_shift(zg, max(1, int(round(detectors.glr.window_s / dtg))), dtg, kw),
-             "nis": windowed_mean(data.nis, max(1, int(round(detectors.nis.window_s / dt))))[::d]}
+    stats = {"cusum": cusum(zg, drift, dtg, kw),
+             "glr": glr_mean_shift(zg, glr_w, dtg, kw),
+             "nis": windowed_mean(nis, nis_w)[::d]}
     oks = {"cusum": okg, "glr": okg, "nis": None if not invalid else validg}
-    flags = {"threshold": ev.flags[::d]}
+    flags = {}
     for name in ("cusum", "glr", "nis"):
-        cfg = detectors.test(name)
         s = stats[name]
         s[np.isnan(s)] = -np.inf
         s = mask(s, kw, oks[name])
-        n_on = max(1, int(round(cfg.persistence_s / dtg)))
-        n_off = max(1, int(round(cfg.clear_s / dtg)))
-        out_peaks[name] = _peaks(*persisted_peaks(s, n_on, split_g))
-        raw = s > cfg.threshold[None, :]
-        flags[name] = np.stack([persist(raw[:, j], n_on, n_off) for j in range(raw.shape[1])],
-                               axis=1)
-    full = {}
-    for name in PARAMETER_TESTS:
-        full[name] = np.hstack([flags[name], np.zeros((n_g, n_e), dtype=bool)])
-    full["nis"] = np.hstack([np.zeros((n_g, n_pc), dtype=bool), flags["nis"]])
-    full["combined"] = np.logical_or.reduce([full[c] for c in detectors.combine])
-    for name in ("cusum", "glr", "nis", "combined"):
-        cols = xdm.mask([name] if name != "combined" else detectors.combine)
-        fl = full[name]
-        v = settle(tg, fl, lambda row, m=cols: isolate_columns(xdm, row, m), n_settle, invalid)
-        out_tests[name] = {
-            "diagnosis": v["diagnosis"], "alarm": v["alarm"], "alarm_at_s": _t(v["alarm_at"]),
-            "settled_at_s": _t(v["settled_at"]), "first_flag_at_s": _t(v["first_flag_at"]),
-            "detect_at_s": first_after(tg, fl, split_g), "false_alarm": bool(fl[:split_g].any())}
-    return {"tests": out_tests, "peaks": out_peaks,
-            "invalid_estimators": [dm.estimators[e] for e in range(n_e) if not valid[:, e].all()]}
-
-
+        peaks[name] = persisted_peaks(s, n_on[name], split_g)
+        raw = s > cfg[name].threshold[None, :]
+        flags[name] = np.stack([persist(raw[:, j], n_on[name], n_off[name])
+                                for j in range(raw.shape[1])], axis=1)
+    return peaks, flags

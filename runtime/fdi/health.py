@@ -126,8 +126,22 @@ class ExcitationMonitor:
         self.unexcited_samples = 0
         self.total = 0
 
-    def update(self, u: np.ndarray, k_stored: np.ndarray) -> np.ndarray:
-        """Excitation at the stored global sample indices ``k_stored`` that fall in this chunk."""
+    def update(self, u: np.ndarray, k_stored: np.ndarray, compiled: bool = True) -> np.ndarray:
+        """Excitation at the stored global sample indices ``k_stored`` that fall in this chunk.
+
+        ``compiled``: evaluated in C (:func:`runtime.fdi.compiled.excitation`, the same
+        arithmetic); False: with numpy (the reference).
+        """
+        if compiled:
+            from .compiled import excitation
+            full = np.concatenate([self.tail, np.asarray(u, dtype=float)])
+            pos = np.asarray(k_stored, dtype=np.int64) - (self.k - len(self.tail))
+            ok = excitation(full, pos, self.window, self.limits)   # full: nan_to_num in place
+            self.unexcited_samples += int(len(ok) - np.count_nonzero(ok))
+            self.total += len(ok)
+            self.tail = full[-(self.window - 1):]
+            self.k += u.shape[0]
+            return ok
         u = np.nan_to_num(np.asarray(u, dtype=float))
         full = np.concatenate([self.tail, u])
         off = self.k - len(self.tail)                      # global index of full[0]

@@ -24,7 +24,8 @@ waits for the pattern that holds.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -70,11 +71,13 @@ def persist(raw: np.ndarray, n_on: int, n_off: int) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Evaluation:
-    """Residuals, flags and diagnosis along the stored samples (time first)."""
+    """Residuals, flags and diagnosis along the stored samples (time first).
+
+    ``residual`` and ``raw`` are computed from the estimates when first read (the figures read
+    them; a campaign run never does).
+    """
 
     t: np.ndarray                 # (n_t,) s
-    residual: np.ndarray          # (n_t, n_params, n_est)
-    raw: np.ndarray               # (n_t, n_params, n_est) bool
     flags: np.ndarray             # (n_t, n_params * n_est) bool, D-matrix column order
     valid: np.ndarray             # (n_t, n_est) bool, False once an estimator diverged
     timeline: list[tuple[float, str]]   # (time, candidate) at each change of the candidate
@@ -88,12 +91,41 @@ class Evaluation:
     exact: str | None             # fault whose D-matrix row equals ``signature``
     invalid_estimators: list[str]
     sequence: dict | None = None  # faults in order (runtime.fdi.sequence.sequence)
+    # what residual and raw derive from: estimates, nominal, thresholds, enabled, warmup_s
+    inputs: tuple = field(default=(), repr=False, compare=False)
+
+    @cached_property
+    def residual(self) -> np.ndarray:
+        """(n_t, n_params, n_est) relative residuals ``theta / nominal - 1``."""
+        return _residual(self.inputs[0], self.inputs[1])
+
+    @cached_property
+    def raw(self) -> np.ndarray:
+        """(n_t, n_params, n_est) bool: ``|r| > threshold``, valid, excited, after the warm-up."""
+        _, _, thresholds, enabled, warmup_s = self.inputs
+        return _raw(self.residual, thresholds, self.valid, enabled, self.t, warmup_s)
+
+
+def _residual(estimates: np.ndarray, nominal: np.ndarray) -> np.ndarray:
+    return np.transpose(estimates / nominal - 1.0, (0, 2, 1))
+
+
+def _raw(residual, thresholds, valid, enabled, t, warmup_s) -> np.ndarray:
+    with np.errstate(invalid="ignore"):
+        raw = np.abs(residual) > thresholds[None, :, None]
+    raw &= valid[:, None, :]
+    if enabled is not None:                 # no flag where the inputs do not excite the plant
+        raw &= np.asarray(enabled, dtype=bool)[:, None, None]
+    if len(t):
+        raw[t < t[0] + warmup_s] = False
+    return raw
 
 
 def evaluate(dm: DMatrix, t: np.ndarray, estimates: np.ndarray, nominal: np.ndarray,
              thresholds: np.ndarray, valid: np.ndarray, persistence_s: float, clear_s: float,
              settle_s: float, dt: float, warmup_s: float = 0.0,
-             enabled: np.ndarray | None = None, flags: np.ndarray | None = None) -> Evaluation:
+             enabled: np.ndarray | None = None, flags: np.ndarray | None = None,
+             compiled: bool = True) -> Evaluation:
     """Flags and diagnosis from parameter estimates.
 
     Parameters
@@ -108,34 +140,43 @@ def evaluate(dm: DMatrix, t: np.ndarray, estimates: np.ndarray, nominal: np.ndar
         Flags already evaluated with persistence at every sample (the compiled loop's); they
         are only gated by ``valid`` and ``enabled`` here.  Without it the flags are evaluated
         from the stored estimates with :func:`persist`.
+    compiled : bool
+        Gate the given flags and find their changes in C (:func:`runtime.fdi.compiled.gate_flags`,
+        the same result); False: with numpy (the reference).
     """
     n_t, n_e, n_p = estimates.shape
-    residual = np.transpose(estimates / nominal - 1.0, (0, 2, 1))       # (n_t, n_p, n_e)
-    with np.errstate(invalid="ignore"):
-        raw = np.abs(residual) > thresholds[None, :, None]
-    raw &= valid[:, None, :]
-    if enabled is not None:                 # no flag where the inputs do not excite the plant
-        raw &= np.asarray(enabled, dtype=bool)[:, None, None]
-    if n_t:
-        raw[t < t[0] + warmup_s] = False
-    if flags is not None:
-        flags = np.asarray(flags, dtype=bool).copy()
-        flags &= np.tile(valid, (1, n_p))
-        if enabled is not None:
-            flags &= np.asarray(enabled, dtype=bool)[:, None]
+    if compiled and flags is not None and n_p * n_e <= 64:
+        # the compiled loop's flags, gated (and each row coded, so changes are one comparison)
+        from .compiled import changes, gate_flags
+        est_of = np.tile(np.arange(n_e), n_p)
+        flags, code = gate_flags(flags, est_of, None if valid.all() else valid,
+                                 None if enabled is None or np.all(enabled) else enabled)
+        change = changes(code)
+        any_flag = np.flatnonzero(code)
     else:
-        n_on = max(1, int(round(persistence_s / dt)))
-        n_off = max(1, int(round(clear_s / dt)))
-        flags = np.zeros((n_t, n_p * n_e), dtype=bool)
-        for p in range(n_p):
-            for e in range(n_e):
-                flags[:, p * n_e + e] = persist(raw[:, p, e], n_on, n_off)
+        if flags is not None:
+            flags = np.asarray(flags, dtype=bool).copy()
+            flags &= np.tile(valid, (1, n_p))
+            if enabled is not None:
+                flags &= np.asarray(enabled, dtype=bool)[:, None]
+        else:
+            raw = _raw(_residual(estimates, nominal), thresholds, valid, enabled, t, warmup_s)
+            n_on = max(1, int(round(persistence_s / dt)))
+            n_off = max(1, int(round(clear_s / dt)))
+            flags = np.zeros((n_t, n_p * n_e), dtype=bool)
+            for p in range(n_p):
+                for e in range(n_e):
+                    flags[:, p * n_e + e] = persist(raw[:, p, e], n_on, n_off)
+        change = np.flatnonzero(np.any(np.diff(flags.astype(np.int8), axis=0) != 0, axis=1)) + 1
+        any_flag = np.flatnonzero(flags.any(axis=1))
     # candidate diagnosis at each change of the signature
-    change = np.flatnonzero(np.any(np.diff(flags.astype(np.int8), axis=0) != 0, axis=1)) + 1
     idx = np.concatenate([[0], change]) if n_t else np.array([], dtype=int)
-    timeline, cand_at = [], []
+    timeline, cand_at, seen = [], [], {}
     for i in idx:
-        c = isolate(dm, flags[i])
+        key = flags[i].tobytes()            # a signature seen before has the same candidate
+        c = seen.get(key)
+        if c is None:
+            c = seen[key] = isolate(dm, flags[i])
         if not timeline or timeline[-1][1] != c:
             timeline.append((float(t[i]), c))
             cand_at.append(int(i))
@@ -157,17 +198,17 @@ def evaluate(dm: DMatrix, t: np.ndarray, estimates: np.ndarray, nominal: np.ndar
         signature = flags[-1].astype(int) if n_t else np.zeros(n_p * n_e, dtype=int)
         settled_at = None
     final_flags = flags[-1].astype(int) if n_t else np.zeros(n_p * n_e, dtype=int)
-    any_flag = np.flatnonzero(flags.any(axis=1))
     invalid = [dm.estimators[e] for e in range(n_e) if not valid[:, e].all()]
     if invalid and diagnosis in (NONE, UNKNOWN):
         diagnosis = UNKNOWN
-    seq = sequence(dm, t, flags, n_settle)
+    seq = sequence(dm, t, flags, n_settle, change)
     if invalid and seq["diagnosis"] in (NONE, UNKNOWN):
         seq["diagnosis"] = UNKNOWN
-    return Evaluation(t, residual, raw, flags, valid, timeline, diagnosis, settled_at,
+    return Evaluation(t, flags, valid, timeline, diagnosis, settled_at,
                       first_alarm, first_alarm_at,
                       float(t[any_flag[0]]) if any_flag.size else None,
-                      signature, final_flags, exact_match(dm, signature), invalid, seq)
+                      signature, final_flags, exact_match(dm, signature), invalid, seq,
+                      (estimates, nominal, thresholds, enabled, warmup_s))
 
 
 def evidence(n_samples: int, period: float, t_first: float, warmup_s: float,

@@ -64,7 +64,8 @@ def candidate(dm: DMatrix, signature, active: tuple[str, ...]) -> tuple[str, tup
     return c, (() if c in (NONE, UNKNOWN) else (c,))
 
 
-def sequence(dm: DMatrix, t: np.ndarray, flags: np.ndarray, n_settle: int) -> dict:
+def sequence(dm: DMatrix, t: np.ndarray, flags: np.ndarray, n_settle: int,
+             change: np.ndarray | None = None) -> dict:
     """The settled diagnoses of a flag history in order, by the rule of the module docstring.
 
     Parameters
@@ -76,6 +77,8 @@ def sequence(dm: DMatrix, t: np.ndarray, flags: np.ndarray, n_settle: int) -> di
         Flags in D-matrix column order.
     n_settle : int
         Samples a candidate must hold to settle.
+    change : (n_changes,) int ndarray, optional
+        The rows at which the flags differ from the previous row (computed when not given).
 
     Returns
     -------
@@ -90,7 +93,8 @@ def sequence(dm: DMatrix, t: np.ndarray, flags: np.ndarray, n_settle: int) -> di
     n_t = len(t)
     if n_t == 0:
         return {"timeline": [], "diagnoses": [], "diagnosis": NONE, "holding": []}
-    change = np.flatnonzero(np.any(np.diff(flags.astype(np.int8), axis=0) != 0, axis=1)) + 1
+    if change is None:
+        change = np.flatnonzero(np.any(np.diff(flags.astype(np.int8), axis=0) != 0, axis=1)) + 1
     starts = np.concatenate([[0], change]).astype(int)
     timeline: list[tuple[float, str]] = []
     diagnoses: list[dict] = []
@@ -120,10 +124,15 @@ def sequence(dm: DMatrix, t: np.ndarray, flags: np.ndarray, n_settle: int) -> di
                         break
         state = tuple(faults)
 
+    seen: dict = {}                       # (signature, established faults) -> candidate
     for i in starts:
         if run is not None and not run[3] and i - run[0] >= n_settle:
             commit(run)
-        text, faults = candidate(dm, flags[i], state)
+        key = (flags[i].tobytes(), state)
+        hit = seen.get(key)
+        if hit is None:
+            hit = seen[key] = candidate(dm, flags[i], state)
+        text, faults = hit
         if run is None or text != run[1]:
             run = [int(i), text, faults, False]
             timeline.append((float(t[i]), text))

@@ -171,8 +171,18 @@ def record_line(rec: dict) -> bytes:
 
 def run_chunk(job: dict, specs: list[dict]) -> list[bytes]:
     """Worker entry point: run the specs in order; return one complete JSON line per run."""
+    return run_chunk_timed(job, specs)[0]
+
+
+def run_chunk_timed(job: dict, specs: list[dict]) -> tuple[list[bytes], float]:
+    """:func:`run_chunk` and the CPU time its runs took in the worker (the process's, s: a run of
+    up to ``CHUNK`` samples is one thread, a longer one adds its truth thread), which
+    ``run_info`` reports per run: unlike wall time it depends little on other jobs sharing the
+    cores."""
     bank, truth, det, units = _setup(job)
-    return [record_line(run_one(s, units.get(s.get("unit"), bank), truth, det)) for s in specs]
+    c0 = time.process_time()
+    lines = [record_line(run_one(s, units.get(s.get("unit"), bank), truth, det)) for s in specs]
+    return lines, time.process_time() - c0
 
 
 # -- running --------------------------------------------------------------------------------------
@@ -331,19 +341,28 @@ def run_campaign(camp: Campaign, out: str | Path, *, workers: int | None = None,
     return summary
 
 
+def _cpu_info(cpu_s: float, runs: int) -> dict:
+    """The runs' CPU time in the workers, in all and per run (``run_info``)."""
+    return {"runs_cpu_s": round(cpu_s, 3),
+            "cpu_ms_per_run": round(1e3 * cpu_s / runs, 2) if runs else None}
+
+
 def _execute(job, pending, results: Path, n_done: int, n_total: int, *, workers, scheduler,
              executor, chunk, progress) -> dict:
     bar = progress_bar(n_total, n_done, enabled=progress)
     app = Appender(results)
     client = None
+    cpu = 0.0
     try:
         if not pending:
             return {"executor": "none (every run was done)", "workers": 0}
         if executor is None and scheduler is None and (workers or _default_workers()) == 1:
             for spec in pending:                 # in this process, written as each run ends
-                app.write(run_chunk(job, [spec]))
+                lines, c = run_chunk_timed(job, [spec])
+                app.write(lines)
+                cpu += c
                 bar.update(1)
-            return {"executor": "serial", "workers": 1}
+            return {"executor": "serial", "workers": 1, **_cpu_info(cpu, len(pending))}
         if executor is not None:
             ex, kind, n_w = executor, type(executor).__name__, workers
         elif scheduler is not None:
@@ -363,12 +382,13 @@ def _execute(job, pending, results: Path, n_done: int, n_total: int, *, workers,
         futures = set()
         try:
             for ch in _chunks(pending, size):
-                futures.add(ex.submit(run_chunk, job, ch))
+                futures.add(ex.submit(run_chunk_timed, job, ch))
             while futures:
                 finished, futures = wait(futures, return_when=FIRST_COMPLETED)
                 for fut in finished:
-                    lines = fut.result()
+                    lines, c = fut.result()
                     app.write(lines)
+                    cpu += c
                     bar.update(len(lines))
         except BaseException:
             for fut in futures:
@@ -377,7 +397,7 @@ def _execute(job, pending, results: Path, n_done: int, n_total: int, *, workers,
         finally:
             if executor is None and client is None:
                 ex.shutdown(wait=True, cancel_futures=True)
-        return {"executor": kind, "workers": n_w, "chunk": size}
+        return {"executor": kind, "workers": n_w, "chunk": size, **_cpu_info(cpu, len(pending))}
     finally:
         app.close()
         bar.close()

@@ -32,6 +32,8 @@ from ..engine.truth import Schedule, SensorFault, Truth
 
 CHUNK = 100_000            # samples per compiled call
 PIPELINE_CHUNK = 25_000    # samples per call when the truth runs ahead on a second thread
+PIPELINE_EDGE = 5_000      # the first and the last chunk of a pipelined run: the bank waits for
+                           # the truth's first chunk, the truth for the bank's last
 MAX_STORED = 100_000       # decimate histories so that a run keeps at most this many samples
 FINAL_WINDOW_S = 0.05      # final estimates are averaged over this window at the end of a run
 
@@ -114,7 +116,11 @@ def evaluate_bank(bank: Bank, t: np.ndarray, estimates: np.ndarray, status, dive
     for e, s in enumerate(status):
         if s:
             valid[k >= diverged_k[e], e] = False
-    return evaluate(dmatrix_from_manifest(bank.manifest), t, estimates[:, :, idx], nominal,
+    # the parameter columns as a view where they are contiguous (the residuals are computed from
+    # them only when read)
+    cols = (slice(idx[0], idx[-1] + 1) if idx and idx == list(range(idx[0], idx[-1] + 1))
+            else idx)
+    return evaluate(dmatrix_from_manifest(bank.manifest), t, estimates[:, :, cols], nominal,
                     thresholds, valid, rc.persistence_s, rc.clear_s, rc.settle_s, dt,
                     rc.warmup_s, enabled, _column_order(flags))
 
@@ -153,10 +159,12 @@ def simulate(scenario: Scenario, bank: Bank, truth: Truth, recording_path: Path 
     # GIL, so the main thread only runs the bank and the pipeline costs about max(truth, bank).
     # The chunks carry every state, so the results do not depend on the chunk length.
     size = PIPELINE_CHUNK if n > CHUNK else n
-    starts = list(range(0, n, size))
+    starts = _chunk_starts(n, size, PIPELINE_EDGE if n > CHUNK else size)
+
+    ends = dict(zip(starts, starts[1:] + [n]))
 
     def produce(a: int):
-        m = min(size, n - a)
+        m = ends[a] - a
         rec, tr = truth.run(carry, m, command, sensor_faults, schedules, decimate=d)
         # inputs and measurements by name: sensor columns, or the truth's known reference
         u = truth.signals(bank.input_names, rec, a, command)
@@ -175,7 +183,8 @@ def simulate(scenario: Scenario, bank: Bank, truth: Truth, recording_path: Path 
             u, y, tr = ahead.result() if pool is not None else produce(a)
             if pool is not None and i + 1 < len(starts):
                 ahead = pool.submit(produce, starts[i + 1])
-            run = bank.run(u, y, state=state, decimate=d, keep_P=False, flags=fset)
+            run = bank.run(u, y, state=state, decimate=d, keep_P=False, flags=fset,
+                           keep_nu=False)
             fl.append(run.flags)
             est.append(run.x)
             nis.append(run.nis)
@@ -184,16 +193,32 @@ def simulate(scenario: Scenario, bank: Bank, truth: Truth, recording_path: Path 
     finally:
         if pool is not None:
             pool.shutdown()
-    k = np.concatenate(ks)
+    k = _join(ks)
     t = k * T
-    estimates = np.concatenate(est)
+    estimates = _join(est)
     if writer is not None:
         writer.close()
     ev = evaluate_bank(bank, t, estimates, run.status, run.diverged_k, k, d * T,
-                       np.concatenate(excited), np.concatenate(fl))
-    return StudyData(t, estimates, np.concatenate(nis), np.concatenate(tru), truth.outputs, ev,
+                       _join(excited), _join(fl))
+    return StudyData(t, estimates, _join(nis), _join(tru), truth.outputs, ev,
                      run.status, run.diverged_k, run.missing, d, n, drop, exc,
                      plant_record(scenario.plant, truth.manifest, p))
+
+
+def _chunk_starts(n: int, size: int, edge: int) -> list[int]:
+    """First samples of the chunks of an ``n``-sample run: ``edge`` samples first, then chunks of
+    ``size``, the last split so that it holds at most ``edge``."""
+    if n <= edge:
+        return [0]
+    starts = [0] + list(range(edge, n, size))
+    if n - starts[-1] > edge:
+        starts.append(n - edge)
+    return starts
+
+
+def _join(parts: list) -> np.ndarray:
+    """The chunks' histories as one array (a single chunk as it is, without a copy)."""
+    return parts[0] if len(parts) == 1 else np.concatenate(parts)
 
 
 def replay(bank: Bank, t: np.ndarray, data: np.ndarray, ratio: int = 1) -> StudyData:
@@ -219,7 +244,7 @@ def replay(bank: Bank, t: np.ndarray, data: np.ndarray, ratio: int = 1) -> Study
         b = min(n_rec, a + rows)
         u_next = data[b, :n_u] if b < n_rec else None
         u, y, _, u_hold = to_model_rate(data[a:b, :n_u], data[a:b, n_u:], ratio, u_hold, u_next)
-        run = bank.run(u, y, state=state, decimate=d, keep_P=False, flags=fset)
+        run = bank.run(u, y, state=state, decimate=d, keep_P=False, flags=fset, keep_nu=False)
         fl.append(run.flags)
         drop.update(data[a:b])
         excited.append(exc.update(u, run.k))
