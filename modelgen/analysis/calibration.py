@@ -773,6 +773,16 @@ def calibrate(spec: ModelSpec, recordings: list[Data], fit: list[str] | None = N
     lo, hi = box(cand_idx)
     q_ee, ee_note = _equation_error(md, prep, cand_idx, nominal, lo, hi)
     sol = _fit(md, prep, Phi, q_ee, lo, hi, opt)
+    if sol.status != "converged":
+        # a second start: the datasheet's constants.  The equation-error start can land where
+        # the output-error cost has no descent direction the bounded Gauss-Newton step finds
+        # (seen on fleet units with a second-order valve model: no descent after 1 iteration);
+        # the recording's own checks below still decide whether the fit is accepted.
+        retry = _fit(md, prep, Phi, np.clip(nominal, lo, hi), lo, hi, opt)
+        if retry.status == "converged":
+            ee_note += (f"; the fit from it stopped ({sol.status} after {sol.iterations} "
+                        "iterations), restarted from the nominal constants")
+            sol = retry
     sens = _sensitivities(md, prep, sol, Phi)
     free, held_info = _select(md, sens, cand_idx, opt)
     if fit and held_info:

@@ -12,7 +12,7 @@ from ..errors import ModelSpecError
 from ..spec import ModelSpec
 from .eha import eha, eha_linear, eha_valve2
 from .eha_current import eha_current
-from .eha_flow import eha_flow
+from .eha_flow import eha_flow, eha_flow_valve2
 from .eha_leakage import eha_chambers, eha_leakage, eha_truth_leakage
 from .eha_truth import eha_truth
 
@@ -29,6 +29,7 @@ CHANGED_MODELS: dict[str, Callable[[], ModelSpec]] = {
     "eha_chambers": eha_chambers,
     "eha_flow": eha_flow,
     "eha_valve2": eha_valve2,
+    "eha_flow_valve2": eha_flow_valve2,
 }
 
 TRUTH_MODELS = {

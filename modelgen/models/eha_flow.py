@@ -10,7 +10,8 @@ flow term of the pressure equation is ``kq C1g i_v sqrt(...)``.  A drift of ``C1
 beyond its threshold is a fault of its own (``flow_gain``, flags ``FG``) in the D-matrix.
 
 Everything else is ``eha``'s (derived from its spec, so a change of ``eha`` carries over); the
-bank is tuned beside it (``configs/eha_flow.toml``).  Measured in docs/robustness.md.
+bank is tuned beside it (``configs/eha_flow.toml``).  ``eha_flow_valve2`` is the same on
+``eha_valve2`` (the second-order servo valve).  Measured in docs/robustness.md.
 """
 
 from __future__ import annotations
@@ -25,8 +26,8 @@ FLOW_GAIN = AugmentedParameter(
     bounds=(0.2, 5.0), fault="flow_gain", flag="FG")
 
 
-def eha_flow() -> ModelSpec:
-    base = make_eha("eha_flow")
+def with_flow_gain(base: ModelSpec) -> ModelSpec:
+    """``base`` with the flow gain ``kq`` as a further random walk multiplying ``C1g``."""
 
     def dynamics(s):
         scaled = dict(vars(s))
@@ -42,3 +43,13 @@ def eha_flow() -> ModelSpec:
         dynamics=dynamics,
         notes=base.notes + ("kq multiplies C1g in the valve flow; its flags FG isolate a "
                             "flow-gain change (valve wear, contamination, temperature)",))
+
+
+def eha_flow() -> ModelSpec:
+    return with_flow_gain(make_eha("eha_flow"))
+
+
+def eha_flow_valve2() -> ModelSpec:
+    """``eha_valve2`` (the servo valve as a second-order system, calibratable) with ``kq``: the
+    model a fleet calibrates per unit and then runs through the day's drift of the flow gain."""
+    return with_flow_gain(make_eha("eha_flow_valve2", valve="second_order"))

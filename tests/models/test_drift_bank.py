@@ -151,3 +151,30 @@ def test_the_model_side_isolability_of_the_flags_left_agrees():
     e1 = iso.without_flags(iso.fault_signature_matrix(get_model("eha_flow")),
                            [f for f in sig.flags if not f.endswith("1")])
     assert ["lvdt", "pressure"] in iso.isolability(e1)["not_isolable_pairs"]
+
+
+VALVE2_BANK = DRIFT_BANK.with_name("eha_flow_valve2-drift.toml")
+
+
+def test_the_second_order_valve_variant_is_the_same_configuration():
+    """``eha_flow_valve2-drift.toml`` (for the fleet calibrated with the second-order valve) is
+    ``eha_flow-drift.toml`` for the other model: the same tuning and the same flags."""
+    a, b = read_toml(DRIFT_BANK, ConfigError), read_toml(VALVE2_BANK, ConfigError)
+    assert (a.pop("model"), b.pop("model")) == ("eha_flow", "eha_flow_valve2")
+    assert a == b
+    declared = dict(load_manifest("eha_flow_valve2", verify=False)["default_config"])
+    assert b["filter"] == declared["filter"]
+
+
+def test_the_second_order_valve_variant_on_the_nominal_plant(tmp_path):
+    """``eha_flow_valve2`` with the tolerant flags isolates the paper's four faults on the
+    paper's plant (whose valve is the first-order lag its nominal valve approximates)."""
+    from runtime.io.scenario import parse_scenario
+    from runtime.studies.study import run_study
+    bank = Bank("eha_flow_valve2", str(VALVE2_BANK))
+    for seed, (faults, expected) in enumerate(PAPER_CASES, start=1):
+        sc = parse_scenario({"name": f"v{seed}", "duration_s": 0.5, "seed": seed,
+                             "model": "eha_flow_valve2", "fault": faults}, "v")
+        res = run_study(sc, tmp_path / f"v{seed}", figures=False, recording=False, bank=bank)
+        assert res["diagnosis"] == expected, (expected, res["signature_text"])
+        assert not res["false_alarm"]
