@@ -73,3 +73,28 @@ def test_variant_folder_is_in_the_cache_keyed_by_content(tmp_path, monkeypatch):
     f.write_text("[constants.A]\nvalue = 'big'\n")
     with pytest.raises(ModelSpecError, match="constants.A.value: expected a finite number"):
         variant_folder("eha", f)
+
+
+def test_a_fit_that_stops_without_descent_restarts_from_the_nominal_constants(monkeypatch):
+    """The second start: when the output-error fit from the equation-error start stops without
+    descent (seen on fleet units with the second-order valve model), calibration fits again from
+    the datasheet's constants and says so; the plant's constants are still recovered."""
+    import dataclasses as dc
+
+    import modelgen.analysis.calibration as cal
+    from runtime.bench_calibration import bench_recordings
+    real, calls = cal._fit, []
+
+    def first_stalls(*args, **kw):
+        sol = real(*args, **kw)
+        calls.append(args[3].copy())            # the start point
+        return dc.replace(sol, status="no descent") if len(calls) == 1 else sol
+    monkeypatch.setattr(cal, "_fit", first_stalls)
+    t, u, y = bench_recordings(quick=True)[0]   # 0.5 s, A -1.5 %, ..., C1g -5 %, C2g -25 %
+    res = cal.calibrate(get_model("eha"), [cal.Data("rec", t, u, y)])
+    assert len(calls) >= 2
+    assert not (calls[1] == calls[0]).all()     # the restart is from another point
+    assert "restarted from the nominal constants" in res.method["equation_error"]
+    assert res.method["status"] == "converged"
+    assert res.fitted["C1g"]["change_rel"] == pytest.approx(-0.05, abs=0.01)
+    assert res.fitted["beq"]["change_rel"] == pytest.approx(0.20, abs=0.03)
