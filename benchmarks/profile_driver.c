@@ -10,6 +10,7 @@
  *
  * Data file (doubles): N, u (N), y (N, 2), the floor's constants (9), scales (7), T, q (3, 5),
  * r (3, 2), lo (5), hi (5), z0 (3, 5), P0 (3, 5, 5), the bank's constants (11, manifest order).
+ * DECIM > 0 keeps the histories of z and nis every DECIM samples (as a study does; default none).
  * Prints the median ns per sample over the repeats.
  */
 #define _POSIX_C_SOURCE 199309L
@@ -45,11 +46,11 @@ static int cmp(const void *a, const void *b) {
 int main(int argc, char **argv) {
   FILE *f;
   long size, n;
-  int reps, r, e, active = argc > 3 ? atoi(argv[3]) : 7;
-  double *blob, *u, *y, *cst, *sc, T, *q, *rr, *lo, *hi, *z0, *P0, *p, *times;
+  int reps, r, e, active = argc > 3 ? atoi(argv[3]) : 7, decim = argc > 4 ? atoi(argv[4]) : 0;
+  double *blob, *u, *y, *cst, *sc, T, *q, *rr, *lo, *hi, *z0, *P0, *p, *times, *zh = NULL, *nh = NULL;
   double state[NEST_ * LEN_];
   if (argc < 3) {
-    fprintf(stderr, "usage: %s DATA REPEATS [ACTIVE_MASK]\n", argv[0]);
+    fprintf(stderr, "usage: %s DATA REPEATS [ACTIVE_MASK [DECIM]]\n", argv[0]);
     return 2;
   }
   reps = atoi(argv[2]);
@@ -68,6 +69,10 @@ int main(int argc, char **argv) {
   u = blob + 1; y = u + n; cst = y + 2 * n; sc = cst + 9; T = sc[7]; q = sc + 8; rr = q + 15;
   lo = rr + 6; hi = lo + 5; z0 = hi + 5; P0 = z0 + 15; p = P0 + 75;
   times = malloc(reps * sizeof(double));
+  if (decim > 0) {                 /* keep the histories of z and nis, as a study does */
+    zh = malloc(((n + decim - 1) / decim) * NEST_ * 5 * sizeof(double));
+    nh = malloc(((n + decim - 1) / decim) * NEST_ * sizeof(double));
+  }
   for (r = 0; r < reps; ++r) {
     double t0;
     memset(state, 0, sizeof state);
@@ -86,10 +91,10 @@ int main(int argc, char **argv) {
     t0 = now_ns();
 #if defined(USE_BANK)
     (void)cst; (void)sc; (void)T;
-    eha_bank_run((int)n, u, y, p, q, rr, lo, hi, active, state, 0, NULL, NULL, NULL, NULL);
+    eha_bank_run((int)n, u, y, p, q, rr, lo, hi, active, state, decim, zh, NULL, NULL, nh);
 #else
     (void)p;
-    floor_eha_run((int)n, u, y, cst, sc, T, q, rr, lo, hi, active, state, 0, NULL, NULL, NULL);
+    floor_eha_run((int)n, u, y, cst, sc, T, q, rr, lo, hi, active, state, decim, zh, NULL, nh);
 #endif
     times[r] = (now_ns() - t0) / (double)n;
   }
@@ -97,6 +102,8 @@ int main(int argc, char **argv) {
   printf("%.2f ns per sample (median of %d; min %.2f) z_E1[3] = %.12f\n", times[reps / 2], reps,
          times[0], state[3]);
   free(times);
+  free(zh);
+  free(nh);
   free(blob);
   return 0;
 }

@@ -42,6 +42,9 @@ static inline double ehafdd_sign(double x) { return x < 0.0 ? -1.0 : x > 0.0 ? 1
 #define OFF_COEF 131
 #define STATUS_NONFINITE 1
 #define STATUS_NOT_POSITIVE_DEFINITE 2
+#ifndef BANK_PD_EVERY
+#define BANK_PD_EVERY 32
+#endif
 
 static int all_finite(const double *a, int n) {
   int i;
@@ -11254,6 +11257,10 @@ static int bank_loop(int n, const double *u, const double *y, const double *p,
     unsigned char *flag_hist) {
   int k, e, j, stored = 0;
   const double on = (double)n_on, off = (double)n_off;
+  /* the sample counter of the first sample (every estimator's row carries the same);
+   * `due` counts down to the next stored sample (a global index divisible by decim) */
+  const long kg0 = (long)state[OFF_K];
+  long due = decim > 0 ? (decim - kg0 % decim) % decim : -1;
   /* an embedding whose p, q, r, lo, hi never change defines BANK_INPUTS_FIXED and
    * calls check_coef_key once itself (the exported FDD: one sample per call) */
 #ifndef BANK_INPUTS_FIXED
@@ -11261,13 +11268,19 @@ static int bank_loop(int n, const double *u, const double *y, const double *p,
 #endif
   for (k = 0; k < n; ++k) {
     const double *uk = u + (long)k * NU, *yk = y + (long)k * NY;
-    long kg = (long)state[OFF_K];
-    int store = decim > 0 && kg % decim == 0;
-    int warm = (double)kg >= warmup;
+    const long kg = kg0 + k;
+    const int store = due == 0;
+    const int warm = (double)kg >= warmup;
+    /* a missing input sample: every estimator holds its previous one (and counts it) */
+    const int u_ok = all_finite(uk, NU);
+    /* the full test of positive definiteness at every BANK_PD_EVERY-th global sample
+     * (the finiteness of the state and the signs of the variances at every sample) */
+    const int pd_due = BANK_PD_EVERY > 0 && kg % (BANK_PD_EVERY > 0 ? BANK_PD_EVERY : 1) == 0;
+    if (decim > 0) due = store ? decim - 1 : due - 1;
     for (e = 0; e < NEST; ++e) {
       double *st = state + (long)e * ST_LEN;
       double nu_row[NY], nis = NAN;
-      for (j = 0; j < NY; ++j) nu_row[j] = NAN;
+      if (nu_hist) for (j = 0; j < NY; ++j) nu_row[j] = NAN;
       if (active >> e & 1) {
         if (st[OFF_STARTED] == 0.0) {
           st[OFF_STARTED] = 1.0;
@@ -11281,10 +11294,9 @@ static int bank_loop(int n, const double *u, const double *y, const double *p,
           }
           if (bad) mark_diverged(st, STATUS_NONFINITE);
         }
-        /* a missing input sample: hold the previous one (and count it) */
-        if (all_finite(uk, NU)) memcpy(st + OFF_U_PREV, uk, NU * sizeof(double));
+        if (u_ok) memcpy(st + OFF_U_PREV, uk, NU * sizeof(double));
         else for (j = 0; j < NU; ++j) if (!isfinite(uk[j])) st[OFF_MISSING_U + j] += 1.0;
-        if (store && st[OFF_STATUS] == 0.0 && !positive_definite(st + OFF_P))
+        if (pd_due && st[OFF_STATUS] == 0.0 && !positive_definite(st + OFF_P))
           mark_diverged(st, STATUS_NOT_POSITIVE_DEFINITE);
       }
       if (fl_thr) {

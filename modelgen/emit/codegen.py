@@ -50,6 +50,11 @@ from ..derive.symbolic import (discrete_model, ekf_step_function, mask_members, 
 STEP_ARGS = ("z", "P", "w", "u", "y", "p", "q", "r", "lo", "hi")
 META_FIELDS = ("started", "status", "k", "diverged_k")
 STATUS_BITS = {"nonfinite": 1, "not_positive_definite": 2}
+# the bank loop tests every estimator's covariance for positive definiteness (an LDL' of n_x
+# pivots, about as costly as a fused step) at every PD_EVERY-th global sample; the finiteness of
+# the state and the signs of the variances are tested at every sample.  An embedding may define
+# BANK_PD_EVERY itself (0: none; the exported FDD tests one estimator at a time).
+PD_EVERY = 32
 
 
 PRECISIONS = {"double": "double", "float": "float"}     # --precision value -> C type
@@ -246,7 +251,7 @@ def _bank_source(spec: ModelSpec, emitted: dict) -> str:
         out.append(f"#define OFF_{key.upper()} {lay[key]}")
     for key, bit in STATUS_BITS.items():
         out.append(f"#define STATUS_{key.upper()} {bit}")
-    out.append("")
+    out += ["#ifndef BANK_PD_EVERY", f"#define BANK_PD_EVERY {PD_EVERY}", "#endif", ""]
     out.append(_HELPERS)
     out.append(positive_definite_source(n_x))
     out.append(coef_key_source(spec))
@@ -368,6 +373,10 @@ def _bank_run(spec: ModelSpec, cases: list[str]) -> str:
              "    unsigned char *flag_hist) {",
              "  int k, e, j, stored = 0;",
              "  const double on = (double)n_on, off = (double)n_off;",
+             "  /* the sample counter of the first sample (every estimator's row carries the same);",
+             "   * `due` counts down to the next stored sample (a global index divisible by decim) */",
+             "  const long kg0 = (long)state[OFF_K];",
+             "  long due = decim > 0 ? (decim - kg0 % decim) % decim : -1;",
              "  /* an embedding whose p, q, r, lo, hi never change defines BANK_INPUTS_FIXED and",
              "   * calls check_coef_key once itself (the exported FDD: one sample per call) */",
              "#ifndef BANK_INPUTS_FIXED",
@@ -375,13 +384,19 @@ def _bank_run(spec: ModelSpec, cases: list[str]) -> str:
              "#endif",
              "  for (k = 0; k < n; ++k) {",
              "    const double *uk = u + (long)k * NU, *yk = y + (long)k * NY;",
-             "    long kg = (long)state[OFF_K];",
-             "    int store = decim > 0 && kg % decim == 0;",
-             "    int warm = (double)kg >= warmup;",
+             "    const long kg = kg0 + k;",
+             "    const int store = due == 0;",
+             "    const int warm = (double)kg >= warmup;",
+             "    /* a missing input sample: every estimator holds its previous one (and counts it) */",
+             "    const int u_ok = all_finite(uk, NU);",
+             "    /* the full test of positive definiteness at every BANK_PD_EVERY-th global sample",
+             "     * (the finiteness of the state and the signs of the variances at every sample) */",
+             "    const int pd_due = BANK_PD_EVERY > 0 && kg % (BANK_PD_EVERY > 0 ? BANK_PD_EVERY : 1) == 0;",
+             "    if (decim > 0) due = store ? decim - 1 : due - 1;",
              "    for (e = 0; e < NEST; ++e) {",
              "      double *st = state + (long)e * ST_LEN;",
              "      double nu_row[NY], nis = NAN;",
-             "      for (j = 0; j < NY; ++j) nu_row[j] = NAN;",
+             "      if (nu_hist) for (j = 0; j < NY; ++j) nu_row[j] = NAN;",
              "      if (active >> e & 1) {",
              "        if (st[OFF_STARTED] == 0.0) {",
              "          st[OFF_STARTED] = 1.0;",
@@ -393,10 +408,9 @@ def _bank_run(spec: ModelSpec, cases: list[str]) -> str:
              "          }",
              "          if (bad) mark_diverged(st, STATUS_NONFINITE);",
              "        }",
-             "        /* a missing input sample: hold the previous one (and count it) */",
-             "        if (all_finite(uk, NU)) memcpy(st + OFF_U_PREV, uk, NU * sizeof(double));",
+             "        if (u_ok) memcpy(st + OFF_U_PREV, uk, NU * sizeof(double));",
              "        else for (j = 0; j < NU; ++j) if (!isfinite(uk[j])) st[OFF_MISSING_U + j] += 1.0;",
-             "        if (store && st[OFF_STATUS] == 0.0 && !positive_definite(st + OFF_P))",
+             "        if (pd_due && st[OFF_STATUS] == 0.0 && !positive_definite(st + OFF_P))",
              "          mark_diverged(st, STATUS_NOT_POSITIVE_DEFINITE);",
              "      }",
              "      if (fl_thr) {",
@@ -571,7 +585,8 @@ def emit(spec: ModelSpec, precision: str = "double") -> dict[str, str]:
                               {"bank_run": bank_function_signature(spec),
                                "bank_run_flags": bank_flags_function_signature(spec),
                                **casadi_function_signatures(spec)},
-                              sources=[f"{spec.name}_bank.c"])
+                              sources=[f"{spec.name}_bank.c"],
+                              extra={"positive_definite_test_every_samples": PD_EVERY})
     files[f"{spec.name}/manifest.json"] = dumps(manifest)
     return dict(sorted(files.items()))
 
@@ -602,6 +617,7 @@ def _emit_float(base: ModelSpec) -> dict[str, str]:
     manifest = build_manifest(spec, files, lay, STATUS_BITS, signatures,
                               sources=[f"{m}_bank.c"],
                               extra={"precision": "float32", "variant_of": base.name,
-                                     "counter_exact_to": 2 ** 24})
+                                     "counter_exact_to": 2 ** 24,
+                                     "positive_definite_test_every_samples": PD_EVERY})
     files[f"{m}/manifest.json"] = dumps(manifest)
     return dict(sorted(files.items()))

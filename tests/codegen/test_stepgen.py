@@ -149,6 +149,29 @@ def test_positive_definite_test_agrees_with_numpy_cholesky(needs_cc):
     assert 10 < sum(verdicts) < 30
 
 
+def test_positive_definiteness_is_tested_every_declared_sample_whatever_the_chunks(needs_cc):
+    """An indefinite covariance with positive variances (which the per-sample checks cannot see)
+    is caught at the first global sample divisible by the manifest's test interval, with any
+    decimation of the histories and any split of the run into calls."""
+    bank = Bank("eha")
+    n_x, n_est, lay = bank.dims["n_x"], bank.dims["n_est"], bank.layout
+    every = bank.manifest["positive_definite_test_every_samples"]
+    P = np.array(bank.config.p0[0]).reshape(n_x, n_x).copy()
+    P[3, 4] = P[4, 3] = 1.5 * np.sqrt(P[3, 3] * P[4, 4])      # correlation 1.5: indefinite
+    assert np.all(np.diag(P) > 0) and np.linalg.eigvalsh(P)[0] < 0
+    n = 2 * every + 5
+    u, y = np.zeros((n, bank.dims["n_u"])), np.zeros((n, bank.dims["n_y"]))
+    bit = bank.manifest["status_bits"]["not_positive_definite"]
+    for k0, decimate, split in [(5, 7, 13), (5, 1, every), (5, 1000, n), (every + 1, 3, 10)]:
+        st = bank.initial_state(P0=np.broadcast_to(P, (n_est, n_x, n_x)))
+        st[:, lay["k"]] = k0
+        runs = [bank.run(u[a:b], y[a:b], state=st, decimate=decimate, keep_P=False)
+                for a, b in ((0, split), (split, n)) if b > a]
+        expected = -(-k0 // every) * every                 # the first multiple at or after k0
+        assert np.all(runs[-1].status == bit), (k0, decimate, split)
+        assert np.all(runs[-1].diverged_k == expected), (k0, decimate, split)
+
+
 def test_cached_coefficients_follow_the_inputs(needs_cc):
     """The state caches the steps' coefficients; new constants or tuning recompute them."""
     spec = get_model("eha")

@@ -15,6 +15,7 @@
 #endif
 #define BANK_INPUTS_FIXED 1   /* the constants and tuning are baked in: the bank's coefficient
                                  cache is keyed once, in @P@_fdd_init, not at every sample */
+#define BANK_PD_EVERY 0       /* the covariance test runs below, one estimator at a time */
 #include "@P@_bank.c"
 #if defined(__GNUC__)
 #pragma GCC diagnostic pop
