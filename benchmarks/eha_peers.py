@@ -29,7 +29,7 @@ STATE_NAMES = ("x", "v", "Pm", "Ksd", "beta")
 BANK = {"E1": ("x", "pm"), "E2": ("x",), "E3": ("pm",)}
 
 # the floor's constants, in the order of its C enum (filled by name from the manifest)
-FLOOR_CONSTANTS = ("lT", "m", "A", "Vo", "beq", "C1g", "C2g", "Ps", "wv")
+FLOOR_CONSTANTS = ("lT", "m", "A", "Vo", "beq", "C1g", "C2g", "Ps", "wv", "Fc", "v_coulomb")
 FLOOR_LAYOUT = {"z": 0, "P": 5, "length": 25}      # P: packed upper triangle (15)
 # what floor_eha.c was written for; checked against the manifest before it is used
 FLOOR_MODEL = {"states": list(STATE_NAMES), "input_states": ["i_v"], "inputs": ["i_c"],
@@ -45,7 +45,7 @@ class EhaModel:
     (spool position as current) with ``i_v+ = i_v + T wv (i_c - i_v)``; forward Euler of::
 
         x'  = v
-        v'  = (-Ksd x / lT^2 - beq v + A Pm) / m
+        v'  = (-Ksd x / lT^2 - beq v - Fc v / sqrt(v^2 + v_coulomb^2) + A Pm) / m
         Pm' = (4 beta / Vo) c(x) (C1g i_v g(Pm) - A v - C2g Pm)
         g   = sqrt(max(1 - sign(i_v) Pm / Ps, 1e-6))         (square-root orifice)
         c   = 1 / max(1 - (2 A x / Vo)^2, 0.05)               (two-chamber stiffening)
@@ -74,7 +74,8 @@ class EhaModel:
         c = self.c
         x, v, Pm, Ksd, beta, a, g, eps, stiff, flow = self._parts(z, i_v)
         xdot = np.array([v,
-                         (-Ksd / c["lT"] ** 2 * x - c["beq"] * v + c["A"] * Pm) / c["m"],
+                         (-Ksd / c["lT"] ** 2 * x - c["beq"] * v - self._coulomb(v)
+                          + c["A"] * Pm) / c["m"],
                          4 * beta / c["Vo"] * stiff * flow,
                          0.0, 0.0])
         return z + self.T * xdot / self.S
@@ -85,12 +86,12 @@ class EhaModel:
         x, v, Pm, Ksd, beta, a, g, eps, stiff, flow = self._parts(z, i_v)
         k = 4 * beta / c["Vo"]
         dg = -np.sign(i_v) / (2 * c["Ps"] * g) if a > 1e-6 else 0.0
-        dstiff = stiff**2 * 2 * eps * 2 * c["A"] / c["Vo"]
+        dstiff = (stiff**2 * 2 * eps * 2 * c["A"] / c["Vo"]) if 1.0 - eps**2 >= 0.05 else 0.0
         lm = c["lT"] ** 2 * c["m"]
         J = np.zeros((5, 5))
         J[0, 1] = 1.0
         J[1, 0] = -Ksd / lm
-        J[1, 1] = -c["beq"] / c["m"]
+        J[1, 1] = -(c["beq"] + self._dcoulomb(v)) / c["m"]
         J[1, 2] = c["A"] / c["m"]
         J[1, 3] = -x / lm
         J[2, 0] = k * dstiff * flow
@@ -98,6 +99,14 @@ class EhaModel:
         J[2, 2] = k * stiff * (c["C1g"] * i_v * dg - c["C2g"])
         J[2, 4] = 4 / c["Vo"] * stiff * flow
         return np.eye(5) + self.T * J * self.S[None, :] / self.S[:, None]
+
+    def _coulomb(self, v):
+        """Coulomb friction force Fc v / sqrt(v^2 + v_coulomb^2) (0 at the nominal Fc = 0)."""
+        return self.c["Fc"] * v / np.sqrt(v**2 + self.c["v_coulomb"] ** 2)
+
+    def _dcoulomb(self, v):
+        vc2 = self.c["v_coulomb"] ** 2
+        return self.c["Fc"] * vc2 / (v**2 + vc2) ** 1.5
 
     def valve(self, i_v, i_c):
         return i_v + self.T * self.c["wv"] * (i_c - i_v)

@@ -7,10 +7,12 @@
  *   scaled state z = [x / S0, v / S1, Pm / S2, Ksd / S3, beta / S4], input state i_v (valve lag)
  *   forward Euler at T of
  *     x'   = v
- *     v'   = (-Ksd / lT^2 x - beq v + A Pm) / m
+ *     v'   = (-Ksd / lT^2 x - beq v - Fc v / sqrt(v^2 + v_coulomb^2) + A Pm) / m
  *     Pm'  = 4 beta / Vo * k(x) * (C1g i_v g(Pm) - A v - C2g Pm)
  *     i_v' = wv (i_c - i_v)
- *   with k(x) = 1 / (1 - (2 A x / Vo)^2) (two chambers) and
+ *   with k(x) = 1 / max(1 - (2 A x / Vo)^2, 0.05) (two chambers, floored past the stroke),
+ *   the smoothed Coulomb friction of the model (nominal Fc = 0: computed all the same, as the
+ *   generated bank does, since Fc is a run-time constant that calibration sets) and
  *   g(Pm) = sqrt(max(1 - sign(i_v) Pm / Ps, 1e-6)) (square-root orifice; 1e-6 is the model's
  *   ORIFICE_FLOOR, modelgen/models/eha.py);
  *   predict  z- = f(z), F = df/dz at the previous estimate, P- = F P F' + diag(q)
@@ -71,7 +73,7 @@
 #endif
 
 /* Order of the constants argument (the caller fills it by name from the manifest). */
-enum { C_LT, C_M, C_A, C_VO, C_BEQ, C_C1G, C_C2G, C_PS, C_WV, C_N };
+enum { C_LT, C_M, C_A, C_VO, C_BEQ, C_C1G, C_C2G, C_PS, C_WV, C_FC, C_VC, C_N };
 
 int floor_eha_state_length(void) { return FL_LEN; }
 int floor_eha_n_constants(void) { return C_N; }
@@ -84,6 +86,8 @@ typedef struct {
   double kps;               /* S2 / Ps */
   double c1g, av, c2p;      /* flow = c1g i_v g - av z1 - c2p z2 (SI) */
   double twv;               /* T wv */
+  double s1, kc, fcs, vc2;  /* v = s1 z1; z1- -= kc Fc v / sqrt(v^2 + vc2); fcs = Fc s1 vc2 */
+  double fc;
   double my0, my1;          /* measurement scales of x and pm */
 } coeffs;
 
@@ -100,6 +104,11 @@ static void make_coeffs(coeffs *c, const double *k, const double *s, double T) {
   c->av = k[C_A] * s[1];
   c->c2p = k[C_C2G] * s[2];
   c->twv = T * k[C_WV];
+  c->s1 = s[1];
+  c->kc = T / (s[1] * k[C_M]);
+  c->fc = k[C_FC];
+  c->vc2 = k[C_VC] * k[C_VC];
+  c->fcs = k[C_FC] * s[1] * c->vc2;
   c->my0 = s[5];
   c->my1 = s[6];
 }
@@ -112,12 +121,17 @@ FORCE_INLINE void predict(const coeffs *c, const double *z, const double *P, dou
   double g = sqrt(a > ORIFICE_FLOOR ? a : ORIFICE_FLOOR);
   double dg = a > ORIFICE_FLOOR ? -sgn * c->kps / (2.0 * g) : 0.0;
   double eps = c->ke * z[0];
-  double stiff = 1.0 / (1.0 - eps * eps);
+  double den = 1.0 - eps * eps, past = den < 0.05;   /* past the stroke: floored, F's entry 0 */
+  double stiff = 1.0 / (past ? 0.05 : den);
+  /* Coulomb friction Fc v / sqrt(v^2 + vc^2) and its derivative in z1, Fc s1 vc^2 / (.)^1.5 */
+  double vel = c->s1 * z[1], rs = 1.0 / sqrt(vel * vel + c->vc2);
+  double coul = c->fc * vel * rs, dcoul = c->fcs * rs * rs * rs;
   double flow = c->c1g * iv * g - c->av * z[1] - c->c2p * z[2];
   double ks = c->kb * z[4] * stiff;
   /* the non-trivial entries of F (rows 3 and 4 are identity rows) */
-  double a01 = c->a01, f10 = c->k1x * z[3], f11 = c->f11, f12 = c->f12, f13 = c->k1x * z[0];
-  double f20 = ks * stiff * 2.0 * eps * c->ke * flow, f21 = -ks * c->av;
+  double a01 = c->a01, f10 = c->k1x * z[3], f11 = c->f11 - c->kc * dcoul, f12 = c->f12;
+  double f13 = c->k1x * z[0];
+  double f20 = past ? 0.0 : ks * stiff * 2.0 * eps * c->ke * flow, f21 = -ks * c->av;
   double f22 = 1.0 + ks * (c->c1g * iv * dg - c->c2p), f24 = c->kb * stiff * flow;
   /* G = F P, rows 0-2 (rows 3 and 4 of F P are rows of P; G0_2 is not needed) */
   double G0_0 = P[UI(0, 0)] + a01 * P[UI(1, 0)], G0_1 = P[UI(0, 1)] + a01 * P[UI(1, 1)];
@@ -150,7 +164,7 @@ FORCE_INLINE void predict(const coeffs *c, const double *z, const double *P, dou
 #undef COL1
 #undef COL2
   zp[0] = z[0] + a01 * z[1];
-  zp[1] = f11 * z[1] + f10 * z[0] + f12 * z[2];
+  zp[1] = c->f11 * z[1] + f10 * z[0] + f12 * z[2] - c->kc * coul;
   zp[2] = z[2] + ks * flow;
   zp[3] = z[3];
   zp[4] = z[4];

@@ -8,8 +8,8 @@
  *   perf stat -e cycles,instructions /tmp/drv_bank F 20
  *   valgrind --tool=callgrind /tmp/drv_bank F 1
  *
- * Data file (doubles): N, u (N), y (N, 2), the floor's constants (9), scales (7), T, q (3, 5),
- * r (3, 2), lo (5), hi (5), z0 (3, 5), P0 (3, 5, 5), the bank's constants (11, manifest order).
+ * Data file (doubles): N, u (N), y (N, 2), the floor's constants (11), scales (7), T, q (3, 5),
+ * r (3, 2), lo (5), hi (5), z0 (3, 5), P0 (3, 5, 5), the bank's constants (13, manifest order).
  * DECIM > 0 keeps the histories of z and nis every DECIM samples (as a study does; default none).
  * Prints the median ns per sample over the repeats.
  */
@@ -66,7 +66,7 @@ int main(int argc, char **argv) {
   }
   fclose(f);
   n = (long)blob[0];
-  u = blob + 1; y = u + n; cst = y + 2 * n; sc = cst + 9; T = sc[7]; q = sc + 8; rr = q + 15;
+  u = blob + 1; y = u + n; cst = y + 2 * n; sc = cst + 11; T = sc[7]; q = sc + 8; rr = q + 15;
   lo = rr + 6; hi = lo + 5; z0 = hi + 5; P0 = z0 + 15; p = P0 + 75;
   times = malloc(reps * sizeof(double));
   if (decim > 0) {                 /* keep the histories of z and nis, as a study does */

@@ -222,6 +222,29 @@ def test_constants_are_arguments(bank, cfg, data, manifest, full_run):
     assert rel_state(run.z[:, 1], full_run.z[:, 1]) > 1e-3     # the constants did matter
 
 
+def test_coulomb_friction_matches_the_hand_derived_reference_and_the_floor(bank, cfg, data,
+                                                                            manifest, full_run):
+    """The model's Coulomb friction (nominal Fc = 0, so the tests above never see it) against the
+    hand-derived reference and the bench's hand-written C floor, both with Fc = 2,000 N."""
+    from runtime.contract.build import build_library
+    from runtime.contract.loader import c_ptr
+    u, y = data
+    changes = {"Fc": 2000.0}
+    run = bank.run(u, y, p=bank.constants(**changes))
+    other = EhaModel({**{c["name"]: c["value"] for c in manifest["constants"]}, **changes},
+                     manifest["T"])
+    for e, (name, uses) in enumerate(BANK.items()):
+        z_ref, P_ref, _, _ = reference_run(other, cfg, e, uses, u, y)
+        assert_matches(f"{name} Coulomb", run.z[:, e], run.P[:, e], z_ref, P_ref)
+    assert rel_state(run.z[:, 0], full_run.z[:, 0]) > 1e-3       # the friction did matter
+    floor = _peers.FloorBank(bank, build_library, c_ptr)
+    floor.config = cfg
+    floor.constants[_peers.FLOOR_CONSTANTS.index("Fc")] = changes["Fc"]
+    z, P, _, _ = floor.run(u, y, decimate=1, keep_P=True)
+    for e, name in enumerate(BANK):
+        assert_matches(f"floor {name} Coulomb", z[:, e], P[:, e], run.z[:, e], run.P[:, e])
+
+
 def test_decimate_keeps_every_tenth_sample(bank, data, full_run):
     u, y = data
     run = bank.run(u, y, decimate=10)
