@@ -434,6 +434,58 @@ def time_pipeline(bank: Bank, truth: Truth, duration_s: float, repeats: int) -> 
             "x_realtime": duration_s / statistics.median(walls)}
 
 
+def time_stages_together(bank: Bank, truth: Truth, u, y, repeats: int) -> dict:
+    """The pipeline's two compiled stages with no pipeline around them: the truth over n samples
+    and the bank's C loop over the same n, each alone and then both at once on two threads
+    (both calls release the GIL), rounds interleaved.  ``together / max(alone)`` is what running
+    two loops at once costs on this machine: the best ``pipeline_efficiency`` a two-thread
+    pipeline can reach here is its inverse."""
+    import threading
+
+    n = len(u)
+    big = n + 1
+
+    def truth_stage():
+        carry = truth.start(np.random.SeedSequence(SEED))
+        truth.run(carry, n, COMMAND, keep_truth=False)
+
+    def bank_stage():
+        bank.run(u, y, decimate=big, keep_P=False, keep_nu=False)
+
+    def both() -> None:
+        start = threading.Barrier(2)
+        err: list[BaseException] = []
+
+        def go(fn):
+            try:
+                start.wait()
+                fn()
+            except BaseException as exc:          # re-raised in the caller's thread
+                err.append(exc)
+        th = threading.Thread(target=go, args=(truth_stage,))
+        th.start()
+        go(bank_stage)
+        th.join()
+        if err:
+            raise err[0]
+
+    runs = {"truth": truth_stage, "bank": bank_stage, "together": both}
+    ns: dict[str, list[float]] = {k: [] for k in runs}
+    for fn in runs.values():                     # warm-up
+        fn()
+    for rep in range(repeats):
+        keys = list(runs)
+        for key in keys[rep % 3:] + keys[:rep % 3]:
+            t, _ = _timed(runs[key])
+            ns[key].append(t / n)
+    med = {k: statistics.median(v) for k, v in ns.items()}
+    per_round = [t / max(a, b) for t, a, b in zip(ns["together"], ns["truth"], ns["bank"])]
+    return {"samples": n, "truth_ns": summary(ns["truth"]), "bank_ns": summary(ns["bank"]),
+            "together_ns": summary(ns["together"]),
+            "slowdown": med["together"] / max(med["truth"], med["bank"]),
+            "slowdown_per_round": summary(per_round)}
+
+
 def _process_cpu_s() -> float:
     import resource
     ru = resource.getrusage(resource.RUSAGE_SELF)
@@ -637,6 +689,8 @@ def run_bench(quick: bool = False, campaign: bool = False, fleet: bool = False) 
     _progress(f"timing the pipeline: truth, {cfg['study_s']:g} s study in process")
     truth_ns = time_truth(truth, n, cfg["repeats"])
     pipeline = time_pipeline(bank, truth, cfg["study_s"], cfg["study_repeats"])
+    _progress("the truth and the bank alone and at once on two threads")
+    pipeline["stages_together"] = time_stages_together(bank, truth, u, y, cfg["repeats"])
 
     with tempfile.TemporaryDirectory(prefix="ehafdd-bench-") as tmp_s:
         tmp = Path(tmp_s)
@@ -714,6 +768,11 @@ def _assemble(cfg, quick, bank, methods, pipeline, truth_ns, cli, memory, regen,
         "pipeline_ns_per_sample": pipeline_ns,
         "pipeline_efficiency": (max(bank_ns, statistics.median(truth_ns)) / pipeline_ns
                                 if pipeline_ns else None),
+        # what two compiled loops at once cost here: the machine's limit of the efficiency above
+        "pipeline_stages_together_slowdown": pipeline["stages_together"]["slowdown"],
+        "pipeline_efficiency_limit_here": 1.0 / pipeline["stages_together"]["slowdown"],
+        "pipeline_to_stages_together": (pipeline["stages_together"]["together_ns"]["median"]
+                                        / pipeline_ns if pipeline_ns else None),
         "study_cli": cli,
         "study_cli_s": cli["no_recording_s"]["median"],
         "study_cli_recording_s": cli["recording_s"]["median"],
@@ -739,6 +798,17 @@ def _assemble(cfg, quick, bank, methods, pipeline, truth_ns, cli, memory, regen,
     res["all_agree"] = not disagree
     res["disagree"] = disagree
     return res
+
+
+def _together_line(res: dict) -> str:
+    st = res["pipeline"]["stages_together"]
+    return (f"truth and bank C loops alone {_fmt_ns(st['truth_ns']['median'])} and "
+            f"{_fmt_ns(st['bank_ns']['median'])} ns per sample, both at once on two threads "
+            f"{_fmt_ns(st['together_ns']['median'])} ns = {st['slowdown']:.2f}x the slower alone "
+            f"(rounds {st['slowdown_per_round']['min']:.2f}-{st['slowdown_per_round']['max']:.2f}x): "
+            f"the best pipeline_efficiency two threads reach on this machine now is "
+            f"{res['pipeline_efficiency_limit_here']:.2f}; the pipeline is at "
+            f"{res['pipeline_to_stages_together']:.2f} of its two stages run at once")
 
 
 def _fmt_ns(v: float | None) -> str:
@@ -806,6 +876,7 @@ def format_report(res: dict) -> str:
               f"{res['pipeline_efficiency']:.2f} of max(truth, bank); process CPU "
               f"{p['cpu_s']['median']:.3f} s (load average {p['load_average'][0]:.1f} on "
               f"{res['machine']['cpus']} CPUs)",
+              _together_line(res),
               f"ehafdd study {cli['duration_s']:g} s end to end, warm cache: "
               f"{cli['no_recording_s']['median']:.3f} s without recording, "
               f"{cli['recording_s']['median']:.3f} s with it",

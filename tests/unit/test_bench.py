@@ -23,7 +23,9 @@ pytestmark = pytest.mark.slow
 REQUIRED_KEYS = ("bank_ns_per_sample", "floor_ns_per_sample", "ratio_bank_to_floor",
                  "ratio_filterpy_to_bank", "pipeline_x_realtime", "regenerate_compile_s",
                  "study_100s_peak_rss_mb", "targets", "methods", "all_agree",
-                 "ratio_export_to_bank", "pipeline_efficiency", "pipeline_ns_per_sample")
+                 "ratio_export_to_bank", "pipeline_efficiency", "pipeline_ns_per_sample",
+                 "pipeline_stages_together_slowdown", "pipeline_efficiency_limit_here",
+                 "pipeline_to_stages_together")
 
 
 def _compiler() -> str | None:
@@ -68,6 +70,13 @@ def test_quick_bench_runs_and_every_method_agrees(quick_run):
     per_sample = pipe["wall_s"]["median"] * 1e9 / pipe["samples"]
     limit = max(res["bank_ns_per_sample"], res["truth_ns_per_sample"]["median"])
     assert res["pipeline_efficiency"] == pytest.approx(limit / per_sample, rel=1e-12)
+    # the two stages at once: the slowdown is the together time over the slower stage alone
+    st = pipe["stages_together"]
+    slower = max(st["truth_ns"]["median"], st["bank_ns"]["median"])
+    assert res["pipeline_stages_together_slowdown"] == pytest.approx(
+        st["together_ns"]["median"] / slower, rel=1e-12)
+    assert res["pipeline_efficiency_limit_here"] == pytest.approx(
+        1.0 / res["pipeline_stages_together_slowdown"], rel=1e-12)
     assert 0 < res["pipeline_efficiency"] < 3 and pipe["cpu_s"]["median"] > 0
     expected = {"floor", "bank", "floor_e1", "bank_e1", "ctypes_call", "bank_api_call", "casadi",
                 "casadi_e1", "numpy", "numpy_e1", "filterpy", "filterpy_e1"}
