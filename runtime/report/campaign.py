@@ -201,6 +201,20 @@ def fleet_figure(summary: dict, out: Path) -> str | None:
     return str(path)
 
 
+def _plain_log_axis(axis) -> None:
+    """A log axis labelled with plain numbers (``1e-05``, ``0.1``, ``10``) and unlabelled minor
+    ticks: matplotlib's default typesets every label as mathtext and labels minor ticks over
+    short ranges, which took most of a campaign's four ROC figures' time (several seconds)."""
+    from matplotlib.ticker import FuncFormatter, NullFormatter
+    axis.set_major_formatter(FuncFormatter(lambda v, _pos: f"{v:g}"))
+    axis.set_minor_formatter(NullFormatter())
+
+
+# the ROC figure's fixed margins (fractions of its 11 x 4.2 in): room for the twin axis's label
+# between the panels; a fixed layout instead of tight_layout, which measures every tick label
+ROC_MARGINS = {"left": 0.055, "right": 0.985, "bottom": 0.12, "top": 0.9, "wspace": 0.42}
+
+
 def roc_figures(summary: dict, out: Path) -> list[str]:
     """One PNG per residual test: P(detect) per fault class and false alarms per hour over the
     threshold scale (left), and the ROC curve against the predicted false-alarm rate (right)."""
@@ -226,6 +240,7 @@ def roc_figures(summary: dict, out: Path) -> list[str]:
             a1.plot(lam, y, color=col, lw=lw, label=label)
             a1.plot(lam[mid], y[mid], "o", color=col, ms=4)
         a1.set_xscale("log")
+        _plain_log_axis(a1.xaxis)
         a1.set_xlabel("threshold scale (1 = thresholds in use)")
         a1.set_ylabel("P(detect)")
         a1.set_ylim(-0.02, 1.02)
@@ -246,6 +261,7 @@ def roc_figures(summary: dict, out: Path) -> list[str]:
         tw.plot(lam, emp, "x", color="0.3", ms=3, label="observed false alarms / h")
         tw.axhline(target, color="tab:red", ls=":", lw=0.8, label=f"target {target:g} / h")
         tw.set_yscale("log")
+        _plain_log_axis(tw.yaxis)
         tw.set_ylim(bottom=0.5 * lo)
         tw.set_ylabel(f"false alarms per hour (clipped at {lo:g})")
         tw.legend(fontsize=7, loc="upper right")
@@ -259,6 +275,7 @@ def roc_figures(summary: dict, out: Path) -> list[str]:
             a2.axvline(1.0 / hours, color="0.5", ls="--", lw=0.8,
                        label="one false alarm in the campaign")
         a2.set_xscale("log")
+        _plain_log_axis(a2.xaxis)
         a2.set_xlim(left=0.5 * lo)
         a2.set_xlabel("predicted false alarms per hour of fault-free time (tail model)")
         a2.set_ylabel("P(detect)")
@@ -268,7 +285,7 @@ def roc_figures(summary: dict, out: Path) -> list[str]:
             a2.legend(fontsize=7, loc="lower right")
         fig.suptitle(f"{summary['campaign']}: {TEST_TITLES[t]} (dots: thresholds in use)",
                      fontsize=10)
-        fig.tight_layout()
+        fig.subplots_adjust(**ROC_MARGINS)
         savefig(fig, out / roc["png"])
         plt.close(fig)
         names.append(roc["png"])
