@@ -1,4 +1,6 @@
-"""The few distributions the residual tests need, from scipy.stats.
+"""The few distributions the residual tests need, from scipy.special (the functions scipy.stats
+evaluates for them: the same numbers, without importing scipy.stats, which took 2-4 s of every
+campaign worker's start on this project's machine).
 
 Examples
 --------
@@ -16,19 +18,24 @@ from __future__ import annotations
 
 import math
 
-from scipy import stats
+from scipy import special
 
 
 def chi2_logsf(x: float, df: int) -> float:
     """log P(X > x) for X ~ chi-square(df) (accurate far in the tail)."""
     _check_df(df)
-    return float(stats.chi2.logsf(x, df)) if x > 0 else 0.0
+    if not x > 0:
+        return 0.0
+    # scipy.stats' form: log(sf) above the median, log1p(-cdf) below it (accurate near 0)
+    if x > 2.0 * float(special.gammaincinv(df / 2.0, 0.5)):
+        return float(math.log(special.chdtrc(df, x))) if special.chdtrc(df, x) > 0 else -math.inf
+    return float(math.log1p(-special.chdtr(df, x)))
 
 
 def chi2_sf(x: float, df: int) -> float:
     """P(X > x) for X ~ chi-square(df)."""
     _check_df(df)
-    return float(stats.chi2.sf(x, df))
+    return float(special.chdtrc(df, x))
 
 
 def chi2_isf(p: float, df: int) -> float:
@@ -36,7 +43,7 @@ def chi2_isf(p: float, df: int) -> float:
     if not 0 < p < 1:
         raise ValueError(f"p: expected a probability in (0, 1), got {p}")
     _check_df(df)
-    return float(stats.chi2.isf(p, df))
+    return float(special.chdtri(df, p))
 
 
 def _check_df(df) -> None:
@@ -56,8 +63,15 @@ def poisson_upper(count: int, exposure: float, confidence: float = 0.95) -> floa
 
 
 def wilson_interval(k: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
-    """Wilson score interval of a proportion k / n ((nan, nan) for n = 0)."""
+    """Wilson score interval of a proportion k / n ((nan, nan) for n = 0), two-sided, without
+    continuity correction: Newcombe's (1998) form, as ``scipy.stats.binomtest(k,
+    n).proportion_ci(confidence, method="wilson")`` computes it (0 and 1 exactly at k = 0, n)."""
     if n == 0:
         return (math.nan, math.nan)
-    ci = stats.binomtest(int(k), int(n)).proportion_ci(confidence, method="wilson")
-    return (float(ci.low), float(ci.high))
+    k, n = int(k), int(n)
+    p = k / n
+    z = float(special.ndtri(0.5 + 0.5 * confidence))
+    denom = 2 * (n + z**2)
+    center = (2 * n * p + z**2) / denom
+    delta = z / denom * math.sqrt(4 * n * p * (1 - p) + z**2)
+    return (0.0 if k == 0 else center - delta, 1.0 if k == n else center + delta)

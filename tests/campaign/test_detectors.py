@@ -15,7 +15,7 @@ from runtime.io.config import load_config
 from runtime.fdi.design import design_threshold, nominal_nis_threshold
 from runtime.fdi.detectors import cusum, glr_mean_shift, persisted_peaks, settle, window_min, windowed_mean
 from runtime.fdi.diagnosis import extended_dmatrix, isolate_columns
-from runtime.fdi.stats import chi2_isf, chi2_sf, poisson_upper
+from runtime.fdi.stats import chi2_isf, chi2_logsf, chi2_sf, poisson_upper, wilson_interval
 from runtime.io.detector_config import parse_detectors
 from runtime.fdi.diagnosis import dmatrix_from_manifest, isolate
 from runtime.errors import ConfigError
@@ -43,6 +43,23 @@ def test_chi2_against_scipy():
             x = stats.chi2.isf(q, df)
             assert chi2_sf(x, df) == pytest.approx(q, rel=1e-9)
             assert chi2_isf(q, df) == pytest.approx(x, rel=1e-9)
+
+
+def test_distributions_are_scipy_stats_numbers_bit_for_bit():
+    """runtime.fdi.stats calls scipy.special, not scipy.stats (a slow import for every campaign
+    worker): the tails, quantiles and Wilson intervals are scipy.stats' own floats."""
+    stats = pytest.importorskip("scipy.stats")
+    for df in (1, 2, 3, 5, 10, 40, 100):
+        for x in (1e-3, 0.5, 3.0, 20.0, 39.0, 41.0, 200.0, 700.0, 3000.0):
+            assert chi2_sf(x, df) == float(stats.chi2.sf(x, df)), (x, df)
+            assert chi2_logsf(x, df) == float(stats.chi2.logsf(x, df)), (x, df)
+        for q in (1e-12, 1e-6, 0.01, 0.5, 0.99):
+            assert chi2_isf(q, df) == float(stats.chi2.isf(q, df)), (q, df)
+    for n in (1, 2, 7, 40, 230, 2200):
+        for k in sorted({0, 1, n // 3, n - 1, n}):
+            for conf in (0.9, 0.95, 0.99):
+                ci = stats.binomtest(k, n).proportion_ci(conf, method="wilson")
+                assert wilson_interval(k, n, conf) == (float(ci.low), float(ci.high)), (k, n)
 
 
 def test_chi2_isf_inverts_sf_and_rejects_bad_input():
