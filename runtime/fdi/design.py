@@ -51,10 +51,19 @@ def tail_fit(peaks, hours: float, tail: float = 0.1, min_tail: int = 5) -> dict 
     return {"u": u, "mean_excess": float(exc.mean()), "n_u": int(exc.size), "hours": hours}
 
 
+def sorted_peaks(peaks) -> np.ndarray:
+    """The complete windows' peaks, ascending: what :func:`predicted_rate` counts in."""
+    return np.sort(np.array([p for p in peaks if p is not None], dtype=float))
+
+
 def predicted_rate(peaks, hours: float, fit: dict | None, h: float) -> float:
     """False alarms per hour of a flag at threshold ``h``: empirical up to the fitted tail's
-    start, the tail model above it (no better than the data allow: never below zero events)."""
-    count = exceedances(peaks, h)
+    start, the tail model above it (no better than the data allow: never below zero events).
+    ``peaks`` may be :func:`sorted_peaks` of them (an ROC sweep counts in them many times)."""
+    if isinstance(peaks, np.ndarray):
+        count = int(peaks.size - np.searchsorted(peaks, h, side="right"))
+    else:
+        count = exceedances(peaks, h)
     if fit is None or h <= fit["u"]:
         return count / hours
     return fit["n_u"] / hours * math.exp(-(h - fit["u"]) / fit["mean_excess"])

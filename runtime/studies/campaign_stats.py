@@ -14,7 +14,7 @@ import numpy as np
 import tomli_w
 
 from ..engine.bank import Bank
-from ..fdi.design import design_detectors, predicted_rate, tail_fit
+from ..fdi.design import design_detectors, predicted_rate, sorted_peaks, tail_fit
 from ..fdi.diagnosis import NONE, UNKNOWN
 from ..fdi.stats import poisson_upper, wilson_interval
 from ..io.campaign_file import Campaign, unit_plant
@@ -141,6 +141,7 @@ def _roc(recs: list[dict], test: str, h: np.ndarray, hours: float, classes: list
     cols = [[None if not np.isfinite(v) else float(v) for v in pre[:, j]]
             for j in range(pre.shape[1])]
     fits = [tail_fit(c, hours) if hours > 0 else None for c in cols]
+    ranked = [sorted_peaks(c) for c in cols]
     cls = np.array([r["expected"] for r in faulty])
     scales = roc_scales()
     pd, fa, pfa, by = [], [], [], {c: [] for c in classes if c != NONE}
@@ -153,7 +154,7 @@ def _roc(recs: list[dict], test: str, h: np.ndarray, hours: float, classes: list
         k = int((pre > lam * h).any(axis=1).sum())
         fa.append(_sig(k / hours) if hours > 0 else None)
         pfa.append(_sig(sum(predicted_rate(c, hours, f, lam * hj)
-                            for c, f, hj in zip(cols, fits, h))) if hours > 0 else None)
+                            for c, f, hj in zip(ranked, fits, h))) if hours > 0 else None)
     out = {"scale": [_r(s, 9) for s in scales], "p_detect": pd, "p_detect_by_class": by,
            "false_alarms_per_hour": fa, "predicted_false_alarms_per_hour": pfa}
     reasons = ([NO_FAULTY_RUNS] if not faulty else []) + (
