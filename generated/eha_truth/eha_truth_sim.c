@@ -6,6 +6,7 @@
 #include "eha_truth_casadi.c"
 
 #define NS 6
+#define NP 26
 #define NTH 2
 #define NCH 3
 #define NOUT 10
@@ -65,21 +66,29 @@ static double apply_faults(int ch, double m, double t, const double *faults, int
 }
 
 /* The acquisition's ADC on channel ch (see the module notes of modelgen/truth.py): p[BITS_IDX[ch]]
- * bits over RANGE_LO[ch] .. RANGE_HI[ch]; 0 bits (or no range) leaves the reading as it is. */
+ * bits over RANGE_LO[ch] .. RANGE_HI[ch]; 0 bits (or no range) leaves the reading as it is.
+ * adc_tables computes each channel's levels (0: not quantised) and step once per call of the loop,
+ * from p (which the loop does not change); quantise applies them to a reading. */
 static const int BITS_IDX[NCH] = {23, 24, 25};
 static const double RANGE_LO[NCH] = {-0.07, -25000000.0, -0.025};
 static const double RANGE_HI[NCH] = {0.07, 25000000.0, 0.025};
-static double quantise(int ch, double m, const double *p) {
-  double bits, levels, step, code;
-  if (BITS_IDX[ch] < 0 || isnan(m)) return m;
-  bits = p[BITS_IDX[ch]];
-  if (!(bits > 0.0)) return m;
-  levels = ldexp(1.0, (int)bits);
-  step = (RANGE_HI[ch] - RANGE_LO[ch]) / levels;
-  code = floor((m - RANGE_LO[ch]) / step + 0.5);
+static void adc_tables(const double *p, double *levels, double *step) {
+  int ch;
+  for (ch = 0; ch < NCH; ++ch) {
+    levels[ch] = 0.0;
+    step[ch] = 0.0;
+    if (BITS_IDX[ch] < 0 || !(p[BITS_IDX[ch]] > 0.0)) continue;
+    levels[ch] = ldexp(1.0, (int)p[BITS_IDX[ch]]);
+    step[ch] = (RANGE_HI[ch] - RANGE_LO[ch]) / levels[ch];
+  }
+}
+static double quantise(int ch, double m, const double *levels, const double *step) {
+  double code;
+  if (levels[ch] == 0.0 || isnan(m)) return m;
+  code = floor((m - RANGE_LO[ch]) / step[ch] + 0.5);
   if (code < 0.0) code = 0.0;
-  if (code > levels - 1.0) code = levels - 1.0;
-  return RANGE_LO[ch] + code * step;
+  if (code > levels[ch] - 1.0) code = levels[ch] - 1.0;
+  return RANGE_LO[ch] + code * step[ch];
 }
 
 static int feedback_faulted(const double *faults, int n_f) {
@@ -97,13 +106,19 @@ int eha_truth_initial_state(const double *p, double *xs) {
   return eha_truth_initial(arg, res, iw, w, 0);
 }
 
-/* Simulate n samples.  See eha_truth.h / manifest.json for the argument layouts. */
-int eha_truth_run(int n, const double *p, const double *command, const double *schedules, int n_sched,
-    const double *faults, int n_f, const double *noise_std, double *state, uint64_t *rng,
-    double *mem, double *rec, int decim, double *truth) {
+/* Simulate n samples.  See eha_truth.h / manifest.json for the argument layouts.
+ * The CasADi functions are static in this translation unit (modelgen/truth.py: _inlinable), so
+ * the compiler inlines them into the loop; p is copied to a local array, which no store through
+ * the other pointers can alias. */
+int eha_truth_run(int n, const double *p_run, const double *command, const double *schedules,
+    int n_sched, const double *faults, int n_f, const double *noise_std, double *state,
+    uint64_t *rng, double *mem, double *rec, int decim, double *truth) {
   int k, c, i, stored = 0;
   int fb_faulted = feedback_faulted(faults, n_f);
-  double theta[NTH], y[NCH], meas[NCH], faulted[NCH], u_new, integ_new, xs_new[NS];
+  double p[NP], theta[NTH], y[NCH], meas[NCH], faulted[NCH], u_new, integ_new, xs_new[NS];
+  double adc_levels[NCH], adc_step[NCH];
+  memcpy(p, p_run, sizeof p);
+  adc_tables(p, adc_levels, adc_step);
   for (k = 0; k < n; ++k) {
     long kg = (long)state[OFF_K];
     double t = kg * 1e-05;
@@ -127,7 +142,8 @@ int eha_truth_run(int n, const double *p, const double *command, const double *s
     }
     /* controller on the feedback reading (faulted only when the scenario says so); its output
      * is the plant input held over this sample */
-    double fb = quantise(FB_CHANNEL, fb_faulted ? faulted[FB_CHANNEL] : meas[FB_CHANNEL], p);
+    double fb = quantise(FB_CHANNEL, fb_faulted ? faulted[FB_CHANNEL] : meas[FB_CHANNEL],
+                         adc_levels, adc_step);
     if (isfinite(fb)) state[OFF_FBHOLD] = fb;
     else fb = state[OFF_FBHOLD];                    /* no sample: hold the last reading */
     {
@@ -138,18 +154,19 @@ int eha_truth_run(int n, const double *p, const double *command, const double *s
     }
     state[OFF_UHOLD] = u_new;
     state[OFF_INTEG] = integ_new;
-    /* the input channel measures the actuator input of this sample */
+    /* the input channel measures the actuator input of this sample (its reading alone: the
+     * state, theta and p are those of the first call) */
     {
       const double *arg[4] = {state, state + OFF_UHOLD, theta, p};
-      double *res[1] = {y};
-      int iw[1]; double w[2];
-      eha_truth_sensors(arg, res, iw, w, 0);
+      double *res[1] = {y + INPUT_CH};
+      int iw[1]; double w[1];
+      eha_truth_sensor_input(arg, res, iw, w, 0);
       meas[INPUT_CH] = y[INPUT_CH] + noise_std[INPUT_CH] * std_normal(rng);
       faulted[INPUT_CH] = apply_faults(INPUT_CH, meas[INPUT_CH], t, faults, n_f, mem, rng);
     }
     for (c = 0; c < NCH; ++c) {
       mem[n_f + c] = meas[c];
-      rec[(long)k * NCH + c] = quantise(c, faulted[c], p);
+      rec[(long)k * NCH + c] = quantise(c, faulted[c], adc_levels, adc_step);
     }
     if (truth && decim > 0 && kg % decim == 0) {
       double *o = truth + (long)stored * NOUT;

@@ -24,6 +24,7 @@
 #define casadi_f1 CASADI_PREFIX(f1)
 #define casadi_f2 CASADI_PREFIX(f2)
 #define casadi_f3 CASADI_PREFIX(f3)
+#define casadi_f4 CASADI_PREFIX(f4)
 #define casadi_fabs CASADI_PREFIX(fabs)
 #define casadi_fmax CASADI_PREFIX(fmax)
 #define casadi_fmin CASADI_PREFIX(fmin)
@@ -34,18 +35,14 @@
 #define casadi_s4 CASADI_PREFIX(s4)
 #define casadi_sq CASADI_PREFIX(sq)
 
-casadi_real casadi_sq(casadi_real x) { return x*x;}
+static casadi_real casadi_sq(casadi_real x) { return x*x;}
 
-casadi_real casadi_fmax(casadi_real x, casadi_real y) {
-/* Pre-c99 compatibility */
-#if __STDC_VERSION__ < 199901L
-  return x>y ? x : y;
-#else
-  return fmax(x, y);
-#endif
+static casadi_real casadi_fmax(casadi_real x, casadi_real y) {
+/* C99 fmax, inline (ehafdd: modelgen/truth.py) */
+  return (x > y || y != y) ? x : y;
 }
 
-casadi_real casadi_fabs(casadi_real x) {
+static casadi_real casadi_fabs(casadi_real x) {
 /* Pre-c99 compatibility */
 #if __STDC_VERSION__ < 199901L
   return x>0 ? x : -x;
@@ -54,13 +51,9 @@ casadi_real casadi_fabs(casadi_real x) {
 #endif
 }
 
-casadi_real casadi_fmin(casadi_real x, casadi_real y) {
-/* Pre-c99 compatibility */
-#if __STDC_VERSION__ < 199901L
-  return x<y ? x : y;
-#else
-  return fmin(x, y);
-#endif
+static casadi_real casadi_fmin(casadi_real x, casadi_real y) {
+/* C99 fmin, inline (ehafdd: modelgen/truth.py) */
+  return (x < y || y != y) ? x : y;
 }
 
 /* Configuration this file was compiled with */
@@ -579,7 +572,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   return 0;
 }
 
-int eha_truth_leakage_rk4(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
+static int eha_truth_leakage_rk4(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
   return casadi_f0(arg, res, iw, w, mem);
 }
 
@@ -672,7 +665,7 @@ static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   return 0;
 }
 
-int eha_truth_leakage_sensors(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
+static int eha_truth_leakage_sensors(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
   return casadi_f1(arg, res, iw, w, mem);
 }
 
@@ -749,8 +742,93 @@ int eha_truth_leakage_sensors_work_bytes(casadi_int *sz_arg, casadi_int* sz_res,
   return 0;
 }
 
-/* eha_truth_leakage_controller:(y_fb,r,integ,p[29])->(u,integ_next) */
+/* eha_truth_leakage_sensor_input:(xs[6],u,theta[3],p[29])->(y_input) */
 static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  casadi_real a0;
+  a0=arg[1][0];
+  res[0][0]=a0;
+  return 0;
+}
+
+static int eha_truth_leakage_sensor_input(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
+  return casadi_f2(arg, res, iw, w, mem);
+}
+
+int eha_truth_leakage_sensor_input_checkout(void) {
+  return 0;
+}
+
+void eha_truth_leakage_sensor_input_release(int mem) {
+}
+
+void eha_truth_leakage_sensor_input_incref(void) {
+}
+
+void eha_truth_leakage_sensor_input_decref(void) {
+}
+
+casadi_int eha_truth_leakage_sensor_input_n_in(void) { return 4;}
+
+casadi_int eha_truth_leakage_sensor_input_n_out(void) { return 1;}
+
+casadi_real eha_truth_leakage_sensor_input_default_in(casadi_int i) {
+  switch (i) {
+    default: return 0;
+  }
+}
+
+const char* eha_truth_leakage_sensor_input_name_in(casadi_int i) {
+  switch (i) {
+    case 0: return "xs";
+    case 1: return "u";
+    case 2: return "theta";
+    case 3: return "p";
+    default: return 0;
+  }
+}
+
+const char* eha_truth_leakage_sensor_input_name_out(casadi_int i) {
+  switch (i) {
+    case 0: return "y_input";
+    default: return 0;
+  }
+}
+
+const casadi_int* eha_truth_leakage_sensor_input_sparsity_in(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s0;
+    case 1: return casadi_s1;
+    case 2: return casadi_s2;
+    case 3: return casadi_s3;
+    default: return 0;
+  }
+}
+
+const casadi_int* eha_truth_leakage_sensor_input_sparsity_out(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s1;
+    default: return 0;
+  }
+}
+
+int eha_truth_leakage_sensor_input_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 4;
+  if (sz_res) *sz_res = 1;
+  if (sz_iw) *sz_iw = 0;
+  if (sz_w) *sz_w = 0;
+  return 0;
+}
+
+int eha_truth_leakage_sensor_input_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 4*sizeof(const casadi_real*);
+  if (sz_res) *sz_res = 1*sizeof(casadi_real*);
+  if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
+  if (sz_w) *sz_w = 0*sizeof(casadi_real);
+  return 0;
+}
+
+/* eha_truth_leakage_controller:(y_fb,r,integ,p[29])->(u,integ_next) */
+static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3, a4, a5, a6, a7;
   a0=arg[3][14];
   a1=arg[3][17];
@@ -786,8 +864,8 @@ static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   return 0;
 }
 
-int eha_truth_leakage_controller(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f2(arg, res, iw, w, mem);
+static int eha_truth_leakage_controller(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
+  return casadi_f3(arg, res, iw, w, mem);
 }
 
 int eha_truth_leakage_controller_checkout(void) {
@@ -866,7 +944,7 @@ int eha_truth_leakage_controller_work_bytes(casadi_int *sz_arg, casadi_int* sz_r
 }
 
 /* eha_truth_leakage_initial:(p[29])->(xs0[6]) */
-static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3;
   a0=0.;
   res[0][0]=a0;
@@ -882,8 +960,8 @@ static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   return 0;
 }
 
-int eha_truth_leakage_initial(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f3(arg, res, iw, w, mem);
+static int eha_truth_leakage_initial(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
+  return casadi_f4(arg, res, iw, w, mem);
 }
 
 int eha_truth_leakage_initial_checkout(void) {
