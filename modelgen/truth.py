@@ -38,7 +38,7 @@ from typing import Callable
 
 import casadi as ca
 
-from .errors import ModelSpecError
+from .errors import GenerateError, ModelSpecError
 from .emit.manifest import FORMAT_VERSION, GENERATOR_VERSION, dumps, sha256_text
 from .spec import Constant, Quantity, Symbols
 
@@ -538,7 +538,7 @@ def _inlinable(code: str, prefix: str) -> str:
     Under ``-fPIC`` a function with external linkage may be interposed at load time, so GCC calls
     it through the PLT and inlines none of it; CasADi's helpers (``casadi_sq``, ``casadi_fmax``,
     ...) and the entry points the loop calls become ``static`` (the loop's ``#include`` puts them in
-    its translation unit; the library exports ``<name>_run`` and ``<name>_initial_state`` only,
+    its translation unit; the library's interface is ``<name>_run`` and ``<name>_initial_state``,
     as the manifest says), and fmax/fmin are compared inline (``_CASADI_MINMAX``).  Every
     arithmetic operation and its order are CasADi's: the results do not change by one bit (no
     floating-point contraction in ISO C mode).
@@ -547,14 +547,15 @@ def _inlinable(code: str, prefix: str) -> str:
     for name, (old, new) in _CASADI_MINMAX.items():
         code = code.replace(old, new)
         if re.search(rf"[^_]{name}\(", code):
-            raise ModelSpecError(f"{prefix}: CasADi's {name} helper is not the one this emitter "
-                                 f"knows (casadi {ca.__version__}); update _CASADI_MINMAX in "
-                                 "modelgen/truth.py")
+            raise GenerateError(f"{prefix}: CasADi's {name} helper is not the one this emitter "
+                                f"knows (casadi {ca.__version__}); update _CASADI_MINMAX in "
+                                "modelgen/truth.py")
     for key in LOOP_FUNCTIONS:
-        code, n = re.subn(rf"^int {prefix}_{key}\(", f"static int {prefix}_{key}(", code, flags=re.M)
+        code, n = re.subn(rf"^int {prefix}_{key}\(", f"static int {prefix}_{key}(", code,
+                          flags=re.M)
         if n != 1:
-            raise ModelSpecError(f"{prefix}: expected one definition of {prefix}_{key} in CasADi's "
-                                 f"C, found {n} (casadi {ca.__version__})")
+            raise GenerateError(f"{prefix}: expected one definition of {prefix}_{key} in CasADi's "
+                                f"C, found {n} (casadi {ca.__version__})")
     return code
 
 
