@@ -43,6 +43,20 @@ class BankRun:
 
 
 FLOAT_SUFFIX = "_f32"
+SI_BLOCK = 4096        # samples per block of the scaling to SI (the tiled scale stays in cache)
+
+
+def _to_si(z: np.ndarray, scale: np.ndarray, tiled: np.ndarray) -> np.ndarray:
+    """``z * scale`` (broadcast over the last axis), in blocks of whole samples against the
+    scale tiled ``SI_BLOCK`` times: the same products, without numpy's short inner loop."""
+    x = np.empty(z.shape, dtype=np.result_type(z, scale))
+    zf, xf = z.reshape(-1), x.reshape(-1)
+    step = tiled.size
+    with np.errstate(over="ignore", invalid="ignore"):   # a diverged estimate may be huge
+        for a in range(0, zf.size, step):
+            b = min(zf.size, a + step)
+            np.multiply(zf[a:b], tiled[:b - a], out=xf[a:b])
+    return x
 
 
 def precision_model(model: str, precision: str = "double") -> str:
@@ -102,6 +116,7 @@ class Bank:
         self.measurement_names = [s["name"] for s in m["measurements"]]
         self.input_names = [s["name"] for s in m["inputs"]]
         self.scale = np.array([s["scale"] for s in m["states"]])
+        self._scale_tiled = np.tile(self.scale, SI_BLOCK * self.dims["n_est"])
         self.p = np.array([c["value"] for c in m["constants"]], dtype=float)
         self.T = m["T"]
         self._run = bind(self.cdll, m["functions"]["bank_run"])
@@ -109,6 +124,19 @@ class Bank:
         params = [s for s in m["states"] if s["kind"] == "parameter"]
         self.parameter_names = [s["name"] for s in params]
         self.flag_ref = np.array([s["scale"] / s["nominal"] for s in params])
+
+    def cached(self, key, make):
+        """A value derived from the configuration, made (``make()``) once per configuration
+        object: a new ``config`` starts a new cache, so no value outlives what it derives from.
+        Arrays in it are read-only; callers copy before changing them."""
+        cache = self.__dict__.get("_cache")
+        if cache is None or cache[0] is not self.config:
+            cache = self._cache = (self.config, {})
+        try:
+            return cache[1][key]
+        except KeyError:
+            value = cache[1][key] = make()
+            return value
 
     def constants(self, **overrides) -> np.ndarray:
         """The constant vector with some entries replaced (SI), e.g. ``constants(Vo=8e-4)``."""
@@ -130,32 +158,42 @@ class Bank:
         return st
 
     def threshold_matrix(self) -> np.ndarray:
-        """(n_params, n_est) thresholds of the configuration (``inf``: that flag is off)."""
-        return self.config.residuals.threshold_matrix(self.parameter_names, self.names)
+        """(n_params, n_est) thresholds of the configuration (``inf``: that flag is off;
+        read-only)."""
+        def make():
+            m = self.config.residuals.threshold_matrix(self.parameter_names, self.names)
+            m.setflags(write=False)
+            return m
+        return self.cached("threshold_matrix", make)
 
     def dmatrix(self):
         """The manifest's D-matrix restricted to the flags this configuration raises
         (:func:`runtime.fdi.diagnosis.restrict`; the manifest's own where every flag is on)."""
         from ..fdi.diagnosis import dmatrix_from_manifest, restrict
-        return restrict(dmatrix_from_manifest(self.manifest),
-                        np.isfinite(self.threshold_matrix()).reshape(-1))
+        return self.cached("dmatrix", lambda: restrict(
+            dmatrix_from_manifest(self.manifest), np.isfinite(self.threshold_matrix()).reshape(-1)))
 
     def extended_dmatrix(self):
         """:meth:`dmatrix` with one NIS column per estimator (the campaign tests')."""
         from ..fdi.diagnosis import extended_dmatrix
-        return extended_dmatrix(self.manifest, np.isfinite(self.threshold_matrix()).reshape(-1))
+        return self.cached("extended_dmatrix", lambda: extended_dmatrix(
+            self.manifest, np.isfinite(self.threshold_matrix()).reshape(-1)))
 
     def flag_settings(self) -> dict | None:
         """The configuration's flag evaluation in samples, for ``run(..., flags=...)``; None
         where the thresholds differ between estimators (the compiled loop takes one threshold
         per parameter: the flags are then evaluated from the stored estimates)."""
-        rc = self.config.residuals
-        if rc.per_estimator:
-            return None
-        return {"thresholds": np.array([rc.threshold[n] for n in self.parameter_names]),
-                "n_on": max(1, round(rc.persistence_s / self.T)),
-                "n_off": max(1, round(rc.clear_s / self.T)),
-                "warmup": round(rc.warmup_s / self.T)}
+        def make():
+            rc = self.config.residuals
+            if rc.per_estimator:
+                return None
+            thr = np.array([rc.threshold[n] for n in self.parameter_names])
+            thr.setflags(write=False)
+            return {"thresholds": thr, "n_on": max(1, round(rc.persistence_s / self.T)),
+                    "n_off": max(1, round(rc.clear_s / self.T)),
+                    "warmup": round(rc.warmup_s / self.T)}
+        fs = self.cached("flag_settings", make)
+        return None if fs is None else dict(fs)
 
     def run(self, u, y, *, state=None, decimate: int = 1, keep_P: bool = True,
             estimators=None, p=None, flags: dict | None = None, keep_nu: bool = True) -> BankRun:
@@ -244,8 +282,7 @@ class Bank:
             P = P.astype(float) if P is not None else None
         lay = self.layout
         status = st[:, lay["status"]].astype(int)
-        with np.errstate(over="ignore", invalid="ignore"):   # a diverged estimate may be huge
-            x = z * self.scale
+        x = _to_si(z, self.scale, self._scale_tiled)
         return BankRun(
             k=k0 + first + decimate * np.arange(n_out),
             z=z, x=x, P=P, nu=nu, nis=nis, status=status,

@@ -34,7 +34,7 @@ def _library() -> ctypes.CDLL:
     lib.ehafdd_detectors.argtypes = [_L, _I, _I, _I, _P, _P, _P, _P, _P, _P, _L, _L, _L, _L, _L,
                                      _L, _D, _D, _L, _L, _P, _P, _P, _P, _P, _P, _P]
     lib.ehafdd_gate_flags.restype = None
-    lib.ehafdd_gate_flags.argtypes = [_L, _I, _I, _P, _P, _P, _P, _P, _P]
+    lib.ehafdd_gate_flags.argtypes = [_L, _I, _I, _L, _P, _P, _P, _P, _P, _P, _P]
     lib.ehafdd_excitation.restype = _I
     lib.ehafdd_excitation.argtypes = [_L, _I, _P, _L, _P, _L, _P, _P]
     return lib
@@ -111,16 +111,21 @@ MAX_CODED_COLUMNS = 64
 
 
 def gate_flags(flags: np.ndarray, est_of=None, valid: np.ndarray | None = None,
-               enabled: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """``flags & valid[:, est_of] & enabled[:, None]`` and each row coded as an integer.
+               enabled: np.ndarray | None = None, src=None) -> tuple[np.ndarray, np.ndarray]:
+    """``flags[:, src] & valid[:, est_of] & enabled[:, None]`` and each row coded as an integer.
 
     Parameters
     ----------
-    flags : (n_t, n_cols) bool ndarray, n_cols <= 64
+    flags : (n_t, width) bool ndarray
+        Without ``src``, width = n_cols <= 64.
     est_of : (n_cols,) int, optional
         Estimator of each column (for ``valid``).
     valid : (n_t, n_e) bool ndarray, optional
     enabled : (n_t,) bool ndarray, optional
+    src : (n_cols,) int, optional
+        The column of ``flags`` each column of the result is read from (default all, in
+        order): the compiled loop's (n_t, n_est * n_par) flags are read in D-matrix column order
+        without a transposed copy.
 
     Returns
     -------
@@ -129,9 +134,13 @@ def gate_flags(flags: np.ndarray, est_of=None, valid: np.ndarray | None = None,
         ``sum_c gated[:, c] << c``: rows differ exactly where their codes do.
     """
     f = np.ascontiguousarray(flags, dtype=bool)
-    n_t, n_cols = f.shape
+    n_t, width = f.shape
+    sc = None if src is None else np.ascontiguousarray(src, dtype=np.intc)
+    n_cols = width if sc is None else len(sc)
     if n_cols > MAX_CODED_COLUMNS:
         raise ValueError(f"flags: at most {MAX_CODED_COLUMNS} columns can be coded, got {n_cols}")
+    if sc is not None and n_cols and not (0 <= sc.min() and sc.max() < width):
+        raise ValueError(f"internal: src: columns 0 .. {width - 1}, got {sc.min()} .. {sc.max()}")
     out = np.empty((n_t, n_cols), dtype=np.uint8)
     code = np.empty(n_t, dtype=np.uint64)
     if valid is not None:
@@ -139,10 +148,10 @@ def gate_flags(flags: np.ndarray, est_of=None, valid: np.ndarray | None = None,
         eo = np.ascontiguousarray(est_of, dtype=np.intc)
         n_e = v.shape[1]
     else:
-        v, eo, n_e = None, np.zeros(n_cols, dtype=np.intc), 1
+        v, eo, n_e = None, None, 1
     en = None if enabled is None else np.ascontiguousarray(enabled, dtype=bool)
-    _library().ehafdd_gate_flags(n_t, n_cols, n_e, c_ptr(f), c_ptr(eo), None if v is None else c_ptr(v),
-            None if en is None else c_ptr(en), c_ptr(out), c_ptr(code))
+    _library().ehafdd_gate_flags(n_t, n_cols, n_e, width, c_ptr(sc), c_ptr(f), c_ptr(eo),
+                                 c_ptr(v), c_ptr(en), c_ptr(out), c_ptr(code))
     return out.view(bool), code
 
 

@@ -176,7 +176,7 @@ def persisted_peaks(stat: np.ndarray, n_on: int, split: int) -> tuple[np.ndarray
 
 
 def settle(t: np.ndarray, flags: np.ndarray, isolate_fn, n_settle: int,
-           invalid: bool = False, compiled: bool = False) -> dict:
+           invalid: bool = False, compiled: bool = False, memo: dict | None = None) -> dict:
     """The settled diagnosis of a flag history, by the rule of :func:`runtime.fdi.residuals.evaluate`.
 
     Parameters
@@ -191,6 +191,9 @@ def settle(t: np.ndarray, flags: np.ndarray, isolate_fn, n_settle: int,
         An estimator diverged: a ``none`` verdict becomes ``unknown``.
     compiled : bool
         Find the changes of the flags in C (:func:`runtime.fdi.compiled.gate_flags`; the same).
+    memo : dict, optional
+        Signatures already isolated -> candidate, shared between calls with the same
+        ``isolate_fn`` (keys: the row's bytes, or its code when ``compiled``).
 
     Returns
     -------
@@ -201,26 +204,62 @@ def settle(t: np.ndarray, flags: np.ndarray, isolate_fn, n_settle: int,
     """
     n_t = len(t)
     if n_t == 0:
-        return {"diagnosis": NONE, "settled_at": None, "alarm": None, "alarm_at": None,
-                "first_flag_at": None}
+        return _settled(t, [], [], None, n_settle, invalid, None)
     if compiled and flags.shape[1] <= 64:
-        from .compiled import changes, gate_flags
+        from .compiled import gate_flags
         _, code = gate_flags(flags)
-        change, anyf = changes(code), np.flatnonzero(code)
-    else:
-        f8 = flags.astype(np.int8)
-        change = np.flatnonzero(np.any(np.diff(f8, axis=0) != 0, axis=1)) + 1
-        anyf = np.flatnonzero(flags.any(axis=1))
+        return settle_coded(t, code, flags.shape[1], isolate_fn, n_settle, invalid, memo)
+    f8 = flags.astype(np.int8)
+    change = np.flatnonzero(np.any(np.diff(f8, axis=0) != 0, axis=1)) + 1
+    anyf = np.flatnonzero(flags.any(axis=1))
     idx = np.concatenate([[0], change])
-    cands, starts, seen = [], [], {}
-    for i in idx:
+    seen = {} if memo is None else memo
+
+    def candidate(i):
         key = flags[i].tobytes()            # a signature seen before has the same candidate
         c = seen.get(key)
         if c is None:
             c = seen[key] = isolate_fn(flags[i])
+        return c
+    return _settled(t, [int(i) for i in idx], [candidate(i) for i in idx],
+                    lambda: candidate(n_t - 1), n_settle, invalid, anyf)
+
+
+def settle_coded(t: np.ndarray, code: np.ndarray, n_cols: int, isolate_fn, n_settle: int,
+                 invalid: bool = False, memo: dict | None = None) -> dict:
+    """:func:`settle` of the flag history whose rows are coded as integers (``code[k] = sum_c
+    flags[k, c] << c``, :func:`runtime.fdi.compiled.gate_flags`; ``n_cols`` <= 64 columns):
+    the same result.  ``memo``: code -> candidate, shared between calls with the same
+    ``isolate_fn``."""
+    n_t = len(t)
+    if n_t == 0:
+        return _settled(t, [], [], None, n_settle, invalid, None)
+    from .compiled import changes
+    idx = [0] + changes(code).tolist()
+    seen = {} if memo is None else memo
+
+    def candidate(v: int):
+        c = seen.get(v)
+        if c is None:
+            c = seen[v] = isolate_fn(np.array([(v >> j) & 1 for j in range(n_cols)], dtype=bool))
+        return c
+    codes = code[idx].tolist()
+    return _settled(t, idx, [candidate(v) for v in codes], lambda: candidate(int(code[-1])),
+                    n_settle, invalid, np.flatnonzero(code))
+
+
+def _settled(t, idx, cands_at, last, n_settle: int, invalid: bool, anyf) -> dict:
+    """The rule of :func:`settle` from the candidates ``cands_at`` at the rows ``idx`` where the
+    flags change (``last()``: the candidate of the last row; ``anyf``: rows with a flag)."""
+    n_t = len(t)
+    if n_t == 0:
+        return {"diagnosis": NONE, "settled_at": None, "alarm": None, "alarm_at": None,
+                "first_flag_at": None}
+    cands, starts = [], []
+    for i, c in zip(idx, cands_at):
         if not cands or cands[-1] != c:
             cands.append(c)
-            starts.append(int(i))
+            starts.append(i)
     ends = starts[1:] + [n_t]
     settled = [(a, b, c) for a, b, c in zip(starts, ends, cands) if b - a >= n_settle]
     alarm = next((r for r in settled if r[2] not in (NONE, UNKNOWN)), None)
@@ -228,7 +267,7 @@ def settle(t: np.ndarray, flags: np.ndarray, isolate_fn, n_settle: int,
         i0, _, diagnosis = settled[-1]
         settled_at = float(t[i0]) if diagnosis not in (NONE, UNKNOWN) else None
     else:
-        diagnosis, settled_at = isolate_fn(flags[-1]), None
+        diagnosis, settled_at = last(), None
     if invalid and diagnosis in (NONE, UNKNOWN):
         diagnosis = UNKNOWN
     return {"diagnosis": diagnosis, "settled_at": settled_at,
@@ -324,8 +363,9 @@ def evaluate_run(data, bank, detectors: DetectorConfig, fault_start: float | Non
                                    detectors.cusum.drift, dtg, glr_w, nis_w, cfg, n_on, n_off)
 
     def first_after(tt, fl, sp):
-        hit = np.flatnonzero(fl[sp:].any(axis=1))
-        return _t(tt[sp + hit[0]]) if hit.size else None
+        flat = fl[sp:].reshape(-1)              # the first flag up, row-major: its row
+        i = int(np.argmax(flat)) if flat.size else 0
+        return _t(tt[sp + i // fl.shape[1]]) if flat.size and flat[i] else None
 
     out_peaks = {name: _peaks(*peaks[name]) for name in ("threshold", "cusum", "glr", "nis")}
     out_tests = {"threshold": {
@@ -334,6 +374,30 @@ def evaluate_run(data, bank, detectors: DetectorConfig, fault_start: float | Non
         "detect_at_s": first_after(ev.t, ev.flags, split),
         "false_alarm": bool(ev.flags[:split].any())}}
     flags["threshold"] = ev.flags[::d]
+    n_cols = n_pc + n_e
+    if compiled and n_cols <= 64:
+        # each test's flags coded per row (the NIS columns after the parameter columns): the
+        # settling, the first flags and the false alarms read the codes; the candidates of
+        # signatures isolated before are kept per configuration and column mask
+        from .compiled import gate_flags
+        code = {name: gate_flags(flags[name])[1] for name in PARAMETER_TESTS}
+        code["nis"] = gate_flags(flags["nis"])[1] << np.uint64(n_pc)
+        code["combined"] = np.bitwise_or.reduce([code[c] for c in detectors.combine])
+        for name in ("cusum", "glr", "nis", "combined"):
+            cols = xdm.mask([name] if name != "combined" else detectors.combine)
+            memo = bank.cached(("isolate_columns", cols.tobytes()), dict)
+            cd = code[name]
+            v = settle_coded(tg, cd, n_cols, lambda row, m=cols: isolate_columns(xdm, row, m),
+                             n_settle, invalid, memo)
+            hit = np.flatnonzero(cd[split_g:])
+            out_tests[name] = {
+                "diagnosis": v["diagnosis"], "alarm": v["alarm"], "alarm_at_s": _t(v["alarm_at"]),
+                "settled_at_s": _t(v["settled_at"]), "first_flag_at_s": _t(v["first_flag_at"]),
+                "detect_at_s": _t(tg[split_g + hit[0]]) if hit.size else None,
+                "false_alarm": bool(cd[:split_g].any())}
+        return {"tests": out_tests, "peaks": out_peaks,
+                "invalid_estimators": [dm.estimators[e] for e in range(n_e)
+                                       if first_invalid[e] < n_t]}
     full = {}
     for name in PARAMETER_TESTS:
         full[name] = np.hstack([flags[name], np.zeros((n_g, n_e), dtype=bool)])

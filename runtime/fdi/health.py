@@ -29,33 +29,41 @@ class DropoutTracker:
         self.missing = np.zeros(n, dtype=np.int64)
         self.k = 0
 
-    def update(self, y: np.ndarray) -> None:
-        """Account for a chunk ``y`` (n, n_channels) of samples."""
-        nan = np.isnan(y)
-        n = y.shape[0]
-        for j in range(nan.shape[1]):
-            col = nan[:, j]
-            self.missing[j] += int(col.sum())
-            if not col.any():
-                self.run[j] = 0
-                continue
-            edges = np.diff(np.concatenate([[0], col.astype(np.int8), [0]]))
-            starts = np.flatnonzero(edges == 1)
-            ends = np.flatnonzero(edges == -1)
-            lengths = ends - starts
-            abs_starts = starts + self.k
-            if starts[0] == 0 and self.run[j] > 0:      # continues the previous chunk's run
-                lengths[0] += self.run[j]
-                abs_starts[0] = self.run_start[j]
-            i = int(np.argmax(lengths))
-            if lengths[i] > self.longest[j]:
-                self.longest[j] = lengths[i]
-                self.longest_start[j] = abs_starts[i]
-            if ends[-1] == n:
-                self.run[j], self.run_start[j] = lengths[-1], abs_starts[-1]
-            else:
-                self.run[j] = 0
+    def update(self, *blocks: np.ndarray) -> None:
+        """Account for a chunk of samples: ``y`` (n, n_channels), or several (n, n_j) blocks
+        whose columns are the channels in order (the inputs, then the measurements)."""
+        n = blocks[0].shape[0]
+        j = 0
+        for y in blocks:
+            # a NaN anywhere makes the minimum NaN: one vectorised pass finds a block without
+            nan = np.isnan(y) if y.size and np.isnan(np.min(y)) else None
+            for jj in range(y.shape[1]):
+                col = None if nan is None else nan[:, jj]
+                if col is not None and col.any():
+                    self._column(j, col, n)
+                else:
+                    self.run[j] = 0
+                j += 1
         self.k += n
+
+    def _column(self, j: int, col: np.ndarray, n: int) -> None:
+        self.missing[j] += int(col.sum())
+        edges = np.diff(np.concatenate([[0], col.astype(np.int8), [0]]))
+        starts = np.flatnonzero(edges == 1)
+        ends = np.flatnonzero(edges == -1)
+        lengths = ends - starts
+        abs_starts = starts + self.k
+        if starts[0] == 0 and self.run[j] > 0:      # continues the previous chunk's run
+            lengths[0] += self.run[j]
+            abs_starts[0] = self.run_start[j]
+        i = int(np.argmax(lengths))
+        if lengths[i] > self.longest[j]:
+            self.longest[j] = lengths[i]
+            self.longest_start[j] = abs_starts[i]
+        if ends[-1] == n:
+            self.run[j], self.run_start[j] = lengths[-1], abs_starts[-1]
+        else:
+            self.run[j] = 0
 
     def report(self, dropout_s: float, t0: float = 0.0) -> dict:
         out = {}

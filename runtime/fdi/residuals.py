@@ -127,7 +127,7 @@ def evaluate(dm: DMatrix, t: np.ndarray, estimates: np.ndarray, nominal: np.ndar
              thresholds: np.ndarray, valid: np.ndarray, persistence_s: float, clear_s: float,
              settle_s: float, dt: float, warmup_s: float = 0.0,
              enabled: np.ndarray | None = None, flags: np.ndarray | None = None,
-             compiled: bool = True) -> Evaluation:
+             compiled: bool = True, memo: dict | None = None) -> Evaluation:
     """Flags and diagnosis from parameter estimates.
 
     Parameters
@@ -141,18 +141,35 @@ def evaluate(dm: DMatrix, t: np.ndarray, estimates: np.ndarray, nominal: np.ndar
     flags : (n_t, n_params * n_est) bool, optional
         Flags already evaluated with persistence at every sample (the compiled loop's); they
         are only gated by ``valid`` and ``enabled`` here.  Without it the flags are evaluated
-        from the stored estimates with :func:`persist`.
+        from the stored estimates with :func:`persist`.  Also taken as (n_t, n_est, n_params),
+        the layout the compiled loop returns (read in column order without a copy).
     compiled : bool
         Gate the given flags and find their changes in C (:func:`runtime.fdi.compiled.gate_flags`,
         the same result); False: with numpy (the reference).
+    memo : dict, optional
+        The candidates of signatures already isolated, shared between calls with the same
+        ``dm`` (a campaign worker's runs; :meth:`runtime.engine.bank.Bank.cached`): isolation
+        is a function of the D-matrix and the signature only.
     """
     n_t, n_e, n_p = estimates.shape
+    memo = {} if memo is None else memo
+    if flags is not None and np.ndim(flags) == 3:
+        if np.shape(flags) != (n_t, n_e, n_p):
+            raise ValueError(f"flags: expected (n_t, n_est, n_params) = {(n_t, n_e, n_p)}, got "
+                             f"{np.shape(flags)}")
+        src = np.arange(n_e * n_p).reshape(n_e, n_p).T.reshape(-1)    # column p * n_e + e
+        if compiled and n_p * n_e <= 64:
+            flags = np.reshape(flags, (n_t, n_e * n_p))
+        else:
+            flags, src = np.transpose(flags, (0, 2, 1)).reshape(n_t, -1), None
+    else:
+        src = None
     if compiled and flags is not None and n_p * n_e <= 64:
         # the compiled loop's flags, gated (and each row coded, so changes are one comparison)
         from .compiled import changes, gate_flags
         est_of = np.tile(np.arange(n_e), n_p)
         flags, code = gate_flags(flags, est_of, None if valid.all() else valid,
-                                 None if enabled is None or np.all(enabled) else enabled)
+                                 None if enabled is None or np.all(enabled) else enabled, src)
         change = changes(code)
         any_flag = np.flatnonzero(code)
     else:
@@ -173,7 +190,8 @@ def evaluate(dm: DMatrix, t: np.ndarray, estimates: np.ndarray, nominal: np.ndar
         any_flag = np.flatnonzero(flags.any(axis=1))
     # candidate diagnosis at each change of the signature
     idx = np.concatenate([[0], change]) if n_t else np.array([], dtype=int)
-    timeline, cand_at, seen = [], [], {}
+    timeline, cand_at = [], []
+    seen = memo.setdefault("isolate", {})
     for i in idx:
         key = flags[i].tobytes()            # a signature seen before has the same candidate
         c = seen.get(key)
@@ -203,7 +221,7 @@ def evaluate(dm: DMatrix, t: np.ndarray, estimates: np.ndarray, nominal: np.ndar
     invalid = [dm.estimators[e] for e in range(n_e) if not valid[:, e].all()]
     if invalid and diagnosis in (NONE, UNKNOWN):
         diagnosis = UNKNOWN
-    seq = sequence(dm, t, flags, n_settle, change)
+    seq = sequence(dm, t, flags, n_settle, change, memo.setdefault("sequence", {}))
     if invalid and seq["diagnosis"] in (NONE, UNKNOWN):
         seq["diagnosis"] = UNKNOWN
     return Evaluation(t, flags, valid, timeline, diagnosis, settled_at,

@@ -65,7 +65,7 @@ def candidate(dm: DMatrix, signature, active: tuple[str, ...]) -> tuple[str, tup
 
 
 def sequence(dm: DMatrix, t: np.ndarray, flags: np.ndarray, n_settle: int,
-             change: np.ndarray | None = None) -> dict:
+             change: np.ndarray | None = None, memo: dict | None = None) -> dict:
     """The settled diagnoses of a flag history in order, by the rule of the module docstring.
 
     Parameters
@@ -79,6 +79,9 @@ def sequence(dm: DMatrix, t: np.ndarray, flags: np.ndarray, n_settle: int,
         Samples a candidate must hold to settle.
     change : (n_changes,) int ndarray, optional
         The rows at which the flags differ from the previous row (computed when not given).
+    memo : dict, optional
+        (signature, established faults) -> candidate, shared between calls with the same ``dm``
+        (the candidate is a function of those only).
 
     Returns
     -------
@@ -124,7 +127,7 @@ def sequence(dm: DMatrix, t: np.ndarray, flags: np.ndarray, n_settle: int,
                         break
         state = tuple(faults)
 
-    seen: dict = {}                       # (signature, established faults) -> candidate
+    seen = {} if memo is None else memo   # (signature, established faults) -> candidate
     for i in starts:
         if run is not None and not run[3] and i - run[0] >= n_settle:
             commit(run)

@@ -16,19 +16,24 @@ from __future__ import annotations
 
 import math
 
-from scipy import stats
+
+def _stats():
+    """scipy.stats, imported when first needed (seconds of CPU: a campaign's workers, which
+    receive their parsed detector settings, never need it)."""
+    from scipy import stats
+    return stats
 
 
 def chi2_logsf(x: float, df: int) -> float:
     """log P(X > x) for X ~ chi-square(df) (accurate far in the tail)."""
     _check_df(df)
-    return float(stats.chi2.logsf(x, df)) if x > 0 else 0.0
+    return float(_stats().chi2.logsf(x, df)) if x > 0 else 0.0
 
 
 def chi2_sf(x: float, df: int) -> float:
     """P(X > x) for X ~ chi-square(df)."""
     _check_df(df)
-    return float(stats.chi2.sf(x, df))
+    return float(_stats().chi2.sf(x, df))
 
 
 def chi2_isf(p: float, df: int) -> float:
@@ -36,7 +41,7 @@ def chi2_isf(p: float, df: int) -> float:
     if not 0 < p < 1:
         raise ValueError(f"p: expected a probability in (0, 1), got {p}")
     _check_df(df)
-    return float(stats.chi2.isf(p, df))
+    return float(_stats().chi2.isf(p, df))
 
 
 def _check_df(df) -> None:
@@ -59,5 +64,5 @@ def wilson_interval(k: int, n: int, confidence: float = 0.95) -> tuple[float, fl
     """Wilson score interval of a proportion k / n ((nan, nan) for n = 0)."""
     if n == 0:
         return (math.nan, math.nan)
-    ci = stats.binomtest(int(k), int(n)).proportion_ci(confidence, method="wilson")
+    ci = _stats().binomtest(int(k), int(n)).proportion_ci(confidence, method="wilson")
     return (float(ci.low), float(ci.high))

@@ -99,6 +99,16 @@ def _parameter_columns(bank: Bank) -> tuple[list[int], np.ndarray, list[str]]:
     return idx, nominal, [states[i]["fault"] for i in idx]
 
 
+def _cached_parameter_columns(bank: Bank) -> tuple[list[int], np.ndarray, list[str]]:
+    """:func:`_parameter_columns`, made once per bank configuration (read-only nominal)."""
+    def make():
+        idx, nominal, faults = _parameter_columns(bank)
+        nominal.setflags(write=False)
+        return tuple(idx), nominal, tuple(faults)
+    idx, nominal, faults = bank.cached("parameter_columns", make)
+    return list(idx), nominal, list(faults)
+
+
 def excitation_monitor(bank: Bank) -> ExcitationMonitor:
     rc = bank.config.residuals
     limits = [rc.excitation_factor * q.get("noise_std", 0.0) for q in bank.manifest["inputs"]]
@@ -108,7 +118,7 @@ def excitation_monitor(bank: Bank) -> ExcitationMonitor:
 def evaluate_bank(bank: Bank, t: np.ndarray, estimates: np.ndarray, status, diverged_k,
                   k: np.ndarray, dt: float, enabled: np.ndarray | None = None,
                   flags: np.ndarray | None = None) -> Evaluation:
-    idx, nominal, _ = _parameter_columns(bank)
+    idx, nominal, _ = _cached_parameter_columns(bank)
     rc = bank.config.residuals
     thresholds = bank.threshold_matrix()            # (n_params, n_est)
     valid = np.ones((len(t), len(bank.names)), dtype=bool)
@@ -119,9 +129,11 @@ def evaluate_bank(bank: Bank, t: np.ndarray, estimates: np.ndarray, status, dive
     # them only when read)
     cols = (slice(idx[0], idx[-1] + 1) if idx and idx == list(range(idx[0], idx[-1] + 1))
             else idx)
+    # the compiled loop's flags as they are, (n_t, n_est, n_par): evaluate reads them in D-matrix
+    # column order; the candidates of signatures isolated before are kept per configuration
     return evaluate(bank.dmatrix(), t, estimates[:, :, cols], nominal,
                     thresholds, valid, rc.persistence_s, rc.clear_s, rc.settle_s, dt,
-                    rc.warmup_s, enabled, _column_order(flags))
+                    rc.warmup_s, enabled, flags, memo=bank.cached("isolation_memo", dict))
 
 
 def _column_order(flags: np.ndarray | None) -> np.ndarray | None:
@@ -168,11 +180,10 @@ def simulate(scenario: Scenario, bank: Bank, truth: Truth, recording_path: Path 
         # inputs and measurements by name: sensor columns, or the truth's known reference
         u = truth.signals(bank.input_names, rec, a, command)
         y = truth.signals(bank.measurement_names, rec, a, command)
-        uy = np.column_stack([u, y])
-        drop.update(uy)
+        drop.update(u, y)
         excited.append(exc.update(u, np.arange(a + (-a) % d, a + m, d)))
         if writer is not None:
-            writer.write(uy)
+            writer.write(np.column_stack([u, y]))
         return u, y, tr
 
     pool = ThreadPoolExecutor(1) if len(starts) > 1 else None
