@@ -43,14 +43,15 @@ class BankRun:
 
 
 FLOAT_SUFFIX = "_f32"
-SI_BLOCK = 4096        # samples per block of the scaling to SI (the tiled scale stays in cache)
+SI_BLOCK = 1024        # samples per block of the scaling to SI (the tiled scale stays in cache)
 
 
-def _to_si(z: np.ndarray, scale: np.ndarray, tiled: np.ndarray) -> np.ndarray:
-    """``z * scale`` (broadcast over the last axis), in blocks of whole samples against the
-    scale tiled ``SI_BLOCK`` times: the same products, without numpy's short inner loop."""
+def _to_si(z: np.ndarray, scale: np.ndarray, block: int = SI_BLOCK) -> np.ndarray:
+    """``z * scale`` (broadcast over the last axis), in blocks of ``block`` whole samples
+    against the scale tiled as often: the same products, without numpy's short inner loop."""
     x = np.empty(z.shape, dtype=np.result_type(z, scale))
     zf, xf = z.reshape(-1), x.reshape(-1)
+    tiled = np.tile(scale, block * (z[0].size // scale.size) if len(z) else 1)
     step = tiled.size
     with np.errstate(over="ignore", invalid="ignore"):   # a diverged estimate may be huge
         for a in range(0, zf.size, step):
@@ -116,7 +117,6 @@ class Bank:
         self.measurement_names = [s["name"] for s in m["measurements"]]
         self.input_names = [s["name"] for s in m["inputs"]]
         self.scale = np.array([s["scale"] for s in m["states"]])
-        self._scale_tiled = np.tile(self.scale, SI_BLOCK * self.dims["n_est"])
         self.p = np.array([c["value"] for c in m["constants"]], dtype=float)
         self.T = m["T"]
         self._run = bind(self.cdll, m["functions"]["bank_run"])
@@ -282,7 +282,7 @@ class Bank:
             P = P.astype(float) if P is not None else None
         lay = self.layout
         status = st[:, lay["status"]].astype(int)
-        x = _to_si(z, self.scale, self._scale_tiled)
+        x = _to_si(z, self.scale)
         return BankRun(
             k=k0 + first + decimate * np.arange(n_out),
             z=z, x=x, P=P, nu=nu, nis=nis, status=status,

@@ -120,10 +120,9 @@ def test_si_scaling_in_blocks_is_the_product():
         z = rng.normal(size=(n, 3, 5)) * 10.0
         if n > 4:
             z[1, 0, 0], z[2, 1, 3], z[3, 2, 4], z[4, 0, 2] = np.nan, np.inf, -1e300, 1e305
-        tiled = np.tile(scale, 7 * 3)                   # 7 samples a block
         with np.errstate(over="ignore", invalid="ignore"):
             want = z * scale
-        got = _to_si(z, scale, tiled)
+        got = _to_si(z, scale, block=7)
         assert got.shape == want.shape and got.dtype == want.dtype
         assert got.tobytes() == want.tobytes()
 
