@@ -13,7 +13,6 @@
 #include <float.h>
 #include <math.h>
 #include <stdlib.h>
-#include <string.h>
 
 #define NEG_INF (-HUGE_VAL)
 
@@ -244,14 +243,14 @@ done:
  *   flags (n_t, width) 0/1, column c of the result read from flags[k * width + src[c]] (src NULL:
  *   src[c] = c, width = n_cols); est_of (n_cols) the estimator of each column; valid (n_t, n_e)
  *   0/1 or NULL (all valid); enabled (n_t) 0/1 or NULL (every sample enabled).
- * Writes out (n_t, n_cols) = flags and valid and enabled (out may be flags when src is NULL),
- * and code[k] = sum_c out[k, c] << c (n_cols <= 64): a change of the signature is a change of
- * the code. */
+ * Writes out (n_t, n_cols) = flags and valid and enabled (out may be flags only when src is
+ * NULL), and code[k] = sum_c out[k, c] << c (n_cols <= 64): a change of the signature is a
+ * change of the code. */
 void ehafdd_gate_flags(long n_t, int n_cols, int n_e, long width, const int *src,
                        const unsigned char *flags, const int *est_of, const unsigned char *valid,
                        const unsigned char *enabled, unsigned char *out,
                        unsigned long long *code) {
-  int s[64], e[64];   /* the columns read and their estimators, in registers' reach */
+  int s[64], e[64];   /* the columns read and their estimators */
   long k;
   int c;
   if (n_cols > 64) return;
@@ -261,20 +260,24 @@ void ehafdd_gate_flags(long n_t, int n_cols, int n_e, long width, const int *src
   }
   for (k = 0; k < n_t; ++k) {
     const unsigned char *row = flags + k * width;
-    const unsigned char *vk = valid ? valid + k * n_e : NULL;
-    unsigned char o[64];
+    unsigned char *o = out + k * n_cols;
     unsigned long long v = 0;
-    if (!enabled || enabled[k]) {
+    if (enabled && !enabled[k]) {
+      for (c = 0; c < n_cols; ++c) o[c] = 0;
+    } else if (valid) {
+      const unsigned char *vk = valid + k * n_e;
       for (c = 0; c < n_cols; ++c) {
-        unsigned char f = (unsigned char)(row[s[c]] != 0);
-        if (vk) f &= (unsigned char)(vk[e[c]] != 0);
+        const unsigned char f = (unsigned char)(row[s[c]] != 0 && vk[e[c]] != 0);
         o[c] = f;
         v |= (unsigned long long)f << c;
       }
     } else {
-      memset(o, 0, (size_t)n_cols);
+      for (c = 0; c < n_cols; ++c) {
+        const unsigned char f = (unsigned char)(row[s[c]] != 0);
+        o[c] = f;
+        v |= (unsigned long long)f << c;
+      }
     }
-    memcpy(out + k * n_cols, o, (size_t)n_cols);   /* after the row is read: out may be flags */
     code[k] = v;
   }
 }
