@@ -1,6 +1,7 @@
 """The few distributions the residual tests need, from scipy.special (the functions scipy.stats
 evaluates for them: the same numbers, without importing scipy.stats, which took 2-4 s of every
-campaign worker's start on this project's machine).
+campaign worker's start on this project's machine), imported when first needed (a campaign's
+workers receive their parsed detector settings and never need it).
 
 Examples
 --------
@@ -18,7 +19,11 @@ from __future__ import annotations
 
 import math
 
-from scipy import special
+
+
+def _special():
+    from scipy import special
+    return special
 
 
 def chi2_logsf(x: float, df: int) -> float:
@@ -27,15 +32,17 @@ def chi2_logsf(x: float, df: int) -> float:
     if not x > 0:
         return 0.0
     # scipy.stats' form: log(sf) above the median, log1p(-cdf) below it (accurate near 0)
-    if x > 2.0 * float(special.gammaincinv(df / 2.0, 0.5)):
-        return float(math.log(special.chdtrc(df, x))) if special.chdtrc(df, x) > 0 else -math.inf
-    return float(math.log1p(-special.chdtr(df, x)))
+    sp = _special()
+    if x > 2.0 * float(sp.gammaincinv(df / 2.0, 0.5)):
+        sf = float(sp.chdtrc(df, x))
+        return math.log(sf) if sf > 0 else -math.inf
+    return float(math.log1p(-sp.chdtr(df, x)))
 
 
 def chi2_sf(x: float, df: int) -> float:
     """P(X > x) for X ~ chi-square(df)."""
     _check_df(df)
-    return float(special.chdtrc(df, x))
+    return float(_special().chdtrc(df, x))
 
 
 def chi2_isf(p: float, df: int) -> float:
@@ -43,7 +50,7 @@ def chi2_isf(p: float, df: int) -> float:
     if not 0 < p < 1:
         raise ValueError(f"p: expected a probability in (0, 1), got {p}")
     _check_df(df)
-    return float(special.chdtri(df, p))
+    return float(_special().chdtri(df, p))
 
 
 def _check_df(df) -> None:
@@ -70,7 +77,7 @@ def wilson_interval(k: int, n: int, confidence: float = 0.95) -> tuple[float, fl
         return (math.nan, math.nan)
     k, n = int(k), int(n)
     p = k / n
-    z = float(special.ndtri(0.5 + 0.5 * confidence))
+    z = float(_special().ndtri(0.5 + 0.5 * confidence))
     denom = 2 * (n + z**2)
     center = (2 * n * p + z**2) / denom
     delta = z / denom * math.sqrt(4 * n * p * (1 - p) + z**2)
