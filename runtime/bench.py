@@ -63,9 +63,9 @@ TOL = 1e-9                       # agreement with the generated bank (scaled, re
 FLOOR_Z = 1e-3                   # below this a scaled state is compared in absolute terms
 
 FULL = {"n": 100_000, "repeats": 7, "n_py": 2_000, "py_repeats": 5, "study_s": 10.0,
-        "study_repeats": 3, "cli_repeats": 3, "memory_study_s": 100.0}
+        "study_repeats": 5, "cli_repeats": 3, "memory_study_s": 100.0}
 QUICK = {"n": 10_000, "repeats": 2, "n_py": 300, "py_repeats": 2, "study_s": 1.0,
-         "study_repeats": 1, "cli_repeats": 1, "memory_study_s": 1.0}
+         "study_repeats": 2, "cli_repeats": 1, "memory_study_s": 1.0}
 
 TARGETS = {   # name: (comparison, goal, unit, description)
     "ratio_bank_to_floor": ("<=", 1.3, "x", "bank within 1.3x of the hand-written floor"),
@@ -411,39 +411,26 @@ def _cli(args: list[str], **env: str) -> tuple[float, subprocess.CompletedProces
     return wall, proc
 
 
-def time_pipeline(bank: Bank, truth: Truth, duration_s: float, repeats: int) -> dict:
-    """The study in process: :func:`runtime.studies.study.simulate` and its result (truth, bank, eval)."""
+def time_pipeline(bank: Bank, truth: Truth, duration_s: float, repeats: int, u, y) -> dict:
+    """The study in process (:func:`runtime.studies.study.simulate` and its result: truth, bank,
+    evaluation), in rounds interleaved with its two compiled stages timed over the bench data
+    (``u``, ``y``): the truth alone, the bank's C loop alone (as in its C-loop row) and both at
+    once on two threads (both calls release the GIL).  Each round's efficiency is max(truth,
+    bank) per sample over the study's per sample, so a change of the machine's speed between
+    rounds (this VM's swings by 2x within minutes) hits both sides of a ratio alike.
+    ``together / max(alone)`` is what running two loops at once costs on this machine: the best
+    efficiency a two-thread pipeline reaches here is its inverse."""
+    import threading
+
     from .io.scenario import parse_scenario
     from .studies.study import result_dict, simulate
 
     data = {"name": "bench-fault-free", "duration_s": duration_s, "seed": SEED, "model": MODEL,
             "command": dict(zip(("offset_deg", "amplitude_deg", "omega_rad_s"), COMMAND))}
     scenario = parse_scenario(data, "ehafdd bench")
-    walls, cpus, res = [], [], None
-    for _ in range(repeats):
-        c0 = _process_cpu_s()
-        t0 = time.perf_counter()
-        sd = simulate(scenario, bank, truth)
-        res = result_dict(scenario, bank, sd, None, time.perf_counter() - t0)
-        walls.append(time.perf_counter() - t0)
-        cpus.append(_process_cpu_s() - c0)
-    return {"duration_s": duration_s, "samples": int(res["samples"]), "wall_s": summary(walls),
-            # CPU time of the process (both threads): wall ~ cpu / 2 when two cores are free
-            "cpu_s": summary(cpus), "load_average": list(os.getloadavg()),
-            "diagnosis": res["diagnosis"], "false_alarm": res["false_alarm"],
-            "x_realtime": duration_s / statistics.median(walls)}
-
-
-def time_stages_together(bank: Bank, truth: Truth, u, y, repeats: int) -> dict:
-    """The pipeline's two compiled stages with no pipeline around them: the truth over n samples
-    and the bank's C loop over the same n, each alone and then both at once on two threads
-    (both calls release the GIL), rounds interleaved.  ``together / max(alone)`` is what running
-    two loops at once costs on this machine: the best ``pipeline_efficiency`` a two-thread
-    pipeline can reach here is its inverse."""
-    import threading
-
     n = len(u)
     big = n + 1
+    out: dict = {}
 
     def truth_stage():
         carry = truth.start(np.random.SeedSequence(SEED))
@@ -452,7 +439,7 @@ def time_stages_together(bank: Bank, truth: Truth, u, y, repeats: int) -> dict:
     def bank_stage():
         bank.run(u, y, decimate=big, keep_P=False, keep_nu=False)
 
-    def both() -> None:
+    def together() -> None:
         start = threading.Barrier(2)
         err: list[BaseException] = []
 
@@ -469,21 +456,45 @@ def time_stages_together(bank: Bank, truth: Truth, u, y, repeats: int) -> dict:
         if err:
             raise err[0]
 
-    runs = {"truth": truth_stage, "bank": bank_stage, "together": both}
-    ns: dict[str, list[float]] = {k: [] for k in runs}
-    for fn in runs.values():                     # warm-up
+    def study():
+        c0 = _process_cpu_s()
+        t0 = time.perf_counter()
+        sd = simulate(scenario, bank, truth)
+        out["res"] = result_dict(scenario, bank, sd, None, time.perf_counter() - t0)
+        out["wall"] = time.perf_counter() - t0
+        out["cpu"] = _process_cpu_s() - c0
+
+    for fn in (truth_stage, bank_stage, together):   # warm-up
         fn()
+    ns: dict[str, list[float]] = {"truth": [], "bank": [], "together": []}
+    walls, cpus = [], []
+    keys = ["truth", "bank", "together", "study"]
+    runs = {"truth": truth_stage, "bank": bank_stage, "together": together, "study": study}
     for rep in range(repeats):
-        keys = list(runs)
-        for key in keys[rep % 3:] + keys[:rep % 3]:
+        for key in keys[rep % 4:] + keys[:rep % 4]:
             t, _ = _timed(runs[key])
-            ns[key].append(t / n)
+            if key == "study":
+                walls.append(out["wall"])
+                cpus.append(out["cpu"])
+            else:
+                ns[key].append(t / n)
+    res = out["res"]
+    samples = int(res["samples"])
+    per_round = [max(a, b) / (w * 1e9 / samples)
+                 for a, b, w in zip(ns["truth"], ns["bank"], walls)]
+    slow = [t / max(a, b) for t, a, b in zip(ns["together"], ns["truth"], ns["bank"])]
     med = {k: statistics.median(v) for k, v in ns.items()}
-    per_round = [t / max(a, b) for t, a, b in zip(ns["together"], ns["truth"], ns["bank"])]
-    return {"samples": n, "truth_ns": summary(ns["truth"]), "bank_ns": summary(ns["bank"]),
-            "together_ns": summary(ns["together"]),
-            "slowdown": med["together"] / max(med["truth"], med["bank"]),
-            "slowdown_per_round": summary(per_round)}
+    return {"duration_s": duration_s, "samples": samples, "wall_s": summary(walls),
+            # CPU time of the process (both threads): wall ~ cpu / 2 when two cores are free
+            "cpu_s": summary(cpus), "load_average": list(os.getloadavg()),
+            "diagnosis": res["diagnosis"], "false_alarm": res["false_alarm"],
+            "x_realtime": duration_s / statistics.median(walls),
+            "efficiency_per_round": summary(per_round),
+            "stages_together": {
+                "samples": n, "truth_ns": summary(ns["truth"]), "bank_ns": summary(ns["bank"]),
+                "together_ns": summary(ns["together"]),
+                "slowdown": med["together"] / max(med["truth"], med["bank"]),
+                "slowdown_per_round": summary(slow)}}
 
 
 def _process_cpu_s() -> float:
@@ -688,9 +699,7 @@ def run_bench(quick: bool = False, campaign: bool = False, fleet: bool = False) 
 
     _progress(f"timing the pipeline: truth, {cfg['study_s']:g} s study in process")
     truth_ns = time_truth(truth, n, cfg["repeats"])
-    pipeline = time_pipeline(bank, truth, cfg["study_s"], cfg["study_repeats"])
-    _progress("the truth and the bank alone and at once on two threads")
-    pipeline["stages_together"] = time_stages_together(bank, truth, u, y, cfg["repeats"])
+    pipeline = time_pipeline(bank, truth, cfg["study_s"], cfg["study_repeats"], u, y)
 
     with tempfile.TemporaryDirectory(prefix="ehafdd-bench-") as tmp_s:
         tmp = Path(tmp_s)
@@ -766,8 +775,11 @@ def _assemble(cfg, quick, bank, methods, pipeline, truth_ns, cli, memory, regen,
         "pipeline_x_realtime": pipeline["x_realtime"],
         # the pipeline's limit is its slowest compiled stage (truth and bank on two cores)
         "pipeline_ns_per_sample": pipeline_ns,
-        "pipeline_efficiency": (max(bank_ns, statistics.median(truth_ns)) / pipeline_ns
-                                if pipeline_ns else None),
+        # measured in the pipeline's own rounds (module docstring); the same against the C-loop
+        # row and the truth row, timed minutes apart, beside it
+        "pipeline_efficiency": pipeline["efficiency_per_round"]["median"],
+        "pipeline_efficiency_against_rows": (max(bank_ns, statistics.median(truth_ns))
+                                             / pipeline_ns if pipeline_ns else None),
         # what two compiled loops at once cost here: the machine's limit of the efficiency above
         "pipeline_stages_together_slowdown": pipeline["stages_together"]["slowdown"],
         "pipeline_efficiency_limit_here": 1.0 / pipeline["stages_together"]["slowdown"],
@@ -872,8 +884,11 @@ def format_report(res: dict) -> str:
               f"pipeline (truth + bank + evaluation, {p['duration_s']:g} s study in process, "
               f"{p['samples']:,} samples): {p['wall_s']['median']:.3f} s = "
               f"{p['x_realtime']:.1f}x real time (diagnosis {p['diagnosis']}); "
-              f"{_fmt_ns(res['pipeline_ns_per_sample'])} ns per sample = "
-              f"{res['pipeline_efficiency']:.2f} of max(truth, bank); process CPU "
+              f"{_fmt_ns(res['pipeline_ns_per_sample'])} ns per sample; "
+              f"{res['pipeline_efficiency']:.2f} of max(truth, bank) timed in the same rounds "
+              f"(median; rounds {p['efficiency_per_round']['min']:.2f}-"
+              f"{p['efficiency_per_round']['max']:.2f}; against the bank's C-loop row and the "
+              f"truth row: {res['pipeline_efficiency_against_rows']:.2f}); process CPU "
               f"{p['cpu_s']['median']:.3f} s (load average {p['load_average'][0]:.1f} on "
               f"{res['machine']['cpus']} CPUs)",
               _together_line(res),

@@ -25,6 +25,7 @@ REQUIRED_KEYS = ("bank_ns_per_sample", "floor_ns_per_sample", "ratio_bank_to_flo
                  "study_100s_peak_rss_mb", "targets", "methods", "all_agree",
                  "ratio_export_to_bank", "pipeline_efficiency", "pipeline_ns_per_sample",
                  "pipeline_stages_together_slowdown", "pipeline_efficiency_limit_here",
+                 "pipeline_efficiency_against_rows",
                  "pipeline_to_stages_together")
 
 
@@ -65,13 +66,19 @@ def test_quick_bench_runs_and_every_method_agrees(quick_run):
     for key in REQUIRED_KEYS:
         assert key in res, key
     assert res["quick"] is True and res["all_agree"] is True and res["disagree"] == []
-    # the pipeline's efficiency: its slowest compiled stage over its own time per sample
+    # the pipeline's efficiency: in each round its slowest compiled stage (timed in that round)
+    # over the study's own time per sample; the median of the rounds
     pipe = res["pipeline"]
+    st = pipe["stages_together"]
+    rounds = [max(a, b) / (w * 1e9 / pipe["samples"])
+              for a, b, w in zip(st["truth_ns"]["values"], st["bank_ns"]["values"],
+                                 pipe["wall_s"]["values"])]
+    assert len(rounds) == 2
+    assert res["pipeline_efficiency"] == pytest.approx(float(np.median(rounds)), rel=1e-12)
     per_sample = pipe["wall_s"]["median"] * 1e9 / pipe["samples"]
     limit = max(res["bank_ns_per_sample"], res["truth_ns_per_sample"]["median"])
-    assert res["pipeline_efficiency"] == pytest.approx(limit / per_sample, rel=1e-12)
+    assert res["pipeline_efficiency_against_rows"] == pytest.approx(limit / per_sample, rel=1e-12)
     # the two stages at once: the slowdown is the together time over the slower stage alone
-    st = pipe["stages_together"]
     slower = max(st["truth_ns"]["median"], st["bank_ns"]["median"])
     assert res["pipeline_stages_together_slowdown"] == pytest.approx(
         st["together_ns"]["median"] / slower, rel=1e-12)
