@@ -411,11 +411,11 @@ def _cli(args: list[str], **env: str) -> tuple[float, subprocess.CompletedProces
     return wall, proc
 
 
-def time_pipeline(bank: Bank, truth: Truth, duration_s: float, repeats: int, u, y) -> dict:
+def time_pipeline(bank: Bank, truth: Truth, duration_s: float, repeats: int) -> dict:
     """The study in process (:func:`runtime.studies.study.simulate` and its result: truth, bank,
-    evaluation), in rounds interleaved with its two compiled stages timed over the bench data
-    (``u``, ``y``): the truth alone, the bank's C loop alone (as in its C-loop row) and both at
-    once on two threads (both calls release the GIL).  Each round's efficiency is max(truth,
+    evaluation), in rounds interleaved with its two compiled stages timed over as many samples
+    as the study has (its own fault-free data): the truth alone, the bank's C loop alone (as in
+    its C-loop row) and both at once on two threads (both calls release the GIL).  Each round's efficiency is max(truth,
     bank) per sample over the study's per sample, so a change of the machine's speed between
     rounds (this VM's swings by 2x within minutes) hits both sides of a ratio alike.
     ``together / max(alone)`` is what running two loops at once costs on this machine: the best
@@ -428,7 +428,8 @@ def time_pipeline(bank: Bank, truth: Truth, duration_s: float, repeats: int, u, 
     data = {"name": "bench-fault-free", "duration_s": duration_s, "seed": SEED, "model": MODEL,
             "command": dict(zip(("offset_deg", "amplitude_deg", "omega_rad_s"), COMMAND))}
     scenario = parse_scenario(data, "ehafdd bench")
-    n = len(u)
+    n = int(round(duration_s / bank.T)) + 1
+    u, y = bench_data(n, bank, truth)
     big = n + 1
     out: dict = {}
 
@@ -699,7 +700,7 @@ def run_bench(quick: bool = False, campaign: bool = False, fleet: bool = False) 
 
     _progress(f"timing the pipeline: truth, {cfg['study_s']:g} s study in process")
     truth_ns = time_truth(truth, n, cfg["repeats"])
-    pipeline = time_pipeline(bank, truth, cfg["study_s"], cfg["study_repeats"], u, y)
+    pipeline = time_pipeline(bank, truth, cfg["study_s"], cfg["study_repeats"])
 
     with tempfile.TemporaryDirectory(prefix="ehafdd-bench-") as tmp_s:
         tmp = Path(tmp_s)
