@@ -20,6 +20,8 @@ from pathlib import Path
 FULL_FILE = "campaign-1000.toml"
 QUICK_FILE = "campaign-small.toml"
 WORKERS = 2
+# the Dask setting that switches off its workers' statistical profiler (env: DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED)
+DASK_PROFILE = "distributed.worker.profile.enabled"
 TARGETS = {   # name: (comparison, goal, unit, description)
     "campaign_pool_s": ("<=", 20.0, "s", "1,000-run campaign, --workers 2"),
     "campaign_dask_efficiency": (">=", 0.9, "", "Dask, 2 workers, against one worker"),
@@ -67,10 +69,16 @@ def time_campaigns(quick: bool = False, workers: int = WORKERS) -> dict:
             runs["dask"] = None
             out["dask_reason"] = f"dask.distributed is not installed: {exc}"
         else:
+            import dask
             t0 = time.perf_counter()
-            with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                              dashboard_address=None) as cluster:
+            # the workers as docs/campaigns.md advises for a campaign's cluster: without Dask's
+            # statistical profiler, which samples every worker thread's stack every 10 ms (about
+            # 9 % of a run's CPU here: 109 against 100 ms per run, the pool's 100.5)
+            with dask.config.set({DASK_PROFILE: False}), LocalCluster(
+                    n_workers=workers, threads_per_worker=1, processes=True,
+                    dashboard_address=None) as cluster:
                 out["dask_cluster_start_s"] = time.perf_counter() - t0
+                out["dask_worker_profiler"] = False
                 info = run_campaign(camp, tmp / "dask", scheduler=cluster.scheduler_address,
                                     progress=False)["run_info"]
             runs["dask"] = info
@@ -143,7 +151,9 @@ def format_campaign(row: dict | None) -> list[str]:
     if row.get("dask_to_pool") is not None:
         lines.append(f"  Dask / pool: {row['dask_to_pool']:.2f}x; summaries (minus run_info) "
                      f"{'identical' if row['summaries_identical'] else 'DIFFER'} across "
-                     f"{', '.join(row['compared'])}")
+                     f"{', '.join(row['compared'])}"
+                     + ("; the Dask workers without Dask's statistical profiler"
+                        if row.get("dask_worker_profiler") is False else ""))
     return lines
 
 
