@@ -43,23 +43,6 @@ class BankRun:
 
 
 FLOAT_SUFFIX = "_f32"
-SI_BLOCK = 1024        # samples per block of the scaling to SI (the tiled scale stays in cache)
-
-
-def _to_si(z: np.ndarray, scale: np.ndarray, block: int = SI_BLOCK) -> np.ndarray:
-    """``z * scale`` (broadcast over the last axis), in blocks of ``block`` whole samples
-    against the scale tiled as often: the same products, without numpy's short inner loop."""
-    x = np.empty(z.shape, dtype=np.result_type(z, scale))
-    zf, xf = z.reshape(-1), x.reshape(-1)
-    tiled = np.tile(scale, block * (z[0].size // scale.size) if len(z) else 1)
-    step = tiled.size
-    with np.errstate(over="ignore", invalid="ignore"):   # a diverged estimate may be huge
-        for a in range(0, zf.size, step):
-            b = min(zf.size, a + step)
-            np.multiply(zf[a:b], tiled[:b - a], out=xf[a:b])
-    return x
-
-
 def precision_model(model: str, precision: str = "double") -> str:
     """The generated model folder of ``model`` in ``precision`` (``float``: ``<model>_f32``)."""
     if precision not in ("double", "float"):
@@ -282,7 +265,8 @@ class Bank:
             P = P.astype(float) if P is not None else None
         lay = self.layout
         status = st[:, lay["status"]].astype(int)
-        x = _to_si(z, self.scale)
+        with np.errstate(over="ignore", invalid="ignore"):   # a diverged estimate may be huge
+            x = z * self.scale
         return BankRun(
             k=k0 + first + decimate * np.arange(n_out),
             z=z, x=x, P=P, nu=nu, nis=nis, status=status,

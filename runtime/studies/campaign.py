@@ -109,8 +109,8 @@ def _setup(job: dict):
     bank = Bank(job["model"], cfg, library=lib)
     tlib = job["truth_library"] if Path(job["truth_library"]).is_file() else None
     truth = Truth(job["truth_model"], library=tlib)
-    det = job["detector_config"]      # parsed in the parent (its NIS defaults need scipy.stats,
-                                      # seconds of import a worker is spared)
+    det = job["detector_config"]      # parsed in the parent (its NIS defaults need scipy,
+                                      # an import a worker is spared)
     units = {}
     for u, ub in (job.get("unit_banks") or {}).items():      # a fleet: each unit's calibrated bank
         ulib = ub["library"] if Path(ub["library"]).is_file() else None
@@ -311,7 +311,7 @@ def run_campaign(camp: Campaign, out: str | Path, *, workers: int | None = None,
         done = read_results(results, truncate=True)
         pending = [s for s in plan if s["run"] not in done]
         job = {"key": ident, "model": model, "bank_data": bank_data,
-               "bank_source": bank_source, "detectors": det_data, "detector_config": det,
+               "bank_source": bank_source, "detector_config": det,
                "bank_library": str(bank.library_path), "truth_model": truth.model,
                "truth_library": str(truth.library_path), "unit_banks": unit_banks}
         t_run = time.perf_counter()

@@ -13,7 +13,7 @@ import math
 import numpy as np
 import pytest
 
-from runtime.engine.bank import Bank, _to_si
+from runtime.engine.bank import Bank
 from runtime.engine.truth import Truth
 from runtime.fdi.compiled import gate_flags
 from runtime.fdi.detectors import evaluate_run, settle, settle_coded
@@ -111,20 +111,6 @@ def test_runs_through_two_banks_in_one_process_match_fresh_banks():
         assert v == _verdict(bank, truth, det, next(s for s in scs if s.name == name)), (k, name)
     # the configurations do differ on these runs (else the test could not fail)
     assert any(got["declared", n] != got["E3 Ksd off", n] for n in ("lvdt-zero", "flex-seal"))
-
-
-def test_si_scaling_in_blocks_is_the_product():
-    rng = np.random.default_rng(5)
-    scale = np.array([1e-3, 0.1, 1e6, 800.0, 7e8])
-    for n in (0, 1, 6, 7, 8, 50):
-        z = rng.normal(size=(n, 3, 5)) * 10.0
-        if n > 4:
-            z[1, 0, 0], z[2, 1, 3], z[3, 2, 4], z[4, 0, 2] = np.nan, np.inf, -1e300, 1e305
-        with np.errstate(over="ignore", invalid="ignore"):
-            want = z * scale
-        got = _to_si(z, scale, block=7)
-        assert got.shape == want.shape and got.dtype == want.dtype
-        assert got.tobytes() == want.tobytes()
 
 
 def test_flags_read_in_column_order_equal_the_transposed_copy():
