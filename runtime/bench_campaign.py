@@ -93,7 +93,8 @@ def time_campaigns(quick: bool = False, workers: int = WORKERS) -> dict:
     out["executors"] = {k: None if v is None else {
         "executor": v["executor"], "workers": v["workers"], "chunk": v.get("chunk"),
         "wall_s": v["wall_time_s"], "runs_s": v["runs_wall_time_s"],
-        "runs_cpu_s": v.get("runs_cpu_s"), "cpu_ms_per_run": v.get("cpu_ms_per_run")}
+        "runs_cpu_s": v.get("runs_cpu_s"), "cpu_ms_per_run": v.get("cpu_ms_per_run"),
+        "stage_cpu_ms_per_run": v.get("stage_cpu_ms_per_run")}
         for k, v in runs.items()}
     t1 = runs["serial"]["runs_wall_time_s"]
     for k in ("pool", "dask"):
@@ -102,6 +103,33 @@ def time_campaigns(quick: bool = False, workers: int = WORKERS) -> dict:
     out["dask_to_pool"] = (None if runs.get("dask") is None else
                            runs["dask"]["runs_wall_time_s"] / runs["pool"]["runs_wall_time_s"])
     return out
+
+
+def campaign_bounds(row: dict, bank_to_floor: float | None) -> dict | None:
+    """What bounds the campaign row on this machine, from the same campaigns' own runs.
+
+    Each worker timed its runs' compiled truth and bank loops (``stage_cpu_ms_per_run``, CPU of
+    the thread that ran each).  ``compiled_s``: the pool's wall time of the runs if nothing but
+    those loops cost anything and the runs spread perfectly over its workers; ``floor_s`` the
+    same with the bank at the hand-written floor (the bank's part divided by ``bank_to_floor``
+    of the same bench run); ``contention``: those loops' CPU per run on the pool against one
+    worker alone -- what two processes computing at once cost each other here, in code without
+    Python, allocation or messages, so its inverse bounds the efficiency of two workers against
+    one (``efficiency_limit``).  None without the stage times."""
+    ex = row.get("executors") or {}
+    serial, pool = ex.get("serial"), ex.get("pool")
+    if not serial or not pool or not serial.get("stage_cpu_ms_per_run") \
+            or not pool.get("stage_cpu_ms_per_run"):
+        return None
+    st1, st2 = serial["stage_cpu_ms_per_run"], pool["stage_cpu_ms_per_run"]
+    n, w = row["runs"], pool["workers"]
+    compiled = 1e-3 * n * (st2["truth"] + st2["bank"]) / w
+    floor = (None if not bank_to_floor else
+             1e-3 * n * (st2["truth"] + st2["bank"] / bank_to_floor) / w)
+    contention = (st2["truth"] + st2["bank"]) / (st1["truth"] + st1["bank"])
+    return {"stage_cpu_ms_per_run_serial": st1, "stage_cpu_ms_per_run_pool": st2,
+            "compiled_s": compiled, "floor_s": floor, "bank_to_floor": bank_to_floor,
+            "contention": contention, "efficiency_limit": 1.0 / contention}
 
 
 def add_campaign_row(res: dict, quick: bool) -> dict:
@@ -115,6 +143,12 @@ def add_campaign_row(res: dict, quick: bool) -> dict:
     res["campaign_cpu_ms_per_run"] = row["executors"]["serial"]["cpu_ms_per_run"]
     res["campaign_dask_efficiency"] = row["dask_efficiency"]
     res["campaign_dask_to_pool"] = row["dask_to_pool"]
+    bounds = campaign_bounds(row, res.get("ratio_bank_to_floor"))
+    row["bounds"] = bounds
+    if bounds is not None:
+        res["campaign_compiled_bound_s"] = bounds["compiled_s"]
+        res["campaign_floor_bound_s"] = bounds["floor_s"]
+        res["campaign_efficiency_limit_here"] = bounds["efficiency_limit"]
     for key, (op, goal, unit, text) in TARGETS.items():
         value = res.get(key)
         met = None if (value is None or quick) else (value <= goal if op == "<=" else
@@ -154,6 +188,20 @@ def format_campaign(row: dict | None) -> list[str]:
                      f"{', '.join(row['compared'])}"
                      + ("; the Dask workers without Dask's statistical profiler"
                         if row.get("dask_worker_profiler") is False else ""))
+    b = row.get("bounds")
+    if b:
+        st = b["stage_cpu_ms_per_run_pool"]
+        lines.append(
+            f"  bound here: the pool's compiled truth and bank loops alone took {st['truth']:.1f} "
+            f"+ {st['bank']:.1f} ms of CPU per run, {b['compiled_s']:.1f} s for the "
+            f"{row['runs']:,} runs on {row['executors']['pool']['workers']} workers"
+            + (f" ({b['floor_s']:.1f} s with the bank at the hand-written floor, "
+               f"{b['bank_to_floor']:.2f}x below it)" if b["floor_s"] is not None else ""))
+        s1 = b["stage_cpu_ms_per_run_serial"]
+        lines.append(
+            f"  two workers at once: those loops took {b['contention']:.2f}x the CPU per run of one "
+            f"worker alone ({st['truth'] + st['bank']:.1f} against {s1['truth'] + s1['bank']:.1f} "
+            f"ms): the efficiency two workers reach here is at most {b['efficiency_limit']:.2f}")
     return lines
 
 

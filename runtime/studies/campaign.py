@@ -150,8 +150,12 @@ def plan_record(spec: dict) -> tuple[dict, object]:
     return rec, sc
 
 
-def run_one(spec: dict, bank: Bank, truth: Truth, detectors: DetectorConfig) -> dict:
-    """Simulate one planned run and evaluate every test: the run's record (deterministic)."""
+def run_one(spec: dict, bank: Bank, truth: Truth, detectors: DetectorConfig,
+            stage_cpu_s: dict | None = None) -> dict:
+    """Simulate one planned run and evaluate every test: the run's record (deterministic).
+
+    ``stage_cpu_s``: a dict to which the CPU seconds of the run's compiled truth and bank loops
+    are added (``truth``, ``bank``; :attr:`StudyData.stage_cpu_s`), for ``run_info``."""
     rec, sc = plan_record(spec)
     f = sc.faults[0] if sc.faults else None
     try:
@@ -159,6 +163,9 @@ def run_one(spec: dict, bank: Bank, truth: Truth, detectors: DetectorConfig) -> 
     except FloatingPointError as exc:          # the truth became non-finite: a result, not a crash
         rec["error"] = str(exc)
         return rec
+    if stage_cpu_s is not None:
+        for k, v in data.stage_cpu_s.items():
+            stage_cpu_s[k] = stage_cpu_s.get(k, 0.0) + v
     rec.update(evaluate_run(data, bank, detectors, sc.fault_start_s))
     rec["estimate_error"] = (_estimate_error(data, bank, f.target)
                              if f is not None and not f.is_sensor else None)
@@ -176,15 +183,17 @@ def run_chunk(job: dict, specs: list[dict]) -> list[bytes]:
     return run_chunk_timed(job, specs)[0]
 
 
-def run_chunk_timed(job: dict, specs: list[dict]) -> tuple[list[bytes], float]:
-    """:func:`run_chunk` and the CPU time its runs took in the worker (the process's, s: a run of
-    up to ``CHUNK`` samples is one thread, a longer one adds its truth thread), which
-    ``run_info`` reports per run: unlike wall time it depends little on other jobs sharing the
-    cores."""
+def run_chunk_timed(job: dict, specs: list[dict]) -> tuple[list[bytes], float, dict]:
+    """:func:`run_chunk`, the CPU time its runs took in the worker (the process's, s: a run of
+    up to ``CHUNK`` samples is one thread, a longer one adds its truth thread), and the part of
+    it in the compiled truth and bank loops (``{"truth": s, "bank": s}``), which ``run_info``
+    reports per run: unlike wall time they depend little on other jobs sharing the cores."""
     bank, truth, det, units = _setup(job)
+    stages: dict = {}
     c0 = time.process_time()
-    lines = [record_line(run_one(s, units.get(s.get("unit"), bank), truth, det)) for s in specs]
-    return lines, time.process_time() - c0
+    lines = [record_line(run_one(s, units.get(s.get("unit"), bank), truth, det, stages))
+             for s in specs]
+    return lines, time.process_time() - c0, stages
 
 
 # -- running --------------------------------------------------------------------------------------
@@ -343,10 +352,18 @@ def run_campaign(camp: Campaign, out: str | Path, *, workers: int | None = None,
     return summary
 
 
-def _cpu_info(cpu_s: float, runs: int) -> dict:
-    """The runs' CPU time in the workers, in all and per run (``run_info``)."""
+def _cpu_info(cpu_s: float, stages: dict, runs: int) -> dict:
+    """The runs' CPU time in the workers, in all and per run, and the part of it in the compiled
+    truth and bank loops per run (``run_info``)."""
     return {"runs_cpu_s": round(cpu_s, 3),
-            "cpu_ms_per_run": round(1e3 * cpu_s / runs, 2) if runs else None}
+            "cpu_ms_per_run": round(1e3 * cpu_s / runs, 2) if runs else None,
+            "stage_cpu_ms_per_run": ({k: round(1e3 * v / runs, 2) for k, v in sorted(stages.items())}
+                                     if runs else None)}
+
+
+def _add(total: dict, part: dict) -> None:
+    for k, v in part.items():
+        total[k] = total.get(k, 0.0) + v
 
 
 def _execute(job, pending, results: Path, n_done: int, n_total: int, *, workers, scheduler,
@@ -354,17 +371,18 @@ def _execute(job, pending, results: Path, n_done: int, n_total: int, *, workers,
     bar = progress_bar(n_total, n_done, enabled=progress)
     app = Appender(results)
     client = None
-    cpu = 0.0
+    cpu, stages = 0.0, {}
     try:
         if not pending:
             return {"executor": "none (every run was done)", "workers": 0}
         if executor is None and scheduler is None and (workers or _default_workers()) == 1:
             for spec in pending:                 # in this process, written as each run ends
-                lines, c = run_chunk_timed(job, [spec])
+                lines, c, st = run_chunk_timed(job, [spec])
                 app.write(lines)
                 cpu += c
+                _add(stages, st)
                 bar.update(1)
-            return {"executor": "serial", "workers": 1, **_cpu_info(cpu, len(pending))}
+            return {"executor": "serial", "workers": 1, **_cpu_info(cpu, stages, len(pending))}
         if executor is not None:
             ex, kind, n_w = executor, type(executor).__name__, workers
         elif scheduler is not None:
@@ -388,9 +406,10 @@ def _execute(job, pending, results: Path, n_done: int, n_total: int, *, workers,
             while futures:
                 finished, futures = wait(futures, return_when=FIRST_COMPLETED)
                 for fut in finished:
-                    lines, c = fut.result()
+                    lines, c, st = fut.result()
                     app.write(lines)
                     cpu += c
+                    _add(stages, st)
                     bar.update(len(lines))
         except BaseException:
             for fut in futures:
@@ -399,7 +418,8 @@ def _execute(job, pending, results: Path, n_done: int, n_total: int, *, workers,
         finally:
             if executor is None and client is None:
                 ex.shutdown(wait=True, cancel_futures=True)
-        return {"executor": kind, "workers": n_w, "chunk": size, **_cpu_info(cpu, len(pending))}
+        return {"executor": kind, "workers": n_w, "chunk": size,
+                **_cpu_info(cpu, stages, len(pending))}
     finally:
         app.close()
         bar.close()

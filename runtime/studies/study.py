@@ -55,6 +55,9 @@ class StudyData:
     dropouts: DropoutTracker | None = None
     excitation: ExcitationMonitor | None = None
     plant: dict | None = None     # the simulated plant (runtime.io.plant.plant_record); None: recorded
+    # CPU time (s) of the calling thread in the truth's and the bank's compiled loops, ``truth``
+    # and ``bank`` (each stage's ``run`` call with its thin wrapper); None for recorded data
+    stage_cpu_s: dict | None = None
 
 
 def _decimation(n: int) -> int:
@@ -176,7 +179,9 @@ def simulate(scenario: Scenario, bank: Bank, truth: Truth, recording_path: Path 
 
     def produce(a: int):
         m = ends[a] - a
+        c0 = time.thread_time()
         rec, tr = truth.run(carry, m, command, sensor_faults, schedules, decimate=d)
+        stage["truth"] += time.thread_time() - c0
         # inputs and measurements by name: sensor columns, or the truth's known reference
         u = truth.signals(bank.input_names, rec, a, command)
         y = truth.signals(bank.measurement_names, rec, a, command)
@@ -186,6 +191,7 @@ def simulate(scenario: Scenario, bank: Bank, truth: Truth, recording_path: Path 
             writer.write(np.column_stack([u, y]))
         return u, y, tr
 
+    stage = {"truth": 0.0, "bank": 0.0}       # each on the thread that runs it
     pool = ThreadPoolExecutor(1) if len(starts) > 1 else None
     try:
         ahead = pool.submit(produce, 0) if pool is not None else None
@@ -193,8 +199,10 @@ def simulate(scenario: Scenario, bank: Bank, truth: Truth, recording_path: Path 
             u, y, tr = ahead.result() if pool is not None else produce(a)
             if pool is not None and i + 1 < len(starts):
                 ahead = pool.submit(produce, starts[i + 1])
+            c0 = time.thread_time()
             run = bank.run(u, y, state=state, decimate=d, keep_P=False, flags=fset,
                            keep_nu=False)
+            stage["bank"] += time.thread_time() - c0
             fl.append(run.flags)
             est.append(run.x)
             nis.append(run.nis)
@@ -212,7 +220,7 @@ def simulate(scenario: Scenario, bank: Bank, truth: Truth, recording_path: Path 
                        _join(excited), _join(fl) if fset is not None else None)
     return StudyData(t, estimates, _join(nis), _join(tru), truth.outputs, ev,
                      run.status, run.diverged_k, run.missing, d, n, drop, exc,
-                     plant_record(scenario.plant, truth.manifest, p))
+                     plant_record(scenario.plant, truth.manifest, p), stage)
 
 
 def _chunk_starts(n: int, size: int, edge: int) -> list[int]:

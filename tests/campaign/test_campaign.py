@@ -115,13 +115,32 @@ def test_the_plan_is_a_function_of_the_campaign_seed(small):
 
 # -- executors give the same bytes ---------------------------------------------------------------
 
-def test_local_pool_equals_one_process(small, serial, tmp_path):
+@pytest.fixture(scope="module")
+def pooled(small, tmp_path_factory):
+    out = tmp_path_factory.mktemp("pool")
+    return out, run_campaign(small, out, workers=2, progress=False)
+
+
+def test_local_pool_equals_one_process(serial, pooled):
     out, s1 = serial
-    s2 = run_campaign(small, tmp_path, workers=2, progress=False)
+    out2, s2 = pooled
     assert s1["run_info"]["executor"] == "serial" and s2["run_info"]["executor"] == "process-pool"
-    assert stable(out / "summary.json") == stable(tmp_path / "summary.json")
+    assert stable(out / "summary.json") == stable(out2 / "summary.json")
     assert sorted((out / "runs.jsonl").read_bytes().splitlines()) == \
-        sorted((tmp_path / "runs.jsonl").read_bytes().splitlines())
+        sorted((out2 / "runs.jsonl").read_bytes().splitlines())
+
+
+def test_run_info_splits_the_cpu_of_the_compiled_loops_from_the_rest(serial, pooled):
+    """Each executor reports its runs' CPU in the compiled truth and bank loops: positive, part
+    of the run's CPU, the bank's (three EKFs) dearer than the truth's; the pool's workers report
+    theirs through the futures."""
+    _, s1 = serial
+    _, s2 = pooled
+    for info in (s1["run_info"], s2["run_info"]):
+        st = info["stage_cpu_ms_per_run"]
+        assert sorted(st) == ["bank", "truth"]
+        assert 0 < st["truth"] < st["bank"]
+        assert st["truth"] + st["bank"] < info["cpu_ms_per_run"]
 
 
 def test_dask_local_cluster_equals_one_process(small, serial, tmp_path):

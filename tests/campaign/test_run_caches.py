@@ -203,3 +203,23 @@ def test_dropouts_counted_per_block_equal_the_joined_chunk():
     for f in ("run", "run_start", "longest", "longest_start", "missing"):
         np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
     assert a.k == b.k == 1000
+
+
+@pytest.mark.parametrize("duration_s", [0.2, 1.3])
+def test_stage_cpu_times_are_part_of_the_runs_cpu(duration_s):
+    """``StudyData.stage_cpu_s``: the CPU of the compiled truth and bank loops, each taken on the
+    thread that ran it -- in one call (0.2 s) and pipelined with the truth on a second thread
+    (1.3 s, several chunks): both positive and together within the process's CPU of the run."""
+    import time
+
+    from runtime.studies.study import CHUNK
+    bank = Bank("eha")
+    truth = Truth(bank.manifest["truth"])
+    sc = parse_scenario({"name": "t", "duration_s": duration_s, "seed": 3, "model": "eha"}, "t")
+    c0 = time.process_time()
+    data = simulate(sc, bank, truth)
+    cpu = time.process_time() - c0
+    st = data.stage_cpu_s
+    assert (data.n_samples > CHUNK) == (duration_s > 1.0)
+    assert sorted(st) == ["bank", "truth"] and st["truth"] > 0 and st["bank"] > 0
+    assert st["truth"] + st["bank"] <= cpu + 0.01

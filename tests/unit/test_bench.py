@@ -164,3 +164,32 @@ def test_agreement_measures_scaled_states_and_standardised_covariances():
     P_ref = np.diag([4.0, 1e-4])
     assert rel_cov(P_ref + [[0, 2e-11], [2e-11, 0]], P_ref) == pytest.approx(1e-9)
     assert agreement(z_ref, z_ref)["ok"] and not agreement(z_ref * 1.1, z_ref)["ok"]
+
+
+def test_campaign_bounds_come_from_the_campaigns_own_stage_times():
+    """The campaign row's bounds, by hand: the pool's compiled loops spread over its workers,
+    the bank's part at the floor, and the loops' CPU on two workers against one."""
+    from runtime.bench_campaign import campaign_bounds, format_campaign
+    ex = {"serial": {"executor": "serial", "workers": 1, "wall_s": 80.0, "runs_s": 75.0,
+                     "cpu_ms_per_run": 75.0, "stage_cpu_ms_per_run": {"truth": 20.0, "bank": 50.0}},
+          "pool": {"executor": "process-pool", "workers": 2, "wall_s": 42.0, "runs_s": 41.0,
+                   "cpu_ms_per_run": 81.0, "stage_cpu_ms_per_run": {"truth": 22.0, "bank": 55.0}},
+          "dask": None}
+    row = {"available": True, "file": "examples/x.toml", "runs": 1000, "samples": 50_001_000,
+           "load_average_before": [0.1], "load_average_after": [1.9], "executors": ex,
+           "dask_reason": "not installed"}
+    b = campaign_bounds(row, 1.25)
+    assert b["compiled_s"] == pytest.approx(1000 * 77.0 / 2 / 1000)          # 38.5 s
+    assert b["floor_s"] == pytest.approx(1000 * (22.0 + 55.0 / 1.25) / 2 / 1000)   # 33.0 s
+    assert b["contention"] == pytest.approx(77.0 / 70.0)
+    assert b["efficiency_limit"] == pytest.approx(70.0 / 77.0)
+    assert campaign_bounds(row, None)["floor_s"] is None
+    row["bounds"] = b
+    text = "\n".join(format_campaign(row))
+    assert "22.0 + 55.0 ms of CPU per run, 38.5 s for the 1,000 runs on 2 workers" in text
+    assert "33.0 s with the bank at the hand-written floor" in text
+    assert "at most 0.91" in text
+    # run_info from before the stage times: no bounds, and the row still prints
+    old = {k: (None if v is None else {**v, "stage_cpu_ms_per_run": None}) for k, v in ex.items()}
+    assert campaign_bounds({**row, "executors": old}, 1.25) is None
+    assert "bound here" not in "\n".join(format_campaign({**row, "executors": old, "bounds": None}))
