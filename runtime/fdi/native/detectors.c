@@ -167,21 +167,43 @@ int ehafdd_detectors(long n_t, int n_e, int n_x, int n_p, const double *est, con
   double *lo = malloc(sizeof(double) * (size_t)(len / GLR_BLOCK + 2));
   double *hi = malloc(sizeof(double) * (size_t)(len / GLR_BLOCK + 2));
   double *fw = malloc(sizeof(double) * (size_t)len), *bw = malloc(sizeof(double) * (size_t)len);
+  /* the paper's test's |r| of every column, column after column: filled in one pass over est in
+   * time order (a pass per column strided through the whole history, 120 bytes a sample, and
+   * stalled on its loads) */
+  double *r_all = malloc(sizeof(double) * (size_t)(n_pc > 0 ? n_pc : 1) * (size_t)(n_t > 0 ? n_t : 1));
+  double *nom_c = malloc(sizeof(double) * (size_t)(n_pc > 0 ? n_pc : 1));
+  long *off = malloc(sizeof(long) * (size_t)(n_pc > 0 ? n_pc : 1));
+  long *end_c = malloc(sizeof(long) * (size_t)(n_pc > 0 ? n_pc : 1));
   long c, k, g;
   int status = 0;
-  if (!col || !zc || !sc || !lo || !hi || !fw || !bw) { status = -1; goto done; }
+  if (!col || !zc || !sc || !lo || !hi || !fw || !bw || !r_all || !nom_c || !off || !end_c) {
+    status = -1;
+    goto done;
+  }
 
+  /* the paper's test: |r| at every stored sample, masked before the warm-up and once invalid
+   * (each column's offset in a sample, nominal and end of validity looked up once) */
+  for (c = 0; c < n_pc; ++c) {
+    const int p = (int)(c / n_e), e = (int)(c % n_e);
+    off[c] = (long)e * n_x + idx[p];
+    nom_c[c] = nominal[p];
+    end_c[c] = first_invalid[e] < n_t ? first_invalid[e] : n_t;
+  }
+  for (c = 0; c < n_pc; ++c)
+    for (k = 0; k < n_t && k < k_warm; ++k) r_all[c * n_t + k] = NEG_INF;
+  for (k = k_warm > 0 ? k_warm : 0; k < n_t; ++k) {
+    const double *xk = est + k * row;
+    for (c = 0; c < n_pc; ++c) {
+      const double v = fabs(xk[off[c]] / nom_c[c] - 1.0);
+      r_all[c * n_t + k] = (k >= end_c[c] || isnan(v)) ? NEG_INF : v;
+    }
+  }
   for (c = 0; c < n_pc; ++c) {
     const int p = (int)(c / n_e), e = (int)(c % n_e);
     const long bad = first_invalid[e];
     const double nom = nominal[p], s = scale[p];
     const double *x = est + e * n_x + idx[p];
-    /* the paper's test: |r| at every stored sample, masked before the warm-up and once invalid */
-    for (k = 0; k < n_t; ++k) {
-      const double v = fabs(x[k * row] / nom - 1.0);
-      col[k] = (k < k_warm || k >= bad || isnan(v)) ? NEG_INF : v;
-    }
-    persisted_peaks(col, n_t, n_on_thr, split, fw, bw, peaks + c, peaks + n_pc + c);
+    persisted_peaks(r_all + c * n_t, n_t, n_on_thr, split, fw, bw, peaks + c, peaks + n_pc + c);
     /* z = r / scale on the grid, non-finite or invalid -> 0 */
     for (g = 0; g < n_g; ++g) {
       const double v = (x[g * d * row] / nom - 1.0) / s;
@@ -235,7 +257,8 @@ int ehafdd_detectors(long n_t, int n_e, int n_x, int n_p, const double *est, con
     persist_flags(col, n_g, 1, thr[2 * n_pc + c], n_on[2], n_off[2], nis_flags + c, n_e);
   }
 done:
-  free(col); free(zc); free(sc); free(lo); free(hi); free(fw); free(bw);
+  free(col); free(zc); free(sc); free(lo); free(hi); free(fw); free(bw); free(r_all);
+  free(nom_c); free(off); free(end_c);
   return status;
 }
 
