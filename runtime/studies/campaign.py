@@ -236,8 +236,24 @@ def campaign_identity(camp: Campaign, plan: list[dict], bank_data: dict, det: De
     return hashlib.sha256(blob.encode()).hexdigest()
 
 
+MAX_CHUNK = 16          # runs per task at most (a task's result is written when it ends)
+
+
 def _chunks(items: list, size: int) -> list[list]:
     return [items[i:i + size] for i in range(0, len(items), size)]
+
+
+def _guided_chunks(items: list, workers: int) -> list[list]:
+    """Tasks of decreasing size (guided self-scheduling): each takes a quarter of the remaining
+    runs' share of a worker, at most ``MAX_CHUNK`` and at least one, so the tasks are big while
+    many runs remain (the scheduler's cost per task amortised) and single runs at the end (no
+    worker waits long for the last task of another)."""
+    out, i, n = [], 0, len(items)
+    while i < n:
+        size = max(1, min(MAX_CHUNK, math.ceil((n - i) / (4 * max(1, workers)))))
+        out.append(items[i:i + size])
+        i += size
+    return out
 
 
 def _default_workers() -> int:
@@ -272,7 +288,8 @@ def run_campaign(camp: Campaign, out: str | Path, *, workers: int | None = None,
     executor : concurrent.futures.Executor, optional
         Any executor (takes precedence); its workers must be able to import ``runtime``.
     chunk : int, optional
-        Runs per task (default: enough tasks for every worker to get several).
+        Runs per task (default: tasks of decreasing size, at most ``MAX_CHUNK`` runs, single
+        runs at the end; the records do not depend on it).
     progress : bool, optional
         Force the progress bar on or off (default: on when stderr is a terminal).
 
@@ -398,10 +415,10 @@ def _execute(job, pending, results: Path, n_done: int, n_total: int, *, workers,
             ex = ProcessPoolExecutor(max_workers=n_w,
                                      mp_context=multiprocessing.get_context("spawn"))
             kind = "process-pool"
-        size = chunk or max(1, min(16, math.ceil(len(pending) / (6 * (n_w or 2)))))
+        tasks = _chunks(pending, chunk) if chunk else _guided_chunks(pending, n_w or 2)
         futures = set()
         try:
-            for ch in _chunks(pending, size):
+            for ch in tasks:
                 futures.add(ex.submit(run_chunk_timed, job, ch))
             while futures:
                 finished, futures = wait(futures, return_when=FIRST_COMPLETED)
@@ -418,7 +435,8 @@ def _execute(job, pending, results: Path, n_done: int, n_total: int, *, workers,
         finally:
             if executor is None and client is None:
                 ex.shutdown(wait=True, cancel_futures=True)
-        return {"executor": kind, "workers": n_w, "chunk": size,
+        return {"executor": kind, "workers": n_w, "chunk": max(len(t) for t in tasks),
+                "tasks": len(tasks),
                 **_cpu_info(cpu, stages, len(pending))}
     finally:
         app.close()
