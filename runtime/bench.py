@@ -63,9 +63,11 @@ TOL = 1e-9                       # agreement with the generated bank (scaled, re
 FLOOR_Z = 1e-3                   # below this a scaled state is compared in absolute terms
 
 FULL = {"n": 100_000, "repeats": 7, "n_py": 2_000, "py_repeats": 5, "study_s": 10.0,
-        "study_repeats": 5, "cli_repeats": 3, "memory_study_s": 100.0}
+        "study_repeats": 5, "cli_repeats": 3, "memory_study_s": 100.0,
+        "pairs": 61, "pair_n": 20_000}
 QUICK = {"n": 10_000, "repeats": 2, "n_py": 300, "py_repeats": 2, "study_s": 1.0,
-         "study_repeats": 2, "cli_repeats": 1, "memory_study_s": 1.0}
+         "study_repeats": 2, "cli_repeats": 1, "memory_study_s": 1.0,
+         "pairs": 11, "pair_n": 5_000}
 
 TARGETS = {   # name: (comparison, goal, unit, description)
     "ratio_bank_to_floor": ("<=", 1.3, "x", "bank within 1.3x of the hand-written floor"),
@@ -292,6 +294,32 @@ def time_c_loops(bank: Bank, floor, u, y, repeats: int) -> dict[str, Method]:
             ns, _ = _timed(runs[key])
             methods[key].ns.append(ns / n)
     return methods
+
+
+def time_bank_floor_pairs(bank: Bank, floor, u, y, pairs: int) -> list[float]:
+    """``ratio_bank_to_floor``: the bank's C loop over the time of the floor's, in ``pairs``
+    adjacent pairs of short runs over the same samples (the order alternating), one ratio a pair.
+
+    This VM's speed swings by up to 2x between runs a tenth of a second apart (the C-loop rows:
+    the bank 740-1,130 and the floor 505-863 ns per sample in one bench), so a ratio of the
+    rows' medians moved from 1.28 to 1.47 between two benches an hour apart; two runs of a few
+    milliseconds side by side see the same machine, and the median of 101 such ratios was
+    1.28-1.30 in four runs, with the suite running beside them (callgrind's instruction ratio
+    of the two loops is 1.18: docs/performance.md)."""
+    n = len(u)
+    big = n + 1
+    runs = (lambda: bank.run(u, y, decimate=big, keep_P=False, keep_nu=False),
+            lambda: floor.run(u, y, decimate=0, active=floor.active()))
+    for fn in runs:
+        fn()
+    ratios = []
+    for i in range(pairs):
+        order = (0, 1) if i % 2 else (1, 0)
+        t = {}
+        for k in order:
+            t[k], _ = _timed(runs[k])
+        ratios.append(t[0] / t[1])
+    return ratios
 
 
 def _check_bank_run(run, what: str) -> None:
@@ -643,6 +671,8 @@ def run_bench(quick: bool = False, campaign: bool = False, fleet: bool = False) 
     else:
         for key in ("floor", "floor_e1"):
             methods[key].reason = notes[-1]
+    pairs = (time_bank_floor_pairs(bank, floor, u[:cfg["pair_n"]], y[:cfg["pair_n"]],
+                                   cfg["pairs"]) if floor is not None else [])
     e1 = bank.run(u, y, decimate=d_agree, keep_P=True, estimators=["E1"])
     methods["bank_e1"].agree = agreement(e1.z[:, 0], ref.z[:, 0], e1.P[:, 0], ref.P[:, 0], n)
 
@@ -711,7 +741,8 @@ def run_bench(quick: bool = False, campaign: bool = False, fleet: bool = False) 
         _progress("regenerate and compile from scratch")
         regen = regenerate_compile(tmp)
 
-    res = _assemble(cfg, quick, bank, methods, pipeline, truth_ns, cli, memory, regen, notes)
+    res = _assemble(cfg, quick, bank, methods, pipeline, truth_ns, cli, memory, regen, notes,
+                    pairs)
     from .export.bench import add_export_cost     # issue #16: the exported C step's cost
     _progress("the exported FDD step against the bank alone")
     res = add_export_cost(res, MODEL, quick)
@@ -726,7 +757,8 @@ def run_bench(quick: bool = False, campaign: bool = False, fleet: bool = False) 
     return res
 
 
-def _assemble(cfg, quick, bank, methods, pipeline, truth_ns, cli, memory, regen, notes) -> dict:
+def _assemble(cfg, quick, bank, methods, pipeline, truth_ns, cli, memory, regen, notes,
+              pairs) -> dict:
     T = bank.T
     bank_ns = methods["bank"].median
     same = {"bank": methods["bank"].median, "E1": methods["bank_e1"].median}
@@ -759,8 +791,12 @@ def _assemble(cfg, quick, bank, methods, pipeline, truth_ns, cli, memory, regen,
         "bank_e1_ns_per_step": methods["bank_e1"].median,
         "floor_ns_per_sample": floor_ns,
         "floor_e1_ns_per_step": methods["floor_e1"].median,
-        "ratio_bank_to_floor": bank_ns / floor_ns if floor_ns else None,
-        # the same ratio within each round of back-to-back runs (robust to drift between rounds)
+        # the median of the ratios of adjacent short runs (time_bank_floor_pairs)
+        "ratio_bank_to_floor": statistics.median(pairs) if pairs else None,
+        "ratio_bank_to_floor_pairs": summary(pairs),
+        "ratio_bank_to_floor_pair_samples": cfg["pair_n"],
+        # the same from the C-loop rows: their medians, and within each round of the rows
+        "ratio_bank_to_floor_rows": bank_ns / floor_ns if floor_ns else None,
         "ratio_bank_to_floor_per_repeat": summary(
             [b / f for b, f in zip(methods["bank"].ns, methods["floor"].ns)]),
         "ratio_bank_e1_to_floor_e1": (methods["bank_e1"].median / methods["floor_e1"].median
@@ -914,9 +950,12 @@ def format_report(res: dict) -> str:
                      + (f"  ({t['note']})" if t["note"] else ""))
     lines.append("(same work: filterpy runs E1, E2 and E3 per sample like the bank; the second "
                  "filterpy line compares one filterpy E1 step with a whole bank sample)")
-    paired = res["ratio_bank_to_floor_per_repeat"]
-    if paired:
-        lines.append(f"(bank / floor within each round of back-to-back runs: median "
+    pairs, paired = res["ratio_bank_to_floor_pairs"], res["ratio_bank_to_floor_per_repeat"]
+    if pairs:
+        lines.append(f"(bank / floor: the median of {pairs['n']} adjacent pairs of "
+                     f"{res['ratio_bank_to_floor_pair_samples']:,}-sample runs, quartiles "
+                     f"{pairs['q1']:.2f}-{pairs['q3']:.2f}x; from the C-loop rows' medians "
+                     f"{res['ratio_bank_to_floor_rows']:.2f}x, within their rounds median "
                      f"{paired['median']:.2f}x, {paired['min']:.2f}-{paired['max']:.2f}x)")
     for note in res["notes"]:
         lines.append(f"note: {note}")

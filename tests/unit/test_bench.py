@@ -26,7 +26,8 @@ REQUIRED_KEYS = ("bank_ns_per_sample", "floor_ns_per_sample", "ratio_bank_to_flo
                  "ratio_export_to_bank", "pipeline_efficiency", "pipeline_ns_per_sample",
                  "pipeline_stages_together_slowdown", "pipeline_efficiency_limit_here",
                  "pipeline_efficiency_against_rows",
-                 "pipeline_to_stages_together")
+                 "pipeline_to_stages_together", "ratio_bank_to_floor_pairs",
+                 "ratio_bank_to_floor_rows")
 
 
 def _compiler() -> str | None:
@@ -85,6 +86,12 @@ def test_quick_bench_runs_and_every_method_agrees(quick_run):
     assert res["pipeline_efficiency_limit_here"] == pytest.approx(
         1.0 / res["pipeline_stages_together_slowdown"], rel=1e-12)
     assert 0 < res["pipeline_efficiency"] < 3 and pipe["cpu_s"]["median"] > 0
+    # bank / floor: the median of the adjacent pairs' ratios; the rows' ratio beside it
+    pairs = res["ratio_bank_to_floor_pairs"]
+    assert pairs["n"] == 11 and res["ratio_bank_to_floor_pair_samples"] == 5_000
+    assert res["ratio_bank_to_floor"] == pytest.approx(float(np.median(pairs["values"])), rel=1e-12)
+    assert res["ratio_bank_to_floor_rows"] == pytest.approx(
+        res["bank_ns_per_sample"] / res["floor_ns_per_sample"], rel=1e-12)
     expected = {"floor", "bank", "floor_e1", "bank_e1", "ctypes_call", "bank_api_call", "casadi",
                 "casadi_e1", "numpy", "numpy_e1", "filterpy", "filterpy_e1"}
     assert set(res["methods"]) == expected
