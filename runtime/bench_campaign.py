@@ -20,8 +20,18 @@ from pathlib import Path
 FULL_FILE = "campaign-1000.toml"
 QUICK_FILE = "campaign-small.toml"
 WORKERS = 2
-# the Dask setting that switches off its workers' statistical profiler (env: DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED)
-DASK_PROFILE = "distributed.worker.profile.enabled"
+# the Dask workers' settings docs/campaigns.md advises for a campaign (env: DASK_ + the key in
+# upper case, "." -> "__"): no statistical profiler (it samples every worker thread's stack
+# every 10 ms: 109 against 100 ms of CPU per run, the pool's 100.5), and the event loop's
+# watchdog tick, the system monitor and the memory monitor woken less often (20 ms, 500 ms and
+# 100 ms by default; each wake-up takes the GIL from the run: the part of a run's CPU outside
+# its compiled loops 24.9 -> 21.3 ms, median wall -6 %, in six interleaved rounds of 200 runs)
+DASK_WORKER_CONFIG = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.tick.interval": "1s",
+    "distributed.admin.system-monitor.interval": "5s",
+    "distributed.worker.memory.monitor-interval": "1s",
+}
 TARGETS = {   # name: (comparison, goal, unit, description)
     "campaign_pool_s": ("<=", 20.0, "s", "1,000-run campaign, --workers 2"),
     "campaign_dask_efficiency": (">=", 0.9, "", "Dask, 2 workers, against one worker"),
@@ -71,14 +81,13 @@ def time_campaigns(quick: bool = False, workers: int = WORKERS) -> dict:
         else:
             import dask
             t0 = time.perf_counter()
-            # the workers as docs/campaigns.md advises for a campaign's cluster: without Dask's
-            # statistical profiler, which samples every worker thread's stack every 10 ms (about
-            # 9 % of a run's CPU here: 109 against 100 ms per run, the pool's 100.5)
-            with dask.config.set({DASK_PROFILE: False}), LocalCluster(
+            # the workers as docs/campaigns.md advises for a campaign's cluster
+            with dask.config.set(DASK_WORKER_CONFIG), LocalCluster(
                     n_workers=workers, threads_per_worker=1, processes=True,
                     dashboard_address=None) as cluster:
                 out["dask_cluster_start_s"] = time.perf_counter() - t0
                 out["dask_worker_profiler"] = False
+                out["dask_worker_config"] = dict(DASK_WORKER_CONFIG)
                 info = run_campaign(camp, tmp / "dask", scheduler=cluster.scheduler_address,
                                     progress=False)["run_info"]
             runs["dask"] = info
@@ -186,7 +195,10 @@ def format_campaign(row: dict | None) -> list[str]:
         lines.append(f"  Dask / pool: {row['dask_to_pool']:.2f}x; summaries (minus run_info) "
                      f"{'identical' if row['summaries_identical'] else 'DIFFER'} across "
                      f"{', '.join(row['compared'])}"
-                     + ("; the Dask workers without Dask's statistical profiler"
+                     + ("; the Dask workers as docs/campaigns.md advises (no statistical "
+                        "profiler; tick, system and memory monitors at 1 s, 5 s, 1 s)"
+                        if row.get("dask_worker_config") else
+                        "; the Dask workers without Dask's statistical profiler"
                         if row.get("dask_worker_profiler") is False else ""))
     b = row.get("bounds")
     if b:
