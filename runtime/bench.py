@@ -63,7 +63,7 @@ TOL = 1e-9                       # agreement with the generated bank (scaled, re
 FLOOR_Z = 1e-3                   # below this a scaled state is compared in absolute terms
 
 FULL = {"n": 100_000, "repeats": 7, "n_py": 2_000, "py_repeats": 5, "study_s": 10.0,
-        "study_repeats": 5, "cli_repeats": 3, "memory_study_s": 100.0,
+        "study_repeats": 9, "cli_repeats": 3, "memory_study_s": 100.0,
         "pairs": 61, "pair_n": 20_000}
 QUICK = {"n": 10_000, "repeats": 2, "n_py": 300, "py_repeats": 2, "study_s": 1.0,
          "study_repeats": 2, "cli_repeats": 1, "memory_study_s": 1.0,
@@ -492,11 +492,12 @@ def time_pipeline(bank: Bank, truth: Truth, duration_s: float, repeats: int) -> 
         out["res"] = result_dict(scenario, bank, sd, None, time.perf_counter() - t0)
         out["wall"] = time.perf_counter() - t0
         out["cpu"] = _process_cpu_s() - c0
+        out["stages"] = sd.stage_cpu_s
 
     for fn in (truth_stage, bank_stage, together):   # warm-up
         fn()
     ns: dict[str, list[float]] = {"truth": [], "bank": [], "together": []}
-    walls, cpus = [], []
+    walls, cpus, in_study = [], [], []
     keys = ["truth", "bank", "together", "study"]
     runs = {"truth": truth_stage, "bank": bank_stage, "together": together, "study": study}
     for rep in range(repeats):
@@ -505,6 +506,7 @@ def time_pipeline(bank: Bank, truth: Truth, duration_s: float, repeats: int) -> 
             if key == "study":
                 walls.append(out["wall"])
                 cpus.append(out["cpu"])
+                in_study.append(max(out["stages"].values()) / out["wall"])
             else:
                 ns[key].append(t / n)
     res = out["res"]
@@ -519,6 +521,9 @@ def time_pipeline(bank: Bank, truth: Truth, duration_s: float, repeats: int) -> 
             "diagnosis": res["diagnosis"], "false_alarm": res["false_alarm"],
             "x_realtime": duration_s / statistics.median(walls),
             "efficiency_per_round": summary(per_round),
+            # the study's own slower compiled stage (its thread's CPU in that very run, the bank
+            # with its flags and histories) over its wall time: what the study spends beside it
+            "efficiency_in_study": summary(in_study),
             "stages_together": {
                 "samples": n, "truth_ns": summary(ns["truth"]), "bank_ns": summary(ns["bank"]),
                 "together_ns": summary(ns["together"]),
@@ -815,6 +820,7 @@ def _assemble(cfg, quick, bank, methods, pipeline, truth_ns, cli, memory, regen,
         # measured in the pipeline's own rounds (module docstring); the same against the C-loop
         # row and the truth row, timed minutes apart, beside it
         "pipeline_efficiency": pipeline["efficiency_per_round"]["median"],
+        "pipeline_efficiency_in_study": pipeline["efficiency_in_study"]["median"],
         "pipeline_efficiency_against_rows": (max(bank_ns, statistics.median(truth_ns))
                                              / pipeline_ns if pipeline_ns else None),
         # what two compiled loops at once cost here: the machine's limit of the efficiency above
@@ -925,7 +931,9 @@ def format_report(res: dict) -> str:
               f"{res['pipeline_efficiency']:.2f} of max(truth, bank) timed in the same rounds "
               f"(median; rounds {p['efficiency_per_round']['min']:.2f}-"
               f"{p['efficiency_per_round']['max']:.2f}; against the bank's C-loop row and the "
-              f"truth row: {res['pipeline_efficiency_against_rows']:.2f}); process CPU "
+              f"truth row: {res['pipeline_efficiency_against_rows']:.2f}; against the study's "
+              f"own slower stage, its thread's CPU in the same run: "
+              f"{res['pipeline_efficiency_in_study']:.2f}); process CPU "
               f"{p['cpu_s']['median']:.3f} s (load average {p['load_average'][0]:.1f} on "
               f"{res['machine']['cpus']} CPUs)",
               _together_line(res),

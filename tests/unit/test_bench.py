@@ -25,7 +25,7 @@ REQUIRED_KEYS = ("bank_ns_per_sample", "floor_ns_per_sample", "ratio_bank_to_flo
                  "study_100s_peak_rss_mb", "targets", "methods", "all_agree",
                  "ratio_export_to_bank", "pipeline_efficiency", "pipeline_ns_per_sample",
                  "pipeline_stages_together_slowdown", "pipeline_efficiency_limit_here",
-                 "pipeline_efficiency_against_rows",
+                 "pipeline_efficiency_against_rows", "pipeline_efficiency_in_study",
                  "pipeline_to_stages_together", "ratio_bank_to_floor_pairs",
                  "ratio_bank_to_floor_rows")
 
@@ -76,6 +76,11 @@ def test_quick_bench_runs_and_every_method_agrees(quick_run):
                                  pipe["wall_s"]["values"])]
     assert len(rounds) == 2
     assert res["pipeline_efficiency"] == pytest.approx(float(np.median(rounds)), rel=1e-12)
+    # and against the study's own slower compiled stage, timed inside it: at most 1 (a thread's
+    # CPU cannot exceed the wall time it ran in), and the median of the rounds
+    inside = pipe["efficiency_in_study"]
+    assert inside["n"] == 2 and 0 < inside["max"] <= 1.0 + 1e-9
+    assert res["pipeline_efficiency_in_study"] == pytest.approx(inside["median"], rel=1e-12)
     per_sample = pipe["wall_s"]["median"] * 1e9 / pipe["samples"]
     limit = max(res["bank_ns_per_sample"], res["truth_ns_per_sample"]["median"])
     assert res["pipeline_efficiency_against_rows"] == pytest.approx(limit / per_sample, rel=1e-12)
