@@ -303,12 +303,12 @@ def time_bank_floor_pairs(bank: Bank, floor, u, y, pairs: int) -> list[float]:
     This VM's speed swings by up to 2x between runs a tenth of a second apart (the C-loop rows:
     the bank 740-1,130 and the floor 505-863 ns per sample in one bench), so a ratio of the
     rows' medians moved from 1.28 to 1.47 between two benches an hour apart; two runs of a few
-    milliseconds side by side see the same machine, and the median of 101 such ratios was
-    1.28-1.30 in four runs, with the suite running beside them (callgrind's instruction ratio
-    of the two loops is 1.18: docs/performance.md)."""
+    milliseconds side by side see the same machine, and the median of 21 to 101 such ratios
+    (of 100,000 to 10,000 samples) was 1.28-1.32 in seven runs, idle or with the suite running
+    beside them (callgrind's instruction ratio of the two loops is 1.18: docs/performance.md)."""
     n = len(u)
     big = n + 1
-    runs = (lambda: bank.run(u, y, decimate=big, keep_P=False, keep_nu=False),
+    runs = (lambda: bank.run(u, y, decimate=big, keep_P=False),      # as in the C-loop row
             lambda: floor.run(u, y, decimate=0, active=floor.active()))
     for fn in runs:
         fn()

@@ -101,6 +101,7 @@ def time_campaigns(quick: bool = False, workers: int = WORKERS) -> dict:
     out["samples"] = sum(int(round(s["scenario"]["duration_s"] / T)) + 1 for s in plan)
     out["executors"] = {k: None if v is None else {
         "executor": v["executor"], "workers": v["workers"], "chunk": v.get("chunk"),
+        "tasks": v.get("tasks"),
         "wall_s": v["wall_time_s"], "runs_s": v["runs_wall_time_s"],
         "runs_cpu_s": v.get("runs_cpu_s"), "cpu_ms_per_run": v.get("cpu_ms_per_run"),
         "stage_cpu_ms_per_run": v.get("stage_cpu_ms_per_run")}
@@ -123,8 +124,9 @@ def campaign_bounds(row: dict, bank_to_floor: float | None) -> dict | None:
     same with the bank at the hand-written floor (the bank's part divided by ``bank_to_floor``
     of the same bench run); ``contention``: those loops' CPU per run on the pool against one
     worker alone -- what two processes computing at once cost each other here, in code without
-    Python, allocation or messages, so its inverse bounds the efficiency of two workers against
-    one (``efficiency_limit``).  None without the stage times."""
+    Python, allocation or messages, so its inverse estimates the best efficiency two workers
+    reach against one (``efficiency_limit``; an estimate: the two runs are minutes apart, and the
+    machine's speed may change between them).  None without the stage times."""
     ex = row.get("executors") or {}
     serial, pool = ex.get("serial"), ex.get("pool")
     if not serial or not pool or not serial.get("stage_cpu_ms_per_run") \
@@ -213,7 +215,8 @@ def format_campaign(row: dict | None) -> list[str]:
         lines.append(
             f"  two workers at once: those loops took {b['contention']:.2f}x the CPU per run of one "
             f"worker alone ({st['truth'] + st['bank']:.1f} against {s1['truth'] + s1['bank']:.1f} "
-            f"ms): the efficiency two workers reach here is at most {b['efficiency_limit']:.2f}")
+            f"ms, runs minutes apart): the best efficiency two workers reach here is about "
+            f"{b['efficiency_limit']:.2f}")
     return lines
 
 

@@ -150,12 +150,19 @@ def plan_record(spec: dict) -> tuple[dict, object]:
     return rec, sc
 
 
+def _add(total: dict, part: dict) -> None:
+    for k, v in part.items():
+        total[k] = total.get(k, 0) + v
+
+
 def run_one(spec: dict, bank: Bank, truth: Truth, detectors: DetectorConfig,
             stage_cpu_s: dict | None = None) -> dict:
     """Simulate one planned run and evaluate every test: the run's record (deterministic).
 
     ``stage_cpu_s``: a dict to which the CPU seconds of the run's compiled truth and bank loops
-    are added (``truth``, ``bank``; :attr:`StudyData.stage_cpu_s`), for ``run_info``."""
+    are added (``truth``, ``bank``; :attr:`StudyData.stage_cpu_s`) and ``runs`` one, for
+    ``run_info``; a run whose truth became non-finite adds nothing (its partial loops are not
+    timed)."""
     rec, sc = plan_record(spec)
     f = sc.faults[0] if sc.faults else None
     try:
@@ -164,8 +171,7 @@ def run_one(spec: dict, bank: Bank, truth: Truth, detectors: DetectorConfig,
         rec["error"] = str(exc)
         return rec
     if stage_cpu_s is not None:
-        for k, v in data.stage_cpu_s.items():
-            stage_cpu_s[k] = stage_cpu_s.get(k, 0.0) + v
+        _add(stage_cpu_s, {**data.stage_cpu_s, "runs": 1})
     rec.update(evaluate_run(data, bank, detectors, sc.fault_start_s))
     rec["estimate_error"] = (_estimate_error(data, bank, f.target)
                              if f is not None and not f.is_sensor else None)
@@ -186,8 +192,9 @@ def run_chunk(job: dict, specs: list[dict]) -> list[bytes]:
 def run_chunk_timed(job: dict, specs: list[dict]) -> tuple[list[bytes], float, dict]:
     """:func:`run_chunk`, the CPU time its runs took in the worker (the process's, s: a run of
     up to ``CHUNK`` samples is one thread, a longer one adds its truth thread), and the part of
-    it in the compiled truth and bank loops (``{"truth": s, "bank": s}``), which ``run_info``
-    reports per run: unlike wall time they depend little on other jobs sharing the cores."""
+    it in the compiled truth and bank loops (``{"truth": s, "bank": s, "runs": n}``, n the runs
+    that completed their simulation), which ``run_info`` reports per run: unlike wall time they
+    depend little on other jobs sharing the cores."""
     bank, truth, det, units = _setup(job)
     stages: dict = {}
     c0 = time.process_time()
@@ -371,16 +378,13 @@ def run_campaign(camp: Campaign, out: str | Path, *, workers: int | None = None,
 
 def _cpu_info(cpu_s: float, stages: dict, runs: int) -> dict:
     """The runs' CPU time in the workers, in all and per run, and the part of it in the compiled
-    truth and bank loops per run (``run_info``)."""
+    truth and bank loops per run that completed its simulation (``run_info``)."""
+    timed = stages.get("runs", 0)
     return {"runs_cpu_s": round(cpu_s, 3),
             "cpu_ms_per_run": round(1e3 * cpu_s / runs, 2) if runs else None,
-            "stage_cpu_ms_per_run": ({k: round(1e3 * v / runs, 2) for k, v in sorted(stages.items())}
-                                     if runs else None)}
-
-
-def _add(total: dict, part: dict) -> None:
-    for k, v in part.items():
-        total[k] = total.get(k, 0.0) + v
+            "stage_cpu_ms_per_run": ({k: round(1e3 * v / timed, 2)
+                                      for k, v in sorted(stages.items()) if k != "runs"}
+                                     if timed else None)}
 
 
 def _execute(job, pending, results: Path, n_done: int, n_total: int, *, workers, scheduler,

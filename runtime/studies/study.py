@@ -55,8 +55,8 @@ class StudyData:
     dropouts: DropoutTracker | None = None
     excitation: ExcitationMonitor | None = None
     plant: dict | None = None     # the simulated plant (runtime.io.plant.plant_record); None: recorded
-    # CPU time (s) of the calling thread in the truth's and the bank's compiled loops, ``truth``
-    # and ``bank`` (each stage's ``run`` call with its thin wrapper); None for recorded data
+    # CPU time (s) in the truth's and the bank's compiled loops, ``truth`` and ``bank``, each on
+    # the thread that ran that stage (each ``run`` call with its thin wrapper); None: recorded
     stage_cpu_s: dict | None = None
 
 

@@ -200,7 +200,7 @@ def test_campaign_bounds_come_from_the_campaigns_own_stage_times():
     text = "\n".join(format_campaign(row))
     assert "22.0 + 55.0 ms of CPU per run, 38.5 s for the 1,000 runs on 2 workers" in text
     assert "33.0 s with the bank at the hand-written floor" in text
-    assert "at most 0.91" in text
+    assert "the best efficiency two workers reach here is about 0.91" in text
     # run_info from before the stage times: no bounds, and the row still prints
     old = {k: (None if v is None else {**v, "stage_cpu_ms_per_run": None}) for k, v in ex.items()}
     assert campaign_bounds({**row, "executors": old}, 1.25) is None

@@ -1,4 +1,4 @@
-//@ The template of every generated <model>_bank.c (modelgen/emit/codegen.py, bank_source).
+//@ The template of every generated <model>_bank.c (modelgen/emit/codegen.py: _bank_source).
 //@ ${model} is the model's name; ${defines} its sizes and state-buffer offsets; ${pd_every} the
 //@ default interval of the positive-definiteness test; ${positive_definite} and ${coef_key} the
 //@ tests written out for its sizes; ${estimators} each estimator's fused steps and its advance

@@ -168,7 +168,7 @@ int ehafdd_detectors(long n_t, int n_e, int n_x, int n_p, const double *est, con
   double *hi = malloc(sizeof(double) * (size_t)(len / GLR_BLOCK + 2));
   double *fw = malloc(sizeof(double) * (size_t)len), *bw = malloc(sizeof(double) * (size_t)len);
   /* the paper's test's |r| of every column, column after column: filled in one pass over est in
-   * time order (a pass per column strided through the whole history, 120 bytes a sample, and
+   * time order (a pass per column strided through the whole history, n_e * n_x doubles a sample, and
    * stalled on its loads) */
   double *r_all = malloc(sizeof(double) * (size_t)(n_pc > 0 ? n_pc : 1) * (size_t)(n_t > 0 ? n_t : 1));
   double *nom_c = malloc(sizeof(double) * (size_t)(n_pc > 0 ? n_pc : 1));
