@@ -18,7 +18,7 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/ehafdd generate --check
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n auto
 
 generate: $(STAMP)
 	$(BIN)/ehafdd generate
