@@ -86,7 +86,6 @@ def time_campaigns(quick: bool = False, workers: int = WORKERS) -> dict:
                     n_workers=workers, threads_per_worker=1, processes=True,
                     dashboard_address=None) as cluster:
                 out["dask_cluster_start_s"] = time.perf_counter() - t0
-                out["dask_worker_profiler"] = False
                 out["dask_worker_config"] = dict(DASK_WORKER_CONFIG)
                 info = run_campaign(camp, tmp / "dask", scheduler=cluster.scheduler_address,
                                     progress=False)["run_info"]
@@ -199,9 +198,7 @@ def format_campaign(row: dict | None) -> list[str]:
                      f"{', '.join(row['compared'])}"
                      + ("; the Dask workers as docs/campaigns.md advises (no statistical "
                         "profiler; tick, system and memory monitors at 1 s, 5 s, 1 s)"
-                        if row.get("dask_worker_config") else
-                        "; the Dask workers without Dask's statistical profiler"
-                        if row.get("dask_worker_profiler") is False else ""))
+                        if row.get("dask_worker_config") else ""))
     b = row.get("bounds")
     if b:
         st = b["stage_cpu_ms_per_run_pool"]
