@@ -35,8 +35,9 @@ def _library() -> ctypes.CDLL:
                                      _L, _D, _D, _L, _L, _P, _P, _P, _P, _P, _P, _P]
     lib.ehafdd_gate_flags.restype = None
     lib.ehafdd_gate_flags.argtypes = [_L, _I, _I, _L, _P, _P, _P, _P, _P, _P, _P]
-    lib.ehafdd_excitation.restype = _I
-    lib.ehafdd_excitation.argtypes = [_L, _I, _P, _L, _P, _L, _P, _P]
+    lib.ehafdd_excitation_blocks.restype = None
+    lib.ehafdd_excitation_blocks.argtypes = [_L, _I, _P, _L, _L, _I, _L, _P, _P, _L, _P, _P, _L,
+                                             _P]
     return lib
 
 
@@ -112,7 +113,11 @@ MAX_CODED_COLUMNS = 64
 
 def gate_flags(flags: np.ndarray, est_of=None, valid: np.ndarray | None = None,
                enabled: np.ndarray | None = None, src=None) -> tuple[np.ndarray, np.ndarray]:
-    """``flags[:, src] & valid[:, est_of] & enabled[:, None]`` and each row coded as an integer.
+    """The flags gated by the estimators' health and the excitation, each row coded as an integer.
+
+    A column reads 0 where its estimator is not live (``valid``); the flag where the sample is
+    excited (``enabled``); elsewhere its previous gated value, held (0 before the first row):
+    lost excitation neither raises nor clears a flag.
 
     Parameters
     ----------
@@ -121,7 +126,9 @@ def gate_flags(flags: np.ndarray, est_of=None, valid: np.ndarray | None = None,
     est_of : (n_cols,) int, optional
         Estimator of each column (for ``valid``).
     valid : (n_t, n_e) bool ndarray, optional
+        Live estimators (default: all).
     enabled : (n_t,) bool ndarray, optional
+        Excited samples (default: all).
     src : (n_cols,) int, optional
         The column of ``flags`` each column of the result is read from (default all, in
         order): the compiled loop's (n_t, n_est * n_par) flags are read in D-matrix column order
@@ -160,17 +167,42 @@ def changes(code: np.ndarray) -> np.ndarray:
     return np.flatnonzero(code[1:] != code[:-1]) + 1
 
 
-def excitation(full: np.ndarray, pos: np.ndarray, window: int, limits) -> np.ndarray:
-    """Every input's rolling std over ``window`` samples above its limit, at rows ``pos`` of
-    ``full`` (and at least ``window // 10`` samples): (n_k,) bool
-    (:meth:`runtime.fdi.health.ExcitationMonitor.update`).  ``full`` (n, n_u) float64,
-    C-contiguous, has its non-finite values replaced in place as ``np.nan_to_num`` does."""
-    if full.dtype != np.float64 or not full.flags.c_contiguous or full.ndim != 2:
-        raise ValueError("internal: excitation needs a C-contiguous (n, n_u) float64 array")
+EXC_HEAD = 10   # per-input state of the excitation monitor before its ring of blocks
+
+
+def excitation_state(n_u: int, nb: int) -> np.ndarray:
+    """The zeroed carried state of :func:`excitation_blocks`: (n_u, EXC_HEAD + 3 (nb - 1))."""
+    return np.zeros((n_u, EXC_HEAD + 3 * (nb - 1)))
+
+
+def excitation_blocks(u: np.ndarray, k0: int, block: int, nb: int, min_n: int, limit2,
+                      state: np.ndarray, pos, warm_n: int) -> tuple[np.ndarray, int]:
+    """One chunk of the constant-memory excitation monitor (``native/detectors.c``,
+    :class:`runtime.fdi.health.ExcitationMonitor`).
+
+    Parameters
+    ----------
+    u : (n, n_u) inputs of the chunk (non-finite: missing, the last finite value is held)
+    k0 : global index of the chunk's first sample
+    block, nb, min_n : samples per block, blocks per window, samples needed
+    limit2 : (n_u,) variance limits
+    state : (n_u, EXC_HEAD + 3 (nb - 1)) carried state, updated in place
+    pos : (n_pos,) ascending chunk positions whose excitation is returned
+    warm_n : the count of excited samples counts those at global index >= warm_n
+
+    Returns
+    -------
+    ok : (n_pos,) bool
+    excited : int, excited samples after ``warm_n`` in this chunk
+    """
+    u = np.ascontiguousarray(u, dtype=np.float64)
+    if state.dtype != np.float64 or not state.flags.c_contiguous:
+        raise ValueError("internal: the excitation state must be C-contiguous float64")
     p = np.ascontiguousarray(pos, dtype=np.int_)
-    lim = np.ascontiguousarray(limits, dtype=np.float64)
+    lim = np.ascontiguousarray(limit2, dtype=np.float64)
     ok = np.empty(len(p), dtype=np.uint8)
-    if _library().ehafdd_excitation(full.shape[0], full.shape[1], c_ptr(full), len(p), c_ptr(p),
-                                    int(window), c_ptr(lim), c_ptr(ok)) != 0:
-        raise MemoryError("the compiled excitation monitor could not allocate its work arrays")
-    return ok.view(bool)
+    count = ctypes.c_long(0)
+    _library().ehafdd_excitation_blocks(u.shape[0], u.shape[1], c_ptr(u), int(k0), int(block),
+                                        int(nb), int(min_n), c_ptr(lim), c_ptr(state), len(p),
+                                        c_ptr(p), c_ptr(ok), int(warm_n), ctypes.byref(count))
+    return ok.view(bool), int(count.value)

@@ -12,7 +12,20 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+
+
+def dropout_samples(dropout_s: float, T: float) -> int:
+    """Smallest run length L >= 1 of samples with ``L * T > dropout_s`` (the dropout report's
+    ``gap > dropout_s`` on ``gap = longest * T``, in the same float64 arithmetic)."""
+    L = max(1, int(math.floor(dropout_s / T)))
+    while L * T <= dropout_s:
+        L += 1
+    while L > 1 and (L - 1) * T > dropout_s:
+        L -= 1
+    return L
 
 
 class DropoutTracker:
@@ -119,53 +132,206 @@ def innovation_consistency(t: np.ndarray, nis: np.ndarray, n_meas: list[int], wi
 
 
 class ExcitationMonitor:
-    """Rolling standard deviation of the bank's inputs over ``window_s``, carried across chunks.
+    """Whether the bank's inputs excite the plant, in constant memory, carried across chunks.
 
     Parameters are identifiable only while the inputs excite the plant; with a constant command
-    the estimates wander on noise.  ``excited(k)`` is True where every input's rolling std exceeds
-    its limit (default 5x the input sensor's noise), and flags are raised only there.
+    the estimates wander on noise.  A sample is *excited* where every input's variance over the
+    last ``window`` samples (about: ``BLOCKS - 1`` complete blocks of ``window // BLOCKS``
+    samples and the block being filled) exceeds its limit squared (default limit 5x the input
+    sensor's noise), with at least ``window // 10`` samples seen.  Flags do not change where it
+    is not (:func:`runtime.fdi.compiled.gate_flags` holds them).
+
+    The variance is combined from per-block sums about each block's first value (Chan et al.'s
+    pairwise rule), so nothing grows with the window and no sum runs for ever: the state is a
+    few dozen numbers per input (the exported C keeps the same, ``fdd.c``).  A missing input
+    (non-finite) holds the last finite one, as the bank does.
     """
 
-    def __init__(self, limits: np.ndarray, window: int):
+    BLOCKS = 16
+
+    def __init__(self, limits: np.ndarray, window: int, warmup: int = 0):
+        from .compiled import excitation_state
         self.limits = np.asarray(limits, dtype=float)
         self.window = max(2, int(window))
-        self.tail = np.zeros((0, len(self.limits)))
+        self.block = max(1, self.window // self.BLOCKS)
+        self.min_n = self.window // 10
+        self.warmup = int(warmup)
+        self.state = excitation_state(len(self.limits), self.BLOCKS)
         self.k = 0
         self.unexcited_samples = 0
         self.total = 0
+        self.excited_after_warmup = 0      # every sample, not only the stored ones
+        self.last = True                   # excitation at the last sample processed
+        self.unexcited_since = None        # first sample of the unexcited stretch at the end
 
     def update(self, u: np.ndarray, k_stored: np.ndarray, compiled: bool = True) -> np.ndarray:
-        """Excitation at the stored global sample indices ``k_stored`` that fall in this chunk.
+        """Excitation at the stored global sample indices ``k_stored`` that fall in this chunk
+        (and at the chunk's last sample, for :attr:`last`).
 
-        ``compiled``: evaluated in C (:func:`runtime.fdi.compiled.excitation`, the same
-        arithmetic); False: with numpy (the reference).
+        ``compiled``: evaluated in C (:func:`runtime.fdi.compiled.excitation_blocks`); False: the
+        same arithmetic in Python, one sample at a time (the reference, for tests).
         """
+        u = np.asarray(u, dtype=float)
+        n = u.shape[0]
+        pos = np.asarray(k_stored, dtype=np.int64) - self.k
         if compiled:
-            from .compiled import excitation
-            full = np.concatenate([self.tail, np.asarray(u, dtype=float)])
-            pos = np.asarray(k_stored, dtype=np.int64) - (self.k - len(self.tail))
-            ok = excitation(full, pos, self.window, self.limits)   # full: nan_to_num in place
-            self.unexcited_samples += int(len(ok) - np.count_nonzero(ok))
-            self.total += len(ok)
-            self.tail = full[-(self.window - 1):]
-            self.k += u.shape[0]
-            return ok
-        u = np.nan_to_num(np.asarray(u, dtype=float))
-        full = np.concatenate([self.tail, u])
-        off = self.k - len(self.tail)                      # global index of full[0]
-        c1 = np.concatenate([np.zeros((1, u.shape[1])), np.cumsum(full, axis=0)])
-        c2 = np.concatenate([np.zeros((1, u.shape[1])), np.cumsum(full ** 2, axis=0)])
-        idx = np.asarray(k_stored, dtype=np.int64) - off    # position in full
-        lo = np.maximum(idx + 1 - self.window, 0)
-        n = (idx + 1 - lo)[:, None]
-        mean = (c1[idx + 1] - c1[lo]) / n
-        var = np.maximum((c2[idx + 1] - c2[lo]) / n - mean ** 2, 0.0)
-        ok = np.all(np.sqrt(var) > self.limits, axis=1) & (n[:, 0] >= self.window // 10)
-        self.unexcited_samples += int((~ok).sum())
+            from .compiled import excitation_blocks
+            every, count = excitation_blocks(u, self.k, self.block, self.BLOCKS, self.min_n,
+                                             np.square(self.limits), self.state,
+                                             np.arange(n), self.warmup)
+        else:
+            every, count = self._reference(u)
+        ok = every[pos] if len(pos) else np.zeros(0, dtype=bool)
+        if n:
+            off = np.flatnonzero(every)
+            if off.size == 0:
+                if self.unexcited_since is None:
+                    self.unexcited_since = self.k
+            else:
+                last_on = int(off[-1])
+                self.unexcited_since = self.k + last_on + 1 if last_on + 1 < n else None
+            self.last = bool(every[-1])
+        self.excited_after_warmup += count
+        self.unexcited_samples += int(len(ok) - np.count_nonzero(ok))
         self.total += len(ok)
-        self.tail = full[-(self.window - 1):]
-        self.k += u.shape[0]
+        self.k += n
         return ok
+
+    def _reference(self, u: np.ndarray) -> tuple[np.ndarray, int]:
+        """:meth:`update`'s arithmetic in plain Python (the spec of ``ehafdd_excitation_blocks``)."""
+        from .compiled import EXC_HEAD
+        cap = self.BLOCKS - 1
+        lim2 = np.square(self.limits)
+        out = np.zeros(u.shape[0], dtype=bool)
+        count = 0
+        for i in range(u.shape[0]):
+            every = True
+            for j in range(u.shape[1]):
+                st = self.state[j]
+                v = float(u[i, j])
+                if math.isfinite(v):
+                    st[9] = v
+                else:
+                    v = float(st[9])
+                if st[0] == 0.0:
+                    st[1], st[2], st[3] = v, 0.0, 0.0
+                d = v - st[1]
+                st[2] += d
+                st[3] += d * d
+                st[0] += 1.0
+                nb = st[0]
+                mean_b = st[1] + st[2] / nb
+                m2_b = st[3] - st[2] * st[2] / nb
+                if st[4] == 0.0:
+                    tot, m2 = nb, m2_b
+                else:
+                    delta = mean_b - st[5]
+                    tot = st[4] + nb
+                    m2 = st[6] + m2_b + delta * delta * (st[4] * nb / tot)
+                if not (tot >= self.min_n and m2 / tot > lim2[j]):
+                    every = False
+                if nb == self.block:
+                    head, cnt = int(st[8]), int(st[7])
+                    if cnt == cap:
+                        slot, head = head, (head + 1) % cap
+                    else:
+                        slot, cnt = (head + cnt) % cap, cnt + 1
+                    st[EXC_HEAD + 3 * slot:EXC_HEAD + 3 * slot + 3] = (nb, mean_b, m2_b)
+                    st[7], st[8] = cnt, head
+                    st[4] = st[5] = st[6] = 0.0
+                    for b in range(cnt):
+                        o = EXC_HEAD + 3 * ((head + b) % cap)
+                        bn, bm, bm2 = st[o], st[o + 1], st[o + 2]
+                        if st[4] == 0.0:
+                            st[4], st[5], st[6] = bn, bm, bm2
+                        else:
+                            na = st[4]
+                            tn = na + bn
+                            delta = bm - st[5]
+                            st[5] = st[5] + delta * (bn / tn)
+                            st[6] = st[6] + bm2 + delta * delta * (na * bn / tn)
+                            st[4] = tn
+                    st[0] = 0.0
+            out[i] = every
+            if every and self.k + i >= self.warmup:
+                count += 1
+        return out, count
 
     def fraction_unexcited(self) -> float:
         return self.unexcited_samples / self.total if self.total else 0.0
+
+
+def sanitize(block: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """One rule for a bad sample: a value that is not finite or lies outside its channel's
+    declared range ``[lo, hi]`` is a missing sample (NaN).
+
+    Parameters
+    ----------
+    block : (n, n_channels) samples, SI
+    lo, hi : (n_channels,) the declared ranges (``-inf``/``inf`` where none is declared)
+
+    Returns
+    -------
+    clean : (n, n_channels) the samples with every bad value NaN (``block`` itself when none is)
+    rejected : (n_channels,) int, bad values that were not NaN already (infinite, out of range)
+
+    Examples
+    --------
+    >>> c, r = sanitize(np.array([[1.0, np.inf], [np.nan, 5.0]]), np.array([0.0, 0.0]),
+    ...                 np.array([2.0, 4.0]))
+    >>> c.tolist(), r.tolist()
+    ([[1.0, nan], [nan, nan]], [0, 2])
+    """
+    block = np.asarray(block, dtype=float)
+    with np.errstate(invalid="ignore"):
+        good = np.isfinite(block) & (block >= lo) & (block <= hi)
+    if good.all():
+        return block, np.zeros(block.shape[1], dtype=np.int64)
+    rejected = np.count_nonzero(~good & ~np.isnan(block), axis=0).astype(np.int64)
+    return np.where(good, block, np.nan), rejected
+
+
+class StuckTracker:
+    """Per channel, the run of samples with exactly the same finite value (a missing sample ends
+    it), carried across chunks.  A channel is *stuck* while that run has lasted ``n_stuck``
+    samples or more: a sensor that has lost its signal (reads 0) or freezes.  It is evidence
+    beside the flags, used only where the flags cannot tell faults apart.
+    """
+
+    def __init__(self, names: list[str], n_stuck: int):
+        self.names = list(names)
+        self.n_stuck = max(1, int(n_stuck))
+        n = len(names)
+        self.value = np.full(n, np.nan)
+        self.run = np.zeros(n, dtype=np.int64)
+        self.k = 0
+
+    def update(self, *blocks: np.ndarray) -> None:
+        """A chunk: ``y`` (n, n_channels), or several (n, n_j) blocks whose columns are the
+        channels in order (as :meth:`DropoutTracker.update`)."""
+        y = np.column_stack(blocks) if len(blocks) > 1 else np.asarray(blocks[0])
+        n = y.shape[0]
+        if n == 0:
+            return
+        for j in range(y.shape[1]):
+            col = y[:, j]
+            same = np.empty(n, dtype=bool)
+            same[0] = col[0] == self.value[j]          # False for NaN
+            same[1:] = col[1:] == col[:-1]
+            breaks = np.flatnonzero(~same)
+            if breaks.size == 0:                       # the whole chunk continues the run
+                self.run[j] += n
+            else:                                      # a run starts at the last break
+                last = int(breaks[-1])
+                self.run[j] = n - last if np.isfinite(col[last]) else 0
+            self.value[j] = col[-1]
+        self.k += n
+
+    def report(self, T: float, t0: float = 0.0) -> dict:
+        """Per channel: ``stuck`` (at the end), ``stuck_value`` and ``stuck_since_s``."""
+        out = {}
+        for j, name in enumerate(self.names):
+            on = bool(self.run[j] >= self.n_stuck)
+            out[name] = {"stuck": on, "stuck_value": float(self.value[j]) if on else None,
+                         "stuck_since_s": (t0 + (self.k - self.run[j]) * T) if on else None}
+        return out

@@ -20,6 +20,7 @@ from runtime.engine.truth import Truth
 from runtime.fdi.compiled import changes, detector_statistics, gate_flags
 from runtime.fdi.detectors import evaluate_run
 from runtime.fdi.health import ExcitationMonitor
+from runtime.fdi.residuals import gate_reference
 from runtime.io.config import load_config
 from runtime.io.detector_config import parse_detectors
 from runtime.io.scenario import parse_scenario
@@ -211,13 +212,27 @@ def test_gate_flags_codes_rows():
     en = rng.random(300) < 0.8
     est_of = np.tile(np.arange(3), 2)
     got, code = gate_flags(f, est_of, valid, en)
-    want = f & valid[:, est_of] & en[:, None]
+    want = gate_reference(f, est_of, valid, en)
     np.testing.assert_array_equal(got, want)
     np.testing.assert_array_equal(code, (want * (1 << np.arange(6))).sum(axis=1))
     np.testing.assert_array_equal(
         changes(code), np.flatnonzero(np.any(np.diff(want.astype(np.int8), axis=0) != 0, 1)) + 1)
     with pytest.raises(ValueError, match="64 columns"):
         gate_flags(np.zeros((3, 65), dtype=bool))
+
+
+def test_gate_flags_hold_while_unexcited_and_zero_while_dead():
+    """By hand, one column: excited rows pass the flag, unexcited rows hold the last gated value
+    (a settled flag is not cleared, a new one not raised), a dead estimator reads 0 and holds
+    nothing over (after it the column holds 0 until an excited row)."""
+    f = np.array([0, 1, 1, 0, 0, 1, 1, 0, 1], dtype=bool)[:, None]
+    en = np.array([1, 1, 0, 0, 1, 0, 1, 0, 0], dtype=bool)
+    valid = np.array([1, 1, 1, 1, 1, 1, 0, 1, 1], dtype=bool)[:, None]
+    want = np.array([0, 1, 1, 1, 0, 0, 0, 0, 0], dtype=bool)[:, None]
+    for compiled in (True, False):
+        got = (gate_flags(f, np.array([0]), valid, en)[0] if compiled
+               else gate_reference(f, np.array([0]), valid, en))
+        np.testing.assert_array_equal(got, want)
 
 
 def test_excitation_monitor_compiled_equals_numpy(setup):
@@ -236,11 +251,13 @@ def test_excitation_monitor_compiled_equals_numpy(setup):
         for s0 in range(0, len(u), 25_000):
             ch = u[s0:s0 + 25_000]
             k = np.arange(s0 + (-s0) % d, s0 + len(ch), d)
-            with np.errstate(over="ignore", invalid="ignore"):       # numpy on the inf sample
-                want = b.update(ch, k, compiled=False)
+            want = b.update(ch, k, compiled=False)
             np.testing.assert_array_equal(a.update(ch, k), want)
         assert (a.unexcited_samples, a.total) == (b.unexcited_samples, b.total)
+        assert a.excited_after_warmup == b.excited_after_warmup > 0
+        assert (a.unexcited_since, a.last) == (b.unexcited_since, b.last)
         assert 0.1 < a.fraction_unexcited() < 0.9
-        np.testing.assert_array_equal(a.tail, b.tail)
+        np.testing.assert_array_equal(a.state, b.state)
+        assert a.state.size < 200            # constant memory: not the 20,000-sample window
     assert isinstance(ExcitationMonitor([1.0], 10).update(np.zeros((5, 1)), np.arange(5)),
                       np.ndarray)

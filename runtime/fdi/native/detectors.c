@@ -11,6 +11,7 @@
  * Layouts (row-major, time first): est (n_t, n_e, n_x) estimates in SI; nis (n_t, n_e); the
  * parameter columns of a test are in D-matrix order, column c = p * n_e + e. */
 #include <float.h>
+#include <limits.h>
 #include <math.h>
 #include <stdlib.h>
 
@@ -265,84 +266,114 @@ done:
 /* Gate flags and code each row as an integer (runtime.fdi.residuals.evaluate, settle).
  *   flags (n_t, width) 0/1, column c of the result read from flags[k * width + src[c]] (src NULL:
  *   src[c] = c, width = n_cols); est_of (n_cols) the estimator of each column; valid (n_t, n_e)
- *   0/1 or NULL (all valid); enabled (n_t) 0/1 or NULL (every sample enabled).
- * Writes out (n_t, n_cols) = flags and valid and enabled (out may be flags only when src is
- * NULL), and code[k] = sum_c out[k, c] << c (n_cols <= 64): a change of the signature is a
- * change of the code. */
+ *   0/1 or NULL (every estimator live); enabled (n_t) 0/1 or NULL (every sample excited).
+ * Writes out (n_t, n_cols): 0 where the column's estimator is not live; the flag where the
+ * sample is excited; else (not excited) the column's previous output, held (0 before the first
+ * sample): lost excitation neither raises nor clears a flag.  out may be flags only when src is
+ * NULL.  code[k] = sum_c out[k, c] << c (n_cols <= 64): a change of the signature is a change of
+ * the code. */
 void ehafdd_gate_flags(long n_t, int n_cols, int n_e, long width, const int *src,
                        const unsigned char *flags, const int *est_of, const unsigned char *valid,
                        const unsigned char *enabled, unsigned char *out,
                        unsigned long long *code) {
   int s[64], e[64];   /* the columns read and their estimators */
+  unsigned char prev[64];
   long k;
   int c;
   if (n_cols > 64) return;
   for (c = 0; c < n_cols; ++c) {
     s[c] = src ? src[c] : c;
     e[c] = valid ? est_of[c] : 0;
+    prev[c] = 0;
   }
   for (k = 0; k < n_t; ++k) {
     const unsigned char *row = flags + k * width;
+    const unsigned char *vk = valid ? valid + k * n_e : 0;
+    const int excited = !enabled || enabled[k];
     unsigned char *o = out + k * n_cols;
     unsigned long long v = 0;
-    if (enabled && !enabled[k]) {
-      for (c = 0; c < n_cols; ++c) o[c] = 0;
-    } else if (valid) {
-      const unsigned char *vk = valid + k * n_e;
-      for (c = 0; c < n_cols; ++c) {
-        const unsigned char f = (unsigned char)(row[s[c]] != 0 && vk[e[c]] != 0);
-        o[c] = f;
-        v |= (unsigned long long)f << c;
-      }
-    } else {
-      for (c = 0; c < n_cols; ++c) {
-        const unsigned char f = (unsigned char)(row[s[c]] != 0);
-        o[c] = f;
-        v |= (unsigned long long)f << c;
-      }
+    for (c = 0; c < n_cols; ++c) {
+      unsigned char f;
+      if (vk && !vk[e[c]]) f = 0;
+      else if (excited) f = (unsigned char)(row[s[c]] != 0);
+      else f = prev[c];
+      prev[c] = f;
+      o[c] = f;
+      v |= (unsigned long long)f << c;
     }
     code[k] = v;
   }
 }
 
-/* The excitation at the stored samples of a chunk (runtime.fdi.health.ExcitationMonitor.update):
- *   full (n_full, n_u)  the monitor's tail then the chunk's inputs; non-finite values are
- *                       replaced in place as np.nan_to_num does (NaN -> 0, +-inf -> +-DBL_MAX)
- *   pos (n_k)           positions in full of the stored samples
- *   window, limits (n_u) rolling window (samples) and the limit of each input's std
- * ok[i] = every input's rolling std over the last min(window, pos + 1) samples above its limit,
- * and at least window / 10 samples.  Prefix sums of x and x^2 in order, as numpy's cumsum.
- * Returns 0, or -1 when out of memory. */
-int ehafdd_excitation(long n_full, int n_u, double *full, long n_k, const long *pos, long window,
-                      const double *limits, unsigned char *ok) {
-  double *c1 = malloc(sizeof(double) * (size_t)(n_full + 1));
-  double *c2 = malloc(sizeof(double) * (size_t)(n_full + 1));
-  long i, k;
+/* The excitation monitor in constant memory (runtime.fdi.health.ExcitationMonitor): per input,
+ * the variance over the last nb - 1 complete blocks of L samples and the block being filled
+ * (blocks start at global samples divisible by L), from per-block sums about the block's first
+ * value combined pairwise (Chan et al.).  A missing (non-finite) input holds the last finite one
+ * (0 before any).  state (n_u, EXC_STATE(nb)) carries everything across calls:
+ *   [0] n_b  [1] ref  [2] s1  [3] s2  [4] cn  [5] cmean  [6] cM2  [7] ring count  [8] ring head
+ *   [9] held value  [10 + 3 i ..] ring block i: n, mean, M2
+ * u (n, n_u) the chunk's inputs; k0 its first global sample; limit2 (n_u) the variance limits;
+ * pos (n_pos, ascending) the chunk positions whose excitation is written to ok; excited counts
+ * the excited samples at global samples >= warm_n (saturating).  Excited: the input's samples
+ * n >= min_n and every input's variance above its limit. */
+#define EXC_HEAD 10
+void ehafdd_excitation_blocks(long n, int n_u, const double *u, long k0, long L, int nb,
+                              long min_n, const double *limit2, double *state, long n_pos,
+                              const long *pos, unsigned char *ok, long warm_n, long *excited) {
+  const long stride = EXC_HEAD + 3L * (nb - 1);
+  long k, ip = 0;
   int j;
-  if (!c1 || !c2) { free(c1); free(c2); return -1; }
-  for (i = 0; i < n_k; ++i) ok[i] = (unsigned char)(pos[i] + 1 - (pos[i] + 1 - window > 0 ?
-                                                    pos[i] + 1 - window : 0) >= window / 10);
-  for (j = 0; j < n_u; ++j) {
-    c1[0] = 0.0;
-    c2[0] = 0.0;
-    for (k = 0; k < n_full; ++k) {
-      double v = full[k * n_u + j];
-      if (isnan(v)) v = 0.0;
-      else if (isinf(v)) v = v > 0 ? DBL_MAX : -DBL_MAX;
-      full[k * n_u + j] = v;
-      c1[k + 1] = c1[k] + v;
-      c2[k + 1] = c2[k] + v * v;
+  for (k = 0; k < n; ++k) {
+    int all = 1;
+    for (j = 0; j < n_u; ++j) {
+      double *st = state + j * stride;
+      double v = u[k * n_u + j], d, nbk, mean_b, m2_b, tot_n, m2, var;
+      if (isfinite(v)) st[9] = v;
+      else v = st[9];
+      if (st[0] == 0.0) { st[1] = v; st[2] = 0.0; st[3] = 0.0; }
+      d = v - st[1];
+      st[2] += d;
+      st[3] += d * d;
+      st[0] += 1.0;
+      nbk = st[0];
+      mean_b = st[1] + st[2] / nbk;
+      m2_b = st[3] - st[2] * st[2] / nbk;
+      if (st[4] == 0.0) {
+        tot_n = nbk;
+        m2 = m2_b;
+      } else {
+        const double delta = mean_b - st[5];
+        tot_n = st[4] + nbk;
+        m2 = st[6] + m2_b + delta * delta * (st[4] * nbk / tot_n);
+      }
+      var = m2 / tot_n;
+      if (!(tot_n >= (double)min_n && var > limit2[j])) all = 0;
+      if (nbk == (double)L) {
+        /* the block is complete: into the ring (the oldest dropped), the ring recombined */
+        const int cap = nb - 1;
+        if (cap > 0) {
+          int head = (int)st[8], count = (int)st[7], i;
+          double *blk = st + EXC_HEAD + 3 * ((head + count) % cap);
+          if (count == cap) { blk = st + EXC_HEAD + 3 * head; head = (head + 1) % cap; }
+          else count += 1;
+          blk[0] = nbk; blk[1] = mean_b; blk[2] = m2_b;
+          st[7] = (double)count; st[8] = (double)head;
+          st[4] = 0.0; st[5] = 0.0; st[6] = 0.0;
+          for (i = 0; i < count; ++i) {
+            const double *b = st + EXC_HEAD + 3 * ((head + i) % cap);
+            if (st[4] == 0.0) { st[4] = b[0]; st[5] = b[1]; st[6] = b[2]; }
+            else {
+              const double na = st[4], tn = na + b[0], delta = b[1] - st[5];
+              st[5] = st[5] + delta * (b[0] / tn);
+              st[6] = st[6] + b[2] + delta * delta * (na * b[0] / tn);
+              st[4] = tn;
+            }
+          }
+        }
+        st[0] = 0.0;
+      }
     }
-    for (i = 0; i < n_k; ++i) {
-      const long b = pos[i] + 1, a = b - window > 0 ? b - window : 0;
-      const double n = (double)(b - a);
-      const double mean = (c1[b] - c1[a]) / n;
-      double var = (c2[b] - c2[a]) / n - mean * mean;
-      if (!(var > 0.0 || isnan(var))) var = 0.0;
-      if (!(sqrt(var) > limits[j])) ok[i] = 0;
-    }
+    if (all && k0 + k >= warm_n && *excited < LONG_MAX) *excited += 1;
+    while (ip < n_pos && pos[ip] == k) ok[ip++] = (unsigned char)all;
   }
-  free(c1);
-  free(c2);
-  return 0;
 }
