@@ -37,6 +37,8 @@ class DMatrix:
     uses: np.ndarray                       # (n_sensors, n_est) bool: estimator uses sensor
     active: np.ndarray | None = None       # (n_params * n_est,) bool: flags the bank raises
                                            # (None: all; see :func:`restrict`)
+    touches: np.ndarray | None = None      # (n_faults, n_est) bool: the fault's derived row
+                                           # raises a flag of that estimator (before restrict)
 
     @property
     def columns(self) -> list[str]:
@@ -88,7 +90,7 @@ def restrict(dm: DMatrix, active) -> DMatrix:
                          + ", ".join(f"{a} and {b}" for a, b in same)
                          + " raise the same flags: keep a flag that tells them apart")
     return DMatrix(dm.faults, dm.kinds, dm.estimators, dm.parameters, dm.flags, matrix, dm.uses,
-                   active.copy())
+                   active.copy(), dm.touches)
 
 
 def dmatrix_from_manifest(manifest: dict) -> DMatrix:
@@ -109,19 +111,27 @@ def dmatrix_from_manifest(manifest: dict) -> DMatrix:
     sensors = [f for f, k in zip(d["faults"], d["kinds"]) if k == "sensor"]
     uses = np.array([[s in e["sensors"] for e in bank] for s in sensors], dtype=bool).reshape(
         len(sensors), len(bank))
+    matrix = np.array(d["matrix"], dtype=int).reshape(len(d["faults"]), -1)
+    touches = matrix.reshape(len(d["faults"]), len(params), len(bank)).any(axis=1)
     return DMatrix(tuple(d["faults"]), tuple(d["kinds"]), tuple(e["name"] for e in bank),
                    tuple(p["name"] for p in params), tuple(p["flag"] for p in params),
-                   np.array(d["matrix"], dtype=int).reshape(len(d["faults"]), -1), uses)
+                   matrix, uses, None, touches)
 
 
-def isolate(dm: DMatrix, signature) -> str:
+def isolate(dm: DMatrix, signature, dead=None) -> str:
     """Diagnose one signature (flags in D-matrix column order) by the paper's logic.
+
+    ``dead`` (n_est,) bool, optional: estimators that are not live (diverged, or warming up
+    after a recovery).  A dead estimator is no evidence either way: its columns are unknown, and
+    the diagnosis rests on the live estimators' flags (:func:`isolate_live`).
 
     Returns a fault name, ``none`` (no flag) or ``unknown`` (no single fault explains it).
     """
     sig = np.asarray(signature, dtype=bool)
     if dm.active is not None:
         sig = sig & dm.active
+    if dead is not None and np.any(dead):
+        return isolate_live(dm, sig, dead)
     if not sig.any():
         return NONE
     n_e = len(dm.estimators)
@@ -146,6 +156,43 @@ def isolate(dm: DMatrix, signature) -> str:
     if len(exact) == 1:
         return exact[0]
     return _explaining(dm.faults, dm.matrix.astype(bool), candidates, sig)
+
+
+def live_columns(dm: DMatrix, dead) -> np.ndarray:
+    """(n_cols,) bool: the columns of the live estimators (column ``p * n_est + e``)."""
+    dead = np.asarray(dead, dtype=bool)
+    return ~np.tile(dead, len(dm.parameters))
+
+
+def isolate_live(dm: DMatrix, signature, dead) -> str:
+    """Isolation with dead estimators: the D-matrix restricted to the live estimators' columns.
+
+    A fault is a candidate when its row equals the signature on every live column and it
+    raises a flag of every dead estimator (a fault that leaves an estimator untouched cannot
+    have made it diverge).  The unique candidate, else ``unknown`` -- never ``none``: a dead
+    estimator is itself something no fault-free plant does.
+
+    Examples
+    --------
+    >>> from runtime.contract.loader import load_manifest
+    >>> dm = dmatrix_from_manifest(load_manifest("eha", verify=False))
+    >>> e2 = [False, True, False]                       # E2 diverged
+    >>> isolate_live(dm, [1, 0, 1, 1, 0, 1], e2)        # the pressure row on E1, E3
+    'unknown'
+    >>> isolate_live(dm, [1, 0, 1, 0, 0, 0], e2)        # flex seal: FS on every live estimator
+    'flex_seal'
+    """
+    sig = np.asarray(signature, dtype=bool)
+    if dm.active is not None:
+        sig = sig & dm.active
+    dead = np.asarray(dead, dtype=bool)
+    live = live_columns(dm, dead)
+    rows = dm.matrix.astype(bool)
+    touches = (dm.touches if dm.touches is not None
+               else rows.reshape(len(dm.faults), len(dm.parameters), -1).any(axis=1))
+    fits = [f for i, f in enumerate(dm.faults)
+            if np.array_equal(rows[i][live], sig[live]) and touches[i][dead].all()]
+    return fits[0] if len(fits) == 1 else UNKNOWN
 
 
 def _explaining(faults, rows, candidates, sig) -> str:

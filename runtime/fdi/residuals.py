@@ -136,12 +136,14 @@ def evaluate(dm: DMatrix, t: np.ndarray, estimates: np.ndarray, nominal: np.ndar
     estimates : (n_t, n_est, n_params) parameter estimates, SI
     nominal : (n_params,) nominal values, SI
     thresholds : (n_params,) or (n_params, n_est) relative thresholds (``inf``: no flag)
-    valid : (n_t, n_est) False where an estimator has diverged
-    enabled : (n_t,) optional, False where flags are suppressed (insufficient excitation)
+    valid : (n_t, n_est) False where an estimator is dead (diverged, or warming up after a
+        recovery): its flags read 0 and its columns are unknown to the isolation
+    enabled : (n_t,) optional, False where the inputs do not excite the plant: there the flags
+        hold their previous values (lost excitation neither raises nor clears a flag)
     flags : (n_t, n_params * n_est) bool, optional
         Flags already evaluated with persistence at every sample (the compiled loop's); they
         are only gated by ``valid`` and ``enabled`` here.  Without it the flags are evaluated
-        from the stored estimates with :func:`persist`.  Also taken as (n_t, n_est, n_params),
+        from the stored estimates with :func:`persist` (and gated the same way).  Also taken as (n_t, n_est, n_params),
         the layout the compiled loop returns (read in column order without a copy).
     compiled : bool
         Gate the given flags and find their changes in C (:func:`runtime.fdi.compiled.gate_flags`,
@@ -153,6 +155,8 @@ def evaluate(dm: DMatrix, t: np.ndarray, estimates: np.ndarray, nominal: np.ndar
     """
     n_t, n_e, n_p = estimates.shape
     memo = {} if memo is None else memo
+    valid = np.asarray(valid, dtype=bool)
+    all_live = bool(valid.all())
     if flags is not None and np.ndim(flags) == 3:
         if np.shape(flags) != (n_t, n_e, n_p):
             raise ValueError(f"flags: expected (n_t, n_est, n_params) = {(n_t, n_e, n_p)}, got "
@@ -164,39 +168,42 @@ def evaluate(dm: DMatrix, t: np.ndarray, estimates: np.ndarray, nominal: np.ndar
             flags, src = np.transpose(flags, (0, 2, 1)).reshape(n_t, -1), None
     else:
         src = None
-    if compiled and flags is not None and n_p * n_e <= 64:
+    est_of = np.tile(np.arange(n_e), n_p)
+    if flags is None:
+        raw = _raw(_residual(estimates, nominal), thresholds, valid, None, t, warmup_s)
+        n_on = max(1, int(round(persistence_s / dt)))
+        n_off = max(1, int(round(clear_s / dt)))
+        flags = np.zeros((n_t, n_p * n_e), dtype=bool)
+        for p in range(n_p):
+            for e in range(n_e):
+                flags[:, p * n_e + e] = persist(raw[:, p, e], n_on, n_off)
+    excited = None if enabled is None or np.all(enabled) else np.asarray(enabled, dtype=bool)
+    if compiled and n_p * n_e <= 64:
         # the compiled loop's flags, gated (and each row coded, so changes are one comparison)
         from .compiled import changes, gate_flags
-        est_of = np.tile(np.arange(n_e), n_p)
-        flags, code = gate_flags(flags, est_of, None if valid.all() else valid,
-                                 None if enabled is None or np.all(enabled) else enabled, src)
+        flags, code = gate_flags(flags, est_of, None if all_live else valid, excited, src)
         change = changes(code)
         any_flag = np.flatnonzero(code)
     else:
-        if flags is not None:
-            flags = np.asarray(flags, dtype=bool).copy()
-            flags &= np.tile(valid, (1, n_p))
-            if enabled is not None:
-                flags &= np.asarray(enabled, dtype=bool)[:, None]
-        else:
-            raw = _raw(_residual(estimates, nominal), thresholds, valid, enabled, t, warmup_s)
-            n_on = max(1, int(round(persistence_s / dt)))
-            n_off = max(1, int(round(clear_s / dt)))
-            flags = np.zeros((n_t, n_p * n_e), dtype=bool)
-            for p in range(n_p):
-                for e in range(n_e):
-                    flags[:, p * n_e + e] = persist(raw[:, p, e], n_on, n_off)
+        flags = gate_reference(np.asarray(flags, dtype=bool), est_of,
+                               None if all_live else valid, excited)
         change = np.flatnonzero(np.any(np.diff(flags.astype(np.int8), axis=0) != 0, axis=1)) + 1
         any_flag = np.flatnonzero(flags.any(axis=1))
-    # candidate diagnosis at each change of the signature
+    dead = None
+    if not all_live:          # the candidate also changes where an estimator dies or rejoins
+        dead = ~valid
+        live_change = np.flatnonzero(np.any(valid[1:] != valid[:-1], axis=1)) + 1
+        change = np.union1d(change, live_change).astype(np.int64)
+    # candidate diagnosis at each change of the signature (or of the live estimators)
     idx = np.concatenate([[0], change]) if n_t else np.array([], dtype=int)
     timeline, cand_at = [], []
     seen = memo.setdefault("isolate", {})
     for i in idx:
-        key = flags[i].tobytes()            # a signature seen before has the same candidate
-        c = seen.get(key)
+        d = None if dead is None or not dead[i].any() else dead[i]
+        key = flags[i].tobytes() if d is None else flags[i].tobytes() + b"|" + d.tobytes()
+        c = seen.get(key)                   # a signature seen before has the same candidate
         if c is None:
-            c = seen[key] = isolate(dm, flags[i])
+            c = seen[key] = isolate(dm, flags[i], d)
         if not timeline or timeline[-1][1] != c:
             timeline.append((float(t[i]), c))
             cand_at.append(int(i))
@@ -209,26 +216,43 @@ def evaluate(dm: DMatrix, t: np.ndarray, estimates: np.ndarray, nominal: np.ndar
     alarm = next((r for r in settled if r[2] not in (NONE, UNKNOWN)), None)
     first_alarm = alarm[2] if alarm else None
     first_alarm_at = float(t[alarm[0] + n_settle - 1]) if alarm else None
+    dead_end = n_t > 0 and dead is not None and bool(dead[-1].any())
     if settled:
         i0, i1, diagnosis = settled[-1]
         signature = flags[i1 - 1].astype(int)
         settled_at = float(t[i0]) if diagnosis not in (NONE, UNKNOWN) else None
     else:
-        diagnosis = isolate(dm, flags[-1]) if n_t else NONE
+        diagnosis = isolate(dm, flags[-1], dead[-1] if dead_end else None) if n_t else NONE
         signature = flags[-1].astype(int) if n_t else np.zeros(n_p * n_e, dtype=int)
         settled_at = None
     final_flags = flags[-1].astype(int) if n_t else np.zeros(n_p * n_e, dtype=int)
     invalid = [dm.estimators[e] for e in range(n_e) if not valid[:, e].all()]
-    if invalid and diagnosis in (NONE, UNKNOWN):
+    if dead_end and diagnosis == NONE:    # a dead estimator at the end is no "no fault"
         diagnosis = UNKNOWN
-    seq = sequence(dm, t, flags, n_settle, change, memo.setdefault("sequence", {}))
-    if invalid and seq["diagnosis"] in (NONE, UNKNOWN):
+    seq = sequence(dm, t, flags, n_settle, change, memo.setdefault("sequence", {}), dead)
+    if dead_end and seq["diagnosis"] == NONE:
         seq["diagnosis"] = UNKNOWN
     return Evaluation(t, flags, valid, timeline, diagnosis, settled_at,
                       first_alarm, first_alarm_at,
                       float(t[any_flag[0]]) if any_flag.size else None,
                       signature, final_flags, exact_match(dm, signature), invalid, seq,
                       (estimates, nominal, thresholds, enabled, warmup_s))
+
+
+def gate_reference(flags: np.ndarray, est_of, valid: np.ndarray | None,
+                   enabled: np.ndarray | None) -> np.ndarray:
+    """:func:`runtime.fdi.compiled.gate_flags` with numpy (the reference): 0 where the column's
+    estimator is not live, the flag where the sample is excited, else the previous gated value
+    (held; 0 before the first)."""
+    n_t, n_c = flags.shape
+    dead = (np.zeros((n_t, n_c), dtype=bool) if valid is None
+            else ~np.asarray(valid, dtype=bool)[:, np.asarray(est_of)])
+    exc = (np.ones(n_t, dtype=bool) if enabled is None else np.asarray(enabled, dtype=bool))
+    reset = dead | exc[:, None]
+    value = flags & ~dead
+    rows = np.where(reset, np.arange(n_t)[:, None], -1)
+    last = np.maximum.accumulate(rows, axis=0)
+    return np.where(last >= 0, value[np.maximum(last, 0), np.arange(n_c)[None, :]], False)
 
 
 def evidence(n_samples: int, period: float, t_first: float, warmup_s: float,

@@ -15,6 +15,12 @@ The rule here, evaluated causally along the history:
 4. When no single fault explains the flags outside X, the candidate is what the single-fault
    logic says of the whole signature (so this rule departs from it only where it positively
    isolates a second fault).
+5. A candidate of several faults whose rows together raise exactly the flags another set of
+   faults (as many or fewer) would raise is ``unknown``: the flags cannot say which set it is
+   (eha: flex seal + bulk modulus and LVDT + pressure transducer both raise every flag).
+6. While an estimator is dead (diverged, or warming up after a recovery) the candidate is the
+   single-fault isolation on the live estimators (:func:`runtime.fdi.diagnosis.isolate_live`);
+   ``unknown`` never clears the established faults.
 
 What the D-matrix cannot tell apart this way is derived by :func:`overlap_table` (documented in
 docs/failure-behaviour.md): a fault whose row lies inside the rows already active raises no new
@@ -35,8 +41,45 @@ def label(faults) -> str:
     return JOIN.join(faults) if faults else NONE
 
 
-def candidate(dm: DMatrix, signature, active: tuple[str, ...]) -> tuple[str, tuple[str, ...]]:
-    """The candidate of one signature given the faults established before it.
+def ambiguous(dm: DMatrix, faults) -> tuple[str, ...] | None:
+    """Another set of faults, no larger than ``faults``, whose rows raise exactly the flags
+    ``faults``' rows raise together; None when there is none (the set is isolable).
+
+    Examples
+    --------
+    >>> from runtime.contract.loader import load_manifest
+    >>> from runtime.fdi.diagnosis import dmatrix_from_manifest
+    >>> dm = dmatrix_from_manifest(load_manifest("eha", verify=False))
+    >>> ambiguous(dm, ("flex_seal", "bulk_modulus")), ambiguous(dm, ("flex_seal", "pressure"))
+    (('lvdt', 'pressure'), None)
+    """
+    key = (dm.matrix.tobytes(), dm.matrix.shape, tuple(sorted(faults)))
+    if key not in _AMBIGUOUS:
+        _AMBIGUOUS[key] = _ambiguous(dm, tuple(faults))
+    return _AMBIGUOUS[key]
+
+
+_AMBIGUOUS: dict = {}
+
+
+def _ambiguous(dm: DMatrix, faults: tuple[str, ...]) -> tuple[str, ...] | None:
+    from itertools import combinations
+    rows = dm.matrix.astype(bool)
+    union = np.logical_or.reduce([rows[dm.faults.index(f)] for f in faults])
+    mine = set(faults)
+    for size in range(1, len(faults) + 1):
+        for other in combinations(range(len(dm.faults)), size):
+            names = tuple(dm.faults[i] for i in other)
+            if set(names) != mine and np.array_equal(
+                    np.logical_or.reduce([rows[i] for i in other]), union):
+                return names
+    return None
+
+
+def candidate(dm: DMatrix, signature, active: tuple[str, ...],
+              dead=None) -> tuple[str, tuple[str, ...]]:
+    """The candidate of one signature given the faults established before it (and the dead
+    estimators, ``dead`` (n_est,) bool, optional).
 
     Returns
     -------
@@ -46,6 +89,9 @@ def candidate(dm: DMatrix, signature, active: tuple[str, ...]) -> tuple[str, tup
         The faults it names (empty for ``none``/``unknown``).
     """
     sig = np.asarray(signature, dtype=bool)
+    if dead is not None and np.any(dead):
+        c = isolate(dm, sig, dead)
+        return c, (() if c in (NONE, UNKNOWN) else (c,))
     if not sig.any():
         return NONE, ()
     rows = dm.matrix.astype(bool)
@@ -59,13 +105,17 @@ def candidate(dm: DMatrix, signature, active: tuple[str, ...]) -> tuple[str, tup
                 and (rows[i] & ~explained).any()
                 and np.array_equal(rows[i] & ~explained, new)]
         if len(fits) == 1:
-            return label(held + (fits[0],)), held + (fits[0],)
+            both = held + (fits[0],)
+            if ambiguous(dm, both) is not None:
+                return UNKNOWN, ()
+            return label(both), both
     c = isolate(dm, sig)
     return c, (() if c in (NONE, UNKNOWN) else (c,))
 
 
 def sequence(dm: DMatrix, t: np.ndarray, flags: np.ndarray, n_settle: int,
-             change: np.ndarray | None = None, memo: dict | None = None) -> dict:
+             change: np.ndarray | None = None, memo: dict | None = None,
+             dead: np.ndarray | None = None) -> dict:
     """The settled diagnoses of a flag history in order, by the rule of the module docstring.
 
     Parameters
@@ -80,8 +130,10 @@ def sequence(dm: DMatrix, t: np.ndarray, flags: np.ndarray, n_settle: int,
     change : (n_changes,) int ndarray, optional
         The rows at which the flags differ from the previous row (computed when not given).
     memo : dict, optional
-        (signature, established faults) -> candidate, shared between calls with the same ``dm``
-        (the candidate is a function of those only).
+        (signature, established faults, dead estimators) -> candidate, shared between calls
+        with the same ``dm`` (the candidate is a function of those only).
+    dead : (n_t, n_est) bool ndarray, optional
+        Estimators that are not live at each row (``change`` must then hold their changes too).
 
     Returns
     -------
@@ -131,10 +183,11 @@ def sequence(dm: DMatrix, t: np.ndarray, flags: np.ndarray, n_settle: int,
     for i in starts:
         if run is not None and not run[3] and i - run[0] >= n_settle:
             commit(run)
-        key = (flags[i].tobytes(), state)
+        d = None if dead is None else dead[i]
+        key = (flags[i].tobytes(), state, None if d is None or not d.any() else d.tobytes())
         hit = seen.get(key)
         if hit is None:
-            hit = seen[key] = candidate(dm, flags[i], state)
+            hit = seen[key] = candidate(dm, flags[i], state, d)
         text, faults = hit
         if run is None or text != run[1]:
             run = [int(i), text, faults, False]

@@ -239,9 +239,21 @@ def test_settle_reproduces_the_papers_evaluation(manifest, seed):
     t = np.arange(n) * 1e-3
     ev = evaluate(dm, t, est, np.array([1.0, 1.0]), np.array([0.2, 0.35]), valid, 0.005, 0.005,
                   0.02, 1e-3, 0.01)
-    v = settle(t, ev.flags, lambda row: isolate(dm, row), 20, bool((~valid).any()))
-    assert (v["diagnosis"], v["settled_at"], v["alarm"], v["alarm_at"], v["first_flag_at"]) == \
-        (ev.diagnosis, ev.settled_at, ev.first_alarm, ev.first_alarm_at, ev.first_flag_at)
+    if valid.all():
+        v = settle(t, ev.flags, lambda row: isolate(dm, row), 20, False)
+        assert (v["diagnosis"], v["settled_at"], v["alarm"], v["alarm_at"],
+                v["first_flag_at"]) == (ev.diagnosis, ev.settled_at, ev.first_alarm,
+                                        ev.first_alarm_at, ev.first_flag_at)
+    else:
+        # a dead estimator is no evidence: from 400 on the study isolates on E1 and E3 only
+        # (runtime.fdi.diagnosis.isolate_live), which never says none; the settled stretches
+        # before it are the paper's logic
+        dead = ~valid[-1]
+        assert ev.diagnosis != "none"
+        assert ev.diagnosis == isolate(dm, ev.flags[-1], dead) or ev.settled_at is None \
+            or ev.settled_at < t[400]
+        v = settle(t[:400], ev.flags[:400], lambda row: isolate(dm, row), 20, False)
+        assert v["first_flag_at"] == ev.first_flag_at or ev.first_flag_at >= t[400]
 
 
 # -- threshold design ----------------------------------------------------------------------------

@@ -17,7 +17,7 @@ from runtime.contract.loader import load_manifest
 from runtime.engine.bank import Bank
 from runtime.fdi.diagnosis import dmatrix_from_manifest
 from runtime.fdi.residuals import evaluate
-from runtime.fdi.sequence import overlap_markdown, overlap_table, sequence
+from runtime.fdi.sequence import ambiguous, overlap_markdown, overlap_table, sequence
 from runtime.io.scenario import parse_scenario
 from runtime.io.tomlio import read_toml
 from runtime.studies.study import run_study
@@ -107,14 +107,23 @@ def test_sequence_on_table2_rows(dm, table2):
 @pytest.mark.parametrize("then", ["lvdt", "pressure", "flex_seal", "bulk_modulus"])
 def test_every_second_fault_is_isolated_after_a_settled_first(dm, table2, first, then):
     """In the eha D-matrix every fault adds flags to every other one's row, and those flags
-    name it uniquely: each ordered pair is reported in order (the overlap table says so)."""
+    name it uniquely: each ordered pair is reported in order (the overlap table says so) --
+    except where the two rows together are also the rows of another pair (LVDT + pressure and
+    flex seal + bulk modulus both raise every flag): there the second reads ``unknown`` and the
+    first stays established, never a guess."""
     if first == then:
         return
     t = np.arange(600) * 1e-3
     fl = history(dm, [(table2[first], 100, 600), (table2[then], 300, 600)], 600)
     s = sequence(dm, t, fl, 20)
-    assert [d["fault"] for d in s["diagnoses"]] == [first, then]
-    assert s["diagnosis"] == f"{first}+{then}"
+    if {first, then} in ({"lvdt", "pressure"}, {"flex_seal", "bulk_modulus"}):
+        assert ambiguous(dm, (first, then)) is not None
+        assert [d["fault"] for d in s["diagnoses"]] == [first]
+        assert s["diagnosis"] == "unknown"
+    else:
+        assert ambiguous(dm, (first, then)) is None
+        assert [d["fault"] for d in s["diagnoses"]] == [first, then]
+        assert s["diagnosis"] == f"{first}+{then}"
     row = next(r for r in overlap_table(dm) if r["first"] == first and r["then"] == then)
     assert row["after"] == s["diagnosis"]
 
