@@ -33,7 +33,6 @@ from .columns import resolve_columns
 PERIOD_TOLERANCE = 1e-3   # relative deviation of the recording's period from a multiple of T
 JITTER_TOLERANCE = 0.01   # a time stamp may lie this fraction of the period off its grid point
 MAX_RATIO = 100           # slowest accepted sampling: 100 T (1 kHz at T = 10 us); see the docs
-MAX_MAGNITUDE = 1e12      # no SI signal of an actuator (A, m, Pa) comes near this
 
 
 @functools.lru_cache(maxsize=1)
@@ -148,8 +147,9 @@ def read_recording(path: str | Path, signals, T: float, column_map: dict | None 
     max_gap_s : a gap in the time stamps up to this long is filled with missing samples; a
         longer one is refused (None: any gap is refused)
 
-    NaN (or an empty field) marks a missing sample of a measurement; time and inputs must be
-    complete.
+    NaN (or an empty field) marks a missing sample.  Values are read as they are: an infinite
+    or absurd value is what a failing sensor writes, and the diagnosis takes it as a missing
+    sample (:func:`runtime.fdi.health.sanitize`, by the channel's declared range).
 
     Raises
     ------
@@ -157,7 +157,7 @@ def read_recording(path: str | Path, signals, T: float, column_map: dict | None 
         Naming the file and the line: unreadable, missing columns, text, non-finite or
         non-increasing time, a period that is not an integer multiple of T (or slower than
         ``MAX_RATIO * T``), jitter above ``JITTER_TOLERANCE`` of the period, a gap longer than
-        ``max_gap_s``, an implausible value.
+        ``max_gap_s``.
     """
     path = Path(path)
     units = dict(signals) if isinstance(signals, dict) else {s: None for s in signals}
@@ -194,7 +194,6 @@ def read_recording(path: str | Path, signals, T: float, column_map: dict | None 
     t = values[:, header.index(spec["t"].column)] * spec["t"].factor
     data = values[:, [header.index(spec[s].column) for s in names]] * np.array(
         [spec[s].factor for s in names])
-    _check_values(path, data, names, spec)
     grid, period, ratio, jitter = _sample_grid(path, t, T)
     gaps, t_grid, data = _fill_gaps(path, grid, t, data, period, max_gap_s)
     used = set(need)
@@ -292,17 +291,6 @@ def _fill_gaps(path, idx, t, data, period, max_gap_s):
     full = np.full((n, data.shape[1]), np.nan)
     full[idx] = data
     return tuple(gaps), t[0] + np.arange(n) * period, full
-
-
-def _check_values(path, data, names, spec):
-    with np.errstate(invalid="ignore"):
-        bad = np.isinf(data) | (np.abs(data) > MAX_MAGNITUDE)
-    if bad.any():
-        i, j = (int(v[0]) for v in np.nonzero(bad))
-        c = spec[names[j]]
-        raise RecordingError(f"{path}, line {i + 2}, column {c.column}: value {_g(data[i, j])} is "
-                             f"not a plausible SI value (|v| > {MAX_MAGNITUDE:g} or infinite); a "
-                             "missing sample is written as NaN or left empty")
 
 
 def to_model_rate(u: np.ndarray, y: np.ndarray, ratio: int, u_hold: np.ndarray,

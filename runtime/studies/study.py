@@ -21,7 +21,8 @@ from ..io.atomic import staged_directory, write_json
 from ..engine.bank import Bank
 from ..io.config import BankConfig
 from ..errors import ConfigError, ScenarioError
-from ..fdi.health import DropoutTracker, ExcitationMonitor, innovation_consistency
+from ..fdi.health import (DropoutTracker, ExcitationMonitor, StuckTracker, dropout_samples,
+                          innovation_consistency, sanitize)
 from ..io.plant import plant_record, plant_vector
 from ..io.recording import RecordingWriter, read_recording, to_model_rate
 from ..fdi.diagnosis import NONE, UNKNOWN
@@ -58,6 +59,9 @@ class StudyData:
     # CPU time (s) in the truth's and the bank's compiled loops, ``truth`` and ``bank``, each on
     # the thread that ran that stage (each ``run`` call with its thin wrapper); None: recorded
     stage_cpu_s: dict | None = None
+    stuck: StuckTracker | None = None
+    rejected: np.ndarray | None = None    # (n_channels,) bad values (infinite, out of range)
+                                          # taken as missing samples
 
 
 def _decimation(n: int) -> int:
@@ -115,7 +119,48 @@ def _cached_parameter_columns(bank: Bank) -> tuple[list[int], np.ndarray, list[s
 def excitation_monitor(bank: Bank) -> ExcitationMonitor:
     rc = bank.config.residuals
     limits = [rc.excitation_factor * q.get("noise_std", 0.0) for q in bank.manifest["inputs"]]
-    return ExcitationMonitor(limits, round(rc.excitation_window_s / bank.T))
+    return ExcitationMonitor(limits, round(rc.excitation_window_s / bank.T),
+                             round(rc.warmup_s / bank.T))
+
+
+def channel_ranges(bank: Bank) -> tuple[np.ndarray, np.ndarray]:
+    """The declared plausible range of every channel (inputs, then measurements), SI;
+    ``-inf``/``inf`` where the model declares none (:func:`runtime.fdi.health.sanitize`)."""
+    def make():
+        chans = bank.manifest["inputs"] + bank.manifest["measurements"]
+        rng = [c.get("range") or (None, None) for c in chans]
+        lo = np.array([-np.inf if r[0] is None else float(r[0]) for r in rng])
+        hi = np.array([np.inf if r[1] is None else float(r[1]) for r in rng])
+        lo.setflags(write=False)
+        hi.setflags(write=False)
+        return lo, hi
+    return bank.cached("channel_ranges", make)
+
+
+def stuck_tracker(bank: Bank, period: float) -> StuckTracker:
+    """Channels frozen at one value longer than the dropout time (recorded samples)."""
+    return StuckTracker(bank.input_names + bank.measurement_names,
+                        dropout_samples(bank.config.residuals.dropout_s, period))
+
+
+def live_mask(bank: Bank, estimates: np.ndarray, k: np.ndarray) -> np.ndarray:
+    """(n_t, n_est) bool: the estimators that are live at the stored samples ``k``.
+
+    An estimator is dead while it has diverged (the bank stores its estimates as NaN) and
+    while it warms up again after a recovery (the bank re-initialised it: its flags cannot rise
+    for the warm-up, as after the start).
+    """
+    valid = np.isfinite(estimates[:, :, 0]) if estimates.size else np.ones(
+        (len(k), len(bank.names)), dtype=bool)
+    if valid.all() or len(k) < 2:
+        return valid
+    warm = int(round(bank.config.residuals.warmup_s / bank.T))
+    live = valid.copy()
+    for e in range(valid.shape[1]):
+        back = np.flatnonzero(valid[1:, e] & ~valid[:-1, e]) + 1     # rows of re-initialisation
+        for r in back:
+            live[(k >= k[r]) & (k < k[r] + warm), e] = False
+    return live
 
 
 def evaluate_bank(bank: Bank, t: np.ndarray, estimates: np.ndarray, status, diverged_k,
@@ -124,10 +169,7 @@ def evaluate_bank(bank: Bank, t: np.ndarray, estimates: np.ndarray, status, dive
     idx, nominal, _ = _cached_parameter_columns(bank)
     rc = bank.config.residuals
     thresholds = bank.threshold_matrix()            # (n_params, n_est)
-    valid = np.ones((len(t), len(bank.names)), dtype=bool)
-    for e, s in enumerate(status):
-        if s:
-            valid[k >= diverged_k[e], e] = False
+    valid = live_mask(bank, estimates, k)
     # the parameter columns as a view where they are contiguous (the residuals are computed from
     # them only when read)
     cols = (slice(idx[0], idx[-1] + 1) if idx and idx == list(range(idx[0], idx[-1] + 1))
@@ -164,7 +206,11 @@ def simulate(scenario: Scenario, bank: Bank, truth: Truth, recording_path: Path 
     est, nis, tru, ks, fl = [], [], [], [], []
     fset = bank.flag_settings()
     drop = DropoutTracker(bank.input_names + bank.measurement_names, T)
+    stuck = stuck_tracker(bank, T)
     exc, excited = excitation_monitor(bank), []
+    lo, hi = channel_ranges(bank)
+    n_u = len(bank.input_names)
+    rejected = np.zeros(len(lo), dtype=np.int64)
     writer = (RecordingWriter(recording_path, bank.input_names + bank.measurement_names, T)
               if recording_path is not None else None)
     # Multi-chunk runs simulate the truth on a second thread, PIPELINE_CHUNK samples ahead of the
@@ -185,10 +231,16 @@ def simulate(scenario: Scenario, bank: Bank, truth: Truth, recording_path: Path 
         # inputs and measurements by name: sensor columns, or the truth's known reference
         u = truth.signals(bank.input_names, rec, a, command)
         y = truth.signals(bank.measurement_names, rec, a, command)
-        drop.update(u, y)
-        excited.append(exc.update(u, np.arange(a + (-a) % d, a + m, d)))
-        if writer is not None:
+        if writer is not None:                        # what the sensors read
             writer.write(np.column_stack([u, y]))
+        # one rule for a bad sample: not finite or outside its declared range is missing
+        u, bad_u = sanitize(u, lo[:n_u], hi[:n_u])
+        y, bad_y = sanitize(y, lo[n_u:], hi[n_u:])
+        rejected[:n_u] += bad_u
+        rejected[n_u:] += bad_y
+        drop.update(u, y)
+        stuck.update(u, y)
+        excited.append(exc.update(u, np.arange(a + (-a) % d, a + m, d)))
         return u, y, tr
 
     stage = {"truth": 0.0, "bank": 0.0}       # each on the thread that runs it
@@ -220,7 +272,7 @@ def simulate(scenario: Scenario, bank: Bank, truth: Truth, recording_path: Path 
                        _join(excited), _join(fl) if fset is not None else None)
     return StudyData(t, estimates, _join(nis), _join(tru), truth.outputs, ev,
                      run.status, run.diverged_k, run.missing, d, n, drop, exc,
-                     plant_record(scenario.plant, truth.manifest, p), stage)
+                     plant_record(scenario.plant, truth.manifest, p), stage, stuck, rejected)
 
 
 def _chunk_starts(n: int, size: int, edge: int) -> list[int]:
@@ -255,7 +307,10 @@ def replay(bank: Bank, t: np.ndarray, data: np.ndarray, ratio: int = 1) -> Study
     est, nis, ks, fl = [], [], [], []
     fset = bank.flag_settings()
     drop = DropoutTracker(bank.input_names + bank.measurement_names, bank.T * ratio)
+    stuck = stuck_tracker(bank, bank.T * ratio)
     exc, excited = excitation_monitor(bank), []
+    lo, hi = channel_ranges(bank)
+    data, rejected = sanitize(data, lo, hi)    # a bad value is a missing sample
     rows = max(1, CHUNK // ratio)
     u_hold = np.full(n_u, np.nan)
     for a in range(0, n_rec, rows):
@@ -265,6 +320,7 @@ def replay(bank: Bank, t: np.ndarray, data: np.ndarray, ratio: int = 1) -> Study
         run = bank.run(u, y, state=state, decimate=d, keep_P=False, flags=fset, keep_nu=False)
         fl.append(run.flags)
         drop.update(data[a:b])
+        stuck.update(data[a:b])
         excited.append(exc.update(u, run.k))
         est.append(run.x)
         nis.append(run.nis)
@@ -277,7 +333,7 @@ def replay(bank: Bank, t: np.ndarray, data: np.ndarray, ratio: int = 1) -> Study
     missing = run.missing if ratio == 1 else _recorded_missing(bank, data[:, n_u:], ratio, n,
                                                                 run.status, run.diverged_k)
     return StudyData(ts, estimates, np.concatenate(nis), None, [], ev, run.status, run.diverged_k,
-                     missing, d, n, drop, exc)
+                     missing, d, n, drop, exc, None, None, stuck, rejected)
 
 
 def _recorded_missing(bank: Bank, y: np.ndarray, ratio: int, n: int, status,
@@ -312,17 +368,21 @@ def _display(manifest_entry: dict, value: float) -> float:
 
 def verdict(bank: Bank, data: StudyData, fault_start: float | None = None
             ) -> tuple[str, str, dict, list[dict]]:
-    """The final diagnosis with its reason, the dropout report and the innovation consistency.
+    """The final diagnosis with its reason, the sensor channels' report and the innovation
+    consistency (docs/failure-behaviour.md; the exported C's ``verdict`` is the same rule).
 
-    A measurement missing for longer than ``dropout_s`` is reported as a fault of its sensor
-    (it is not left to the parameter flags, which a long dropout leaves untouched); a
-    numerically diverged estimator makes the diagnosis ``unknown`` unless a dropout explains it;
-    ``none`` from too little data (:func:`runtime.fdi.residuals.evidence`) is ``unknown``.
+    In order: a sensor whose measurement dropped out longer than ``dropout_s`` is the
+    diagnosis (two or more: ``unknown``); else what the flags say holds at the end (faults in
+    sequence, :func:`flag_diagnosis`; with an estimator dead, on the live ones only); where
+    they say ``unknown``, sensors frozen at one value whose D-matrix rows together raise
+    exactly the flags are named; ``none`` with too little data or too little excitation after
+    the warm-up is ``unknown`` (no evidence is not "no fault"); a verdict reached while the
+    inputs no longer excite the plant is held (``excitation.held``).
     """
     rc = bank.config.residuals
     ev = data.evaluation
     t0 = float(data.t[0]) if len(data.t) else 0.0
-    drops = data.dropouts.report(rc.dropout_s, t0) if data.dropouts else {}
+    drops = channel_report(bank, data)
     sensors = {m["name"]: m.get("sensor") or m["name"]
                for m in bank.manifest["inputs"] + bank.manifest["measurements"]}
     dropped = sorted({sensors[c] for c, r in drops.items() if r["dropout"]})
@@ -330,25 +390,141 @@ def verdict(bank: Bank, data: StudyData, fault_start: float | None = None
     consistency = innovation_consistency(data.t, data.nis, n_meas, rc.nis_window_s,
                                          rc.nis_factor, rc.nis_duration_s)
     if len(dropped) == 1:
-        return dropped[0], f"dropout of {dropped[0]} longer than {rc.dropout_s} s", drops, consistency
+        why = f"dropout of {dropped[0]} longer than {rc.dropout_s} s"
+        extra = _unexplained_by(bank, data.evaluation, dropped[0])
+        if extra:
+            return UNKNOWN, (why + f", but {extra} are up too, which a lost {dropped[0]} does "
+                             "not raise: the other channels are not trustworthy either (swapped "
+                             "or mislabelled channels, or a second fault)"), drops, consistency
+        return dropped[0], why, drops, consistency
     if len(dropped) > 1:
         return "unknown", f"dropouts of {', '.join(dropped)}", drops, consistency
+    diagnosis, reason = _flag_verdict(bank, data, fault_start, drops, sensors)
+    held = held_since(bank, data)
+    if held is not None:
+        reason += (f"; held: the inputs have not excited the plant since {held:.4f} s, so the "
+                   "flags cannot be reassessed (they keep their last values)")
+    return diagnosis, reason, drops, consistency
+
+
+def _flag_verdict(bank: Bank, data: StudyData, fault_start, drops: dict,
+                  sensors: dict) -> tuple[str, str]:
+    ev = data.evaluation
     flagged = flag_diagnosis(ev)
+    dead = [bank.names[e] for e in range(len(bank.names))
+            if len(ev.valid) and not ev.valid[-1, e]]
+    if flagged == UNKNOWN:
+        named = _stuck_explains(bank, ev, drops, sensors)
+        if named is not None:
+            frozen = ", ".join(f"{c} at {drops[c]['stuck_value']:g} since "
+                               f"{drops[c]['stuck_since_s']:.4f} s" for c in named[1])
+            return named[0], (f"the flags raise the rows of {named[0]} together, and those "
+                              f"sensors read one value for longer than the dropout time: "
+                              f"{frozen}")
+    if dead:
+        why = (f"estimator(s) {', '.join(dead)} not live at the end (diverged, or warming up "
+               "after a recovery): their flags are no evidence; isolated on the live "
+               "estimators' flags")
+        if flagged == UNKNOWN:
+            why += ", which no single fault explains together with the divergence"
+        return flagged, why
     if ev.invalid_estimators:
-        return flagged, f"estimator(s) {', '.join(ev.invalid_estimators)} diverged: their " \
-            "flags are invalid", drops, consistency
+        why = (f"estimator(s) {', '.join(ev.invalid_estimators)} diverged and recovered; "
+               "flags")
+    else:
+        why = "flags"
+    if flagged == UNKNOWN:
+        amb = _ambiguity(bank, ev)
+        if amb:
+            return UNKNOWN, why + f": {amb}"
     enough = data_evidence(bank, data, fault_start)
     if flagged == NONE and not enough["sufficient"]:         # no evidence is not "no fault"
-        return UNKNOWN, f"too little data: {enough['reason']}", drops, consistency
+        return UNKNOWN, f"too little data: {enough['reason']}"
+    if flagged == NONE and not enough["excited"]:
+        return UNKNOWN, f"not excited: {enough['excitation_reason']}"
     seq = ev.sequence or {}
     if len(seq.get("holding", [])) > 1:
         steps = "; ".join(f"{d['fault']} from {d['start_s']:.4f} s (isolated on "
                           + ("its signature" if d["isolated_on"] == "signature" else
                              f"the flags {'+'.join(d['isolated_on'])} does not explain")
                           + ")" for d in seq["diagnoses"] if d["fault"] in seq["holding"])
-        return flagged, f"flags: faults in sequence, all holding at the end: {steps}", drops, \
-            consistency
-    return flagged, "flags", drops, consistency
+        return flagged, f"flags: faults in sequence, all holding at the end: {steps}"
+    return flagged, why
+
+
+def _unexplained_by(bank: Bank, ev: Evaluation, sensor: str) -> str:
+    """The final flags (of live estimators) that ``sensor``'s D-matrix row does not raise, as
+    text ('' when its row explains them all, or the sensor has no row)."""
+    from ..fdi.diagnosis import live_columns
+    dm = bank.dmatrix()
+    if sensor not in dm.faults or not len(ev.valid):
+        return ""
+    live = live_columns(dm, ~ev.valid[-1])
+    extra = ev.final_flags.astype(bool) & ~dm.row(sensor).astype(bool) & live
+    return ", ".join(c for c, x in zip(dm.columns, extra) if x)
+
+
+def _stuck_explains(bank: Bank, ev: Evaluation, drops: dict, sensors: dict):
+    """(label, channels) of the sensors frozen at the end whose D-matrix rows together raise
+    exactly the final flags (on the live estimators); None when there are none."""
+    from ..fdi.diagnosis import live_columns
+    from ..fdi.sequence import label
+    dm = bank.dmatrix()
+    frozen = [c for c, r in drops.items() if r.get("stuck")]
+    names = [f for f in dm.faults if any(sensors[c] == f for c in frozen)]
+    if not names or not len(ev.valid):
+        return None
+    rows = dm.matrix.astype(bool)
+    union = np.logical_or.reduce([rows[dm.faults.index(f)] for f in names])
+    live = live_columns(dm, ~ev.valid[-1])
+    if not np.array_equal(union[live], ev.final_flags.astype(bool)[live]):
+        return None
+    return label(names), [c for c in frozen if sensors[c] in names]
+
+
+def _ambiguity(bank: Bank, ev: Evaluation) -> str | None:
+    """Why the final flags are ``unknown`` when they are the rows of two sets of faults."""
+    from ..fdi.sequence import ambiguous
+    dm = bank.dmatrix()
+    rows = dm.matrix.astype(bool)
+    sig = ev.final_flags.astype(bool)
+    from itertools import combinations
+    for size in (2, 3):
+        for combo in combinations(dm.faults, size):
+            union = np.logical_or.reduce([rows[dm.faults.index(f)] for f in combo])
+            if np.array_equal(union, sig):
+                other = ambiguous(dm, combo)
+                if other is not None:
+                    return (f"{dm.format_row(sig.astype(int))} is raised by "
+                            f"{'+'.join(combo)} and by {'+'.join(other)} alike")
+    return None
+
+
+def held_since(bank: Bank, data: StudyData) -> float | None:
+    """When the inputs stopped exciting the plant, if they do not at the end (else None)."""
+    exc = data.excitation
+    if exc is None or exc.last or exc.unexcited_since is None:
+        return None
+    t0 = float(data.t[0]) if len(data.t) else 0.0
+    return t0 + exc.unexcited_since * bank.T
+
+
+def channel_report(bank: Bank, data: StudyData) -> dict:
+    """Per channel: missing samples, the longest gap and dropout (``DropoutTracker``), the
+    values rejected as bad (infinite or outside the declared range) and whether it is frozen
+    at one value at the end (``StuckTracker``)."""
+    rc = bank.config.residuals
+    t0 = float(data.t[0]) if len(data.t) else 0.0
+    out = data.dropouts.report(rc.dropout_s, t0) if data.dropouts else {}
+    stuck = data.stuck.report(data.dropouts.T if data.dropouts else bank.T, t0) \
+        if data.stuck else {}
+    lo, hi = channel_ranges(bank)
+    for j, (name, r) in enumerate(out.items()):
+        r["rejected_samples"] = int(data.rejected[j]) if data.rejected is not None else 0
+        r["range"] = [None if not np.isfinite(lo[j]) else float(lo[j]),
+                      None if not np.isfinite(hi[j]) else float(hi[j])]
+        r.update(stuck.get(name, {"stuck": False, "stuck_value": None, "stuck_since_s": None}))
+    return out
 
 
 def _diagnoses(scenario: Scenario | None, ev: Evaluation,
@@ -380,11 +556,24 @@ def flag_diagnosis(ev: Evaluation) -> str:
 
 
 def data_evidence(bank: Bank, data: StudyData, fault_start: float | None = None) -> dict:
-    """:func:`runtime.fdi.residuals.evidence` of one run with the bank's residual settings."""
+    """:func:`runtime.fdi.residuals.evidence` of one run with the bank's residual settings,
+    and whether the inputs excited the plant long enough after the warm-up for a flag to rise
+    and a diagnosis to settle (``excited``, ``excited_samples``, ``needed_excited_samples``,
+    ``excitation_reason``)."""
     rc = bank.config.residuals
     t0 = float(data.t[0]) if len(data.t) else 0.0
-    return evidence(data.n_samples, bank.T, t0, rc.warmup_s, rc.persistence_s, rc.settle_s,
-                    fault_start)
+    out = evidence(data.n_samples, bank.T, t0, rc.warmup_s, rc.persistence_s, rc.settle_s,
+                   fault_start)
+    need = max(1, round(rc.persistence_s / bank.T)) + max(1, int(round(rc.settle_s / bank.T)))
+    got = data.excitation.excited_after_warmup if data.excitation else need
+    out.update(excited=bool(got >= need), excited_samples=int(got),
+               needed_excited_samples=int(need),
+               excitation_reason=None if got >= need else (
+                   f"the inputs excited the plant for {got} samples ({got * bank.T:g} s) after "
+                   f"the warm-up; a flag needs persistence + settling = {need} samples "
+                   f"({need * bank.T:g} s) of excitation to rise and settle: move the actuator "
+                   "(a step or a sine) and record again"))
+    return out
 
 
 def result_dict(scenario: Scenario | None, bank: Bank, data: StudyData,
@@ -451,6 +640,9 @@ def result_dict(scenario: Scenario | None, bank: Bank, data: StudyData,
                               "diverged": bool(data.status[ei]),
                               "diverged_at_s": float(data.diverged_k[ei] * bank.T) if data.status[ei] else None,
                               "reason": _status_text(int(data.status[ei]), bank.manifest),
+                              "live_at_end": bool(ev.valid[-1, ei]) if len(ev.valid) else True,
+                              "ever_diverged": e in ev.invalid_estimators,
+                              "recoveries": _recoveries(data, ei),
                               "missing_samples": {m: int(data.missing[ei, j])
                                                   for j, m in enumerate(bank.measurement_names)}}
                           for ei, e in enumerate(bank.names)},
@@ -458,7 +650,12 @@ def result_dict(scenario: Scenario | None, bank: Bank, data: StudyData,
         "sensor_channels": drops,
         "excitation": {"unexcited_fraction": data.excitation.fraction_unexcited()
                        if data.excitation else None,
-                       "note": "flags are suppressed where the inputs do not excite the plant"},
+                       "held": held_since(bank, data) is not None,
+                       "held_since_s": held_since(bank, data),
+                       "excited_samples_after_warmup": data.excitation.excited_after_warmup
+                       if data.excitation else None,
+                       "note": "flags keep their values where the inputs do not excite the "
+                               "plant"},
         "innovations": {e: consistency[i] for i, e in enumerate(bank.names)},
         "plant": data.plant,
         "recording": recording,
@@ -480,6 +677,13 @@ def result_dict(scenario: Scenario | None, bank: Bank, data: StudyData,
         out["estimate_error_rel"] = {e: {f: estimates[e][f] / truth_final[f] - 1
                                          for f in truth_final} for e in bank.names}
     return out
+
+
+def _recoveries(data: StudyData, e: int) -> int:
+    """Times estimator ``e`` re-initialised itself after diverging (from its stored estimates:
+    a finite row after NaN rows)."""
+    ok = np.isfinite(data.estimates[:, e, 0]) if data.estimates.size else np.zeros(0, bool)
+    return int(np.count_nonzero(ok[1:] & ~ok[:-1])) if len(ok) > 1 else 0
 
 
 def _status_text(status: int, manifest: dict) -> str | None:

@@ -181,7 +181,7 @@ def test_malformed_bank_configurations(tmp_path_factory, capsys, repo, case):
 @st.composite
 def bad_recordings(draw):
     kind = draw(st.sampled_from(["missing_column", "duplicate_t", "unsorted", "period", "empty",
-                                 "header_only", "text", "fields", "nan_time", "huge",
+                                 "header_only", "text", "fields", "nan_time",
                                  "duplicate_header"]))
     n = draw(st.integers(min_value=3, max_value=30))
     rows = [[k * 1e-5, 1e-3, 1e-3, 1e6] for k in range(n)]
@@ -208,8 +208,6 @@ def bad_recordings(draw):
         rows[i] = rows[i] + [1.0]
     elif kind == "nan_time":
         rows[i][0] = float("nan")
-    elif kind == "huge":
-        rows[i][draw(st.integers(1, 3))] = draw(st.sampled_from([1e200, -1e300, float("inf")]))
     elif kind == "duplicate_header":
         header[3] = "x"
     text = ",".join(header) + "\n" + "\n".join(",".join(str(v) for v in r) for r in rows) + "\n"

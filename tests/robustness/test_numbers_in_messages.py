@@ -33,8 +33,6 @@ def test_shown_prints_numbers_as_numbers():
 
 @pytest.mark.parametrize("case, needle", [
     ("period", "sample period 1.5e-05 s (median time step) differs from the model's T = 1e-05 s"),
-    ("inf", "value inf is not a plausible SI value"),
-    ("huge", "value 1e+13 is not a plausible SI value"),
     ("unsorted", "(t = 1e-05 s after 2e-05 s)"),
 ])
 def test_recording_messages_print_numbers(tmp_path, capsys, case, needle):

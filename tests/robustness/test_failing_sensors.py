@@ -1,0 +1,182 @@
+"""Sensors that fail the way real ones do cannot silence the monitor (docs/failure-behaviour.md).
+
+Each case is the paper's simulated recording (or a study) with one thing changed, diagnosed by
+``run_recording`` (what ``ehafdd diagnose`` runs); the exported C package replays the same
+classes of input in tests/export.  Every assertion here failed before the rules of
+``runtime.fdi.health.sanitize`` (a bad value is a missing sample), the held flags of
+``runtime.fdi.compiled.gate_flags``, the live-only isolation of
+``runtime.fdi.diagnosis.isolate_live``, the ambiguity rule of ``runtime.fdi.sequence`` and the
+verdict of ``runtime.studies.study.verdict``.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings, strategies as st
+
+from runtime.engine.bank import Bank
+from runtime.engine.truth import Truth
+from runtime.io.scenario import parse_scenario
+from runtime.studies.study import run_recording, simulate
+
+REPO = Path(__file__).resolve().parents[2]
+PAPER = REPO / "examples" / "paper"
+HOLD = {"offset_deg": 0.5, "amplitude_deg": 0.0, "omega_rad_s": 18.0}
+
+
+@pytest.fixture(scope="module")
+def rec(tmp_path_factory):
+    """name -> a recording CSV simulated by the runtime (the paper's cases and a few more)."""
+    root = tmp_path_factory.mktemp("failing")
+    bank = Bank("eha")
+    truth = Truth(bank.manifest["truth"])
+    cases = {n: tomllib.loads((PAPER / f"{n}.toml").read_text())
+             for n in ("fault-free", "flex-seal-fault")}
+    cases["hold-flex"] = {"duration_s": 0.5, "seed": 4, "command": HOLD,
+                          "fault": [{"target": "flex_seal", "mode": "step", "start_s": 0.15,
+                                     "scale": 2.25}]}
+    cases["hold-free"] = {"duration_s": 0.5, "seed": 8, "command": HOLD}
+    cases["lvdt+pressure"] = {"duration_s": 0.5, "seed": 5, "fault": [
+        {"target": "lvdt", "mode": "zero", "start_s": 0.15},
+        {"target": "pressure", "mode": "zero", "start_s": 0.15}]}
+    cases["lvdt+pressure-noise"] = {"duration_s": 0.5, "seed": 5, "fault": [
+        {"target": "lvdt", "mode": "noise", "value": 5e-3, "start_s": 0.15},
+        {"target": "pressure", "mode": "noise", "value": 5e6, "start_s": 0.15}]}
+    out = {}
+    for name, d in cases.items():
+        sc = parse_scenario(dict(d, name=name, model="eha"), name)
+        out[name] = root / f"{name}.csv"
+        simulate(sc, bank, truth, out[name])
+    return out
+
+
+def edited(src: Path, dst: Path, fn) -> Path:
+    """``src`` with ``fn(i, fields)`` applied to every sample row (fields: t, i_c, x, pm)."""
+    lines = src.read_text().splitlines()
+    rows = [lines[0]]
+    for i, ln in enumerate(lines[1:]):
+        f = ln.split(",")
+        fn(i, f)
+        rows.append(",".join(f))
+    dst.write_text("\n".join(rows) + "\n")
+    return dst
+
+
+def diagnose(path: Path, out: Path) -> dict:
+    return run_recording(path, out, "eha", figures=False)
+
+
+def test_one_infinite_input_sample_is_a_missing_sample(rec, tmp_path):
+    """One +Inf coil-current sample at 10 ms: counted, held over, and the flex-seal fault is
+    still isolated (the excitation sums and the bank never see it)."""
+    p = edited(rec["flex-seal-fault"], tmp_path / "r.csv",
+               lambda i, f: f.__setitem__(1, "inf") if i == 1000 else None)
+    r = diagnose(p, tmp_path / "o")
+    assert r["diagnosis"] == "flex_seal"
+    assert r["sensor_channels"]["i_c"]["rejected_samples"] == 1
+    assert r["sensor_channels"]["i_c"]["missing_samples"] == 1
+    assert not any(h["diverged"] for h in r["filter_health"].values())
+
+
+def test_an_absurd_input_sample_is_a_missing_sample(rec, tmp_path):
+    """1e30 A is outside the current sensor's declared range: a missing sample, not a kick
+    that kills two estimators."""
+    p = edited(rec["flex-seal-fault"], tmp_path / "r.csv",
+               lambda i, f: f.__setitem__(1, "1e30") if i == 1000 else None)
+    r = diagnose(p, tmp_path / "o")
+    assert r["diagnosis"] == "flex_seal"
+    assert r["sensor_channels"]["i_c"]["rejected_samples"] == 1
+    assert r["invalid_estimators"] == []
+
+
+def test_a_railed_pressure_sensor_is_a_pressure_dropout(rec, tmp_path):
+    p = edited(rec["fault-free"], tmp_path / "r.csv",
+               lambda i, f: f.__setitem__(3, "inf") if i >= 20000 else None)
+    r = diagnose(p, tmp_path / "o")
+    assert r["diagnosis"] == "pressure"
+    assert r["sensor_channels"]["pm"]["dropout"]
+    assert r["sensor_channels"]["pm"]["rejected_samples"] == 30001
+
+
+@pytest.mark.parametrize("edit", ["noise", "swapped"])
+def test_garbage_on_the_channels_reads_unknown(rec, tmp_path, edit):
+    """Pure noise on every channel, or x and pm swapped by the harness: no fault is named."""
+    rng = np.random.default_rng(3)
+
+    def noise(i, f):
+        f[1], f[2], f[3] = (repr(float(v)) for v in rng.normal(0, [0.01, 0.01, 5e6]))
+
+    def swap(i, f):
+        f[2], f[3] = f[3], f[2]
+    p = edited(rec["fault-free"], tmp_path / "r.csv", noise if edit == "noise" else swap)
+    r = diagnose(p, tmp_path / "o")
+    assert r["diagnosis"] == "unknown", r["diagnosis_reason"]
+
+
+def test_lost_excitation_holds_a_settled_fault(rec, tmp_path):
+    """A flex-seal step under a command that holds still: the fault settles while the step
+    moves the actuator, and the verdict is held (marked) once nothing moves any more."""
+    r = diagnose(rec["hold-flex"], tmp_path / "o")
+    assert r["diagnosis"] == "flex_seal"
+    assert r["excitation"]["held"] and r["excitation"]["held_since_s"] > 0.15
+    assert "held" in r["diagnosis_reason"]
+    # the fault-free twin is no fault, and held too
+    r = diagnose(rec["hold-free"], tmp_path / "o2")
+    assert r["diagnosis"] == "none" and r["excitation"]["held"]
+
+
+def test_nothing_moving_is_not_evidence(rec, tmp_path):
+    """Every channel 0: nothing excites the plant, so `none` would be a guess."""
+    p = edited(rec["fault-free"], tmp_path / "r.csv",
+               lambda i, f: f.__setitem__(slice(1, 4), ["0", "0", "0"]))
+    r = diagnose(p, tmp_path / "o")
+    assert r["diagnosis"] == "unknown"
+    assert r["diagnosis_reason"].startswith("not excited")
+    assert r["evidence"]["excited"] is False and r["evidence"]["excited_samples"] == 0
+
+
+def test_two_sensors_lost_at_once(rec, tmp_path):
+    """LVDT and pressure lost at the same instant raise every flag, as flex seal + bulk
+    modulus would: the flags cannot say which; the sensors reading 0 can.  Lost to noise
+    instead (no sensor health to show it), the answer is `unknown`, never a guess."""
+    r = diagnose(rec["lvdt+pressure"], tmp_path / "o")
+    assert r["diagnosis"] == "lvdt+pressure", r["diagnosis_reason"]
+    assert r["sensor_channels"]["x"]["stuck"] and r["sensor_channels"]["pm"]["stuck"]
+    assert r["sensor_channels"]["x"]["stuck_value"] == 0.0
+    r = diagnose(rec["lvdt+pressure-noise"], tmp_path / "o2")
+    assert r["diagnosis"] == "unknown", r["diagnosis_reason"]
+    assert not r["sensor_channels"]["x"]["stuck"]
+
+
+BAD = st.sampled_from([float("nan"), float("inf"), -float("inf"), 1e308, -1e308, 1e30,
+                       -1e30, 5e-324])
+
+
+@settings(max_examples=12, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(bursts=st.lists(st.tuples(st.integers(1, 3), st.integers(6000, 48000),
+                                 st.integers(1, 200), BAD), min_size=1, max_size=4))
+def test_short_bursts_of_bad_values_change_nothing(rec, tmp_path_factory, bursts):
+    """A class, not a case: bursts (shorter than the dropout time) of NaN, +-Inf, +-1e308,
+    +-1e30 or a denormal on any channel of the flex-seal recording leave the diagnosis
+    `flex_seal` and every estimator healthy; each bad value is counted as a missing sample
+    (a denormal is a valid, if odd, value)."""
+    d = tmp_path_factory.mktemp("burst")
+    bad = {}
+    for ch, start, n, v in bursts:
+        for i in range(start, start + n):
+            bad[(i, ch)] = v
+    p = edited(rec["flex-seal-fault"], d / "r.csv",
+               lambda i, f: [f.__setitem__(c, repr(bad[(i, c)])) for c in (1, 2, 3)
+                             if (i, c) in bad])
+    r = diagnose(p, d / "o")
+    assert r["diagnosis"] == "flex_seal", (bursts, r["diagnosis_reason"])
+    assert r["invalid_estimators"] == []
+    names = {1: "i_c", 2: "x", 3: "pm"}
+    for c, name in names.items():
+        n_bad = sum(1 for (i, cc), v in bad.items() if cc == c and v != 5e-324)
+        assert r["sensor_channels"][name]["missing_samples"] == n_bad
