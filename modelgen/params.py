@@ -97,6 +97,35 @@ SENSOR_NOISE_STD = {
 }
 
 
+def _value(constants: tuple[Constant, ...], name: str) -> float:
+    return next(c.value for c in constants if c.name == name)
+
+
+# Declared plausible ranges of the sensor channels (SI): a reading outside is impossible for the
+# plant and its sensor, so a monitor treats it as a missing sample (spec R1).  Each is twice the
+# physical limit the plant's own constants set, so that no simulated case -- fault-free, or with
+# the examples' zero, stuck, bias, drift and gain sensor faults -- leaves it (the widest seen on
+# the shipped truth: i_c 9.4 mA, x 21.6 mm with an LVDT drift, pm 9.0 MPa, p1 15.1 MPa, in the
+# paper's cases and other modes; the campaigns' largest drifts add 20 mm and 20 MPa), while a
+# garbage value (1e30 A, a wrapped ADC word) is far outside.  Each contains the truth's sensor
+# span (modelgen/models/eha_truth.py: x +-70 mm, pm +-25 MPa, i_c +-25 mA; eha_leakage's chambers
+# 0 .. 25 MPa), so a saturated reading is inside too.
+RANGE_MARGIN = 2.0
+_STROKE = _value(TRUTH_CONSTANTS, "stroke")      # the end stops bound the rod at +-70 mm
+_I_RATED = _value(TRUTH_CONSTANTS, "i_rated")    # the amplifier saturates the coil at +-20 mA
+_PS = _value(EHA_CONSTANTS, "Ps")                # no chamber leaves tank (0) .. supply (21 MPa)
+SENSOR_RANGE: dict[str, tuple[float, float]] = {
+    # LVDT position and position command: +-2 x stroke = +-140 mm
+    "x": (-RANGE_MARGIN * _STROKE, RANGE_MARGIN * _STROKE),
+    # coil current: +-2 x rated current = +-40 mA
+    "i_c": (-RANGE_MARGIN * _I_RATED, RANGE_MARGIN * _I_RATED),
+    # differential pressure P1 - P2 within +-Ps: +-2 Ps = +-42 MPa
+    "pm": (-RANGE_MARGIN * _PS, RANGE_MARGIN * _PS),
+    # a chamber pressure within [0, Ps]: that span twice about its centre, -Ps/2 .. 3 Ps/2
+    "p_chamber": (0.5 * _PS - RANGE_MARGIN * 0.5 * _PS, 0.5 * _PS + RANGE_MARGIN * 0.5 * _PS),
+}
+
+
 def hydraulic_natural_frequency_hz(values: dict[str, float] | None = None) -> float:
     """Undamped natural frequency of oil column plus flex seal on the load mass, in Hz.
 

@@ -69,10 +69,16 @@ class Measurement(Quantity):
 
     ``noise_std`` is the sensor's standard deviation per sample, in SI units; it is the default
     measurement-noise level of the bank configuration.
+
+    ``range`` is the channel's declared plausible range ``(lo, hi)`` in SI, finite with
+    ``lo < hi``: a reading outside it is impossible for the plant and its sensor (a monitor
+    treats it as a missing sample).  ``None`` (the default) declares none, i.e. (-inf, inf).
+    Declared on inputs too (an input given as a ``Measurement``).
     """
 
     sensor: str = ""
     noise_std: float = 0.0
+    range: tuple[float, float] | None = None
 
 
 @dataclass(frozen=True)
@@ -222,6 +228,19 @@ def _is_identifier(name: str) -> bool:
     return name.isidentifier() and name.isascii()
 
 
+def _validate_range(where: str, rng) -> None:
+    """A declared plausible range: None, or finite ``(lo, hi)`` with ``lo < hi``."""
+    if rng is None:
+        return
+    try:
+        lo, hi = (float(b) for b in rng)
+    except (TypeError, ValueError):
+        raise ModelSpecError(f"{where}: expected (lo, hi) in SI or None, got {rng!r}") from None
+    if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+        raise ModelSpecError(f"{where}: expected finite lo < hi in SI (None: no range), got "
+                             f"{shown(tuple(rng))}")
+
+
 def validate(spec: ModelSpec) -> None:
     """Check a spec for consistency; raise :class:`ModelSpecError` naming the field and the fix."""
     if not _is_identifier(spec.name):
@@ -242,6 +261,9 @@ def validate(spec: ModelSpec) -> None:
             if isinstance(item, Quantity) and not (item.scale > 0 and math.isfinite(item.scale)):
                 raise ModelSpecError(f"{spec.name}.{group}.{item.name}.scale: expected a positive "
                                      f"finite number, got {shown(item.scale)}")
+    for group, items in (("inputs", spec.inputs), ("measurements", spec.measurements)):
+        for item in items:
+            _validate_range(f"{spec.name}.{group}.{item.name}.range", getattr(item, "range", None))
     held = {p.nominal for p in spec.parameters}
     for c in spec.constants:
         if c.calibrate is None:

@@ -34,6 +34,13 @@ def _quantity(q: Quantity, kind: str, spec: ModelSpec) -> dict:
     return d
 
 
+def _range(q: Quantity) -> list[float] | None:
+    """A channel's declared plausible range ``[lo, hi]`` in SI, or None (undeclared: JSON holds
+    no infinity)."""
+    rng = getattr(q, "range", None)
+    return None if rng is None else [float(rng[0]), float(rng[1])]
+
+
 def build_manifest(spec: ModelSpec, files: dict[str, str], layout: dict[str, int],
                    status_bits: dict[str, int], functions: dict, sources: list[str],
                    extra: dict | None = None) -> dict:
@@ -54,9 +61,10 @@ def build_manifest(spec: ModelSpec, files: dict[str, str], layout: dict[str, int
         + [_quantity(q, "parameter", spec) for q in spec.parameters],
         "input_states": [_quantity(q, "input_state", spec) for q in spec.input_states],
         "inputs": [dict(_quantity(q, "input", spec), sensor=getattr(q, "sensor", "") or q.name,
-                        noise_std=getattr(q, "noise_std", 0.0)) for q in spec.inputs],
+                        noise_std=getattr(q, "noise_std", 0.0), range=_range(q))
+                   for q in spec.inputs],
         "measurements": [dict(_quantity(m, "measurement", spec), sensor=m.sensor,
-                              noise_std=m.noise_std) for m in spec.measurements],
+                              noise_std=m.noise_std, range=_range(m)) for m in spec.measurements],
         "constants": [{"name": c.name, "value": c.value, "unit": c.unit, "why": c.why,
                        "display_unit": c.display_unit or c.unit,
                        "display_factor": c.display_factor if c.display_unit else 1.0,

@@ -35,7 +35,7 @@ import dataclasses
 import casadi as ca
 
 from ..params import (CALIBRATION_BOUNDS, EHA_CONSTANTS, ESTIMATOR_EXTRA_CONSTANTS, KGF_PER_CM2,
-                      KGFM_PER_DEG, SENSOR_NOISE_STD, VALVE2_CONSTANTS)
+                      KGFM_PER_DEG, SENSOR_NOISE_STD, SENSOR_RANGE, VALVE2_CONSTANTS)
 from ..spec import AugmentedParameter, Constant, Estimator, Measurement, ModelSpec, Quantity
 
 T_SAMPLE = 10e-6   # s, the paper's sample period
@@ -54,12 +54,13 @@ PARAMETERS = (
                        fault="bulk_modulus", flag="BM"),
 )
 INPUTS = (Measurement("i_c", "A", 1e-3, "servo valve coil current (measured)", "mA", 1e3,
-                      sensor="current", noise_std=SENSOR_NOISE_STD["i_c"]),)
+                      sensor="current", noise_std=SENSOR_NOISE_STD["i_c"],
+                      range=SENSOR_RANGE["i_c"]),)
 MEASUREMENTS = (
     Measurement("x", "m", 1e-3, "LVDT position", "mm", 1e3, sensor="lvdt",
-                noise_std=SENSOR_NOISE_STD["x"]),
+                noise_std=SENSOR_NOISE_STD["x"], range=SENSOR_RANGE["x"]),
     Measurement("pm", "Pa", 1e6, "differential pressure transducer", "MPa", 1e-6,
-                sensor="pressure", noise_std=SENSOR_NOISE_STD["pm"]),
+                sensor="pressure", noise_std=SENSOR_NOISE_STD["pm"], range=SENSOR_RANGE["pm"]),
 )
 BANK = (
     Estimator("E1", ("x", "pm")),

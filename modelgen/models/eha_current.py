@@ -54,7 +54,7 @@ from __future__ import annotations
 
 import math
 
-from ..params import SENSOR_NOISE_STD, TRUTH_CONSTANTS
+from ..params import SENSOR_NOISE_STD, SENSOR_RANGE, TRUTH_CONSTANTS
 from ..spec import Estimator, Measurement, ModelSpec, Quantity
 from .eha import PARAMETERS, T_SAMPLE, chamber_stiffening, valve_flow
 
@@ -70,7 +70,10 @@ STATES = (
     Quantity("i_0", "A", 1e-3, "controller current at x = 0: kv (integ + kp kpfb x_d[k-1])",
              "mA", 1e3),
 )
-INPUTS = (Quantity("x_d", "m", 1e-3, "position command (reference r)", "mm", 1e3),)
+# the command is read like a sensor channel: declared as a Measurement for its range (the
+# stroke bounds the commanded position as it bounds the rod)
+INPUTS = (Measurement("x_d", "m", 1e-3, "position command (reference r)", "mm", 1e3,
+                      range=SENSOR_RANGE["x"]),)
 INPUT_STATES = (Quantity("x_d_prev", "m", 1e-3, "position command of the previous sample",
                          "mm", 1e3),)
 
@@ -85,11 +88,11 @@ def current_noise_std() -> float:
 
 MEASUREMENTS = (
     Measurement("x", "m", 1e-3, "LVDT position", "mm", 1e3, sensor="lvdt",
-                noise_std=SENSOR_NOISE_STD["x"]),
+                noise_std=SENSOR_NOISE_STD["x"], range=SENSOR_RANGE["x"]),
     Measurement("pm", "Pa", 1e6, "differential pressure transducer", "MPa", 1e-6,
-                sensor="pressure", noise_std=SENSOR_NOISE_STD["pm"]),
+                sensor="pressure", noise_std=SENSOR_NOISE_STD["pm"], range=SENSOR_RANGE["pm"]),
     Measurement("i_c", "A", 1e-3, "coil-current sensor", "mA", 1e3, sensor="current",
-                noise_std=current_noise_std()),
+                noise_std=current_noise_std(), range=SENSOR_RANGE["i_c"]),
 )
 BANK = (
     Estimator("E1", ("x", "pm")),

@@ -33,7 +33,7 @@ import dataclasses
 
 import casadi as ca
 
-from ..params import EHA_CONSTANTS, SENSOR_NOISE_STD
+from ..params import EHA_CONSTANTS, SENSOR_NOISE_STD, SENSOR_RANGE
 from ..spec import (AugmentedParameter, Constant, Estimator, Measurement, ModelSpec, Quantity,
                     Symbols)
 from ..truth import Sensor
@@ -57,9 +57,11 @@ CONSTANTS = tuple(c for c in EHA_CONSTANTS if c.name != "C2g") + (LEAK_CONSTANT,
 
 PRESSURE_SENSORS = (
     Measurement("p1", "Pa", 1e6, "chamber 1 pressure transducer", "MPa", 1e-6,
-                sensor="pressure_1", noise_std=SENSOR_NOISE_STD["pm"]),
+                sensor="pressure_1", noise_std=SENSOR_NOISE_STD["pm"],
+                range=SENSOR_RANGE["p_chamber"]),
     Measurement("p2", "Pa", 1e6, "chamber 2 pressure transducer", "MPa", 1e-6,
-                sensor="pressure_2", noise_std=SENSOR_NOISE_STD["pm"]),
+                sensor="pressure_2", noise_std=SENSOR_NOISE_STD["pm"],
+                range=SENSOR_RANGE["p_chamber"]),
 )
 
 
