@@ -20,6 +20,7 @@ static inline float ehafdd_sign(float x) { return x < 0.0f ? -1.0f : x > 0.0f ? 
 #define fmax ehafdd_fmax
 
 #define NX 7
+#define NXX 49
 #define NW 1
 #define NWA 1
 #define NU 1
@@ -27,7 +28,7 @@ static inline float ehafdd_sign(float x) { return x < 0.0f ? -1.0f : x > 0.0f ? 
 #define NEST 3
 #define NSTATE 5
 #define NPAR 2
-#define ST_LEN 316
+#define ST_LEN 378
 #define NP 15
 #define OFF_Z 0
 #define OFF_P 7
@@ -42,9 +43,17 @@ static inline float ehafdd_sign(float x) { return x < 0.0f ? -1.0f : x > 0.0f ? 
 #define OFF_FLAG_RUN 66
 #define OFF_FLAG_RAW 68
 #define OFF_FLAG 70
-#define OFF_COEF_HAVE 72
-#define OFF_COEF_KEY 73
-#define OFF_COEF 132
+#define OFF_Z0 72
+#define OFF_P0 79
+#define OFF_RECOVER_N 128
+#define OFF_REJOIN_WARMUP_N 129
+#define OFF_CLEAN_RUN 130
+#define OFF_WARM_UNTIL 131
+#define OFF_RECOVERIES 132
+#define OFF_RECOVERED_K 133
+#define OFF_COEF_HAVE 134
+#define OFF_COEF_KEY 135
+#define OFF_COEF 194
 #define STATUS_NONFINITE 1
 #define STATUS_NOT_POSITIVE_DEFINITE 2
 #ifndef BANK_PD_EVERY
@@ -60,6 +69,47 @@ static int all_finite(const float *a, int n) {
 static void mark_diverged(float *st, int bit) {
   if (!((int)st[OFF_STATUS])) st[OFF_DIVERGED_K] = st[OFF_K];
   st[OFF_STATUS] = (float)((int)st[OFF_STATUS] | bit);
+  st[OFF_CLEAN_RUN] = 0.0f;
+}
+
+/* every measurement of estimator e finite (its clean sample, with the inputs) */
+static int own_finite(int e, const float *y) {
+  switch (e) {
+    case 0: return isfinite(y[0]) && isfinite(y[1]);
+    case 1: return isfinite(y[0]) && isfinite(y[2]);
+    case 2: return isfinite(y[1]) && isfinite(y[2]);
+    default: return 0;
+  }
+}
+
+/* Recovery without init: a diverged estimator counts the clean samples in a row (every input
+ * and its own measurements finite; any missing one restarts the count).  At the recover_n-th
+ * (state[OFF_RECOVER_N] > 0; 0: never) it restarts from the z0 and P0 its state carries, with
+ * its flag state cleared, and this sample only re-initialises (started = 0, as sample 0 does);
+ * its flags stay down until warm_until = kg + rejoin_warmup_n.  diverged_k keeps the last
+ * divergence.  Runs only for a diverged estimator; the counters are bounded (clean_run by
+ * recover_n, recoveries by the sample count). */
+static void count_toward_recovery(float *st, int e, int u_ok, const float *yk, long kg) {
+  int j;
+  if (!(u_ok && own_finite(e, yk))) { st[OFF_CLEAN_RUN] = 0.0f; return; }
+  st[OFF_CLEAN_RUN] += 1.0f;
+  if (st[OFF_CLEAN_RUN] < st[OFF_RECOVER_N]) return;
+  copy_real(st + OFF_Z, st + OFF_Z0, NX);
+  copy_real(st + OFF_P, st + OFF_P0, NXX);
+  /* the input states keep their values (the estimator's view of the valve), unless they were
+   * lost: a non-finite one restarts at 0 as a fresh buffer's */
+  for (j = 0; j < NW; ++j) if (!isfinite(st[OFF_W + j])) st[OFF_W + j] = 0.0f;
+  for (j = 0; j < NPAR; ++j) {
+    st[OFF_FLAG_RAW + j] = 0.0f;
+    st[OFF_FLAG_RUN + j] = 0.0f;
+    st[OFF_FLAG + j] = 0.0f;
+  }
+  st[OFF_STATUS] = 0.0f;
+  st[OFF_STARTED] = 0.0f;
+  st[OFF_CLEAN_RUN] = 0.0f;
+  st[OFF_RECOVERIES] += 1.0f;
+  st[OFF_RECOVERED_K] = (float)kg;
+  st[OFF_WARM_UNTIL] = (float)kg + st[OFF_REJOIN_WARMUP_N];
 }
 
 /* Positive definiteness of a symmetric NX x NX matrix: every pivot of its LDL'
@@ -10425,6 +10475,8 @@ static int bank_loop(int n, const float *u, const float *y, const float *p,
       float nu_row[NY], nis = NAN;
       if (nu_hist) for (j = 0; j < NY; ++j) nu_row[j] = NAN;
       if (active >> e & 1) {
+        if (st[OFF_STATUS] != 0.0f && st[OFF_RECOVER_N] > 0.0f)
+          count_toward_recovery(st, e, u_ok, yk, kg);
         if (st[OFF_STARTED] == 0.0f) {
           st[OFF_STARTED] = 1.0f;
         } else if (st[OFF_STATUS] == 0.0f) {
@@ -10446,7 +10498,8 @@ static int bank_loop(int n, const float *u, const float *y, const float *p,
         /* residual r = theta / nominal - 1 of each parameter; a flag rises after n_on
          * samples above threshold and falls after n_off below (hysteresis in time);
          * the flag state (0/1, run length) is kept as doubles: no conversions */
-        int ok = (active >> e & 1) && st[OFF_STATUS] == 0.0f && warm;
+        int ok = (active >> e & 1) && st[OFF_STATUS] == 0.0f && warm
+            && (float)kg >= st[OFF_WARM_UNTIL];
         for (j = 0; j < NPAR; ++j) {
           float res = st[OFF_Z + NSTATE + j] * fl_ref[j] - 1.0f;
           float raw = (ok && fabsf(res) > fl_thr[j]) ? 1.0f : 0.0f;

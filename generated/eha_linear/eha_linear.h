@@ -15,7 +15,7 @@
 #define EHA_LINEAR_NW 0
 #define EHA_LINEAR_NP 13
 #define EHA_LINEAR_NEST 3
-#define EHA_LINEAR_STATE_LEN 189
+#define EHA_LINEAR_STATE_LEN 225
 
 /* Run the bank over n samples (sample period 1e-05 s).
  *   u        (n, NU)   inputs at each sample, SI; a non-finite input sample is replaced by
@@ -33,6 +33,12 @@
  *            predicts from sample k-1 with its input and updates with y[k]; the first sample
  *            only initialises.  The buffer also caches the steps' coefficients (what depends
  *            only on p, q, r, lo, hi), recomputed when those change.
+ *            Recovery: a diverged estimator (status != 0) whose buffer holds recover_n > 0
+ *            counts its clean samples in a row (every input and its own measurements
+ *            finite); at the recover_n-th it restarts from the z0, P0 the buffer holds (that
+ *            sample only initialises), counts recoveries, records recovered_k, and raises no
+ *            flag before warm_until = recovered_k + rejoin_warmup_n.  recover_n = 0 (a zero
+ *            buffer): a diverged estimator stays diverged.
  *   decim    store the estimate at every global sample index divisible by decim (0: none)
  *   z_hist   (n_out, NEST, NX), P_hist (n_out, NEST, NX, NX), nu_hist (n_out, NEST, NY),
  *   nis_hist (n_out, NEST): histories, each may be NULL; NaN after an estimator diverged.
@@ -46,7 +52,8 @@ int eha_linear_bank_run(int n, const double *u, const double *y, const double *p
  *   fl_ref   (NPAR)   scale / nominal of each augmented parameter (residual r = z fl_ref - 1)
  *   fl_thr   (NPAR)   threshold on |r|
  *   n_on, n_off       samples above (below) threshold for a flag to rise (fall)
- *   warmup            global sample index before which no flag rises
+ *   warmup            global sample index before which no flag rises (nor before an
+ *                     estimator's warm_until after a recovery)
  *   flag_hist (n_out, NEST, NPAR) uint8 flags at the stored samples, or NULL
  * The flag state is carried in the state buffer (manifest "state_layout": flag_run, flag_raw,
  * flag), so chunks continue exactly. */

@@ -15,6 +15,7 @@ static inline double ehafdd_sign(double x) { return x < 0.0 ? -1.0 : x > 0.0 ? 1
 #define fmax ehafdd_fmax
 
 #define NX 5
+#define NXX 25
 #define NW 0
 #define NWA 1
 #define NU 1
@@ -22,7 +23,7 @@ static inline double ehafdd_sign(double x) { return x < 0.0 ? -1.0 : x > 0.0 ? 1
 #define NEST 3
 #define NSTATE 3
 #define NPAR 2
-#define ST_LEN 189
+#define ST_LEN 225
 #define NP 13
 #define OFF_Z 0
 #define OFF_P 5
@@ -37,9 +38,17 @@ static inline double ehafdd_sign(double x) { return x < 0.0 ? -1.0 : x > 0.0 ? 1
 #define OFF_FLAG_RUN 38
 #define OFF_FLAG_RAW 40
 #define OFF_FLAG 42
-#define OFF_COEF_HAVE 44
-#define OFF_COEF_KEY 45
-#define OFF_COEF 89
+#define OFF_Z0 44
+#define OFF_P0 49
+#define OFF_RECOVER_N 74
+#define OFF_REJOIN_WARMUP_N 75
+#define OFF_CLEAN_RUN 76
+#define OFF_WARM_UNTIL 77
+#define OFF_RECOVERIES 78
+#define OFF_RECOVERED_K 79
+#define OFF_COEF_HAVE 80
+#define OFF_COEF_KEY 81
+#define OFF_COEF 125
 #define STATUS_NONFINITE 1
 #define STATUS_NOT_POSITIVE_DEFINITE 2
 #ifndef BANK_PD_EVERY
@@ -55,6 +64,47 @@ static int all_finite(const double *a, int n) {
 static void mark_diverged(double *st, int bit) {
   if (!((int)st[OFF_STATUS])) st[OFF_DIVERGED_K] = st[OFF_K];
   st[OFF_STATUS] = (double)((int)st[OFF_STATUS] | bit);
+  st[OFF_CLEAN_RUN] = 0.0;
+}
+
+/* every measurement of estimator e finite (its clean sample, with the inputs) */
+static int own_finite(int e, const double *y) {
+  switch (e) {
+    case 0: return isfinite(y[0]) && isfinite(y[1]);
+    case 1: return isfinite(y[0]);
+    case 2: return isfinite(y[1]);
+    default: return 0;
+  }
+}
+
+/* Recovery without init: a diverged estimator counts the clean samples in a row (every input
+ * and its own measurements finite; any missing one restarts the count).  At the recover_n-th
+ * (state[OFF_RECOVER_N] > 0; 0: never) it restarts from the z0 and P0 its state carries, with
+ * its flag state cleared, and this sample only re-initialises (started = 0, as sample 0 does);
+ * its flags stay down until warm_until = kg + rejoin_warmup_n.  diverged_k keeps the last
+ * divergence.  Runs only for a diverged estimator; the counters are bounded (clean_run by
+ * recover_n, recoveries by the sample count). */
+static void count_toward_recovery(double *st, int e, int u_ok, const double *yk, long kg) {
+  int j;
+  if (!(u_ok && own_finite(e, yk))) { st[OFF_CLEAN_RUN] = 0.0; return; }
+  st[OFF_CLEAN_RUN] += 1.0;
+  if (st[OFF_CLEAN_RUN] < st[OFF_RECOVER_N]) return;
+  memcpy(st + OFF_Z, st + OFF_Z0, NX * sizeof(double));
+  memcpy(st + OFF_P, st + OFF_P0, NXX * sizeof(double));
+  /* the input states keep their values (the estimator's view of the valve), unless they were
+   * lost: a non-finite one restarts at 0 as a fresh buffer's */
+  for (j = 0; j < NW; ++j) if (!isfinite(st[OFF_W + j])) st[OFF_W + j] = 0.0;
+  for (j = 0; j < NPAR; ++j) {
+    st[OFF_FLAG_RAW + j] = 0.0;
+    st[OFF_FLAG_RUN + j] = 0.0;
+    st[OFF_FLAG + j] = 0.0;
+  }
+  st[OFF_STATUS] = 0.0;
+  st[OFF_STARTED] = 0.0;
+  st[OFF_CLEAN_RUN] = 0.0;
+  st[OFF_RECOVERIES] += 1.0;
+  st[OFF_RECOVERED_K] = (double)kg;
+  st[OFF_WARM_UNTIL] = (double)kg + st[OFF_REJOIN_WARMUP_N];
 }
 
 /* Positive definiteness of a symmetric NX x NX matrix: every pivot of its LDL'
@@ -3232,6 +3282,8 @@ static int bank_loop(int n, const double *u, const double *y, const double *p,
       double nu_row[NY], nis = NAN;
       if (nu_hist) for (j = 0; j < NY; ++j) nu_row[j] = NAN;
       if (active >> e & 1) {
+        if (st[OFF_STATUS] != 0.0 && st[OFF_RECOVER_N] > 0.0)
+          count_toward_recovery(st, e, u_ok, yk, kg);
         if (st[OFF_STARTED] == 0.0) {
           st[OFF_STARTED] = 1.0;
         } else if (st[OFF_STATUS] == 0.0) {
@@ -3253,7 +3305,8 @@ static int bank_loop(int n, const double *u, const double *y, const double *p,
         /* residual r = theta / nominal - 1 of each parameter; a flag rises after n_on
          * samples above threshold and falls after n_off below (hysteresis in time);
          * the flag state (0/1, run length) is kept as doubles: no conversions */
-        int ok = (active >> e & 1) && st[OFF_STATUS] == 0.0 && warm;
+        int ok = (active >> e & 1) && st[OFF_STATUS] == 0.0 && warm
+            && (double)kg >= st[OFF_WARM_UNTIL];
         for (j = 0; j < NPAR; ++j) {
           double res = st[OFF_Z + NSTATE + j] * fl_ref[j] - 1.0;
           double raw = (ok && fabs(res) > fl_thr[j]) ? 1.0 : 0.0;

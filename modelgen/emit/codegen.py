@@ -51,6 +51,12 @@ from ..derive.symbolic import (discrete_model, ekf_step_function, mask_members, 
 
 STEP_ARGS = ("z", "P", "w", "u", "y", "p", "q", "r", "lo", "hi")
 META_FIELDS = ("started", "status", "k", "diverged_k")
+# Recovery without init (spec R6), one double each after the estimator's own z0 (n_x) and P0
+# (n_x^2): samples of clean data that re-initialise a diverged estimator (0: never), the
+# samples its flags stay down after a rejoin, the clean samples in a row so far, the global
+# sample index its flags may rise from, how often it re-initialised and when it last did.
+RECOVERY_FIELDS = ("recover_n", "rejoin_warmup_n", "clean_run", "warm_until", "recoveries",
+                   "recovered_k")
 STATUS_BITS = {"nonfinite": 1, "not_positive_definite": 2}
 # the bank loop tests every estimator's covariance for positive definiteness (an LDL' of n_x
 # pivots, about as costly as a fused step) at every PD_EVERY-th global sample; the finiteness of
@@ -171,8 +177,11 @@ def coef_key_length(spec: ModelSpec) -> int:
 def state_layout(spec: ModelSpec, n_coef: int = 0) -> dict[str, int]:
     """Offsets into one estimator's carried-state buffer (doubles).
 
-    ``coef`` (``n_coef`` doubles) caches the step coefficients, valid for the inputs in
-    ``coef_key`` and the masks in the bits of ``coef_have`` (0 in a fresh buffer: none)."""
+    ``z0`` (n_x) and ``P0`` (n_x^2) are the estimate and covariance a diverged estimator
+    restarts from, ``recover_n`` ... ``recovered_k`` its recovery (:data:`RECOVERY_FIELDS`; a
+    zero buffer never recovers).  ``coef`` (``n_coef`` doubles) caches the step coefficients,
+    valid for the inputs in ``coef_key`` and the masks in the bits of ``coef_have`` (0 in a
+    fresh buffer: none)."""
     n_x, n_w, n_u, n_y = spec.n_x, len(spec.input_states), len(spec.inputs), len(spec.measurements)
     lay = {"z": 0, "P": n_x, "w": n_x + n_x * n_x}
     lay["u_prev"] = lay["w"] + n_w
@@ -188,6 +197,12 @@ def state_layout(spec: ModelSpec, n_coef: int = 0) -> dict[str, int]:
     for key in ("flag_run", "flag_raw", "flag"):
         lay[key] = off
         off += n_par
+    lay["z0"] = off
+    lay["P0"] = off + n_x
+    off += n_x + n_x * n_x
+    for name in RECOVERY_FIELDS:
+        lay[name] = off
+        off += 1
     if n_coef:
         lay["coef_have"] = off
         lay["coef_key"] = off + 1
@@ -239,12 +254,13 @@ def _bank_source(spec: ModelSpec, emitted: dict) -> str:
     m = spec.name
     n_x, n_w, n_u, n_y = spec.n_x, len(spec.input_states), len(spec.inputs), len(spec.measurements)
     lay = state_layout(spec, coef_length(emitted))
-    defines = [f"#define NX {n_x}", f"#define NW {n_w}", f"#define NWA {max(n_w, 1)}",
+    defines = [f"#define NX {n_x}", f"#define NXX {n_x * n_x}", f"#define NW {n_w}", f"#define NWA {max(n_w, 1)}",
                f"#define NU {n_u}", f"#define NY {n_y}", f"#define NEST {len(spec.bank)}",
                f"#define NSTATE {len(spec.states)}", f"#define NPAR {len(spec.parameters)}",
                f"#define ST_LEN {lay['length']}", f"#define NP {len(spec.constants)}"]
     for key in ("z", "P", "w", "u_prev", *META_FIELDS, "missing", "missing_u", "flag_run",
-                "flag_raw", "flag", "coef_have", "coef_key", "coef"):
+                "flag_raw", "flag", "z0", "P0", *RECOVERY_FIELDS, "coef_have", "coef_key",
+                "coef"):
         defines.append(f"#define OFF_{key.upper()} {lay[key]}")
     for key, bit in STATUS_BITS.items():
         defines.append(f"#define STATUS_{key.upper()} {bit}")
@@ -257,6 +273,7 @@ def _bank_source(spec: ModelSpec, emitted: dict) -> str:
     return Template(template_text(BANK_TEMPLATE)).substitute(
         model=m, defines="\n".join(defines), pd_every=PD_EVERY,
         positive_definite=positive_definite_source(n_x), coef_key=coef_key_source(spec),
+        own_finite=own_finite_source(spec),
         estimators="\n".join(out), cases="\n".join(cases))
 
 
@@ -298,6 +315,18 @@ def _estimator_source(spec: ModelSpec, e, emitted: list) -> list[str]:
     out.append("}")
     out.append("")
     return out
+
+
+def own_finite_source(spec: ModelSpec) -> str:
+    """``own_finite(e, y)``: whether every measurement estimator ``e`` uses is finite at this
+    sample (written out per estimator; the recovery's test of a clean sample)."""
+    lines = ["/* every measurement of estimator e finite (its clean sample, with the inputs) */",
+             "static int own_finite(int e, const double *y) {", "  switch (e) {"]
+    for ei, e in enumerate(spec.bank):
+        test = " && ".join(f"isfinite(y[{i}])" for i in measurement_indices(spec, e))
+        lines.append(f"    case {ei}: return {test};")
+    lines += ["    default: return 0;", "  }", "}", ""]
+    return "\n".join(lines)
 
 
 def coef_key_source(spec: ModelSpec) -> str:
@@ -390,6 +419,12 @@ def _header(spec: ModelSpec, lay: dict) -> str:
  *            predicts from sample k-1 with its input and updates with y[k]; the first sample
  *            only initialises.  The buffer also caches the steps' coefficients (what depends
  *            only on p, q, r, lo, hi), recomputed when those change.
+ *            Recovery: a diverged estimator (status != 0) whose buffer holds recover_n > 0
+ *            counts its clean samples in a row (every input and its own measurements
+ *            finite); at the recover_n-th it restarts from the z0, P0 the buffer holds (that
+ *            sample only initialises), counts recoveries, records recovered_k, and raises no
+ *            flag before warm_until = recovered_k + rejoin_warmup_n.  recover_n = 0 (a zero
+ *            buffer): a diverged estimator stays diverged.
  *   decim    store the estimate at every global sample index divisible by decim (0: none)
  *   z_hist   (n_out, NEST, NX), P_hist (n_out, NEST, NX, NX), nu_hist (n_out, NEST, NY),
  *   nis_hist (n_out, NEST): histories, each may be NULL; NaN after an estimator diverged.
@@ -403,7 +438,8 @@ int {m}_bank_run(int n, const double *u, const double *y, const double *p,
  *   fl_ref   (NPAR)   scale / nominal of each augmented parameter (residual r = z fl_ref - 1)
  *   fl_thr   (NPAR)   threshold on |r|
  *   n_on, n_off       samples above (below) threshold for a flag to rise (fall)
- *   warmup            global sample index before which no flag rises
+ *   warmup            global sample index before which no flag rises (nor before an
+ *                     estimator's warm_until after a recovery)
  *   flag_hist (n_out, NEST, NPAR) uint8 flags at the stored samples, or NULL
  * The flag state is carried in the state buffer (manifest "state_layout": flag_run, flag_raw,
  * flag), so chunks continue exactly. */
