@@ -25,7 +25,13 @@ class BankRun:
     estimator does not use a measurement or it was missing; None unless kept); ``nis`` (n_t, n_est) normalised
     innovation squared; ``status`` (n_est,) divergence bits; ``diverged_k`` (n_est,) sample index
     of divergence or -1; ``missing`` (n_est, n_y) counts of skipped measurement updates;
-    ``missing_inputs`` (n_est, n_u) counts of input samples replaced by the previous one.
+    ``missing_inputs`` (n_est, n_u) counts of input samples replaced by the previous one;
+    ``recoveries`` (n_est,) how often each estimator re-initialised after a divergence, and
+    ``recovered_k`` (n_est,) the global sample index of its last re-initialisation or -1 (both
+    as the state holds them at the end of the run: over every chunk of a carried state).
+    A stored row of ``z`` is NaN while its estimator is diverged; the first finite row after
+    NaN rows is its rejoin (the re-initialisation's sample), and its flags stay down for the
+    residuals' warm-up after it (``Bank.recovery_settings``).
     """
 
     k: np.ndarray
@@ -40,6 +46,8 @@ class BankRun:
     missing_inputs: np.ndarray
     state: np.ndarray
     flags: np.ndarray | None = None   # (n_t, n_est, n_par) bool, when run with ``flags=``
+    recoveries: np.ndarray | None = None   # (n_est,) int64; None: a bank generated without R6
+    recovered_k: np.ndarray | None = None  # (n_est,) int64, -1: never
 
 
 FLOAT_SUFFIX = "_f32"
@@ -129,8 +137,22 @@ class Bank:
             p[names.index(k)] = v
         return p
 
+    def recovery_settings(self) -> dict:
+        """The recovery in samples (spec R6): ``recover_n`` clean samples in a row before a
+        diverged estimator re-initialises (``round(recover_s / T)``, at least 1 for a positive
+        ``recover_s``; 0: never) and ``rejoin_warmup_n`` samples after it during which its
+        flags stay down (``round(warmup_s / T)``, the start-up warm-up)."""
+        rc = self.config.residuals
+        n = round(rc.recover_s / self.T)
+        return {"recover_n": max(1, n) if rc.recover_s > 0 else 0,
+                "rejoin_warmup_n": round(rc.warmup_s / self.T)}
+
     def initial_state(self, z0=None, P0=None, w0=None) -> np.ndarray:
-        """A fresh carried-state buffer (n_est, state_length) from the configuration."""
+        """A fresh carried-state buffer (n_est, state_length) from the configuration.
+
+        ``z0`` (scaled, (n_x,) or (n_est, n_x)) and ``P0`` (scaled, (n_est, n_x, n_x) or what
+        broadcasts to it) default to the configuration's; the buffer also keeps them as what a
+        diverged estimator restarts from, with :meth:`recovery_settings`."""
         d, lay = self.dims, self.layout
         st = np.zeros((d["n_est"], lay["length"]), dtype=self.dtype)
         st[:, lay["z"]:lay["z"] + d["n_x"]] = self.config.z0 if z0 is None else z0
@@ -138,6 +160,13 @@ class Bank:
         st[:, lay["P"]:lay["P"] + d["n_x"] ** 2] = P0.reshape(d["n_est"], -1)
         if d["n_w"] and w0 is not None:
             st[:, lay["w"]:lay["w"] + d["n_w"]] = w0
+        if "z0" in lay:                   # a bank generated with recovery (spec R6)
+            st[:, lay["z0"]:lay["z0"] + d["n_x"]] = st[:, lay["z"]:lay["z"] + d["n_x"]]
+            st[:, lay["P0"]:lay["P0"] + d["n_x"] ** 2] = st[:, lay["P"]:lay["P"] + d["n_x"] ** 2]
+            rs = self.recovery_settings()
+            st[:, lay["recover_n"]] = rs["recover_n"]
+            st[:, lay["rejoin_warmup_n"]] = rs["rejoin_warmup_n"]
+            st[:, lay["recovered_k"]] = -1
         return st
 
     def threshold_matrix(self) -> np.ndarray:
@@ -265,6 +294,10 @@ class Bank:
             P = P.astype(float) if P is not None else None
         lay = self.layout
         status = st[:, lay["status"]].astype(int)
+        recoveries = recovered_k = None
+        if "recoveries" in lay:
+            recoveries = st[:, lay["recoveries"]].astype(np.int64)
+            recovered_k = np.where(recoveries > 0, st[:, lay["recovered_k"]], -1).astype(np.int64)
         with np.errstate(over="ignore", invalid="ignore"):   # a diverged estimate may be huge
             x = z * self.scale
         return BankRun(
@@ -273,4 +306,5 @@ class Bank:
             diverged_k=np.where(status != 0, st[:, lay["diverged_k"]], -1).astype(np.int64),
             missing=st[:, lay["missing"]:lay["missing"] + d["n_y"]].astype(np.int64),
             missing_inputs=st[:, lay["missing_u"]:lay["missing_u"] + d["n_u"]].astype(np.int64),
-            state=st, flags=None if fl is None else fl.astype(bool))
+            state=st, flags=None if fl is None else fl.astype(bool),
+            recoveries=recoveries, recovered_k=recovered_k)

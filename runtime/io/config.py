@@ -11,7 +11,9 @@ mm, v in 0.1 m/s, Pm in MPa, Ksd and beta as multiples of nominal), where every 
 Any of these may be overridden per estimator in ``[filter.E1]`` style tables.  The residual
 section sets the thresholds on ``|estimate / nominal - 1|``, the persistence a flag needs, the
 time a diagnosis must hold to settle, and the warm-up after start-up during which the filters
-converge and no flag is raised.
+converge and no flag is raised.  ``recover_s`` is the clean data (every input and the
+estimator's own measurements finite, in a row) after which a diverged estimator re-initialises
+from its initial estimate and covariance and rejoins after a new warm-up (0: never).
 """
 
 from __future__ import annotations
@@ -43,6 +45,7 @@ class ResidualConfig:
     nis_duration_s: float = 0.02
     excitation_window_s: float = 0.2
     excitation_factor: float = 5.0
+    recover_s: float = 0.02
     per_estimator: dict[str, dict[str, float]] = field(default_factory=dict)
     # parameter -> estimator -> threshold, where a file gives a table per estimator
     # (``inf``: that estimator raises no flag for the parameter); ``threshold`` then holds the
@@ -184,7 +187,7 @@ def parse_config(data: dict, manifest: dict, source: str = "<dict>") -> BankConf
     thr_default = {s["name"]: 0.3 for s in params}
     known = {"threshold", "persistence_s", "settle_s", "clear_s", "warmup_s", "dropout_s",
              "nis_window_s", "nis_factor", "nis_duration_s", "excitation_window_s",
-             "excitation_factor"}
+             "excitation_factor", "recover_s"}
     for key in res:
         if key not in known:
             raise ConfigError(f"{source}: residuals.{key}: unknown key; expected "
@@ -231,6 +234,8 @@ def parse_config(data: dict, manifest: dict, source: str = "<dict>") -> BankConf
                                     res.get("excitation_window_s", 0.2)),
         excitation_factor=_number(f"{source}: residuals.excitation_factor",
                                   res.get("excitation_factor", 5.0)),
+        recover_s=_number(f"{source}: residuals.recover_s (s of clean data before a diverged "
+                          "estimator re-initialises; 0: never)", res.get("recover_s", 0.02)),
         per_estimator=per_est,
     )
     if per_est:                                   # the flags left must still isolate the faults
