@@ -236,3 +236,17 @@ def test_recover_s_from_a_file_sets_recover_n(bank):
     assert b.recovery_settings()["recover_n"] == 500
     assert (b.initial_state()[:, b.layout["recover_n"]] == 500).all()
     assert parse_config({}, bank.manifest).residuals.recover_s == 0.02
+
+
+@pytest.mark.parametrize("model", ["eha_f32", "eha_current"])
+def test_other_builds_recover_the_same_way(needs_cc, model):
+    """The single-precision build (counters as floats) and a model whose input is the command
+    run the same loop: E2 dies in the garbage and re-initialises recover_n samples later."""
+    b = Bank(model)
+    u, y = _fault_free(b, Truth(b.manifest["truth"]), 20_001)
+    y[SPIKE_K:SPIKE_K + SPIKE_N, 0] = SPIKE
+    run = b.run(u, y, flags=b.flag_settings())
+    kd = _diverged_at(b, run)[E2]
+    assert SPIKE_K < kd < SPIKE_K + SPIKE_N
+    assert list(run.recoveries) == [0, 1, 0] and run.recovered_k[E2] == kd + 2000
+    assert np.isfinite(run.z[run.k >= kd + 2000, E2]).all()
