@@ -66,7 +66,11 @@ VALVE2_CONSTANTS: tuple[Constant, ...] = (
 CALIBRATION_BOUNDS: dict[str, tuple[float, float]] = {
     "m": (0.5 * J_O / L_T**2, 2.0 * J_O / L_T**2),
     "A": (0.8 * 4.5e-3, 1.25 * 4.5e-3),
-    "Vo": (0.4 * 7.28e-4, 2.5 * 7.28e-4),
+    # Vo is geometry (chambers and lines, a few percent from the drawings), but with beta_nom held
+    # the fitted Vo is Vo * beta_nom / beta of the unit's oil: a healthy oil's effective bulk
+    # modulus is 0.7-1.1 of the datasheet's (entrained air, temperature, hoses), so 0.7-1.5 x.
+    # A unit whose beta is already half nominal (Vo 2 x) is outside: calibration refuses it.
+    "Vo": (0.7 * 7.28e-4, 1.5 * 7.28e-4),
     "beq": (0.1 * 6.0e4, 5.0 * 6.0e4),
     "C1g": (0.5 * 0.1257, 2.0 * 0.1257),
     "C2g": (0.0, 50 * 2.0e-11),

@@ -77,6 +77,8 @@ class Options:
     max_iter: int = 200
     excitation_factor: float = 5.0   # input std must exceed this x its sensor noise
     nw_min_lag_s: float = 0.005   # Newey-West bandwidth at least this long (the plant's memory)
+    max_interval_of_range: float = 0.2  # Fisher 95 % interval of a constant / its declared range
+    edge_of_range: float = 1e-3   # a constant this close to a bound (x the range) sits at it
 
 
 @dataclass
@@ -433,6 +435,7 @@ def _fit(md: _Model, data: list[_Prepared], Phi: dict, q0, lo, hi, opt: Options)
         return total, evals
 
     phi, evals = merit(Zs, q)
+    _require_finite("cost at the start of the fit", phi)
     it, status = 0, "max_iter"
     for it in range(1, opt.max_iter + 1):
         rows, rhs, cvecs = [], [], []
@@ -462,6 +465,9 @@ def _fit(md: _Model, data: list[_Prepared], Phi: dict, q0, lo, hi, opt: Options)
             cvecs.append(cs)
         A = np.vstack(rows)
         b = np.concatenate(rhs)
+        # a recording the model cannot follow overflows the simulation; say so here rather than
+        # hand NaN to LAPACK (which prints to stderr and fails to converge)
+        _require_finite("Gauss-Newton step (the simulated outputs overflow)", A, b)
         lb = np.full(nd, -np.inf)
         ub = np.full(nd, np.inf)
         lb[R * n_s:] = lo[free] - q[free]
@@ -671,12 +677,94 @@ def _select(md: _Model, sens, candidates: list[int], opt: Options):
             break
         name = md.const_names[free[worst]]
         held.append({"name": name, "scaled_std": float(std[worst]),
-                     "condition": cond,
+                     "condition": cond, "limit": opt.max_scaled_std,
                      "why": (f"not resolved by this recording: its std would be "
                              f"{std[worst]:.3g} x its scale (limit {opt.max_scaled_std}) with the "
                              f"others fitted (condition number {cond:.3g})")})
         free.pop(worst)
     return free, held
+
+
+def _range_text(c) -> str:
+    lo, hi = c.calibrate
+    return f"[{lo:.4g}, {hi:.4g}] {c.unit}"
+
+
+def _refuse_implausible(spec: ModelSpec, md: _Model, where: str, q: np.ndarray, idx: list[int],
+                        std: dict, opt: Options) -> None:
+    """Refuse a fit that puts a constant outside, at, or (its 95 % interval reaching) the edge
+    of its declared plausibility range.
+
+    A healthy unit of the model's type has its constants inside the declared ranges; a fit that
+    needs one at a bound is explained by a fault already present (half the bulk modulus makes
+    Vo twice its value) or by a recording that is not of this model's channels.
+    """
+    cons = {c.name: c for c in spec.constants}
+    bad = []
+    for i in idx:
+        name = md.const_names[i]
+        c = cons[name]
+        lo, hi = c.calibrate
+        v = float(q[i] * md.const_scales[i])
+        margin = max(opt.edge_of_range * (hi - lo), 1.96 * std.get(name, 0.0))
+        if not (lo + margin < v < hi - margin):
+            side = "lower" if v - lo <= hi - v else "upper"
+            txt = f"{name} = {v:.4g} {c.unit}"
+            if name in std:
+                txt += f" +- {1.96 * std[name]:.2g} (95 %)"
+            bad.append(f"{txt} at the {side} edge of its plausibility range {_range_text(c)}")
+    if bad:
+        raise CalibrationRefused(
+            f"{where}: the fit puts {'; '.join(bad)}: the unit may already be faulty, or a "
+            "channel is mislabelled (swapped, sign-flipped or in other units). Check the "
+            "recording's columns and the unit; calibrate on a fault-free recording of a healthy "
+            "unit")
+
+
+def _too_wide(spec: ModelSpec, fitted: dict, opt: Options) -> list[dict]:
+    """Fitted constants the recording's information does not narrow: the 95 % interval from
+    the Fisher information (the Gauss-Newton std, ``sigma^2 (J^T J)^-1`` with the nuisance
+    initial states) wider than ``max_interval_of_range`` of the declared range.
+
+    The Fisher std measures excitation; the reported (sandwich) std also carries the model's
+    misfit, which the fit-% and colour checks judge.
+    """
+    out = []
+    for name, f in fitted.items():
+        lo, hi = f["bounds"]
+        frac = 2 * 1.96 * f["std_gauss_newton"] / (hi - lo)
+        if not frac <= opt.max_interval_of_range:
+            out.append({"name": name, "interval_of_range": frac, "scaled_std": None,
+                        "std": f["std_gauss_newton"]})
+    return out
+
+
+def _refuse_undetermined(spec: ModelSpec, md: _Model, where: str, undetermined: list[dict],
+                         asked: bool) -> None:
+    """Refuse a recording too weakly excited for the constants asked, naming each constant it
+    does not determine (its std and 95 % interval against its value and its range)."""
+    cons = {c.name: c for c in spec.constants}
+    parts = []
+    for h in undetermined:
+        c = cons[h["name"]]
+        lo, hi = c.calibrate
+        if h.get("scaled_std") is not None:
+            sd = h["scaled_std"] * md.const_scales[md.const_names.index(c.name)]
+            rel = f"std {100 * h['scaled_std']:.3g} % of its scale, limit " \
+                  f"{100 * h['limit']:.3g} %"
+        else:
+            sd = h["std"]
+            rel = (f"95 % interval {100 * h['interval_of_range']:.3g} % of its range "
+                   f"{_range_text(c)}, limit {100 * h['limit']:.3g} %")
+        parts.append(f"{c.name} (std {sd:.2g} {c.unit}: {rel})")
+    names = ", ".join(h["name"] for h in undetermined)
+    drop = ("drop them from --fit" if asked else
+            f"fit only what it determines with --fit (without {names})")
+    raise CalibrationRefused(
+        f"{where}: the recording is too weakly excited to determine {'; '.join(parts)}. Record "
+        "a step or a sine that moves the actuator (e.g. a study with [command] offset_deg = "
+        "0.3, amplitude_deg = 1.0, omega_rad_s = 25 for 0.5 s or more, keeping the start-up "
+        f"step), or {drop}")
 
 
 @dataclass
@@ -754,13 +842,51 @@ def calibrate(spec: ModelSpec, recordings: list[Data], fit: list[str] | None = N
         raise CalibrationRefused(f"model {spec.name!r} declares no calibratable constant")
     prep = [_prepare(md, d, opt) for d in recordings]
     vprep = [_prepare(md, d, opt) for d in validation]
+    where = ", ".join(d.name for d in prep)
+    try:
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            return _calibrate_prepared(spec, md, prep, vprep, fit, candidates, opt, recordings,
+                                       validation, t_start)
+    except CalibrationRefused:
+        raise
+    except (np.linalg.LinAlgError, FloatingPointError, ValueError) as exc:
+        # the numerics broke down (an SVD that does not converge, a singular matrix, NaN in a
+        # bounded least-squares step): the model cannot follow this recording at all
+        what = str(exc) if isinstance(exc, _Breakdown) else f"{type(exc).__name__}: {exc}"
+        raise CalibrationRefused(_breakdown_text(spec, where, what)) from None
+
+
+def _breakdown_text(spec: ModelSpec, where: str, what: str) -> str:
+    """The one-line refusal when the fit's numerics fail: what failed, and what to check."""
+    chans = ", ".join(f"{q.name} [{q.unit}]" for q in list(spec.inputs) + list(spec.measurements))
+    what = " ".join(str(what).split())
+    return (f"{where}: the fit broke down ({what}): the model cannot follow this recording. "
+            f"Check that its columns are the model's ({chans}, SI units), none swapped, "
+            "sign-flipped or scaled (e.g. mm for m), and that it is a fault-free run of the "
+            "actuator; then calibrate again")
+
+
+class _Breakdown(FloatingPointError):
+    """Non-finite values inside the fit (raised internally, refused by :func:`calibrate`)."""
+
+
+def _require_finite(what: str, *arrays) -> None:
+    for a in arrays:
+        if not np.all(np.isfinite(np.asarray(a, float))):
+            raise _Breakdown(f"non-finite {what}")
+
+
+def _calibrate_prepared(spec, md, prep, vprep, fit, candidates, opt, recordings, validation,
+                        t_start) -> Result:
+    """The numerics of :func:`calibrate` on prepared recordings; the refusal rules of
+    docs/calibration.md applied to the fit's own results."""
     Phi = {}
     for d in prep + vprep:
         M = d.U.shape[1] // d.N
         Phi.setdefault((M, d.h, d.sub), _interval(md, M, d.h, d.sub))
-    n_s = len(md.names)
     nominal = np.array([c.value for c in spec.constants]) / md.const_scales
     bounds = {c.name: c.calibrate for c in spec.constants if c.calibrate is not None}
+    where = ", ".join(d.name for d in prep)
 
     def box(free_idx):
         lo, hi = nominal.copy(), nominal.copy()
@@ -783,25 +909,26 @@ def calibrate(spec: ModelSpec, recordings: list[Data], fit: list[str] | None = N
             ee_note += (f"; the fit from it stopped ({sol.status} after {sol.iterations} "
                         "iterations), restarted from the nominal constants")
             sol = retry
+    _require_finite("constants or simulated outputs", sol.q, *sol.Yhat)
+    # rule 1, plausibility: a constant the fit pins at its declared bound
+    _refuse_implausible(spec, md, where, sol.q, cand_idx, {}, opt)
     sens = _sensitivities(md, prep, sol, Phi)
+    _require_finite("sensitivities", *[a for rs in sens for a in rs])
     free, held_info = _select(md, sens, cand_idx, opt)
-    if fit and held_info:
-        names = ", ".join(h["name"] for h in held_info)
-        raise CalibrationRefused(
-            f"--fit: the recordings do not identify {names} ({held_info[0]['why']}). Record a "
-            "richer motion (a larger amplitude and a faster command, e.g. amplitude_deg = 1.0, "
-            "omega_rad_s = 25, and include a direction reversal) or drop it from --fit")
-    if not free:
-        raise CalibrationRefused(
-            "the recordings identify none of the calibratable constants: record a moving command "
-            "(e.g. a study with [command] offset_deg = 0.3, amplitude_deg = 1.0, omega_rad_s = 25)")
-    if held_info:     # refit with the unresolved constants back at their nominals
-        lo, hi = box(free)
-        q_start = np.clip(sol.q, lo, hi)
-        sol = _fit(md, prep, Phi, q_start, lo, hi, opt)
-        sens = _sensitivities(md, prep, sol, Phi)
-    return _assemble(spec, md, prep, vprep, Phi, sol, sens, free, held_info, opt, ee_note,
-                     nominal, recordings, validation, t_start)
+    # rule 2, identification: every constant asked must be determined by the recording
+    if held_info:
+        _refuse_undetermined(spec, md, where, held_info, bool(fit))
+    res = _assemble(spec, md, prep, vprep, Phi, sol, sens, free, held_info, opt, ee_note,
+                    nominal, recordings, validation, t_start)
+    _require_finite("standard deviations", *[(f["std"], f["std_gauss_newton"])
+                                              for f in res.fitted.values()])
+    # the same two rules on the reported (honest) intervals
+    _refuse_implausible(spec, md, where, sol.q, free,
+                        {n: f["std"] for n, f in res.fitted.items()}, opt)
+    wide = [dict(w, limit=opt.max_interval_of_range) for w in _too_wide(spec, res.fitted, opt)]
+    if wide:
+        _refuse_undetermined(spec, md, where, wide, bool(fit))
+    return res
 
 
 def _assemble(spec, md, prep, vprep, Phi, sol, sens, free, held_info, opt, ee_note, nominal,
@@ -909,13 +1036,10 @@ def _assemble(spec, md, prep, vprep, Phi, sol, sens, free, held_info, opt, ee_no
                                 f"{c:.2f} > {opt.max_colour}): systematic misfit -- a fault in "
                                 "the recording, or an effect the model lacks")
     if sol.status != "converged":
-        warnings.append(f"the fit did not converge ({sol.status} after {sol.iterations} "
+        warnings.append(f"{', '.join(d.name for d in prep)}: the fit did not converge "
+                        f"({sol.status} after {sol.iterations} "
                         "iterations): no model of this structure explains the recording -- a "
                         "fault in it, or an effect the model lacks")
-    for name, f in fitted.items():
-        if f["at_bound"]:
-            warnings.append(f"{name} ended at its bound {f['value']:.6g} {f['unit']}: the "
-                            "recording pulls it outside the declared physical range")
     method = {"stationarity": station, "fit_without_noise_pct": model_fit,
               "kind": "output error; multiple-shooting Gauss-Newton (Bock) on CasADi "
                       "sensitivities, bounded steps by scipy lsq_linear, Levenberg-Marquardt "
