@@ -23,8 +23,10 @@ runtime.  The method (justified in ``docs/calibration.md``):
    a 5 s recording against 16 s here.)
 5. **What the data identifies.**  The scaled, noise-weighted output sensitivity of every constant
    (the fitted ones, the held ones and the augmented parameters' nominals) is decomposed by SVD:
-   near-null directions are the symmetries (``{beta_nom, Vo}``: only ``beta/Vo`` is seen) and
-   calibratable constants whose direction the data does not resolve are held and reported.
+   near-null directions are the symmetries (``{beta_nom, Vo}``: only ``beta/Vo`` is seen).  A
+   constant asked whose direction the data does not resolve (std > 5 % of its scale with the
+   others fitted), or whose Fisher 95 % interval is wider than 20 % of its declared range,
+   refuses the recording, naming it: too weakly excited for the constants asked.
 6. **Honest uncertainty.**  The residuals at 100 kHz are strongly autocorrelated (model error and
    the closed loop), so the Gauss-Newton covariance is replaced by the sandwich
    ``B^-1 Omega B^-1`` with ``Omega`` the Newey-West (Bartlett) long-run covariance of the score
@@ -32,6 +34,10 @@ runtime.  The method (justified in ``docs/calibration.md``):
 7. **Checks.**  Fit % per channel (``100 (1 - |y - y_hat| / |y - mean y|)``) and the coloured part
    of the residual relative to the sensor noise, on the fit and the validation recordings; a poor
    fit or coloured residuals is a warning (a fault in the recording must not become the nominal).
+   A constant outside, at, or with its interval reaching the edge of its declared plausibility
+   range is refused (the unit may already be faulty, or a channel is mislabelled), as is any
+   breakdown of the numerics (LinAlgError, non-finite values): :class:`CalibrationRefused`,
+   one line naming the recording and the fix.
 """
 
 from __future__ import annotations

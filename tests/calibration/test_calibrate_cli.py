@@ -100,14 +100,19 @@ def test_calibrate_refuses(recordings, tmp_path, case, args, message, cli):
 
 
 def test_a_recording_with_a_fault_is_not_accepted(recordings, tmp_path, cli):
+    """The bulk-modulus fault at 0.15 s: the best compromise fit pins A at its lower bound
+    (0.0036 m^2): refused as a unit that may already be faulty, exit 2, no constants file."""
     out = tmp_path / "cal"
     p = cli(["calibrate", str(recordings["fault"]), "--out", str(out), "--no-figures"])
-    assert p.returncode == 1, p.stderr
-    assert "NOT accepted" in p.stderr
-    assert not (out / "constants.toml").exists() and (out / "constants.rejected.toml").exists()
-    assert read_toml(out / "constants.rejected.toml", ValueError)["calibration"]["accepted"] \
-        is False
+    assert p.returncode == 2, p.stderr
+    assert "the fit puts A = 0.0036" in p.stderr and "lower edge of its plausibility range " \
+        "[0.0036, 0.005625] m^2: the unit may already be faulty" in p.stderr
+    assert "Traceback" not in p.stderr and len(p.stderr.strip().splitlines()) == 1
+    assert not (out / "constants.toml").exists() and not (out / "constants.rejected.toml").exists()
+    # a constants file calibrate did not accept (a fit with warnings) is refused by the verbs
+    rejected = tmp_path / "constants.rejected.toml"
+    rejected.write_text('[calibration]\nmodel = "eha"\naccepted = false\n\n'
+                        '[constants.A]\nvalue = 4.5e-3\n')
     p = cli(["study", str(REPO / "examples/paper/fault-free.toml"), "--out",
-                 str(tmp_path / "s"), "--no-figures", "--constants",
-                 str(out / "constants.rejected.toml")])
+                 str(tmp_path / "s"), "--no-figures", "--constants", str(rejected)])
     assert p.returncode == 2 and "was not accepted" in p.stderr
