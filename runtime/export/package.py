@@ -75,6 +75,10 @@ def _strings(names) -> str:
     return _wrap([json.dumps(str(n)) for n in names])
 
 
+def _bound(v: float) -> str:
+    return ("-inf" if v < 0 else "inf") if math.isinf(v) else f"{v:g}"
+
+
 def _ints(values) -> str:
     return _wrap([str(int(v)) for v in values], 16)
 
@@ -123,6 +127,61 @@ def tuning_manifest(manifest: dict) -> dict:
 
 
 PD_STRIDE = 16  # samples between two positive-definiteness tests (of the next estimator)
+EXC_BLOCKS = 16      # blocks of the excitation window (rule R2)
+MAX_DIAGNOSES = 32   # capacity of the C diagnoses list (entries beyond are counted)
+MAX_FAULTS = 16      # D-matrix rows the C sequence monitor takes (a bitmask table of subsets)
+RECOVER_S = 0.02     # default residuals.recover_s (rule R6)
+MULTIPLE = "multiple"   # the C diagnosis code of several faults at once
+
+
+def channel_range(channel: dict) -> tuple[float, float]:
+    """The declared plausible range ``[lo, hi]`` of a manifest input or measurement (SI);
+    absent or null (or a null bound) is unbounded."""
+    rng = channel.get("range")
+    if rng is None:
+        return -math.inf, math.inf
+    lo, hi = rng
+    return (-math.inf if lo is None else float(lo)), (math.inf if hi is None else float(hi))
+
+
+def range_literal(real: Real, v: float) -> str:
+    """A range bound in the package's type: an infinite bound (or one beyond the type) is
+    HUGE_VAL[F], a finite one rounded to the type."""
+    inf = "HUGE_VALF" if real is FLOAT else "HUGE_VAL"
+    big = float(np.finfo(real.dtype).max)
+    if math.isinf(v) or abs(v) > big:
+        return ("-" if v < 0 else "") + inf
+    return real.lit(v)
+
+
+def ambiguous_sets(matrix: np.ndarray) -> list[int]:
+    """For every set of D-matrix rows (bitmask m, bit i = row i) of two rows or more: 1 when
+    another set of as many rows or fewer has the same union of rows (rule R5: such a candidate
+    is ``unknown``), else 0."""
+    rows = np.asarray(matrix, dtype=bool)
+    n = rows.shape[0]
+    union = np.zeros((1 << n, rows.shape[1]), dtype=bool)
+    size = np.zeros(1 << n, dtype=int)
+    for m in range(1, 1 << n):
+        low = (m & -m).bit_length() - 1
+        union[m] = union[m & (m - 1)] | rows[low]
+        size[m] = size[m & (m - 1)] + 1
+    keys = [u.tobytes() for u in union]
+    smallest: dict[bytes, list[int]] = {}
+    for m in range(1 << n):
+        smallest.setdefault(keys[m], []).append(m)
+    out = [0] * (1 << n)
+    for m in range(1 << n):
+        if size[m] >= 2:
+            out[m] = int(any(o != m and size[o] <= size[m] for o in smallest[keys[m]]))
+    return out
+
+
+def _packed_bits(bits: list[int]) -> list[int]:
+    out = [0] * ((len(bits) + 7) // 8)
+    for i, b in enumerate(bits):
+        out[i >> 3] |= (b & 1) << (i & 7)
+    return out
 
 
 def substitutions(manifest: dict, config: BankConfig, pd_stride: int = PD_STRIDE
@@ -147,7 +206,13 @@ def substitutions(manifest: dict, config: BankConfig, pd_stride: int = PD_STRIDE
     channels = m["inputs"] + m["measurements"]
     sensor_of = [c.get("sensor") or c["name"] for c in channels]
     extra = [s for s in dict.fromkeys(sensor_of) if s not in dm.faults]
-    diag_names = [NONE, UNKNOWN, *dm.faults, *extra]
+    if MULTIPLE in dm.faults or MULTIPLE in extra:
+        raise ConfigError(f"manifest {P}: a fault or sensor is named {MULTIPLE!r}, the exported "
+                          "FDD's code of several faults at once; rename it")
+    if len(dm.faults) > MAX_FAULTS:
+        raise ConfigError(f"manifest {P}: {len(dm.faults)} faults; the exported FDD's sequence "
+                          f"monitor takes up to {MAX_FAULTS} D-matrix rows")
+    diag_names = [NONE, UNKNOWN, *dm.faults, *extra, MULTIPLE]
     code = {n: i for i, n in enumerate(diag_names)}
     idents = [c_ident(n) for n in diag_names]
     if len(set(idents)) != len(idents):
@@ -169,6 +234,14 @@ def substitutions(manifest: dict, config: BankConfig, pd_stride: int = PD_STRIDE
     warmup = round(rc.warmup_s / T)
     n_settle = max(1, int(round(rc.settle_s / T)))
     window = max(2, int(round(rc.excitation_window_s / T)))
+    block = max(1, window // EXC_BLOCKS)
+    need_n = int(math.ceil((rc.warmup_s + rc.persistence_s + rc.settle_s) / T - 1e-6)) + 1
+    recover_n = int(round(getattr(rc, "recover_s", RECOVER_S) / T))
+    ranges = [channel_range(c) for c in channels]
+    n_fault = len(dm.faults)
+    touches = [sum(1 << e for e in range(n_est)
+                   if any(dm.matrix[i][p * n_est + e] for p in range(n_par)))
+               for i in range(n_fault)]
     limits = [rc.excitation_factor * q.get("noise_std", 0.0) for q in m["inputs"]]
     kinds = dm.kinds
     n_sensor_rows = sum(k == "sensor" for k in kinds)
@@ -196,6 +269,21 @@ def substitutions(manifest: dict, config: BankConfig, pd_stride: int = PD_STRIDE
         "NPAR": n_par, "NFLAGS": n_par * n_est, "NCHAN": len(channels), "NDIAG": len(diag_names),
         "NFAULT": len(dm.faults),
         "OFF_Z": lay["z"], "OFF_P": lay["P"], "OFF_STATUS": lay["status"],
+        "OFF_FLAG": lay["flag"],
+        "OFF_Z0": lay.get("z0", -1), "OFF_P0": lay.get("P0", -1),
+        "OFF_RECOVER_N": lay.get("recover_n", -1),
+        "OFF_REJOIN_WARMUP_N": lay.get("rejoin_warmup_n", -1),
+        "OFF_WARM_UNTIL": lay.get("warm_until", -1), "OFF_RECOVERIES": lay.get("recoveries", -1),
+        "RECOVER_N": recover_n, "NEED_N": need_n, "NEED_EXCITED": n_on + n_settle,
+        "EXC_BLOCKS": EXC_BLOCKS, "EXC_BLOCK": block, "EXC_RING": EXC_BLOCKS - 1,
+        "MAX_DIAGNOSES": MAX_DIAGNOSES, "DIAG_MULTIPLE": code[MULTIPLE],
+        "RANGE_LO": _wrap([range_literal(real, lo_) for lo_, _ in ranges]),
+        "RANGE_HI": _wrap([range_literal(real, hi_) for _, hi_ in ranges]),
+        "RANGE_TEXT": "; ".join(f"{c['name']} [{_bound(a)}, {_bound(b)}] {c['unit']}"
+                                for c, (a, b) in zip(channels, ranges)),
+        "FAULT_TOUCHES": _ints(touches),
+        "AMBIGUOUS": _ints(_packed_bits(ambiguous_sets(dm.matrix))),
+        "AMBIG_BYTES": ((1 << n_fault) + 7) // 8,
         "ACTIVE": (1 << n_est) - 1,
         "N_ON": n_on, "N_OFF": n_off, "N_SETTLE": n_settle, "WARMUP_N": warmup,
         "EXC_WINDOW": window, "EXC_MIN_N": window // 10,
@@ -232,7 +320,14 @@ def settings(manifest: dict, config: BankConfig, subs: dict) -> dict:
         "thresholds_rel": dict(rc.threshold),
         "persistence_samples": subs["N_ON"], "clear_samples": subs["N_OFF"],
         "settle_samples": subs["N_SETTLE"], "warmup_samples": subs["WARMUP_N"],
-        "dropout_samples": subs["DROPOUT_N"], "excitation_window_samples": subs["EXC_WINDOW"],
+        "dropout_samples": subs["DROPOUT_N"], "stuck_samples": subs["DROPOUT_N"],
+        "excitation_window_samples": subs["EXC_WINDOW"],
+        "excitation_blocks": subs["EXC_BLOCKS"], "excitation_block_samples": subs["EXC_BLOCK"],
+        "needed_samples": subs["NEED_N"], "needed_excited_samples": subs["NEED_EXCITED"],
+        "recover_samples": subs["RECOVER_N"] if "recover_n" in manifest["state_layout"] else None,
+        "channel_ranges": {c["name"]: [None if math.isinf(v) else v for v in channel_range(c)]
+                           for c in manifest["inputs"] + manifest["measurements"]},
+        "max_diagnoses": subs["MAX_DIAGNOSES"],
         "positive_definite_test_every_samples": subs["PD_EVERY"],
         "excitation_limits": [rc.excitation_factor * q.get("noise_std", 0.0)
                               for q in manifest["inputs"]],

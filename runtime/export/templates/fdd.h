@@ -5,32 +5,63 @@
  * One call of @P@_fdd_step() per sample (period @PU@_FDD_T s) runs the EKF bank
  *   @BANK_TEXT@,
  * the residual flags with persistence and clearing, the warm-up, the excitation gate, the
- * divergence and dropout monitors and the D-matrix isolation with settling -- the same rules as
- * the ehafdd runtime's result.json (`diagnosis`, `first_alarm`, `signature`).
+ * divergence, dropout and stuck-sensor monitors, the D-matrix isolation with settling and the
+ * sequence monitor (faults in sequence) -- the same rules as the ehafdd runtime's result.json
+ * (`diagnosis`, `flag_diagnosis`, `diagnoses`, `first_alarm`, `signature`).
  *
  * The library allocates nothing, calls no I/O, has no recursion and only fixed loop bounds; its
  * libm use is @LIBM@.
- * All memory is the caller's @P@_fdd_state (its size: see the README).
+ * All memory is the caller's @P@_fdd_state (its size: see the README); every counter in it
+ * saturates (a run never overflows, however long).
  *
  * Inputs u (SI, @PU@_FDD_NU):        @INPUT_TEXT@
  * Measurements y (SI, @PU@_FDD_NY):  @MEAS_TEXT@
- * A missing sample is NaN: a missing measurement skips that channel's update (the prediction
- * continues), a missing input holds the previous one; a channel missing for more than
- * @DROPOUT_S@ s (@PU@_FDD_DROPOUT_N samples in a row) is a dropout of its sensor and becomes the
- * diagnosis.
  *
- * Flags (D-matrix columns, @PU@_FDD_NFLAGS): flag p*NEST + e is parameter p of estimator e,
- * |estimate / nominal - 1| > threshold, held @N_ON@ samples to rise and @N_OFF@ to fall, none
- * before sample @WARMUP_N@ (warm-up), none while the inputs do not excite the plant (rolling
- * std over @PU@_FDD_EXC_WINDOW samples), none from an estimator that diverged.  A candidate
- * (the isolation of the current flags) settles after @N_SETTLE@ samples.
+ * The rules, in the order a sample meets them:
+ *  R1 bad samples.  A value is BAD when it is not finite or lies outside its channel's declared
+ *     range (@RANGE_TEXT@).  A bad value is a missing sample: it is replaced by NaN before
+ *     anything sees it, counted as missing (@P@_fdd_longest_gap) and, when it was not NaN, as
+ *     rejected (@P@_fdd_rejected).  A missing measurement skips that channel's update (the
+ *     prediction continues), a missing input holds the previous one.  A channel missing for
+ *     more than @DROPOUT_S@ s (@PU@_FDD_DROPOUT_N samples in a row) is a dropout of its sensor.
+ *  R2 excitation.  Per input, the variance over a rolling window of @PU@_FDD_EXC_WINDOW samples
+ *     in constant memory: @PU@_FDD_EXC_BLOCKS blocks of @PU@_FDD_EXC_BLOCK samples (the window
+ *     spans the last @PU@_FDD_EXC_BLOCKS - 1 complete blocks and the one being filled), a
+ *     missing input holding its last finite value.  The plant is excited at a sample when the
+ *     window holds at least @EXC_MIN_N@ samples and every input's variance is above its limit.
+ *  R3 flags.  Flag p*NEST + e is parameter p of estimator e, |estimate / nominal - 1| >
+ *     threshold, held @N_ON@ samples to rise and @N_OFF@ to fall, none before sample @WARMUP_N@
+ *     (the bank's loop).  An estimator is DEAD while it is diverged or rejoining after a
+ *     recovery (its warm-up); its flags read 0 and are unknown to isolation.  While the plant is
+ *     not excited the flags HOLD their previous values (lost excitation neither raises nor
+ *     clears a flag).
+ *  R4 isolation.  The paper's logic on the flags; with dead estimators a fault is a candidate
+ *     when its D-matrix row equals the flags of the live estimators and touches every dead one;
+ *     exactly one candidate is the diagnosis, else unknown (never none).  The candidate is
+ *     recomputed when the flags or the live mask change and settles after @N_SETTLE@ samples.
+ *  R5 faults in sequence.  A settled fault is established; a later signature is read against
+ *     the established faults (flags they do not explain isolate a second fault: A+B, code
+ *     @PU@_DIAG_MULTIPLE, the faults from @P@_fdd_verdict_faults).  A combination whose flags
+ *     another combination of as many faults or fewer also explains is unknown; unknown never
+ *     clears an established fault.  Every established fault is listed
+ *     (@P@_fdd_diagnosis_entry) with its start, settling and clearing samples.
+ *  R6 recovery.  A diverged estimator that meets clean samples again is re-initialised by the
+ *     bank's loop (when the generated bank supports it) and rejoins after a warm-up.
+ *  R7 stuck.  A channel repeating exactly the same finite value for @PU@_FDD_STUCK_N samples
+ *     is stuck while it goes on (@P@_fdd_stuck).
+ *  R8 the verdict (out->diagnosis, what the run says if it ended here), in order: one sensor
+ *     with a dropout -> that sensor, two or more -> unknown; else the sequence diagnosis; an
+ *     unknown explained exactly by the stuck sensors (their rows = the live flags) -> those
+ *     sensors; none with too little data (fewer than @NEED_N@ samples) or too little
+ *     excitation (fewer than @NEED_EXCITED@ excited samples after the warm-up) -> unknown
+ *     (status @PU@_FDD_NO_EVIDENCE); the verdict of an unexcited sample is marked held.
  *
  * Divergence: a non-finite estimate or covariance, or a covariance diagonal that is not positive,
  * is caught at the sample it happens; the full positive-definiteness test (Cholesky) of each
  * estimator's covariance runs every @PD_EVERY@ samples (one estimator every @PD_STRIDE@, in turn).
  *
  * Example:
- *   static @P@_fdd_state s;            (static: it holds the excitation window)
+ *   static @P@_fdd_state s;
  *   @P@_fdd_output out;
  *   @P@_fdd_init(&s);
  *   each sample: @P@_fdd_step(&s, u, y, &out);
@@ -51,43 +82,90 @@ typedef @REAL@ @P@_real;
 #define @PU@_FDD_NPAR @NPAR@              /* augmented parameters */
 #define @PU@_FDD_NFLAGS @NFLAGS@          /* flags = NPAR * NEST */
 #define @PU@_FDD_NCHAN @NCHAN@            /* monitored channels: inputs, then measurements */
+#define @PU@_FDD_NFAULT @NFAULT@          /* D-matrix rows (fault codes 2 .. NFAULT + 1) */
 #define @PU@_FDD_NDIAG @NDIAG@            /* diagnosis codes */
 #define @PU@_FDD_EXC_WINDOW @EXC_WINDOW@  /* excitation window, samples */
+#define @PU@_FDD_EXC_BLOCKS @EXC_BLOCKS@  /* blocks of the excitation window */
+#define @PU@_FDD_EXC_BLOCK @EXC_BLOCK@    /* samples per block */
 #define @PU@_FDD_DROPOUT_N @DROPOUT_N@    /* missing samples in a row that make a dropout */
+#define @PU@_FDD_STUCK_N @DROPOUT_N@      /* equal samples in a row that make a channel stuck */
+#define @PU@_FDD_NEED_N @NEED_N@          /* samples before none means "no fault" */
+#define @PU@_FDD_MAX_DIAGNOSES @MAX_DIAGNOSES@  /* capacity of the diagnoses list */
 
-/* Diagnosis codes: index into @P@_fdd_diagnosis_names. */
+/* Diagnosis codes: index into @P@_fdd_diagnosis_names.  @PU@_DIAG_MULTIPLE: several faults
+ * hold at once (@P@_fdd_verdict_faults names them). */
 @DIAG_ENUM@
 
 /* Status bits returned by @P@_fdd_step (and in out->status). */
-#define @PU@_FDD_WARMUP     0x01u  /* still in the warm-up: no flag can rise */
-#define @PU@_FDD_UNEXCITED  0x02u  /* inputs do not excite the plant: flags held down */
-#define @PU@_FDD_DIVERGED   0x04u  /* an estimator has diverged: its flags are invalid */
-#define @PU@_FDD_MISSING    0x08u  /* this sample had a missing (NaN) channel */
-#define @PU@_FDD_DROPOUT    0x10u  /* a channel has been missing longer than the dropout time */
-#define @PU@_FDD_SETTLED    0x20u  /* a candidate has settled: out->diagnosis is a verdict */
-#define @PU@_FDD_ALARM      0x40u  /* a fault has been announced (see @P@_fdd_first_alarm) */
-#define @PU@_FDD_FLAGGED    0x80u  /* at least one flag is up at this sample */
+#define @PU@_FDD_WARMUP      0x01u  /* still in the warm-up: no flag can rise */
+#define @PU@_FDD_UNEXCITED   0x02u  /* inputs do not excite the plant at this sample */
+#define @PU@_FDD_DIVERGED    0x04u  /* an estimator is dead (diverged or rejoining) now */
+#define @PU@_FDD_MISSING     0x08u  /* this sample had a missing or bad channel */
+#define @PU@_FDD_DROPOUT     0x10u  /* a channel has been missing longer than the dropout time */
+#define @PU@_FDD_SETTLED     0x20u  /* a candidate has settled: out->diagnosis is a verdict */
+#define @PU@_FDD_ALARM       0x40u  /* a fault has been announced (see @P@_fdd_first_alarm) */
+#define @PU@_FDD_FLAGGED     0x80u  /* at least one flag is up at this sample */
+#define @PU@_FDD_HELD       0x100u  /* unexcited: flags held, the verdict stands (is held) */
+#define @PU@_FDD_STUCK      0x200u  /* a channel is stuck at this sample */
+#define @PU@_FDD_NO_EVIDENCE 0x400u /* too little data or excitation yet: none reads unknown */
+#define @PU@_FDD_RECOVERED  0x800u  /* an estimator has recovered at some point */
+#define @PU@_FDD_STATUS_ALL 0xFFFu  /* every bit above */
+
+/* Why the verdict is what it is (@P@_fdd_reason). */
+#define @PU@_FDD_REASON_FLAGS      0  /* the flags (faults in sequence) */
+#define @PU@_FDD_REASON_DROPOUT    1  /* one sensor dropped out */
+#define @PU@_FDD_REASON_DROPOUTS   2  /* two or more sensors dropped out: unknown */
+#define @PU@_FDD_REASON_STUCK      3  /* unknown flags explained by stuck sensors */
+#define @PU@_FDD_REASON_DEAD       4  /* the flags, with dead estimators */
+#define @PU@_FDD_REASON_TOO_LITTLE 5  /* none, but fewer than NEED_N samples: unknown */
+#define @PU@_FDD_REASON_UNEXCITED  6  /* none, but too few excited samples: unknown */
+
+/* One established fault of the sequence monitor (samples; -1 when not yet). */
+typedef struct {
+  int fault;                 /* diagnosis code */
+  long long start_k;         /* its candidate began to hold */
+  long long settled_k;       /* it settled (was established) */
+  long long cleared_k;       /* a settled candidate no longer named it, or -1 */
+} @P@_fdd_diagnosis_t;
+
+/* A candidate: code and the faults it names in order (codes). */
+typedef struct {
+  int code, n;
+  unsigned char f[@NFAULT@];
+} @P@_fdd_set;
 
 /* The whole state.  Treat as opaque; read it through the accessors below. */
 typedef struct {
   @REAL@ bank[@NEST@ * @PU@_STATE_LEN];       /* the EKF bank's carried state */
-  @REAL@ exc_buf[@EXC_WINDOW@ * @NU@];        /* excitation window (inputs minus exc_ref) */
-  @REAL@ exc_ref[@NU@], exc_s1[@NU@], exc_s2[@NU@];
-  long exc_pos;
-  long long k;                               /* samples processed */
+  /* excitation (R2): the block being filled, the completed blocks, their combination */
+  @REAL@ exc_last[@NU@], exc_ref[@NU@], exc_s1[@NU@], exc_s2[@NU@];
+  @REAL@ exc_mean[@EXC_RING@ * @NU@], exc_m2[@EXC_RING@ * @NU@];
+  @REAL@ exc_cmean[@NU@], exc_cm2[@NU@];
+  int exc_nb, exc_ring_n, exc_ring_head, excited;
+  long long k;                               /* samples processed (saturating) */
+  long long unexcited_n, excited_after_warmup;
   long long drop_run[@NCHAN@], drop_run_start[@NCHAN@];
   long long drop_longest[@NCHAN@], drop_longest_start[@NCHAN@], missing[@NCHAN@];
-  unsigned char raw[@NFLAGS@], persisted[@NFLAGS@];  /* raw flag, flag with persistence */
-  long run[@NFLAGS@];                        /* samples the raw flag has held */
+  long long rejected[@NCHAN@];
+  @REAL@ stuck_value[@NCHAN@];
+  long long stuck_start[@NCHAN@];
+  int stuck_run[@NCHAN@];                    /* capped at STUCK_N */
+  unsigned live;                             /* bit e: estimator e live at the last sample */
   unsigned char flags[@NFLAGS@];             /* gated flags at the last sample */
   unsigned char signature[@NFLAGS@];         /* flags at the end of the last settled stretch */
-  int candidate;                             /* isolation of the current flags */
+  int candidate;                             /* single-fault isolation of the current flags */
   long long candidate_since;                 /* sample the candidate has held from */
   int settled;                               /* candidate of the last settled stretch, or -1 */
   long long settled_since;                   /* start of that stretch */
   int first_alarm;                           /* first settled fault candidate, or -1 */
   long long first_alarm_k, first_flag_k;     /* samples, or -1 */
-  unsigned diverged;                         /* bit e: estimator e has diverged */
+  @P@_fdd_set run, last, established;        /* sequence: current run, last settled, faults */
+  long long run_since;
+  int run_committed, have_last;
+  @P@_fdd_diagnosis_t diagnoses[@MAX_DIAGNOSES@];
+  int n_diagnoses;
+  long long diagnoses_overflow;              /* entries that did not fit (saturating) */
+  unsigned diverged;                         /* bit e: estimator e has diverged at some point */
   int pd_next, pd_countdown;                 /* positive-definiteness test schedule */
   int n_dropped, dropped_code;               /* sensors with a dropout, the last one's code */
   unsigned char dropped[@NDIAG@];            /* by diagnosis code: that sensor dropped out */
@@ -95,34 +173,49 @@ typedef struct {
 
 /* What one sample produced. */
 typedef struct {
-  unsigned char flags[@NFLAGS@];   /* flag of column j (names: @P@_fdd_flag_names) */
-  int candidate;                   /* isolation of these flags (changes as they change) */
+  unsigned char flags[@NFLAGS@];   /* gated flag of column j (names: @P@_fdd_flag_names) */
+  int candidate;                   /* single-fault isolation of these flags */
   int diagnosis;                   /* the verdict if the run ended here (result.json diagnosis) */
-  int flag_diagnosis;              /* the same from the flags alone (without dropouts) */
+  int flag_diagnosis;              /* the sequence diagnosis from the flags alone */
   unsigned status;                 /* @PU@_FDD_* bits */
 } @P@_fdd_output;
 
-/* Reset to the configured initial estimates and covariances. */
+/* Reset to the configured initial estimates and covariances (and, where the bank recovers
+ * diverged estimators, their recovery settings). */
 void @P@_fdd_init(@P@_fdd_state *s);
 
 /* Process one sample: u[@PU@_FDD_NU] inputs and y[@PU@_FDD_NY] measurements in SI, NaN where
- * missing.  out may be NULL.  Returns the status bits. */
+ * missing (any value is accepted: rule R1).  out may be NULL.  Returns the status bits. */
 unsigned @P@_fdd_step(@P@_fdd_state *s, const @REAL@ *u, const @REAL@ *y, @P@_fdd_output *out);
+
+/* A model step between two recorded samples of a recording sampled slower than T (the
+ * runtime's resampling): u (interpolated) inputs, no measurement.  It is not a missing sample
+ * (the missing counts and the stuck runs are left alone); a gap in progress goes on through it
+ * (so a dropout is a gap longer than the dropout time at any rate). */
+unsigned @P@_fdd_step_between(@P@_fdd_state *s, const @REAL@ *u, @P@_fdd_output *out);
 
 /* The cost reference: the bank's loop alone over n samples (u (n, NU), y (n, NY)) with the
  * same tuning -- no flags, isolation or monitors, no divergence test.  For benchmarks. */
 void @P@_fdd_bank_only(@P@_fdd_state *s, int n, const @REAL@ *u, const @REAL@ *y);
 
-/* Estimate (SI) of state i (0..NX-1, names @P@_fdd_state_names) of estimator e; NaN once the
- * estimator diverged. */
+/* Estimate (SI) of state i (0..NX-1, names @P@_fdd_state_names) of estimator e; NaN while the
+ * estimator is diverged. */
 @REAL@ @P@_fdd_estimate(const @P@_fdd_state *s, int e, int i);
-/* Variance (SI squared) of that estimate: the covariance diagonal; NaN once diverged. */
+/* Variance (SI squared) of that estimate: the covariance diagonal; NaN while diverged. */
 @REAL@ @P@_fdd_variance(const @P@_fdd_state *s, int e, int i);
-/* Divergence bits of estimator e (@STATUS_TEXT@), 0 while healthy. */
+/* Divergence bits of estimator e (@STATUS_TEXT@), 0 while healthy; -1 for a bad e. */
 int @P@_fdd_estimator_status(const @P@_fdd_state *s, int e);
-/* The verdict now: diagnosis code; *signature (may be NULL) receives a pointer to the
+/* The verdict now (R8): diagnosis code; *signature (may be NULL) receives a pointer to the
  * NFLAGS flags it rests on (the last settled stretch's, else the current ones). */
 int @P@_fdd_diagnosis(const @P@_fdd_state *s, const unsigned char **signature);
+/* The faults the verdict names, in order (the codes of "a+b"), into codes[NDIAG]; returns
+ * their number (0 for none and unknown). */
+int @P@_fdd_verdict_faults(const @P@_fdd_state *s, int *codes);
+/* The sequence diagnosis (R5, without dropouts, stuck sensors or the evidence rule) and the
+ * faults it names into codes[NFAULT] (may be NULL); returns its code. */
+int @P@_fdd_flag_diagnosis(const @P@_fdd_state *s, int *codes, int *n);
+/* Why the verdict is what it is: @PU@_FDD_REASON_*. */
+int @P@_fdd_reason(const @P@_fdd_state *s);
 /* The first alarm (a settled fault candidate) and the sample it was raised at, or -1. */
 int @P@_fdd_first_alarm(const @P@_fdd_state *s, long long *at_k);
 /* First sample any flag was up, or -1. */
@@ -130,8 +223,30 @@ long long @P@_fdd_first_flag(const @P@_fdd_state *s);
 /* Start sample of the settled diagnosis if it is a fault, else -1 (isolation time). */
 long long @P@_fdd_settled_at(const @P@_fdd_state *s);
 /* Channel c (inputs, then measurements; names @P@_fdd_channel_names): longest run of missing
- * samples and its first sample (-1 if none); *missing (may be NULL): missing samples in all. */
+ * samples and its first sample (-1 if none); *missing (may be NULL): missing samples in all
+ * (bad ones included).  -1 for a bad c. */
 long long @P@_fdd_longest_gap(const @P@_fdd_state *s, int c, long long *start, long long *missing);
+/* Channel c: bad samples that were not NaN (non-finite or outside the range); -1 for a bad c. */
+long long @P@_fdd_rejected(const @P@_fdd_state *s, int c);
+/* Channel c stuck at the last sample (1/0), -1 for a bad c; *value and *since_k (may be
+ * NULL): the repeated value and the first sample of the run. */
+int @P@_fdd_stuck(const @P@_fdd_state *s, int c);
+int @P@_fdd_stuck_since(const @P@_fdd_state *s, int c, @REAL@ *value, long long *since_k);
+/* 1 when the last sample was unexcited (its flags held, its verdict held), else 0. */
+int @P@_fdd_held(const @P@_fdd_state *s);
+/* Bit e set: estimator e was live (not dead) at the last sample. */
+unsigned @P@_fdd_live(const @P@_fdd_state *s);
+/* Unexcited samples so far, and excited samples after the warm-up (saturating). */
+long long @P@_fdd_unexcited(const @P@_fdd_state *s, long long *excited_after_warmup);
+/* The diagnoses list (R5): its length (at most @PU@_FDD_MAX_DIAGNOSES; entries beyond are
+ * counted by @P@_fdd_diagnoses_overflow) and entry i; returns 0, or -1 for i out of range
+ * (the outputs then untouched).  Any output pointer may be NULL. */
+int @P@_fdd_n_diagnoses(const @P@_fdd_state *s);
+int @P@_fdd_diagnosis_entry(const @P@_fdd_state *s, int i, int *fault, long long *start_k,
+                            long long *settled_k, long long *cleared_k);
+long long @P@_fdd_diagnoses_overflow(const @P@_fdd_state *s);
+/* Recoveries of estimator e so far (0 where the bank does not recover), -1 for a bad e. */
+int @P@_fdd_recoveries(const @P@_fdd_state *s, int e);
 
 extern const char *const @P@_fdd_diagnosis_names[@PU@_FDD_NDIAG];
 extern const char *const @P@_fdd_flag_names[@PU@_FDD_NFLAGS];
@@ -141,5 +256,7 @@ extern const char *const @P@_fdd_estimator_names[@PU@_FDD_NEST];
 extern const char *const @P@_fdd_state_names[@PU@_FDD_NX];
 extern const int @P@_fdd_parameter_index[@PU@_FDD_NPAR];            /* state index of each */
 extern const char *const @P@_fdd_channel_names[@PU@_FDD_NCHAN];
+extern const @REAL@ @P@_fdd_range_lo[@PU@_FDD_NCHAN];   /* declared range per channel (R1), */
+extern const @REAL@ @P@_fdd_range_hi[@PU@_FDD_NCHAN];   /* SI; unbounded = +-HUGE_VAL */
 
 #endif

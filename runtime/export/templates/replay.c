@@ -7,8 +7,14 @@
  *   @P@_replay --check EXPECTED RECORDING.csv
  *   @P@_replay --bench REPEATS RECORDING.csv   (ns per sample: step vs the bank alone)
  *
- * RECORDING.csv: a header naming t and the channels (@CHANNEL_TEXT@), one sample per line at
- * the model's period; an empty field or nan is a missing sample.  Other columns are ignored. */
+ * RECORDING.csv: a header naming t and the channels (@CHANNEL_TEXT@) -- read as the runtime
+ * reads it: a UTF-8 byte-order mark, LF, CRLF or CR line ends, names padded with blanks or
+ * quoted; a duplicate name is refused -- then one sample per line at the model's period T or an
+ * integer multiple of it (up to 100 T; between two recorded samples the FDD takes the steps
+ * without a measurement, its inputs interpolated, as the runtime does); anything else is
+ * refused (exit 2).  An empty field or nan is a missing sample; a non-finite value or one
+ * outside its channel's range is a bad one (the library's rule R1: missing, and counted as
+ * rejected).  Other columns are ignored. */
 #include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -25,13 +31,19 @@
 #define LINE_MAX_LEN 65536
 #define DNAN ((double)NAN)
 #define FINAL_WINDOW_S 0.05   /* final estimates: mean over this window (or a fifth of the run) */
+#define PERIOD_TOLERANCE 1e-3 /* the runtime's: a period within this of a multiple of T */
+#define JITTER_TOLERANCE 0.01 /* a time stamp this fraction of the period off its grid point */
+#define MAX_RATIO 100         /* slowest accepted recording: 100 T */
 
 typedef struct { long long k; int col, value; } flag_change;
 
 typedef struct {
   long n;
+  int ratio;
   double t0;
-  int diagnosis, flag_diagnosis, first_alarm;
+  int diagnosis, flag_diagnosis, first_alarm, held, reason, recoveries[NEST];
+  char label[4096], flag_label[4096];   /* "a+b" for several faults */
+  unsigned live;
   long long first_alarm_k, first_flag_k, settled_k;
   const unsigned char *signature;
   unsigned char final_flags[NFLAGS];
@@ -41,7 +53,7 @@ typedef struct {
   long n_changes;
 } replay_result;
 
-static @P@_fdd_state fdd;   /* static: it holds the excitation window */
+static @P@_fdd_state fdd;
 
 static void die(const char *what, const char *detail) {
   fprintf(stderr, "@P@_replay: %s%s\n", what, detail ? detail : "");
@@ -56,22 +68,79 @@ static char *trim(char *s) {
   return s;
 }
 
-/* Read the recording: t (n) and the channels (n, NCHAN) in channel order. */
-static long read_recording(const char *path, double **t_out, double **v_out) {
-  static char line[LINE_MAX_LEN];
-  int col_of[NCHAN], t_col = -1, n_cols = 0, c;
-  long n = 0, cap = 1024, lineno = 1;
-  double *t, *v;
-  FILE *fh = fopen(path, "r");
-  char *tok, *p;
+/* A header name as the runtime reads it: stripped of blanks, then of quotes, then of blanks. */
+static char *header_name(char *s) {
+  char *e;
+  s = trim(s);
+  while (*s == '"') ++s;
+  e = s + strlen(s);
+  while (e > s && e[-1] == '"') *--e = 0;
+  while (*s == '\'') ++s;
+  e = s + strlen(s);
+  while (e > s && e[-1] == '\'') *--e = 0;
+  return trim(s);
+}
+
+/* The whole file, its lines split at LF, CRLF or CR (a UTF-8 byte-order mark skipped). */
+static char **read_lines(const char *path, long *n_lines, char **text_out) {
+  FILE *fh = fopen(path, "rb");
+  char *text, *p, **lines;
+  long size, n = 0, cap = 1024;
+  size_t got;
   if (!fh) die("cannot open ", path);
-  if (!fgets(line, sizeof line, fh)) die("empty recording ", path);
+  if (fseek(fh, 0, SEEK_END) != 0 || (size = ftell(fh)) < 0 || fseek(fh, 0, SEEK_SET) != 0)
+    die("cannot read ", path);
+  text = (char *)malloc((size_t)size + 1);
+  lines = (char **)malloc((size_t)cap * sizeof *lines);
+  if (!text || !lines) die("out of memory", 0);
+  got = fread(text, 1, (size_t)size, fh);
+  fclose(fh);
+  text[got] = 0;
+  if (strlen(text) != got) die("not a text file (a NUL byte): ", path);
+  p = text;
+  if ((unsigned char)p[0] == 0xEF && (unsigned char)p[1] == 0xBB && (unsigned char)p[2] == 0xBF) p += 3;
+  while (*p) {
+    char *end = p + strcspn(p, "\r\n");
+    if (n == cap) {
+      cap *= 2;
+      lines = (char **)realloc(lines, (size_t)cap * sizeof *lines);
+      if (!lines) die("out of memory", 0);
+    }
+    lines[n++] = p;
+    if (*end == '\r' && end[1] == '\n') { *end = 0; p = end + 2; }
+    else if (*end) { *end = 0; p = end + 1; }
+    else p = end;
+  }
+  *n_lines = n;
+  *text_out = text;
+  return lines;
+}
+
+static int cmp_double(const void *a, const void *b) {
+  double x = *(const double *)a, y = *(const double *)b;
+  return x < y ? -1 : x > y;
+}
+
+/* Read the recording: t (n) and the channels (n, NCHAN) in channel order; *ratio: its sample
+ * period in model steps T (a recording at an integer multiple of T, as the runtime reads it). */
+static long read_recording(const char *path, double **t_out, double **v_out, int *ratio) {
+  int col_of[NCHAN], t_col = -1, n_cols = 0, c, j;
+  long n = 0, i, n_lines;
+  char *text, **lines = read_lines(path, &n_lines, &text), *tok, *p, *names[4096];
+  double *t, *v, *dt, typical;
+  if (!n_lines || !*trim(lines[0])) die("empty recording; expected a header line naming t and the channels: ", path);
   for (c = 0; c < NCHAN; ++c) col_of[c] = -1;
-  for (p = line; ; ++n_cols) {
+  for (p = lines[0]; ; ++n_cols) {
     tok = p;
     p = strchr(p, ',');
     if (p) *p++ = 0;
-    tok = trim(tok);
+    if (n_cols == 4096) die("more than 4096 columns in ", path);
+    names[n_cols] = tok = header_name(tok);
+    for (j = 0; j < n_cols; ++j)
+      if (!strcmp(names[j], tok)) {
+        fprintf(stderr, "@P@_replay: %s, line 1: duplicate column name %s\n", path, tok);
+        exit(2);
+      }
     if (!strcmp(tok, "t")) t_col = n_cols;
     for (c = 0; c < NCHAN; ++c) if (!strcmp(tok, @P@_fdd_channel_names[c])) col_of[c] = n_cols;
     if (!p) { ++n_cols; break; }
@@ -79,22 +148,15 @@ static long read_recording(const char *path, double **t_out, double **v_out) {
   if (t_col < 0) die("the header has no column t: ", path);
   for (c = 0; c < NCHAN; ++c)
     if (col_of[c] < 0) die("the header lacks the channel ", @P@_fdd_channel_names[c]);
-  t = (double *)malloc((size_t)cap * sizeof *t);
-  v = (double *)malloc((size_t)cap * NCHAN * sizeof *v);
+  t = (double *)malloc((size_t)n_lines * sizeof *t);
+  v = (double *)malloc((size_t)n_lines * NCHAN * sizeof *v);
   if (!t || !v) die("out of memory", 0);
-  while (fgets(line, sizeof line, fh)) {
-    int i = 0;
-    ++lineno;
-    if (!strlen(trim(line))) continue;
-    if (n == cap) {
-      cap *= 2;
-      t = (double *)realloc(t, (size_t)cap * sizeof *t);
-      v = (double *)realloc(v, (size_t)cap * NCHAN * sizeof *v);
-      if (!t || !v) die("out of memory", 0);
-    }
+  for (i = 1; i < n_lines; ++i) {
+    int f = 0;
+    if (!*trim(lines[i])) continue;
     for (c = 0; c < NCHAN; ++c) v[n * NCHAN + c] = DNAN;
     t[n] = DNAN;
-    for (p = line; ; ++i) {
+    for (p = lines[i]; ; ++f) {
       double x;
       char *end;
       tok = p;
@@ -103,84 +165,202 @@ static long read_recording(const char *path, double **t_out, double **v_out) {
       tok = trim(tok);
       x = *tok ? strtod(tok, &end) : DNAN;
       if (*tok && *end) {
-        fprintf(stderr, "@P@_replay: %s, line %ld: not a number: %s\n", path, lineno, tok);
+        fprintf(stderr, "@P@_replay: %s, line %ld: not a number: %s\n", path, i + 1, tok);
         exit(2);
       }
-      if (i == t_col) t[n] = x;
-      for (c = 0; c < NCHAN; ++c) if (i == col_of[c]) v[n * NCHAN + c] = x;
+      if (f == t_col) t[n] = x;
+      for (c = 0; c < NCHAN; ++c) if (f == col_of[c]) v[n * NCHAN + c] = x;
       if (!p) break;
     }
-    if (i + 1 != n_cols) {
-      fprintf(stderr, "@P@_replay: %s, line %ld: expected %d fields, got %d\n", path, lineno,
-              n_cols, i + 1);
+    if (f + 1 != n_cols) {
+      fprintf(stderr, "@P@_replay: %s, line %ld: expected %d fields, got %d\n", path, i + 1,
+              n_cols, f + 1);
       exit(2);
     }
-    if (t[n] != t[n]) {
-      fprintf(stderr, "@P@_replay: %s, line %ld: t is missing\n", path, lineno);
+    if (!(t[n] - t[n] == 0.0)) {
+      fprintf(stderr, "@P@_replay: %s, line %ld: t is missing or not finite\n", path, i + 1);
+      exit(2);
+    }
+    if (n && !(t[n] > t[n - 1])) {
+      fprintf(stderr, "@P@_replay: %s, line %ld: time stamps must increase strictly (t = %.6g s "
+              "after %.6g s); sort the file and remove duplicates\n", path, i + 1, t[n], t[n - 1]);
       exit(2);
     }
     ++n;
   }
-  fclose(fh);
-  if (!n) die("no samples in ", path);
+  if (!n) die("no samples after the header in ", path);
+  /* the sample period: the median time step, an integer multiple of T (as the runtime) */
+  *ratio = 1;
+  if (n > 1) {
+    long r;
+    dt = (double *)malloc((size_t)(n - 1) * sizeof *dt);
+    if (!dt) die("out of memory", 0);
+    for (i = 0; i + 1 < n; ++i) dt[i] = t[i + 1] - t[i];
+    qsort(dt, (size_t)(n - 1), sizeof *dt, cmp_double);
+    typical = (n - 1) % 2 ? dt[(n - 1) / 2] : 0.5 * (dt[(n - 1) / 2 - 1] + dt[(n - 1) / 2]);
+    free(dt);
+    r = (long)floor(typical / @T@ + 0.5);
+    if (r < 1 || fabs(typical - (double)r * @T@) > PERIOD_TOLERANCE * (double)r * @T@) {
+      fprintf(stderr, "@P@_replay: %s: sample period %.6g s (median time step) differs from the "
+              "model's T = %.6g s and is not an integer multiple of it (nearest: %ld x T = %.6g s); "
+              "resample the recording to a multiple of T\n", path, typical, @T@, r < 1 ? 1 : r,
+              (double)(r < 1 ? 1 : r) * @T@);
+      exit(2);
+    }
+    if (r > MAX_RATIO) {
+      fprintf(stderr, "@P@_replay: %s: sample period %.6g s is %ld x the model's T = %.6g s; "
+              "recordings down to %d x T are accepted: record faster\n", path, typical, r, @T@,
+              MAX_RATIO);
+      exit(2);
+    }
+    {   /* every sample on the grid t0 + start + i * period: the period fitted to the time
+         * stamps (a clock a little off its nominal rate is a scale, not jitter) */
+      double mi = 0.5 * (double)(n - 1), mt = 0.0, sxy = 0.0, sxx = 0.0, period, start;
+      for (i = 0; i < n; ++i) {
+        if ((long)floor((t[i] - t[0]) / typical + 0.5) != i) {
+          fprintf(stderr, "@P@_replay: %s, line %ld: the time stamps jump from %.6g s to %.6g s "
+                  "(a gap); split the recording there\n", path, i + 1, t[i - 1], t[i]);
+          exit(2);
+        }
+        mt += (t[i] - t[0]) / (double)n;
+      }
+      for (i = 0; i < n; ++i) {
+        sxy += ((double)i - mi) * ((t[i] - t[0]) - mt);
+        sxx += ((double)i - mi) * ((double)i - mi);
+      }
+      period = sxy / sxx;
+      start = mt - period * mi;
+      if (fabs(period - (double)r * @T@) > PERIOD_TOLERANCE * (double)r * @T@) {
+        fprintf(stderr, "@P@_replay: %s: the time stamps advance %.6g s per sample on average, "
+                "not %ld x T = %.6g s; resample the recording to a multiple of T\n", path, period,
+                r, (double)r * @T@);
+        exit(2);
+      }
+      for (i = 0; i < n; ++i) {
+        double off = (t[i] - t[0] - start) - (double)i * period;
+        if (fabs(off) > JITTER_TOLERANCE * period) {
+          fprintf(stderr, "@P@_replay: %s, line %ld: t = %.6g s lies %.3g %% of the sample period "
+                  "%.6g s off the grid t0 + k * period; up to %g %% jitter is tolerated: resample "
+                  "the recording\n", path, i + 2, t[i], 100.0 * fabs(off) / period, period,
+                  100.0 * JITTER_TOLERANCE);
+          exit(2);
+        }
+      }
+    }
+    *ratio = (int)r;
+  }
+  free(text);
+  free(lines);
   *t_out = t;
   *v_out = v;
   return n;
 }
 
-static void run(const double *t, const double *v, long n, replay_result *r) {
-  @REAL@ u[NU], y[NY];
-  @P@_fdd_output out;
+/* "a+b" of the faults a diagnosis names (its name when it names none or one). */
+static void label_of(int code, const int *codes, int n, char *out) {
+  int i;
+  if (code != @PU@_DIAG_MULTIPLE || n < 2) { strcpy(out, @P@_fdd_diagnosis_names[code]); return; }
+  out[0] = 0;
+  for (i = 0; i < n; ++i) {
+    if (i) strcat(out, "+");
+    strcat(out, @P@_fdd_diagnosis_names[codes[i]]);
+  }
+}
+
+/* Channel c of a recorded value usable for interpolation: finite and in its range (R1). */
+static int good(int c, double x) {
+  return x - x == 0.0 && x >= (double)@P@_fdd_range_lo[c] && x <= (double)@P@_fdd_range_hi[c];
+}
+
+typedef struct {
   unsigned char prev[NFLAGS];
   double window, t_last, sum[NEST][NPAR];
-  long cnt[NEST][NPAR], k, cap = 256;
+  long cnt[NEST][NPAR], cap;
+} run_acc;
+
+static void after_step(replay_result *r, run_acc *a, const @P@_fdd_output *out, long long k) {
   int e, p, j;
-  r->n = n;
+  for (j = 0; j < NFLAGS; ++j) {
+    if (out->flags[j] != a->prev[j]) {
+      if (r->n_changes == a->cap) {
+        a->cap *= 2;
+        r->changes = (flag_change *)realloc(r->changes, (size_t)a->cap * sizeof *r->changes);
+        if (!r->changes) die("out of memory", 0);
+      }
+      r->changes[r->n_changes].k = k;
+      r->changes[r->n_changes].col = j;
+      r->changes[r->n_changes].value = out->flags[j];
+      ++r->n_changes;
+      a->prev[j] = out->flags[j];
+    }
+  }
+  if (r->t0 + (double)k * @T@ >= a->t_last - a->window) {
+    for (e = 0; e < NEST; ++e) for (p = 0; p < NPAR; ++p) {
+      double x = (double)@P@_fdd_estimate(&fdd, e, @P@_fdd_parameter_index[p]);
+      if (x == x) { a->sum[e][p] += x; a->cnt[e][p] += 1; }
+    }
+  }
+}
+
+/* Replay n recorded rows (each ratio model steps: the recorded sample, then ratio - 1 steps
+ * without a measurement whose inputs run linearly to the next recorded input, as the runtime's
+ * to_model_rate). */
+static void run(const double *t, const double *v, long n, int ratio, replay_result *r) {
+  @REAL@ u[NU], y[NY];
+  double held[NU], nxt[NU];
+  @P@_fdd_output out;
+  run_acc a;
+  long long k = 0;
+  long i;
+  int e, p, j, c, q, codes[@PU@_FDD_NDIAG], nc;
+  r->n = (n - 1) * ratio + 1;
+  r->ratio = ratio;
   r->t0 = t[0];
-  t_last = t[0] + (double)(n - 1) * @T@;
-  window = (t_last - t[0]) / 5.0;
-  if (window > FINAL_WINDOW_S) window = FINAL_WINDOW_S;
-  for (e = 0; e < NEST; ++e) for (p = 0; p < NPAR; ++p) { sum[e][p] = 0.0; cnt[e][p] = 0; }
-  for (j = 0; j < NFLAGS; ++j) prev[j] = 0;
-  r->changes = (flag_change *)malloc((size_t)cap * sizeof *r->changes);
+  a.t_last = t[0] + (double)(r->n - 1) * @T@;
+  a.window = (a.t_last - t[0]) / 5.0;
+  if (a.window > FINAL_WINDOW_S) a.window = FINAL_WINDOW_S;
+  a.cap = 256;
+  for (e = 0; e < NEST; ++e) for (p = 0; p < NPAR; ++p) { a.sum[e][p] = 0.0; a.cnt[e][p] = 0; }
+  for (j = 0; j < NFLAGS; ++j) a.prev[j] = 0;
+  for (c = 0; c < NU; ++c) held[c] = DNAN;
+  r->changes = (flag_change *)malloc((size_t)a.cap * sizeof *r->changes);
   r->n_changes = 0;
   if (!r->changes) die("out of memory", 0);
   @P@_fdd_init(&fdd);
-  for (k = 0; k < n; ++k) {
-    int c;
-    for (c = 0; c < NU; ++c) u[c] = (@REAL@)v[k * NCHAN + c];
-    for (c = 0; c < NY; ++c) y[c] = (@REAL@)v[k * NCHAN + NU + c];
+  for (i = 0; i < n; ++i) {
+    for (c = 0; c < NU; ++c) u[c] = (@REAL@)v[i * NCHAN + c];
+    for (c = 0; c < NY; ++c) y[c] = (@REAL@)v[i * NCHAN + NU + c];
     @P@_fdd_step(&fdd, u, y, &out);
-    for (j = 0; j < NFLAGS; ++j) {
-      if (out.flags[j] != prev[j]) {
-        if (r->n_changes == cap) {
-          cap *= 2;
-          r->changes = (flag_change *)realloc(r->changes, (size_t)cap * sizeof *r->changes);
-          if (!r->changes) die("out of memory", 0);
-        }
-        r->changes[r->n_changes].k = k;
-        r->changes[r->n_changes].col = j;
-        r->changes[r->n_changes].value = out.flags[j];
-        ++r->n_changes;
-        prev[j] = out.flags[j];
-      }
+    after_step(r, &a, &out, k++);
+    if (ratio == 1 || i + 1 == n) continue;
+    for (c = 0; c < NU; ++c) {
+      double x = v[i * NCHAN + c], x1 = v[(i + 1) * NCHAN + c];
+      if (good(c, x)) held[c] = x;
+      nxt[c] = good(c, x1) ? x1 : held[c];
     }
-    if (t[0] + (double)k * @T@ >= t_last - window) {
-      for (e = 0; e < NEST; ++e) for (p = 0; p < NPAR; ++p) {
-        double x = (double)@P@_fdd_estimate(&fdd, e, @P@_fdd_parameter_index[p]);
-        if (x == x) { sum[e][p] += x; cnt[e][p] += 1; }
-      }
+    for (q = 1; q < ratio; ++q) {
+      for (c = 0; c < NU; ++c)
+        u[c] = (@REAL@)(held[c] + ((double)q / (double)ratio) * (nxt[c] - held[c]));
+      @P@_fdd_step_between(&fdd, u, &out);
+      after_step(r, &a, &out, k++);
     }
   }
   for (e = 0; e < NEST; ++e) {
     r->status[e] = @P@_fdd_estimator_status(&fdd, e);
+    r->recoveries[e] = @P@_fdd_recoveries(&fdd, e);
     for (p = 0; p < NPAR; ++p) {
-      r->estimates[e][p] = cnt[e][p] ? sum[e][p] / (double)cnt[e][p] : DNAN;
+      r->estimates[e][p] = a.cnt[e][p] ? a.sum[e][p] / (double)a.cnt[e][p] : DNAN;
       r->last[e][p] = (double)@P@_fdd_estimate(&fdd, e, @P@_fdd_parameter_index[p]);
     }
   }
   r->diagnosis = @P@_fdd_diagnosis(&fdd, &r->signature);
-  r->flag_diagnosis = out.flag_diagnosis;
+  nc = @P@_fdd_verdict_faults(&fdd, codes);
+  label_of(r->diagnosis, codes, nc, r->label);
+  r->flag_diagnosis = @P@_fdd_flag_diagnosis(&fdd, codes, &nc);
+  label_of(r->flag_diagnosis, codes, nc, r->flag_label);
+  r->reason = @P@_fdd_reason(&fdd);
+  r->held = @P@_fdd_held(&fdd);
+  r->live = @P@_fdd_live(&fdd);
   r->first_alarm = @P@_fdd_first_alarm(&fdd, &r->first_alarm_k);
   r->first_flag_k = @P@_fdd_first_flag(&fdd);
   r->settled_k = @P@_fdd_settled_at(&fdd);
@@ -229,16 +409,34 @@ static void print_relative(const replay_result *r, long long k, int have_start, 
   if (at >= start) print_number(at - start); else printf("null");
 }
 
+static const char *const REASONS[] = {"flags", "dropout", "dropouts", "stuck", "diverged",
+                                      "too little data", "not excited"};
+
 static void print_json(const replay_result *r, int have_start, double start) {
-  int e, c, first = 1;
-  const char *reason = "flags";
+  int e, c, i, first = 1;
   long long gap, gap_start, missing;
-  for (c = 0; c < NCHAN; ++c)
-    if (@P@_fdd_longest_gap(&fdd, c, 0, 0) >= @PU@_FDD_DROPOUT_N) reason = "dropout";
-  if (!strcmp(reason, "flags") && fdd.diverged) reason = "diverged";
-  printf("{\"model\": \"@MODEL@\", \"precision\": \"@REAL@\", \"samples\": %ld,\n", r->n);
-  printf(" \"diagnosis\": \"%s\", \"diagnosis_reason\": \"%s\", \"flag_diagnosis\": \"%s\",\n",
-         @P@_fdd_diagnosis_names[r->diagnosis], reason, @P@_fdd_diagnosis_names[r->flag_diagnosis]);
+  printf("{\"model\": \"@MODEL@\", \"precision\": \"@REAL@\", \"samples\": %ld, "
+         "\"model_steps_per_sample\": %d,\n", r->n, r->ratio);
+  printf(" \"diagnosis\": \"%s\", \"diagnosis_reason\": \"%s%s\", \"flag_diagnosis\": \"%s\",\n",
+         r->label, REASONS[r->reason], r->held ? "; held" : "", r->flag_label);
+  printf(" \"held\": %s, \"live\": [", r->held ? "true" : "false");
+  for (e = 0; e < NEST; ++e) printf("%s%d", e ? ", " : "", (int)(r->live >> e & 1u));
+  printf("], \"recoveries\": [");
+  for (e = 0; e < NEST; ++e) printf("%s%d", e ? ", " : "", r->recoveries[e]);
+  printf("],\n \"diagnoses\": [");
+  for (i = 0; i < @P@_fdd_n_diagnoses(&fdd); ++i) {
+    int f;
+    long long a, b, d;
+    @P@_fdd_diagnosis_entry(&fdd, i, &f, &a, &b, &d);
+    printf("%s{\"fault\": \"%s\", \"start_s\": ", i ? ", " : "", @P@_fdd_diagnosis_names[f]);
+    print_time(r, a);
+    printf(", \"settled_at_s\": ");
+    print_time(r, b);
+    printf(", \"cleared_at_s\": ");
+    print_time(r, d);
+    printf("}");
+  }
+  printf("],\n");
   printf(" \"signature\": ");
   print_flags(r->signature);
   printf(", \"final_flags\": ");
@@ -273,7 +471,9 @@ static void print_json(const replay_result *r, int have_start, double start) {
     printf("%s\"%s\": {\"missing_samples\": %lld, \"longest_gap_samples\": %lld, \"gap_start_s\": ",
            c ? ", " : "", @P@_fdd_channel_names[c], missing, gap);
     print_time(r, gap_start);
-    printf(", \"dropout\": %s}", gap >= @PU@_FDD_DROPOUT_N ? "true" : "false");
+    printf(", \"dropout\": %s, \"rejected_samples\": %lld, \"stuck\": %s}",
+           gap >= @PU@_FDD_DROPOUT_N ? "true" : "false", @P@_fdd_rejected(&fdd, c),
+           @P@_fdd_stuck(&fdd, c) ? "true" : "false");
   }
   printf("},\n \"flag_changes\": [");
   for (c = 0; c < r->n_changes; ++c)
@@ -309,6 +509,16 @@ static void check_code(FILE *fh, const char *key, int got) {
   }
 }
 
+static void check_label(FILE *fh, const char *key, const char *got) {
+  char word[4096];
+  expect_word(fh, key);
+  if (fscanf(fh, "%4095s", word) != 1) die("malformed expected file at ", key);
+  if (strcmp(word, got)) {
+    printf("FAIL %s: expected %s, got %s\n", key, word, got);
+    ++failures;
+  }
+}
+
 static void check_int(FILE *fh, const char *key, long long got) {
   long long want;
   expect_word(fh, key);
@@ -336,8 +546,8 @@ static int check(const char *expected, const replay_result *r) {
   expect_word(fh, "rtol");
   if (fscanf(fh, "%lf", &rtol) != 1) die("malformed expected file at ", "rtol");
   check_int(fh, "samples", r->n);
-  check_code(fh, "diagnosis", r->diagnosis);
-  check_code(fh, "flag_diagnosis", r->flag_diagnosis);
+  check_label(fh, "diagnosis", r->label);
+  check_label(fh, "flag_diagnosis", r->flag_label);
   check_code(fh, "first_alarm", r->first_alarm);
   check_int(fh, "first_alarm_k", r->first_alarm_k);
   check_int(fh, "first_flag_k", r->first_flag_k);
@@ -368,10 +578,48 @@ static int check(const char *expected, const replay_result *r) {
       ++failures;
     }
   }
+  check_int(fh, "held", r->held);
+  expect_word(fh, "live");
+  for (e = 0; e < NEST; ++e) {
+    int want_live;
+    if (fscanf(fh, "%d", &want_live) != 1) die("malformed expected file at ", "live");
+    if (want_live != (int)(r->live >> e & 1u)) {
+      printf("FAIL live %s: expected %d\n", @P@_fdd_estimator_names[e], want_live);
+      ++failures;
+    }
+  }
+  expect_word(fh, "diagnoses");
+  if (fscanf(fh, "%ld", &n) != 1) die("malformed expected file at ", "diagnoses");
+  if (n != @P@_fdd_n_diagnoses(&fdd)) {
+    printf("FAIL diagnoses: expected %ld, got %d\n", n, @P@_fdd_n_diagnoses(&fdd));
+    ++failures;
+  }
+  for (i = 0; i < n; ++i) {
+    long long w[3], g[3] = {-1, -1, -1};
+    int wf, gf = -1;
+    if (fscanf(fh, "%d %lld %lld %lld", &wf, &w[0], &w[1], &w[2]) != 4)
+      die("malformed expected file at ", "diagnoses");
+    @P@_fdd_diagnosis_entry(&fdd, (int)i, &gf, &g[0], &g[1], &g[2]);
+    if (wf != gf || w[0] != g[0] || w[1] != g[1] || w[2] != g[2]) {
+      printf("FAIL diagnosis %ld: expected %s %lld %lld %lld, got %s %lld %lld %lld\n", i,
+             wf >= 0 && wf < @PU@_FDD_NDIAG ? @P@_fdd_diagnosis_names[wf] : "?", w[0], w[1], w[2],
+             gf >= 0 ? @P@_fdd_diagnosis_names[gf] : "-", g[0], g[1], g[2]);
+      ++failures;
+    }
+  }
+  expect_word(fh, "recoveries");
+  for (e = 0; e < NEST; ++e) {
+    int want_rec;
+    if (fscanf(fh, "%d", &want_rec) != 1) die("malformed expected file at ", "recoveries");
+    if (want_rec != r->recoveries[e]) {
+      printf("FAIL recoveries %s: expected %d, got %d\n", @P@_fdd_estimator_names[e], want_rec,
+             r->recoveries[e]);
+      ++failures;
+    }
+  }
   fclose(fh);
   printf("%s %s (diagnosis %s, %ld flag changes, estimates within %g)\n",
-         failures ? "FAIL" : "ok", expected, @P@_fdd_diagnosis_names[r->diagnosis],
-         r->n_changes, rtol);
+         failures ? "FAIL" : "ok", expected, r->label, r->n_changes, rtol);
   return failures ? 1 : 0;
 }
 
@@ -421,7 +669,7 @@ static int bench(const double *v, long n, int repeats) {
 int main(int argc, char **argv) {
   const char *recording = 0, *expected = 0;
   double start = 0.0, *t, *v;
-  int have_start = 0, i, repeats = 0;
+  int have_start = 0, i, repeats = 0, ratio = 1;
   long n;
   replay_result r;
   for (i = 1; i < argc; ++i) {
@@ -449,9 +697,9 @@ int main(int argc, char **argv) {
                     "       @P@_replay --bench REPEATS RECORDING.csv\n");
     return 2;
   }
-  n = read_recording(recording, &t, &v);
+  n = read_recording(recording, &t, &v, &ratio);
   if (repeats) return bench(v, n, repeats);
-  run(t, v, n, &r);
+  run(t, v, n, ratio, &r);
   if (expected) return check(expected, &r);
   print_json(&r, have_start, start);
   return 0;
