@@ -2,14 +2,20 @@
 own diagnosis of them (``ehafdd diagnose``'s replay), written in the simple text format the
 package's ``<m>_replay --check`` reads.
 
-The cases are derived from the manifest's D-matrix (no model's names here): a fault-free run, the
-first sensor reading zero, the last sensor dropping out (NaN samples longer than the dropout time)
-and a step of the first parameter.  They are short (0.1-0.15 s at the model's rate), so the
-package stays small; the tests replay the paper's full 0.5 s cases besides.
+The cases are derived from the manifest's D-matrix and channels (no model's names here): a
+fault-free run, the first sensor reading zero, the last sensor dropping out (NaN samples longer
+than the dropout time), a step of the first parameter, faults in sequence (the parameter step,
+then the first sensor reading zero), bad samples (a +Inf and a 1e30 input sample, the last
+measurement +Inf from some time on), a railed sensor (the first measurement at +Inf from some
+time on), noise of large amplitude (in range) on every channel, two measurements swapped, a
+constant command (holding still), too little data, and an estimator driven to divergence by a
+stretch of noise that then recovers on clean data.  They are short (0.03-0.2 s at the model's
+rate), so the package stays small; the tests replay the paper's full 0.5 s cases besides.
 """
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -20,16 +26,21 @@ from ..io.recording import read_recording
 from ..io.scenario import parse_scenario
 from ..studies.study import MAX_STORED, replay, result_dict, simulate
 from ..engine.truth import Truth
+from .package import channel_range, diagnosis_names
 
 FORMAT = "ehafdd-conformance 1"
 RTOL = {"double": 1e-9, "float": 1e-4}   # across compilers and targets; same-machine is ~exact
 
 
 def default_cases(manifest: dict) -> list[dict]:
-    """Scenario dicts (as in a scenario TOML) of the package's conformance recordings."""
+    """Scenario dicts (as in a scenario TOML) of the package's conformance recordings.
+
+    A case with ``edit`` is the simulated recording edited afterwards (:func:`edit_recording`).
+    """
     dm = dmatrix_from_manifest(manifest)
     sensors = [f for f, k in zip(dm.faults, dm.kinds) if k == "sensor"]
     params = [f for f, k in zip(dm.faults, dm.kinds) if k == "process"]
+    n_y = len(manifest["measurements"])
     cases = [{"name": "fault-free", "duration_s": 0.1, "seed": 11}]
     if sensors:
         cases.append({"name": f"{sensors[0]}-zero", "duration_s": 0.12, "seed": 12,
@@ -41,14 +52,92 @@ def default_cases(manifest: dict) -> list[dict]:
         cases.append({"name": f"{params[0]}-step", "duration_s": 0.15, "seed": 14,
                       "fault": [{"target": params[0], "mode": "step", "start_s": 0.05,
                                  "scale": 0.5}]})
+    if params and sensors:
+        cases.append({"name": "sequence", "duration_s": 0.2, "seed": 15,
+                      "fault": [{"target": params[0], "mode": "step", "start_s": 0.05,
+                                 "scale": 0.5},
+                                {"target": sensors[0], "mode": "zero", "start_s": 0.12}]})
+    cases.append({"name": "bad-samples", "duration_s": 0.12, "seed": 16,
+                  "edit": {"input_inf_s": 0.04, "input_huge_s": 0.06,
+                           "measurement_inf_from_s": (n_y - 1, 0.09)}})
+    cases.append({"name": "railed", "duration_s": 0.12, "seed": 17,
+                  "edit": {"measurement_inf_from_s": (0, 0.05)}})
+    cases.append({"name": "noise", "duration_s": 0.12, "seed": 18,
+                  "edit": {"noise_from_s": 0.04, "noise_factor": 200.0}})
+    if n_y >= 2:
+        cases.append({"name": "swapped", "duration_s": 0.12, "seed": 19,
+                      "edit": {"swap": (0, 1)}})
+    cases.append({"name": "holding-still", "duration_s": 0.1, "seed": 20,
+                  "command": {"amplitude_deg": 0.0}})
+    cases.append({"name": "too-little-data", "duration_s": 0.03, "seed": 21})
+    cases.append({"name": "divergence-recovery", "duration_s": 0.2, "seed": 22,
+                  "edit": {"noise_from_s": 0.04, "noise_to_s": 0.06, "noise_factor": 1e6}})
     return cases
 
 
+def _amplitude(channel: dict, factor: float) -> float:
+    """Noise of ``factor`` times the channel's noise, kept inside its declared range."""
+    lo, hi = channel_range(channel)
+    amp = factor * max(channel.get("noise_std", 0.0), 1e-12)
+    if math.isfinite(lo) and math.isfinite(hi):
+        amp = min(amp, 0.25 * (hi - lo))
+    return amp
+
+
+def edit_recording(path: Path, edit: dict, manifest: dict, seed: int) -> None:
+    """Edit a simulated recording in place (the CSV's text, as a test stand's file would be):
+
+    ``input_inf_s`` / ``input_huge_s``: the first input +Inf / 1e30 at the sample of that time;
+    ``measurement_inf_from_s`` (j, t): measurement j +Inf from t on;
+    ``noise_from_s`` (to ``noise_to_s``, else the end): every channel replaced by noise of
+    ``noise_factor`` times its noise about its mean (inside its declared range);
+    ``swap`` (i, j): measurements i and j exchanged.
+    """
+    lines = path.read_text().splitlines()
+    header = lines[0].split(",")
+    rows = [ln.split(",") for ln in lines[1:]]
+    t = np.array([float(r[0]) for r in rows])
+    channels = manifest["inputs"] + manifest["measurements"]
+    col = {c["name"]: header.index(c["name"]) for c in channels}
+    n_u = len(manifest["inputs"])
+    rng = np.random.default_rng(seed)
+
+    def at(ts):
+        return int(np.argmin(np.abs(t - ts)))
+    if "input_inf_s" in edit:
+        rows[at(edit["input_inf_s"])][col[channels[0]["name"]]] = "inf"
+    if "input_huge_s" in edit:
+        rows[at(edit["input_huge_s"])][col[channels[0]["name"]]] = "1e30"
+    if "measurement_inf_from_s" in edit:
+        j, ts = edit["measurement_inf_from_s"]
+        for r in rows[at(ts):]:
+            r[col[channels[n_u + j]["name"]]] = "inf"
+    if "noise_from_s" in edit:
+        a = at(edit["noise_from_s"])
+        b = at(edit["noise_to_s"]) if "noise_to_s" in edit else len(rows)
+        for c in channels:
+            i = col[c["name"]]
+            mean = float(np.nanmean([float(r[i]) for r in rows]))
+            lo, hi = channel_range(c)
+            amp = _amplitude(c, edit["noise_factor"])
+            for r in rows[a:b]:
+                r[i] = repr(float(np.clip(mean + amp * rng.standard_normal(), lo, hi)))
+    if "swap" in edit:
+        i, j = (col[channels[n_u + m]["name"]] for m in edit["swap"])
+        for r in rows:
+            r[i], r[j] = r[j], r[i]
+    path.write_text("\n".join([lines[0]] + [",".join(r) for r in rows]) + "\n")
+
+
 def simulate_recording(case: dict, bank: Bank, path: Path, truth: Truth | None = None) -> Path:
-    """Simulate one scenario dict with the runtime's truth and write its recording CSV."""
-    data = dict(case, model=bank.manifest["model"])      # a variant folder keeps its model name
+    """Simulate one scenario dict with the runtime's truth and write its recording CSV (edited
+    afterwards when the case has an ``edit``)."""
+    data = {k: v for k, v in case.items() if k != "edit"}
+    data["model"] = bank.manifest["model"]      # a variant folder keeps its model name
     scenario = parse_scenario(data, f"conformance case {case.get('name')}")
     simulate(scenario, bank, truth or Truth(bank.manifest["truth"]), Path(path))
+    if case.get("edit"):
+        edit_recording(Path(path), case["edit"], bank.manifest, int(case.get("seed", 0)))
     return Path(path)
 
 
@@ -56,7 +145,9 @@ def runtime_outputs(bank: Bank, path: Path) -> dict:
     """What the runtime's replay (``ehafdd diagnose``) makes of a recording, with sample indices.
 
     Returns result.json's dict plus ``flag_changes`` [(k, column, value)], ``first_alarm_k``,
-    ``first_flag_k``, ``settled_k`` (-1 when absent), the signature and final flags as lists.
+    ``first_flag_k``, ``settled_k`` (-1 when absent), the signature and final flags as lists,
+    and for the sequence monitor ``diagnoses_k`` [(code, start_k, settled_k, cleared_k)],
+    ``held``, ``live_list`` and ``recoveries_list``.
     """
     rec = read_recording(path, bank.input_names + bank.measurement_names, bank.T)
     t, data = rec.t, rec.data
@@ -74,11 +165,24 @@ def runtime_outputs(bank: Bank, path: Path) -> dict:
     flags = ev.flags.astype(np.int8)
     prev = np.vstack([np.zeros((1, flags.shape[1]), dtype=np.int8), flags[:-1]])
     ks, cols = np.nonzero(flags != prev)
+    code = {n: i for i, n in enumerate(diagnosis_names(bank.manifest))}
+    health = res["filter_health"]
+    held = (res.get("excitation") or {}).get("held")
+    if held is None:      # from the excitation the flags were gated with (the last sample's)
+        enabled = ev.inputs[3] if len(ev.inputs) > 3 else None
+        held = bool(enabled is not None and len(enabled) and not enabled[-1])
     res.update({
         "flag_changes": [(int(k), int(c), int(flags[k, c])) for k, c in zip(ks, cols)],
         "first_alarm_k": k_of(ev.first_alarm_at), "first_flag_k": k_of(ev.first_flag_at),
         "settled_k": k_of(ev.settled_at), "signature_list": [int(v) for v in ev.signature],
-        "final_flags_list": [int(v) for v in ev.final_flags], "n_samples": len(t),
+        "final_flags_list": [int(v) for v in ev.final_flags], "n_samples": sd.n_samples,
+        "diagnoses_k": [(code[d["fault"]], k_of(d["start_s"]), k_of(d["settled_at_s"]),
+                         k_of(d.get("cleared_at_s"))) for d in res["diagnoses"]],
+        "held": bool(held),
+        # live at the end: the runtime's own mask where it reports one, else not diverged
+        "live_list": [int(h["live"]) if "live" in h else int(not h["status"])
+                      for h in (health[e] for e in bank.names)],
+        "recoveries_list": [int(health[e].get("recoveries", 0)) for e in bank.names],
     })
     return res
 
@@ -97,6 +201,11 @@ def expected_text(res: dict, bank: Bank, rtol: float) -> str:
     lines += [f"{k} {c} {v}" for k, c, v in res["flag_changes"]]
     lines.append("estimates " + " ".join(repr(float(res["estimates"][e][f]))
                                          for e in names for f in faults))
+    lines.append(f"held {int(res['held'])}")
+    lines.append("live " + " ".join(map(str, res["live_list"])))
+    lines.append(f"diagnoses {len(res['diagnoses_k'])}")
+    lines += [" ".join(map(str, d)) for d in res["diagnoses_k"]]
+    lines.append("recoveries " + " ".join(map(str, res["recoveries_list"])))
     return "\n".join(lines) + "\n"
 
 

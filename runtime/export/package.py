@@ -11,6 +11,7 @@ The package::
     src/<m>.h <m>_bank.c <m>_casadi.c   the generated bank, copied unchanged
     src/<m>_fdd.h <m>_fdd.c             the FDD step around it (the library)
     tools/<m>_replay.c                  replay / --check / --bench tool
+    tools/<m>_fuzz.c                    the sanitizer fuzz (``make fuzz``)
     conformance/<case>.csv .expected    recordings and the runtime's outputs on them
 """
 
@@ -184,6 +185,16 @@ def _packed_bits(bits: list[int]) -> list[int]:
     return out
 
 
+def diagnosis_names(manifest: dict) -> list[str]:
+    """The exported FDD's diagnosis codes in order: none, unknown, the D-matrix faults, the
+    other sensors of the channels, then ``multiple`` (several faults at once)."""
+    dm = dmatrix_from_manifest(manifest)
+    channels = manifest["inputs"] + manifest["measurements"]
+    sensor_of = [c.get("sensor") or c["name"] for c in channels]
+    extra = [s for s in dict.fromkeys(sensor_of) if s not in dm.faults]
+    return [NONE, UNKNOWN, *dm.faults, *extra, MULTIPLE]
+
+
 def substitutions(manifest: dict, config: BankConfig, pd_stride: int = PD_STRIDE
                   ) -> dict[str, str]:
     """Every placeholder value of the templates, from the manifest and the configuration.
@@ -212,7 +223,7 @@ def substitutions(manifest: dict, config: BankConfig, pd_stride: int = PD_STRIDE
     if len(dm.faults) > MAX_FAULTS:
         raise ConfigError(f"manifest {P}: {len(dm.faults)} faults; the exported FDD's sequence "
                           f"monitor takes up to {MAX_FAULTS} D-matrix rows")
-    diag_names = [NONE, UNKNOWN, *dm.faults, *extra, MULTIPLE]
+    diag_names = diagnosis_names(m)
     code = {n: i for i, n in enumerate(diag_names)}
     idents = [c_ident(n) for n in diag_names]
     if len(set(idents)) != len(idents):
@@ -372,7 +383,8 @@ def export_package(out: str | Path, model: str = "eha", precision: str = "double
                 shutil.copyfile(folder / name, stage / "src" / name)
         shutil.copyfile(folder / "manifest.json", stage / "manifest.json")
         files = {"fdd.h": f"src/{P}_fdd.h", "fdd.c": f"src/{P}_fdd.c",
-                 "replay.c": f"tools/{P}_replay.c", "Makefile": "Makefile",
+                 "replay.c": f"tools/{P}_replay.c", "fuzz.c": f"tools/{P}_fuzz.c",
+                 "Makefile": "Makefile",
                  "CMakeLists.txt": "CMakeLists.txt"}
         for tpl, dst in files.items():
             (stage / dst).write_text(fill(template_text(tpl), subs, tpl), encoding="utf-8")

@@ -2,6 +2,8 @@
 #   make          static library build/lib@P@_fdd.a and the replay tool build/@P@_replay
 #   make check    replay the conformance recordings and compare with the runtime's outputs
 #   make sizes    .text/.data/.bss of the library object and its stack usage per function
+#   make fuzz     the library under -fsanitize=address,undefined: FUZZ_STEPS hostile samples,
+#                 then FUZZ_RECORDING without and after init (needs gcc or clang)
 CC ?= cc
 AR ?= ar
 OPT ?= -O2
@@ -15,7 +17,12 @@ OBJ = $(BUILD)/@P@_fdd.o
 REPLAY = $(BUILD)/@P@_replay
 SOURCES = src/@P@_fdd.c src/@P@_fdd.h src/@P@_bank.c src/@P@_casadi.c src/@P@.h
 
-.PHONY: all check sizes clean
+FUZZ = $(BUILD)/@P@_fuzz
+FUZZ_STEPS ?= 100000
+FUZZ_RECORDING ?= conformance/fault-free.csv
+SANITIZE = -fsanitize=address,undefined -fno-sanitize-recover=all -fno-omit-frame-pointer -g
+
+.PHONY: all check sizes fuzz clean
 
 all: $(LIB) $(REPLAY)
 
@@ -40,6 +47,12 @@ sizes: | $(BUILD)
 	$(CC) $(ALL_CFLAGS) -fstack-usage -c src/@P@_fdd.c -o $(BUILD)/@P@_fdd_su.o
 	size $(BUILD)/@P@_fdd_su.o
 	sort -k2 -n -t'	' $(BUILD)/@P@_fdd_su.su
+
+$(FUZZ): tools/@P@_fuzz.c $(SOURCES) | $(BUILD)
+	$(CC) $(WARN) -O1 $(SANITIZE) -Isrc -D@PU@_FDD_TEST_HOOKS tools/@P@_fuzz.c src/@P@_fdd.c -lm -o $@
+
+fuzz: $(FUZZ)
+	$(FUZZ) $(FUZZ_STEPS) $(FUZZ_RECORDING)
 
 clean:
 	rm -rf $(BUILD)

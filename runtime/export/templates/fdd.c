@@ -486,6 +486,31 @@ static void extend_gap(@P@_fdd_state *s, int c, long long k) {
   }
 }
 
+/* R4: the single-fault candidate and its settling; R5: the sequence candidate, both on the
+ * same change points (a change of the gated flags or of the live mask). */
+static void monitor(@P@_fdd_state *s, long long k, unsigned dead, int changed) {
+  int j;
+  if (changed) {
+    fdd_set sc;
+    int cand = isolate(s->flags, dead);
+    if (k == 0 || cand != s->candidate) { s->candidate = cand; s->candidate_since = k; }
+    candidate(s->flags, dead, &s->established, &sc);
+    if (k == 0 || !set_equal(&sc, &s->run)) { s->run = sc; s->run_since = k; s->run_committed = 0; }
+  }
+  if (k - s->candidate_since >= FDD_N_SETTLE - 1) {
+    if (k - s->candidate_since == FDD_N_SETTLE - 1) {
+      s->settled = s->candidate;
+      s->settled_since = s->candidate_since;
+      if (s->first_alarm < 0 && s->candidate >= FDD_FIRST_FAULT) {
+        s->first_alarm = s->candidate;
+        s->first_alarm_k = k;
+      }
+    }
+    for (j = 0; j < FDD_NFLAGS; ++j) s->signature[j] = s->flags[j];
+  }
+  if (!s->run_committed && k - s->run_since >= FDD_N_SETTLE - 1) commit(s, k);
+}
+
 static unsigned step(@P@_fdd_state *s, const @REAL@ *u, const @REAL@ *y, @P@_fdd_output *out,
                      int between) {
   const long long k = s->k;
@@ -576,27 +601,7 @@ static unsigned step(@P@_fdd_state *s, const @REAL@ *u, const @REAL@ *y, @P@_fdd
     status |= @PU@_FDD_FLAGGED;
     if (s->first_flag_k < 0) s->first_flag_k = k;
   }
-  /* R4: the single-fault candidate and its settling; R5: the sequence candidate, both on the
-   * same change points */
-  if (changed) {
-    fdd_set sc;
-    int cand = isolate(s->flags, dead);
-    if (k == 0 || cand != s->candidate) { s->candidate = cand; s->candidate_since = k; }
-    candidate(s->flags, dead, &s->established, &sc);
-    if (k == 0 || !set_equal(&sc, &s->run)) { s->run = sc; s->run_since = k; s->run_committed = 0; }
-  }
-  if (k - s->candidate_since + 1 >= FDD_N_SETTLE) {
-    if (k - s->candidate_since + 1 == FDD_N_SETTLE) {
-      s->settled = s->candidate;
-      s->settled_since = s->candidate_since;
-      if (s->first_alarm < 0 && s->candidate >= FDD_FIRST_FAULT) {
-        s->first_alarm = s->candidate;
-        s->first_alarm_k = k;
-      }
-    }
-    for (j = 0; j < FDD_NFLAGS; ++j) s->signature[j] = s->flags[j];
-  }
-  if (!s->run_committed && k - s->run_since + 1 >= FDD_N_SETTLE) commit(s, k);
+  monitor(s, k, dead, changed);
   if (s->settled >= 0) status |= @PU@_FDD_SETTLED;
   if (s->first_alarm >= 0) status |= @PU@_FDD_ALARM;
   if (s->n_dropped) status |= @PU@_FDD_DROPOUT;
@@ -620,6 +625,24 @@ unsigned @P@_fdd_step(@P@_fdd_state *s, const @REAL@ *u, const @REAL@ *y, @P@_fd
 unsigned @P@_fdd_step_between(@P@_fdd_state *s, const @REAL@ *u, @P@_fdd_output *out) {
   return step(s, u, 0, out, 1);
 }
+
+#ifdef @PU@_FDD_TEST_HOOKS
+/* For the package's tests: one sample of the isolation and sequence monitors (R4, R5) on given
+ * gated flags and dead estimators (bit e), without the bank. */
+void @P@_fdd_test_feed(@P@_fdd_state *s, const unsigned char *flags, unsigned dead) {
+  int j, changed = s->k == 0;
+  unsigned live = (unsigned)FDD_ACTIVE & ~dead;
+  for (j = 0; j < FDD_NFLAGS; ++j) {
+    unsigned char f = (dead >> (j % FDD_NEST) & 1u) ? 0u : flags[j];
+    changed |= f != s->flags[j];
+    s->flags[j] = f;
+  }
+  changed |= live != s->live;
+  s->live = live;
+  monitor(s, s->k, dead, changed);
+  s->k = sat_inc(s->k);
+}
+#endif
 
 void @P@_fdd_bank_only(@P@_fdd_state *s, int n, const @REAL@ *u, const @REAL@ *y) {
   @P@_bank_run(n, u, y, CONST_P, CONST_Q, CONST_R, CONST_LO, CONST_HI, FDD_ACTIVE, s->bank, 0,

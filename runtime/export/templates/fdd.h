@@ -248,6 +248,12 @@ long long @P@_fdd_diagnoses_overflow(const @P@_fdd_state *s);
 /* Recoveries of estimator e so far (0 where the bank does not recover), -1 for a bad e. */
 int @P@_fdd_recoveries(const @P@_fdd_state *s, int e);
 
+#ifdef @PU@_FDD_TEST_HOOKS
+/* Tests only: one sample of the isolation and sequence monitors on given gated flags and dead
+ * estimators (bit e), without the bank. */
+void @P@_fdd_test_feed(@P@_fdd_state *s, const unsigned char *flags, unsigned dead);
+#endif
+
 extern const char *const @P@_fdd_diagnosis_names[@PU@_FDD_NDIAG];
 extern const char *const @P@_fdd_flag_names[@PU@_FDD_NFLAGS];
 extern const char *const @P@_fdd_flag_prefixes[@PU@_FDD_NPAR];      /* per parameter */

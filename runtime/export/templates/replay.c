@@ -572,7 +572,7 @@ static int check(const char *expected, const replay_result *r) {
   for (e = 0; e < NEST; ++e) for (p = 0; p < NPAR; ++p) {
     double got = r->estimates[e][p];
     if (fscanf(fh, "%lf", &want) != 1) die("malformed expected file at ", "estimates");
-    if (!(fabs(got - want) <= rtol * fabs(want))) {
+    if (!(fabs(got - want) <= rtol * fabs(want)) && !(got != got && want != want)) {
       printf("FAIL estimate %s %s: expected %.17g, got %.17g\n", @P@_fdd_estimator_names[e],
              @P@_fdd_diagnosis_names[@P@_fdd_flag_fault[p]], want, got);
       ++failures;
