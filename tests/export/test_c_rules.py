@@ -1,0 +1,335 @@
+"""The exported C FDD's own rules (spec 22), independent of the runtime's replay: the state size,
+the sanitizer fuzz (``tools/<m>_fuzz.c``: hostile samples, then recovery without init, then a
+clean run), saturating counters under UBSan, the isolation and sequence monitors against a
+Python reference on random flag histories, and the replay tool's reading of recordings.
+
+The reference of R4/R5 here is :func:`runtime.fdi.sequence.sequence` itself, with its
+``candidate`` replaced by the spec's (dead estimators, the ambiguity rule): the commit,
+establishment, clearing and diagnoses list are the runtime's code.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import runtime.fdi.sequence as seqmod
+from runtime.engine.bank import Bank
+from runtime.engine.truth import Truth
+from runtime.export import export_package
+from runtime.export.conformance import runtime_outputs
+from runtime.export.package import ambiguous_sets, diagnosis_names
+from runtime.fdi.diagnosis import NONE, UNKNOWN, dmatrix_from_manifest, isolate
+from runtime.io.scenario import parse_scenario
+from runtime.studies.study import simulate
+
+HERE = Path(__file__).resolve().parent
+STRICT = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic"]
+SANITIZE = ["-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-g", "-O1"]
+MODELS = {"eha": "double", "eha_f32": "float"}
+STATE_LIMIT = 16 * 1024     # spec 22: the eha double state in at most 16 kB
+
+
+def _run(cmd, cwd=None, ok=True, timeout=600, stdin=None):
+    proc = subprocess.run([str(c) for c in cmd], cwd=cwd, capture_output=True, text=True,
+                          timeout=timeout, input=stdin)
+    if ok:
+        assert proc.returncode == 0, f"{' '.join(map(str, cmd))}:\n{proc.stdout}\n{proc.stderr}"
+    return proc
+
+
+@pytest.fixture(scope="module")
+def pkgs(tmp_path_factory, needs_cc):
+    """prefix -> package folder (no conformance data, not measured), built with make."""
+    root = tmp_path_factory.mktemp("cpkgs")
+    out = {}
+    for prefix, real in MODELS.items():
+        pkg = root / prefix
+        export_package(pkg, "eha", real, conformance=False, measure=False)
+        _run(["make", "-s", f"CC={needs_cc}"], cwd=pkg)
+        out[prefix] = pkg
+    return out
+
+
+@pytest.fixture(scope="module")
+def clean_csv(tmp_path_factory, needs_cc):
+    """A fault-free recording of 0.3 s (the paper's command)."""
+    bank = Bank("eha")
+    sc = parse_scenario({"name": "clean", "duration_s": 0.3, "seed": 5, "model": "eha"}, "test")
+    path = tmp_path_factory.mktemp("clean") / "clean.csv"
+    simulate(sc, bank, Truth(bank.manifest["truth"]), path)
+    return path
+
+
+def _macros(prefix: str) -> list[str]:
+    pu = prefix.upper()
+    return [f'-DFDD_HEADER="{prefix}_fdd.h"', f"-DFDD(x)={prefix}_fdd_##x",
+            f"-DFDD_REAL={prefix}_real", f"-DFDD_NU_={pu}_FDD_NU", f"-DFDD_NY_={pu}_FDD_NY",
+            f"-DFDD_NCHAN_={pu}_FDD_NCHAN", f"-DFDD_NFLAGS_={pu}_FDD_NFLAGS",
+            f"-DFDD_STUCK_N_={pu}_FDD_STUCK_N", f"-D{pu}_FDD_TEST_HOOKS"]
+
+
+def _driver(cc, pkg: Path, prefix: str, source: str, out: Path, extra=()) -> Path:
+    _run([cc, *STRICT, *extra, "-I", pkg / "src", *_macros(prefix), HERE / "c" / source,
+          pkg / "src" / f"{prefix}_fdd.c", "-lm", "-o", out])
+    return out
+
+
+@pytest.mark.codegen
+def test_state_size(pkgs, needs_cc, tmp_path):
+    sizes = {}
+    for prefix, pkg in pkgs.items():
+        src = tmp_path / f"{prefix}.c"
+        src.write_text(f'#include <stdio.h>\n#include "{prefix}_fdd.h"\n'
+                       f'int main(void) {{ printf("%lu\\n", (unsigned long)sizeof({prefix}_fdd_state));'
+                       " return 0; }\n")
+        _run([needs_cc, *STRICT, "-I", pkg / "src", src, "-o", tmp_path / prefix])
+        sizes[prefix] = int(_run([tmp_path / prefix]).stdout)
+    assert sizes["eha"] <= STATE_LIMIT, sizes
+    assert sizes["eha_f32"] < sizes["eha"]
+    header = (pkgs["eha"] / "src" / "eha_fdd.h").read_text()
+    assert "exc_buf" not in header          # R2: no excitation window buffer
+
+
+@pytest.mark.codegen
+@pytest.mark.parametrize("prefix", sorted(MODELS))
+def test_sanitizer_fuzz(prefix, pkgs, clean_csv, needs_cc):
+    """10^5 hostile samples under ASan+UBSan with every output checked at every step, then the
+    clean recording without init (the excitation is back), then after init (none)."""
+    proc = _run(["make", "-s", f"CC={needs_cc}", "fuzz", f"FUZZ_RECORDING={clean_csv}",
+                 "FUZZ_STEPS=100000"], cwd=pkgs[prefix], ok=False)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "runtime error" not in proc.stderr and "AddressSanitizer" not in proc.stderr
+    res = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert res["failures"] == 0 and res["steps"] == 100000
+    assert res["after_fuzz"]["held"] == 0                 # the excitation came back
+    assert res["after_fuzz"]["excited_samples_gained"] > res["clean_samples"] // 2
+    assert res["after_init"]["diagnosis"] == "none" and res["after_init"]["reason"] == 0
+
+
+@pytest.mark.codegen
+def test_fuzz_recovers_without_init(pkgs, clean_csv, needs_cc):
+    """After the fuzz, a clean recording without init: every estimator recovers (R6, inside the
+    generated bank loop) and the verdict is not stuck at unknown."""
+    layout = json.loads((pkgs["eha"] / "manifest.json").read_text())["state_layout"]
+    if "recover_n" not in layout:
+        pytest.skip("the generated bank has no recovery yet (manifest state_layout lacks "
+                    "recover_n: spec 22 R6, branch h1); the exported FDD fills it when present")
+    proc = _run(["make", "-s", f"CC={needs_cc}", "fuzz", f"FUZZ_RECORDING={clean_csv}"],
+                cwd=pkgs["eha"])
+    res = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert res["after_fuzz"]["all_live"] == 1 and res["after_fuzz"]["recoveries"] > 0
+    assert res["after_fuzz"]["diagnosis"] != "unknown"
+
+
+@pytest.mark.codegen
+def test_fuzz_catches_a_poisoned_excitation(pkgs, clean_csv, needs_cc, tmp_path):
+    """The fuzz is not vacuous: let a NaN input reach the excitation sums (no hold) and it
+    fails."""
+    bad = tmp_path / "mutant"
+    shutil.copytree(pkgs["eha"], bad)
+    shutil.rmtree(bad / "build", ignore_errors=True)
+    src = bad / "src" / "eha_fdd.c"
+    text = src.read_text()
+    hold = "    if (v == v) s->exc_last[j] = v;\n    else v = s->exc_last[j];\n"
+    assert hold in text
+    src.write_text(text.replace(hold, "    s->exc_last[j] = v;\n"))
+    proc = _run(["make", "-s", f"CC={needs_cc}", "fuzz", f"FUZZ_RECORDING={clean_csv}"],
+                cwd=bad, ok=False)
+    assert proc.returncode != 0 and "does not recover from NaN/Inf inputs" in proc.stdout
+
+
+@pytest.mark.codegen
+@pytest.mark.parametrize("prefix", sorted(MODELS))
+def test_counters_saturate_under_ubsan(prefix, pkgs, needs_cc, tmp_path):
+    exe = _driver(needs_cc, pkgs[prefix], prefix, "counters.c", tmp_path / "counters",
+                  ["-fsanitize=undefined", "-fno-sanitize-recover=all", "-g"])
+    proc = _run([exe])
+    assert proc.stdout.startswith("ok k 9223372036854775807"), proc.stdout
+    assert "runtime error" not in proc.stderr
+    header = (pkgs[prefix] / "src" / f"{prefix}_fdd.h").read_text()
+    struct = header[header.index("  @REAL@ bank[".replace("@REAL@", "float" if prefix.endswith("f32") else "double")):
+                    header.index(f"}} {prefix}_fdd_state;")]
+    code = re.sub(r"/\*.*?\*/", "", struct, flags=re.S)
+    assert not re.search(r"(?<!long )\blong (?!long)", code)   # no plain long (32-bit) counter
+
+
+# -- R4/R5 against the Python reference ----------------------------------------------------------
+
+def spec_isolate(dm, sig, dead: int) -> str:
+    """R4: the paper's logic with every estimator live; else the faults whose rows equal the
+    flags on the live columns and touch every dead estimator (exactly one, else unknown)."""
+    sig = np.asarray(sig, dtype=bool)
+    if not dead:
+        return isolate(dm, sig)
+    n_e = len(dm.estimators)
+    est = np.arange(dm.matrix.shape[1]) % n_e
+    live_col = ~np.array([(dead >> e) & 1 for e in est], dtype=bool)
+    rows = dm.matrix.astype(bool)
+    cands = [f for i, f in enumerate(dm.faults)
+             if np.array_equal(rows[i][live_col], sig[live_col])
+             and all(rows[i][est == e].any() for e in range(n_e) if dead >> e & 1)]
+    return cands[0] if len(cands) == 1 else UNKNOWN
+
+
+def spec_candidate(dm, n_flags: int, ambiguous, original):
+    """R5's candidate on rows of [flags..., dead bits...] (the dead mask rides along in the
+    signature, so the sequence's change points include the live mask's)."""
+    def candidate(_dm, row, active):
+        sig = np.asarray(row[:n_flags], dtype=bool)
+        dead = sum(int(b) << e for e, b in enumerate(row[n_flags:]))
+        if dead:
+            c = spec_isolate(dm, sig, dead)
+            return c, (() if c in (NONE, UNKNOWN) else (c,))
+        text, faults = original(dm, sig, active)
+        if len(faults) >= 2:
+            mask = sum(1 << dm.faults.index(f) for f in faults)
+            if ambiguous[mask]:
+                return UNKNOWN, ()
+        return text, faults
+    return candidate
+
+
+def _history(dm, rng, n_settle: int, n_seg: int):
+    """Random piecewise-constant flag histories: rows, unions of rows, random bits, none; now
+    and then dead estimators (their flags 0, as gated)."""
+    rows = dm.matrix.astype(int)
+    n_f, n_c = rows.shape
+    n_e = len(dm.estimators)
+    segs = []
+    for _ in range(n_seg):
+        kind = rng.integers(0, 6)
+        if kind == 0:
+            sig = np.zeros(n_c, dtype=int)
+        elif kind in (1, 2):
+            sig = rows[rng.integers(0, n_f)].copy()
+        elif kind == 3:
+            sig = rows[rng.integers(0, n_f)] | rows[rng.integers(0, n_f)]
+        else:
+            sig = rng.integers(0, 2, n_c)
+        dead = int(rng.integers(1, 1 << n_e)) if rng.random() < 0.2 else 0
+        sig = sig * np.array([0 if dead >> (j % n_e) & 1 else 1 for j in range(n_c)])
+        length = int(rng.choice([1, n_settle // 2, n_settle - 1, n_settle, n_settle + 3,
+                                 3 * n_settle]))
+        segs.append((max(1, length), dead, sig))
+    return segs
+
+
+@pytest.mark.codegen
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_sequence_matches_the_python_reference(seed, pkgs, needs_cc, tmp_path, monkeypatch):
+    pkg = pkgs["eha"]
+    manifest = json.loads((pkg / "manifest.json").read_text())
+    info = json.loads((pkg / "export.json").read_text())
+    n_settle = info["settle_samples"]
+    dm = dmatrix_from_manifest(manifest)
+    names = diagnosis_names(manifest)
+    n_c, n_e = dm.matrix.shape[1], len(dm.estimators)
+    rng = np.random.default_rng(seed)
+    segs = _history(dm, rng, n_settle, 120)
+    exe = _driver(needs_cc, pkg, "eha", "sequence.c", tmp_path / "seq")
+    text = "".join(f"{n} {d} {' '.join(map(str, s))}\n" for n, d, s in segs)
+    out = _run([exe], stdin=text).stdout.splitlines()
+    # the reference: the runtime's sequence() with the spec's candidate
+    flags = np.concatenate([np.tile(np.concatenate([s, [(d >> e) & 1 for e in range(n_e)]]),
+                                    (n, 1)) for n, d, s in segs]).astype(bool)
+    t = np.arange(len(flags), dtype=float)
+    amb = ambiguous_sets(dm.matrix)
+    monkeypatch.setattr(seqmod, "candidate", spec_candidate(dm, n_c, amb, seqmod.candidate))
+    ref = seqmod.sequence(dm, t, flags, n_settle)
+    cands = [int(ln.split()[1]) for ln in out if ln.startswith("cand ")]
+    want = [names.index(spec_isolate(dm, s, d)) for _, d, s in segs]
+    assert cands == want
+    i = out.index(next(ln for ln in out if ln.startswith("diagnoses ")))
+    got = [tuple(int(v) for v in ln.split()) for ln in out[i + 1:i + 1 + int(out[i].split()[1])]]
+    exp = [(names.index(d["fault"]), int(d["start_s"]), int(d["settled_at_s"]),
+            -1 if d["cleared_at_s"] is None else int(d["cleared_at_s"])) for d in ref["diagnoses"]]
+    assert got == exp[:info["max_diagnoses"]]
+    final = out[-1].split()
+    text_c = (names[int(final[1])] if len(final) <= 3
+              else "+".join(names[int(c)] for c in final[2:]))
+    assert text_c == ref["diagnosis"]
+
+
+def test_ambiguity_table_of_the_eha_matrix():
+    """{flex_seal, bulk_modulus} and {lvdt, pressure} both give FS 111 / BM 111 (spec R5)."""
+    from runtime.contract.loader import load_manifest
+    dm = dmatrix_from_manifest(load_manifest("eha", verify=False))
+    amb = ambiguous_sets(dm.matrix)
+    bit = {f: 1 << i for i, f in enumerate(dm.faults)}
+    assert amb[bit["flex_seal"] | bit["bulk_modulus"]] == 1
+    assert amb[bit["lvdt"] | bit["pressure"]] == 1
+    assert amb[bit["lvdt"]] == 0 and amb[0] == 0
+
+
+# -- the replay tool's reading of recordings -----------------------------------------------------
+
+def _replay(pkg: Path, csv: Path, ok=True):
+    return _run([pkg / "build" / "eha_replay", csv], ok=ok)
+
+
+@pytest.mark.codegen
+def test_replay_reads_headers_as_the_runtime(pkgs, clean_csv, tmp_path):
+    pkg = pkgs["eha"]
+    plain = json.loads(_replay(pkg, clean_csv).stdout)
+    lines = clean_csv.read_text().splitlines()
+    header = ",".join(f' "{h}" ' for h in lines[0].split(","))
+    for name, data in {"bom-crlf": ("\ufeff" + header + "\r\n" + "\r\n".join(lines[1:]) + "\r\n"),
+                       "cr": (header + "\r" + "\r".join(lines[1:]) + "\r")}.items():
+        f = tmp_path / f"{name}.csv"
+        f.write_bytes(data.encode("utf-8"))
+        got = json.loads(_replay(pkg, f).stdout)
+        assert got == plain, name
+    dup = tmp_path / "dup.csv"
+    dup.write_text("\n".join([lines[0] + ",x"] + [ln + ",0" for ln in lines[1:100]]) + "\n")
+    proc = _replay(pkg, dup, ok=False)
+    assert proc.returncode == 2 and "duplicate column name x" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.codegen
+def test_replay_honours_the_time_column(pkgs, clean_csv, tmp_path):
+    """A recording at 2 T is resampled as the runtime does (the same flags, verdict and
+    estimates as the runtime's replay of it); one at 1.5 T is refused, exit 2, one line."""
+    pkg = pkgs["eha"]
+    lines = clean_csv.read_text().splitlines()
+    slow = tmp_path / "slow.csv"
+    slow.write_text("\n".join([lines[0]] + lines[1::2]) + "\n")
+    got = json.loads(_replay(pkg, slow).stdout)
+    res = runtime_outputs(Bank("eha"), slow)
+    assert got["model_steps_per_sample"] == 2
+    assert got["samples"] == res["n_samples"] == 2 * (len(lines[1::2]) - 1) + 1
+    assert got["diagnosis"] == res["diagnosis"]
+    for e, per in res["estimates"].items():
+        for f, v in per.items():
+            assert got["estimates"][e][f] == pytest.approx(v, rel=1e-12)
+    t = [float(ln.split(",")[0]) for ln in lines[1:]]
+    odd = tmp_path / "odd.csv"
+    odd.write_text("\n".join([lines[0]] + [",".join([repr(1.5 * t[i])] + ln.split(",")[1:])
+                                           for i, ln in enumerate(lines[1:2000])]) + "\n")
+    proc = _replay(pkg, odd, ok=False)
+    assert proc.returncode == 2 and "not an integer multiple" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.codegen
+def test_replay_counts_rejected_samples(pkgs, clean_csv, tmp_path):
+    pkg = pkgs["eha"]
+    lines = clean_csv.read_text().splitlines()
+    rows = [ln.split(",") for ln in lines[1:]]
+    rows[100][1] = "inf"
+    rows[200][1] = "-inf"
+    rows[300][1] = "nan"
+    f = tmp_path / "bad.csv"
+    f.write_text("\n".join([lines[0]] + [",".join(r) for r in rows]) + "\n")
+    got = json.loads(_replay(pkg, f).stdout)
+    ch = got["sensor_channels"]["i_c"]
+    assert ch["rejected_samples"] == 2 and ch["missing_samples"] == 3
+    assert got["diagnosis"] == "none" and not math.isnan(got["estimates"]["E1"]["flex_seal"])
