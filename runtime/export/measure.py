@@ -150,7 +150,8 @@ def measure_package(pkg: Path, P: str, real: str) -> dict:
         (work / "host").mkdir()
         host = _target(cc, "", [], pkg, P, real, work / "host")
         host["target"] = f"{platform.machine()} (host, {Path(cc).name})"
-        recs = sorted((pkg / "conformance").glob("*.csv"))
+        recs = sorted((pkg / "conformance").glob("*.csv"),
+                      key=lambda r: (r.name != "fault-free.csv", r.name))   # a clean run first
         host["timing"] = bench(pkg, P, real, recs[0], work=work) if recs else None
         targets.append(host)
         label, extra = ARM[real]

@@ -26,7 +26,8 @@ def _table(meas: dict | None) -> str:
         f"Measured by `ehafdd export` on {meas['machine']} with {meas['compiler']}"
         + (f" and {meas['cross_compiler']}" if meas.get("cross_compiler") else "") + ".",
         "`.text/.data/.bss`: `size` of the library object (`.text` includes the read-only "
-        "tables); the state is the caller's `" + meas["state_type"] + "` (in `.bss` when static).",
+        "tables); state: `sizeof(" + meas["state_type"] + ")`, the caller's (in `.bss` when "
+        "static), the whole memory of the FDD (no excitation window: rule R2).",
         "Stack per step: the deepest call chain from the step function in GCC's "
         "`-fcallgraph-info=su` (`-fstack-usage` per function; an indirect call counts as the "
         "deepest function of the object).",

@@ -111,8 +111,23 @@ PACKAGES = {"eha": ("eha", "double"), "eha_f32": ("eha", "float"),
 
 @pytest.fixture(scope="module")
 def packages(tmp_path_factory, needs_cc):
-    """prefix -> exported package folder, built with make (the strict flags) and checked."""
+    """prefix -> exported package folder (without conformance data: the C side's own tests),
+    built with make (the strict flags)."""
     root = tmp_path_factory.mktemp("packages")
+    out = {}
+    for prefix, (model, precision) in PACKAGES.items():
+        pkg = root / prefix
+        export_package(pkg, model, precision, conformance=False, measure=False)
+        _cmd(["make", "-s", f"CC={needs_cc}"], cwd=pkg)
+        out[prefix] = pkg
+    return out
+
+
+@pytest.fixture(scope="module")
+def conformance_packages(tmp_path_factory, needs_cc):
+    """prefix -> exported package folder with its conformance recordings and the runtime's
+    expected outputs, built with make."""
+    root = tmp_path_factory.mktemp("conformance")
     out = {}
     for prefix, (model, precision) in PACKAGES.items():
         pkg = root / prefix
@@ -223,13 +238,14 @@ def test_cli_diagnose_agrees(packages, recordings, cli, tmp_path):
 
 
 @pytest.mark.codegen
-def test_make_check_passes_and_can_fail(packages, needs_cc, tmp_path):
-    for prefix, pkg in packages.items():
+def test_make_check_passes_and_can_fail(conformance_packages, needs_cc, tmp_path):
+    for prefix, pkg in conformance_packages.items():
         out = _cmd(["make", "-s", f"CC={needs_cc}", "check"], cwd=pkg)
         assert "agree with the ehafdd runtime" in out
-        assert out.count("\nok ") + out.startswith("ok ") == 4, out
+        n = len(list((pkg / "conformance").glob("*.expected")))
+        assert n >= 12 and out.count("\nok ") + out.startswith("ok ") == n, out
     bad = tmp_path / "bad"
-    shutil.copytree(packages["eha"], bad)
+    shutil.copytree(conformance_packages["eha"], bad)
     exp = bad / "conformance" / "lvdt-zero.expected"
     text = exp.read_text()
     first = re.search(r"^(\d+) (\d+) 1$", text, re.M)
@@ -240,11 +256,11 @@ def test_make_check_passes_and_can_fail(packages, needs_cc, tmp_path):
 
 
 @pytest.mark.codegen
-def test_cmake_builds_and_checks(packages, tmp_path):
+def test_cmake_builds_and_checks(conformance_packages, tmp_path):
     if not shutil.which("cmake"):
         pytest.skip("cmake not found: install it (Debian/Ubuntu: apt-get install cmake) to test "
                     "the packages' CMakeLists.txt")
-    for prefix, pkg in packages.items():
+    for prefix, pkg in conformance_packages.items():
         b = tmp_path / prefix
         _cmd(["cmake", "-S", str(pkg), "-B", str(b), "-DCMAKE_BUILD_TYPE=Release"])
         out = _cmd(["cmake", "--build", str(b), "--", "VERBOSE=1"])
@@ -284,9 +300,10 @@ def test_library_needs_no_allocation_or_io(packages):
 
 
 @pytest.mark.codegen
-def test_readme_has_measured_sizes(packages):
-    text = (packages["eha"] / "README.md").read_text()
-    meas = json.loads((packages["eha"] / "export.json").read_text())["measurements"]
+def test_readme_has_measured_sizes(conformance_packages):
+    """(Measured on the package with its conformance recordings: the timing replays one.)"""
+    text = (conformance_packages["eha"] / "README.md").read_text()
+    meas = json.loads((conformance_packages["eha"] / "export.json").read_text())["measurements"]
     host = meas["targets"][0]
     assert host["text"] > 10_000 and host["state_bytes"] > 8 * 3 * 45
     assert 100 < host["stack_step"] < 65536
