@@ -84,21 +84,41 @@ static int own_finite(int e, const float *y) {
 
 /* Recovery without init: a diverged estimator counts the clean samples in a row (every input
  * and its own measurements finite; any missing one restarts the count).  At the recover_n-th
- * (state[OFF_RECOVER_N] > 0; 0: never) it restarts from the z0 and P0 its state carries, with
- * its flag state cleared, and this sample only re-initialises (started = 0, as sample 0 does);
- * its flags stay down until warm_until = kg + rejoin_warmup_n.  diverged_k keeps the last
- * divergence.  Runs only for a diverged estimator; the counters are bounded (clean_run by
- * recover_n, recoveries by the sample count). */
-static void count_toward_recovery(float *st, int e, int u_ok, const float *yk, long kg) {
-  int j;
+ * (state[OFF_RECOVER_N] > 0; 0: never) it restarts: its physical states from a live estimator
+ * (healthy, past its own warm-up and with no flag up: the lowest-numbered; its input states
+ * too), its
+ * parameters from the z0 it
+ * carries (the nominal), its covariance from P0, its flag state cleared; this sample only
+ * re-initialises (started = 0, as sample 0 does) and its flags stay down until warm_until =
+ * kg + rejoin_warmup_n.  With no live estimator but one warming up after its own restart, it
+ * waits for that one; with none at all, it restarts from z0 entirely.  diverged_k keeps the
+ * last divergence.  Runs only for a diverged estimator; the counters are bounded (clean_run
+ * by recover_n, recoveries by the sample count). */
+static void count_toward_recovery(float *state, int e, int active, int u_ok, const float *yk,
+                                  long kg) {
+  float *st = state + (long)e * ST_LEN;
+  const float *donor = 0;
+  int j, d, warming = 0;
   if (!(u_ok && own_finite(e, yk))) { st[OFF_CLEAN_RUN] = 0.0f; return; }
-  st[OFF_CLEAN_RUN] += 1.0f;
+  if (st[OFF_CLEAN_RUN] < st[OFF_RECOVER_N]) st[OFF_CLEAN_RUN] += 1.0f;
   if (st[OFF_CLEAN_RUN] < st[OFF_RECOVER_N]) return;
+  for (d = 0; d < NEST && !donor; ++d) {
+    const float *sd = state + (long)d * ST_LEN;
+    int flagged = 0;
+    if (d == e || !(active >> d & 1) || sd[OFF_STATUS] != 0.0f) continue;
+    for (j = 0; j < NPAR; ++j) flagged |= sd[OFF_FLAG + j] != 0.0f;
+    if ((float)kg < sd[OFF_WARM_UNTIL]) warming = 1;
+    else if (!flagged) donor = sd;
+  }
+  if (!donor && warming) return;
   copy_real(st + OFF_Z, st + OFF_Z0, NX);
   copy_real(st + OFF_P, st + OFF_P0, NXX);
-  /* the input states keep their values (the estimator's view of the valve), unless they were
-   * lost: a non-finite one restarts at 0 as a fresh buffer's */
-  for (j = 0; j < NW; ++j) if (!isfinite(st[OFF_W + j])) st[OFF_W + j] = 0.0f;
+  if (donor) {              /* the donor's physical and input states (its view of the valve) */
+    copy_real(st + OFF_Z, donor + OFF_Z, NSTATE);
+    for (j = 0; j < NW; ++j) st[OFF_W + j] = donor[OFF_W + j];
+  } else {                  /* the input states keep their values, unless they were lost */
+    for (j = 0; j < NW; ++j) if (!isfinite(st[OFF_W + j])) st[OFF_W + j] = 0.0f;
+  }
   for (j = 0; j < NPAR; ++j) {
     st[OFF_FLAG_RAW + j] = 0.0f;
     st[OFF_FLAG_RUN + j] = 0.0f;
@@ -4056,7 +4076,7 @@ static int bank_loop(int n, const float *u, const float *y, const float *p,
       if (nu_hist) for (j = 0; j < NY; ++j) nu_row[j] = NAN;
       if (active >> e & 1) {
         if (st[OFF_STATUS] != 0.0f && st[OFF_RECOVER_N] > 0.0f)
-          count_toward_recovery(st, e, u_ok, yk, kg);
+          count_toward_recovery(state, e, active, u_ok, yk, kg);
         if (st[OFF_STARTED] == 0.0f) {
           st[OFF_STARTED] = 1.0f;
         } else if (st[OFF_STATUS] == 0.0f) {

@@ -149,7 +149,8 @@ def sequence(dm: DMatrix, t: np.ndarray, flags: np.ndarray, n_settle: int,
     if n_t == 0:
         return {"timeline": [], "diagnoses": [], "diagnosis": NONE, "holding": []}
     if change is None:
-        change = np.flatnonzero(np.any(np.diff(flags.astype(np.int8), axis=0) != 0, axis=1)) + 1
+        rows = flags if dead is None else np.hstack([flags, dead])
+        change = np.flatnonzero(np.any(np.diff(rows.astype(np.int8), axis=0) != 0, axis=1)) + 1
     starts = np.concatenate([[0], change]).astype(int)
     timeline: list[tuple[float, str]] = []
     diagnoses: list[dict] = []

@@ -466,7 +466,8 @@ def _unexplained_by(bank: Bank, ev: Evaluation, sensor: str) -> str:
 
 def _stuck_explains(bank: Bank, ev: Evaluation, drops: dict, sensors: dict):
     """(label, channels) of the sensors frozen at the end whose D-matrix rows together raise
-    exactly the final flags (on the live estimators); None when there are none."""
+    exactly the flags of the diagnosis (``signature``: those of the last settled stretch, on
+    the live estimators); None when there are none."""
     from ..fdi.diagnosis import live_columns
     from ..fdi.sequence import label
     dm = bank.dmatrix()
@@ -477,7 +478,7 @@ def _stuck_explains(bank: Bank, ev: Evaluation, drops: dict, sensors: dict):
     rows = dm.matrix.astype(bool)
     union = np.logical_or.reduce([rows[dm.faults.index(f)] for f in names])
     live = live_columns(dm, ~ev.valid[-1])
-    if not np.array_equal(union[live], ev.final_flags.astype(bool)[live]):
+    if not np.array_equal(union[live], np.asarray(ev.signature, dtype=bool)[live]):
         return None
     return label(names), [c for c in frozen if sensors[c] in names]
 
@@ -640,7 +641,7 @@ def result_dict(scenario: Scenario | None, bank: Bank, data: StudyData,
                               "diverged": bool(data.status[ei]),
                               "diverged_at_s": float(data.diverged_k[ei] * bank.T) if data.status[ei] else None,
                               "reason": _status_text(int(data.status[ei]), bank.manifest),
-                              "live_at_end": bool(ev.valid[-1, ei]) if len(ev.valid) else True,
+                              "live": bool(ev.valid[-1, ei]) if len(ev.valid) else True,
                               "ever_diverged": e in ev.invalid_estimators,
                               "recoveries": _recoveries(data, ei),
                               "missing_samples": {m: int(data.missing[ei, j])

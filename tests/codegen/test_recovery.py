@@ -110,13 +110,19 @@ def test_a_diverged_estimator_reinitialises_after_recover_n_clean_samples(bank, 
     assert st[lay["warm_until"]] == kd + 2000 + 3000
     assert st[lay["clean_run"]] == 0.0
     # the rows: finite before, NaN from the divergence up to the re-initialisation, whose row is
-    # valid and holds z0 (that sample only initialises), finite after
+    # valid (that sample only initialises) and holds the parameters of z0 and the physical
+    # states of the live estimator with no flag up: E1 is live but flagged (the garbage threw
+    # its estimates), so E3, as it stood before this sample's step; finite after
     k = run.k
     z = run.z[:, E2]
+    rk = run.recovered_k[E2]
     assert np.isfinite(z[k < kd]).all()
-    assert np.isnan(z[(k >= kd) & (k < run.recovered_k[E2])]).all()
-    np.testing.assert_array_equal(z[k == run.recovered_k[E2]][0], bank.config.z0[E2])
-    assert np.isfinite(z[k >= run.recovered_k[E2]]).all()
+    assert np.isnan(z[(k >= kd) & (k < rk)]).all()
+    n_s = sum(s["kind"] != "parameter" for s in bank.manifest["states"])
+    np.testing.assert_array_equal(z[k == rk][0][n_s:], bank.config.z0[E2][n_s:])
+    np.testing.assert_array_equal(z[k == rk][0][:n_s], run.z[k == rk - 1, 2][0][:n_s])
+    assert recovered.flags[k == rk - 1, 0].any() and not recovered.flags[k == rk - 1, 2].any()
+    assert np.isfinite(z[k >= rk]).all()
 
 
 def test_the_rejoined_estimator_converges_back_to_nominal(bank, data, recovered):

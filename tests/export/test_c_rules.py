@@ -116,8 +116,9 @@ def test_sanitizer_fuzz(prefix, pkgs, clean_csv, needs_cc):
 
 @pytest.mark.codegen
 def test_fuzz_recovers_without_init(pkgs, clean_csv, needs_cc):
-    """After the fuzz, a clean recording without init: every estimator recovers (R6, inside the
-    generated bank loop) and the verdict is not stuck at unknown."""
+    """After the fuzz (its last samples poison every covariance), a clean recording without
+    init: every estimator recovers (R6, inside the generated bank loop) and the flags read no
+    fault again."""
     layout = json.loads((pkgs["eha"] / "manifest.json").read_text())["state_layout"]
     if "recover_n" not in layout:
         pytest.skip("the generated bank has no recovery yet (manifest state_layout lacks "
@@ -125,8 +126,13 @@ def test_fuzz_recovers_without_init(pkgs, clean_csv, needs_cc):
     proc = _run(["make", "-s", f"CC={needs_cc}", "fuzz", f"FUZZ_RECORDING={clean_csv}"],
                 cwd=pkgs["eha"])
     res = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert res["died_during_fuzz"] == 1          # the fuzz poisons every covariance at its end
     assert res["after_fuzz"]["all_live"] == 1 and res["after_fuzz"]["recoveries"] > 0
-    assert res["after_fuzz"]["diagnosis"] != "unknown"
+    # the filters are back and their flags say no fault; the dropouts the fuzz made (NaN
+    # stretches longer than the dropout time) stay reported until init, as in the runtime's
+    # record of a run (reason 2: dropouts of two or more sensors)
+    assert res["after_fuzz"]["flag_diagnosis"] == "none"
+    assert (res["after_fuzz"]["diagnosis"], res["after_fuzz"]["reason"]) == ("unknown", 2)
 
 
 @pytest.mark.codegen
@@ -179,24 +185,6 @@ def spec_isolate(dm, sig, dead: int) -> str:
     return cands[0] if len(cands) == 1 else UNKNOWN
 
 
-def spec_candidate(dm, n_flags: int, ambiguous, original):
-    """R5's candidate on rows of [flags..., dead bits...] (the dead mask rides along in the
-    signature, so the sequence's change points include the live mask's)."""
-    def candidate(_dm, row, active):
-        sig = np.asarray(row[:n_flags], dtype=bool)
-        dead = sum(int(b) << e for e, b in enumerate(row[n_flags:]))
-        if dead:
-            c = spec_isolate(dm, sig, dead)
-            return c, (() if c in (NONE, UNKNOWN) else (c,))
-        text, faults = original(dm, sig, active)
-        if len(faults) >= 2:
-            mask = sum(1 << dm.faults.index(f) for f in faults)
-            if ambiguous[mask]:
-                return UNKNOWN, ()
-        return text, faults
-    return candidate
-
-
 def _history(dm, rng, n_settle: int, n_seg: int):
     """Random piecewise-constant flag histories: rows, unions of rows, random bits, none; now
     and then dead estimators (their flags 0, as gated)."""
@@ -224,7 +212,7 @@ def _history(dm, rng, n_settle: int, n_seg: int):
 
 @pytest.mark.codegen
 @pytest.mark.parametrize("seed", [1, 2, 3])
-def test_sequence_matches_the_python_reference(seed, pkgs, needs_cc, tmp_path, monkeypatch):
+def test_sequence_matches_the_python_reference(seed, pkgs, needs_cc, tmp_path):
     pkg = pkgs["eha"]
     manifest = json.loads((pkg / "manifest.json").read_text())
     info = json.loads((pkg / "export.json").read_text())
@@ -237,15 +225,18 @@ def test_sequence_matches_the_python_reference(seed, pkgs, needs_cc, tmp_path, m
     exe = _driver(needs_cc, pkg, "eha", "sequence.c", tmp_path / "seq")
     text = "".join(f"{n} {d} {' '.join(map(str, s))}\n" for n, d, s in segs)
     out = _run([exe], stdin=text).stdout.splitlines()
-    # the reference: the runtime's sequence() with the spec's candidate
-    flags = np.concatenate([np.tile(np.concatenate([s, [(d >> e) & 1 for e in range(n_e)]]),
-                                    (n, 1)) for n, d, s in segs]).astype(bool)
+    # the reference: the runtime's own sequence() and isolation with the dead estimators
+    flags = np.concatenate([np.tile(s, (n, 1)) for n, d, s in segs]).astype(bool)
+    dead = np.concatenate([np.tile([(d >> e) & 1 for e in range(n_e)], (n, 1))
+                           for n, d, s in segs]).astype(bool)
     t = np.arange(len(flags), dtype=float)
-    amb = ambiguous_sets(dm.matrix)
-    monkeypatch.setattr(seqmod, "candidate", spec_candidate(dm, n_c, amb, seqmod.candidate))
-    ref = seqmod.sequence(dm, t, flags, n_settle)
+    ref = seqmod.sequence(dm, t, flags, n_settle, dead=dead)
+    for _, d, s in segs:          # the runtime's R4 is the spec's, written out here once more
+        vec = np.array([(d >> e) & 1 for e in range(n_e)], dtype=bool)
+        assert isolate(dm, s, vec if d else None) == spec_isolate(dm, s, d)
     cands = [int(ln.split()[1]) for ln in out if ln.startswith("cand ")]
-    want = [names.index(spec_isolate(dm, s, d)) for _, d, s in segs]
+    want = [names.index(isolate(dm, s, np.array([(d >> e) & 1 for e in range(n_e)], dtype=bool)
+                                if d else None)) for _, d, s in segs]
     assert cands == want
     i = out.index(next(ln for ln in out if ln.startswith("diagnoses ")))
     got = [tuple(int(v) for v in ln.split()) for ln in out[i + 1:i + 1 + int(out[i].split()[1])]]

@@ -93,7 +93,7 @@ def recordings(tmp_path_factory, needs_cc):
                          for i, (ln, f) in enumerate((ln, ln.split(",")) for ln in lines[1:])]
     (root / "eha-two-dropouts.csv").write_text("\n".join(both) + "\n")
     out["eha"]["two-dropouts"] = (root / "eha-two-dropouts.csv", 0.2)
-    # an absurd LVDT spike (1e11 m for 0.5 ms) makes the estimator that uses x alone diverge
+    # an absurd LVDT spike (1e11 m for 0.5 ms): bad values, missing samples
     spike = [lines[0]] + [",".join(f[:2] + ["1e11"] + f[3:]) if 20000 <= i < 20050 else ln
                           for i, (ln, f) in enumerate((ln, ln.split(",")) for ln in lines[1:])]
     (root / "eha-x-spike.csv").write_text("\n".join(spike) + "\n")
@@ -213,9 +213,11 @@ def test_replays_diagnose_the_faults(packages, recordings):
     cur = _replay(packages["eha_current"], "eha_current",
                   *recordings["eha_current"]["current-zero"])
     assert cur["diagnosis"] == "current"
+    # an absurd LVDT spike (1e11 m, outside the declared +-0.14 m) is 50 missing samples, not a
+    # kick that kills E2 (the conformance case divergence-recovery kills and recovers it)
     spike = _replay(packages["eha"], "eha", *recordings["eha"]["x-spike"])
-    assert spike["invalid_estimators"] and spike["diagnosis"] == "unknown"
-    assert spike["diagnosis_reason"] == "diverged"
+    assert spike["invalid_estimators"] == [] and spike["diagnosis"] == "none"
+    assert spike["sensor_channels"]["x"]["rejected_samples"] == 50
     scattered = _replay(packages["eha"], "eha", *recordings["eha"]["scattered"])
     assert scattered["sensor_channels"]["x"]["missing_samples"] > 500
     assert scattered["sensor_channels"]["x"]["dropout"] is False

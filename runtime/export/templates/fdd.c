@@ -355,8 +355,14 @@ static void verdict(const @P@_fdd_state *s, verdict_t *out) {
   out->v = *F;
   out->reason = @PU@_FDD_REASON_FLAGS;
   if (s->n_dropped == 1) {
-    set_code(&out->v, s->dropped_code);
-    out->reason = @PU@_FDD_REASON_DROPOUT;
+    /* the dropout names its sensor when its row explains every flag of the live estimators */
+    const int r = s->dropped_code - FDD_FIRST_FAULT;
+    int j, extra = 0;
+    if (r >= 0 && r < FDD_NFAULT)
+      for (j = 0; j < FDD_NFLAGS; ++j)
+        extra |= (s->live >> (j % FDD_NEST) & 1u) && s->flags[j] && !DMATRIX[r][j];
+    set_code(&out->v, extra ? FDD_DIAG_UNKNOWN : s->dropped_code);
+    out->reason = extra ? @PU@_FDD_REASON_CONTRADICTED : @PU@_FDD_REASON_DROPOUT;
     return;
   }
   if (s->n_dropped > 1) {
@@ -389,10 +395,12 @@ static void verdict(const @P@_fdd_state *s, verdict_t *out) {
       return;
     }
   }
-  if (F->code != FDD_DIAG_NONE) {
-    if (s->live != (unsigned)FDD_ACTIVE) out->reason = @PU@_FDD_REASON_DEAD;
+  if (s->live != (unsigned)FDD_ACTIVE) {        /* a dead estimator is no "no fault" */
+    if (F->code == FDD_DIAG_NONE) set_code(&out->v, FDD_DIAG_UNKNOWN);
+    out->reason = @PU@_FDD_REASON_DEAD;
     return;
   }
+  if (F->code != FDD_DIAG_NONE) return;
   if (s->k < FDD_NEED_N) {
     set_code(&out->v, FDD_DIAG_UNKNOWN);
     out->reason = @PU@_FDD_REASON_TOO_LITTLE;

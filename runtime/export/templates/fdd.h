@@ -119,6 +119,8 @@ typedef @REAL@ @P@_real;
 #define @PU@_FDD_REASON_DEAD       4  /* the flags, with dead estimators */
 #define @PU@_FDD_REASON_TOO_LITTLE 5  /* none, but fewer than NEED_N samples: unknown */
 #define @PU@_FDD_REASON_UNEXCITED  6  /* none, but too few excited samples: unknown */
+#define @PU@_FDD_REASON_CONTRADICTED 7 /* one sensor dropped out, but flags its row does not
+                                           raise are up too: unknown */
 
 /* One established fault of the sequence monitor (samples; -1 when not yet). */
 typedef struct {

@@ -5,7 +5,8 @@
  *   @P@_fuzz STEPS CLEAN.csv [SEED]
  *
  * 1. STEPS samples of a seeded mix of valid samples (the rows of CLEAN.csv) and hostile values
- *    (NaN, +-Inf, +-1e308, -0.0, denormals, huge values of every magnitude), the last 60 % with
+ *    (NaN, +-Inf, +-1e308, -0.0, denormals, huge values of every magnitude, the edges of the
+ *    declared ranges, and stretches of every channel anywhere in its range, which kill filters), the last 60 % with
  *    NaN and +-Inf only (a window after the last finite hostile value, the plant must read
  *    excited at every sample: a non-finite input never poisons the excitation); after every step
  *    every output is checked against its documented range (diagnosis and candidate codes in
@@ -118,8 +119,12 @@ static long read_clean(const char *path, double **rows) {
   return n;
 }
 
-static @REAL@ hostile(void) {
-  switch (next_u64() % 12u) {
+/* A hostile value for channel c: non-finite, absurd, denormal, or the edge of the channel's
+ * declared range (valid, so it reaches the bank: that is what kills a filter). */
+static @REAL@ hostile(int c) {
+  switch (next_u64() % 14u) {
+    case 12: return isfinite(@P@_fdd_range_lo[c]) ? @P@_fdd_range_lo[c] : (@REAL@)-1e6;
+    case 13: return isfinite(@P@_fdd_range_hi[c]) ? @P@_fdd_range_hi[c] : (@REAL@)1e6;
     case 0: return (@REAL@)NAN;
     case 1: return (@REAL@)HUGE_VAL;
     case 2: return (@REAL@)-HUGE_VAL;
@@ -162,7 +167,8 @@ int main(int argc, char **argv) {
   double *rows;
   @REAL@ u[NU], y[NY];
   @P@_fdd_output out;
-  int c, e, all_live, diag_b, held_b, recovered = 0, diag_c, reason_c;
+  int c, e, all_live, diag_b, flag_b, reason_b, held_b, recovered = 0, diag_c, reason_c,
+      died = 0;
   if (argc < 3) { fprintf(stderr, "usage: @P@_fuzz STEPS CLEAN.csv [SEED]\n"); return 2; }
   steps = atol(argv[1]);
   rng_state = argc > 3 ? strtoull(argv[3], 0, 10) | 1u : 0x9E3779B97F4A7C15ULL;
@@ -178,21 +184,38 @@ int main(int argc, char **argv) {
     double p_bad = heavy ? ((k / 5000) % 2 ? 0.5 : 0.05) : 0.05;
     unsigned st;
     for (c = 0; c < NU; ++c)
-      u[c] = uniform() < p_bad ? (heavy ? hostile() : nonfinite()) : (@REAL@)row[c];
+      u[c] = uniform() < p_bad ? (heavy ? hostile(c) : nonfinite()) : (@REAL@)row[c];
     for (c = 0; c < NY; ++c)
-      y[c] = uniform() < p_bad ? (heavy ? hostile() : nonfinite()) : (@REAL@)row[NU + c];
+      y[c] = uniform() < p_bad ? (heavy ? hostile(NU + c) : nonfinite()) : (@REAL@)row[NU + c];
+    if (heavy && (k / 5000) % 4 == 3)   /* valid but absurd: every channel anywhere in range */
+      for (c = 0; c < NCHAN; ++c) {
+        const @REAL@ lo = isfinite(@P@_fdd_range_lo[c]) ? @P@_fdd_range_lo[c] : (@REAL@)-1e6;
+        const @REAL@ hi = isfinite(@P@_fdd_range_hi[c]) ? @P@_fdd_range_hi[c] : (@REAL@)1e6;
+        const @REAL@ v = lo + (hi - lo) * (@REAL@)uniform();
+        if (c < NU) u[c] = v; else y[c - NU] = v;
+      }
     st = @P@_fdd_step(&s, u, y, &out);
     check_outputs(k, st, &out);
+    if (st & @PU@_FDD_DIVERGED) died = 1;
     if (!heavy && k >= stretch + @PU@_FDD_EXC_WINDOW && (st & @PU@_FDD_UNEXCITED))
       ++unexcited_late;
   }
   if (steps > stretch + @PU@_FDD_EXC_WINDOW && unexcited_late)
     fail(steps, "unexcited samples, a window after the last finite hostile value (the excitation"
          " does not recover from NaN/Inf inputs)", unexcited_late);
+  /* within the declared ranges the filters survive the samples above; a divergence from the
+   * numerics (or a flipped bit) is made here: every estimator's covariance poisoned */
+  for (e = 0; e < NEST; ++e) s.bank[e * @PU@_STATE_LEN + @OFF_P@] = (@REAL@)NAN;
+  for (c = 0; c < NU; ++c) u[c] = (@REAL@)rows[c];
+  for (c = 0; c < NY; ++c) y[c] = (@REAL@)rows[NU + c];
+  if (@P@_fdd_step(&s, u, y, &out) & @PU@_FDD_DIVERGED) died = 1;
+  check_outputs(steps, @P@_fdd_step(&s, u, y, &out), &out);
   @P@_fdd_unexcited(&s, &excited_fuzz);
   replay_clean(rows, n, steps, &out);   /* 2. clean, without init */
   @P@_fdd_unexcited(&s, &excited_b);
   diag_b = out.diagnosis;
+  flag_b = out.flag_diagnosis;
+  reason_b = @P@_fdd_reason(&s);
   held_b = @P@_fdd_held(&s);
   all_live = @P@_fdd_live(&s) == (1u << NEST) - 1u;
   for (e = 0; e < NEST; ++e) recovered += @P@_fdd_recoveries(&s, e);
@@ -201,11 +224,14 @@ int main(int argc, char **argv) {
   diag_c = out.diagnosis;
   reason_c = @P@_fdd_reason(&s);
   printf("{\"steps\": %ld, \"clean_samples\": %ld, \"failures\": %ld, "
-         "\"after_fuzz\": {\"diagnosis\": \"%s\", \"held\": %d, \"all_live\": %d, "
+         "\"died_during_fuzz\": %d, "
+         "\"after_fuzz\": {\"diagnosis\": \"%s\", \"flag_diagnosis\": \"%s\", "
+         "\"reason\": %d, \"held\": %d, \"all_live\": %d, "
          "\"recoveries\": %d, \"excited_samples_gained\": %lld}, "
          "\"after_init\": {\"diagnosis\": \"%s\", \"reason\": %d}}\n",
-         steps, n, failures, @P@_fdd_diagnosis_names[diag_b], held_b, all_live, recovered,
-         excited_b - excited_fuzz, @P@_fdd_diagnosis_names[diag_c], reason_c);
+         steps, n, failures, died, @P@_fdd_diagnosis_names[diag_b],
+         @P@_fdd_diagnosis_names[flag_b], reason_b, held_b, all_live,
+         recovered, excited_b - excited_fuzz, @P@_fdd_diagnosis_names[diag_c], reason_c);
   free(rows);
   return failures ? 1 : 0;
 }

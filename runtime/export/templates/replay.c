@@ -410,7 +410,8 @@ static void print_relative(const replay_result *r, long long k, int have_start, 
 }
 
 static const char *const REASONS[] = {"flags", "dropout", "dropouts", "stuck", "diverged",
-                                      "too little data", "not excited"};
+                                      "too little data", "not excited",
+                                      "dropout contradicted by the flags"};
 
 static void print_json(const replay_result *r, int have_start, double start) {
   int e, c, i, first = 1;
