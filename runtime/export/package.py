@@ -30,6 +30,7 @@ from ..io.atomic import staged_directory, write_json
 from ..engine.bank import precision_model
 from ..io.config import BankConfig, load_config
 from ..fdi.diagnosis import NONE, UNKNOWN, dmatrix_from_manifest
+from ..fdi.health import NOISE_FACTOR, dropout_samples
 from ..errors import ConfigError
 from .template import fill, template_text
 from ..contract.loader import generated_dir, load_manifest
@@ -82,17 +83,6 @@ def _bound(v: float) -> str:
 
 def _ints(values) -> str:
     return _wrap([str(int(v)) for v in values], 16)
-
-
-def dropout_samples(dropout_s: float, T: float) -> int:
-    """Smallest run length L >= 1 of missing samples with ``L * T > dropout_s`` (the runtime's
-    ``gap > dropout_s`` on ``gap = longest * T``, in the same float64 arithmetic)."""
-    L = max(1, int(math.floor(dropout_s / T)))
-    while L * T <= dropout_s:
-        L += 1
-    while L > 1 and (L - 1) * T > dropout_s:
-        L -= 1
-    return L
 
 
 def resolve_source(model: str, precision: str = "double", source_dir: str | Path | None = None
@@ -288,6 +278,11 @@ def substitutions(manifest: dict, config: BankConfig, pd_stride: int = PD_STRIDE
         "RECOVER_N": recover_n, "NEED_N": need_n, "NEED_EXCITED": n_on + n_settle,
         "EXC_BLOCKS": EXC_BLOCKS, "EXC_BLOCK": block, "EXC_RING": EXC_BLOCKS - 1,
         "MAX_DIAGNOSES": MAX_DIAGNOSES, "DIAG_MULTIPLE": code[MULTIPLE],
+        "NZ_LIMIT": _wrap([range_literal(real, 2.0 * (NOISE_FACTOR * float(c.get("noise_std")
+                                                                          or 0.0)) ** 2
+                                         if c.get("noise_std") else math.inf)
+                           for c in channels]),
+        "NOISE_FACTOR": repr(NOISE_FACTOR),
         "RANGE_LO": _wrap([range_literal(real, lo_) for lo_, _ in ranges]),
         "RANGE_HI": _wrap([range_literal(real, hi_) for _, hi_ in ranges]),
         "RANGE_TEXT": "; ".join(f"{c['name']} [{_bound(a)}, {_bound(b)}] {c['unit']}"

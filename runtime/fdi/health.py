@@ -291,6 +291,82 @@ def sanitize(block: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndar
     return np.where(good, block, np.nan), rejected
 
 
+NOISE_FACTOR = 10.0   # a channel is noisy when its sample-to-sample noise exceeds 10x its declared
+
+
+class NoiseTracker:
+    """Per channel, whether the last complete block of ``block`` samples was far noisier than
+    the sensor's declared noise: the mean square of the differences between consecutive
+    (present) samples above ``2 (factor sigma)^2`` (white noise of std sigma gives ``2 sigma^2``;
+    the actuator's own motion adds next to nothing between two samples), with at least half of
+    the block's differences present.  Blocks start at multiples of ``block`` (global samples).
+
+    It is evidence beside the flags, like :class:`StuckTracker`: a channel turned to noise
+    makes every estimator that uses it wander, and no fault can be read from it.  A channel
+    without a declared noise is never noisy.  The exported C keeps the same state.
+    """
+
+    def __init__(self, names: list[str], sigma, block: int, factor: float = NOISE_FACTOR):
+        self.names = list(names)
+        sig = np.asarray(sigma, dtype=float)
+        self.limit = np.where(sig > 0, 2.0 * (factor * sig) ** 2, np.inf)
+        self.block = max(2, int(block))
+        n = len(names)
+        self.last = np.full(n, np.nan)
+        self.sum = np.zeros(n)
+        self.count = np.zeros(n, dtype=np.int64)
+        self.noisy = np.zeros(n, dtype=bool)
+        self.level = np.full(n, np.nan)        # rms difference / sqrt(2) of the last block
+        self.k = 0
+
+    def update(self, *blocks: np.ndarray) -> None:
+        """A chunk: ``y`` (n, n_channels), or several (n, n_j) blocks (the channels in order)."""
+        y = np.column_stack(blocks) if len(blocks) > 1 else np.asarray(blocks[0], dtype=float)
+        n = y.shape[0]
+        if n == 0:
+            return
+        prev = np.vstack([self.last[None, :], y[:-1]])
+        d2 = (y - prev) ** 2                               # NaN where either is missing
+        ok = np.isfinite(d2)
+        d2 = np.where(ok, d2, 0.0)
+        k = self.k + np.arange(n)
+        ends = np.flatnonzero(k % self.block == self.block - 1)   # the blocks completed here
+        a = 0
+        for e in ends:
+            self._add(d2[a:e + 1], ok[a:e + 1])
+            self._close()
+            a = e + 1
+        self._add(d2[a:], ok[a:])
+        self.last = y[-1].copy()
+        self.k += n
+
+    def _add(self, d2, ok) -> None:
+        if len(d2):          # summed in sample order from the carried sum, as the C does
+            self.sum = np.cumsum(np.vstack([self.sum[None, :], d2]), axis=0)[-1]
+            self.count += ok.sum(axis=0)
+
+    def _close(self) -> None:
+        enough = self.count >= self.block // 2
+        with np.errstate(invalid="ignore", divide="ignore"):
+            ms = np.where(self.count > 0, self.sum / np.maximum(self.count, 1), np.nan)
+        self.noisy = enough & (ms > self.limit)
+        self.level = np.where(enough, np.sqrt(ms / 2.0), np.nan)
+        self.sum[:] = 0.0
+        self.count[:] = 0
+
+    def report(self, sigma) -> dict:
+        """Per channel: ``noisy`` (the last complete block) and ``noise_level`` (its noise
+        estimate, SI) with ``noise_ratio`` to the declared noise."""
+        sig = np.asarray(sigma, dtype=float)
+        out = {}
+        for j, name in enumerate(self.names):
+            lvl = float(self.level[j]) if np.isfinite(self.level[j]) else None
+            out[name] = {"noisy": bool(self.noisy[j]), "noise_level": lvl,
+                         "noise_ratio": (lvl / float(sig[j])) if lvl is not None and sig[j] > 0
+                         else None}
+        return out
+
+
 class StuckTracker:
     """Per channel, the run of samples with exactly the same finite value (a missing sample ends
     it), carried across chunks.  A channel is *stuck* while that run has lasted ``n_stuck``

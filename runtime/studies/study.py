@@ -21,8 +21,8 @@ from ..io.atomic import staged_directory, write_json
 from ..engine.bank import Bank
 from ..io.config import BankConfig
 from ..errors import ConfigError, ScenarioError
-from ..fdi.health import (DropoutTracker, ExcitationMonitor, StuckTracker, dropout_samples,
-                          innovation_consistency, sanitize)
+from ..fdi.health import (DropoutTracker, ExcitationMonitor, NoiseTracker, StuckTracker,
+                          dropout_samples, innovation_consistency, sanitize)
 from ..io.plant import plant_record, plant_vector
 from ..io.recording import RecordingWriter, read_recording, to_model_rate
 from ..fdi.diagnosis import NONE, UNKNOWN
@@ -62,6 +62,7 @@ class StudyData:
     stuck: StuckTracker | None = None
     rejected: np.ndarray | None = None    # (n_channels,) bad values (infinite, out of range)
                                           # taken as missing samples
+    noise: NoiseTracker | None = None
 
 
 def _decimation(n: int) -> int:
@@ -143,6 +144,18 @@ def stuck_tracker(bank: Bank, period: float) -> StuckTracker:
                         dropout_samples(bank.config.residuals.dropout_s, period))
 
 
+def channel_noise(bank: Bank) -> np.ndarray:
+    """The declared noise std of every channel (inputs, then measurements), SI (0: none)."""
+    return np.array([float(c.get("noise_std") or 0.0)
+                     for c in bank.manifest["inputs"] + bank.manifest["measurements"]])
+
+
+def noise_tracker(bank: Bank, period: float) -> NoiseTracker:
+    """Channels far noisier than declared, over blocks of the dropout time (recorded samples)."""
+    return NoiseTracker(bank.input_names + bank.measurement_names, channel_noise(bank),
+                        dropout_samples(bank.config.residuals.dropout_s, period))
+
+
 def live_mask(bank: Bank, estimates: np.ndarray, k: np.ndarray) -> np.ndarray:
     """(n_t, n_est) bool: the estimators that are live at the stored samples ``k``.
 
@@ -207,6 +220,7 @@ def simulate(scenario: Scenario, bank: Bank, truth: Truth, recording_path: Path 
     fset = bank.flag_settings()
     drop = DropoutTracker(bank.input_names + bank.measurement_names, T)
     stuck = stuck_tracker(bank, T)
+    noise = noise_tracker(bank, T)
     exc, excited = excitation_monitor(bank), []
     lo, hi = channel_ranges(bank)
     n_u = len(bank.input_names)
@@ -240,6 +254,7 @@ def simulate(scenario: Scenario, bank: Bank, truth: Truth, recording_path: Path 
         rejected[n_u:] += bad_y
         drop.update(u, y)
         stuck.update(u, y)
+        noise.update(u, y)
         excited.append(exc.update(u, np.arange(a + (-a) % d, a + m, d)))
         return u, y, tr
 
@@ -272,7 +287,8 @@ def simulate(scenario: Scenario, bank: Bank, truth: Truth, recording_path: Path 
                        _join(excited), _join(fl) if fset is not None else None)
     return StudyData(t, estimates, _join(nis), _join(tru), truth.outputs, ev,
                      run.status, run.diverged_k, run.missing, d, n, drop, exc,
-                     plant_record(scenario.plant, truth.manifest, p), stage, stuck, rejected)
+                     plant_record(scenario.plant, truth.manifest, p), stage, stuck, rejected,
+                     noise)
 
 
 def _chunk_starts(n: int, size: int, edge: int) -> list[int]:
@@ -308,6 +324,7 @@ def replay(bank: Bank, t: np.ndarray, data: np.ndarray, ratio: int = 1) -> Study
     fset = bank.flag_settings()
     drop = DropoutTracker(bank.input_names + bank.measurement_names, bank.T * ratio)
     stuck = stuck_tracker(bank, bank.T * ratio)
+    noise = noise_tracker(bank, bank.T * ratio)
     exc, excited = excitation_monitor(bank), []
     lo, hi = channel_ranges(bank)
     data, rejected = sanitize(data, lo, hi)    # a bad value is a missing sample
@@ -321,6 +338,7 @@ def replay(bank: Bank, t: np.ndarray, data: np.ndarray, ratio: int = 1) -> Study
         fl.append(run.flags)
         drop.update(data[a:b])
         stuck.update(data[a:b])
+        noise.update(data[a:b])
         excited.append(exc.update(u, run.k))
         est.append(run.x)
         nis.append(run.nis)
@@ -333,7 +351,7 @@ def replay(bank: Bank, t: np.ndarray, data: np.ndarray, ratio: int = 1) -> Study
     missing = run.missing if ratio == 1 else _recorded_missing(bank, data[:, n_u:], ratio, n,
                                                                 run.status, run.diverged_k)
     return StudyData(ts, estimates, np.concatenate(nis), None, [], ev, run.status, run.diverged_k,
-                     missing, d, n, drop, exc, None, None, stuck, rejected)
+                     missing, d, n, drop, exc, None, None, stuck, rejected, noise)
 
 
 def _recorded_missing(bank: Bank, y: np.ndarray, ratio: int, n: int, status,
@@ -411,6 +429,9 @@ def _flag_verdict(bank: Bank, data: StudyData, fault_start, drops: dict,
                   sensors: dict) -> tuple[str, str]:
     ev = data.evaluation
     flagged = flag_diagnosis(ev)
+    noisy = _noisy_verdict(bank, ev, drops, sensors, flagged)
+    if noisy is not None:
+        return noisy
     dead = [bank.names[e] for e in range(len(bank.names))
             if len(ev.valid) and not ev.valid[-1, e]]
     if flagged == UNKNOWN:
@@ -450,6 +471,33 @@ def _flag_verdict(bank: Bank, data: StudyData, fault_start, drops: dict,
                           + ")" for d in seq["diagnoses"] if d["fault"] in seq["holding"])
         return flagged, f"flags: faults in sequence, all holding at the end: {steps}"
     return flagged, why
+
+
+def _noisy_verdict(bank: Bank, ev: Evaluation, drops: dict, sensors: dict, flagged: str):
+    """The verdict when channels read far noisier than their sensors (``NoiseTracker``), else
+    None.  A noisy channel of a sensor without a D-matrix row (an input), or flags that the
+    noisy sensors do not explain: ``unknown``; the flags naming only noisy sensors: they stand;
+    the noisy sensors' rows raising exactly the flags: those sensors."""
+    from ..fdi.diagnosis import live_columns
+    from ..fdi.sequence import JOIN, label
+    dm = bank.dmatrix()
+    noisy = [c for c, r in drops.items() if r.get("noisy")]
+    if not noisy or not len(ev.valid):
+        return None
+    text = ", ".join(f"{c} ({drops[c]['noise_ratio']:.3g} x its declared noise)" for c in noisy)
+    why = f"the channels {text} read far noisier than their sensors"
+    if any(sensors[c] not in dm.faults for c in noisy):
+        return UNKNOWN, why + ": no fault can be read from the flags"
+    names = [f for f in dm.faults if any(sensors[c] == f for c in noisy)]
+    named = [] if flagged in (NONE, UNKNOWN) else flagged.split(JOIN)
+    if named and set(named) <= set(names):
+        return flagged, why + "; the flags name them"
+    rows = dm.matrix.astype(bool)
+    union = np.logical_or.reduce([rows[dm.faults.index(f)] for f in names])
+    live = live_columns(dm, ~ev.valid[-1])
+    if np.array_equal(union[live], np.asarray(ev.signature, dtype=bool)[live]):
+        return label(names), why + f", and their rows raise exactly the flags"
+    return UNKNOWN, why + ": the flags cannot be read as a fault"
 
 
 def _unexplained_by(bank: Bank, ev: Evaluation, sensor: str) -> str:
@@ -519,12 +567,14 @@ def channel_report(bank: Bank, data: StudyData) -> dict:
     out = data.dropouts.report(rc.dropout_s, t0) if data.dropouts else {}
     stuck = data.stuck.report(data.dropouts.T if data.dropouts else bank.T, t0) \
         if data.stuck else {}
+    noisy = data.noise.report(channel_noise(bank)) if data.noise else {}
     lo, hi = channel_ranges(bank)
     for j, (name, r) in enumerate(out.items()):
         r["rejected_samples"] = int(data.rejected[j]) if data.rejected is not None else 0
         r["range"] = [None if not np.isfinite(lo[j]) else float(lo[j]),
                       None if not np.isfinite(hi[j]) else float(hi[j])]
         r.update(stuck.get(name, {"stuck": False, "stuck_value": None, "stuck_since_s": None}))
+        r.update(noisy.get(name, {"noisy": False, "noise_level": None, "noise_ratio": None}))
     return out
 
 

@@ -128,11 +128,10 @@ def test_fuzz_recovers_without_init(pkgs, clean_csv, needs_cc):
     res = json.loads(proc.stdout.strip().splitlines()[-1])
     assert res["died_during_fuzz"] == 1          # the fuzz poisons every covariance at its end
     assert res["after_fuzz"]["all_live"] == 1 and res["after_fuzz"]["recoveries"] > 0
-    # the filters are back and their flags say no fault; the dropouts the fuzz made (NaN
-    # stretches longer than the dropout time) stay reported until init, as in the runtime's
-    # record of a run (reason 2: dropouts of two or more sensors)
+    # the filters are back and their flags say no fault (the fuzz's NaN stretches are shorter
+    # than the dropout time, so nothing else is left standing from it)
     assert res["after_fuzz"]["flag_diagnosis"] == "none"
-    assert (res["after_fuzz"]["diagnosis"], res["after_fuzz"]["reason"]) == ("unknown", 2)
+    assert (res["after_fuzz"]["diagnosis"], res["after_fuzz"]["reason"]) == ("none", 0)
 
 
 @pytest.mark.codegen

@@ -46,6 +46,9 @@ def rec(tmp_path_factory):
     cases["lvdt+pressure-noise"] = {"duration_s": 0.5, "seed": 5, "fault": [
         {"target": "lvdt", "mode": "noise", "value": 5e-3, "start_s": 0.15},
         {"target": "pressure", "mode": "noise", "value": 5e6, "start_s": 0.15}]}
+    cases["lvdt+pressure-bias"] = {"duration_s": 0.5, "seed": 5, "fault": [
+        {"target": "lvdt", "mode": "bias", "value": 2e-3, "start_s": 0.15},
+        {"target": "pressure", "mode": "bias", "value": 3e6, "start_s": 0.15}]}
     out = {}
     for name, d in cases.items():
         sc = parse_scenario(dict(d, name=name, model="eha"), name)
@@ -141,15 +144,40 @@ def test_nothing_moving_is_not_evidence(rec, tmp_path):
 
 def test_two_sensors_lost_at_once(rec, tmp_path):
     """LVDT and pressure lost at the same instant raise every flag, as flex seal + bulk
-    modulus would: the flags cannot say which; the sensors reading 0 can.  Lost to noise
-    instead (no sensor health to show it), the answer is `unknown`, never a guess."""
+    modulus would: the flags cannot say which; sensor health can -- both reading 0, or both
+    turned to noise far above their sensors' (250x and 100x).  Both biased instead (no sensor
+    health shows it), the answer is `unknown`, never a guess."""
     r = diagnose(rec["lvdt+pressure"], tmp_path / "o")
     assert r["diagnosis"] == "lvdt+pressure", r["diagnosis_reason"]
     assert r["sensor_channels"]["x"]["stuck"] and r["sensor_channels"]["pm"]["stuck"]
     assert r["sensor_channels"]["x"]["stuck_value"] == 0.0
     r = diagnose(rec["lvdt+pressure-noise"], tmp_path / "o2")
+    assert r["diagnosis"] == "lvdt+pressure", r["diagnosis_reason"]
+    assert r["sensor_channels"]["x"]["noisy"] and r["sensor_channels"]["pm"]["noisy"]
+    assert not r["sensor_channels"]["i_c"]["noisy"] and not r["sensor_channels"]["x"]["stuck"]
+    assert 200 < r["sensor_channels"]["x"]["noise_ratio"] < 300     # 5 mm on 20 um: 250
+    r = diagnose(rec["lvdt+pressure-bias"], tmp_path / "o3")
     assert r["diagnosis"] == "unknown", r["diagnosis_reason"]
-    assert not r["sensor_channels"]["x"]["stuck"]
+    assert r["signature_text"] == "FS 111 / BM 111"
+
+
+def test_noisy_channels_are_not_read_as_a_fault(rec, tmp_path):
+    """The fault-free recording with only the pressure channel 200x noisier than its sensor
+    from 0.2 s: its flags raise the pressure transducer's row and name it, and the noise
+    confirms it; the fault-free channels are not noisy."""
+    rng = np.random.default_rng(9)
+
+    def noisy(i, f):
+        if i >= 20000:
+            f[3] = repr(float(f[3]) + float(rng.normal(0, 200 * 5e4)))
+    r = diagnose(edited(rec["fault-free"], tmp_path / "r.csv", noisy), tmp_path / "o")
+    assert r["diagnosis"] == "pressure", r["diagnosis_reason"]
+    assert r["signature_text"] == "FS 101 / BM 101" and "flags name them" in r["diagnosis_reason"]
+    assert r["sensor_channels"]["pm"]["noisy"]
+    assert 150 < r["sensor_channels"]["pm"]["noise_ratio"] < 250
+    r = diagnose(rec["fault-free"], tmp_path / "o2")
+    assert not any(c["noisy"] for c in r["sensor_channels"].values())
+    assert all(0.5 < c["noise_ratio"] < 2 for c in r["sensor_channels"].values())
 
 
 BAD = st.sampled_from([float("nan"), float("inf"), -float("inf"), 1e308, -1e308, 1e30,

@@ -94,6 +94,8 @@ static const unsigned FAULT_TOUCHES[@NFAULT@] = {@FAULT_TOUCHES@};
 static const unsigned char AMBIGUOUS[@AMBIG_BYTES@] = {@AMBIGUOUS@};
 /* diagnosis code of the sensor of each channel (inputs, then measurements) */
 static const int CHANNEL_SENSOR[@NCHAN@] = {@CHANNEL_SENSOR@};
+/* noise: the mean square difference above which a channel is noisy (2 (factor sigma)^2) */
+static const @REAL@ NZ_LIMIT[@NCHAN@] = {@NZ_LIMIT@};
 
 const char *const @P@_fdd_diagnosis_names[@NDIAG@] = {@DIAG_NAMES@};
 const char *const @P@_fdd_flag_names[@NFLAGS@] = {@FLAG_NAMES@};
@@ -163,7 +165,13 @@ void @P@_fdd_init(@P@_fdd_state *s) {
     s->stuck_value[c] = @ZERO@;
     s->stuck_start[c] = -1;
     s->stuck_run[c] = 0;
+    s->nz_last[c] = (@REAL@)NAN;
+    s->nz_sum[c] = @ZERO@;
+    s->nz_level[c] = (@REAL@)NAN;
+    s->nz_count[c] = 0;
+    s->nz_noisy[c] = 0;
   }
+  s->nz_pos = 0;
   s->live = (unsigned)FDD_ACTIVE;
   for (i = 0; i < FDD_NFLAGS; ++i) s->flags[i] = s->signature[i] = 0;
   s->candidate = FDD_DIAG_NONE;
@@ -370,6 +378,40 @@ static void verdict(const @P@_fdd_state *s, verdict_t *out) {
     out->reason = @PU@_FDD_REASON_DROPOUTS;
     return;
   }
+  {
+    /* noisy channels: one without a D-matrix row (an input), or flags they do not explain,
+     * unknown; the flags naming only noisy sensors stand; their rows = the flags: them */
+    unsigned char in_n[FDD_NFAULT], uni[FDD_NFLAGS];
+    const unsigned char *sig = s->settled >= 0 ? s->signature : s->flags;
+    int c, i, j, any = 0, norow = 0, named = F->n > 0, same = 1, n_n = 0;
+    for (i = 0; i < FDD_NFAULT; ++i) in_n[i] = 0;
+    for (j = 0; j < FDD_NFLAGS; ++j) uni[j] = 0;
+    for (c = 0; c < FDD_NCHAN; ++c) {
+      const int r = CHANNEL_SENSOR[c] - FDD_FIRST_FAULT;
+      if (!s->nz_noisy[c]) continue;
+      any = 1;
+      if (r < 0 || r >= FDD_NFAULT || FAULT_IS_PARAM[r]) { norow = 1; continue; }
+      if (!in_n[r]) {
+        in_n[r] = 1;
+        ++n_n;
+        for (j = 0; j < FDD_NFLAGS; ++j) uni[j] |= DMATRIX[r][j];
+      }
+    }
+    if (any) {
+      out->reason = @PU@_FDD_REASON_NOISY;
+      if (norow) { set_code(&out->v, FDD_DIAG_UNKNOWN); return; }
+      for (i = 0; i < F->n; ++i) named &= in_n[F->f[i] - FDD_FIRST_FAULT] != 0;
+      if (named && F->code != FDD_DIAG_NONE && F->code != FDD_DIAG_UNKNOWN) return;
+      for (j = 0; j < FDD_NFLAGS; ++j)
+        if (s->live >> (j % FDD_NEST) & 1u) same &= (uni[j] != 0) == (sig[j] != 0);
+      if (!same) { set_code(&out->v, FDD_DIAG_UNKNOWN); return; }
+      out->v.n = 0;
+      for (i = 0; i < FDD_NFAULT; ++i)
+        if (in_n[i]) out->v.f[out->v.n++] = (unsigned char)(FDD_FIRST_FAULT + i);
+      out->v.code = n_n == 1 ? out->v.f[0] : FDD_DIAG_MULTIPLE;
+      return;
+    }
+  }
   if (F->code == FDD_DIAG_UNKNOWN) {
     /* stuck sensors whose rows explain the flags of the live estimators exactly */
     unsigned char in_h[FDD_NFAULT], uni[FDD_NFLAGS];
@@ -541,6 +583,12 @@ static unsigned step(@P@_fdd_state *s, const @REAL@ *u, const @REAL@ *y, @P@_fdd
       s->stuck_run[c] = 0;
     } else {
       s->drop_run[c] = 0;
+      /* R7: noise, the squared difference from the previous sample when it was present */
+      if (s->nz_last[c] == s->nz_last[c]) {
+        const @REAL@ d = x - s->nz_last[c];
+        s->nz_sum[c] += d * d;
+        s->nz_count[c] += 1;
+      }
       /* R7: a run of exactly equal values (capped at STUCK_N) */
       if (s->stuck_run[c] > 0 && x == s->stuck_value[c]) {
         if (s->stuck_run[c] < FDD_STUCK_N) s->stuck_run[c] += 1;
@@ -550,7 +598,19 @@ static unsigned step(@P@_fdd_state *s, const @REAL@ *u, const @REAL@ *y, @P@_fdd
         s->stuck_run[c] = 1;
       }
     }
+    if (!between) s->nz_last[c] = x;
     if (stuck_now(s, c)) status |= @PU@_FDD_STUCK;
+  }
+  if (!between && ++s->nz_pos == FDD_STUCK_N) {       /* a block of the noise monitor ends */
+    for (c = 0; c < FDD_NCHAN; ++c) {
+      const int enough = s->nz_count[c] >= FDD_STUCK_N / 2;
+      const @REAL@ ms = s->nz_count[c] > 0 ? s->nz_sum[c] / (@REAL@)s->nz_count[c] : @ZERO@;
+      s->nz_noisy[c] = (unsigned char)(enough && ms > NZ_LIMIT[c]);
+      s->nz_level[c] = enough ? @SQRT@(ms / (@REAL@)2) : (@REAL@)NAN;
+      s->nz_sum[c] = @ZERO@;
+      s->nz_count[c] = 0;
+    }
+    s->nz_pos = 0;
   }
   /* R2: excitation */
   excited = excitation(s, us);
@@ -730,6 +790,12 @@ long long @P@_fdd_longest_gap(const @P@_fdd_state *s, int c, long long *start, l
 long long @P@_fdd_rejected(const @P@_fdd_state *s, int c) {
   if (c < 0 || c >= FDD_NCHAN) return -1;
   return s->rejected[c];
+}
+
+int @P@_fdd_noisy(const @P@_fdd_state *s, int c, @REAL@ *level) {
+  if (c < 0 || c >= FDD_NCHAN) return -1;
+  if (level) *level = s->nz_level[c];
+  return s->nz_noisy[c];
 }
 
 int @P@_fdd_stuck(const @P@_fdd_state *s, int c) {

@@ -48,7 +48,9 @@
  *  R6 recovery.  A diverged estimator that meets clean samples again is re-initialised by the
  *     bank's loop (when the generated bank supports it) and rejoins after a warm-up.
  *  R7 stuck.  A channel repeating exactly the same finite value for @PU@_FDD_STUCK_N samples
- *     is stuck while it goes on (@P@_fdd_stuck).
+ *     is stuck while it goes on (@P@_fdd_stuck).  Noisy: in blocks of STUCK_N samples, the
+ *     mean square of the differences between consecutive present samples above
+ *     2 (@NOISE_FACTOR@ sigma)^2, sigma the sensor's declared noise (@P@_fdd_noisy).
  *  R8 the verdict (out->diagnosis, what the run says if it ended here), in order: one sensor
  *     with a dropout -> that sensor, two or more -> unknown; else the sequence diagnosis; an
  *     unknown explained exactly by the stuck sensors (their rows = the live flags) -> those
@@ -121,6 +123,8 @@ typedef @REAL@ @P@_real;
 #define @PU@_FDD_REASON_UNEXCITED  6  /* none, but too few excited samples: unknown */
 #define @PU@_FDD_REASON_CONTRADICTED 7 /* one sensor dropped out, but flags its row does not
                                            raise are up too: unknown */
+#define @PU@_FDD_REASON_NOISY      8  /* channels far noisier than their sensors: the flags
+                                         naming only them, those sensors, or unknown */
 
 /* One established fault of the sequence monitor (samples; -1 when not yet). */
 typedef struct {
@@ -152,6 +156,9 @@ typedef struct {
   @REAL@ stuck_value[@NCHAN@];
   long long stuck_start[@NCHAN@];
   int stuck_run[@NCHAN@];                    /* capped at STUCK_N */
+  @REAL@ nz_last[@NCHAN@], nz_sum[@NCHAN@], nz_level[@NCHAN@];  /* noise (R7): this block */
+  int nz_count[@NCHAN@], nz_pos;             /* differences in it, sample in the block */
+  unsigned char nz_noisy[@NCHAN@];           /* the last complete block was noisy */
   unsigned live;                             /* bit e: estimator e live at the last sample */
   unsigned char flags[@NFLAGS@];             /* gated flags at the last sample */
   unsigned char signature[@NFLAGS@];         /* flags at the end of the last settled stretch */
@@ -216,6 +223,9 @@ int @P@_fdd_verdict_faults(const @P@_fdd_state *s, int *codes);
 /* The sequence diagnosis (R5, without dropouts, stuck sensors or the evidence rule) and the
  * faults it names into codes[NFAULT] (may be NULL); returns its code. */
 int @P@_fdd_flag_diagnosis(const @P@_fdd_state *s, int *codes, int *n);
+/* Channel c was far noisier than its sensor in the last complete block (1), else 0, -1 out of
+ * range; *level (may be NULL): its noise estimate there (SI; NaN: too few samples). */
+int @P@_fdd_noisy(const @P@_fdd_state *s, int c, @REAL@ *level);
 /* Why the verdict is what it is: @PU@_FDD_REASON_*. */
 int @P@_fdd_reason(const @P@_fdd_state *s);
 /* The first alarm (a settled fault candidate) and the sample it was raised at, or -1. */

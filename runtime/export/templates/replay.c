@@ -411,7 +411,7 @@ static void print_relative(const replay_result *r, long long k, int have_start, 
 
 static const char *const REASONS[] = {"flags", "dropout", "dropouts", "stuck", "diverged",
                                       "too little data", "not excited",
-                                      "dropout contradicted by the flags"};
+                                      "dropout contradicted by the flags", "noisy"};
 
 static void print_json(const replay_result *r, int have_start, double start) {
   int e, c, i, first = 1;
