@@ -51,8 +51,8 @@ static inline double ehafdd_sign(double x) { return x < 0.0 ? -1.0 : x > 0.0 ? 1
 #define OFF_COEF 159
 #define STATUS_NONFINITE 1
 #define STATUS_NOT_POSITIVE_DEFINITE 2
-#ifndef BANK_PD_EVERY
-#define BANK_PD_EVERY 32
+#ifndef BANK_PD_STRIDE
+#define BANK_PD_STRIDE 16
 #endif
 
 static int all_finite(const double *a, int n) {
@@ -4882,9 +4882,13 @@ static int bank_loop(int n, const double *u, const double *y, const double *p,
     const int warm = (double)kg >= warmup;
     /* a missing input sample: every estimator holds its previous one (and counts it) */
     const int u_ok = all_finite(uk, NU);
-    /* the full test of positive definiteness at every BANK_PD_EVERY-th global sample
-     * (the finiteness of the state and the signs of the variances at every sample) */
-    const int pd_due = BANK_PD_EVERY > 0 && kg % (BANK_PD_EVERY > 0 ? BANK_PD_EVERY : 1) == 0;
+    /* the full test of positive definiteness of one estimator's covariance every
+     * BANK_PD_STRIDE global samples, the estimators in turn: estimator e at the samples
+     * kg = e * BANK_PD_STRIDE modulo NEST * BANK_PD_STRIDE, so no sample pays two (the
+     * finiteness of the state and the signs of the variances are tested at every sample) */
+    const long pd_e = BANK_PD_STRIDE > 0
+        && kg % (BANK_PD_STRIDE > 0 ? BANK_PD_STRIDE : 1) == 0
+        ? kg / (BANK_PD_STRIDE > 0 ? BANK_PD_STRIDE : 1) % NEST : -1;
     if (decim > 0) due = store ? decim - 1 : due - 1;
     for (e = 0; e < NEST; ++e) {
       double *st = state + (long)e * ST_LEN;
@@ -4907,7 +4911,7 @@ static int bank_loop(int n, const double *u, const double *y, const double *p,
         }
         if (u_ok) memcpy(st + OFF_U_PREV, uk, NU * sizeof(double));
         else for (j = 0; j < NU; ++j) if (!isfinite(uk[j])) st[OFF_MISSING_U + j] += 1.0;
-        if (pd_due && st[OFF_STATUS] == 0.0 && !positive_definite(st + OFF_P))
+        if (pd_e == e && st[OFF_STATUS] == 0.0 && !positive_definite(st + OFF_P))
           mark_diverged(st, STATUS_NOT_POSITIVE_DEFINITE);
       }
       if (fl_thr) {

@@ -58,11 +58,12 @@ META_FIELDS = ("started", "status", "k", "diverged_k")
 RECOVERY_FIELDS = ("recover_n", "rejoin_warmup_n", "clean_run", "warm_until", "recoveries",
                    "recovered_k")
 STATUS_BITS = {"nonfinite": 1, "not_positive_definite": 2}
-# the bank loop tests every estimator's covariance for positive definiteness (an LDL' of n_x
-# pivots, about as costly as a fused step) at every PD_EVERY-th global sample; the finiteness of
-# the state and the signs of the variances are tested at every sample.  An embedding may define
-# BANK_PD_EVERY itself (0: none; the exported FDD tests one estimator at a time).
-PD_EVERY = 32
+# the bank loop tests one estimator's covariance for positive definiteness (an LDL' of n_x
+# pivots, about as costly as a fused step) every PD_STRIDE global samples, the estimators in
+# turn (each every PD_STRIDE * n_est samples; no sample pays two, which a target's worst-case
+# step time needs); the finiteness of the state and the signs of the variances are tested at
+# every sample.  An embedding may define BANK_PD_STRIDE itself (0: none).
+PD_STRIDE = 16
 
 
 PRECISIONS = {"double": "double", "float": "float"}     # --precision value -> C type
@@ -271,7 +272,7 @@ def _bank_source(spec: ModelSpec, emitted: dict) -> str:
         cases.append(f"        case {ei}: bad = {lname}_advance(st, yk, p, q + {ei} * NX, r + {ei} * NY,"
                      f" lo, hi, nu_row, &nis); break;")
     return Template(template_text(BANK_TEMPLATE)).substitute(
-        model=m, defines="\n".join(defines), pd_every=PD_EVERY,
+        model=m, defines="\n".join(defines), pd_stride=PD_STRIDE,
         positive_definite=positive_definite_source(n_x), coef_key=coef_key_source(spec),
         own_finite=own_finite_source(spec),
         estimators="\n".join(out), cases="\n".join(cases))
@@ -509,7 +510,9 @@ def emit(spec: ModelSpec, precision: str = "double") -> dict[str, str]:
                                "bank_run_flags": bank_flags_function_signature(spec),
                                **casadi_function_signatures(spec)},
                               sources=[f"{spec.name}_bank.c"],
-                              extra={"positive_definite_test_every_samples": PD_EVERY})
+                              extra={"positive_definite_test_every_samples":
+                                     PD_STRIDE * len(spec.bank),
+                                     "positive_definite_stride_samples": PD_STRIDE})
     files[f"{spec.name}/manifest.json"] = dumps(manifest)
     return dict(sorted(files.items()))
 
@@ -541,6 +544,8 @@ def _emit_float(base: ModelSpec) -> dict[str, str]:
                               sources=[f"{m}_bank.c"],
                               extra={"precision": "float32", "variant_of": base.name,
                                      "counter_exact_to": 2 ** 24,
-                                     "positive_definite_test_every_samples": PD_EVERY})
+                                     "positive_definite_test_every_samples":
+                                     PD_STRIDE * len(base.bank),
+                                     "positive_definite_stride_samples": PD_STRIDE})
     files[f"{m}/manifest.json"] = dumps(manifest)
     return dict(sorted(files.items()))

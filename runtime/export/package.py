@@ -117,7 +117,6 @@ def tuning_manifest(manifest: dict) -> dict:
     return dict(manifest, model=manifest["variant_of"]) if manifest.get("variant_of") else manifest
 
 
-PD_STRIDE = 16  # samples between two positive-definiteness tests (of the next estimator)
 EXC_BLOCKS = 16      # blocks of the excitation window (rule R2)
 MAX_DIAGNOSES = 32   # capacity of the C diagnoses list (entries beyond are counted)
 MAX_FAULTS = 16      # D-matrix rows the C sequence monitor takes (a bitmask table of subsets)
@@ -185,15 +184,8 @@ def diagnosis_names(manifest: dict) -> list[str]:
     return [NONE, UNKNOWN, *dm.faults, *extra, MULTIPLE]
 
 
-def substitutions(manifest: dict, config: BankConfig, pd_stride: int = PD_STRIDE
-                  ) -> dict[str, str]:
-    """Every placeholder value of the templates, from the manifest and the configuration.
-
-    ``pd_stride``: the bank's Cholesky test runs on one estimator every ``pd_stride`` samples
-    (the runtime runs it at every stored sample; it is most of the cost of a step otherwise).
-    """
-    if not (isinstance(pd_stride, int) and pd_stride >= 1):
-        raise ConfigError(f"pd_stride: expected an integer >= 1, got {pd_stride!r}")
+def substitutions(manifest: dict, config: BankConfig) -> dict[str, str]:
+    """Every placeholder value of the templates, from the manifest and the configuration."""
     m = manifest
     real = FLOAT if m.get("precision") == "float32" else DOUBLE
     d, lay = m["dims"], m["state_layout"]
@@ -301,7 +293,8 @@ def substitutions(manifest: dict, config: BankConfig, pd_stride: int = PD_STRIDE
         "FL_REF": real.array(flag_ref), "FL_THR": real.array(thr),
         "SCALE": real.array(scale), "EXC_LIMIT2": real.array(np.square(limits)),
         "ONE": real.lit(1.0), "FABS_SUFFIX": real.suffix,
-        "PD_STRIDE": pd_stride, "PD_EVERY": pd_stride * n_est,
+        "PD_STRIDE": m.get("positive_definite_stride_samples", 0),
+        "PD_EVERY": m.get("positive_definite_test_every_samples", 0),
         "FAULT_IS_PARAM": _ints([k == "process" for k in kinds]),
         "FAULT_PARAM": _ints(fault_param),
         "FAULT_USES": _wrap(["{" + ", ".join(map(str, u)) + "}" for u in uses], 4),

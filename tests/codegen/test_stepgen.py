@@ -141,21 +141,26 @@ def test_positive_definite_test_agrees_with_numpy_cholesky(needs_cc):
             pd = True
         except np.linalg.LinAlgError:
             pd = False
-        st = bank.initial_state(P0=np.broadcast_to(P, (n_est, n_x, n_x)))
-        run = bank.run(u, y, state=st, decimate=1)     # sample 0 stores: the test runs on P0
         verdicts.append(pd)
         expected = 0 if pd else bank.manifest["status_bits"]["not_positive_definite"]
-        assert np.all(run.status == expected), (trial, eig, run.status)
+        e = trial % n_est           # one sample at the global sample that tests estimator e
+        st = bank.initial_state(P0=np.broadcast_to(P, (n_est, n_x, n_x)))
+        st[:, bank.layout["k"]] = e * bank.manifest["positive_definite_stride_samples"]
+        run = bank.run(u, y, state=st, decimate=1)     # its first sample: the test runs on P0
+        assert run.status[e] == expected, (trial, eig, run.status)
     assert 10 < sum(verdicts) < 30
 
 
 def test_positive_definiteness_is_tested_every_declared_sample_whatever_the_chunks(needs_cc):
     """An indefinite covariance with positive variances (which the per-sample checks cannot see)
-    is caught at the first global sample divisible by the manifest's test interval, with any
+    is caught at the estimator's first test at or after the start: estimator e is tested at the
+    global samples e * stride modulo n_est * stride (the manifest's interval), with any
     decimation of the histories and any split of the run into calls."""
     bank = Bank("eha")
     n_x, n_est, lay = bank.dims["n_x"], bank.dims["n_est"], bank.layout
     every = bank.manifest["positive_definite_test_every_samples"]
+    stride = bank.manifest["positive_definite_stride_samples"]
+    assert every == stride * n_est == 48
     P = np.array(bank.config.p0[0]).reshape(n_x, n_x).copy()
     P[3, 4] = P[4, 3] = 1.5 * np.sqrt(P[3, 3] * P[4, 4])      # correlation 1.5: indefinite
     assert np.all(np.diag(P) > 0) and np.linalg.eigvalsh(P)[0] < 0
@@ -167,9 +172,11 @@ def test_positive_definiteness_is_tested_every_declared_sample_whatever_the_chun
         st[:, lay["k"]] = k0
         runs = [bank.run(u[a:b], y[a:b], state=st, decimate=decimate, keep_P=False)
                 for a, b in ((0, split), (split, n)) if b > a]
-        expected = -(-k0 // every) * every                 # the first multiple at or after k0
+        # estimator e: the first k >= k0 with k = e * stride (mod every), by hand
+        expected = [next(k for k in range(k0, k0 + every) if k % every == e * stride)
+                    for e in range(n_est)]
         assert np.all(runs[-1].status == bit), (k0, decimate, split)
-        assert np.all(runs[-1].diverged_k == expected), (k0, decimate, split)
+        assert list(runs[-1].diverged_k) == expected, (k0, decimate, split)
 
 
 def test_cached_coefficients_follow_the_inputs(needs_cc):

@@ -323,3 +323,33 @@ def test_replay_counts_rejected_samples(pkgs, clean_csv, tmp_path):
     ch = got["sensor_channels"]["i_c"]
     assert ch["rejected_samples"] == 2 and ch["missing_samples"] == 3
     assert got["diagnosis"] == "none" and not math.isnan(got["estimates"]["E1"]["flex_seal"])
+
+
+# -- divergence and recovery, runtime = export -------------------------------------------------
+
+@pytest.mark.codegen
+def test_divergence_and_recovery_conform_without_declared_ranges(tmp_path, needs_cc):
+    """Within eha's declared ranges nothing in the conformance cases kills a filter (a bad
+    value is a missing sample); a model that declares no range lets the absurd values through.
+    Exported from such a variant (eha's folder with every range removed), the cases where
+    filters die and restart -- the stretch of huge noise, the swapped channels, the 1e30
+    input -- agree sample for sample with the runtime (`make check`), recoveries included."""
+    from runtime.contract.loader import generated_dir
+    src = tmp_path / "eha_no_ranges"
+    shutil.copytree(generated_dir() / "eha", src)
+    manifest = json.loads((src / "manifest.json").read_text())
+    for c in manifest["inputs"] + manifest["measurements"]:
+        c["range"] = None
+    (src / "manifest.json").write_text(json.dumps(manifest, indent=1))
+    pkg = tmp_path / "pkg"
+    export_package(pkg, "eha", source_dir=src, measure=False)
+    _run(["make", "-s", f"CC={needs_cc}"], cwd=pkg)
+    out = _run(["make", "-s", f"CC={needs_cc}", "check"], cwd=pkg).stdout
+    assert "12 recording(s) agree" in out, out
+    recoveries = {f.stem: [int(v) for v in next(ln for ln in f.read_text().splitlines()
+                                                 if ln.startswith("recoveries ")).split()[1:]]
+                  for f in (pkg / "conformance").glob("*.expected")}
+    assert recoveries["divergence-recovery"] == [0, 1, 0]      # E2 died in the noise, and is back
+    assert sum(recoveries["swapped"]) > 0 and sum(recoveries["bad-samples"]) > 0
+    assert all(sum(v) == 0 for k, v in recoveries.items()
+               if k in ("fault-free", "flex_seal-step", "lvdt-zero", "sequence"))

@@ -1,6 +1,6 @@
 //@ The template of every generated <model>_bank.c (modelgen/emit/codegen.py: _bank_source).
-//@ ${model} is the model's name; ${defines} its sizes and state-buffer offsets; ${pd_every} the
-//@ default interval of the positive-definiteness test; ${positive_definite} and ${coef_key} the
+//@ ${model} is the model's name; ${defines} its sizes and state-buffer offsets; ${pd_stride} the
+//@ default samples between two positive-definiteness tests (of the next estimator); ${positive_definite} and ${coef_key} the
 //@ tests written out for its sizes; ${estimators} each estimator's fused steps and its advance
 //@ function; ${cases} the loop's call of each estimator; ${own_finite} the test of an estimator's
 //@ own measurements (recovery).  Lines starting with //@ are notes of
@@ -22,8 +22,8 @@ static inline double ehafdd_sign(double x) { return x < 0.0 ? -1.0 : x > 0.0 ? 1
 #define fmax ehafdd_fmax
 
 ${defines}
-#ifndef BANK_PD_EVERY
-#define BANK_PD_EVERY ${pd_every}
+#ifndef BANK_PD_STRIDE
+#define BANK_PD_STRIDE ${pd_stride}
 #endif
 
 static int all_finite(const double *a, int n) {
@@ -116,9 +116,13 @@ static int bank_loop(int n, const double *u, const double *y, const double *p,
     const int warm = (double)kg >= warmup;
     /* a missing input sample: every estimator holds its previous one (and counts it) */
     const int u_ok = all_finite(uk, NU);
-    /* the full test of positive definiteness at every BANK_PD_EVERY-th global sample
-     * (the finiteness of the state and the signs of the variances at every sample) */
-    const int pd_due = BANK_PD_EVERY > 0 && kg % (BANK_PD_EVERY > 0 ? BANK_PD_EVERY : 1) == 0;
+    /* the full test of positive definiteness of one estimator's covariance every
+     * BANK_PD_STRIDE global samples, the estimators in turn: estimator e at the samples
+     * kg = e * BANK_PD_STRIDE modulo NEST * BANK_PD_STRIDE, so no sample pays two (the
+     * finiteness of the state and the signs of the variances are tested at every sample) */
+    const long pd_e = BANK_PD_STRIDE > 0
+        && kg % (BANK_PD_STRIDE > 0 ? BANK_PD_STRIDE : 1) == 0
+        ? kg / (BANK_PD_STRIDE > 0 ? BANK_PD_STRIDE : 1) % NEST : -1;
     if (decim > 0) due = store ? decim - 1 : due - 1;
     for (e = 0; e < NEST; ++e) {
       double *st = state + (long)e * ST_LEN;
@@ -139,7 +143,7 @@ ${cases}
         }
         if (u_ok) memcpy(st + OFF_U_PREV, uk, NU * sizeof(double));
         else for (j = 0; j < NU; ++j) if (!isfinite(uk[j])) st[OFF_MISSING_U + j] += 1.0;
-        if (pd_due && st[OFF_STATUS] == 0.0 && !positive_definite(st + OFF_P))
+        if (pd_e == e && st[OFF_STATUS] == 0.0 && !positive_definite(st + OFF_P))
           mark_diverged(st, STATUS_NOT_POSITIVE_DEFINITE);
       }
       if (fl_thr) {

@@ -17,7 +17,6 @@
 #endif
 #define BANK_INPUTS_FIXED 1   /* the constants and tuning are baked in: the bank's coefficient
                                  cache is keyed once, in @P@_fdd_init, not at every sample */
-#define BANK_PD_EVERY 0       /* the covariance test runs below, one estimator at a time */
 #include "@P@_bank.c"
 #if defined(__GNUC__)
 #pragma GCC diagnostic pop
@@ -58,7 +57,6 @@
 #define FDD_EXC_RING @EXC_RING@
 #define FDD_DROPOUT_N @DROPOUT_N@
 #define FDD_STUCK_N @DROPOUT_N@
-#define FDD_PD_STRIDE @PD_STRIDE@
 #define FDD_MAX_DIAGNOSES @MAX_DIAGNOSES@
 #define FDD_DIAG_NONE 0
 #define FDD_DIAG_UNKNOWN 1
@@ -193,8 +191,6 @@ void @P@_fdd_init(@P@_fdd_state *s) {
   s->n_diagnoses = 0;
   s->diagnoses_overflow = 0;
   s->diverged = 0u;
-  s->pd_next = 0;
-  s->pd_countdown = 0;
   s->n_dropped = 0;
   s->dropped_code = -1;
   for (i = 0; i < FDD_NDIAG; ++i) s->dropped[i] = 0;
@@ -624,22 +620,12 @@ static unsigned step(@P@_fdd_state *s, const @REAL@ *u, const @REAL@ *y, @P@_fdd
   if (k < FDD_WARMUP_N) status |= @PU@_FDD_WARMUP;
   /* one sample of the bank: predict, update, the persisted residual flags (r = theta / nominal
    * - 1, raw = |r| > threshold while healthy and after the warm-up, rising after N_ON raw
-   * samples in a row, falling after N_OFF clear ones) and, where the bank has it, the recovery
-   * of a diverged estimator */
+   * samples in a row, falling after N_OFF clear ones), the test of positive definiteness (one
+   * estimator every @PD_STRIDE@ samples, in turn, as the runtime's bank) and the recovery of a
+   * diverged estimator */
   @P@_bank_run_flags(1, us, ys, CONST_P, CONST_Q, CONST_R, CONST_LO, CONST_HI, FDD_ACTIVE,
                      s->bank, 0, 0, 0, 0, 0, FL_REF, FL_THR, FDD_N_ON, FDD_N_OFF,
                      (@REAL@)FDD_WARMUP_N, 0);
-  /* the bank's Cholesky test of positive definiteness, one estimator every FDD_PD_STRIDE
-   * samples in turn (each estimator every FDD_PD_STRIDE * NEST samples) */
-  if (s->pd_countdown-- == 0) {
-    @REAL@ *st = s->bank + s->pd_next * FDD_LEN;
-    if (st[FDD_OFF_STATUS] == @ZERO@ && !positive_definite(st + FDD_OFF_P)) {
-      st[OFF_DIVERGED_K] = (@REAL@)k;
-      st[FDD_OFF_STATUS] = (@REAL@)STATUS_NOT_POSITIVE_DEFINITE;
-    }
-    s->pd_next = s->pd_next + 1 == FDD_NEST ? 0 : s->pd_next + 1;
-    s->pd_countdown = FDD_PD_STRIDE - 1;
-  }
   /* R3: dead estimators read 0; unexcited samples hold the previous gated flags */
   for (e = 0; e < FDD_NEST; ++e) {
     const @REAL@ *st = s->bank + e * FDD_LEN;

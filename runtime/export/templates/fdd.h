@@ -175,7 +175,6 @@ typedef struct {
   int n_diagnoses;
   long long diagnoses_overflow;              /* entries that did not fit (saturating) */
   unsigned diverged;                         /* bit e: estimator e has diverged at some point */
-  int pd_next, pd_countdown;                 /* positive-definiteness test schedule */
   int n_dropped, dropped_code;               /* sensors with a dropout, the last one's code */
   unsigned char dropped[@NDIAG@];            /* by diagnosis code: that sensor dropped out */
 } @P@_fdd_state;
