@@ -15,7 +15,7 @@
 #define EHA_NW 1
 #define EHA_NP 13
 #define EHA_NEST 3
-#define EHA_STATE_LEN 258
+#define EHA_STATE_LEN 261
 
 /* Run the bank over n samples (sample period 1e-05 s).
  *   u        (n, NU)   inputs at each sample, SI; a non-finite input sample is replaced by

@@ -15,7 +15,7 @@
 #define EHA_CHAMBERS_NW 1
 #define EHA_CHAMBERS_NP 11
 #define EHA_CHAMBERS_NEST 3
-#define EHA_CHAMBERS_STATE_LEN 333
+#define EHA_CHAMBERS_STATE_LEN 337
 
 /* Run the bank over n samples (sample period 1e-05 s).
  *   u        (n, NU)   inputs at each sample, SI; a non-finite input sample is replaced by

@@ -23,7 +23,7 @@ static inline double ehafdd_sign(double x) { return x < 0.0 ? -1.0 : x > 0.0 ? 1
 #define NEST 3
 #define NSTATE 4
 #define NPAR 3
-#define ST_LEN 333
+#define ST_LEN 337
 #define NP 11
 #define OFF_Z 0
 #define OFF_P 7
@@ -38,17 +38,19 @@ static inline double ehafdd_sign(double x) { return x < 0.0 ? -1.0 : x > 0.0 ? 1
 #define OFF_FLAG_RUN 66
 #define OFF_FLAG_RAW 69
 #define OFF_FLAG 72
-#define OFF_Z0 75
-#define OFF_P0 82
-#define OFF_RECOVER_N 131
-#define OFF_REJOIN_WARMUP_N 132
-#define OFF_CLEAN_RUN 133
-#define OFF_WARM_UNTIL 134
-#define OFF_RECOVERIES 135
-#define OFF_RECOVERED_K 136
-#define OFF_COEF_HAVE 137
-#define OFF_COEF_KEY 138
-#define OFF_COEF 193
+#define OFF_INFORMED 75
+#define OFF_INFORMED_FRAC2 78
+#define OFF_Z0 79
+#define OFF_P0 86
+#define OFF_RECOVER_N 135
+#define OFF_REJOIN_WARMUP_N 136
+#define OFF_CLEAN_RUN 137
+#define OFF_WARM_UNTIL 138
+#define OFF_RECOVERIES 139
+#define OFF_RECOVERED_K 140
+#define OFF_COEF_HAVE 141
+#define OFF_COEF_KEY 142
+#define OFF_COEF 197
 #define STATUS_NONFINITE 1
 #define STATUS_NOT_POSITIVE_DEFINITE 2
 #ifndef BANK_PD_STRIDE
@@ -11378,18 +11380,26 @@ static int bank_loop(int n, const double *u, const double *y, const double *p,
       if (fl_thr) {
         /* residual r = theta / nominal - 1 of each parameter; a flag rises after n_on
          * samples above threshold and falls after n_off below (hysteresis in time);
-         * the flag state (0/1, run length) is kept as doubles: no conversions */
+         * the flag state (0/1, run length) is kept as doubles: no conversions.  The flag is
+         * informed while the estimate's std (its covariance diagonal, relative) is below
+         * informed_frac2^(1/2) of the threshold: the filter still knows the parameter, so
+         * the flag may be reassessed where the inputs do not excite the plant; stored as
+         * bit 1 of the history (bit 0: the flag) */
         int ok = (active >> e & 1) && st[OFF_STATUS] == 0.0 && warm
             && (double)kg >= st[OFF_WARM_UNTIL];
         for (j = 0; j < NPAR; ++j) {
           double res = st[OFF_Z + NSTATE + j] * fl_ref[j] - 1.0;
           double raw = (ok && fabs(res) > fl_thr[j]) ? 1.0 : 0.0;
+          const double var = st[OFF_P + (NSTATE + j) * (NX + 1)] * fl_ref[j] * fl_ref[j];
+          st[OFF_INFORMED + j] = (ok && var < st[OFF_INFORMED_FRAC2] * fl_thr[j] * fl_thr[j])
+              ? 1.0 : 0.0;
           if (raw == st[OFF_FLAG_RAW + j]) st[OFF_FLAG_RUN + j] += 1.0;
           else { st[OFF_FLAG_RAW + j] = raw; st[OFF_FLAG_RUN + j] = 1.0; }
           if (raw != st[OFF_FLAG + j] && st[OFF_FLAG_RUN + j] >= (raw != 0.0 ? on : off))
             st[OFF_FLAG + j] = raw;
           if (store && flag_hist)
-            flag_hist[((long)stored * NEST + e) * NPAR + j] = (unsigned char)(st[OFF_FLAG + j] != 0.0);
+            flag_hist[((long)stored * NEST + e) * NPAR + j] = (unsigned char)(
+                (st[OFF_FLAG + j] != 0.0) | (st[OFF_INFORMED + j] != 0.0) << 1);
         }
       }
       st[OFF_K] += 1.0;

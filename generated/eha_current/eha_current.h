@@ -15,7 +15,7 @@
 #define EHA_CURRENT_NW 1
 #define EHA_CURRENT_NP 15
 #define EHA_CURRENT_NEST 3
-#define EHA_CURRENT_STATE_LEN 378
+#define EHA_CURRENT_STATE_LEN 381
 
 /* Run the bank over n samples (sample period 1e-05 s).
  *   u        (n, NU)   inputs at each sample, SI; a non-finite input sample is replaced by

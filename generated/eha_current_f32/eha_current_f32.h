@@ -18,7 +18,7 @@
 #define EHA_CURRENT_F32_NW 1
 #define EHA_CURRENT_F32_NP 15
 #define EHA_CURRENT_F32_NEST 3
-#define EHA_CURRENT_F32_STATE_LEN 378
+#define EHA_CURRENT_F32_STATE_LEN 381
 
 /* Run the bank over n samples (sample period 1e-05 s).
  *   u        (n, NU)   inputs at each sample, SI; a non-finite input sample is replaced by

@@ -15,7 +15,7 @@
 #define EHA_FLOW_NW 1
 #define EHA_FLOW_NP 14
 #define EHA_FLOW_NEST 3
-#define EHA_FLOW_STATE_LEN 303
+#define EHA_FLOW_STATE_LEN 307
 
 /* Run the bank over n samples (sample period 1e-05 s).
  *   u        (n, NU)   inputs at each sample, SI; a non-finite input sample is replaced by

@@ -15,7 +15,7 @@
 #define EHA_FLOW_VALVE2_NW 2
 #define EHA_FLOW_VALVE2_NP 15
 #define EHA_FLOW_VALVE2_NEST 3
-#define EHA_FLOW_VALVE2_STATE_LEN 309
+#define EHA_FLOW_VALVE2_STATE_LEN 313
 
 /* Run the bank over n samples (sample period 1e-05 s).
  *   u        (n, NU)   inputs at each sample, SI; a non-finite input sample is replaced by

@@ -15,7 +15,7 @@
 #define EHA_LEAKAGE_NW 1
 #define EHA_LEAKAGE_NP 11
 #define EHA_LEAKAGE_NEST 3
-#define EHA_LEAKAGE_STATE_LEN 280
+#define EHA_LEAKAGE_STATE_LEN 284
 
 /* Run the bank over n samples (sample period 1e-05 s).
  *   u        (n, NU)   inputs at each sample, SI; a non-finite input sample is replaced by

@@ -15,7 +15,7 @@
 #define EHA_LINEAR_NW 0
 #define EHA_LINEAR_NP 13
 #define EHA_LINEAR_NEST 3
-#define EHA_LINEAR_STATE_LEN 225
+#define EHA_LINEAR_STATE_LEN 228
 
 /* Run the bank over n samples (sample period 1e-05 s).
  *   u        (n, NU)   inputs at each sample, SI; a non-finite input sample is replaced by

@@ -23,7 +23,7 @@ static inline double ehafdd_sign(double x) { return x < 0.0 ? -1.0 : x > 0.0 ? 1
 #define NEST 3
 #define NSTATE 3
 #define NPAR 2
-#define ST_LEN 264
+#define ST_LEN 267
 #define NP 14
 #define OFF_Z 0
 #define OFF_P 5
@@ -38,17 +38,19 @@ static inline double ehafdd_sign(double x) { return x < 0.0 ? -1.0 : x > 0.0 ? 1
 #define OFF_FLAG_RUN 40
 #define OFF_FLAG_RAW 42
 #define OFF_FLAG 44
-#define OFF_Z0 46
-#define OFF_P0 51
-#define OFF_RECOVER_N 76
-#define OFF_REJOIN_WARMUP_N 77
-#define OFF_CLEAN_RUN 78
-#define OFF_WARM_UNTIL 79
-#define OFF_RECOVERIES 80
-#define OFF_RECOVERED_K 81
-#define OFF_COEF_HAVE 82
-#define OFF_COEF_KEY 83
-#define OFF_COEF 128
+#define OFF_INFORMED 46
+#define OFF_INFORMED_FRAC2 48
+#define OFF_Z0 49
+#define OFF_P0 54
+#define OFF_RECOVER_N 79
+#define OFF_REJOIN_WARMUP_N 80
+#define OFF_CLEAN_RUN 81
+#define OFF_WARM_UNTIL 82
+#define OFF_RECOVERIES 83
+#define OFF_RECOVERED_K 84
+#define OFF_COEF_HAVE 85
+#define OFF_COEF_KEY 86
+#define OFF_COEF 131
 #define STATUS_NONFINITE 1
 #define STATUS_NOT_POSITIVE_DEFINITE 2
 #ifndef BANK_PD_STRIDE
@@ -4186,18 +4188,26 @@ static int bank_loop(int n, const double *u, const double *y, const double *p,
       if (fl_thr) {
         /* residual r = theta / nominal - 1 of each parameter; a flag rises after n_on
          * samples above threshold and falls after n_off below (hysteresis in time);
-         * the flag state (0/1, run length) is kept as doubles: no conversions */
+         * the flag state (0/1, run length) is kept as doubles: no conversions.  The flag is
+         * informed while the estimate's std (its covariance diagonal, relative) is below
+         * informed_frac2^(1/2) of the threshold: the filter still knows the parameter, so
+         * the flag may be reassessed where the inputs do not excite the plant; stored as
+         * bit 1 of the history (bit 0: the flag) */
         int ok = (active >> e & 1) && st[OFF_STATUS] == 0.0 && warm
             && (double)kg >= st[OFF_WARM_UNTIL];
         for (j = 0; j < NPAR; ++j) {
           double res = st[OFF_Z + NSTATE + j] * fl_ref[j] - 1.0;
           double raw = (ok && fabs(res) > fl_thr[j]) ? 1.0 : 0.0;
+          const double var = st[OFF_P + (NSTATE + j) * (NX + 1)] * fl_ref[j] * fl_ref[j];
+          st[OFF_INFORMED + j] = (ok && var < st[OFF_INFORMED_FRAC2] * fl_thr[j] * fl_thr[j])
+              ? 1.0 : 0.0;
           if (raw == st[OFF_FLAG_RAW + j]) st[OFF_FLAG_RUN + j] += 1.0;
           else { st[OFF_FLAG_RAW + j] = raw; st[OFF_FLAG_RUN + j] = 1.0; }
           if (raw != st[OFF_FLAG + j] && st[OFF_FLAG_RUN + j] >= (raw != 0.0 ? on : off))
             st[OFF_FLAG + j] = raw;
           if (store && flag_hist)
-            flag_hist[((long)stored * NEST + e) * NPAR + j] = (unsigned char)(st[OFF_FLAG + j] != 0.0);
+            flag_hist[((long)stored * NEST + e) * NPAR + j] = (unsigned char)(
+                (st[OFF_FLAG + j] != 0.0) | (st[OFF_INFORMED + j] != 0.0) << 1);
         }
       }
       st[OFF_K] += 1.0;

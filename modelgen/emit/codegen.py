@@ -195,9 +195,11 @@ def state_layout(spec: ModelSpec, n_coef: int = 0) -> dict[str, int]:
     lay["missing_u"] = off
     off += n_u
     n_par = len(spec.parameters)
-    for key in ("flag_run", "flag_raw", "flag"):
+    for key in ("flag_run", "flag_raw", "flag", "informed"):
         lay[key] = off
         off += n_par
+    lay["informed_frac2"] = off
+    off += 1
     lay["z0"] = off
     lay["P0"] = off + n_x
     off += n_x + n_x * n_x
@@ -260,8 +262,8 @@ def _bank_source(spec: ModelSpec, emitted: dict) -> str:
                f"#define NSTATE {len(spec.states)}", f"#define NPAR {len(spec.parameters)}",
                f"#define ST_LEN {lay['length']}", f"#define NP {len(spec.constants)}"]
     for key in ("z", "P", "w", "u_prev", *META_FIELDS, "missing", "missing_u", "flag_run",
-                "flag_raw", "flag", "z0", "P0", *RECOVERY_FIELDS, "coef_have", "coef_key",
-                "coef"):
+                "flag_raw", "flag", "informed", "informed_frac2", "z0", "P0", *RECOVERY_FIELDS,
+                "coef_have", "coef_key", "coef"):
         defines.append(f"#define OFF_{key.upper()} {lay[key]}")
     for key, bit in STATUS_BITS.items():
         defines.append(f"#define STATUS_{key.upper()} {bit}")

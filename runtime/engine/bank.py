@@ -46,6 +46,9 @@ class BankRun:
     missing_inputs: np.ndarray
     state: np.ndarray
     flags: np.ndarray | None = None   # (n_t, n_est, n_par) bool, when run with ``flags=``
+    # (n_t, n_est, n_par) bool, with ``flags=``: the filter knows the parameter to better than
+    # ``informed_fraction`` of its threshold (the flag may be reassessed without excitation)
+    informed: np.ndarray | None = None
     recoveries: np.ndarray | None = None   # (n_est,) int64; None: a bank generated without R6
     recovered_k: np.ndarray | None = None  # (n_est,) int64, -1: never
 
@@ -166,6 +169,8 @@ class Bank:
             rs = self.recovery_settings()
             st[:, lay["recover_n"]] = rs["recover_n"]
             st[:, lay["rejoin_warmup_n"]] = rs["rejoin_warmup_n"]
+        if "informed_frac2" in lay:
+            st[:, lay["informed_frac2"]] = self.config.residuals.informed_fraction ** 2
             st[:, lay["recovered_k"]] = -1
         return st
 
@@ -306,5 +311,6 @@ class Bank:
             diverged_k=np.where(status != 0, st[:, lay["diverged_k"]], -1).astype(np.int64),
             missing=st[:, lay["missing"]:lay["missing"] + d["n_y"]].astype(np.int64),
             missing_inputs=st[:, lay["missing_u"]:lay["missing_u"] + d["n_u"]].astype(np.int64),
-            state=st, flags=None if fl is None else fl.astype(bool),
+            state=st, flags=None if fl is None else (fl & 1).view(bool),
+            informed=None if fl is None else ((fl & 2) != 0),
             recoveries=recoveries, recovered_k=recovered_k)

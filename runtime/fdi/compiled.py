@@ -34,7 +34,7 @@ def _library() -> ctypes.CDLL:
     lib.ehafdd_detectors.argtypes = [_L, _I, _I, _I, _P, _P, _P, _P, _P, _P, _L, _L, _L, _L, _L,
                                      _L, _D, _D, _L, _L, _P, _P, _P, _P, _P, _P, _P]
     lib.ehafdd_gate_flags.restype = None
-    lib.ehafdd_gate_flags.argtypes = [_L, _I, _I, _L, _P, _P, _P, _P, _P, _P, _P]
+    lib.ehafdd_gate_flags.argtypes = [_L, _I, _I, _L, _P, _P, _P, _P, _P, _P, _P, _P]
     lib.ehafdd_excitation_blocks.restype = None
     lib.ehafdd_excitation_blocks.argtypes = [_L, _I, _P, _L, _L, _I, _L, _P, _P, _L, _P, _P, _L,
                                              _P]
@@ -112,12 +112,14 @@ MAX_CODED_COLUMNS = 64
 
 
 def gate_flags(flags: np.ndarray, est_of=None, valid: np.ndarray | None = None,
-               enabled: np.ndarray | None = None, src=None) -> tuple[np.ndarray, np.ndarray]:
+               enabled: np.ndarray | None = None, src=None,
+               informed: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The flags gated by the estimators' health and the excitation, each row coded as an integer.
 
     A column reads 0 where its estimator is not live (``valid``); the flag where the sample is
-    excited (``enabled``); elsewhere its previous gated value, held (0 before the first row):
-    lost excitation neither raises nor clears a flag.
+    excited (``enabled``) or the column informed (``informed``: the filter still knows that
+    parameter); elsewhere its previous gated value, held (0 before the first row): lost
+    excitation neither raises nor clears a flag.
 
     Parameters
     ----------
@@ -129,6 +131,8 @@ def gate_flags(flags: np.ndarray, est_of=None, valid: np.ndarray | None = None,
         Live estimators (default: all).
     enabled : (n_t,) bool ndarray, optional
         Excited samples (default: all).
+    informed : (n_t, width) bool ndarray, optional
+        Read like ``flags`` (through ``src``).
     src : (n_cols,) int, optional
         The column of ``flags`` each column of the result is read from (default all, in
         order): the compiled loop's (n_t, n_est * n_par) flags are read in D-matrix column order
@@ -157,8 +161,11 @@ def gate_flags(flags: np.ndarray, est_of=None, valid: np.ndarray | None = None,
     else:
         v, eo, n_e = None, None, 1
     en = None if enabled is None else np.ascontiguousarray(enabled, dtype=bool)
+    inf = None if informed is None else np.ascontiguousarray(informed, dtype=bool)
+    if inf is not None and inf.shape != f.shape:
+        raise ValueError(f"internal: informed: expected {f.shape}, got {inf.shape}")
     _library().ehafdd_gate_flags(n_t, n_cols, n_e, width, c_ptr(sc), c_ptr(f), c_ptr(eo),
-                                 c_ptr(v), c_ptr(en), c_ptr(out), c_ptr(code))
+                                 c_ptr(v), c_ptr(en), c_ptr(inf), c_ptr(out), c_ptr(code))
     return out.view(bool), code
 
 

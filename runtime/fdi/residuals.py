@@ -127,7 +127,8 @@ def evaluate(dm: DMatrix, t: np.ndarray, estimates: np.ndarray, nominal: np.ndar
              thresholds: np.ndarray, valid: np.ndarray, persistence_s: float, clear_s: float,
              settle_s: float, dt: float, warmup_s: float = 0.0,
              enabled: np.ndarray | None = None, flags: np.ndarray | None = None,
-             compiled: bool = True, memo: dict | None = None) -> Evaluation:
+             compiled: bool = True, memo: dict | None = None,
+             informed: np.ndarray | None = None) -> Evaluation:
     """Flags and diagnosis from parameter estimates.
 
     Parameters
@@ -148,6 +149,9 @@ def evaluate(dm: DMatrix, t: np.ndarray, estimates: np.ndarray, nominal: np.ndar
     compiled : bool
         Gate the given flags and find their changes in C (:func:`runtime.fdi.compiled.gate_flags`,
         the same result); False: with numpy (the reference).
+    informed : optional, the layout of ``flags``
+        Where the filter still knows the parameter (the compiled loop's, with its flags): such
+        a flag is reassessed also where the inputs do not excite the plant.
     memo : dict, optional
         The candidates of signatures already isolated, shared between calls with the same
         ``dm`` (a campaign worker's runs; :meth:`runtime.engine.bank.Bank.cached`): isolation
@@ -164,8 +168,12 @@ def evaluate(dm: DMatrix, t: np.ndarray, estimates: np.ndarray, nominal: np.ndar
         src = np.arange(n_e * n_p).reshape(n_e, n_p).T.reshape(-1)    # column p * n_e + e
         if compiled and n_p * n_e <= 64:
             flags = np.reshape(flags, (n_t, n_e * n_p))
+            if informed is not None:
+                informed = np.reshape(informed, (n_t, n_e * n_p))
         else:
             flags, src = np.transpose(flags, (0, 2, 1)).reshape(n_t, -1), None
+            if informed is not None:
+                informed = np.transpose(informed, (0, 2, 1)).reshape(n_t, -1)
     else:
         src = None
     est_of = np.tile(np.arange(n_e), n_p)
@@ -181,12 +189,14 @@ def evaluate(dm: DMatrix, t: np.ndarray, estimates: np.ndarray, nominal: np.ndar
     if compiled and n_p * n_e <= 64:
         # the compiled loop's flags, gated (and each row coded, so changes are one comparison)
         from .compiled import changes, gate_flags
-        flags, code = gate_flags(flags, est_of, None if all_live else valid, excited, src)
+        flags, code = gate_flags(flags, est_of, None if all_live else valid, excited, src,
+                                 None if excited is None else informed)
         change = changes(code)
         any_flag = np.flatnonzero(code)
     else:
         flags = gate_reference(np.asarray(flags, dtype=bool), est_of,
-                               None if all_live else valid, excited)
+                               None if all_live else valid, excited,
+                               None if excited is None else informed)
         change = np.flatnonzero(np.any(np.diff(flags.astype(np.int8), axis=0) != 0, axis=1)) + 1
         any_flag = np.flatnonzero(flags.any(axis=1))
     dead = None
@@ -240,15 +250,18 @@ def evaluate(dm: DMatrix, t: np.ndarray, estimates: np.ndarray, nominal: np.ndar
 
 
 def gate_reference(flags: np.ndarray, est_of, valid: np.ndarray | None,
-                   enabled: np.ndarray | None) -> np.ndarray:
+                   enabled: np.ndarray | None, informed: np.ndarray | None = None
+                   ) -> np.ndarray:
     """:func:`runtime.fdi.compiled.gate_flags` with numpy (the reference): 0 where the column's
-    estimator is not live, the flag where the sample is excited, else the previous gated value
-    (held; 0 before the first)."""
+    estimator is not live, the flag where the sample is excited or the column informed, else
+    the previous gated value (held; 0 before the first)."""
     n_t, n_c = flags.shape
     dead = (np.zeros((n_t, n_c), dtype=bool) if valid is None
             else ~np.asarray(valid, dtype=bool)[:, np.asarray(est_of)])
     exc = (np.ones(n_t, dtype=bool) if enabled is None else np.asarray(enabled, dtype=bool))
     reset = dead | exc[:, None]
+    if informed is not None:
+        reset |= np.asarray(informed, dtype=bool)
     value = flags & ~dead
     rows = np.where(reset, np.arange(n_t)[:, None], -1)
     last = np.maximum.accumulate(rows, axis=0)

@@ -13,7 +13,11 @@ section sets the thresholds on ``|estimate / nominal - 1|``, the persistence a f
 time a diagnosis must hold to settle, and the warm-up after start-up during which the filters
 converge and no flag is raised.  ``recover_s`` is the clean data (every input and the
 estimator's own measurements finite, in a row) after which a diverged estimator re-initialises
-from its initial estimate and covariance and rejoins after a new warm-up (0: never).
+(its parameters at their nominal) and rejoins after a new warm-up (0: never).
+``informed_fraction``: while the inputs do not excite the plant the flags hold, except a flag
+whose estimate the filter still knows to better than this fraction of its threshold (its std,
+from the covariance): a parameter that stays identifiable at the operating point (a spring's
+stiffness under a held load) is reassessed (0: every flag holds).
 """
 
 from __future__ import annotations
@@ -46,6 +50,7 @@ class ResidualConfig:
     excitation_window_s: float = 0.2
     excitation_factor: float = 5.0
     recover_s: float = 0.02
+    informed_fraction: float = 0.1
     per_estimator: dict[str, dict[str, float]] = field(default_factory=dict)
     # parameter -> estimator -> threshold, where a file gives a table per estimator
     # (``inf``: that estimator raises no flag for the parameter); ``threshold`` then holds the
@@ -106,6 +111,13 @@ def _number(where: str, value, positive=True) -> float:
     if not math.isfinite(v) or (positive and v < 0):
         raise ConfigError(f"{where}: expected a finite {'non-negative ' if positive else ''}"
                           f"number, got {shown(value)}")
+    return v
+
+
+def _fraction(where: str, value) -> float:
+    v = _number(where, value)
+    if v >= 1:
+        raise ConfigError(f"{where}: expected a number in [0, 1), got {shown(value)}")
     return v
 
 
@@ -187,7 +199,7 @@ def parse_config(data: dict, manifest: dict, source: str = "<dict>") -> BankConf
     thr_default = {s["name"]: 0.3 for s in params}
     known = {"threshold", "persistence_s", "settle_s", "clear_s", "warmup_s", "dropout_s",
              "nis_window_s", "nis_factor", "nis_duration_s", "excitation_window_s",
-             "excitation_factor", "recover_s"}
+             "excitation_factor", "recover_s", "informed_fraction"}
     for key in res:
         if key not in known:
             raise ConfigError(f"{source}: residuals.{key}: unknown key; expected "
@@ -236,6 +248,10 @@ def parse_config(data: dict, manifest: dict, source: str = "<dict>") -> BankConf
                                   res.get("excitation_factor", 5.0)),
         recover_s=_number(f"{source}: residuals.recover_s (s of clean data before a diverged "
                           "estimator re-initialises; 0: never)", res.get("recover_s", 0.02)),
+        informed_fraction=_fraction(f"{source}: residuals.informed_fraction (a flag is "
+                                    "reassessed without excitation while its estimate's std is "
+                                    "below this fraction of its threshold; 0: never)",
+                                    res.get("informed_fraction", 0.1)),
         per_estimator=per_est,
     )
     if per_est:                                   # the flags left must still isolate the faults

@@ -178,7 +178,8 @@ def live_mask(bank: Bank, estimates: np.ndarray, k: np.ndarray) -> np.ndarray:
 
 def evaluate_bank(bank: Bank, t: np.ndarray, estimates: np.ndarray, status, diverged_k,
                   k: np.ndarray, dt: float, enabled: np.ndarray | None = None,
-                  flags: np.ndarray | None = None) -> Evaluation:
+                  flags: np.ndarray | None = None,
+                  informed: np.ndarray | None = None) -> Evaluation:
     idx, nominal, _ = _cached_parameter_columns(bank)
     rc = bank.config.residuals
     thresholds = bank.threshold_matrix()            # (n_params, n_est)
@@ -191,7 +192,8 @@ def evaluate_bank(bank: Bank, t: np.ndarray, estimates: np.ndarray, status, dive
     # column order; the candidates of signatures isolated before are kept per configuration
     return evaluate(bank.dmatrix(), t, estimates[:, :, cols], nominal,
                     thresholds, valid, rc.persistence_s, rc.clear_s, rc.settle_s, dt,
-                    rc.warmup_s, enabled, flags, memo=bank.cached("isolation_memo", dict))
+                    rc.warmup_s, enabled, flags, memo=bank.cached("isolation_memo", dict),
+                    informed=informed)
 
 
 def _column_order(flags: np.ndarray | None) -> np.ndarray | None:
@@ -216,7 +218,7 @@ def simulate(scenario: Scenario, bank: Bank, truth: Truth, recording_path: Path 
     state = bank.initial_state()
     command = (scenario.command.offset_deg, scenario.command.amplitude_deg,
                scenario.command.omega_rad_s)
-    est, nis, tru, ks, fl = [], [], [], [], []
+    est, nis, tru, ks, fl, inf = [], [], [], [], [], []
     fset = bank.flag_settings()
     drop = DropoutTracker(bank.input_names + bank.measurement_names, T)
     stuck = stuck_tracker(bank, T)
@@ -271,6 +273,7 @@ def simulate(scenario: Scenario, bank: Bank, truth: Truth, recording_path: Path 
                            keep_nu=False)
             stage["bank"] += time.thread_time() - c0
             fl.append(run.flags)
+            inf.append(run.informed)
             est.append(run.x)
             nis.append(run.nis)
             tru.append(tr)
@@ -284,7 +287,8 @@ def simulate(scenario: Scenario, bank: Bank, truth: Truth, recording_path: Path 
     if writer is not None:
         writer.close()
     ev = evaluate_bank(bank, t, estimates, run.status, run.diverged_k, k, d * T,
-                       _join(excited), _join(fl) if fset is not None else None)
+                       _join(excited), _join(fl) if fset is not None else None,
+                       _join(inf) if fset is not None else None)
     return StudyData(t, estimates, _join(nis), _join(tru), truth.outputs, ev,
                      run.status, run.diverged_k, run.missing, d, n, drop, exc,
                      plant_record(scenario.plant, truth.manifest, p), stage, stuck, rejected,
@@ -320,7 +324,7 @@ def replay(bank: Bank, t: np.ndarray, data: np.ndarray, ratio: int = 1) -> Study
     n = (n_rec - 1) * ratio + 1 if n_rec else 0
     d = _decimation(n)
     state = bank.initial_state()
-    est, nis, ks, fl = [], [], [], []
+    est, nis, ks, fl, inf = [], [], [], [], []
     fset = bank.flag_settings()
     drop = DropoutTracker(bank.input_names + bank.measurement_names, bank.T * ratio)
     stuck = stuck_tracker(bank, bank.T * ratio)
@@ -336,6 +340,7 @@ def replay(bank: Bank, t: np.ndarray, data: np.ndarray, ratio: int = 1) -> Study
         u, y, _, u_hold = to_model_rate(data[a:b, :n_u], data[a:b, n_u:], ratio, u_hold, u_next)
         run = bank.run(u, y, state=state, decimate=d, keep_P=False, flags=fset, keep_nu=False)
         fl.append(run.flags)
+        inf.append(run.informed)
         drop.update(data[a:b])
         stuck.update(data[a:b])
         noise.update(data[a:b])
@@ -347,7 +352,8 @@ def replay(bank: Bank, t: np.ndarray, data: np.ndarray, ratio: int = 1) -> Study
     estimates = np.concatenate(est)
     ts = t[0] + k * bank.T
     ev = evaluate_bank(bank, ts, estimates, run.status, run.diverged_k, k, d * bank.T,
-                       np.concatenate(excited), np.concatenate(fl) if fset is not None else None)
+                       np.concatenate(excited), np.concatenate(fl) if fset is not None else None,
+                       np.concatenate(inf) if fset is not None else None)
     missing = run.missing if ratio == 1 else _recorded_missing(bank, data[:, n_u:], ratio, n,
                                                                 run.status, run.diverged_k)
     return StudyData(ts, estimates, np.concatenate(nis), None, [], ev, run.status, run.diverged_k,

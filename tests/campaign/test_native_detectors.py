@@ -224,7 +224,8 @@ def test_gate_flags_codes_rows():
 def test_gate_flags_hold_while_unexcited_and_zero_while_dead():
     """By hand, one column: excited rows pass the flag, unexcited rows hold the last gated value
     (a settled flag is not cleared, a new one not raised), a dead estimator reads 0 and holds
-    nothing over (after it the column holds 0 until an excited row)."""
+    nothing over (after it the column holds 0 until an excited row); an informed row (the
+    filter still knows the parameter) passes its flag also unexcited."""
     f = np.array([0, 1, 1, 0, 0, 1, 1, 0, 1], dtype=bool)[:, None]
     en = np.array([1, 1, 0, 0, 1, 0, 1, 0, 0], dtype=bool)
     valid = np.array([1, 1, 1, 1, 1, 1, 0, 1, 1], dtype=bool)[:, None]
@@ -232,6 +233,14 @@ def test_gate_flags_hold_while_unexcited_and_zero_while_dead():
     for compiled in (True, False):
         got = (gate_flags(f, np.array([0]), valid, en)[0] if compiled
                else gate_reference(f, np.array([0]), valid, en))
+        np.testing.assert_array_equal(got, want)
+    # informed rows are reassessed while unexcited: rows 3 and 8 pass the flag (0 and 1)
+    inf = np.zeros_like(f)
+    inf[[3, 8]] = True
+    want = np.array([0, 1, 1, 0, 0, 0, 0, 0, 1], dtype=bool)[:, None]
+    for compiled in (True, False):
+        got = (gate_flags(f, np.array([0]), valid, en, informed=inf)[0] if compiled
+               else gate_reference(f, np.array([0]), valid, en, inf))
         np.testing.assert_array_equal(got, want)
 
 

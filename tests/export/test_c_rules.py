@@ -262,7 +262,8 @@ def test_ambiguity_table_of_the_eha_matrix():
 # -- the replay tool's reading of recordings -----------------------------------------------------
 
 def _replay(pkg: Path, csv: Path, ok=True):
-    return _run([pkg / "build" / "eha_replay", csv], ok=ok)
+    model = json.loads((pkg / "export.json").read_text())["generated"]
+    return _run([pkg / "build" / f"{model}_replay", csv], ok=ok)
 
 
 @pytest.mark.codegen
@@ -310,18 +311,25 @@ def test_replay_honours_the_time_column(pkgs, clean_csv, tmp_path):
 
 
 @pytest.mark.codegen
-def test_replay_counts_rejected_samples(pkgs, clean_csv, tmp_path):
-    pkg = pkgs["eha"]
+@pytest.mark.parametrize("prefix", sorted(MODELS))
+def test_replay_counts_rejected_samples(prefix, pkgs, clean_csv, tmp_path):
+    """+-Inf, a value beyond FLT_MAX (infinite in the float build, out of range in double) and
+    one beyond the LVDT's range are missing samples, counted; NaN is missing, not rejected."""
+    pkg = pkgs[prefix]
     lines = clean_csv.read_text().splitlines()
     rows = [ln.split(",") for ln in lines[1:]]
     rows[100][1] = "inf"
     rows[200][1] = "-inf"
     rows[300][1] = "nan"
+    rows[400][2] = "1e39"
+    rows[500][2] = "0.5"                  # 0.5 m: beyond the LVDT's +-0.14 m
     f = tmp_path / "bad.csv"
     f.write_text("\n".join([lines[0]] + [",".join(r) for r in rows]) + "\n")
     got = json.loads(_replay(pkg, f).stdout)
     ch = got["sensor_channels"]["i_c"]
     assert ch["rejected_samples"] == 2 and ch["missing_samples"] == 3
+    x = got["sensor_channels"]["x"]
+    assert x["rejected_samples"] == 2 and x["missing_samples"] == 2
     assert got["diagnosis"] == "none" and not math.isnan(got["estimates"]["E1"]["flex_seal"])
 
 

@@ -40,6 +40,12 @@ def rec(tmp_path_factory):
                           "fault": [{"target": "flex_seal", "mode": "step", "start_s": 0.15,
                                      "scale": 2.25}]}
     cases["hold-free"] = {"duration_s": 0.5, "seed": 8, "command": HOLD}
+    cases["hold-lvdt"] = {"duration_s": 0.8, "seed": 4, "command": HOLD,
+                          "fault": [{"target": "lvdt", "mode": "zero", "start_s": 0.5}]}
+    cases["hold-5s"] = {"duration_s": 5.0, "seed": 11, "command": HOLD}
+    cases["hold-5s-plant"] = {"duration_s": 5.0, "seed": 13,
+                              "command": dict(HOLD, offset_deg=0.8),
+                              "plant": {"beq": {"rel": 0.1}, "Vo": {"rel": -0.05}}}
     cases["lvdt+pressure"] = {"duration_s": 0.5, "seed": 5, "fault": [
         {"target": "lvdt", "mode": "zero", "start_s": 0.15},
         {"target": "pressure", "mode": "zero", "start_s": 0.15}]}
@@ -130,6 +136,32 @@ def test_lost_excitation_holds_a_settled_fault(rec, tmp_path):
     # the fault-free twin is no fault, and held too
     r = diagnose(rec["hold-free"], tmp_path / "o2")
     assert r["diagnosis"] == "none" and r["excitation"]["held"]
+
+
+def test_a_sensor_lost_while_the_plant_holds_still_is_found(rec, tmp_path):
+    """The LVDT lost at 0.5 s, 0.14 s after the inputs stopped exciting the plant: the flags
+    whose estimates the filters still know (std below a tenth of the threshold: E1's and E2's
+    beta there) are reassessed, and they raise the LVDT's pattern.  With every flag held
+    (informed_fraction = 0) the loss goes unseen (`none`, held)."""
+    import dataclasses
+    r = diagnose(rec["hold-lvdt"], tmp_path / "o")
+    assert r["excitation"]["held_since_s"] < 0.5
+    assert r["diagnosis"] == "lvdt" and r["signature_text"] == "FS 000 / BM 110"
+    bank = Bank("eha")
+    off = dataclasses.replace(bank.config, residuals=dataclasses.replace(
+        bank.config.residuals, informed_fraction=0.0))
+    r = run_recording(rec["hold-lvdt"], tmp_path / "o2", "eha", config=off, figures=False)
+    assert r["diagnosis"] == "none" and r["excitation"]["held"]
+
+
+@pytest.mark.parametrize("case", ["hold-5s", "hold-5s-plant"])
+def test_long_holds_raise_no_alarm(rec, tmp_path, case):
+    """5 s of holding still (4.6 s unexcited), on the model's plant and on one 10 % off in
+    friction and 5 % in volume: the reassessed flags raise nothing (measured: an informed
+    fraction of 0.15 instead of 0.1 raises FS 000 / BM 101 on both)."""
+    r = diagnose(rec[case], tmp_path / "o")
+    assert r["diagnosis"] == "none" and r["excitation"]["held"]
+    assert r["signature_text"] == "FS 000 / BM 000"
 
 
 def test_nothing_moving_is_not_evidence(rec, tmp_path):

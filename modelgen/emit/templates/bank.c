@@ -149,18 +149,26 @@ ${cases}
       if (fl_thr) {
         /* residual r = theta / nominal - 1 of each parameter; a flag rises after n_on
          * samples above threshold and falls after n_off below (hysteresis in time);
-         * the flag state (0/1, run length) is kept as doubles: no conversions */
+         * the flag state (0/1, run length) is kept as doubles: no conversions.  The flag is
+         * informed while the estimate's std (its covariance diagonal, relative) is below
+         * informed_frac2^(1/2) of the threshold: the filter still knows the parameter, so
+         * the flag may be reassessed where the inputs do not excite the plant; stored as
+         * bit 1 of the history (bit 0: the flag) */
         int ok = (active >> e & 1) && st[OFF_STATUS] == 0.0 && warm
             && (double)kg >= st[OFF_WARM_UNTIL];
         for (j = 0; j < NPAR; ++j) {
           double res = st[OFF_Z + NSTATE + j] * fl_ref[j] - 1.0;
           double raw = (ok && fabs(res) > fl_thr[j]) ? 1.0 : 0.0;
+          const double var = st[OFF_P + (NSTATE + j) * (NX + 1)] * fl_ref[j] * fl_ref[j];
+          st[OFF_INFORMED + j] = (ok && var < st[OFF_INFORMED_FRAC2] * fl_thr[j] * fl_thr[j])
+              ? 1.0 : 0.0;
           if (raw == st[OFF_FLAG_RAW + j]) st[OFF_FLAG_RUN + j] += 1.0;
           else { st[OFF_FLAG_RAW + j] = raw; st[OFF_FLAG_RUN + j] = 1.0; }
           if (raw != st[OFF_FLAG + j] && st[OFF_FLAG_RUN + j] >= (raw != 0.0 ? on : off))
             st[OFF_FLAG + j] = raw;
           if (store && flag_hist)
-            flag_hist[((long)stored * NEST + e) * NPAR + j] = (unsigned char)(st[OFF_FLAG + j] != 0.0);
+            flag_hist[((long)stored * NEST + e) * NPAR + j] = (unsigned char)(
+                (st[OFF_FLAG + j] != 0.0) | (st[OFF_INFORMED + j] != 0.0) << 1);
         }
       }
       st[OFF_K] += 1.0;

@@ -44,6 +44,8 @@
 #define FDD_OFF_REJOIN_WARMUP_N @OFF_REJOIN_WARMUP_N@
 #define FDD_OFF_WARM_UNTIL @OFF_WARM_UNTIL@
 #define FDD_OFF_RECOVERIES @OFF_RECOVERIES@
+#define FDD_OFF_INFORMED @OFF_INFORMED@
+#define FDD_OFF_INFORMED_FRAC2 @OFF_INFORMED_FRAC2@
 #define FDD_RECOVER_N @RECOVER_N@
 #define FDD_ACTIVE @ACTIVE@
 #define FDD_N_ON @N_ON@
@@ -139,6 +141,9 @@ void @P@_fdd_init(@P@_fdd_state *s) {
 #endif
 #if FDD_OFF_P0 >= 0
     for (i = 0; i < FDD_NX * FDD_NX; ++i) st[FDD_OFF_P0 + i] = CONST_P0[e * FDD_NX * FDD_NX + i];
+#endif
+#if FDD_OFF_INFORMED_FRAC2 >= 0
+    st[FDD_OFF_INFORMED_FRAC2] = @INFORMED_FRAC2@;  /* (informed fraction)^2 of a threshold */
 #endif
 #if FDD_OFF_RECOVER_N >= 0
     st[FDD_OFF_RECOVER_N] = (@REAL@)FDD_RECOVER_N;
@@ -640,8 +645,13 @@ static unsigned step(@P@_fdd_state *s, const @REAL@ *u, const @REAL@ *y, @P@_fdd
     if (is_dead) dead |= 1u << e;
     for (p = 0; p < FDD_NPAR; ++p) {
       int col = p * FDD_NEST + e;
+#if FDD_OFF_INFORMED >= 0
+      const int fresh = excited || st[FDD_OFF_INFORMED + p] != @ZERO@;   /* reassessable */
+#else
+      const int fresh = excited;
+#endif
       unsigned char f = is_dead ? 0u
-                        : excited ? (unsigned char)(st[FDD_OFF_FLAG + p] != @ZERO@) : s->flags[col];
+                        : fresh ? (unsigned char)(st[FDD_OFF_FLAG + p] != @ZERO@) : s->flags[col];
       changed |= f != s->flags[col];
       s->flags[col] = f;
       any |= f;

@@ -266,16 +266,18 @@ done:
 /* Gate flags and code each row as an integer (runtime.fdi.residuals.evaluate, settle).
  *   flags (n_t, width) 0/1, column c of the result read from flags[k * width + src[c]] (src NULL:
  *   src[c] = c, width = n_cols); est_of (n_cols) the estimator of each column; valid (n_t, n_e)
- *   0/1 or NULL (every estimator live); enabled (n_t) 0/1 or NULL (every sample excited).
+ *   0/1 or NULL (every estimator live); enabled (n_t) 0/1 or NULL (every sample excited);
+ *   informed (n_t, width) 0/1 or NULL (none), read like flags: the filter still knows that
+ *   parameter (the flag may be reassessed without excitation).
  * Writes out (n_t, n_cols): 0 where the column's estimator is not live; the flag where the
- * sample is excited; else (not excited) the column's previous output, held (0 before the first
- * sample): lost excitation neither raises nor clears a flag.  out may be flags only when src is
+ * sample is excited or the column informed; else the column's previous output, held (0 before
+ * the first sample): lost excitation neither raises nor clears a flag.  out may be flags only when src is
  * NULL.  code[k] = sum_c out[k, c] << c (n_cols <= 64): a change of the signature is a change of
  * the code. */
 void ehafdd_gate_flags(long n_t, int n_cols, int n_e, long width, const int *src,
                        const unsigned char *flags, const int *est_of, const unsigned char *valid,
-                       const unsigned char *enabled, unsigned char *out,
-                       unsigned long long *code) {
+                       const unsigned char *enabled, const unsigned char *informed,
+                       unsigned char *out, unsigned long long *code) {
   int s[64], e[64];   /* the columns read and their estimators */
   unsigned char prev[64];
   long k;
@@ -295,7 +297,8 @@ void ehafdd_gate_flags(long n_t, int n_cols, int n_e, long width, const int *src
     for (c = 0; c < n_cols; ++c) {
       unsigned char f;
       if (vk && !vk[e[c]]) f = 0;
-      else if (excited) f = (unsigned char)(row[s[c]] != 0);
+      else if (excited || (informed && informed[k * width + s[c]]))
+        f = (unsigned char)(row[s[c]] != 0);
       else f = prev[c];
       prev[c] = f;
       o[c] = f;
