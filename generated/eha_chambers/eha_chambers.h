@@ -34,9 +34,10 @@
  *            only initialises.  The buffer also caches the steps' coefficients (what depends
  *            only on p, q, r, lo, hi), recomputed when those change.
  *            Recovery: a diverged estimator (status != 0) whose buffer holds recover_n > 0
- *            counts its clean samples in a row (every input and its own measurements
- *            finite); at the recover_n-th it restarts from the z0, P0 the buffer holds (that
- *            sample only initialises), counts recoveries, records recovered_k, and raises no
+ *            counts its clean samples (every input and its own measurements finite; others
+ *            are not counted); at the recover_n-th it restarts with the physical states of a
+ *            live estimator with no flag up (else the z0 the buffer holds), the parameters of
+ *            z0 and the P0 it holds (that sample only initialises), counts recoveries, records recovered_k, and raises no
  *            flag before warm_until = recovered_k + rejoin_warmup_n.  recover_n = 0 (a zero
  *            buffer): a diverged estimator stays diverged.
  *   decim    store the estimate at every global sample index divisible by decim (0: none)

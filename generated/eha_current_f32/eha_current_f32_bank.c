@@ -84,8 +84,10 @@ static int own_finite(int e, const float *y) {
   }
 }
 
-/* Recovery without init: a diverged estimator counts the clean samples in a row (every input
- * and its own measurements finite; any missing one restarts the count).  At the recover_n-th
+/* Recovery without init: a diverged estimator counts its clean samples (every input and its
+ * own measurements finite; a sample with one missing is not counted, and does not restart the
+ * count: the steps between the samples of a slower recording have no measurement, and an
+ * intermittent channel still informs the filter).  At the recover_n-th
  * (state[OFF_RECOVER_N] > 0; 0: never) it restarts: its physical states from a live estimator
  * (healthy, past its own warm-up and with no flag up: the lowest-numbered; its input states
  * too), its
@@ -93,7 +95,8 @@ static int own_finite(int e, const float *y) {
  * carries (the nominal), its covariance from P0, its flag state cleared; this sample only
  * re-initialises (started = 0, as sample 0 does) and its flags stay down until warm_until =
  * kg + rejoin_warmup_n.  With no live estimator but one warming up after its own restart, it
- * waits for that one; with none at all, it restarts from z0 entirely.  diverged_k keeps the
+ * waits for that one; with none at all, it restarts from z0 entirely (a donor numbered below
+ * e has taken this sample's step already, one above not yet).  diverged_k keeps the
  * last divergence.  Runs only for a diverged estimator; the counters are bounded (clean_run
  * by recover_n, recoveries by the sample count). */
 static void count_toward_recovery(float *state, int e, int active, int u_ok, const float *yk,
@@ -101,7 +104,7 @@ static void count_toward_recovery(float *state, int e, int active, int u_ok, con
   float *st = state + (long)e * ST_LEN;
   const float *donor = 0;
   int j, d, warming = 0;
-  if (!(u_ok && own_finite(e, yk))) { st[OFF_CLEAN_RUN] = 0.0f; return; }
+  if (!(u_ok && own_finite(e, yk))) return;
   if (st[OFF_CLEAN_RUN] < st[OFF_RECOVER_N]) st[OFF_CLEAN_RUN] += 1.0f;
   if (st[OFF_CLEAN_RUN] < st[OFF_RECOVER_N]) return;
   for (d = 0; d < NEST && !donor; ++d) {

@@ -51,10 +51,10 @@ from ..derive.symbolic import (discrete_model, ekf_step_function, mask_members, 
 
 STEP_ARGS = ("z", "P", "w", "u", "y", "p", "q", "r", "lo", "hi")
 META_FIELDS = ("started", "status", "k", "diverged_k")
-# Recovery without init (spec R6), one double each after the estimator's own z0 (n_x) and P0
-# (n_x^2): samples of clean data that re-initialise a diverged estimator (0: never), the
-# samples its flags stay down after a rejoin, the clean samples in a row so far, the global
-# sample index its flags may rise from, how often it re-initialised and when it last did.
+# Recovery without init, one double each after the estimator's own z0 (n_x) and P0 (n_x^2):
+# samples of clean data that re-initialise a diverged estimator (0: never), the samples its
+# flags stay down after a rejoin, the clean samples counted so far, the global sample index
+# its flags may rise from, how often it re-initialised and when it last did.
 RECOVERY_FIELDS = ("recover_n", "rejoin_warmup_n", "clean_run", "warm_until", "recoveries",
                    "recovered_k")
 STATUS_BITS = {"nonfinite": 1, "not_positive_definite": 2}
@@ -178,9 +178,11 @@ def coef_key_length(spec: ModelSpec) -> int:
 def state_layout(spec: ModelSpec, n_coef: int = 0) -> dict[str, int]:
     """Offsets into one estimator's carried-state buffer (doubles).
 
-    ``z0`` (n_x) and ``P0`` (n_x^2) are the estimate and covariance a diverged estimator
-    restarts from, ``recover_n`` ... ``recovered_k`` its recovery (:data:`RECOVERY_FIELDS`; a
-    zero buffer never recovers).  ``coef`` (``n_coef`` doubles) caches the step coefficients,
+    ``z0`` (n_x) and ``P0`` (n_x^2) are the estimate (its parameters, and its physical states
+    when no live estimator can give them) and the covariance a diverged estimator restarts
+    from, ``recover_n`` ... ``recovered_k`` its recovery (:data:`RECOVERY_FIELDS`; a zero
+    buffer never recovers).  ``informed`` (per parameter) is whether the filter still knows the
+    parameter to ``informed_frac2^(1/2)`` of its flag threshold.  ``coef`` (``n_coef`` doubles) caches the step coefficients,
     valid for the inputs in ``coef_key`` and the masks in the bits of ``coef_have`` (0 in a
     fresh buffer: none)."""
     n_x, n_w, n_u, n_y = spec.n_x, len(spec.input_states), len(spec.inputs), len(spec.measurements)
@@ -423,9 +425,10 @@ def _header(spec: ModelSpec, lay: dict) -> str:
  *            only initialises.  The buffer also caches the steps' coefficients (what depends
  *            only on p, q, r, lo, hi), recomputed when those change.
  *            Recovery: a diverged estimator (status != 0) whose buffer holds recover_n > 0
- *            counts its clean samples in a row (every input and its own measurements
- *            finite); at the recover_n-th it restarts from the z0, P0 the buffer holds (that
- *            sample only initialises), counts recoveries, records recovered_k, and raises no
+ *            counts its clean samples (every input and its own measurements finite; others
+ *            are not counted); at the recover_n-th it restarts with the physical states of a
+ *            live estimator with no flag up (else the z0 the buffer holds), the parameters of
+ *            z0 and the P0 it holds (that sample only initialises), counts recoveries, records recovered_k, and raises no
  *            flag before warm_until = recovered_k + rejoin_warmup_n.  recover_n = 0 (a zero
  *            buffer): a diverged estimator stays diverged.
  *   decim    store the estimate at every global sample index divisible by decim (0: none)

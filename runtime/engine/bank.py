@@ -49,8 +49,19 @@ class BankRun:
     # (n_t, n_est, n_par) bool, with ``flags=``: the filter knows the parameter to better than
     # ``informed_fraction`` of its threshold (the flag may be reassessed without excitation)
     informed: np.ndarray | None = None
-    recoveries: np.ndarray | None = None   # (n_est,) int64; None: a bank generated without R6
+    recoveries: np.ndarray | None = None   # (n_est,) int64; None: a bank generated without recovery
     recovered_k: np.ndarray | None = None  # (n_est,) int64, -1: never
+
+
+def recovery_settings(residuals, T: float) -> dict:
+    """The recovery in samples: ``recover_n`` clean samples before a diverged estimator
+    re-initialises (``round(recover_s / T)``, at least 1 for a positive ``recover_s``; 0:
+    never) and ``rejoin_warmup_n`` samples after it during which its flags stay down
+    (``round(warmup_s / T)``, the start-up warm-up).  The runtime's bank and the exported FDD
+    fill their states with these."""
+    n = round(residuals.recover_s / T)
+    return {"recover_n": max(1, n) if residuals.recover_s > 0 else 0,
+            "rejoin_warmup_n": round(residuals.warmup_s / T)}
 
 
 FLOAT_SUFFIX = "_f32"
@@ -141,14 +152,8 @@ class Bank:
         return p
 
     def recovery_settings(self) -> dict:
-        """The recovery in samples (spec R6): ``recover_n`` clean samples in a row before a
-        diverged estimator re-initialises (``round(recover_s / T)``, at least 1 for a positive
-        ``recover_s``; 0: never) and ``rejoin_warmup_n`` samples after it during which its
-        flags stay down (``round(warmup_s / T)``, the start-up warm-up)."""
-        rc = self.config.residuals
-        n = round(rc.recover_s / self.T)
-        return {"recover_n": max(1, n) if rc.recover_s > 0 else 0,
-                "rejoin_warmup_n": round(rc.warmup_s / self.T)}
+        """:func:`recovery_settings` of this bank's configuration."""
+        return recovery_settings(self.config.residuals, self.T)
 
     def initial_state(self, z0=None, P0=None, w0=None) -> np.ndarray:
         """A fresh carried-state buffer (n_est, state_length) from the configuration.
@@ -163,7 +168,7 @@ class Bank:
         st[:, lay["P"]:lay["P"] + d["n_x"] ** 2] = P0.reshape(d["n_est"], -1)
         if d["n_w"] and w0 is not None:
             st[:, lay["w"]:lay["w"] + d["n_w"]] = w0
-        if "z0" in lay:                   # a bank generated with recovery (spec R6)
+        if "z0" in lay:                   # a bank generated with recovery
             st[:, lay["z0"]:lay["z0"] + d["n_x"]] = st[:, lay["z"]:lay["z"] + d["n_x"]]
             st[:, lay["P0"]:lay["P0"] + d["n_x"] ** 2] = st[:, lay["P"]:lay["P"] + d["n_x"] ** 2]
             rs = self.recovery_settings()

@@ -26,7 +26,8 @@ from ..io.recording import read_recording
 from ..io.scenario import parse_scenario
 from ..studies.study import MAX_STORED, replay, result_dict, simulate
 from ..engine.truth import Truth
-from .package import channel_range, diagnosis_names
+from ..fdi.health import channel_range
+from .package import diagnosis_names
 
 FORMAT = "ehafdd-conformance 1"
 RTOL = {"double": 1e-9, "float": 1e-4}   # across compilers and targets; same-machine is ~exact

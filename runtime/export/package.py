@@ -27,10 +27,10 @@ from pathlib import Path
 import numpy as np
 
 from ..io.atomic import staged_directory, write_json
-from ..engine.bank import precision_model
+from ..engine.bank import precision_model, recovery_settings
 from ..io.config import BankConfig, load_config
 from ..fdi.diagnosis import NONE, UNKNOWN, dmatrix_from_manifest
-from ..fdi.health import NOISE_FACTOR, dropout_samples
+from ..fdi.health import NOISE_FACTOR, channel_range, dropout_samples, noise_limit
 from ..errors import ConfigError
 from .template import fill, template_text
 from ..contract.loader import generated_dir, load_manifest
@@ -120,18 +120,7 @@ def tuning_manifest(manifest: dict) -> dict:
 EXC_BLOCKS = 16      # blocks of the excitation window (rule R2)
 MAX_DIAGNOSES = 32   # capacity of the C diagnoses list (entries beyond are counted)
 MAX_FAULTS = 16      # D-matrix rows the C sequence monitor takes (a bitmask table of subsets)
-RECOVER_S = 0.02     # default residuals.recover_s (rule R6)
 MULTIPLE = "multiple"   # the C diagnosis code of several faults at once
-
-
-def channel_range(channel: dict) -> tuple[float, float]:
-    """The declared plausible range ``[lo, hi]`` of a manifest input or measurement (SI);
-    absent or null (or a null bound) is unbounded."""
-    rng = channel.get("range")
-    if rng is None:
-        return -math.inf, math.inf
-    lo, hi = rng
-    return (-math.inf if lo is None else float(lo)), (math.inf if hi is None else float(hi))
 
 
 def range_literal(real: Real, v: float) -> str:
@@ -184,6 +173,18 @@ def diagnosis_names(manifest: dict) -> list[str]:
     return [NONE, UNKNOWN, *dm.faults, *extra, MULTIPLE]
 
 
+def k_wrap(manifest: dict, warmup: int) -> int:
+    """The exported FDD keeps the bank's sample counter in [K, 2K): K a multiple of the
+    positive-definiteness schedule (stride x estimators), at least the warm-up and 2^20, with 2K
+    below 2^24 (exact in a float)."""
+    period = max(1, int(manifest.get("positive_definite_test_every_samples") or 1))
+    k = period * -(-max(2 ** 20, warmup) // period)
+    if 2 * k >= 2 ** 24:
+        raise ConfigError(f"manifest {manifest['model']}: a warm-up of {warmup} samples does not "
+                          "fit the exported FDD's float sample counter; shorten warmup_s")
+    return k
+
+
 def substitutions(manifest: dict, config: BankConfig) -> dict[str, str]:
     """Every placeholder value of the templates, from the manifest and the configuration."""
     m = manifest
@@ -229,7 +230,7 @@ def substitutions(manifest: dict, config: BankConfig) -> dict[str, str]:
     window = max(2, int(round(rc.excitation_window_s / T)))
     block = max(1, window // EXC_BLOCKS)
     need_n = int(math.ceil((rc.warmup_s + rc.persistence_s + rc.settle_s) / T - 1e-6)) + 1
-    recover_n = int(round(getattr(rc, "recover_s", RECOVER_S) / T))
+    recover_n = recovery_settings(rc, T)["recover_n"]
     ranges = [channel_range(c) for c in channels]
     n_fault = len(dm.faults)
     touches = [sum(1 << e for e in range(n_est)
@@ -268,14 +269,14 @@ def substitutions(manifest: dict, config: BankConfig) -> dict[str, str]:
         "OFF_REJOIN_WARMUP_N": lay.get("rejoin_warmup_n", -1),
         "OFF_WARM_UNTIL": lay.get("warm_until", -1), "OFF_RECOVERIES": lay.get("recoveries", -1),
         "OFF_INFORMED": lay.get("informed", -1),
+        "K_WRAP": k_wrap(m, warmup),
         "OFF_INFORMED_FRAC2": lay.get("informed_frac2", -1),
-        "INFORMED_FRAC2": real.lit(getattr(rc, "informed_fraction", 0.0) ** 2),
+        "INFORMED_FRAC2": real.lit(rc.informed_fraction ** 2),
+        "INFORMED_FRACTION": repr(rc.informed_fraction),
         "RECOVER_N": recover_n, "NEED_N": need_n, "NEED_EXCITED": n_on + n_settle,
         "EXC_BLOCKS": EXC_BLOCKS, "EXC_BLOCK": block, "EXC_RING": EXC_BLOCKS - 1,
         "MAX_DIAGNOSES": MAX_DIAGNOSES, "DIAG_MULTIPLE": code[MULTIPLE],
-        "NZ_LIMIT": _wrap([range_literal(real, 2.0 * (NOISE_FACTOR * float(c.get("noise_std")
-                                                                          or 0.0)) ** 2
-                                         if c.get("noise_std") else math.inf)
+        "NZ_LIMIT": _wrap([range_literal(real, noise_limit(c.get("noise_std") or 0.0))
                            for c in channels]),
         "NOISE_FACTOR": repr(NOISE_FACTOR),
         "RANGE_LO": _wrap([range_literal(real, lo_) for lo_, _ in ranges]),
@@ -329,7 +330,7 @@ def settings(manifest: dict, config: BankConfig, subs: dict) -> dict:
         "recover_samples": subs["RECOVER_N"] if "recover_n" in manifest["state_layout"] else None,
         "channel_ranges": {c["name"]: [None if math.isinf(v) else v for v in channel_range(c)]
                            for c in manifest["inputs"] + manifest["measurements"]},
-        "max_diagnoses": subs["MAX_DIAGNOSES"],
+        "max_diagnoses": subs["MAX_DIAGNOSES"], "bank_counter_wrap": subs["K_WRAP"],
         "positive_definite_test_every_samples": subs["PD_EVERY"],
         "excitation_limits": [rc.excitation_factor * q.get("noise_std", 0.0)
                               for q in manifest["inputs"]],

@@ -138,8 +138,8 @@ class ExcitationMonitor:
     the estimates wander on noise.  A sample is *excited* where every input's variance over the
     last ``window`` samples (about: ``BLOCKS - 1`` complete blocks of ``window // BLOCKS``
     samples and the block being filled) exceeds its limit squared (default limit 5x the input
-    sensor's noise), with at least ``window // 10`` samples seen.  Flags do not change where it
-    is not (:func:`runtime.fdi.compiled.gate_flags` holds them).
+    sensor's noise), with at least ``window // 10`` samples seen.  Where it is not, the flags
+    hold (:func:`runtime.fdi.compiled.gate_flags`), but those the filter still knows.
 
     The variance is combined from per-block sums about each block's first value (Chan et al.'s
     pairwise rule), so nothing grows with the window and no sum runs for ever: the state is a
@@ -294,12 +294,29 @@ def sanitize(block: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndar
 NOISE_FACTOR = 10.0   # a channel is noisy when its sample-to-sample noise exceeds 10x its declared
 
 
+def noise_limit(sigma: float, factor: float = NOISE_FACTOR) -> float:
+    """The mean square difference of consecutive samples above which a channel of declared
+    noise ``sigma`` is noisy: ``2 (factor sigma)^2`` (``inf`` without a declared noise)."""
+    return 2.0 * (factor * float(sigma)) ** 2 if sigma > 0 else math.inf
+
+
+def channel_range(channel: dict) -> tuple[float, float]:
+    """The declared plausible range ``[lo, hi]`` of a manifest input or measurement (SI);
+    absent or null (or a null bound) is unbounded."""
+    rng = channel.get("range")
+    if rng is None:
+        return -math.inf, math.inf
+    lo, hi = rng
+    return (-math.inf if lo is None else float(lo)), (math.inf if hi is None else float(hi))
+
+
 class NoiseTracker:
     """Per channel, whether the last complete block of ``block`` samples was far noisier than
     the sensor's declared noise: the mean square of the differences between consecutive
     (present) samples above ``2 (factor sigma)^2`` (white noise of std sigma gives ``2 sigma^2``;
     the actuator's own motion adds next to nothing between two samples), with at least half of
-    the block's differences present.  Blocks start at multiples of ``block`` (global samples).
+    the block's differences present.  Blocks start at multiples of ``block`` of the samples it
+    is given (a recording's own samples).
 
     It is evidence beside the flags, like :class:`StuckTracker`: a channel turned to noise
     makes every estimator that uses it wander, and no fault can be read from it.  A channel
@@ -308,8 +325,7 @@ class NoiseTracker:
 
     def __init__(self, names: list[str], sigma, block: int, factor: float = NOISE_FACTOR):
         self.names = list(names)
-        sig = np.asarray(sigma, dtype=float)
-        self.limit = np.where(sig > 0, 2.0 * (factor * sig) ** 2, np.inf)
+        self.limit = np.array([noise_limit(s, factor) for s in np.asarray(sigma, dtype=float)])
         self.block = max(2, int(block))
         n = len(names)
         self.last = np.full(n, np.nan)

@@ -22,7 +22,7 @@ from ..engine.bank import Bank
 from ..io.config import BankConfig
 from ..errors import ConfigError, ScenarioError
 from ..fdi.health import (DropoutTracker, ExcitationMonitor, NoiseTracker, StuckTracker,
-                          dropout_samples, innovation_consistency, sanitize)
+                          channel_range, dropout_samples, innovation_consistency, sanitize)
 from ..io.plant import plant_record, plant_vector
 from ..io.recording import RecordingWriter, read_recording, to_model_rate
 from ..fdi.diagnosis import NONE, UNKNOWN
@@ -128,20 +128,20 @@ def channel_ranges(bank: Bank) -> tuple[np.ndarray, np.ndarray]:
     """The declared plausible range of every channel (inputs, then measurements), SI;
     ``-inf``/``inf`` where the model declares none (:func:`runtime.fdi.health.sanitize`)."""
     def make():
-        chans = bank.manifest["inputs"] + bank.manifest["measurements"]
-        rng = [c.get("range") or (None, None) for c in chans]
-        lo = np.array([-np.inf if r[0] is None else float(r[0]) for r in rng])
-        hi = np.array([np.inf if r[1] is None else float(r[1]) for r in rng])
+        rng = [channel_range(c) for c in bank.manifest["inputs"] + bank.manifest["measurements"]]
+        lo, hi = (np.array(b) for b in zip(*rng))
         lo.setflags(write=False)
         hi.setflags(write=False)
         return lo, hi
     return bank.cached("channel_ranges", make)
 
 
-def stuck_tracker(bank: Bank, period: float) -> StuckTracker:
-    """Channels frozen at one value longer than the dropout time (recorded samples)."""
+def stuck_tracker(bank: Bank) -> StuckTracker:
+    """Channels frozen at one value for the dropout time's samples at T, counted in recorded
+    samples (a recording slower than T needs as many of its own, a longer time: the exported
+    FDD counts the same, without knowing the recording's rate)."""
     return StuckTracker(bank.input_names + bank.measurement_names,
-                        dropout_samples(bank.config.residuals.dropout_s, period))
+                        dropout_samples(bank.config.residuals.dropout_s, bank.T))
 
 
 def channel_noise(bank: Bank) -> np.ndarray:
@@ -150,10 +150,11 @@ def channel_noise(bank: Bank) -> np.ndarray:
                      for c in bank.manifest["inputs"] + bank.manifest["measurements"]])
 
 
-def noise_tracker(bank: Bank, period: float) -> NoiseTracker:
-    """Channels far noisier than declared, over blocks of the dropout time (recorded samples)."""
+def noise_tracker(bank: Bank) -> NoiseTracker:
+    """Channels far noisier than declared, over blocks of the dropout time's samples at T
+    (recorded samples, as :func:`stuck_tracker`)."""
     return NoiseTracker(bank.input_names + bank.measurement_names, channel_noise(bank),
-                        dropout_samples(bank.config.residuals.dropout_s, period))
+                        dropout_samples(bank.config.residuals.dropout_s, bank.T))
 
 
 def live_mask(bank: Bank, estimates: np.ndarray, k: np.ndarray) -> np.ndarray:
@@ -221,8 +222,8 @@ def simulate(scenario: Scenario, bank: Bank, truth: Truth, recording_path: Path 
     est, nis, tru, ks, fl, inf = [], [], [], [], [], []
     fset = bank.flag_settings()
     drop = DropoutTracker(bank.input_names + bank.measurement_names, T)
-    stuck = stuck_tracker(bank, T)
-    noise = noise_tracker(bank, T)
+    stuck = stuck_tracker(bank)
+    noise = noise_tracker(bank)
     exc, excited = excitation_monitor(bank), []
     lo, hi = channel_ranges(bank)
     n_u = len(bank.input_names)
@@ -327,8 +328,8 @@ def replay(bank: Bank, t: np.ndarray, data: np.ndarray, ratio: int = 1) -> Study
     est, nis, ks, fl, inf = [], [], [], [], []
     fset = bank.flag_settings()
     drop = DropoutTracker(bank.input_names + bank.measurement_names, bank.T * ratio)
-    stuck = stuck_tracker(bank, bank.T * ratio)
-    noise = noise_tracker(bank, bank.T * ratio)
+    stuck = stuck_tracker(bank)
+    noise = noise_tracker(bank)
     exc, excited = excitation_monitor(bank), []
     lo, hi = channel_ranges(bank)
     data, rejected = sanitize(data, lo, hi)    # a bad value is a missing sample
@@ -396,16 +397,16 @@ def verdict(bank: Bank, data: StudyData, fault_start: float | None = None
     consistency (docs/failure-behaviour.md; the exported C's ``verdict`` is the same rule).
 
     In order: a sensor whose measurement dropped out longer than ``dropout_s`` is the
-    diagnosis (two or more: ``unknown``); else what the flags say holds at the end (faults in
-    sequence, :func:`flag_diagnosis`; with an estimator dead, on the live ones only); where
-    they say ``unknown``, sensors frozen at one value whose D-matrix rows together raise
-    exactly the flags are named; ``none`` with too little data or too little excitation after
-    the warm-up is ``unknown`` (no evidence is not "no fault"); a verdict reached while the
-    inputs no longer excite the plant is held (``excitation.held``).
+    diagnosis (two or more, or flags its row does not raise: ``unknown``); else what the
+    flags say holds at the end (faults in sequence, :func:`flag_diagnosis`; with an estimator
+    dead, on the live ones only, never ``none``); with channels far noisier than their
+    sensors, ``unknown`` unless the flags name only those sensors or their rows raise exactly
+    the flags; where the flags say ``unknown``, sensors frozen at one value whose D-matrix rows
+    together raise exactly the flags are named; ``none`` with too little data or too little
+    excitation after the warm-up is ``unknown`` (no evidence is not "no fault"); a verdict
+    reached while the inputs no longer excite the plant is held (``excitation.held``).
     """
     rc = bank.config.residuals
-    ev = data.evaluation
-    t0 = float(data.t[0]) if len(data.t) else 0.0
     drops = channel_report(bank, data)
     sensors = {m["name"]: m.get("sensor") or m["name"]
                for m in bank.manifest["inputs"] + bank.manifest["measurements"]}
@@ -484,7 +485,6 @@ def _noisy_verdict(bank: Bank, ev: Evaluation, drops: dict, sensors: dict, flagg
     None.  A noisy channel of a sensor without a D-matrix row (an input), or flags that the
     noisy sensors do not explain: ``unknown``; the flags naming only noisy sensors: they stand;
     the noisy sensors' rows raising exactly the flags: those sensors."""
-    from ..fdi.diagnosis import live_columns
     from ..fdi.sequence import JOIN, label
     dm = bank.dmatrix()
     noisy = [c for c, r in drops.items() if r.get("noisy")]
@@ -498,12 +498,19 @@ def _noisy_verdict(bank: Bank, ev: Evaluation, drops: dict, sensors: dict, flagg
     named = [] if flagged in (NONE, UNKNOWN) else flagged.split(JOIN)
     if named and set(named) <= set(names):
         return flagged, why + "; the flags name them"
-    rows = dm.matrix.astype(bool)
-    union = np.logical_or.reduce([rows[dm.faults.index(f)] for f in names])
-    live = live_columns(dm, ~ev.valid[-1])
-    if np.array_equal(union[live], np.asarray(ev.signature, dtype=bool)[live]):
-        return label(names), why + f", and their rows raise exactly the flags"
+    if _rows_raise_the_flags(dm, ev, names):
+        return label(names), why + ", and their rows raise exactly the flags"
     return UNKNOWN, why + ": the flags cannot be read as a fault"
+
+
+def _rows_raise_the_flags(dm, ev: Evaluation, faults: list[str]) -> bool:
+    """The D-matrix rows of ``faults`` together raise exactly the flags of the diagnosis
+    (``signature``: the last settled stretch's) on the estimators live at the end."""
+    from ..fdi.diagnosis import live_columns
+    rows = dm.matrix.astype(bool)
+    union = np.logical_or.reduce([rows[dm.faults.index(f)] for f in faults])
+    live = live_columns(dm, ~ev.valid[-1])
+    return bool(np.array_equal(union[live], np.asarray(ev.signature, dtype=bool)[live]))
 
 
 def _unexplained_by(bank: Bank, ev: Evaluation, sensor: str) -> str:
@@ -522,17 +529,11 @@ def _stuck_explains(bank: Bank, ev: Evaluation, drops: dict, sensors: dict):
     """(label, channels) of the sensors frozen at the end whose D-matrix rows together raise
     exactly the flags of the diagnosis (``signature``: those of the last settled stretch, on
     the live estimators); None when there are none."""
-    from ..fdi.diagnosis import live_columns
     from ..fdi.sequence import label
     dm = bank.dmatrix()
     frozen = [c for c, r in drops.items() if r.get("stuck")]
     names = [f for f in dm.faults if any(sensors[c] == f for c in frozen)]
-    if not names or not len(ev.valid):
-        return None
-    rows = dm.matrix.astype(bool)
-    union = np.logical_or.reduce([rows[dm.faults.index(f)] for f in names])
-    live = live_columns(dm, ~ev.valid[-1])
-    if not np.array_equal(union[live], np.asarray(ev.signature, dtype=bool)[live]):
+    if not names or not len(ev.valid) or not _rows_raise_the_flags(dm, ev, names):
         return None
     return label(names), [c for c in frozen if sensors[c] in names]
 
@@ -700,6 +701,7 @@ def result_dict(scenario: Scenario | None, bank: Bank, data: StudyData,
                               "live": bool(ev.valid[-1, ei]) if len(ev.valid) else True,
                               "ever_diverged": e in ev.invalid_estimators,
                               "recoveries": _recoveries(data, ei),
+                              "recovered_at_s": _recovered_at(data, ei),
                               "missing_samples": {m: int(data.missing[ei, j])
                                                   for j, m in enumerate(bank.measurement_names)}}
                           for ei, e in enumerate(bank.names)},
@@ -741,6 +743,13 @@ def _recoveries(data: StudyData, e: int) -> int:
     a finite row after NaN rows)."""
     ok = np.isfinite(data.estimates[:, e, 0]) if data.estimates.size else np.zeros(0, bool)
     return int(np.count_nonzero(ok[1:] & ~ok[:-1])) if len(ok) > 1 else 0
+
+
+def _recovered_at(data: StudyData, e: int) -> float | None:
+    """When estimator ``e`` last re-initialised itself (its first stored row after NaN rows)."""
+    ok = np.isfinite(data.estimates[:, e, 0]) if data.estimates.size else np.zeros(0, bool)
+    back = np.flatnonzero(ok[1:] & ~ok[:-1]) + 1 if len(ok) > 1 else np.zeros(0, int)
+    return float(data.t[back[-1]]) if back.size else None
 
 
 def _status_text(status: int, manifest: dict) -> str | None:

@@ -169,11 +169,11 @@ def test_recover_s_zero_leaves_it_dead(bank, data):
     assert run.state[E2, off.layout["clean_run"]] == 0.0     # nothing counted
 
 
-@pytest.mark.parametrize("channel, resets", [("x", True), ("u", True), ("pm", False)])
-def test_a_missing_sample_restarts_the_clean_count(bank, data, recovered, channel, resets):
-    """A NaN in an input or in E2's own measurement x, 1500 samples into the dead time, restarts
-    the count (recovery 2000 samples after the missing one); a NaN in pm, which E2
-    does not use, does not."""
+@pytest.mark.parametrize("channel, delays", [("x", True), ("u", True), ("pm", False)])
+def test_a_missing_sample_is_not_counted(bank, data, recovered, channel, delays):
+    """A NaN in an input or in E2's own measurement x, 1500 samples into the dead time, is not a
+    clean sample: the recovery comes one sample later; a NaN in pm, which E2 does not use,
+    changes nothing."""
     u, _, y = data
     kd = _diverged_at(bank, recovered)[E2]
     u, y = u.copy(), y.copy()
@@ -185,19 +185,25 @@ def test_a_missing_sample_restarts_the_clean_count(bank, data, recovered, channe
     run = bank.run(u, y)
     assert _diverged_at(bank, run)[E2] == kd
     assert run.recoveries[E2] == 1
-    assert run.recovered_k[E2] == (miss + 2000 if resets else kd + 2000)
+    assert run.recovered_k[E2] == (kd + 2001 if delays else kd + 2000)
 
 
-def test_missing_samples_keep_it_dead(bank, data, recovered):
-    """A NaN every 1000 samples (fewer clean ones in a row than recover_n) while dead: no
-    recovery, however long."""
+def test_missing_samples_delay_or_prevent_the_recovery(bank, data, recovered):
+    """x present at every other sample while dead (as between the samples of a recording at
+    2 T): the recovery comes after 2000 present samples, 4000 samples on; x missing for good:
+    no recovery, however long."""
     u, _, y = data
     kd = _diverged_at(bank, recovered)[E2]
-    y = y.copy()
-    y[kd + 1000::1000, 0] = np.nan
-    run = bank.run(u, y)
+    y2 = y.copy()
+    y2[kd + 1::2, 0] = np.nan
+    run = bank.run(u, y2)
+    assert run.recoveries[E2] == 1
+    assert run.recovered_k[E2] == kd + 2 * 2000
+    y3 = y.copy()
+    y3[kd + 1:, 0] = np.nan
+    run = bank.run(u, y3)
     assert run.status[E2] != 0 and run.recoveries[E2] == 0 and run.recovered_k[E2] == -1
-    assert 0 < run.state[E2, bank.layout["clean_run"]] < 2000
+    assert run.state[E2, bank.layout["clean_run"]] == 0.0
 
 
 def test_repeated_divergence_counts_recoveries(bank, data, recovered):

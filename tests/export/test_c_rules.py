@@ -1,11 +1,13 @@
-"""The exported C FDD's own rules (spec 22), independent of the runtime's replay: the state size,
+"""The exported C FDD's own rules (docs/failure-behaviour.md), independent of the runtime's
+replay: the state size,
 the sanitizer fuzz (``tools/<m>_fuzz.c``: hostile samples, then recovery without init, then a
 clean run), saturating counters under UBSan, the isolation and sequence monitors against a
 Python reference on random flag histories, and the replay tool's reading of recordings.
 
-The reference of R4/R5 here is :func:`runtime.fdi.sequence.sequence` itself, with its
-``candidate`` replaced by the spec's (dead estimators, the ambiguity rule): the commit,
-establishment, clearing and diagnoses list are the runtime's code.
+The reference of the isolation with dead estimators and of the faults in sequence is the
+runtime's own :func:`runtime.fdi.sequence.sequence` and :func:`runtime.fdi.diagnosis.isolate`
+(an independent implementation of the same rules), and the isolation once more as written
+out here (``spec_isolate``).
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ from runtime.engine.truth import Truth
 from runtime.export import export_package
 from runtime.export.conformance import runtime_outputs
 from runtime.export.package import ambiguous_sets, diagnosis_names
-from runtime.fdi.diagnosis import NONE, UNKNOWN, dmatrix_from_manifest, isolate
+from runtime.fdi.diagnosis import UNKNOWN, dmatrix_from_manifest, isolate
 from runtime.io.scenario import parse_scenario
 from runtime.studies.study import simulate
 
@@ -34,7 +36,7 @@ HERE = Path(__file__).resolve().parent
 STRICT = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic"]
 SANITIZE = ["-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-g", "-O1"]
 MODELS = {"eha": "double", "eha_f32": "float"}
-STATE_LIMIT = 16 * 1024     # spec 22: the eha double state in at most 16 kB
+STATE_LIMIT = 16 * 1024     # the eha double state in at most 16 kB
 
 
 def _run(cmd, cwd=None, ok=True, timeout=600, stdin=None):
@@ -122,7 +124,7 @@ def test_fuzz_recovers_without_init(pkgs, clean_csv, needs_cc):
     layout = json.loads((pkgs["eha"] / "manifest.json").read_text())["state_layout"]
     if "recover_n" not in layout:
         pytest.skip("the generated bank has no recovery yet (manifest state_layout lacks "
-                    "recover_n: spec 22 R6, branch h1); the exported FDD fills it when present")
+                    "recover_n); the exported FDD fills it when present")
     proc = _run(["make", "-s", f"CC={needs_cc}", "fuzz", f"FUZZ_RECORDING={clean_csv}"],
                 cwd=pkgs["eha"])
     res = json.loads(proc.stdout.strip().splitlines()[-1])
@@ -164,6 +166,28 @@ def test_counters_saturate_under_ubsan(prefix, pkgs, needs_cc, tmp_path):
                     header.index(f"}} {prefix}_fdd_state;")]
     code = re.sub(r"/\*.*?\*/", "", struct, flags=re.S)
     assert not re.search(r"(?<!long )\blong (?!long)", code)   # no plain long (32-bit) counter
+
+
+@pytest.mark.codegen
+@pytest.mark.parametrize("prefix", sorted(MODELS))
+def test_the_bank_counter_wraps_before_a_float_stops_counting(prefix, pkgs, needs_cc, tmp_path):
+    """Hours at 100 kHz: the bank's carried sample counter (a float in the float build, exact
+    to 2^24 = 168 s) is kept in [K, 2K) by the FDD, so the positive-definiteness schedule, the
+    warm-up after a recovery and the flags go on as before."""
+    pkg = pkgs[prefix]
+    info = json.loads((pkg / "export.json").read_text())
+    lay = json.loads((pkg / "manifest.json").read_text())["state_layout"]
+    K = info["bank_counter_wrap"]
+    assert K % json.loads((pkg / "manifest.json").read_text())[
+        "positive_definite_test_every_samples"] == 0 and 2 * K < 2 ** 24
+    pu = prefix.upper()
+    exe = _driver(needs_cc, pkg, prefix, "wrap.c", tmp_path / "wrap",
+                  ["-fsanitize=undefined", "-fno-sanitize-recover=all", f"-DOFF_K_={lay['k']}",
+                   f"-DK_WRAP_={K}", f"-DSTATE_LEN_={lay['length']}",
+                   f"-DFDD_NEST_={pu}_FDD_NEST"])
+    out = _run([exe]).stdout
+    assert out.startswith("ok k "), out
+    assert K <= float(out.split()[2]) < K + 20
 
 
 # -- R4/R5 against the Python reference ----------------------------------------------------------
@@ -218,7 +242,7 @@ def test_sequence_matches_the_python_reference(seed, pkgs, needs_cc, tmp_path):
     n_settle = info["settle_samples"]
     dm = dmatrix_from_manifest(manifest)
     names = diagnosis_names(manifest)
-    n_c, n_e = dm.matrix.shape[1], len(dm.estimators)
+    n_e = len(dm.estimators)
     rng = np.random.default_rng(seed)
     segs = _history(dm, rng, n_settle, 120)
     exe = _driver(needs_cc, pkg, "eha", "sequence.c", tmp_path / "seq")
@@ -230,7 +254,7 @@ def test_sequence_matches_the_python_reference(seed, pkgs, needs_cc, tmp_path):
                            for n, d, s in segs]).astype(bool)
     t = np.arange(len(flags), dtype=float)
     ref = seqmod.sequence(dm, t, flags, n_settle, dead=dead)
-    for _, d, s in segs:          # the runtime's R4 is the spec's, written out here once more
+    for _, d, s in segs:          # the runtime's isolation is the one written out here
         vec = np.array([(d >> e) & 1 for e in range(n_e)], dtype=bool)
         assert isolate(dm, s, vec if d else None) == spec_isolate(dm, s, d)
     cands = [int(ln.split()[1]) for ln in out if ln.startswith("cand ")]
@@ -249,7 +273,7 @@ def test_sequence_matches_the_python_reference(seed, pkgs, needs_cc, tmp_path):
 
 
 def test_ambiguity_table_of_the_eha_matrix():
-    """{flex_seal, bulk_modulus} and {lvdt, pressure} both give FS 111 / BM 111 (spec R5)."""
+    """{flex_seal, bulk_modulus} and {lvdt, pressure} both give FS 111 / BM 111."""
     from runtime.contract.loader import load_manifest
     dm = dmatrix_from_manifest(load_manifest("eha", verify=False))
     amb = ambiguous_sets(dm.matrix)

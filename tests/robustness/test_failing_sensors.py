@@ -124,6 +124,13 @@ def test_garbage_on_the_channels_reads_unknown(rec, tmp_path, edit):
     p = edited(rec["fault-free"], tmp_path / "r.csv", noise if edit == "noise" else swap)
     r = diagnose(p, tmp_path / "o")
     assert r["diagnosis"] == "unknown", r["diagnosis_reason"]
+    if edit == "noise":            # every channel, the input's included, far above its sensor
+        assert all(c["noisy"] for c in r["sensor_channels"].values())
+        assert "read far noisier than their sensors" in r["diagnosis_reason"]
+    else:                          # the LVDT channel holds pascals: out of range, a dropout ...
+        assert r["sensor_channels"]["x"]["dropout"]
+        assert r["sensor_channels"]["x"]["rejected_samples"] > 40000
+        assert "which a lost lvdt does not raise" in r["diagnosis_reason"]   # ... contradicted
 
 
 def test_lost_excitation_holds_a_settled_fault(rec, tmp_path):

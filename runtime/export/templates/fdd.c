@@ -44,6 +44,10 @@
 #define FDD_OFF_REJOIN_WARMUP_N @OFF_REJOIN_WARMUP_N@
 #define FDD_OFF_WARM_UNTIL @OFF_WARM_UNTIL@
 #define FDD_OFF_RECOVERIES @OFF_RECOVERIES@
+/* the bank's own sample counter (and the sample indices it keeps) is kept in [K_WRAP,
+ * 2 K_WRAP): exact in a float and past the warm-up, and a multiple of the positive-definiteness
+ * schedule, so hours of steps change nothing (the FDD's own k is a 64-bit count) */
+#define FDD_K_WRAP (@K_WRAP@)
 #define FDD_OFF_INFORMED @OFF_INFORMED@
 #define FDD_OFF_INFORMED_FRAC2 @OFF_INFORMED_FRAC2@
 #define FDD_RECOVER_N @RECOVER_N@
@@ -360,7 +364,12 @@ static int no_evidence(const @P@_fdd_state *s) {
 }
 
 static void verdict(const @P@_fdd_state *s, verdict_t *out) {
-  const fdd_set *F = flag_set(s);
+  fdd_set f_dead = *flag_set(s);
+  const fdd_set *F = &f_dead;
+  /* a dead estimator at the end is no "no fault": the flags say unknown (before the sensor
+   * health below reads them, as the runtime's sequence diagnosis does) */
+  if (s->live != (unsigned)FDD_ACTIVE && f_dead.code == FDD_DIAG_NONE)
+    set_code(&f_dead, FDD_DIAG_UNKNOWN);
   out->v = *F;
   out->reason = @PU@_FDD_REASON_FLAGS;
   if (s->n_dropped == 1) {
@@ -438,8 +447,7 @@ static void verdict(const @P@_fdd_state *s, verdict_t *out) {
       return;
     }
   }
-  if (s->live != (unsigned)FDD_ACTIVE) {        /* a dead estimator is no "no fault" */
-    if (F->code == FDD_DIAG_NONE) set_code(&out->v, FDD_DIAG_UNKNOWN);
+  if (s->live != (unsigned)FDD_ACTIVE) {        /* the flags, of the live estimators only */
     out->reason = @PU@_FDD_REASON_DEAD;
     return;
   }
@@ -586,9 +594,11 @@ static unsigned step(@P@_fdd_state *s, const @REAL@ *u, const @REAL@ *y, @P@_fdd
       s->drop_run[c] = 0;
       /* R7: noise, the squared difference from the previous sample when it was present */
       if (s->nz_last[c] == s->nz_last[c]) {
-        const @REAL@ d = x - s->nz_last[c];
-        s->nz_sum[c] += d * d;
-        s->nz_count[c] += 1;
+        const @REAL@ d = x - s->nz_last[c], d2 = d * d;
+        if (isfinite(d2)) {               /* an overflowing square is not counted (runtime) */
+          s->nz_sum[c] += d2;
+          s->nz_count[c] += 1;
+        }
       }
       /* R7: a run of exactly equal values (capped at STUCK_N) */
       if (s->stuck_run[c] > 0 && x == s->stuck_value[c]) {
@@ -631,13 +641,24 @@ static unsigned step(@P@_fdd_state *s, const @REAL@ *u, const @REAL@ *y, @P@_fdd
   @P@_bank_run_flags(1, us, ys, CONST_P, CONST_Q, CONST_R, CONST_LO, CONST_HI, FDD_ACTIVE,
                      s->bank, 0, 0, 0, 0, 0, FL_REF, FL_THR, FDD_N_ON, FDD_N_OFF,
                      (@REAL@)FDD_WARMUP_N, 0);
+  if (s->bank[OFF_K] >= (@REAL@)(2 * FDD_K_WRAP)) {
+    for (e = 0; e < FDD_NEST; ++e) {
+      @REAL@ *st = s->bank + e * FDD_LEN;
+      st[OFF_K] -= (@REAL@)FDD_K_WRAP;
+      st[OFF_DIVERGED_K] -= (@REAL@)FDD_K_WRAP;
+#if FDD_OFF_WARM_UNTIL >= 0
+      st[FDD_OFF_WARM_UNTIL] -= (@REAL@)FDD_K_WRAP;
+      st[OFF_RECOVERED_K] -= (@REAL@)FDD_K_WRAP;
+#endif
+    }
+  }
   /* R3: dead estimators read 0; unexcited samples hold the previous gated flags */
   for (e = 0; e < FDD_NEST; ++e) {
     const @REAL@ *st = s->bank + e * FDD_LEN;
     int is_dead = st[FDD_OFF_STATUS] != @ZERO@;
     if (is_dead) s->diverged |= 1u << e;
 #if FDD_OFF_WARM_UNTIL >= 0
-    if (k < (long long)st[FDD_OFF_WARM_UNTIL]) is_dead = 1;   /* rejoining: its warm-up */
+    if (st[OFF_K] - @ONE@ < st[FDD_OFF_WARM_UNTIL]) is_dead = 1;   /* rejoining: its warm-up */
 #endif
 #if FDD_OFF_RECOVERIES >= 0
     if (st[FDD_OFF_RECOVERIES] > @ZERO@) status |= @PU@_FDD_RECOVERED;

@@ -34,7 +34,8 @@
  *     (the bank's loop).  An estimator is DEAD while it is diverged or rejoining after a
  *     recovery (its warm-up); its flags read 0 and are unknown to isolation.  While the plant is
  *     not excited the flags HOLD their previous values (lost excitation neither raises nor
- *     clears a flag).
+ *     clears a flag), except a flag whose estimate the filter still knows (its std below
+ *     @INFORMED_FRACTION@ of the threshold, from its covariance, in the bank's loop).
  *  R4 isolation.  The paper's logic on the flags; with dead estimators a fault is a candidate
  *     when its D-matrix row equals the flags of the live estimators and touches every dead one;
  *     exactly one candidate is the diagnosis, else unknown (never none).  The candidate is
@@ -45,22 +46,28 @@
  *     another combination of as many faults or fewer also explains is unknown; unknown never
  *     clears an established fault.  Every established fault is listed
  *     (@P@_fdd_diagnosis_entry) with its start, settling and clearing samples.
- *  R6 recovery.  A diverged estimator that meets clean samples again is re-initialised by the
- *     bank's loop (when the generated bank supports it) and rejoins after a warm-up.
+ *  R6 recovery.  A diverged estimator that meets @RECOVER_N@ clean samples (its inputs and
+ *     measurements present) is re-initialised by the bank's loop -- its physical states from a
+ *     live estimator with no flag up, its parameters at the nominal -- and rejoins after a
+ *     warm-up of @WARMUP_N@ samples (@P@_fdd_recoveries, status @PU@_FDD_RECOVERED).
  *  R7 stuck.  A channel repeating exactly the same finite value for @PU@_FDD_STUCK_N samples
  *     is stuck while it goes on (@P@_fdd_stuck).  Noisy: in blocks of STUCK_N samples, the
  *     mean square of the differences between consecutive present samples above
  *     2 (@NOISE_FACTOR@ sigma)^2, sigma the sensor's declared noise (@P@_fdd_noisy).
  *  R8 the verdict (out->diagnosis, what the run says if it ended here), in order: one sensor
- *     with a dropout -> that sensor, two or more -> unknown; else the sequence diagnosis; an
- *     unknown explained exactly by the stuck sensors (their rows = the live flags) -> those
- *     sensors; none with too little data (fewer than @NEED_N@ samples) or too little
+ *     with a dropout -> that sensor (unknown when flags its row does not raise are up too), two
+ *     or more -> unknown; else the sequence diagnosis (none with a dead estimator: unknown);
+ *     with noisy channels: an input's, or flags their rows do not explain -> unknown, flags
+ *     naming only them stand, their rows = the flags -> those sensors; an unknown explained
+ *     exactly by the stuck sensors (their rows = the live flags) -> those sensors; none with
+ *     too little data (fewer than @NEED_N@ samples) or too little
  *     excitation (fewer than @NEED_EXCITED@ excited samples after the warm-up) -> unknown
  *     (status @PU@_FDD_NO_EVIDENCE); the verdict of an unexcited sample is marked held.
  *
  * Divergence: a non-finite estimate or covariance, or a covariance diagonal that is not positive,
  * is caught at the sample it happens; the full positive-definiteness test (Cholesky) of each
- * estimator's covariance runs every @PD_EVERY@ samples (one estimator every @PD_STRIDE@, in turn).
+ * estimator's covariance runs every @PD_EVERY@ samples (one estimator every @PD_STRIDE@, in turn),
+ * in the bank's loop as in the ehafdd runtime.
  *
  * Example:
  *   static @P@_fdd_state s;
