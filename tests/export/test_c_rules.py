@@ -310,6 +310,28 @@ def test_replay_reads_headers_as_the_runtime(pkgs, clean_csv, tmp_path):
 
 
 @pytest.mark.codegen
+def test_slower_recordings_read_sensor_health_alike(pkgs, tmp_path):
+    """At 2 T, LVDT and pressure both lost (reading 0) and a diverged estimator recovering:
+    the runtime and the replay tool count stuck runs, noise blocks and recovery the same way
+    (in recorded samples), so they name the same sensors."""
+    bank = Bank("eha")
+    sc = parse_scenario({"name": "lp", "duration_s": 0.5, "seed": 5, "model": "eha", "fault": [
+        {"target": "lvdt", "mode": "zero", "start_s": 0.15},
+        {"target": "pressure", "mode": "zero", "start_s": 0.15}]}, "lp")
+    full = tmp_path / "lp.csv"
+    simulate(sc, bank, Truth(bank.manifest["truth"]), full)
+    lines = full.read_text().splitlines()
+    slow = tmp_path / "lp2.csv"
+    slow.write_text("\n".join([lines[0]] + lines[1::2]) + "\n")
+    got = json.loads(_replay(pkgs["eha"], slow).stdout)
+    res = runtime_outputs(bank, slow)
+    assert got["diagnosis"] == res["diagnosis"] == "lvdt+pressure"
+    assert {c: v["stuck"] for c, v in got["sensor_channels"].items()} == \
+        {c: v["stuck"] for c, v in res["sensor_channels"].items()} == \
+        {"i_c": False, "x": True, "pm": True}
+
+
+@pytest.mark.codegen
 def test_replay_honours_the_time_column(pkgs, clean_csv, tmp_path):
     """A recording at 2 T is resampled as the runtime does (the same flags, verdict and
     estimates as the runtime's replay of it); one at 1.5 T is refused, exit 2, one line."""
