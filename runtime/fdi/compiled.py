@@ -35,6 +35,8 @@ def _library() -> ctypes.CDLL:
                                      _L, _D, _D, _L, _L, _P, _P, _P, _P, _P, _P, _P]
     lib.ehafdd_gate_flags.restype = None
     lib.ehafdd_gate_flags.argtypes = [_L, _I, _I, _L, _P, _P, _P, _P, _P, _P, _P, _P]
+    lib.ehafdd_noise_blocks.restype = None
+    lib.ehafdd_noise_blocks.argtypes = [_L, _I, _P, _L, _P, _P, _P]
     lib.ehafdd_excitation_blocks.restype = None
     lib.ehafdd_excitation_blocks.argtypes = [_L, _I, _P, _L, _L, _I, _L, _P, _P, _L, _P, _P, _L,
                                              _P]
@@ -172,6 +174,20 @@ def gate_flags(flags: np.ndarray, est_of=None, valid: np.ndarray | None = None,
 def changes(code: np.ndarray) -> np.ndarray:
     """Rows ``k >= 1`` whose code differs from row ``k - 1``'s."""
     return np.flatnonzero(code[1:] != code[:-1]) + 1
+
+
+def noise_blocks(y: np.ndarray, block: int, limit, state: np.ndarray, pos: int) -> int:
+    """One chunk of the noise monitor (``native/detectors.c``,
+    :class:`runtime.fdi.health.NoiseTracker`): ``state`` (n_c, 5) -- last value, sum, count,
+    noisy, level per channel -- updated in place; returns the samples of the current block."""
+    y = np.ascontiguousarray(y, dtype=np.float64)
+    lim = np.ascontiguousarray(limit, dtype=np.float64)
+    if state.dtype != np.float64 or not state.flags.c_contiguous:
+        raise ValueError("internal: the noise state must be C-contiguous float64")
+    p = ctypes.c_long(int(pos))
+    _library().ehafdd_noise_blocks(y.shape[0], y.shape[1], c_ptr(y), int(block), c_ptr(lim),
+                                   c_ptr(state), ctypes.byref(p))
+    return int(p.value)
 
 
 EXC_HEAD = 10   # per-input state of the excitation monitor before its ring of blocks

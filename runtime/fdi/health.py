@@ -327,48 +327,57 @@ class NoiseTracker:
         self.names = list(names)
         self.limit = np.array([noise_limit(s, factor) for s in np.asarray(sigma, dtype=float)])
         self.block = max(2, int(block))
-        n = len(names)
-        self.last = np.full(n, np.nan)
-        self.sum = np.zeros(n)
-        self.count = np.zeros(n, dtype=np.int64)
-        self.noisy = np.zeros(n, dtype=bool)
-        self.level = np.full(n, np.nan)        # rms difference / sqrt(2) of the last block
-        self.k = 0
+        # per channel: last value, sum and count of this block, noisy, level of the last one
+        self.state = np.zeros((len(names), 5))
+        self.state[:, 0] = np.nan
+        self.state[:, 4] = np.nan
+        self.pos = 0                           # samples of the current block so far
 
-    def update(self, *blocks: np.ndarray) -> None:
-        """A chunk: ``y`` (n, n_channels), or several (n, n_j) blocks (the channels in order)."""
-        y = np.column_stack(blocks) if len(blocks) > 1 else np.asarray(blocks[0], dtype=float)
+    @property
+    def noisy(self) -> np.ndarray:
+        return self.state[:, 3] != 0.0
+
+    @property
+    def level(self) -> np.ndarray:
+        """Noise estimate of the last complete block (rms difference / sqrt(2)), SI."""
+        return self.state[:, 4]
+
+    def update(self, y: np.ndarray, compiled: bool = True) -> None:
+        """A chunk ``y`` (n, n_channels).  ``compiled``: in C
+        (:func:`runtime.fdi.compiled.noise_blocks`); False: the same arithmetic with numpy,
+        block by block (the reference)."""
+        y = np.asarray(y, dtype=float)
+        if compiled:
+            from .compiled import noise_blocks
+            self.pos = noise_blocks(y, self.block, self.limit, self.state, self.pos)
+            return
         n = y.shape[0]
         if n == 0:
             return
-        prev = np.vstack([self.last[None, :], y[:-1]])
-        d2 = (y - prev) ** 2                               # NaN where either is missing
+        st = self.state
+        prev = np.vstack([st[None, :, 0], y[:-1]])
+        with np.errstate(invalid="ignore", over="ignore"):
+            d2 = (y - prev) ** 2                           # NaN where either is missing
         ok = np.isfinite(d2)
         d2 = np.where(ok, d2, 0.0)
-        k = self.k + np.arange(n)
-        ends = np.flatnonzero(k % self.block == self.block - 1)   # the blocks completed here
         a = 0
-        for e in ends:
+        for e in range(self.block - 1 - self.pos, n, self.block):   # the blocks ending here
             self._add(d2[a:e + 1], ok[a:e + 1])
-            self._close()
+            enough = st[:, 2] >= self.block // 2
+            with np.errstate(invalid="ignore", divide="ignore"):
+                ms = np.where(st[:, 2] > 0, st[:, 1] / np.maximum(st[:, 2], 1), 0.0)
+            st[:, 3] = enough & (ms > self.limit)
+            st[:, 4] = np.where(enough, np.sqrt(ms / 2.0), np.nan)
+            st[:, 1:3] = 0.0
             a = e + 1
         self._add(d2[a:], ok[a:])
-        self.last = y[-1].copy()
-        self.k += n
+        self.pos = (self.pos + n) % self.block
+        st[:, 0] = y[-1]
 
     def _add(self, d2, ok) -> None:
         if len(d2):          # summed in sample order from the carried sum, as the C does
-            self.sum = np.cumsum(np.vstack([self.sum[None, :], d2]), axis=0)[-1]
-            self.count += ok.sum(axis=0)
-
-    def _close(self) -> None:
-        enough = self.count >= self.block // 2
-        with np.errstate(invalid="ignore", divide="ignore"):
-            ms = np.where(self.count > 0, self.sum / np.maximum(self.count, 1), np.nan)
-        self.noisy = enough & (ms > self.limit)
-        self.level = np.where(enough, np.sqrt(ms / 2.0), np.nan)
-        self.sum[:] = 0.0
-        self.count[:] = 0
+            self.state[:, 1] = np.cumsum(np.vstack([self.state[None, :, 1], d2]), axis=0)[-1]
+            self.state[:, 2] += ok.sum(axis=0)
 
     def report(self, sigma) -> dict:
         """Per channel: ``noisy`` (the last complete block) and ``noise_level`` (its noise

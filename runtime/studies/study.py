@@ -256,8 +256,9 @@ def simulate(scenario: Scenario, bank: Bank, truth: Truth, recording_path: Path 
         rejected[:n_u] += bad_u
         rejected[n_u:] += bad_y
         drop.update(u, y)
-        stuck.update(u, y)
-        noise.update(u, y)
+        both = np.column_stack([u, y])
+        stuck.update(both)
+        noise.update(both)
         excited.append(exc.update(u, np.arange(a + (-a) % d, a + m, d)))
         return u, y, tr
 

@@ -19,7 +19,7 @@ from runtime.engine.bank import Bank
 from runtime.engine.truth import Truth
 from runtime.fdi.compiled import changes, detector_statistics, gate_flags
 from runtime.fdi.detectors import evaluate_run
-from runtime.fdi.health import ExcitationMonitor
+from runtime.fdi.health import ExcitationMonitor, NoiseTracker
 from runtime.fdi.residuals import gate_reference
 from runtime.io.config import load_config
 from runtime.io.detector_config import parse_detectors
@@ -270,3 +270,26 @@ def test_excitation_monitor_compiled_equals_numpy(setup):
         assert a.state.size < 200            # constant memory: not the 20,000-sample window
     assert isinstance(ExcitationMonitor([1.0], 10).update(np.zeros((5, 1)), np.arange(5)),
                       np.ndarray)
+
+
+def test_noise_monitor_compiled_equals_numpy_and_reads_white_noise():
+    """Chunk by chunk (333, one sample, all), with NaN stretches, an infinite sample and a pair
+    whose squared difference overflows: the C and the numpy monitor keep the same state bit for
+    bit; white noise of std 20 on a channel declared at 1 reads noisy with level ~20, std 1
+    does not, a channel without a declared noise never does."""
+    rng = np.random.default_rng(0)
+    y = np.column_stack([rng.normal(0, 1, 5000), rng.normal(0, 20, 5000),
+                         rng.normal(0, 20, 5000)])
+    y[100:130, 0] = np.nan
+    y[2000, 2] = np.inf
+    y[3000, 1], y[3001, 1] = 1e200, -1e200
+    for chunk in (333, 1, 5000):
+        a = NoiseTracker(["a", "b", "c"], [1.0, 1.0, 0.0], 1000)
+        b = NoiseTracker(["a", "b", "c"], [1.0, 1.0, 0.0], 1000)
+        for i in range(0, 5000, chunk):
+            a.update(y[i:i + chunk])
+            b.update(y[i:i + chunk], compiled=False)
+        np.testing.assert_array_equal(a.state, b.state)
+        assert a.pos == b.pos == 0
+        assert list(a.noisy) == [False, True, False]
+        assert 19 < a.level[1] < 21 and 0.9 < a.level[0] < 1.1

@@ -380,3 +380,38 @@ void ehafdd_excitation_blocks(long n, int n_u, const double *u, long k0, long L,
     while (ip < n_pos && pos[ip] == k) ok[ip++] = (unsigned char)all;
   }
 }
+
+/* The noise monitor (runtime.fdi.health.NoiseTracker, the exported FDD's the same): per
+ * channel the squared difference of consecutive present samples summed in order over blocks of
+ * `block` samples; at a block's end the channel is noisy when at least half its differences
+ * were present and their mean is above limit[c], its level sqrt(mean / 2).
+ *   y (n, n_c) the chunk; state (n_c, 5): last value, sum, count, noisy, level; *pos the
+ *   samples of the current block so far (carried). */
+void ehafdd_noise_blocks(long n, int n_c, const double *y, long block, const double *limit,
+                         double *state, long *pos) {
+  long k;
+  int c;
+  for (k = 0; k < n; ++k) {
+    for (c = 0; c < n_c; ++c) {
+      double *st = state + 5 * c;
+      const double x = y[k * n_c + c];
+      if (x == x && st[0] == st[0]) {
+        const double d = x - st[0], d2 = d * d;
+        if (isfinite(d2)) { st[1] += d2; st[2] += 1.0; }
+      }
+      st[0] = x;
+    }
+    if (++*pos == block) {
+      for (c = 0; c < n_c; ++c) {
+        double *st = state + 5 * c;
+        const int enough = st[2] >= (double)(block / 2);
+        const double ms = st[2] > 0.0 ? st[1] / st[2] : 0.0;
+        st[3] = enough && ms > limit[c] ? 1.0 : 0.0;
+        st[4] = enough ? sqrt(ms / 2.0) : NAN;
+        st[1] = 0.0;
+        st[2] = 0.0;
+      }
+      *pos = 0;
+    }
+  }
+}
