@@ -271,7 +271,7 @@ def _input_states(md: _Model, U: np.ndarray, h: float, p: np.ndarray) -> np.ndar
     """Input states on the grid (n_w, G + 1) from zero, RK4 with the inputs held per block.
 
     Valid because input dynamics depend on inputs, input states and constants only."""
-    n_s, n_w = len(md.names), len(md.names) - md.n_phys
+    n_w = len(md.names) - md.n_phys
     w = ca.SX.sym("w", n_w)
     u = ca.SX.sym("u", U.shape[0])
     f = lambda a: md.ode(ca.vertcat(ca.DM.zeros(md.n_phys), a), u, p)[md.n_phys:]  # noqa: E731
@@ -443,7 +443,7 @@ def _fit(md: _Model, data: list[_Prepared], Phi: dict, q0, lo, hi, opt: Options)
     phi, evals = merit(Zs, q)
     _require_finite("cost at the start of the fit", phi)
     it, status = 0, "max_iter"
-    for it in range(1, opt.max_iter + 1):
+    for it in range(1, opt.max_iter + 1):  # noqa: B007 (the count is returned)
         rows, rhs, cvecs = [], [], []
         nd = R * n_s + len(free)
         for i, (d, (ev, r, dfx)) in enumerate(zip(data, evals)):
@@ -484,7 +484,7 @@ def _fit(md: _Model, data: list[_Prepared], Phi: dict, q0, lo, hi, opt: Options)
 
         def trial(step, alpha):
             newZ = []
-            for i, (d, (ev, r, dfx)) in enumerate(zip(data, evals)):
+            for i, (d, (ev, _r, dfx)) in enumerate(zip(data, evals)):
                 Ez, Eq = ev[2], ev[3]
                 dz = np.empty((n_s, d.N + 1))
                 dz[:, 0] = step[i * n_s:(i + 1) * n_s]
@@ -531,7 +531,7 @@ def _fit(md: _Model, data: list[_Prepared], Phi: dict, q0, lo, hi, opt: Options)
             status = "converged"
             break
     Ys = []
-    for d, (ev, r, dfx) in zip(data, evals):
+    for d, (ev, _r, _dfx) in zip(data, evals):
         M = d.U.shape[1] // d.N
         Ys.append(ev[1].reshape(d.N, M, d.Y.shape[0]).reshape(d.N * M, d.Y.shape[0]).T)
     return _Solution(q, Zs, Ys, it, status, time.perf_counter() - t0)
@@ -660,7 +660,7 @@ def _select(md: _Model, sens, candidates: list[int], opt: Options):
     while free:
         nrec = len(sens)
         blocks = []
-        for i, (r, Jw) in enumerate(sens):
+        for i, (_r, Jw) in enumerate(sens):
             Ji = Jw.reshape(-1, Jw.shape[2])
             B = np.zeros((Ji.shape[0], nrec * n_s + len(free)))
             B[:, i * n_s:(i + 1) * n_s] = Ji[:, :n_s]

@@ -292,7 +292,7 @@ def robustness(spec: ModelSpec, traj: idf.Trajectory, tuning: idf.FilterTuning, 
         checked[c] = nonlinear_tolerance(spec, traj, tuning, k0, n, c,
                                          per_constant[c]["first_order"])
         per_constant[c]["nonlinear"] = checked[c]
-    for c, v in per_constant.items():
+    for v in per_constant.values():
         v["tolerance"] = v["nonlinear"]["tolerance"] if "nonlinear" in v else v["first_order"]
     order = sorted(per_constant, key=lambda c: per_constant[c]["tolerance"])
     weakest_c = order[0] if order else None

@@ -63,7 +63,7 @@ def study_figures(name: str, bank, data, out: Path) -> list[Path]:
     ax = axes[n_p + 1]
     from ..fdi.diagnosis import dmatrix_from_manifest
     cols = dmatrix_from_manifest(bank.manifest).columns
-    for j, c in enumerate(cols):
+    for j in range(len(cols)):
         ax.axhline(j + 0.4, color="0.85", lw=0.6, zorder=0)
         ax.fill_between(t, j, j + 0.8 * ev.flags[:, j], step="post", color="tab:red", lw=0)
     ax.set_ylim(-0.2, len(cols))

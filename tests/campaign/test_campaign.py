@@ -5,7 +5,6 @@ cluster; a killed campaign resumes without losing or repeating a run; the record
 
 from __future__ import annotations
 
-import io
 import json
 import os
 import signal

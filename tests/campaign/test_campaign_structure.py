@@ -152,7 +152,7 @@ def check_summary(s, camp, recs, bank, bank_data, src, det):
         dets = data.pop("detectors")
         cfg = parse_config(data, bank.manifest, "bank-designed.toml")
         parse_detectors(dets, bank.manifest, cfg.residuals, "bank-designed.toml")
-        for t, d in s["design"].items():
+        for d in s["design"].values():
             assert all(c["threshold"] is not None and c["threshold"] > 0
                        for c in d["columns"].values())
 

@@ -241,7 +241,7 @@ def test_cli_diagnose_agrees(packages, recordings, cli, tmp_path):
 
 @pytest.mark.codegen
 def test_make_check_passes_and_can_fail(conformance_packages, needs_cc, tmp_path):
-    for prefix, pkg in conformance_packages.items():
+    for pkg in conformance_packages.values():
         out = _cmd(["make", "-s", f"CC={needs_cc}", "check"], cwd=pkg)
         assert "agree with the ehafdd runtime" in out
         n = len(list((pkg / "conformance").glob("*.expected")))

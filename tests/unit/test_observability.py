@@ -78,7 +78,7 @@ def test_codistribution_matches_sympy_lie_derivatives(eha):
     rows = []
     for h in (x / My[0], Pm / My[1]):
         L = h
-        for k in range(5):
+        for _ in range(5):
             rows.append([sp.diff(L, zi) for zi in z])
             L = sum(sp.diff(L, zi) * fi for zi, fi in zip(zeta, drift))
     point, i_v, i_c = [7.0, 0.4, 2.5, 1.1, 0.9], 0.004, 0.006
@@ -296,7 +296,7 @@ def test_model_without_beta_in_the_dynamics_is_unobservable(eha, tmp_path):
 
 def test_zero_excitation_is_reported_unobservable(eha):
     r = ob.observability_report(eha, dataclasses.replace(CHEAP, command=idf.Command(0, 0, 18)))
-    for name, e in r["estimators"].items():
+    for e in r["estimators"].values():
         assert e["nonlinear_rank_generic"] == 5         # the model itself is observable ...
         assert e["nonlinear_rank"] == 3                 # ... but not at rest
         assert e["observable"] is False
