@@ -17,12 +17,11 @@ import numpy as np
 import pytest
 
 from runtime.engine.bank import precision_model
-from runtime.studies.paper import paper_cases
-
-PAPER_CASES = paper_cases()          # examples/paper/, the paper's five cases
 from runtime.io.scenario import parse_scenario
+from runtime.studies.paper import paper_cases
 from runtime.studies.study import simulate
 
+PAPER_CASES = paper_cases()          # examples/paper/, the paper's five cases
 CMD = {"offset_deg": 0.5, "amplitude_deg": 0.5, "omega_rad_s": 18.0}
 BOUND = 5e-3            # |theta_float - theta_double| / nominal
 SAMPLES = 5             # isolation (settling) times agree within this many samples

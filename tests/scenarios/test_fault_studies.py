@@ -10,13 +10,12 @@ import numpy as np
 import pytest
 
 from runtime.engine.bank import Bank
+from runtime.engine.truth import Truth
+from runtime.io.scenario import parse_scenario
 from runtime.studies.paper import paper_cases
+from runtime.studies.study import fault_records, run_recording, run_study, simulate
 
 PAPER_CASES = paper_cases()          # examples/paper/, the paper's five cases
-from runtime.io.scenario import parse_scenario
-from runtime.studies.study import fault_records, run_recording, run_study, simulate
-from runtime.engine.truth import Truth
-
 PAPER_ROWS = {  # the paper's Table 2
     "lvdt": {"FS": [1, 1, 0], "BM": [1, 1, 0]},
     "pressure": {"FS": [1, 0, 1], "BM": [1, 0, 1]},

@@ -3,10 +3,10 @@
 import pytest
 
 from runtime.errors import ScenarioError
+from runtime.io.scenario import load_scenario, parse_scenario
 from runtime.studies.paper import paper_cases
 
 PAPER_CASES = paper_cases()          # examples/paper/, the paper's five cases
-from runtime.io.scenario import load_scenario, parse_scenario
 
 
 def base(**kw):
