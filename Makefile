@@ -17,6 +17,7 @@ demo: $(STAMP)
 	$(BIN)/ehafdd paper --out out/paper
 
 test: $(STAMP)
+	$(BIN)/ruff check .
 	$(BIN)/ehafdd generate --check
 	$(BIN)/python -m pytest -n auto
 
@@ -24,4 +25,4 @@ generate: $(STAMP)
 	$(BIN)/ehafdd generate
 
 clean:
-	rm -rf out build dist *.egg-info .pytest_cache
+	rm -rf out build dist *.egg-info .pytest_cache .ruff_cache
