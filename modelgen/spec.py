@@ -198,15 +198,24 @@ class ModelSpec:
 
     @property
     def n_x(self) -> int:
+        """Number of estimator states: physical states plus augmented parameters."""
         return len(self.states) + len(self.parameters)
 
     def constant(self, name: str) -> Constant:
+        """The constant ``name``.
+
+        Raises
+        ------
+        ModelSpecError
+            The model has no constant of that name.
+        """
         for c in self.constants:
             if c.name == name:
                 return c
         raise ModelSpecError(f"{self.name}: no constant named {name!r}")
 
     def constant_values(self) -> dict[str, float]:
+        """Every constant's value by name (SI)."""
         return {c.name: c.value for c in self.constants}
 
     def calibratable(self) -> tuple[Constant, ...]:
@@ -214,6 +223,13 @@ class ModelSpec:
         return tuple(c for c in self.constants if c.calibrate is not None)
 
     def measurement(self, name: str) -> Measurement:
+        """The measurement ``name``.
+
+        Raises
+        ------
+        ModelSpecError
+            The model has no measurement of that name.
+        """
         for m in self.measurements:
             if m.name == name:
                 return m

@@ -221,11 +221,15 @@ def truth_functions(spec: TruthSpec) -> dict[str, ca.Function]:
 
 
 def state_layout(spec: TruthSpec) -> dict[str, int]:
+    """Offsets into the truth's carried state: the states, the integrator, the sample counter, the
+    held input and feedback, and its length."""
     n = len(spec.states)
     return {"xs": 0, "integ": n, "k": n + 1, "u_hold": n + 2, "fb_hold": n + 3, "length": n + 4}
 
 
 def truth_outputs(spec: TruthSpec) -> list[str]:
+    """Names of the truth's output columns: its states, the scheduled parameters, then ``u_true``
+    and ``command``."""
     return [q.name for q in spec.states] + [q.name for q in spec.scheduled] + list(TRUTH_OUTPUTS_EXTRA)
 
 

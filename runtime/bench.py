@@ -100,10 +100,12 @@ class Method:
 
     @property
     def available(self) -> bool:
+        """Whether the method ran (it has timings; otherwise ``reason`` says why not)."""
         return bool(self.ns)
 
     @property
     def median(self) -> float | None:
+        """Median ns per sample over the repeats (None when the method did not run)."""
         return statistics.median(self.ns) if self.ns else None
 
 
@@ -134,6 +136,23 @@ def rel_cov(P, P_ref) -> float:
 
 
 def agreement(z, z_ref, P=None, P_ref=None, over: int = 0) -> dict:
+    """Agreement of a method's estimates (and covariances) with the reference's.
+
+    Parameters
+    ----------
+    z, z_ref : ndarray
+        Scaled estimates of the method and of the reference, the same shape.
+    P, P_ref : ndarray, optional
+        Their covariances (None: not compared).
+    over : int
+        Samples over which the method ran past the reference (reported, not compared).
+
+    Returns
+    -------
+    dict
+        ``z`` (:func:`rel_state`), ``P`` (:func:`rel_cov` or None), ``over_samples`` and ``ok``
+        (both errors within ``TOL``).
+    """
     out = {"z": rel_state(z, z_ref), "P": None if P is None else rel_cov(P, P_ref),
            "over_samples": int(over)}
     out["ok"] = out["z"] <= TOL and (out["P"] is None or out["P"] <= TOL)
@@ -538,6 +557,11 @@ def _process_cpu_s() -> float:
 
 
 def time_truth(truth: Truth, n: int, repeats: int) -> list[float]:
+    """ns per sample of the compiled truth simulation, one figure per repeat.
+
+    Each repeat starts the truth afresh from the benchmark seed and runs ``n`` samples of the
+    benchmark command without keeping the truth's history.
+    """
     out = []
     for _ in range(repeats):
         carry = truth.start(np.random.SeedSequence(SEED))

@@ -21,6 +21,8 @@ COMMAND = (0.4, 1.0, 15.0)
 
 
 def plant_text(whole: bool) -> str:
+    """The benchmark plant's differences from the model, as text (``whole``: with the valve and
+    friction)."""
     text = "A -1.5 %, Vo +5 %, m -4 %, beq +20 %, C1g -5 %, C2g -25 %"
     return text + (", valve 100 Hz / 0.7, Coulomb 600 N" if whole else "")
 
@@ -46,6 +48,7 @@ def bench_recordings(quick: bool = False, whole_plant: bool = False
 
 
 def format_rows(rows: list[dict]) -> str:
+    """The calibration benchmark's rows as console lines (a header line per model and plant)."""
     lines = []
     for r in rows:
         if r.get("header"):

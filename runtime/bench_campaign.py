@@ -263,6 +263,10 @@ def time_fleet(quick: bool = False, workers: int = WORKERS) -> dict:
 
 
 def add_fleet_row(res: dict, quick: bool) -> dict:
+    """Time the fleet campaign and add its row (and, when it ran, its target) to ``res``.
+
+    ``quick`` cuts the fleet, and its target is then not checked. Returns ``res``.
+    """
     row = time_fleet(quick)
     res["fleet"] = row
     if row["available"]:
@@ -277,6 +281,8 @@ def add_fleet_row(res: dict, quick: bool) -> dict:
 
 
 def format_fleet(row: dict | None) -> list[str]:
+    """The fleet row as console lines (none without a row; one line saying why when it did not
+    run)."""
     if not row:
         return []
     if not row["available"]:

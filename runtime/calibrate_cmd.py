@@ -15,6 +15,7 @@ from .io.recording import read_recording
 
 
 def sha256_file(path) -> str:
+    """The sha256 of a file's bytes, as hex (read in 1 MiB blocks)."""
     import hashlib
     h = hashlib.sha256()
     with open(path, "rb") as fh:
@@ -34,6 +35,13 @@ def read_arrays(path: str, inputs: list[str], measurements: list[str], T: float)
 
 
 def check_paths(recordings: list[str], validate: list[str] | None) -> tuple[list, list]:
+    """The fit and validation recordings without duplicates, in the order given.
+
+    Raises
+    ------
+    RecordingError
+        A recording is given both to fit and to ``--validate``.
+    """
     paths = list(dict.fromkeys(recordings))
     val_paths = list(dict.fromkeys(validate or []))
     for p in val_paths:

@@ -231,6 +231,7 @@ def _warn_evidence(command: str, res: dict) -> None:
 
 
 def cmd_study(args) -> int:
+    """``ehafdd study``: one seeded fault study of a scenario file; prints the summary line."""
     from .engine.bank import precision_model
     from .io.scenario import load_scenario
     from .studies.study import run_study
@@ -251,6 +252,8 @@ def cmd_study(args) -> int:
 
 
 def cmd_diagnose(args) -> int:
+    """``ehafdd diagnose``: replay a recording through the bank; warns on unused columns, a slow
+    rate and gaps."""
     from .io.columns import column_map_from_options
     from .studies.study import run_recording
     cmap = column_map_from_options(args.columns, args.column)
@@ -279,6 +282,8 @@ def cmd_diagnose(args) -> int:
 
 
 def cmd_paper(args) -> int:
+    """``ehafdd paper``: the paper's cases and its Table 2; exit 1 when a case does not match the
+    paper."""
     from .engine.bank import precision_model
     from .studies.paper import run_paper
     model = _constants_folder(args, precision_model(args.model, args.precision))
@@ -290,6 +295,8 @@ def cmd_paper(args) -> int:
 
 
 def cmd_campaign(args) -> int:
+    """``ehafdd campaign``: a campaign file's seeded runs (``--model``, ``--bank``,
+    ``--no-calibration`` override the file)."""
     from .io.campaign_file import load_campaign
     from .io.detector_config import TEST_TITLES
     from .studies.campaign import run_campaign
@@ -423,6 +430,8 @@ def _calibrate_units(camp, out) -> tuple[dict, dict]:
 
 
 def cmd_export(args) -> int:
+    """``ehafdd export``: the C99 FDD package of one model (``--constants``: of the calibrated
+    variant)."""
     from .engine.bank import precision_model
     from .export import export_package
     source = args.source
@@ -442,11 +451,15 @@ def cmd_export(args) -> int:
 
 
 def cmd_generate(args) -> int:
+    """``ehafdd generate``: handed to :func:`modelgen.cli.generate` (write or ``--check``
+    ``generated/``)."""
     from modelgen.cli import generate
     return generate(args.model, args.out, args.check, precision=args.precision)
 
 
 def cmd_observability(args) -> int:
+    """``ehafdd observability``: handed to :func:`modelgen.cli.observability` (a ``--config`` file
+    is parsed here)."""
     from modelgen.cli import observability
     tuning = None
     if args.config:
@@ -472,6 +485,19 @@ HANDLERS = {"generate": cmd_generate, "observability": cmd_observability, "study
 
 
 def main(argv=None) -> int:
+    """The ``ehafdd`` command line: parse ``argv`` and run the command's handler.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        The arguments after the program name (default: ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        The exit code: 0 ok, 1 failed or stale (a manifest or build error), 2 bad input (one line
+        on stderr naming the file, field or line and the fix).
+    """
     args = _parser().parse_args(argv)
     try:
         return HANDLERS[args.command](args)

@@ -792,6 +792,7 @@ class Result:
     seconds: float = 0.0
 
     def as_json(self) -> dict:
+        """The result as JSON-ready data (without the figure's traces)."""
         d = {k: v for k, v in self.__dict__.items() if k != "traces"}
         return d
 

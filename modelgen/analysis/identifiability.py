@@ -111,6 +111,7 @@ class Command:
         return 2 * math.pi / self.omega if self.omega > 0 and self.amplitude != 0 else None
 
     def as_dict(self) -> dict:
+        """The command as ``{offset, amplitude, omega_rad_s}``."""
         return {"offset": self.offset, "amplitude": self.amplitude, "omega_rad_s": self.omega}
 
 
@@ -148,6 +149,7 @@ class Trajectory:
 
     @property
     def n_t(self) -> int:
+        """Number of samples."""
         return self.t.shape[0]
 
 

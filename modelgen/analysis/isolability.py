@@ -35,6 +35,13 @@ class SignatureMatrix:
     matrix: tuple[tuple[int, ...], ...]
 
     def row(self, fault: str) -> tuple[int, ...]:
+        """The signature of ``fault``: its row of the matrix.
+
+        Raises
+        ------
+        ModelSpecError
+            The matrix has no fault of that name.
+        """
         try:
             return self.matrix[self.faults.index(fault)]
         except ValueError:
@@ -42,6 +49,8 @@ class SignatureMatrix:
                                  f"got {fault!r}") from None
 
     def as_dict(self) -> dict:
+        """The matrix as the manifest's ``dmatrix`` entry (faults, kinds, flags with estimator and
+        parameter, matrix)."""
         return {"faults": list(self.faults), "kinds": list(self.kinds), "flags": list(self.flags),
                 "flag_estimator": list(self.flag_estimator),
                 "flag_parameter": list(self.flag_parameter),

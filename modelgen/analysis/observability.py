@@ -419,6 +419,8 @@ class ReportOptions:
     noise_std: Mapping[str, float] | None = field(default=None, hash=False)
 
     def window_length(self) -> float:
+        """The analysis window, s: ``window``, else one period of the command, else ``duration -
+        window_start``."""
         period = self.command.period()
         return period if self.window is None and period else (
             self.window if self.window is not None else self.duration - self.window_start)

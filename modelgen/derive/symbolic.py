@@ -58,10 +58,13 @@ def _vector(name: str, n: int) -> ca.SX:
 
 
 def state_scales(spec: ModelSpec) -> list[float]:
+    """The scale of every estimator state (physical states, then parameters), SI per scaled
+    unit."""
     return [q.scale for q in spec.estimator_states]
 
 
 def measurement_scales(spec: ModelSpec) -> list[float]:
+    """The scale of every measurement, SI per scaled unit, in declaration order."""
     return [m.scale for m in spec.measurements]
 
 
@@ -177,6 +180,7 @@ def forward_substitution(L, inv, b) -> list:
 
 
 def measurement_indices(spec: ModelSpec, est: Estimator) -> list[int]:
+    """Indices into the model's measurements of the measurements estimator ``est`` uses."""
     names = [m.name for m in spec.measurements]
     return [names.index(m) for m in est.measurements]
 
@@ -187,6 +191,8 @@ def masks(est: Estimator) -> list[int]:
 
 
 def mask_members(est: Estimator, mask: int) -> list[int]:
+    """Indices into ``est.measurements`` of the measurements present in the bit mask ``mask`` (bit
+    j: measurement j)."""
     return [j for j in range(len(est.measurements)) if mask >> j & 1]
 
 

@@ -79,6 +79,8 @@ _MEMCPY = re.compile(r"memcpy\(([^,;]+), ([^,;]+), (?:sizeof (\w+)|(\w+) \* size
 
 
 def casadi_options(real: str = "double") -> dict:
+    """CasADi ``CodeGenerator`` options: no header or export macros, ``real``
+    (``double``/``float``) as ``casadi_real``."""
     return {"with_header": False, "with_export": False, "verbose": False,
             "casadi_real": real, "casadi_int": "int", "include_math": True}
 
@@ -460,6 +462,8 @@ int {m}_bank_run_flags(int n, const double *u, const double *y, const double *p,
 
 
 def bank_function_signature(spec: ModelSpec) -> dict:
+    """The manifest's signature of the bank's C run loop ``<model>_bank_run`` (argument names and C
+    types)."""
     return {
         "symbol": f"{spec.name}_bank_run",
         "returns": "int",
@@ -472,6 +476,8 @@ def bank_function_signature(spec: ModelSpec) -> dict:
 
 
 def bank_flags_function_signature(spec: ModelSpec) -> dict:
+    """The manifest's signature of ``<model>_bank_run_flags``: the run loop's arguments plus the
+    flag thresholds, persistence and flag history."""
     sig = bank_function_signature(spec)
     return {"symbol": f"{spec.name}_bank_run_flags", "returns": "int",
             "args": sig["args"] + [["fl_ref", "const double*"], ["fl_thr", "const double*"],
@@ -480,6 +486,8 @@ def bank_flags_function_signature(spec: ModelSpec) -> dict:
 
 
 def casadi_function_signatures(spec: ModelSpec) -> dict:
+    """Per CasADi function of the scaled discrete model: its C symbol, input and output names and
+    shapes, and work sizes (for the manifest)."""
     fns = model_functions(discrete_model(spec, scaled=True))
     out = {}
     for key, f in sorted(fns.items()):

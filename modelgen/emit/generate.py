@@ -45,6 +45,7 @@ def write_atomic(path: str | Path, data: bytes) -> Path:
 
 
 def emit_all(specs: list[ModelSpec]) -> dict[str, str]:
+    """Every file of every spec in ``specs`` (:func:`emit`), path -> text, in sorted order."""
     files: dict[str, str] = {}
     for spec in specs:
         files.update(emit(spec))
@@ -70,12 +71,16 @@ def write(files: dict[str, str], out_dir: Path) -> list[Path]:
 
 @dataclass(frozen=True)
 class CheckResult:
+    """What ``generate --check`` found: files missing from, differing in (stale) or extra in the
+    folder."""
+
     missing: tuple[str, ...]
     stale: tuple[str, ...]
     extra: tuple[str, ...]
 
     @property
     def ok(self) -> bool:
+        """Whether the folder is current (nothing missing, stale or extra)."""
         return not (self.missing or self.stale or self.extra)
 
 

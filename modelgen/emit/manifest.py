@@ -21,6 +21,7 @@ GENERATOR_VERSION = "0.1.0"
 
 
 def sha256_text(text: str) -> str:
+    """The sha256 of ``text`` encoded as UTF-8, as hex (the manifest's file hashes)."""
     return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
 
@@ -114,4 +115,6 @@ def _plain(obj):
 
 
 def dumps(manifest: dict) -> str:
+    """The manifest as JSON text: indented, keys in insertion order, no NaN, newline-terminated
+    (deterministic)."""
     return json.dumps(manifest, indent=2, sort_keys=False, allow_nan=False) + "\n"

@@ -118,6 +118,14 @@ def c_operation(op: int, a: list[str]) -> str:
 
 @dataclass
 class Node:
+    """One node of a fused step's expression graph: a CasADi operation on operand nodes.
+
+    ``op`` is the CasADi operation code, ``args`` the operand node ids, ``const`` the value of
+    a constant, ``arg_ref`` the (argument index, nonzero) of an input; ``invariant`` marks a
+    node that does not change from sample to sample (hoisted into the coefficients), ``pos``
+    its emission order.
+    """
+
     op: int
     args: tuple = ()           # operand node ids
     const: float = 0.0

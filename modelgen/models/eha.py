@@ -198,12 +198,18 @@ def make_eha(name: str = "eha", *, orifice: bool = True, valve_lag: bool = True,
 
 
 def eha() -> ModelSpec:
+    """The paper's model: first-order valve lag, square-root orifices; Ksd and beta estimated by E1
+    (x, pm), E2 (x), E3 (pm)."""
     return make_eha("eha")
 
 
 def eha_valve2() -> ModelSpec:
+    """``eha`` with the servo valve second order (constants ``valve_wn``, ``valve_zeta``): the
+    model to calibrate."""
     return make_eha("eha_valve2", valve="second_order")
 
 
 def eha_linear() -> ModelSpec:
+    """The paper's purely linear model (eq. 2.1-2.3: no orifice factor, no valve lag), kept to show
+    its limits."""
     return make_eha("eha_linear", orifice=False, valve_lag=False)

@@ -130,6 +130,8 @@ def _command_memory(s):
 
 
 def eha_current() -> ModelSpec:
+    """The EHA closed loop from the command x_d: controller and valve in the model, i_c measured
+    beside x and Pm."""
     return ModelSpec(
         name="eha_current",
         description="EHA closed loop from the command x_d: PI controller and servo valve inside "

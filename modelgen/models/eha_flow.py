@@ -46,6 +46,8 @@ def with_flow_gain(base: ModelSpec) -> ModelSpec:
 
 
 def eha_flow() -> ModelSpec:
+    """``eha`` with the valve flow gain ``kq`` (a multiple of ``C1g``) as a third random walk and
+    fault ``flow_gain``."""
     return with_flow_gain(make_eha("eha_flow"))
 
 

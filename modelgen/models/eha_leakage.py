@@ -104,6 +104,8 @@ def _lumped_dynamics(s):
 
 
 def eha_leakage() -> ModelSpec:
+    """``eha`` (lumped pressure) with the cross-piston leakage ``C_leak`` as a third random
+    walk."""
     return ModelSpec(
         name="eha_leakage",
         description="EHA, 3rd order + Ksd, beta, C_leak random walks (lumped pressure), servo "
@@ -148,6 +150,8 @@ def _chamber_dynamics(s):
 
 
 def eha_chambers() -> ModelSpec:
+    """Both chamber pressures as states and measurements (p1, p2), with Ksd, beta and ``C_leak``
+    estimated."""
     return ModelSpec(
         name="eha_chambers",
         description="EHA, two chambers (x, v, P1, P2) + Ksd, beta, C_leak random walks, servo "

@@ -97,6 +97,8 @@ def _controller(s):
 
 
 def eha_truth() -> TruthSpec:
+    """The closed-loop two-chamber EHA truth (PI on the LVDT, saturating amplifier, end stops), RK4
+    at T."""
     return TruthSpec(
         name="eha_truth",
         description="closed-loop two-chamber EHA: PI on LVDT, saturating amplifier, valve lag, "

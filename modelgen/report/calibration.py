@@ -79,6 +79,8 @@ def _fmt(x: float) -> str:
 
 
 def report_markdown(res: Result, figure: str | None) -> str:
+    """The calibration report as Markdown: warnings, fitted and held constants, symmetries,
+    correlation, fit, method (``figure``: the PNG to link, or None)."""
     L = [f"# Calibration of model `{res.model}`", ""]
     if res.warnings:
         L += ["**Warnings -- these constants were not accepted as the new nominal:**", ""]
@@ -140,6 +142,8 @@ def report_markdown(res: Result, figure: str | None) -> str:
 
 
 def write_figure(res: Result, path: Path) -> Path:
+    """Draw measured against simulated outputs and the residuals of every recording into ``path``;
+    returns it."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

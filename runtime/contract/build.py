@@ -24,6 +24,8 @@ CFLAGS = ("-O2", "-fPIC", "-shared", "-std=c99", "-fno-math-errno")
 
 
 def cache_dir() -> Path:
+    """The compiled-library cache: ``$EHAFDD_CACHE_DIR``, else ``$XDG_CACHE_HOME/ehafdd``, else
+    ``~/.cache/ehafdd``."""
     env = os.environ.get("EHAFDD_CACHE_DIR")
     if env:
         return Path(env)
@@ -64,6 +66,17 @@ def _sha256_file(path: Path) -> str:
 
 
 def build_key(sources: list[Path], cmd: list[str], version: str) -> str:
+    """The cache key of a build, as hex: sha256 of the sources, the compiler command and version.
+
+    Parameters
+    ----------
+    sources : list of Path
+        The C files, hashed by name and content in name order.
+    cmd : list of str
+        The compiler command line.
+    version : str
+        The compiler's ``--version`` output.
+    """
     h = hashlib.sha256()
     for src in sorted(sources, key=lambda p: p.name):
         h.update(src.name.encode() + b"\0" + src.read_bytes() + b"\0")

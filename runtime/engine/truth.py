@@ -69,6 +69,7 @@ class Truth:
         self._initial = bind(self.cdll, init) if init else None
 
     def constant(self, name: str) -> float:
+        """The value of the truth's plant constant ``name`` (SI), as the truth runs it."""
         return float(self.p[self.constant_names.index(name)])
 
     def reference(self, k0: int, n: int, command) -> np.ndarray:

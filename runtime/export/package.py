@@ -36,6 +36,8 @@ from .template import fill, template_text
 from ..contract.loader import generated_dir, load_manifest
 
 def c_ident(name: str) -> str:
+    """``name`` as the upper-case part of a C identifier (every character not a letter or digit
+    becomes ``_``)."""
     return re.sub(r"[^A-Za-z0-9]", "_", name).upper()
 
 
@@ -49,6 +51,13 @@ class Real:
     sqrt: str
 
     def lit(self, v: float) -> str:
+        """``v`` as a C literal of this floating-point type (rounded to it, with its suffix).
+
+        Raises
+        ------
+        ValueError
+            ``v`` is not finite (the package holds no NaN or infinite constant).
+        """
         v = self.dtype(v)
         if not np.isfinite(v):
             raise ValueError(f"internal: non-finite constant {v!r} for the C package")
@@ -58,6 +67,8 @@ class Real:
         return s + self.suffix
 
     def array(self, values) -> str:
+        """The values of ``values`` (flattened) as a wrapped C initialiser list of this type's
+        literals."""
         vals = [self.lit(v) for v in np.asarray(values, dtype=float).ravel()]
         return _wrap(vals)
 

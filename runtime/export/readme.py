@@ -40,6 +40,15 @@ def _table(meas: dict | None) -> str:
 
 
 def readme_text(subs: dict, summary: dict) -> str:
+    """The package's README.md from its template.
+
+    Parameters
+    ----------
+    subs : dict
+        The template substitutions of the package (names, sizes, the model).
+    summary : dict
+        The export summary: conformance cases, measurements, thresholds, diagnosis and flag names.
+    """
     cases = summary.get("conformance") or []
     case_rows = "\n".join(f"| {c['name']} | {c['samples']} | {c['diagnosis']} | "
                           f"{c['first_alarm'] or '-'} |" for c in cases) or "| (none) | | | |"

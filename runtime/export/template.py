@@ -10,6 +10,7 @@ PLACEHOLDER = re.compile(r"@([A-Z0-9_]+)@")
 
 
 def template_text(name: str) -> str:
+    """The text of the template file ``name`` from ``runtime/export/templates/``."""
     return (resources.files("runtime.export") / TEMPLATES / name).read_text(encoding="utf-8")
 
 

@@ -42,16 +42,21 @@ class DMatrix:
 
     @property
     def columns(self) -> list[str]:
+        """Column names in D-matrix order: each flag with its estimator's number (``FS1``, ``FS2``,
+        ...)."""
         return [f"{f}{e + 1}" for f in self.flags for e in range(len(self.estimators))]
 
     def row(self, fault: str) -> np.ndarray:
+        """The expected signature of ``fault``: its row of the matrix, (n_flags * n_est,)."""
         return self.matrix[self.faults.index(fault)]
 
     def signature_dict(self, row) -> dict[str, list[int]]:
+        """A signature row as ``{flag: [bit per estimator]}`` (the form of ``result.json``)."""
         n = len(self.estimators)
         return {f: [int(v) for v in row[i * n:(i + 1) * n]] for i, f in enumerate(self.flags)}
 
     def format_row(self, row) -> str:
+        """A signature row as text, e.g. ``FS 110 / BM 110``."""
         return " / ".join(f"{f} {''.join(str(int(v)) for v in bits)}"
                           for f, bits in self.signature_dict(row).items())
 
@@ -242,6 +247,7 @@ class ExtendedDMatrix:
 
     @property
     def n_parameter_columns(self) -> int:
+        """How many of the columns are parameter flags (the NIS columns follow them)."""
         return int(np.sum(self.parameter_of >= 0))
 
     def mask(self, names) -> np.ndarray:

@@ -79,6 +79,21 @@ class DropoutTracker:
             self.run[j] = 0
 
     def report(self, dropout_s: float, t0: float = 0.0) -> dict:
+        """Per channel: missing samples, the longest gap and whether it is a dropout.
+
+        Parameters
+        ----------
+        dropout_s : float
+            A gap longer than this (s) is a dropout.
+        t0 : float
+            Time of the first sample (s), added to the gap start.
+
+        Returns
+        -------
+        dict
+            ``{channel: {"missing_samples", "longest_gap_s", "gap_start_s" (None without a gap),
+            "dropout"}}``.
+        """
         out = {}
         for j, name in enumerate(self.names):
             gap = float(self.longest[j] * self.T)
@@ -258,6 +273,7 @@ class ExcitationMonitor:
         return out, count
 
     def fraction_unexcited(self) -> float:
+        """Fraction of the samples seen so far that were not excited (0 before any sample)."""
         return self.unexcited_samples / self.total if self.total else 0.0
 
 

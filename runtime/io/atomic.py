@@ -19,6 +19,11 @@ def umask_mode(mode: int = 0o666) -> int:
 
 
 def write_bytes(path: str | Path, data: bytes) -> Path:
+    """Write ``data`` to ``path`` atomically: a temporary file in the same folder, fsync, rename.
+
+    The folder is created if needed and the file gets the umask's mode; a reader sees the old file
+    or the whole new one, never part of it. Returns ``path``.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
@@ -36,6 +41,7 @@ def write_bytes(path: str | Path, data: bytes) -> Path:
 
 
 def write_text(path: str | Path, text: str) -> Path:
+    """Write ``text`` as UTF-8 to ``path`` atomically (:func:`write_bytes`). Returns ``path``."""
     return write_bytes(path, text.encode("utf-8"))
 
 

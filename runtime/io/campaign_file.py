@@ -43,6 +43,11 @@ class Range:
     choice: tuple[float, ...] = ()
 
     def draw(self, rng: np.random.Generator) -> float:
+        """One value drawn from the range with ``rng``: a choice, uniform, or log-uniform.
+
+        Every range consumes exactly one draw, fixed or not, so adding or fixing one quantity
+        does not move the draws of the others.
+        """
         u = float(rng.random())                # one draw per quantity, fixed or not
         if self.choice:
             return float(self.choice[min(int(u * len(self.choice)), len(self.choice) - 1)])
@@ -53,6 +58,8 @@ class Range:
         return float(self.lo + u * (self.hi - self.lo))
 
     def as_json(self):
+        """The range as written to ``campaign.json``: a number when fixed, else ``{choice}`` or
+        ``{min, max, log}``."""
         if self.choice:
             return {"choice": list(self.choice)}
         if self.lo == self.hi:
@@ -80,6 +87,15 @@ class Group:
 
 @dataclass(frozen=True)
 class Campaign:
+    """A validated campaign file: its seeded fault groups, command ranges and plant draws.
+
+    ``groups`` hold the fault families and run counts, ``command`` maps each command quantity to
+    its :class:`Range`; ``plant`` and ``drift`` are the ``[plant]`` and ``[plant.drift]`` draws
+    (:class:`runtime.io.plant.PlantDraw`), ``units`` the fleet size (0: a plant drawn per run) and
+    ``calibration`` the fleet's per-unit calibration (None: none). ``bank`` is the bank
+    configuration's path (None: the model's default). Built by :func:`parse_campaign`.
+    """
+
     name: str
     seed: int
     duration_s: float
@@ -97,6 +113,7 @@ class Campaign:
 
     @property
     def n_runs(self) -> int:
+        """Total number of runs over all groups."""
         return sum(g.runs for g in self.groups)
 
 
@@ -110,6 +127,7 @@ class Calibration:
     seed: int
 
     def as_json(self) -> dict:
+        """The ``[calibration]`` table as written to ``campaign.json``."""
         return {"duration_s": self.duration_s, "command": dict(self.command), "seed": self.seed}
 
 
@@ -329,6 +347,14 @@ def parse_campaign(data: dict, source: str = "<dict>") -> Campaign:
 
 
 def load_campaign(path: str | Path) -> Campaign:
+    """Read and validate a campaign TOML file (:func:`parse_campaign`).
+
+    Raises
+    ------
+    ScenarioError
+        The file is missing, unreadable, not TOML or not a valid campaign (the message names the
+        field and the fix).
+    """
     return parse_campaign(read_toml(path, ScenarioError), str(path))
 
 

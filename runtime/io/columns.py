@@ -64,6 +64,7 @@ class ColumnSpec:
     factor: float       # SI value = factor * recorded value
 
     def as_json(self) -> dict:
+        """The column, its unit and the SI factor, as written to ``result.json``."""
         return {"column": self.column, "unit": self.unit, "factor": self.factor}
 
 
@@ -90,6 +91,13 @@ def parse_column_map(data: dict, source: str = "<dict>") -> dict[str, dict]:
 
 
 def load_column_map(path: str | Path) -> dict[str, dict]:
+    """Read and validate a column map TOML file (:func:`parse_column_map`).
+
+    Raises
+    ------
+    RecordingError
+        The file is missing, unreadable, not TOML or not a valid column map.
+    """
     return parse_column_map(read_toml(path, RecordingError), str(path))
 
 

@@ -84,6 +84,15 @@ class BankConfig:
     flags_off: tuple[str, ...] = ()   # flags (``<flag><k>``, e.g. ``BM3``) switched off (inf)
 
     def with_r_std(self, r_std: dict[str, float], manifest: dict) -> "BankConfig":
+        """This configuration with the measurement noise of some channels replaced.
+
+        Parameters
+        ----------
+        r_std : dict
+            Measurement name -> noise std (SI) for every estimator; the others are kept.
+        manifest : dict
+            The bank's manifest (measurement order and scales).
+        """
         r = self.r.copy()
         for j, m in enumerate(manifest["measurements"]):
             if m["name"] in r_std:

@@ -50,6 +50,7 @@ class DetectorConfig:
     scale: dict[str, float]      # parameter name -> the relative residual that makes z = 1
 
     def test(self, name: str) -> TestConfig:
+        """The settings of the test ``name`` (``cusum``, ``glr`` or ``nis``)."""
         return getattr(self, name)
 
 

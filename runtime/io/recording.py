@@ -74,6 +74,8 @@ class RecordingWriter:
         self._k = 0
 
     def write(self, data: np.ndarray) -> None:
+        """Append the rows of ``data`` (n, n_columns), SI; the time column continues from the last
+        row."""
         data = np.ascontiguousarray(data, dtype=float)
         fmt = _formatter()
         for a in range(0, data.shape[0], self.ROWS):
@@ -88,6 +90,7 @@ class RecordingWriter:
             self._k += block.shape[0]
 
     def close(self) -> Path:
+        """Flush, fsync and rename the recording into place. Returns its path."""
         self._fh.flush()
         os.fsync(self._fh.fileno())
         self._fh.close()
@@ -95,6 +98,8 @@ class RecordingWriter:
         return self.path
 
     def abort(self) -> None:
+        """Discard the recording: close and remove the temporary file (the path is left as it
+        was)."""
         self._fh.close()
         if os.path.exists(self._tmp):
             os.unlink(self._tmp)
@@ -121,6 +126,7 @@ class Recording:
 
     @property
     def filled(self) -> int:
+        """Samples added as missing for gaps in the time stamps."""
         return sum(g["missing_samples"] for g in self.gaps)
 
     def info(self) -> dict:

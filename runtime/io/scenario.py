@@ -32,10 +32,14 @@ class Command:
     omega_rad_s: float
 
     def as_dict(self) -> dict:
+        """The command as ``{offset_deg, amplitude_deg, omega_rad_s}`` (the scenario file's
+        keys)."""
         return {"offset_deg": self.offset_deg, "amplitude_deg": self.amplitude_deg,
                 "omega_rad_s": self.omega_rad_s}
 
     def as_tuple(self) -> tuple[float, float, float]:
+        """The command as ``(offset_deg, amplitude_deg, omega_rad_s)``, the truth's argument
+        order."""
         return (self.offset_deg, self.amplitude_deg, self.omega_rad_s)
 
 
@@ -61,6 +65,7 @@ class FaultCatalogue:
 
     @property
     def targets(self) -> tuple[str, ...]:
+        """Every fault target: the sensors, then the process faults."""
         return tuple(self.sensors) + tuple(self.process)
 
 
@@ -97,11 +102,20 @@ class Fault:
 
     @property
     def is_sensor(self) -> bool:
+        """Whether the fault is on a sensor (else it is a process fault on a parameter)."""
         return self.kind == "sensor"
 
 
 @dataclass(frozen=True)
 class Scenario:
+    """A validated fault scenario: what one seeded study simulates.
+
+    ``duration_s`` of the ``command`` against the truth of ``model`` with noise ``seed``;
+    ``faults`` as the file lists them (none: a fault-free run); ``plant`` the simulated plant's
+    differences from the model (``[plant]``). ``source`` names the file (not compared). Built by
+    :func:`parse_scenario` or :func:`load_scenario`.
+    """
+
     name: str
     duration_s: float
     seed: int = 1
@@ -114,6 +128,7 @@ class Scenario:
 
     @property
     def fault_start_s(self) -> float | None:
+        """Start of the first fault, s (None in a fault-free scenario)."""
         return min((f.start_s for f in self.faults), default=None)
 
     def expected(self) -> str:
@@ -287,4 +302,12 @@ def _check_plant_names(plant: PlantSpec, model: str, where: str) -> None:
 
 
 def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a scenario TOML file (:func:`parse_scenario`).
+
+    Raises
+    ------
+    ScenarioError
+        The file is missing, unreadable, not TOML or not a valid scenario (the message names the
+        field and the fix).
+    """
     return parse_scenario(read_toml(path, ScenarioError), str(path))

@@ -12,6 +12,15 @@ else:  # pragma: no cover
 
 
 def read_toml(path: str | Path, error: type[Exception]) -> dict:
+    """Read a TOML file, raising ``error`` with the path and the fix on any failure.
+
+    Parameters
+    ----------
+    path : str or Path
+        The file.
+    error : type of Exception
+        Raised for a missing, unreadable, empty or malformed file (e.g. ``ScenarioError``).
+    """
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")

@@ -21,6 +21,8 @@ def _pct(p: dict | None) -> str:
 
 
 def summary_markdown(s: dict) -> str:
+    """The campaign's ``summary.md`` from its summary dict: verdict, per fault class, confusion
+    matrices, D-matrix, ROC, threshold design."""
     L = [f"# Campaign {s['campaign']}", "",
          f"{s['description']}" if s["description"] else "",
          f"Model `{s['model']}`, bank configuration `{s['bank_config']}`, campaign file "

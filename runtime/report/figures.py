@@ -14,6 +14,19 @@ from ..io.atomic import savefig
 
 
 def study_figures(name: str, bank, data, out: Path) -> list[Path]:
+    """Draw a study's figure (estimates, residuals, flags) into ``out``; returns the PNG paths.
+
+    Parameters
+    ----------
+    name : str
+        The study's name (the file name and title).
+    bank : Bank
+        The bank that ran (names, states, thresholds from its manifest and configuration).
+    data : StudyData
+        The study's estimates, truth and evaluation.
+    out : Path
+        The folder to write into.
+    """
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

@@ -180,6 +180,8 @@ def run_one(spec: dict, bank: Bank, truth: Truth, detectors: DetectorConfig,
 
 
 def record_line(rec: dict) -> bytes:
+    """One ``runs.jsonl`` line: ``rec`` as compact sorted JSON (no NaN), newline-terminated,
+    UTF-8."""
     return (json.dumps(rec, sort_keys=True, separators=(",", ":"), allow_nan=False)
             + "\n").encode("utf-8")
 

@@ -47,6 +47,7 @@ class Appender:
         self.fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
 
     def write(self, lines: list[bytes]) -> None:
+        """Append ``lines`` (each newline-terminated) in one write, then fsync."""
         buf = memoryview(b"".join(lines))
         while buf:
             n = os.write(self.fd, buf)
@@ -54,6 +55,7 @@ class Appender:
         os.fsync(self.fd)
 
     def close(self) -> None:
+        """Close the results file."""
         os.close(self.fd)
 
 
@@ -74,4 +76,5 @@ class FolderLock:
                        "or use another --out") from None
 
     def close(self) -> None:
+        """Release the lock (close its file)."""
         self.fh.close()

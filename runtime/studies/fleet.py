@@ -26,6 +26,7 @@ UNITS = "units"
 
 
 def unit_dir(out: str | Path, unit: int) -> Path:
+    """The folder of fleet unit ``unit`` under a campaign's output folder."""
     return Path(out) / UNITS / f"unit-{unit:04d}"
 
 

@@ -118,6 +118,8 @@ def _cached_parameter_columns(bank: Bank) -> tuple[list[int], np.ndarray, list[s
 
 
 def excitation_monitor(bank: Bank) -> ExcitationMonitor:
+    """The bank's excitation monitor: limits from the inputs' declared noise and the residual
+    settings."""
     rc = bank.config.residuals
     limits = [rc.excitation_factor * q.get("noise_std", 0.0) for q in bank.manifest["inputs"]]
     return ExcitationMonitor(limits, round(rc.excitation_window_s / bank.T),
@@ -181,6 +183,31 @@ def evaluate_bank(bank: Bank, t: np.ndarray, estimates: np.ndarray, status, dive
                   k: np.ndarray, dt: float, enabled: np.ndarray | None = None,
                   flags: np.ndarray | None = None,
                   informed: np.ndarray | None = None) -> Evaluation:
+    """Flags, signatures and the diagnosis of a bank's stored estimates.
+
+    Parameters
+    ----------
+    bank : Bank
+        The bank that ran (D-matrix, thresholds and residual settings).
+    t : (n_t,) ndarray
+        Time of the stored samples, s.
+    estimates : (n_t, n_est, n_x) ndarray
+        Stored estimates, SI (NaN while an estimator is dead).
+    status, diverged_k
+        The run's divergence status and samples (:class:`BankRun`).
+    k : (n_t,) ndarray
+        Sample index of each stored row.
+    dt : float
+        Time between stored rows, s.
+    enabled, flags, informed : ndarray, optional
+        Excitation gate per row, the compiled loop's flags (n_t, n_est, n_par) and where the
+        estimates are informed; None where not computed.
+
+    Returns
+    -------
+    Evaluation
+        :func:`runtime.fdi.residuals.evaluate` of the parameter columns.
+    """
     idx, nominal, _ = _cached_parameter_columns(bank)
     rc = bank.config.residuals
     thresholds = bank.threshold_matrix()            # (n_params, n_est)
