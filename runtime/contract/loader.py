@@ -15,6 +15,7 @@ from importlib import resources
 from pathlib import Path
 
 from .build import build_library
+from .manifest import Manifest
 from ..errors import ManifestError, StaleGeneratedError, UnknownModelError
 
 FORMAT_VERSION = 2
@@ -55,32 +56,59 @@ def model_folder(model: str | Path) -> Path:
     return generated_dir() / text
 
 
-def load_manifest(model: str | Path, verify: bool = True) -> dict:
-    """Read ``<model folder>/manifest.json``; with ``verify``, check every file's sha256."""
+def load_manifest(model: str | Path, verify: bool = True) -> Manifest:
+    """Read ``<model folder>/manifest.json`` as a :class:`Manifest`; with ``verify``, check every
+    file's sha256.
+
+    A manifest is read once per process: the same instance comes back while neither it nor (with
+    ``verify``) the files it lists change on disk (their size and modification time).
+    """
     folder = model_folder(model)
     path = folder / "manifest.json"
     if not path.is_file():
         have = ", ".join(available_models("estimator_bank")) or "none"
         raise UnknownModelError(f"model {model!r}: no {path}; generated banks available: {have}. "
                             f"To add a model, declare it and {REGENERATE}.")
+    manifest = _read_manifest(str(path.resolve()), _stamp(path))
+    if verify:
+        stamps = tuple((name, _stamp(folder / name)) for name in manifest.get("files", {}))
+        _verify(manifest, str(folder.resolve()), stamps,
+                f"generated/{model}" if folder == generated_dir() / str(model) else str(folder))
+    return manifest
+
+
+def _stamp(path: Path):
     try:
-        manifest = json.loads(path.read_text())
+        st = path.stat()
+    except OSError:
+        return None
+    return st.st_size, st.st_mtime_ns
+
+
+@functools.lru_cache(maxsize=256)
+def _read_manifest(path: str, stamp) -> Manifest:
+    try:
+        manifest = Manifest.read(path)
     except (OSError, json.JSONDecodeError) as exc:
         raise ManifestError(f"{path}: cannot be read as JSON ({exc}); {REGENERATE}") from exc
     if manifest.get("format_version") != FORMAT_VERSION:
         raise StaleGeneratedError(f"{path}: format_version {manifest.get('format_version')!r}, "
                                   f"this runtime reads {FORMAT_VERSION}; {REGENERATE}")
-    if verify:
-        where = f"generated/{model}" if folder == generated_dir() / str(model) else str(folder)
-        for name, digest in manifest.get("files", {}).items():
-            f = folder / name
-            if not f.is_file():
-                raise StaleGeneratedError(f"{where}/{name} is missing; {REGENERATE}")
-            if hashlib.sha256(f.read_bytes()).hexdigest() != digest:
-                raise StaleGeneratedError(
-                    f"{where}/{name} does not match its manifest (edited or corrupted); "
-                    f"{REGENERATE}")
     return manifest
+
+
+@functools.lru_cache(maxsize=256)
+def _verify(manifest: Manifest, folder: str, stamps, where: str) -> None:
+    """Check the sha256 of every file the manifest lists (once per set of file stamps: an
+    error is not cached, so a fixed file is checked again)."""
+    for name, digest in manifest.get("files", {}).items():
+        f = Path(folder) / name
+        if not f.is_file():
+            raise StaleGeneratedError(f"{where}/{name} is missing; {REGENERATE}")
+        if hashlib.sha256(f.read_bytes()).hexdigest() != digest:
+            raise StaleGeneratedError(
+                f"{where}/{name} does not match its manifest (edited or corrupted); "
+                f"{REGENERATE}")
 
 
 def c_ptr(a):
@@ -97,14 +125,14 @@ def _load_cdll(path: str) -> ctypes.CDLL:
     return ctypes.CDLL(path)
 
 
-def library_path(model: str | Path, manifest: dict | None = None) -> Path:
+def library_path(model: str | Path, manifest: Manifest | None = None) -> Path:
     """Build (or find in the cache) the shared library of ``model``; return its path."""
     manifest = manifest or load_manifest(model)
     folder = model_folder(model)
     return build_library(folder.name, folder, manifest["library"]["sources"])
 
 
-def load_library(model: str | Path, path: str | Path | None = None) -> tuple[ctypes.CDLL, dict, Path]:
+def load_library(model: str | Path, path: str | Path | None = None) -> tuple[ctypes.CDLL, Manifest, Path]:
     """Load ``model``'s library (built if needed) and return ``(cdll, manifest, path)``.
 
     Workers in other processes pass the ``path`` they were given (ctypes handles do not pickle).

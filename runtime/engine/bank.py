@@ -113,7 +113,7 @@ class Bank:
         self.dtype = np.float32 if self.precision == "float32" else np.float64
         self.counter_limit = m.get("counter_exact_to")
         # a float build is tuned like the model it is a variant of
-        cm = dict(m, model=m["variant_of"]) if m.get("variant_of") else m
+        cm = dict(m, model=m.tuning_model) if m.tuning_model != m.model else m
         self.config = config if isinstance(config, BankConfig) else load_config(cm, config)
         self.dims = m["dims"]
         self.layout = m["state_layout"]
@@ -126,9 +126,8 @@ class Bank:
         self.T = m["T"]
         self._run = bind(self.cdll, m["functions"]["bank_run"])
         self._run_flags = bind(self.cdll, m["functions"]["bank_run_flags"])
-        params = [s for s in m["states"] if s["kind"] == "parameter"]
-        self.parameter_names = [s["name"] for s in params]
-        self.flag_ref = np.array([s["scale"] / s["nominal"] for s in params])
+        self.parameter_names = m.parameter_names
+        self.flag_ref = np.array([p.flag_ref for p in m.parameters])
 
     def cached(self, key, make):
         """A value derived from the configuration, made (``make()``) once per configuration

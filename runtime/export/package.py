@@ -34,6 +34,7 @@ from ..fdi.health import NOISE_FACTOR, channel_range, dropout_samples, noise_lim
 from ..errors import ConfigError
 from .template import fill, template_text
 from ..contract.loader import generated_dir, load_manifest
+from ..contract.manifest import as_manifest
 
 def c_ident(name: str) -> str:
     """``name`` as the upper-case part of a C identifier (every character not a letter or digit
@@ -206,7 +207,7 @@ def substitutions(manifest: dict, config: BankConfig) -> dict[str, str]:
     rc = config.residuals
     dm = dmatrix_from_manifest(m)
     states = m["states"]
-    params = [i for i, s in enumerate(states) if s["kind"] == "parameter"]
+    params = as_manifest(m).parameter_indices           # positions in the state vector
     n_est, n_par = d["n_est"], len(params)
     channels = m["inputs"] + m["measurements"]
     sensor_of = [c.get("sensor") or c["name"] for c in channels]
@@ -234,11 +235,12 @@ def substitutions(manifest: dict, config: BankConfig) -> dict[str, str]:
                           f"({', '.join(sorted(rc.per_estimator))}): export a configuration with "
                           "one number per parameter")
     thr = np.array([rc.threshold[states[i]["name"]] for i in params])
-    n_on = max(1, round(rc.persistence_s / T))
-    n_off = max(1, round(rc.clear_s / T))
-    warmup = round(rc.warmup_s / T)
-    n_settle = max(1, int(round(rc.settle_s / T)))
-    window = max(2, int(round(rc.excitation_window_s / T)))
+    man = as_manifest(m)
+    n_on = man.samples(rc.persistence_s, 1)
+    n_off = man.samples(rc.clear_s, 1)
+    warmup = man.samples(rc.warmup_s)
+    n_settle = man.samples(rc.settle_s, 1)
+    window = man.samples(rc.excitation_window_s, 2)
     block = max(1, window // EXC_BLOCKS)
     need_n = int(math.ceil((rc.warmup_s + rc.persistence_s + rc.settle_s) / T - 1e-6)) + 1
     recover_n = recovery_settings(rc, T)["recover_n"]

@@ -314,10 +314,9 @@ def evaluate_run(data, bank, detectors: DetectorConfig, fault_start: float | Non
     """
     man = bank.manifest
     rc = bank.config.residuals
-    states = man["states"]
-    idx = [i for i, s in enumerate(states) if s["kind"] == "parameter"]
-    nominal = np.array([states[i]["nominal"] for i in idx])
-    scale = np.array([detectors.scale[states[i]["name"]] for i in idx])
+    idx = man.parameter_indices
+    nominal = np.array([p.nominal for p in man.parameters])
+    scale = np.array([detectors.scale[p.name] for p in man.parameters])
     xdm = bank.extended_dmatrix()      # less any flag the configuration switched off
     dm = xdm.base
     n_e, n_p = len(dm.estimators), len(dm.parameters)

@@ -21,6 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..contract.manifest import as_manifest
+
 NONE, UNKNOWN = "none", "unknown"
 
 
@@ -110,16 +112,17 @@ def dmatrix_from_manifest(manifest: dict) -> DMatrix:
     >>> dm.format_row(dm.row(dm.faults[0])), dm.kinds
     ('FS 110 / BM 110', ('sensor', 'sensor', 'process', 'process'))
     """
+    manifest = as_manifest(manifest)
     d = manifest["dmatrix"]
     bank = manifest["bank"]
-    params = [s for s in manifest["states"] if s["kind"] == "parameter"]
+    params = manifest.parameters
     sensors = [f for f, k in zip(d["faults"], d["kinds"]) if k == "sensor"]
     uses = np.array([[s in e["sensors"] for e in bank] for s in sensors], dtype=bool).reshape(
         len(sensors), len(bank))
     matrix = np.array(d["matrix"], dtype=int).reshape(len(d["faults"]), -1)
     touches = matrix.reshape(len(d["faults"]), len(params), len(bank)).any(axis=1)
     return DMatrix(tuple(d["faults"]), tuple(d["kinds"]), tuple(e["name"] for e in bank),
-                   tuple(p["name"] for p in params), tuple(p["flag"] for p in params),
+                   tuple(p.name for p in params), tuple(p.flag for p in params),
                    matrix, uses, None, touches)
 
 

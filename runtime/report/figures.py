@@ -32,7 +32,7 @@ def study_figures(name: str, bank, data, out: Path) -> list[Path]:
     import matplotlib.pyplot as plt
 
     states = bank.manifest["states"]
-    idx = [i for i, s in enumerate(states) if s["kind"] == "parameter"]
+    idx = bank.manifest.parameter_indices
     ev = data.evaluation
     n_p = len(idx)
     fig, axes = plt.subplots(n_p + 2, 1, figsize=(9, 2.6 * (n_p + 2)), sharex=True)

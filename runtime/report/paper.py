@@ -28,9 +28,9 @@ def _fmt_est(res_row: dict, key: str, factor: float, nominal: float = 1e3) -> st
 
 def paper_markdown(rows, others, derived, bank) -> str:
     """``dmatrix.md``: Table 2 reproduced, final estimates, the D-matrix, other sensor modes."""
-    params = [s for s in bank.manifest["states"] if s["kind"] == "parameter"]
-    est = " ".join(e["name"] for e in bank.manifest["bank"])
-    legend = ", ".join(f"{s['flag']} = {s['fault'].replace('_', '-')} flags"
+    params = bank.manifest.parameters
+    est = " ".join(bank.manifest.estimator_names)
+    legend = ", ".join(f"{s.flag} = {s.fault.replace('_', '-')} flags"
                        + (f" of {est}" if i == 0 else "") for i, s in enumerate(params))
     lines = ["# Paper reproduction: D-matrix (Table 2)", "",
              f"Model `{bank.model}`, configuration `{bank.config.source}`. Command "
@@ -48,18 +48,18 @@ def paper_markdown(rows, others, derived, bank) -> str:
                      f"{r['detection_ms'] if r['detection_ms'] is not None else '-'} | "
                      f"{r['isolation_ms'] if r['isolation_ms'] is not None else '-'} |")
     lines += ["", "## Final estimates (mean of the last 50 ms; "
-              f"{' / '.join(e['name'] for e in bank.manifest['bank'])})", "",
-              "| case | " + " | ".join(f"{s['name']} [{s['display_unit']}] | true" for s in params)
+              f"{' / '.join(bank.manifest.estimator_names)})", "",
+              "| case | " + " | ".join(f"{s.name} [{s.display_unit}] | true" for s in params)
               + " |", "|---|" + "---|---|" * len(params)]
     for r in rows:
         tr = r["truth"] or {}
         cells = []
         for s in params:
-            f, nom = s["display_factor"], s["nominal"] * s["display_factor"]
-            cells += [_fmt_est(r, s["fault"], f, nom),
-                      _fmt_value(tr.get(s["fault"], float("nan")) * f, nom)]
+            f, nom = s.display_factor, s.nominal * s.display_factor
+            cells += [_fmt_est(r, s.fault, f, nom),
+                      _fmt_value(tr.get(s.fault, float("nan")) * f, nom)]
         lines.append(f"| {r['scenario']} | " + " | ".join(cells) + " |")
-    flags = [s["flag"] for s in params]
+    flags = [s.flag for s in params]
     lines += ["", "## D-matrix derived from the bank's structure", "",
               "| fault | " + " | ".join(flags) + " |", "|---|" + "---|" * len(flags)]
     for f, sig in derived.items():

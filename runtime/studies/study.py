@@ -76,7 +76,7 @@ def fault_records(scenario: Scenario, truth: Truth, bank: Bank, p: np.ndarray | 
     """
     p = truth.p if p is None else p
     modes = truth.manifest["fault_modes"]
-    param_of = {s["fault"]: s["name"] for s in bank.manifest["states"] if s["kind"] == "parameter"}
+    param_of = bank.manifest.parameter_of_fault()
     sensor_faults, schedules = [], []
     for i, f in enumerate(scenario.faults):
         end = f.end_s if f.end_s is not None else math.inf
@@ -101,10 +101,9 @@ def fault_records(scenario: Scenario, truth: Truth, bank: Bank, p: np.ndarray | 
 
 
 def _parameter_columns(bank: Bank) -> tuple[list[int], np.ndarray, list[str]]:
-    states = bank.manifest["states"]
-    idx = [i for i, s in enumerate(states) if s["kind"] == "parameter"]
-    nominal = np.array([states[i]["nominal"] for i in idx])
-    return idx, nominal, [states[i]["fault"] for i in idx]
+    params = bank.manifest.parameters
+    return ([p.index for p in params], np.array([p.nominal for p in params]),
+            [p.fault for p in params])
 
 
 def _cached_parameter_columns(bank: Bank) -> tuple[list[int], np.ndarray, list[str]]:
@@ -170,7 +169,7 @@ def live_mask(bank: Bank, estimates: np.ndarray, k: np.ndarray) -> np.ndarray:
         (len(k), len(bank.names)), dtype=bool)
     if valid.all() or len(k) < 2:
         return valid
-    warm = int(round(bank.config.residuals.warmup_s / bank.T))
+    warm = bank.manifest.samples(bank.config.residuals.warmup_s)
     live = valid.copy()
     for e in range(valid.shape[1]):
         back = np.flatnonzero(valid[1:, e] & ~valid[:-1, e]) + 1     # rows of re-initialisation
@@ -650,7 +649,7 @@ def data_evidence(bank: Bank, data: StudyData, fault_start: float | None = None)
     t0 = float(data.t[0]) if len(data.t) else 0.0
     out = evidence(data.n_samples, bank.T, t0, rc.warmup_s, rc.persistence_s, rc.settle_s,
                    fault_start)
-    need = max(1, round(rc.persistence_s / bank.T)) + max(1, int(round(rc.settle_s / bank.T)))
+    need = bank.manifest.samples(rc.persistence_s, 1) + bank.manifest.samples(rc.settle_s, 1)
     got = data.excitation.excited_after_warmup if data.excitation else need
     out.update(excited=bool(got >= need), excited_samples=int(got),
                needed_excited_samples=int(need),
