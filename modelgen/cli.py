@@ -46,6 +46,43 @@ def resolve_models(names: list[str] | None):
     return specs, truths
 
 
+NO_TUNING = ("q_rate 0 for every state (the random walks {params} never move: no process fault "
+             "is found), p0_std 1, r_std the sensors' noise_std, thresholds 0.3")
+
+
+def check_models(specs, truths) -> list[str]:
+    """The naming contract of every model and its truth (:func:`modelgen.contract.check_pair`),
+    and whether each declares a tuning; returns the warnings, raises on a mismatch.
+
+    Raises
+    ------
+    ModelSpecError
+        A model names a truth that is neither shipped nor declared beside it, or a pair breaks
+        the naming contract (the message names the field and the fix).
+    """
+    from .contract import check_pair
+    from .models import truth_model
+    by_name = {t.name: t for t in truths}
+    warnings = []
+    for spec in specs:
+        if spec.truth:
+            truth = by_name.get(spec.truth)
+            if truth is None:
+                try:
+                    truth = truth_model(spec.truth)
+                except ModelSpecError as exc:
+                    raise ModelSpecError(f"{spec.name}.truth: {exc}; declare it in TRUTHS of the "
+                                         "model file or name a shipped one") from None
+            warnings += check_pair(spec, truth)
+        if not spec.tuning:
+            params = ", ".join(p.name for p in spec.parameters) or "(none)"
+            warnings.append(f"{spec.name}: declares no tuning (ModelSpec.tuning) and derives from "
+                            "no shipped model: its bank runs with the defaults, "
+                            + NO_TUNING.format(params=params)
+                            + "; declare tuning= in the spec or pass --config to every command")
+    return warnings
+
+
 def emit_models(specs, truths, float_specs=()) -> dict[str, str]:
     """Emit every model (``float_specs`` in single precision); an error names the model."""
     files: dict[str, str] = {}
@@ -107,6 +144,12 @@ def generate(models: list[str] | None, out: str | None, check_only: bool, out_st
              precision: str | None = None) -> int:
     """Write generated/ (or, with ``check_only``, compare it byte for byte and exit 1 if stale)."""
     specs, truths, floats = select_models(models, precision)
+    if models:                 # the models named on the command line: their pairs, their tuning
+        for w in check_models(specs + list(floats), truths):
+            print(f"ehafdd generate: warning: {w}", file=sys.stderr)
+    from .variant import is_model_file
+    if models and out is None and all(is_model_file(m) for m in models):
+        return _generate_into_cache(models, check_only, out_stream, precision)
     files = emit_models(specs, truths, floats)
     out_dir = Path(out) if out else default_generated_dir()
     names = ([s.name for s in specs] + [t.name for t in truths]
@@ -137,6 +180,37 @@ def generate(models: list[str] | None, out: str | None, check_only: bool, out_st
     return 0
 
 
+def _generate_into_cache(models, check_only: bool, out_stream, precision) -> int:
+    """``generate --model FILE.py`` without ``--out``: into the content-keyed cache, where every
+    command taking ``--model FILE.py`` finds it (nothing is written into the package)."""
+    from .variant import cache_root, model_file_identity, variant_folder
+    precisions = [precision or "double"]    # a float build on demand: --precision float
+    code = 0
+    for m in models:
+        for prec in precisions:
+            if check_only:
+                folder = variant_folder_path(m, prec)
+                ok = (folder / "manifest.json").is_file()
+                print(f"{'up to date' if ok else 'missing'}: {folder}", file=out_stream)
+                code = code or (0 if ok else 1)
+                continue
+            folder = variant_folder(m, None, prec)
+            ident = model_file_identity(m)
+            print(f"generated {folder.name} ({prec}) of {ident['path']} (sha256 "
+                  f"{ident['sha256'][:12]}) into the cache: {folder}; every command takes "
+                  f"--model {m}", file=out_stream)
+    if check_only and code:
+        print(f"run `ehafdd generate --model {' --model '.join(models)}` (cache: "
+              f"{cache_root()})", file=out_stream)
+    return code
+
+
+def variant_folder_path(model: str, precision: str = "double") -> Path:
+    """Where :func:`modelgen.variant.variant_folder` puts ``model`` (without writing it)."""
+    from . import variant
+    return variant.variant_folder(model, None, precision, dry_run=True)
+
+
 __all__ = ["generate", "resolve_models", "select_models", "emit_models", "ModelSpecError"]
 
 
@@ -163,7 +237,8 @@ def resolve_model(name: str) -> ModelSpec:
 
 def observability(model: str | ModelSpec = "eha", json_path: str | None = None,
                   md_path: str | None = None, options: ReportOptions | None = None,
-                  out_stream=None, tuning: Mapping | None = None) -> int:
+                  out_stream=None, tuning: Mapping | None = None,
+                  operating_point: Mapping | None = None) -> int:
     """``ehafdd observability``: compute the report, write it, return the exit code.
 
     Parameters
@@ -177,6 +252,11 @@ def observability(model: str | ModelSpec = "eha", json_path: str | None = None,
     tuning : mapping, optional
         Bank tuning arrays validated by the runtime's configuration parser (``--config``);
         default the tuning the model declares.
+    operating_point : mapping, optional
+        What to analyse instead of the default command (``--scenario``, read by the runtime's
+        scenario parser): ``command`` ``(offset, amplitude, omega_rad_s)`` in the truth's
+        command unit, ``duration_s``, ``plant`` (the truth's run-time vector or None),
+        ``scenario`` (its path) and ``name``.
 
     Returns
     -------
@@ -195,7 +275,19 @@ def observability(model: str | ModelSpec = "eha", json_path: str | None = None,
     options = options or ReportOptions()
     if tuning is not None:
         options = dataclasses.replace(options, tuning=tuning)
+    if operating_point is not None:
+        from .analysis.identifiability import Command
+        op = operating_point
+        plant = op.get("plant")
+        options = dataclasses.replace(options, command=Command(*map(float, op["command"])),
+                                      duration=float(op["duration_s"]),
+                                      plant=None if plant is None else tuple(plant))
     report = observability_report(spec, options)
+    if operating_point is not None:
+        report["scenario"] = {k: operating_point.get(k) for k in ("scenario", "name")}
+    from .variant import is_model_file, model_file_identity
+    if isinstance(model, str) and is_model_file(model):
+        report["model_file"] = model_file_identity(model)
     if json_path or md_path:
         for p in write_report(report, json_path, md_path):
             print(f"wrote {p}", file=out)

@@ -1,8 +1,9 @@
 """Calibrated variants of a model: the model emitted with a constants file's values, in the cache.
 
-One function for every verb that takes ``--constants`` (study, paper, diagnose, campaign,
-observability, export): :func:`variant_folder` returns the folder of the generated model (C
-sources + manifest, like ``generated/<model>/``) with the constants replaced.  It is written into
+One function for every verb that takes ``--constants`` or a model file (``--model PATH.py``;
+study, paper, diagnose, campaign, observability, export): :func:`variant_folder` returns the
+folder of the generated model (C sources + manifest, like ``generated/<model>/``) with the
+constants replaced, or of a model file with its truth beside it.  It is written into
 the user's cache (``$EHAFDD_CACHE_DIR``, else ``$XDG_CACHE_HOME/ehafdd``, else
 ``~/.cache/ehafdd`` -- the cache ``runtime/build.py`` compiles into), under
 ``variants/<model>-<key>/<model>/`` with ``key`` the sha256 of the emitted files, and never into
@@ -117,30 +118,77 @@ def constants_spec(spec: ModelSpec, constants_path: str | Path) -> tuple[ModelSp
             {"path": info["path"], "sha256": info["sha256"]})
 
 
-def variant_folder(model: str | ModelSpec, constants_path: str | Path,
-                   precision: str = "double") -> Path:
-    """The generated folder of ``model`` with the constants of ``constants_path``, in the cache.
+def is_model_file(model) -> bool:
+    """Whether ``--model`` names a model file (``path.py`` or ``path.py:NAME``), not a model."""
+    text = str(model)
+    return text.endswith(".py") or ".py:" in text
 
-    ``model`` is a shipped model's name or a spec.  The folder is created atomically (built in
-    a temporary folder, renamed into place), keyed by the content hash, and reused when present.
+
+def model_file_identity(model: str) -> dict:
+    """``{"path", "sha256"}`` of the model file ``--model`` names (``path.py[:NAME]``)."""
+    path = Path(str(model).partition(".py:")[0].removesuffix(".py") + ".py").resolve()
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise ModelSpecError(f"--model: no model file at {path} ({exc.strerror}); pass the path "
+                             "of a .py file that defines model() or MODELS") from None
+    return {"path": str(path), "sha256": hashlib.sha256(raw).hexdigest()}
+
+
+def resolve_with_truth(model: str | ModelSpec):
+    """``(spec, its truth spec when declared in the spec's model file, warnings)``.
+
+    A model file's pair is checked against the naming contract (:mod:`modelgen.contract`).
+    """
+    from .cli import resolve_model
+    from .contract import check_pair
+    from .models import truth_model
+    from .models import TRUTH_MODELS
+    spec = resolve_model(model) if isinstance(model, str) else model
+    truth, warnings = None, []
+    if spec.truth:
+        t = truth_model(spec.truth)           # a shipped one, or the file's TRUTHS
+        warnings = check_pair(spec, t)
+        if spec.truth not in TRUTH_MODELS:
+            truth = t
+    return spec, truth, warnings
+
+
+def variant_folder(model: str | ModelSpec, constants_path: str | Path | None = None,
+                   precision: str = "double", dry_run: bool = False) -> Path:
+    """The generated folder of ``model`` (with the constants of ``constants_path``), in the cache.
+
+    ``model`` is a shipped model's name, a model file (``path.py`` or ``path.py:NAME``) or a
+    spec.  A model file's truth, when the file declares it (``TRUTHS``), is generated beside the
+    bank (the runtime looks for it there first) and its manifest names the file
+    (``"model_file": {"path", "sha256"}``).  The folder is created atomically (built in a
+    temporary folder, renamed into place), keyed by the content hash, and reused when present;
+    ``dry_run`` returns where it would be without writing it.
     """
     from .emit.codegen import emit
-    from .models import get_model
-    spec = get_model(model) if isinstance(model, str) else model
-    spec, ident = constants_spec(spec, constants_path)
+    from .truth import emit_truth
+    spec, truth, _ = resolve_with_truth(model)
+    ident = None
+    if constants_path is not None:
+        spec, ident = constants_spec(spec, constants_path)
     files = emit(spec, precision)
     name = next(iter(files)).split("/", 1)[0]
     mkey = f"{name}/manifest.json"
     manifest = json.loads(files[mkey])
-    manifest["constants_file"] = ident
+    if ident is not None:
+        manifest["constants_file"] = ident
+    if isinstance(model, str) and is_model_file(model):
+        manifest["model_file"] = model_file_identity(model)
     files[mkey] = json.dumps(manifest, indent=2) + "\n"
+    if truth is not None:
+        files.update(emit_truth(truth))
     h = hashlib.sha256()
     for rel, text in sorted(files.items()):
         h.update(rel.encode() + b"\0" + text.encode("utf-8") + b"\0")
     root = cache_root() / "variants"
     final = root / f"{name}-{h.hexdigest()[:16]}"
     folder = final / name
-    if (folder / "manifest.json").is_file():
+    if dry_run or (folder / "manifest.json").is_file():
         return folder
     root.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(dir=root, prefix=f".{name}-"))

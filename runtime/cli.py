@@ -58,21 +58,38 @@ def _calibration_bench(quick: bool):
     return "calibration", rows, format_rows(rows)
 
 
-def _constants_folder(args, model: str, precision: str = "double") -> str:
-    """With ``--constants``: the calibrated variant's folder (emitted by modelgen into the
-    cache), which the runtime loads like a generated/ model; else ``model`` unchanged."""
-    if not getattr(args, "constants", None):
+def _is_model_file(model) -> bool:
+    """Whether ``--model`` names a model file (``path.py`` or ``path.py:NAME``)."""
+    text = str(model)
+    return text.endswith(".py") or ".py:" in text
+
+
+def _bank_ref(args, model: str, precision: str = "double") -> str:
+    """The bank ``--model`` and ``--constants`` select, as the runtime loads it: a shipped (or
+    generated) model's name unchanged, else the folder modelgen emits into the cache -- a model
+    file (with its truth beside it) and a calibrated variant, each keyed by its content."""
+    constants = getattr(args, "constants", None)
+    if not constants and not _is_model_file(model):
         return model
-    from modelgen.errors import ModelSpecError
     from modelgen.variant import variant_folder
-    from .calibrate_cmd import accepted
-    if accepted(args.constants) is False:
-        raise ModelSpecError(f"--constants: {args.constants} was not accepted by `ehafdd "
-                             "calibrate` (see the warnings in its report.md); recalibrate on a "
-                             "fault-free recording")
-    if model.endswith("_f32"):
+    if constants:
+        from modelgen.errors import ModelSpecError
+        from .calibrate_cmd import accepted
+        if accepted(constants) is False:
+            raise ModelSpecError(f"--constants: {constants} was not accepted by `ehafdd "
+                                 "calibrate` (see the warnings in its report.md); recalibrate on "
+                                 "a fault-free recording")
+    if not _is_model_file(model) and model.endswith("_f32"):
         model, precision = model[:-4], "float"
-    return str(variant_folder(model, args.constants, precision))
+    return str(variant_folder(model, constants, precision))
+
+
+def _precision_ref(args, model: str, precision: str) -> str:
+    """:func:`_bank_ref` of ``model`` in ``precision`` (a name: its ``<model>_f32`` build)."""
+    from .engine.bank import precision_model
+    if _is_model_file(model):
+        return _bank_ref(args, model, precision)
+    return _bank_ref(args, precision_model(model, precision))
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -97,6 +114,9 @@ def _parser() -> argparse.ArgumentParser:
     o.add_argument("--config", help="bank configuration TOML for the EKF runs (default: the "
                    "model's declared tuning)")
     o.add_argument("--constants", help=CONSTANTS_HELP)
+    o.add_argument("--scenario", help="scenario TOML: analyse its command, duration and [plant] "
+                   "(as `study` reads it; its faults are not simulated) instead of the default "
+                   "command 0.5 + 0.5 sin(18 t) in the truth's command unit for 0.5 s")
 
     s = sub.add_parser("study", help="run one fault study from a scenario file")
     s.add_argument("scenario", help="scenario TOML file")
@@ -232,17 +252,19 @@ def _warn_evidence(command: str, res: dict) -> None:
 
 def cmd_study(args) -> int:
     """``ehafdd study``: one seeded fault study of a scenario file; prints the summary line."""
-    from .engine.bank import precision_model
+    from .engine.bank import Bank
     from .io.scenario import load_scenario
+    from .io.tomlio import read_toml
     from .studies.study import run_study
-    scenario = load_scenario(args.scenario)
-    model = precision_model(args.model or scenario.model, args.precision)
-    if model != scenario.model:          # --model / --precision override the scenario's model
-        scenario = dataclasses.replace(scenario, model=model)
-    bank = None
-    if args.constants:                   # the calibrated variant's folder, from modelgen
-        from .engine.bank import Bank
-        bank = Bank(_constants_folder(args, model), args.config)
+    named = args.model or read_toml(args.scenario, ScenarioError).get("model", "eha")
+    if not isinstance(named, str):
+        raise ScenarioError(f"{args.scenario}: model: expected a model name, got {named!r}")
+    ref = _precision_ref(args, named, args.precision)
+    # --model / --precision / --constants: the scenario is checked against the bank it runs
+    scenario = load_scenario(args.scenario, model=None if ref == named else ref)
+    bank = Bank(ref, args.config) if ref != scenario.model or args.constants else None
+    if bank is not None and scenario.model != ref:
+        scenario = dataclasses.replace(scenario, model=ref)
     res = run_study(scenario, args.out, args.config, figures=not args.no_figures,
                     recording=not args.no_recording, bank=bank)
     _warn_evidence("study", res)
@@ -257,7 +279,7 @@ def cmd_diagnose(args) -> int:
     from .io.columns import column_map_from_options
     from .studies.study import run_recording
     cmap = column_map_from_options(args.columns, args.column)
-    res = run_recording(args.recording, args.out, _constants_folder(args, args.model),
+    res = run_recording(args.recording, args.out, _bank_ref(args, args.model),
                         args.config, figures=not args.no_figures, column_map=cmap,
                         fault_start_s=args.fault_start)
     if res["ignored_columns"]:
@@ -284,9 +306,8 @@ def cmd_diagnose(args) -> int:
 def cmd_paper(args) -> int:
     """``ehafdd paper``: the paper's cases and its Table 2; exit 1 when a case does not match the
     paper."""
-    from .engine.bank import precision_model
     from .studies.paper import run_paper
-    model = _constants_folder(args, precision_model(args.model, args.precision))
+    model = _precision_ref(args, args.model, args.precision)
     table = run_paper(args.out, model=model,
                       config=args.config, figures=not args.no_figures, cases=args.cases)
     print(table["markdown_table"])
@@ -300,18 +321,19 @@ def cmd_campaign(args) -> int:
     from .io.campaign_file import load_campaign
     from .io.detector_config import TEST_TITLES
     from .studies.campaign import run_campaign
-    camp = load_campaign(args.config)
+    model_ref = _bank_ref(args, args.model) if args.model else None
+    camp = load_campaign(args.config, model=model_ref)
     if args.model or args.no_calibration or args.bank:
         import dataclasses
         from .io.campaign_file import plan_runs
         if args.bank and not Path(args.bank).is_file():
             raise ConfigError(f"--bank: {args.bank} is not a file; pass a bank configuration "
                               "TOML (e.g. examples/banks/eha_flow-drift.toml)")
-        camp = dataclasses.replace(camp, model=args.model or camp.model,
+        camp = dataclasses.replace(camp, model=model_ref or camp.model,
                                    bank=str(Path(args.bank)) if args.bank else camp.bank,
                                    calibration=None if args.no_calibration else camp.calibration)
         plan_runs(camp)                        # every drawn scenario valid for this bank too
-    folder = _constants_folder(args, camp.model) if args.constants else None
+    folder = (model_ref or _bank_ref(args, camp.model)) if args.constants else None
     if camp.calibration is not None and args.constants:
         raise ConfigError("--constants: this campaign calibrates each unit of its fleet "
                           "([calibration]); drop --constants or the [calibration] table")
@@ -397,7 +419,7 @@ def _calibrate_units(camp, out) -> tuple[dict, dict]:
     manifest = load_manifest(camp.model)
     spec = resolve_spec(camp.model)
     bank = Bank(camp.model)
-    truth = Truth(manifest["truth"])
+    truth = Truth(bank.truth_ref)
     names = ([q.name for q in spec.inputs], [m.name for m in spec.measurements], spec.T)
     folders, found = {}, {}
     for u in range(camp.units):
@@ -432,14 +454,13 @@ def _calibrate_units(camp, out) -> tuple[dict, dict]:
 def cmd_export(args) -> int:
     """``ehafdd export``: the C99 FDD package of one model (``--constants``: of the calibrated
     variant)."""
-    from .engine.bank import precision_model
     from .export import export_package
     source = args.source
-    if args.constants:
+    if args.constants or _is_model_file(args.model):
         if args.source:
-            raise ConfigError("--constants and --source: give one (--constants exports the "
-                              "calibrated variant's generated folder)")
-        source = _constants_folder(args, precision_model(args.model, args.precision))
+            raise ConfigError("--source and --constants or a model file: give one (they "
+                              "export the generated folder of the model they name)")
+        source = _precision_ref(args, args.model, args.precision)
     summary = export_package(args.out, args.model, args.precision, args.config,
                              source_dir=source, conformance=not args.no_conformance,
                              measure=not args.no_measure)
@@ -458,25 +479,41 @@ def cmd_generate(args) -> int:
 
 
 def cmd_observability(args) -> int:
-    """``ehafdd observability``: handed to :func:`modelgen.cli.observability` (a ``--config`` file
-    is parsed here)."""
+    """``ehafdd observability``: handed to :func:`modelgen.cli.observability` (a ``--config``
+    file and a ``--scenario`` file are read here, by the runtime's parsers, against the bank
+    the model generates)."""
     from modelgen.cli import observability
-    tuning = None
-    if args.config:
-        tuning = _tuning_for_modelgen(args.model, args.config)
+    tuning = point = None
+    if args.config or args.scenario:
+        from .contract.loader import load_manifest
+        ref = _bank_ref(args, args.model)
+        manifest = load_manifest(ref, verify=False)
+        if args.config:
+            from .io.config import load_config
+            tuning = load_config(manifest, args.config).as_arrays()
+        if args.scenario:
+            point = _operating_point(args.scenario, ref)
     if args.constants:
         from modelgen.cli_calibrate import observability_with_constants
         return observability_with_constants(observability, args.model, args.constants,
-                                            args.json, args.md, tuning=tuning)
-    return observability(args.model, args.json, args.md, tuning=tuning)
+                                            args.json, args.md, tuning=tuning,
+                                            operating_point=point)
+    return observability(args.model, args.json, args.md, tuning=tuning, operating_point=point)
 
 
-def _tuning_for_modelgen(model: str, path: str) -> dict:
-    """A user's bank configuration, validated by the runtime's parser, as modelgen's arrays."""
-    from .contract.loader import load_manifest
-    from .io.config import load_config
-    cfg = load_config(load_manifest(model, verify=False), path)
-    return cfg.as_arrays()
+def _operating_point(path: str, ref: str) -> dict:
+    """A scenario file's command, duration and plant (the truth's run-time vector), read as
+    ``study`` reads it, for the observability report; its faults are not simulated."""
+    from .contract.loader import load_manifest, truth_ref
+    from .io.plant import plant_vector
+    from .io.scenario import load_scenario
+    sc = load_scenario(path, model=None if "/" not in str(ref) else ref)
+    truth = load_manifest(truth_ref(ref), verify=False)
+    p = plant_vector(sc.plant, truth, f"{path}: plant") if sc.plant else None
+    return {"scenario": str(Path(path).resolve()), "name": sc.name,
+            "command": sc.command.as_tuple(), "duration_s": sc.duration_s,
+            "plant": None if p is None else [float(v) for v in p],
+            "faults_ignored": len(sc.faults)}
 
 
 HANDLERS = {"generate": cmd_generate, "observability": cmd_observability, "study": cmd_study,

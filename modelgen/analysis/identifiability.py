@@ -173,7 +173,7 @@ def truth_spec(spec: ModelSpec):
 
 
 def truth_trajectory(spec: ModelSpec, command: Command = PAPER_COMMAND, duration: float = 0.5,
-                     truth=None) -> Trajectory:
+                     truth=None, p=None) -> Trajectory:
     """Simulate the closed-loop truth model (noise-free, nominal parameters) and map it.
 
     Parameters
@@ -188,6 +188,9 @@ def truth_trajectory(spec: ModelSpec, command: Command = PAPER_COMMAND, duration
         Length in s; ``round(duration / T)`` samples.
     truth : TruthSpec, optional
         Default :func:`truth_spec` ``(spec)``.
+    p : (n_p,) array_like, optional
+        The truth's run-time vector (constants, effects, quantisation bits: a scenario's
+        ``[plant]``); default its nominal plant.
 
     Returns
     -------
@@ -209,7 +212,12 @@ def truth_trajectory(spec: ModelSpec, command: Command = PAPER_COMMAND, duration
     n = int(round(duration / spec.T))
     values = {c.name: c.value for c in ts.constants}
     from ..truth import nominal_p
-    p = np.array(nominal_p(ts))
+    nominal = np.array(nominal_p(ts))
+    p = nominal if p is None else np.asarray(p, dtype=float).ravel()
+    if p.shape != nominal.shape:
+        raise ModelSpecError(f"plant: expected the {nominal.size} run-time values of truth "
+                             f"{ts.name} (constants, effects), got {p.size}")
+    values = {c.name: float(p[i]) for i, c in enumerate(ts.constants)}   # the plant's
     theta = np.array([values.get(f"{q.name}_nom", np.nan) for q in ts.scheduled])
     if np.isnan(theta).any():
         missing = [q.name for q, v in zip(ts.scheduled, theta) if np.isnan(v)]

@@ -393,6 +393,10 @@ class ReportOptions:
     """What the report simulates and how.  Times in s, command in the truth's unit (deg).
 
     ``window`` None is one period of the command (else ``duration - window_start``);
+    ``sweep_amplitudes`` / ``sweep_omegas`` are the excitation sweep's commands (default: the
+    command's amplitude times 0.2, 0.5, 1, 2 and its frequency times 1/3, 1, 2, 4 -- for the
+    paper's command 0.1 .. 1 deg and 6 .. 72 rad/s); ``plant`` is the truth's run-time vector
+    ``p`` (constants, effects; a scenario's ``[plant]``), default its nominal plant;
     ``noise_std`` overrides sensor noise std (SI) by measurement name, for the Fisher information
     and for the EKF (data and filter alike); ``tuning`` is the bank's tuning as arrays from the
     runtime's configuration parser (default: the tuning the spec declares).
@@ -407,8 +411,9 @@ class ReportOptions:
     rank_step: float = 0.001
     n_linear_points: int = 6
     n_generic: int = 12
-    sweep_amplitudes: tuple[float, ...] = (0.1, 0.25, 0.5, 1.0)
-    sweep_omegas: tuple[float, ...] = (6.0, 18.0, 36.0, 72.0)
+    sweep_amplitudes: tuple[float, ...] | None = None
+    sweep_omegas: tuple[float, ...] | None = None
+    plant: tuple[float, ...] | None = field(default=None, hash=False, compare=False)
     ekf: bool = True
     robustness: bool = True
     robustness_nonlinear: int = 3      # constants whose tolerance is checked nonlinearly
@@ -435,10 +440,18 @@ def _progress(msg: str) -> None:
         print(f"  observability: {msg}", file=sys.stderr, flush=True)
 
 
+SWEEP_AMPLITUDE_FACTORS = (0.2, 0.5, 1.0, 2.0)
+SWEEP_OMEGA_FACTORS = (1 / 3, 1.0, 2.0, 4.0)
+
+
 def _sweep_commands(opts: ReportOptions) -> list[Command]:
     c = opts.command
-    out = [Command(c.offset, a, c.omega) for a in opts.sweep_amplitudes]
-    out += [Command(c.offset, c.amplitude, w) for w in opts.sweep_omegas]
+    amps = (opts.sweep_amplitudes if opts.sweep_amplitudes is not None
+            else tuple(c.amplitude * f for f in SWEEP_AMPLITUDE_FACTORS))
+    omegas = (opts.sweep_omegas if opts.sweep_omegas is not None
+              else tuple(c.omega * f for f in SWEEP_OMEGA_FACTORS))
+    out = [Command(c.offset, a, c.omega) for a in amps]
+    out += [Command(c.offset, c.amplitude, w) for w in omegas]
     unique = []
     for cmd in out:
         if cmd not in unique:
@@ -483,7 +496,7 @@ def observability_report(spec: ModelSpec, options: ReportOptions | None = None) 
     tuning = idf.filter_tuning(spec, opts.tuning)
 
     _progress("nominal trajectory")
-    truth = idf.truth_trajectory(spec, opts.command, opts.duration, ts)
+    truth = idf.truth_trajectory(spec, opts.command, opts.duration, ts, p=opts.plant)
     model = idf.model_trajectory(spec, truth)
     F, H = idf.linearisation(spec, model)
 
@@ -596,13 +609,13 @@ def observability_report(spec: ModelSpec, options: ReportOptions | None = None) 
     sweep = []
     dur_sweep = (k0 + n_w) * T
     for cmd in _sweep_commands(opts):
-        tr = idf.truth_trajectory(spec, cmd, dur_sweep, ts)
+        tr = idf.truth_trajectory(spec, cmd, dur_sweep, ts, p=opts.plant)
         mt = idf.model_trajectory(spec, tr)
         Fs, Hs = idf.linearisation(spec, mt)
         Ws = idf.window_gramians(Fs, Hs, k0, n_w)
         row = {"command": cmd.as_dict(),
-               "position_range_m": [float(tr.z[k0:, 0].min() * spec.states[0].scale),
-                                    float(tr.z[k0:, 0].max() * spec.states[0].scale)],
+               "state_range": [float(tr.z[k0:, 0].min() * spec.states[0].scale),
+                               float(tr.z[k0:, 0].max() * spec.states[0].scale)],
                "input_peak": float(np.abs(tr.u[k0:]).max()), "estimators": {}}
         for est in spec.bank:
             g = idf.singular_summary(idf.estimator_gramian(spec, est, Ws))
@@ -651,10 +664,18 @@ def observability_report(spec: ModelSpec, options: ReportOptions | None = None) 
             warnings.append(f"{name}'s EKF diverged in the fault-free run")
     if robust and robust["weakest"] and robust["weakest"]["tolerance"] < 0.01:
         w = robust["weakest"]
-        lim = w.get("nonlinear", w)
-        warnings.append(f"{lim['estimator']}'s {lim['fault']} estimate reaches its threshold for a "
-                        f"{100 * w['tolerance']:.2g} % error of {w['constant']}: calibrate "
-                        f"{w['constant']} to better than that, or the bank raises false alarms")
+        nl = w.get("nonlinear") or {}
+        lim = nl if nl.get("estimator") else w          # unchecked: the first-order ranking's
+        if w["tolerance"] > 0:
+            warnings.append(f"{lim['estimator']}'s {lim['fault']} estimate reaches its threshold "
+                            f"for a {100 * w['tolerance']:.2g} % error of {w['constant']}: "
+                            f"calibrate {w['constant']} to better than that, or the bank raises "
+                            "false alarms")
+        else:
+            warnings.append(f"{lim['estimator']}'s fault-free {lim['fault']} estimate is already "
+                            "at its threshold with every constant at its nominal: no error of "
+                            f"{w['constant']} (or of any constant) is tolerated; retune the bank "
+                            "(threshold, r_std) or change the model")
 
     scale = np.array(symbolic.state_scales(spec))
     report = {
@@ -662,6 +683,9 @@ def observability_report(spec: ModelSpec, options: ReportOptions | None = None) 
         "model": spec.name,
         "description": spec.description,
         "truth": ts.name,
+        "range_state": {"name": spec.states[0].name, "unit": spec.states[0].unit,
+                        "display_unit": spec.states[0].display_unit,
+                        "display_factor": spec.states[0].display_factor},
         "T": T,
         "n_states": spec.n_x,
         "state_names": [q.name for q in spec.estimator_states],

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 import importlib.util
-import sys
 from pathlib import Path
 from typing import Callable
 
@@ -15,6 +14,7 @@ from .eha_current import eha_current
 from .eha_flow import eha_flow, eha_flow_valve2
 from .eha_leakage import eha_chambers, eha_leakage, eha_truth_leakage
 from .eha_truth import eha_truth
+from .tuning import TUNING_DIR, declared_tuning  # noqa: F401 (re-exported: the registry's API)
 
 # The paper's estimator models.
 MODELS: dict[str, Callable[[], ModelSpec]] = {
@@ -46,33 +46,11 @@ def shipped_models() -> dict[str, Callable[[], ModelSpec]]:
     return {**MODELS, **CHANGED_MODELS}
 
 
-TUNING_DIR = Path(__file__).resolve().parent / "configs"
-
-
-def declared_tuning(name: str) -> dict:
-    """The default bank tuning declared beside a shipped model (``configs/<name>.toml``), as data.
-
-    The file is the model's declaration, read as TOML here and written into the manifest; the
-    runtime validates it with its parser of bank configurations when it loads the bank.
-    """
-    path = TUNING_DIR / f"{name}.toml"
-    if not path.is_file():
-        return {}
-    if sys.version_info >= (3, 11):
-        import tomllib
-    else:  # pragma: no cover
-        import tomli as tomllib
-    try:
-        return tomllib.loads(path.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as exc:
-        raise ModelSpecError(f"{path}: not valid TOML: {exc}") from None
-
-
 def with_declared_tuning(spec: ModelSpec) -> ModelSpec:
-    """``spec`` with its shipped tuning file, unless the spec declares a tuning itself."""
-    if spec.tuning:
-        return spec
-    return dataclasses.replace(spec, tuning=declared_tuning(spec.name))
+    """``spec`` with the tuning file of its name (``configs/<name>.toml``) when there is one;
+    else the tuning the spec carries (a model derived from a shipped one keeps its parent's)."""
+    tuning = declared_tuning(spec.name)
+    return dataclasses.replace(spec, tuning=tuning) if tuning else spec
 
 
 def get_model(name: str) -> ModelSpec:

@@ -175,7 +175,7 @@ def make_eha(name: str = "eha", *, orifice: bool = True, valve_lag: bool = True,
     if valve not in VALVE_STATES:
         raise ValueError(f"make_eha: valve expected one of {', '.join(VALVE_STATES)}; "
                          f"got {valve!r}")
-    return ModelSpec(
+    return dataclasses.replace(ModelSpec(
         name=name,
         description=("EHA, 3rd order + Ksd, beta random walks"
                      + {"lag": ", servo valve lag on i_c",
@@ -194,7 +194,25 @@ def make_eha(name: str = "eha", *, orifice: bool = True, valve_lag: bool = True,
         bank=BANK,
         T=T_SAMPLE,
         truth="eha_truth",
-    )
+    ), tuning=family_tuning(name, valve, orifice))
+
+
+# the shipped model whose declared tuning a variant of make_eha runs with, by (valve, orifice)
+TUNING_FAMILY = {("lag", True): "eha", ("lag", False): "eha", ("second_order", True): "eha_valve2",
+                 ("second_order", False): "eha_valve2", ("none", False): "eha_linear",
+                 ("none", True): "eha_linear"}
+
+
+def family_tuning(name: str, valve: str, orifice: bool) -> dict:
+    """The tuning a model built by :func:`make_eha` carries: its own declared tuning file when
+    ``name`` is a shipped model's, else the tuning of the shipped model of its family (so a model
+    derived from a shipped one, renamed, keeps the tuning it was derived from)."""
+    from .tuning import declared_tuning
+    own = declared_tuning(name)
+    if own:
+        return own
+    parent = declared_tuning(TUNING_FAMILY[(valve, orifice)])
+    return {k: v for k, v in parent.items() if k != "model"}   # it is this model's now
 
 
 def eha() -> ModelSpec:

@@ -127,6 +127,11 @@ def to_markdown(report: dict, figure: str | None = None) -> str:
          f"{r['description']}.  Bank: " + ", ".join(f"{k} ({'+'.join(v['measurements'])})"
                                                    for k, v in E.items())
          + f"; {n} estimator states ({', '.join(r['state_names'])}).", "",
+         *([f"Model file `{r['model_file']['path']}` (sha256 {r['model_file']['sha256']}).", ""]
+           if r.get("model_file") else []),
+         *([f"Operating point: scenario `{r['scenario']['name']}` "
+            f"(`{r['scenario']['scenario']}`: its command, duration and plant).", ""]
+           if r.get("scenario") else []),
          f"Nominal trajectory: the truth model `{r['truth']}` (closed loop, noise-free, nominal "
          f"parameters) driven by {cmd['offset']:g} + {cmd['amplitude']:g} "
          f"sin({cmd['omega_rad_s']:g} t) {cmd['unit']} for {r['run_s']:g} s at "
@@ -229,13 +234,17 @@ def to_markdown(report: dict, figure: str | None = None) -> str:
           "The same window for commands of other amplitude and frequency (offset unchanged): "
           "Gramian min singular value / CRLB of each parameter.  More amplitude or frequency "
           "means more variation of the states through which the parameters are seen.", ""]
-    head = ["amplitude", "omega [rad/s]", "x range [mm]"]
+    q0 = r.get("range_state") or {"name": "x", "unit": "m", "display_unit": "mm",
+                                  "display_factor": 1e3}
+    unit = q0["display_unit"] or q0["unit"]
+    head = ["amplitude", "omega [rad/s]", f"{q0['name']} range [{unit}]"]
     for k in E:
         head += [f"{k} min sv"] + [f"{k} CRLB {f}" for f in faults]
     rows = []
     for s in r["sweep"]:
         row = [f"{s['command']['amplitude']:g}", f"{s['command']['omega_rad_s']:g}",
-               f"{s['position_range_m'][0] * 1e3:.2f} .. {s['position_range_m'][1] * 1e3:.2f}"]
+               f"{s['state_range'][0] * q0['display_factor']:.3g} .. "
+               f"{s['state_range'][1] * q0['display_factor']:.3g}"]
         for k in E:
             es = s["estimators"][k]
             row += [_fmt(es["gramian_min_singular_value"])]

@@ -55,6 +55,39 @@ def model_folder(model: str | Path) -> Path:
     return generated_dir() / text
 
 
+def truth_ref(model: str | Path, manifest: dict | None = None) -> str | Path:
+    """Where the truth model of the bank ``model`` is: beside a bank folder generated outside
+    ``generated/`` (a model file's cache folder holds its truth next to it), else by name.
+
+    Parameters
+    ----------
+    model : str or Path
+        A generated model's name or folder.
+    manifest : dict, optional
+        Its manifest (read when not given).
+
+    Returns
+    -------
+    str or Path
+        The truth's folder, or its name in ``generated/``.
+
+    Raises
+    ------
+    UnknownModelError
+        The bank names no truth model.
+    """
+    manifest = manifest or load_manifest(model, verify=False)
+    name = manifest.get("truth")
+    if not name:
+        raise UnknownModelError(f"model {manifest.get('model', model)!r} names no truth model; "
+                                "a fault study needs one (declare truth= in its spec)")
+    folder = model_folder(model)
+    beside = folder.parent / name
+    if folder.parent != generated_dir() and (beside / "manifest.json").is_file():
+        return beside
+    return name
+
+
 def load_manifest(model: str | Path, verify: bool = True) -> dict:
     """Read ``<model folder>/manifest.json``; with ``verify``, check every file's sha256."""
     folder = model_folder(model)
@@ -62,7 +95,8 @@ def load_manifest(model: str | Path, verify: bool = True) -> dict:
     if not path.is_file():
         have = ", ".join(available_models("estimator_bank")) or "none"
         raise UnknownModelError(f"model {model!r}: no {path}; generated banks available: {have}. "
-                            f"To add a model, declare it and {REGENERATE}.")
+                                "For a model file of your own pass its path (--model "
+                                "PATH.py): it is generated into the cache on first use.")
     try:
         manifest = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as exc:

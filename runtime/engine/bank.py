@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..io.config import BankConfig, load_config
-from ..contract.loader import bind, c_ptr, load_library
+from ..contract.loader import bind, c_ptr, load_library, truth_ref
 from ..errors import shown
 
 
@@ -129,6 +129,12 @@ class Bank:
         params = [s for s in m["states"] if s["kind"] == "parameter"]
         self.parameter_names = [s["name"] for s in params]
         self.flag_ref = np.array([s["scale"] / s["nominal"] for s in params])
+
+    @property
+    def truth_ref(self):
+        """The truth model this bank's fault studies simulate: its folder or its name
+        (:func:`runtime.contract.loader.truth_ref`)."""
+        return truth_ref(self.model, self.manifest)
 
     def cached(self, key, make):
         """A value derived from the configuration, made (``make()``) once per configuration

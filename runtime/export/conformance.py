@@ -43,6 +43,40 @@ def default_cases(manifest: dict) -> list[dict]:
     params = [f for f, k in zip(dm.faults, dm.kinds) if k == "process"]
     n_y = len(manifest["measurements"])
     cases = [{"name": "fault-free", "duration_s": 0.1, "seed": 11}]
+    cases = _cases_after_fault_free(cases, sensors, params, n_y)
+    return _stretched(cases, time_scale(manifest))
+
+
+def time_scale(manifest: dict) -> float:
+    """How much slower than the paper's EHA the model's bank settles: 1 up to a declared warm-up
+    of 0.05 s (the EHA family's), else the warm-up over the EHA's 0.03 s.  The conformance
+    cases' times are the EHA's this much longer, so a slower actuator's recordings get past its
+    warm-up as the EHA's do."""
+    warmup = ((manifest.get("default_config") or {}).get("residuals") or {}).get("warmup_s")
+    if isinstance(warmup, bool) or not isinstance(warmup, (int, float)) or not warmup > 0.05:
+        return 1.0
+    return float(warmup) / 0.03
+
+
+def _stretched(cases: list[dict], k: float) -> list[dict]:
+    """``cases`` with every time (``*_s`` keys, in faults and edits too) multiplied by ``k``."""
+    if k == 1.0:
+        return cases
+
+    def scale(d):
+        if isinstance(d, dict):
+            return {key: (v * k if key.endswith("_s") and isinstance(v, float) else
+                          (v[0], v[1] * k) if key.endswith("_s") and isinstance(v, tuple) else
+                          scale(v)) for key, v in d.items()}
+        if isinstance(d, list):
+            return [scale(x) for x in d]
+        return d
+    return [scale(c) for c in cases]
+
+
+def _cases_after_fault_free(cases: list[dict], sensors: list, params: list, n_y: int
+                            ) -> list[dict]:
+    """The default cases in the EHA's times (:func:`default_cases` stretches them)."""
     if sensors:
         cases.append({"name": f"{sensors[0]}-zero", "duration_s": 0.12, "seed": 12,
                       "fault": [{"target": sensors[0], "mode": "zero", "start_s": 0.05}]})
@@ -134,9 +168,10 @@ def simulate_recording(case: dict, bank: Bank, path: Path, truth: Truth | None =
     """Simulate one scenario dict with the runtime's truth and write its recording CSV (edited
     afterwards when the case has an ``edit``)."""
     data = {k: v for k, v in case.items() if k != "edit"}
-    data["model"] = bank.manifest["model"]      # a variant folder keeps its model name
+    # the bank itself: a folder outside generated/ (a model file's, a variant's) by its path
+    data["model"] = str(bank.model) if ("/" in str(bank.model)) else bank.manifest["model"]
     scenario = parse_scenario(data, f"conformance case {case.get('name')}")
-    simulate(scenario, bank, truth or Truth(bank.manifest["truth"]), Path(path))
+    simulate(scenario, bank, truth or Truth(bank.truth_ref), Path(path))
     if case.get("edit"):
         edit_recording(Path(path), case["edit"], bank.manifest, int(case.get("seed", 0)))
     return Path(path)
@@ -216,7 +251,7 @@ def write_conformance(folder: Path, manifest: dict, config, source_dir=None,
     of ``source_dir`` when given: a calibrated variant's folder is loaded like a model)."""
     folder.mkdir(parents=True, exist_ok=True)
     bank = Bank(str(source_dir) if source_dir is not None else manifest["model"], config)
-    truth = Truth(manifest["truth"])
+    truth = Truth(bank.truth_ref)
     precision = "float" if manifest.get("precision") == "float32" else "double"
     out = []
     for case in cases or default_cases(manifest):

@@ -16,7 +16,7 @@ import numpy as np
 
 from ..errors import ManifestError, ScenarioError, shown
 from .plant import draw_plant, parse_plant_draws
-from .scenario import PAPER_COMMAND, fault_catalogue, parse_scenario
+from .scenario import PAPER_COMMAND, _is_bank_folder, fault_catalogue, parse_scenario
 from .tomlio import read_toml
 
 MAX_RUNS = 1_000_000
@@ -224,7 +224,7 @@ def parse_campaign(data: dict, source: str = "<dict>") -> Campaign:
     if duration > 3600:
         raise _err(f"{w}: duration_s: {duration} s is longer than the 3600 s a run may last")
     model = data.get("model", "eha")
-    if not isinstance(model, str) or not model.isidentifier():
+    if not isinstance(model, str) or not (model.isidentifier() or _is_bank_folder(model)):
         raise _err(f"{w}: model: expected a model name, got {model!r}")
     bank = data.get("bank")
     if bank is not None:
@@ -346,8 +346,11 @@ def parse_campaign(data: dict, source: str = "<dict>") -> Campaign:
     return camp
 
 
-def load_campaign(path: str | Path) -> Campaign:
+def load_campaign(path: str | Path, model: str | Path | None = None) -> Campaign:
     """Read and validate a campaign TOML file (:func:`parse_campaign`).
+
+    ``model`` (a generated model's name or folder) replaces the file's ``model``: the drawn
+    scenarios are checked against its fault targets.
 
     Raises
     ------
@@ -355,7 +358,10 @@ def load_campaign(path: str | Path) -> Campaign:
         The file is missing, unreadable, not TOML or not a valid campaign (the message names the
         field and the fix).
     """
-    return parse_campaign(read_toml(path, ScenarioError), str(path))
+    data = read_toml(path, ScenarioError)
+    if model is not None:
+        data = {**data, "model": str(model)}
+    return parse_campaign(data, str(path))
 
 
 # -- the plan: one scenario per run, all drawn from the campaign seed -----------------------------

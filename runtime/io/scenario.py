@@ -14,7 +14,7 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..contract.loader import load_manifest
+from ..contract.loader import load_manifest, truth_ref
 from ..errors import ManifestError, ScenarioError, shown
 from .plant import PlantSpec, parse_plant, plant_vector
 from .tomlio import read_toml
@@ -76,7 +76,7 @@ def fault_catalogue(model: str) -> FaultCatalogue:
     if not bank.get("truth"):
         raise ScenarioError(f"model {model!r} names no truth model; a fault study needs one "
                             "(declare truth= in its spec and regenerate)")
-    truth = load_manifest(bank["truth"], verify=False)
+    truth = load_manifest(truth_ref(model, bank), verify=False)
     sensors = {s["target"]: s["unit"] for s in truth["sensors"]}
     feedback = next((s["target"] for s in truth["sensors"] if s["column"] == truth.get("feedback")),
                     None)
@@ -250,7 +250,7 @@ def parse_scenario(data: dict, source: str = "<dict>",
         raise ScenarioError(f"{where}: name: expected a non-empty string without slashes, got {name!r}")
     seed = _num(f"{where}: seed", data.get("seed", 1), nonneg=True, integer=True)
     model = data.get("model", "eha")
-    if not isinstance(model, str) or not model.isidentifier():
+    if not isinstance(model, str) or not (model.isidentifier() or _is_bank_folder(model)):
         raise ScenarioError(f"{where}: model: expected a model name, got {model!r}")
     cmd = data.get("command", {})
     _keys(f"{where}: command", cmd, ("offset_deg", "amplitude_deg", "omega_rad_s"))
@@ -291,18 +291,27 @@ def parse_scenario(data: dict, source: str = "<dict>",
     return Scenario(name, duration, seed, model, command, faults, desc, source, plant)
 
 
+def _is_bank_folder(model: str) -> bool:
+    """A generated bank's folder given as the model (a model file's or a variant's, in the
+    cache), as the CLI passes it; a scenario file names its model."""
+    return ("/" in model or "\\" in model) and (Path(model) / "manifest.json").is_file()
+
+
 def _check_plant_names(plant: PlantSpec, model: str, where: str) -> None:
     """Check ``[plant]`` against the truth of ``model`` now, when its manifest can be read (the
     study checks it again against the truth it runs)."""
     try:
-        truth = load_manifest(load_manifest(model, verify=False)["truth"], verify=False)
+        truth = load_manifest(truth_ref(model), verify=False)
     except (ManifestError, KeyError):
         return                                   # reported by the study, which needs the model
     plant_vector(plant, truth, f"{where}: plant")
 
 
-def load_scenario(path: str | Path) -> Scenario:
+def load_scenario(path: str | Path, model: str | Path | None = None) -> Scenario:
     """Read and validate a scenario TOML file (:func:`parse_scenario`).
+
+    ``model`` (a generated model's name or folder) replaces the file's ``model``: its fault
+    targets and truth are the ones the file is checked against.
 
     Raises
     ------
@@ -310,4 +319,7 @@ def load_scenario(path: str | Path) -> Scenario:
         The file is missing, unreadable, not TOML or not a valid scenario (the message names the
         field and the fix).
     """
-    return parse_scenario(read_toml(path, ScenarioError), str(path))
+    data = read_toml(path, ScenarioError)
+    if model is not None:                    # the bank to run instead of the file's model
+        data = {**data, "model": str(model)}
+    return parse_scenario(data, str(path))

@@ -223,7 +223,7 @@ def _generated_hashes(model: str, truth_model: str) -> dict:
     out = {}
     for m in (model, truth_model):
         man = load_manifest(m, verify=False)
-        out[m] = man.get("files", {})
+        out[man.get("model", str(m))] = man.get("files", {})
     return out
 
 
@@ -315,11 +315,13 @@ def run_campaign(camp: Campaign, out: str | Path, *, workers: int | None = None,
     cfg = parse_config(bank_data, manifest, bank_source)
     det = parse_detectors(det_data, manifest, cfg.residuals, bank_source)
     bank = Bank(model, cfg)               # builds (or finds) the libraries once, here
-    truth = Truth(bank.manifest["truth"])
+    truth = Truth(bank.truth_ref)
     plan = plan_runs(camp)
     generated = _generated_hashes(model, truth.model)
     if manifest.get("constants_file"):         # calibrated constants enter the identity
         generated["constants_file"] = manifest["constants_file"]
+    if manifest.get("model_file"):             # so does a model file's (path, sha256)
+        generated["model_file"] = manifest["model_file"]
     unit_banks = {}
     for u, folder in sorted((unit_folders or {}).items()):
         ub = Bank(folder, parse_config(bank_data, load_manifest(folder), bank_source))

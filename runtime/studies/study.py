@@ -688,6 +688,7 @@ def result_dict(scenario: Scenario | None, bank: Bank, data: StudyData,
         "scenario": scenario.name if scenario else None,
         "model": bank.manifest["model"],
         "constants_file": bank.manifest.get("constants_file"),
+        "model_file": bank.manifest.get("model_file"),
         "expected": scenario.expected() if scenario else None,
         "diagnosis": diagnosis,
         "diagnosis_reason": reason,
@@ -799,7 +800,7 @@ def run_study(scenario: Scenario, out: str | Path, config: BankConfig | str | No
     t0 = time.perf_counter()
     out = Path(out)
     bank = bank or Bank(scenario.model, config)
-    truth = Truth(bank.manifest["truth"])
+    truth = Truth(bank.truth_ref)
     with staged_directory(out) as stage:
         rec_path = stage / "recording.csv" if recording else None
         data = simulate(scenario, bank, truth, rec_path)
