@@ -140,9 +140,10 @@ def select_models(models: list[str] | None, precision: str | None = None):
     return specs, truths, floats
 
 
-def generate(models: list[str] | None, out: str | None, check_only: bool, out_stream=sys.stdout,
+def generate(models: list[str] | None, out: str | None, check_only: bool, out_stream=None,
              precision: str | None = None) -> int:
     """Write generated/ (or, with ``check_only``, compare it byte for byte and exit 1 if stale)."""
+    out_stream = sys.stdout if out_stream is None else out_stream
     specs, truths, floats = select_models(models, precision)
     if models:                 # the models named on the command line: their pairs, their tuning
         for w in check_models(specs + list(floats), truths):
@@ -217,21 +218,10 @@ __all__ = ["generate", "resolve_models", "select_models", "emit_models", "ModelS
 # -- observability --------------------------------------------------------------------------------
 
 def resolve_model(name: str) -> ModelSpec:
-    """A shipped model by name, or ``path.py`` / ``path.py:NAME`` of a user's model file."""
-    if name.endswith(".py") or ".py:" in name or "/" in name:
-        path, _, pick = name.partition(".py:")
-        path = path + ".py" if pick or not path.endswith(".py") else path
-        specs = load_model_file(path)
-        if pick:
-            chosen = [s for s in specs if s.name == pick]
-            if not chosen:
-                names = ", ".join(s.name for s in specs)
-                raise ModelSpecError(f"--model: {path} declares {names}; got {pick!r}")
-            return chosen[0]
-        if len(specs) != 1:
-            raise ModelSpecError(f"--model: {path} declares several models "
-                                 f"({', '.join(s.name for s in specs)}); pick one as {path}:NAME")
-        return specs[0]
+    """A shipped model by name, or ``path.py`` / ``path.py:NAME`` of a user's model file
+    (:func:`modelgen.models.get_model`)."""
+    if "/" in name and not (name.endswith(".py") or ".py:" in name):
+        name = name + ".py"
     return get_model(name)
 
 

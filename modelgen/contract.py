@@ -82,6 +82,7 @@ def check_pair(spec: ModelSpec, truth: TruthSpec) -> list[str]:
         if q.unit != s.unit:
             raise ModelSpecError(f"{where}.unit: {q.unit!r}, but truth {t!r} records column "
                                  f"{q.name!r} in {s.unit!r}; both are SI: declare the same unit")
+    _check_input_measured(truth, cols)
     for q in spec.inputs:
         where = f"{m}.inputs.{q.name}"
         if q.name == truth.reference.name:
@@ -98,7 +99,6 @@ def check_pair(spec: ModelSpec, truth: TruthSpec) -> list[str]:
         if q.unit != s.unit:
             raise ModelSpecError(f"{where}.unit: {q.unit!r}, but truth {t!r} records column "
                                  f"{q.name!r} in {s.unit!r}; declare the same SI unit")
-    _check_input_measured(truth, cols)
     tconst = {c.name: c for c in truth.constants}
     sched = {q.name: q for q in truth.scheduled}
     for q in truth.scheduled:

@@ -53,15 +53,58 @@ def with_declared_tuning(spec: ModelSpec) -> ModelSpec:
     return dataclasses.replace(spec, tuning=tuning) if tuning else spec
 
 
-def get_model(name: str) -> ModelSpec:
-    """Return the spec of a shipped model by name (with its declared tuning)."""
+def get_model(name: str | Path) -> ModelSpec:
+    """The spec of a model: a shipped model by name (with its declared tuning), or a model file
+    of one's own, ``path.py`` or ``path.py:NAME`` (the file's model ``NAME`` when it declares
+    several).
+
+    Parameters
+    ----------
+    name : str or Path
+        A shipped model's name, or the path of a ``.py`` model file (optionally ``:NAME``).
+
+    Returns
+    -------
+    ModelSpec
+
+    Raises
+    ------
+    ModelSpecError
+        No such shipped model or file, the file fails to import or declares no model, or it
+        declares several and none was picked.
+
+    Examples
+    --------
+    >>> get_model("eha").name
+    'eha'
+    """
+    text = str(name)
+    if isinstance(name, Path) or text.endswith(".py") or ".py:" in text:
+        return _model_from_file(text)
     models = shipped_models()
     try:
-        build = models[name]
+        build = models[text]
     except KeyError:
         raise ModelSpecError(f"--model: expected one of {', '.join(sorted(models))} or a path "
-                             f"to a .py model file; got {name!r}") from None
+                             f"to a .py model file; got {text!r}") from None
     return with_declared_tuning(build())
+
+
+def _model_from_file(text: str) -> ModelSpec:
+    """``path.py`` or ``path.py:NAME``: the one model of the file, or the one named."""
+    path, _, pick = text.partition(".py:")
+    path = path + ".py" if pick or not path.endswith(".py") else path
+    specs = load_model_file(path)
+    if pick:
+        chosen = [s for s in specs if s.name == pick]
+        if not chosen:
+            raise ModelSpecError(f"--model: {path} declares {', '.join(s.name for s in specs)}; "
+                                 f"got {pick!r}")
+        return chosen[0]
+    if len(specs) != 1:
+        raise ModelSpecError(f"--model: {path} declares several models "
+                             f"({', '.join(s.name for s in specs)}); pick one as {path}:NAME")
+    return specs[0]
 
 
 def _import_file(path: Path):

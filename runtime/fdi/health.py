@@ -351,6 +351,7 @@ class NoiseTracker:
 
     @property
     def noisy(self) -> np.ndarray:
+        """Per channel: the last complete block was far noisier than the sensor declares."""
         return self.state[:, 3] != 0.0
 
     @property
