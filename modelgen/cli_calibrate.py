@@ -22,12 +22,18 @@ def observability_with_constants(cli, model: str, constants: str, json_path, md_
     from .variant import constants_spec
     spec, ident = constants_spec(resolve_spec(model), constants)
     code = cli(spec, json_path, md_path, **kwargs)
+    from .variant import is_model_file, model_file_identity
+    model_file = model_file_identity(model) if is_model_file(model) else None
     if json_path and Path(json_path).is_file():
         data = json.loads(Path(json_path).read_text())
         data["constants_file"] = ident
+        if model_file:
+            data["model_file"] = model_file
         write({Path(json_path).name: json.dumps(data, indent=2) + "\n"}, Path(json_path).parent)
     if md_path and Path(md_path).is_file():
         text = Path(md_path).read_text()
-        note = (f"\n\nConstants from `{ident['path']}` (sha256 {ident['sha256']}).\n")
+        note = (f"\n\nConstants from `{ident['path']}` (sha256 {ident['sha256']})"
+                + (f"; model file `{model_file['path']}` (sha256 {model_file['sha256']})"
+                   if model_file else "") + ".\n")
         write({Path(md_path).name: text.rstrip("\n") + note}, Path(md_path).parent)
     return code

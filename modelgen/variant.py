@@ -113,7 +113,7 @@ def constants_spec(spec: ModelSpec, constants_path: str | Path) -> tuple[ModelSp
     if info["model"] and info["model"] != spec.name.removesuffix("_f32"):
         raise ModelSpecError(f"--constants: {info['path']} was calibrated for model "
                              f"{info['model']!r}, not {spec.name!r}; calibrate this model or pass "
-                             f"--model {info['model']}")
+                             f"that model's --model (its name, or its model file)")
     return (with_constants(spec, info["values"], f"--constants {info['path']}"),
             {"path": info["path"], "sha256": info["sha256"]})
 

@@ -19,7 +19,7 @@ from ..fdi.diagnosis import extended_dmatrix
 TESTS = ("threshold", "cusum", "glr", "nis")
 PARAMETER_TESTS = ("threshold", "cusum", "glr")
 ALL_TESTS = TESTS + ("combined",)
-TEST_TITLES = {"threshold": "paper threshold", "cusum": "CUSUM", "glr": "windowed GLR",
+TEST_TITLES = {"threshold": "bank threshold", "cusum": "CUSUM", "glr": "windowed GLR",
                "nis": "NIS chi-square", "combined": "combined"}
 
 

@@ -82,7 +82,7 @@ def summary_markdown(s: dict) -> str:
                       f"{fa['fault_free_runs_only']['false_alarms']} in "
                       f"{fa['fault_free_runs_only']['hours']} h.", ""]
         if title == "all runs":
-            L += ["### Per group (paper threshold / combined)", "",
+            L += ["### Per group (bank threshold / combined)", "",
                   "| group | runs | P(detect) | P(isolate) | isolation median / p95 [ms] | "
                   "combined P(isolate) | combined isolation median / p95 [ms] |",
                   "|---|---|---|---|---|---|---|"]

@@ -113,7 +113,9 @@ def test_calibrated_runs_name_their_constants(walked):
     assert res["diagnosis"] == "winding" and res["constants_file"] == ident
     assert res["model_file"]["path"] == str((work / "ema.py").resolve())
     assert _json(work / "out" / "replay-cal" / "result.json")["constants_file"] == ident
-    assert _json(work / "out" / "obs-cal" / "report.json")["constants_file"] == ident
+    obs = _json(work / "out" / "obs-cal" / "report.json")
+    assert obs["constants_file"] == ident
+    assert obs["model_file"]["path"] == str((work / "ema.py").resolve())
     # the study's plant is the model's: the spring fits to its nominal 20 N*m/rad
     assert re.search(r"\[constants\.k_s\]\nvalue = 20\.0\d*", cal.read_text())
 
