@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..io.config import BankConfig, load_config
-from ..contract.loader import bind, c_ptr, load_library
+from ..contract.loader import bind, c_ptr, load_library, truth_ref
 from ..errors import shown
 
 
@@ -128,6 +128,12 @@ class Bank:
         self._run_flags = bind(self.cdll, m["functions"]["bank_run_flags"])
         self.parameter_names = m.parameter_names
         self.flag_ref = np.array([p.flag_ref for p in m.parameters])
+
+    @property
+    def truth_ref(self):
+        """The truth model this bank's fault studies simulate: its folder or its name
+        (:func:`runtime.contract.loader.truth_ref`)."""
+        return truth_ref(self.model, self.manifest)
 
     def cached(self, key, make):
         """A value derived from the configuration, made (``make()``) once per configuration
