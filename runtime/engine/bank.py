@@ -191,15 +191,20 @@ class Bank:
     def dmatrix(self):
         """The manifest's D-matrix restricted to the flags this configuration raises
         (:func:`runtime.fdi.diagnosis.restrict`; the manifest's own where every flag is on)."""
-        from ..fdi.diagnosis import dmatrix_from_manifest, restrict
+        from ..fdi.diagnosis import dmatrix_from_manifest, quiet, restrict
+        rc = self.config.residuals
         return self.cached("dmatrix", lambda: restrict(
-            dmatrix_from_manifest(self.manifest), np.isfinite(self.threshold_matrix()).reshape(-1)))
+            quiet(dmatrix_from_manifest(self.manifest),
+                  rc.quiet_mask(self.parameter_names, self.names)),
+            np.isfinite(self.threshold_matrix()).reshape(-1)))
 
     def extended_dmatrix(self):
         """:meth:`dmatrix` with one NIS column per estimator (the campaign tests')."""
         from ..fdi.diagnosis import extended_dmatrix
+        rc = self.config.residuals
         return self.cached("extended_dmatrix", lambda: extended_dmatrix(
-            self.manifest, np.isfinite(self.threshold_matrix()).reshape(-1)))
+            self.manifest, np.isfinite(self.threshold_matrix()).reshape(-1),
+            rc.quiet_mask(self.parameter_names, self.names)))
 
     def flag_settings(self) -> dict | None:
         """The configuration's flag evaluation in samples, for ``run(..., flags=...)``; None

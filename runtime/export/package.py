@@ -29,7 +29,7 @@ import numpy as np
 from ..io.atomic import staged_directory, write_json
 from ..engine.bank import precision_model, recovery_settings
 from ..io.config import BankConfig, load_config
-from ..fdi.diagnosis import NONE, UNKNOWN, dmatrix_from_manifest
+from ..fdi.diagnosis import NONE, UNKNOWN, dmatrix_from_manifest, quiet
 from ..fdi.health import NOISE_FACTOR, channel_range, dropout_samples, noise_limit
 from ..errors import ConfigError
 from .template import fill, template_text
@@ -205,6 +205,7 @@ def substitutions(manifest: dict, config: BankConfig) -> dict[str, str]:
     T = float(m["T"])
     rc = config.residuals
     dm = dmatrix_from_manifest(m)
+    dm = quiet(dm, rc.quiet_mask(dm.parameters, dm.estimators))
     states = m["states"]
     params = [i for i, s in enumerate(states) if s["kind"] == "parameter"]
     n_est, n_par = d["n_est"], len(params)
@@ -244,9 +245,8 @@ def substitutions(manifest: dict, config: BankConfig) -> dict[str, str]:
     recover_n = recovery_settings(rc, T)["recover_n"]
     ranges = [channel_range(c) for c in channels]
     n_fault = len(dm.faults)
-    touches = [sum(1 << e for e in range(n_est)
-                   if any(dm.matrix[i][p * n_est + e] for p in range(n_par)))
-               for i in range(n_fault)]
+    touches = [sum(1 << e for e in range(n_est) if dm.touches[i][e])     # the derived rows,
+               for i in range(n_fault)]                                  # quiet ones included
     limits = [rc.excitation_factor * q.get("noise_std", 0.0) for q in m["inputs"]]
     kinds = dm.kinds
     n_sensor_rows = sum(k == "sensor" for k in kinds)

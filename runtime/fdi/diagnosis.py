@@ -13,6 +13,15 @@ sensor fault when the estimators that use that sensor are flagged and those that
 Where several faults qualify, the one whose row equals the flags, else the one whose row holds
 every raised flag (a single fault that explains them all), else ``unknown``.  The exact row
 match is reported beside it.
+
+Which parameter flagged is weighed too: a sensor's row raises every parameter flag of the
+estimators that use it, a process row the flags of its one parameter.  A signature equal to a
+process fault's row is that fault, even where a sensor matches it at estimator level (its
+estimators flagged, some flags its own row raises down).  Where an estimator cannot follow a
+parameter on the filter's time scale (a winding resistance seen through the current alone), the
+bank configuration declares it quiet for that parameter (``residuals.quiet``, written by
+``ehafdd tune`` from the CRLB report) and the process row leaves it out (:func:`quiet`): a weak
+fault then reads as the process fault, not as the sensor the other estimators share.
 """
 
 from __future__ import annotations
@@ -146,10 +155,13 @@ def isolate(dm: DMatrix, signature, dead=None) -> str:
     flagged_est = per_param.any(axis=0)
     voiced = dm.voiced()
     candidates = []
+    rows = dm.matrix.astype(bool)
     for i, fault in enumerate(dm.faults):
         if dm.kinds[i] == "process":
+            if np.array_equal(rows[i], sig):
+                return fault          # its own row: also where a sensor matches by estimator
             p = i - int(np.sum(np.array(dm.kinds) == "sensor"))
-            if on[p].any() and per_param[p][on[p]].all():
+            if on[p].any() and rows[i].any() and sig[rows[i]].all():
                 candidates.append(fault)
         else:
             users = dm.uses[i] & voiced
@@ -157,10 +169,47 @@ def isolate(dm: DMatrix, signature, dead=None) -> str:
                 candidates.append(fault)
     if len(candidates) == 1:
         return candidates[0]
-    exact = [f for i, f in enumerate(dm.faults) if np.array_equal(dm.matrix[i].astype(bool), sig)]
+    exact = [f for i, f in enumerate(dm.faults) if np.array_equal(rows[i], sig)]
     if len(exact) == 1:
         return exact[0]
-    return _explaining(dm.faults, dm.matrix.astype(bool), candidates, sig)
+    return _explaining(dm.faults, rows, candidates, sig)
+
+
+def quiet(dm: DMatrix, quiet_mask) -> DMatrix:
+    """The D-matrix whose process rows leave out the flags of estimators that may stay quiet
+    on that parameter's fault (``residuals.quiet`` of the bank configuration).
+
+    ``quiet_mask`` (n_params * n_est,) bool in column order: estimator ``e`` cannot follow
+    parameter ``p`` on the filter's time scale (its CRLB over a settle window is above the
+    threshold, ``ehafdd tune``), so a weak fault of ``p`` raises ``p``'s flags in the other
+    estimators only.  The flag stays on and still rises for a large fault; the sensor rows are
+    unchanged.  A signature equal to such a row is that process fault, also where a sensor
+    matches it at estimator level (:func:`isolate`).
+
+    Raises ``ValueError`` when a process row is left empty or equal to another row.
+    """
+    q = np.asarray(quiet_mask, dtype=bool).reshape(-1)
+    if q.shape != (dm.matrix.shape[1],):
+        raise ValueError(f"quiet: expected {dm.matrix.shape[1]} flags, got {q.size}")
+    if not q.any():
+        return dm
+    matrix = dm.matrix.copy()
+    for i, kind in enumerate(dm.kinds):
+        if kind == "process":
+            matrix[i] = matrix[i] * ~q
+    cols = [c for c, v in zip(dm.columns, q) if v]
+    dead = [f for i, f in enumerate(dm.faults) if not matrix[i].any()]
+    if dead:
+        raise ValueError(f"with {', '.join(cols)} quiet, {', '.join(dead)} raises no flag: leave "
+                         "at least one estimator that follows its parameter")
+    same = [(dm.faults[i], dm.faults[j]) for i in range(len(dm.faults))
+            for j in range(i + 1, len(dm.faults)) if np.array_equal(matrix[i], matrix[j])]
+    if same:
+        raise ValueError(f"with {', '.join(cols)} quiet, " + ", ".join(f"{a} and {b}"
+                                                                        for a, b in same)
+                         + " raise the same flags: quiet fewer estimators")
+    return DMatrix(dm.faults, dm.kinds, dm.estimators, dm.parameters, dm.flags, matrix, dm.uses,
+                   dm.active, dm.touches)
 
 
 def live_columns(dm: DMatrix, dead) -> np.ndarray:
@@ -258,7 +307,7 @@ class ExtendedDMatrix:
         return m if self.active is None else m & self.active
 
 
-def extended_dmatrix(manifest: dict, active=None) -> ExtendedDMatrix:
+def extended_dmatrix(manifest: dict, active=None, quiet_mask=None) -> ExtendedDMatrix:
     """Derive the D-matrix with NIS columns from which estimator uses which sensor and state.
 
     Notes
@@ -271,9 +320,12 @@ def extended_dmatrix(manifest: dict, active=None) -> ExtendedDMatrix:
     as the EHA bank does).
 
     ``active``: the parameter flags the bank's configuration raises (:func:`restrict`); a flag
-    switched off is left out of every test's columns.
+    switched off is left out of every test's columns.  ``quiet_mask``: the quiet pairs of the
+    configuration (:func:`quiet`).
     """
     dm = dmatrix_from_manifest(manifest)
+    if quiet_mask is not None:
+        dm = quiet(dm, quiet_mask)
     if active is not None:
         dm = restrict(dm, active)
     n_e, n_p = len(dm.estimators), len(dm.parameters)
@@ -320,7 +372,10 @@ def isolate_columns(xdm: ExtendedDMatrix, signature, mask) -> str:
     candidates = []
     for i, fault in enumerate(dm.faults):
         if dm.kinds[i] == "process":
-            cols = (xdm.parameter_of == i - n_s) & mask
+            row = xdm.matrix[i].astype(bool) & mask
+            if row.any() and np.array_equal(row, sig):
+                return fault          # its own row: also where a sensor matches by estimator
+            cols = (xdm.parameter_of == i - n_s) & mask & xdm.matrix[i].astype(bool)
             if cols.any() and sig[cols].all():
                 candidates.append(fault)
         else:

@@ -56,6 +56,16 @@ class ResidualConfig:
     # (``inf``: that estimator raises no flag for the parameter); ``threshold`` then holds the
     # smallest finite one (the scale the other tests normalise by)
 
+    quiet: dict[str, tuple[str, ...]] = field(default_factory=dict)
+    # parameter -> estimators that may stay quiet on its process fault (they cannot follow the
+    # parameter on the filter's time scale); see runtime.fdi.diagnosis.quiet
+
+    def quiet_mask(self, parameters, estimators) -> np.ndarray:
+        """(n_params * n_est,) bool in D-matrix column order: the quiet (parameter, estimator)
+        pairs of ``residuals.quiet``."""
+        return np.array([[e in self.quiet.get(p, ()) for e in estimators] for p in parameters],
+                        dtype=bool).reshape(-1)
+
     def threshold_matrix(self, parameters, estimators) -> np.ndarray:
         """(n_params, n_est) thresholds on ``|theta / nominal - 1|`` (``inf``: no flag)."""
         return np.array([[self.per_estimator.get(p, {}).get(e, self.threshold[p])
@@ -208,7 +218,7 @@ def parse_config(data: dict, manifest: dict, source: str = "<dict>") -> BankConf
     thr_default = {s["name"]: 0.3 for s in params}
     known = {"threshold", "persistence_s", "settle_s", "clear_s", "warmup_s", "dropout_s",
              "nis_window_s", "nis_factor", "nis_duration_s", "excitation_window_s",
-             "excitation_factor", "recover_s", "informed_fraction"}
+             "excitation_factor", "recover_s", "informed_fraction", "quiet"}
     for key in res:
         if key not in known:
             raise ConfigError(f"{source}: residuals.{key}: unknown key; expected "
@@ -241,6 +251,19 @@ def parse_config(data: dict, manifest: dict, source: str = "<dict>") -> BankConf
         thr[key] = _number(f"{source}: residuals.threshold.{key}", val)
         if thr[key] <= 0:
             raise ConfigError(f"{source}: residuals.threshold.{key}: must be positive")
+    quiet_of: dict[str, tuple[str, ...]] = {}
+    for key, val in _table(f"{source}: residuals.quiet", res.get("quiet", {})).items():
+        w = f"{source}: residuals.quiet.{key}"
+        if key not in thr:
+            raise ConfigError(f"{w}: unknown parameter; expected {', '.join(thr)}")
+        if not isinstance(val, list) or not all(isinstance(e, str) for e in val):
+            raise ConfigError(f"{w}: expected a list of estimator names (e.g. [\"E3\"]), got "
+                              f"{shown(val)}")
+        extra = [e for e in val if e not in est_names]
+        if extra:
+            raise ConfigError(f"{w}: unknown estimator {', '.join(extra)}; expected some of "
+                              f"{', '.join(est_names)}")
+        quiet_of[key] = tuple(e for e in est_names if e in val)
     rc = ResidualConfig(
         threshold=thr,
         persistence_s=_number(f"{source}: residuals.persistence_s", res.get("persistence_s", 0.005)),
@@ -262,7 +285,15 @@ def parse_config(data: dict, manifest: dict, source: str = "<dict>") -> BankConf
                                     "below this fraction of its threshold; 0: never)",
                                     res.get("informed_fraction", 0.1)),
         per_estimator=per_est,
+        quiet=quiet_of,
     )
+    if quiet_of:                                  # the process rows left must still isolate
+        from ..fdi.diagnosis import dmatrix_from_manifest, quiet
+        try:
+            quiet(dmatrix_from_manifest(manifest),
+                  rc.quiet_mask([s["name"] for s in params], est_names))
+        except ValueError as exc:
+            raise ConfigError(f"{source}: residuals.quiet: {exc}") from None
     if per_est:                                   # the flags left must still isolate the faults
         from ..fdi.diagnosis import dmatrix_from_manifest, restrict
         try:

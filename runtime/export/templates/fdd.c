@@ -208,9 +208,10 @@ void @P@_fdd_init(@P@_fdd_state *s) {
 /* ---- isolation (R4) ---- */
 
 /* The paper's isolation of one signature (flags in D-matrix column order), all estimators
- * live: a parameter fault when all flags of that parameter are up; a sensor fault when every
- * estimator using the sensor is flagged and no other is; else the unique exact D-matrix row;
- * else the one candidate whose row holds every raised flag; else unknown. */
+ * live: a parameter fault when its row is the signature, or all flags of its row are up; a
+ * sensor fault when every estimator using the sensor is flagged and no other is; else the
+ * unique exact D-matrix row; else the one candidate whose row holds every raised flag; else
+ * unknown. */
 static int isolate_live(const unsigned char *sig) {
   int flagged[FDD_NEST], cand_of[FDD_NFAULT];
   int e, p, i, j, any = 0, n_cand = 0, cand = FDD_DIAG_UNKNOWN, n_exact = 0, exact = 0;
@@ -224,7 +225,16 @@ static int isolate_live(const unsigned char *sig) {
   for (i = 0; i < FDD_NFAULT; ++i) {
     int ok = 1;
     if (FAULT_IS_PARAM[i]) {
-      for (e = 0; e < FDD_NEST; ++e) ok &= sig[FAULT_PARAM[i] * FDD_NEST + e] != 0;
+      /* every flag of its row (a quiet estimator is not in it); its own row exactly is the
+       * fault, also where a sensor matches the flags by estimator */
+      int in_row = 0, same = 1;
+      for (e = 0; e < FDD_NEST; ++e) {
+        j = FAULT_PARAM[i] * FDD_NEST + e;
+        if (DMATRIX[i][j]) { in_row = 1; ok &= sig[j] != 0; }
+      }
+      for (j = 0; j < FDD_NFLAGS; ++j) same &= (DMATRIX[i][j] != 0) == (sig[j] != 0);
+      if (in_row && same) return FDD_FIRST_FAULT + i;
+      ok &= in_row;
     } else {
       int users = 0;
       for (e = 0; e < FDD_NEST; ++e) {
