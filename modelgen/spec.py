@@ -55,12 +55,18 @@ class AugmentedParameter(Quantity):
     ``nominal`` names the constant holding its nominal value; ``bounds`` is the physical range as
     multiples of the nominal value (the estimate is clipped to it); ``fault`` names the process
     fault that changes it and ``flag`` the short name of its detection flags (``FS``, ``BM``).
+
+    ``healthy`` is the plausibility range of a healthy unit's value, as multiples of the
+    nominal (default ``(0.5, 1.5)``): ``ehafdd calibrate --fit <nominal>`` fits the unit's
+    healthy baseline inside it, and refuses a recording whose fit falls outside (the unit may
+    already be faulty); ``--constants`` accepts a baseline only inside it.
     """
 
     nominal: str = ""
     bounds: tuple[float, float] = (0.0, math.inf)
     fault: str = ""
     flag: str = ""
+    healthy: tuple[float, float] = (0.5, 1.5)
 
 
 @dataclass(frozen=True)
@@ -218,6 +224,16 @@ class ModelSpec:
         """Every constant's value by name (SI)."""
         return {c.name: c.value for c in self.constants}
 
+    def baseline_bounds(self) -> dict[str, tuple[float, float]]:
+        """The healthy range (SI) of each augmented parameter's nominal constant, by constant
+        name: ``AugmentedParameter.healthy`` times the datasheet value."""
+        out = {}
+        for p in self.parameters:
+            v = self.constant(p.nominal).value
+            a, b = sorted((p.healthy[0] * v, p.healthy[1] * v))
+            out[p.nominal] = (a, b)
+        return out
+
     def calibratable(self) -> tuple[Constant, ...]:
         """Constants declared calibratable (``Constant.calibrate``), in declaration order."""
         return tuple(c for c in self.constants if c.calibrate is not None)
@@ -304,6 +320,15 @@ def validate(spec: ModelSpec) -> None:
         if not (0 <= lo < 1 < hi):
             raise ModelSpecError(f"{spec.name}.parameters.{p.name}.bounds: expected lo < 1 < hi "
                                  f"(multiples of nominal), got {shown(p.bounds)}")
+        try:
+            h_lo, h_hi = (float(b) for b in p.healthy)
+        except (TypeError, ValueError):
+            raise ModelSpecError(f"{spec.name}.parameters.{p.name}.healthy: expected (lo, hi) as "
+                                 f"multiples of the nominal, got {p.healthy!r}") from None
+        if not (lo <= h_lo < 1 < h_hi <= hi and math.isfinite(h_hi)):
+            raise ModelSpecError(f"{spec.name}.parameters.{p.name}.healthy: expected lo < 1 < hi "
+                                 f"(multiples of nominal) inside bounds {shown(p.bounds)}, got "
+                                 f"{shown(p.healthy)}")
         if not p.fault or not p.flag:
             raise ModelSpecError(f"{spec.name}.parameters.{p.name}: fault and flag names are required")
     if len({m.name for m in spec.measurements}) != len(spec.measurements):

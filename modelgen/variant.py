@@ -89,11 +89,12 @@ def with_constants(spec: ModelSpec, values: dict[str, float], source: str = "--c
             raise ModelSpecError(f"{source}: constants.{name}: model {spec.name!r} has no constant "
                                  f"{name!r}; its constants: {', '.join(sorted(names))}")
         if name in nominals:
-            old = spec.constant(name).value
-            if value != old:
-                raise ModelSpecError(f"{source}: constants.{name}: the nominal of an augmented "
-                                     f"parameter stays at its datasheet value {old!r} (a fault "
-                                     "would be absorbed into it); remove this entry")
+            lo, hi = spec.baseline_bounds()[name]
+            if not lo <= value <= hi:
+                raise ModelSpecError(f"{source}: constants.{name}.value: {value!r} is outside the "
+                                     f"healthy range [{lo:.4g}, {hi:.4g}] of the parameter's "
+                                     "baseline: the unit may already be faulty; calibrate it on "
+                                     "a fault-free recording of a healthy unit")
     new = []
     for c in spec.constants:
         if c.name in values:

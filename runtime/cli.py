@@ -72,7 +72,15 @@ def _constants_folder(args, model: str, precision: str = "double") -> str:
                              "fault-free recording")
     if model.endswith("_f32"):
         model, precision = model[:-4], "float"
+    if _is_model_file(model):            # a user's model file: modelgen resolves its spec
+        from modelgen.cli_calibrate import resolve_spec
+        return str(variant_folder(resolve_spec(model), args.constants, precision))
     return str(variant_folder(model, args.constants, precision))
+
+
+def _is_model_file(model: str | None) -> bool:
+    """Whether ``--model`` names a model file (``PATH.py`` or ``PATH.py:NAME``)."""
+    return bool(model) and (model.endswith(".py") or ".py:" in model)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -236,13 +244,19 @@ def cmd_study(args) -> int:
     from .io.scenario import load_scenario
     from .studies.study import run_study
     scenario = load_scenario(args.scenario)
-    model = precision_model(args.model or scenario.model, args.precision)
+    name = args.model
+    if _is_model_file(name):             # a model file: its generated bank goes by its name
+        from modelgen.cli_calibrate import resolve_spec
+        name = resolve_spec(args.model).name
+    model = precision_model(name or scenario.model, args.precision)
     if model != scenario.model:          # --model / --precision override the scenario's model
         scenario = dataclasses.replace(scenario, model=model)
     bank = None
     if args.constants:                   # the calibrated variant's folder, from modelgen
         from .engine.bank import Bank
-        bank = Bank(_constants_folder(args, model), args.config)
+        src = args.model if _is_model_file(args.model) else model
+        bank = Bank(_constants_folder(args, src if args.precision == "double" else model),
+                    args.config)
     res = run_study(scenario, args.out, args.config, figures=not args.no_figures,
                     recording=not args.no_recording, bank=bank)
     _warn_evidence("study", res)

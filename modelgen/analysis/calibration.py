@@ -691,8 +691,16 @@ def _select(md: _Model, sens, candidates: list[int], opt: Options):
     return free, held
 
 
-def _range_text(c) -> str:
-    lo, hi = c.calibrate
+def _bounds(spec: ModelSpec) -> dict[str, tuple[float, float]]:
+    """The range each constant may be fitted in (SI): its declared ``calibrate`` range, and for
+    an augmented parameter's nominal its healthy range (:meth:`ModelSpec.baseline_bounds`)."""
+    out = {c.name: tuple(c.calibrate) for c in spec.constants if c.calibrate is not None}
+    out.update(spec.baseline_bounds())
+    return out
+
+
+def _range_text(c, spec: ModelSpec | None = None) -> str:
+    lo, hi = c.calibrate if c.calibrate is not None else spec.baseline_bounds()[c.name]
     return f"[{lo:.4g}, {hi:.4g}] {c.unit}"
 
 
@@ -706,11 +714,12 @@ def _refuse_implausible(spec: ModelSpec, md: _Model, where: str, q: np.ndarray, 
     Vo twice its value) or by a recording that is not of this model's channels.
     """
     cons = {c.name: c for c in spec.constants}
+    base = {q.nominal: q.name for q in spec.parameters}
     bad = []
     for i in idx:
         name = md.const_names[i]
         c = cons[name]
-        lo, hi = c.calibrate
+        lo, hi = _bounds(spec)[name]
         v = float(q[i] * md.const_scales[i])
         margin = max(opt.edge_of_range * (hi - lo), 1.96 * std.get(name, 0.0))
         if not (lo + margin < v < hi - margin):
@@ -718,7 +727,9 @@ def _refuse_implausible(spec: ModelSpec, md: _Model, where: str, q: np.ndarray, 
             txt = f"{name} = {v:.4g} {c.unit}"
             if name in std:
                 txt += f" +- {1.96 * std[name]:.2g} (95 %)"
-            bad.append(f"{txt} at the {side} edge of its plausibility range {_range_text(c)}")
+            what = f" (the healthy baseline of {base[name]})" if name in base else ""
+            bad.append(f"{txt}{what} at the {side} edge of its plausibility range "
+                       f"{_range_text(c, spec)}")
     if bad:
         raise CalibrationRefused(
             f"{where}: the fit puts {'; '.join(bad)}: the unit may already be faulty, or a "
@@ -753,7 +764,7 @@ def _refuse_undetermined(spec: ModelSpec, md: _Model, where: str, undetermined: 
     parts = []
     for h in undetermined:
         c = cons[h["name"]]
-        lo, hi = c.calibrate
+        lo, hi = _bounds(spec)[c.name]
         if h.get("scaled_std") is not None:
             sd = h["scaled_std"] * md.const_scales[md.const_names.index(c.name)]
             rel = f"std {100 * h['scaled_std']:.3g} % of its scale, limit " \
@@ -761,7 +772,7 @@ def _refuse_undetermined(spec: ModelSpec, md: _Model, where: str, undetermined: 
         else:
             sd = h["std"]
             rel = (f"95 % interval {100 * h['interval_of_range']:.3g} % of its range "
-                   f"{_range_text(c)}, limit {100 * h['limit']:.3g} %")
+                   f"{_range_text(c, spec)}, limit {100 * h['limit']:.3g} %")
         parts.append(f"{c.name} (std {sd:.2g} {c.unit}: {rel})")
     names = ", ".join(h["name"] for h in undetermined)
     drop = ("drop them from --fit" if asked else
@@ -835,9 +846,7 @@ def calibrate(spec: ModelSpec, recordings: list[Data], fit: list[str] | None = N
                     f"--fit: model {spec.name!r} has no constant {name!r}; calibratable: "
                     f"{', '.join(calib) or 'none'}")
             if name in held_fixed:
-                raise CalibrationRefused(
-                    f"--fit: {name!r} is the nominal of an augmented parameter; it stays at its "
-                    "datasheet value so that calibration cannot absorb a fault into it")
+                continue          # the unit's healthy baseline, inside AugmentedParameter.healthy
             if name not in calib:
                 raise CalibrationRefused(
                     f"--fit: {name!r} is not declared calibratable in model {spec.name!r} "
@@ -892,7 +901,7 @@ def _calibrate_prepared(spec, md, prep, vprep, fit, candidates, opt, recordings,
         M = d.U.shape[1] // d.N
         Phi.setdefault((M, d.h, d.sub), _interval(md, M, d.h, d.sub))
     nominal = np.array([c.value for c in spec.constants]) / md.const_scales
-    bounds = {c.name: c.calibrate for c in spec.constants if c.calibrate is not None}
+    bounds = _bounds(spec)
     where = ", ".join(d.name for d in prep)
 
     def box(free_idx):
@@ -978,7 +987,7 @@ def _assemble(spec, md, prep, vprep, Phi, sol, sens, free, held_info, opt, ee_no
         name = md.const_names[i]
         sc = md.const_scales[i]
         v, s = float(sol.q[i] * sc), float(std_s[j] * sc)
-        lo_b, hi_b = cons[name].calibrate
+        lo_b, hi_b = _bounds(spec)[name]
         at_bound = bool(min(v - lo_b, hi_b - v) <= 1e-6 * max(abs(sc), 1e-300))
         fitted[name] = {"value": v, "std": s, "interval95": [v - 1.96 * s, v + 1.96 * s],
                         "nominal": cons[name].value, "unit": cons[name].unit,
@@ -992,8 +1001,8 @@ def _assemble(spec, md, prep, vprep, Phi, sol, sens, free, held_info, opt, ee_no
             continue
         why = "declared held (no calibrate bounds)"
         if c.name in {q.nominal for q in spec.parameters}:
-            why = ("nominal of an augmented parameter: held at the datasheet value so a fault "
-                   "cannot be absorbed into it")
+            why = ("nominal of an augmented parameter: held at the datasheet value (fit the "
+                   f"unit's healthy baseline with --fit {c.name})")
         for h in held_info:
             if h["name"] == c.name:
                 why = h["why"]
