@@ -90,7 +90,7 @@ def test_calibrate_writes_constants_and_reports(recordings, tmp_path, cli):
     ("short", [], "long; calibration needs at least"),
     ("still", [], "does not excite the actuator. Record a moving command"),
     ("good", ["--fit", "A,Foo"], "has no constant 'Foo'"),
-    ("good", ["--fit", "beta_nom"], "nominal of an augmented parameter"),
+    ("good", ["--fit", "lT"], "'lT' is not declared calibratable"),
 ])
 def test_calibrate_refuses(recordings, tmp_path, case, args, message, cli):
     p = cli(["calibrate", str(recordings[case]), "--out", str(tmp_path / "o"), *args])

@@ -46,8 +46,8 @@ def test_with_constants_refuses_unknown_names_nominals_and_out_of_range():
     spec = get_model("eha")
     with pytest.raises(ModelSpecError, match="has no constant 'Aa'"):
         with_constants(spec, {"Aa": 1.0})
-    with pytest.raises(ModelSpecError, match="stays at its datasheet value"):
-        with_constants(spec, {"beta_nom": 5e8})
+    with pytest.raises(ModelSpecError, match="outside the healthy range .* may already be faulty"):
+        with_constants(spec, {"beta_nom": 2e8})          # a baseline 0.29 x the datasheet's
     with pytest.raises(ModelSpecError, match="outside the model's physical range"):
         with_constants(spec, {"A": 1.0})
     assert with_constants(spec, {"A": 4.6e-3}).constant("A").value == 4.6e-3
