@@ -206,3 +206,45 @@ def observability(model: str | ModelSpec = "eha", json_path: str | None = None,
     failed = (not all(e["observable"] for e in report["estimators"].values())
               or not all(report["isolable"].values()))
     return 1 if failed else 0
+
+
+def tune(model: str | ModelSpec, out: str, magnitudes: Mapping[str, float] | None = None,
+         out_stream=None) -> int:
+    """``ehafdd tune``: a first bank configuration from the observability report.
+
+    Parameters
+    ----------
+    model : str or ModelSpec
+        A shipped model's name, ``path.py`` or ``path.py:NAME``, or a spec.
+    out : str
+        The configuration file to write (TOML, atomically).
+    magnitudes : mapping, optional
+        Fault (or parameter) name -> smallest relative change to detect.
+
+    Returns
+    -------
+    int
+        0; the reasons of the tuning are printed and written as comments.
+
+    Raises
+    ------
+    ModelSpecError
+        Unknown model, fault or magnitude (the CLI exits 2).
+    """
+    import tomli_w
+    from .analysis.tuning import first_tuning
+    stream = sys.stdout if out_stream is None else out_stream
+    spec = model if isinstance(model, ModelSpec) else resolve_model(model)
+    report = observability_report(spec, ReportOptions(ekf=False, robustness=False,
+                                                      empirical=False, sweep_amplitudes=(),
+                                                      sweep_omegas=()))
+    config, reasons = first_tuning(spec, report, dict(magnitudes or {}))
+    head = [f"# A first tuning of {spec.name}, written by `ehafdd tune` from its observability",
+            "# report (CRLB over the run and over 50 ms windows) and the faults to detect.",
+            *[f"# {r}" for r in reasons], ""]
+    path = Path(out)
+    write({path.name: "\n".join(head) + tomli_w.dumps(config)}, path.parent)
+    for r in reasons:
+        print(r, file=stream)
+    print(f"wrote {path}", file=stream)
+    return 0

@@ -106,6 +106,12 @@ def _parser() -> argparse.ArgumentParser:
                    "model's declared tuning)")
     o.add_argument("--constants", help=CONSTANTS_HELP)
 
+    t = sub.add_parser("tune", help="a first bank configuration from the observability report "
+                       "and the faults to detect")
+    t.add_argument("--model", default="eha", help="model name or .py file (default eha)")
+    t.add_argument("--out", required=True, help="the bank configuration TOML to write")
+    t.add_argument("--fault", default="", help="smallest relative change to detect per fault, "
+                   "e.g. winding=0.6,friction=1.5 (default 0.5 each)")
     s = sub.add_parser("study", help="run one fault study from a scenario file")
     s.add_argument("scenario", help="scenario TOML file")
     s.add_argument("--out", required=True, help="output folder")
@@ -485,6 +491,19 @@ def cmd_observability(args) -> int:
     return observability(args.model, args.json, args.md, tuning=tuning)
 
 
+def cmd_tune(args) -> int:
+    """``ehafdd tune``: handed to :func:`modelgen.cli.tune` (``--fault`` parsed here)."""
+    from modelgen.cli import tune
+    mags = {}
+    for part in filter(None, (p.strip() for p in args.fault.split(","))):
+        name, _, val = part.partition("=")
+        try:
+            mags[name.strip()] = float(val)
+        except ValueError:
+            raise ConfigError(f"--fault: {part!r}: expected NAME=REL, e.g. winding=0.6") from None
+    return tune(args.model, args.out, mags)
+
+
 def _tuning_for_modelgen(model: str, path: str) -> dict:
     """A user's bank configuration, validated by the runtime's parser, as modelgen's arrays."""
     from .contract.loader import load_manifest
@@ -495,7 +514,8 @@ def _tuning_for_modelgen(model: str, path: str) -> dict:
 
 HANDLERS = {"generate": cmd_generate, "observability": cmd_observability, "study": cmd_study,
             "paper": cmd_paper, "diagnose": cmd_diagnose, "bench": cmd_bench,
-            "campaign": cmd_campaign, "export": cmd_export, "calibrate": _calibrate}
+            "campaign": cmd_campaign, "export": cmd_export, "calibrate": _calibrate,
+            "tune": cmd_tune}
 
 
 def main(argv=None) -> int:

@@ -314,6 +314,9 @@ def substitutions(manifest: dict, config: BankConfig) -> dict[str, str]:
         "FAULT_PARAM": _ints(fault_param),
         "FAULT_USES": _wrap(["{" + ", ".join(map(str, u)) + "}" for u in uses], 4),
         "DMATRIX": _wrap(["{" + ", ".join(map(str, r)) + "}" for r in dm.matrix.tolist()], 2),
+        "DMATRIX_MAY": _wrap(["{" + ", ".join(map(str, r)) + "}"
+                              for r in (dm.matrix if dm.may is None else dm.may).tolist()], 2),
+        "HAS_QUIET": int(dm.may is not None),
         "CHANNEL_SENSOR": _ints([code[s] for s in sensor_of]),
         "DIAG_ENUM": "\n".join(enum),
         "DIAG_NAMES": _strings(diag_names), "FLAG_NAMES": _strings(dm.columns),

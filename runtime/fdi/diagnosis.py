@@ -20,8 +20,9 @@ process fault's row is that fault, even where a sensor matches it at estimator l
 estimators flagged, some flags its own row raises down).  Where an estimator cannot follow a
 parameter on the filter's time scale (a winding resistance seen through the current alone), the
 bank configuration declares it quiet for that parameter (``residuals.quiet``, written by
-``ehafdd tune`` from the CRLB report) and the process row leaves it out (:func:`quiet`): a weak
-fault then reads as the process fault, not as the sensor the other estimators share.
+``ehafdd tune`` from the CRLB report): the process row leaves it out and its flag may or may
+not rise (:func:`quiet`).  A signature with every flag of that row up and no flag outside the
+row and its quiet flags is the process fault, not the sensor whose estimators it flags.
 """
 
 from __future__ import annotations
@@ -48,6 +49,8 @@ class DMatrix:
                                            # (None: all; see :func:`restrict`)
     touches: np.ndarray | None = None      # (n_faults, n_est) bool: the fault's derived row
                                            # raises a flag of that estimator (before restrict)
+    may: np.ndarray | None = None          # (n_faults, n_flags) int: the flags the fault may
+                                           # raise, its row and its quiet flags (None: its row)
 
     @property
     def columns(self) -> list[str]:
@@ -103,8 +106,9 @@ def restrict(dm: DMatrix, active) -> DMatrix:
         raise ValueError(f"with the flags {', '.join(off)} switched off, "
                          + ", ".join(f"{a} and {b}" for a, b in same)
                          + " raise the same flags: keep a flag that tells them apart")
+    may = None if dm.may is None else dm.may * active[None, :]
     return DMatrix(dm.faults, dm.kinds, dm.estimators, dm.parameters, dm.flags, matrix, dm.uses,
-                   active.copy(), dm.touches)
+                   active.copy(), dm.touches, may)
 
 
 def dmatrix_from_manifest(manifest: dict) -> DMatrix:
@@ -156,10 +160,17 @@ def isolate(dm: DMatrix, signature, dead=None) -> str:
     voiced = dm.voiced()
     candidates = []
     rows = dm.matrix.astype(bool)
+    exact = [f for i, f in enumerate(dm.faults) if np.array_equal(rows[i], sig)]
+    if len(exact) == 1:
+        return exact[0]               # its own row: also where a sensor matches by estimator
+    if dm.may is not None:            # quiet estimators: a process fault whose row is up and
+        may = dm.may.astype(bool)     # whose may-set holds every raised flag
+        fits = [f for i, f in enumerate(dm.faults) if dm.kinds[i] == "process"
+                and rows[i].any() and sig[rows[i]].all() and not (sig & ~may[i]).any()]
+        if len(fits) == 1:
+            return fits[0]
     for i, fault in enumerate(dm.faults):
         if dm.kinds[i] == "process":
-            if np.array_equal(rows[i], sig):
-                return fault          # its own row: also where a sensor matches by estimator
             p = i - int(np.sum(np.array(dm.kinds) == "sensor"))
             if on[p].any() and rows[i].any() and sig[rows[i]].all():
                 candidates.append(fault)
@@ -169,9 +180,6 @@ def isolate(dm: DMatrix, signature, dead=None) -> str:
                 candidates.append(fault)
     if len(candidates) == 1:
         return candidates[0]
-    exact = [f for i, f in enumerate(dm.faults) if np.array_equal(rows[i], sig)]
-    if len(exact) == 1:
-        return exact[0]
     return _explaining(dm.faults, rows, candidates, sig)
 
 
@@ -209,7 +217,7 @@ def quiet(dm: DMatrix, quiet_mask) -> DMatrix:
                                                                         for a, b in same)
                          + " raise the same flags: quiet fewer estimators")
     return DMatrix(dm.faults, dm.kinds, dm.estimators, dm.parameters, dm.flags, matrix, dm.uses,
-                   dm.active, dm.touches)
+                   dm.active, dm.touches, dm.matrix.copy())
 
 
 def live_columns(dm: DMatrix, dead) -> np.ndarray:

@@ -91,6 +91,9 @@ static const unsigned char FAULT_IS_PARAM[@NFAULT@] = {@FAULT_IS_PARAM@};
 static const unsigned char FAULT_PARAM[@NFAULT@] = {@FAULT_PARAM@};
 static const unsigned char FAULT_USES[@NFAULT@][@NEST@] = {@FAULT_USES@};
 static const unsigned char DMATRIX[@NFAULT@][@NFLAGS@] = {@DMATRIX@};
+/* the flags each fault may raise: its row and its quiet flags (residuals.quiet) */
+#define HAS_QUIET @HAS_QUIET@
+static const unsigned char DMATRIX_MAY[@NFAULT@][@NFLAGS@] = {@DMATRIX_MAY@};
 /* bit e of FAULT_TOUCHES[i]: row i has a 1 in a column of estimator e */
 static const unsigned FAULT_TOUCHES[@NFAULT@] = {@FAULT_TOUCHES@};
 /* bit m of AMBIGUOUS (m: a set of D-matrix rows, bit i = row i): another set of as many rows
@@ -222,18 +225,30 @@ static int isolate_live(const unsigned char *sig) {
     any |= flagged[e];
   }
   if (!any) return FDD_DIAG_NONE;
+  /* a fault's own row, also where a sensor matches the flags by estimator; else the one process
+   * fault whose row is up and whose row and quiet flags hold every raised flag */
+  for (i = 0; i < FDD_NFAULT; ++i) {
+    int same = 1, up = 0, within = 1;
+    for (j = 0; j < FDD_NFLAGS; ++j) {
+      same &= (DMATRIX[i][j] != 0) == (sig[j] != 0);
+      if (DMATRIX[i][j]) { up = 1; within &= sig[j] != 0; }
+      within &= DMATRIX_MAY[i][j] || !sig[j];
+    }
+    if (same) { ++n_exact; exact = FDD_FIRST_FAULT + i; }
+    if (FAULT_IS_PARAM[i] && up && within) { ++n_whole; whole = FDD_FIRST_FAULT + i; }
+  }
+  if (n_exact == 1) return exact;
+  if (HAS_QUIET && n_whole == 1) return whole;
+  n_exact = 0;
+  n_whole = 0;
   for (i = 0; i < FDD_NFAULT; ++i) {
     int ok = 1;
     if (FAULT_IS_PARAM[i]) {
-      /* every flag of its row (a quiet estimator is not in it); its own row exactly is the
-       * fault, also where a sensor matches the flags by estimator */
-      int in_row = 0, same = 1;
+      int in_row = 0;            /* every flag of its row (a quiet estimator is not in it) */
       for (e = 0; e < FDD_NEST; ++e) {
         j = FAULT_PARAM[i] * FDD_NEST + e;
         if (DMATRIX[i][j]) { in_row = 1; ok &= sig[j] != 0; }
       }
-      for (j = 0; j < FDD_NFLAGS; ++j) same &= (DMATRIX[i][j] != 0) == (sig[j] != 0);
-      if (in_row && same) return FDD_FIRST_FAULT + i;
       ok &= in_row;
     } else {
       int users = 0;
