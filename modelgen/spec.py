@@ -92,8 +92,10 @@ class Constant:
     """A constant model parameter: value in SI, unit, and a one-line justification.
 
     ``calibrate`` declares the constant *calibratable*: ``(lo, hi)``, the physical range in SI
-    that ``ehafdd calibrate`` may move it in (``None``, the default: held at ``value``; the
-    nominals of augmented parameters are always held, so a fault is never absorbed into them).
+    that ``ehafdd calibrate`` may move it in (``None``, the default: held at ``value``).  The
+    nominals of augmented parameters never declare it: they are held unless ``--fit`` names
+    them, and then fitted as the unit's healthy baseline inside the parameter's ``healthy``
+    range, so a fault is not absorbed into them.
     """
 
     name: str

@@ -8,8 +8,10 @@ runtime.  The method (justified in ``docs/calibration.md``):
    observe, and the model output is compared with the matching linear interpolation of the
    simulated output, so the averaging costs no bias and divides the sensor noise by sqrt(h/T).
 2. **Model.**  The estimator's continuous-time dynamics with every augmented parameter held at its
-   nominal constant (``Ksd = Ksd_nom``, ``beta = beta_nom``: a fault is never absorbed into the
-   constants), integrated by RK4 on the grid.
+   nominal constant (``Ksd = Ksd_nom``, ``beta = beta_nom``), integrated by RK4 on the grid.
+   The nominals are held unless ``fit`` names them: then they are the unit's healthy baseline,
+   fitted like any constant inside ``AugmentedParameter.healthy`` (a fit outside it is refused,
+   so a fault is not absorbed into the baseline).
 3. **Equation-error start.**  States that are measured, or are the derivative of a measured state,
    are reconstructed with Savitzky-Golay filters; the constants minimising the error of the state
    equations (a small bounded least-squares problem, scipy) start the output-error fit.
