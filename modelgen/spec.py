@@ -127,6 +127,31 @@ class Symbols:
 Builder = Callable[[Symbols], Mapping[str, object]]
 
 
+DISCRETISATIONS = ("euler", "rk4")
+
+
+def parse_discretisation(text: str) -> tuple[str, int]:
+    """``"euler"``, ``"rk4"``, ``"euler:N"`` or ``"rk4:N"`` -> ``(method, sub-steps per sample)``.
+
+    Raises
+    ------
+    ValueError
+        Any other text (the spec's validation names the field).
+
+    Examples
+    --------
+    >>> parse_discretisation("rk4:3")
+    ('rk4', 3)
+    >>> parse_discretisation("euler")
+    ('euler', 1)
+    """
+    method, _, n = str(text).partition(":")
+    if method not in DISCRETISATIONS or (n and not (n.isdigit() and 1 <= int(n) <= 1000)):
+        raise ValueError(f"expected one of {', '.join(DISCRETISATIONS)}, optionally with "
+                         f"':N' sub-steps per sample (1 <= N <= 1000), e.g. 'rk4:2'; got {text!r}")
+    return method, int(n) if n else 1
+
+
 @dataclass(frozen=True)
 class ModelSpec:
     """A parameter-augmented estimator model and its bank of EKFs.
@@ -159,7 +184,9 @@ class ModelSpec:
     T : float
         Sample period in s.
     discretisation : str
-        ``"euler"`` (forward Euler, the paper's eq. 2.3).
+        ``"euler"`` (forward Euler, the paper's eq. 2.3), ``"rk4"``, or either with ``":N"``
+        sub-steps of ``T / N`` per sample (``modelgen.derive.symbolic.parse_discretisation``;
+        a bank generated for another period chooses one, ``modelgen.variant.with_period``).
     truth : str or None
         Name of the truth model that fault studies of this bank simulate.
     tuning : mapping
@@ -322,9 +349,10 @@ def validate(spec: ModelSpec) -> None:
         raise ModelSpecError(f"{spec.name}.bank: duplicate estimator names")
     if bool(spec.input_states) != (spec.input_dynamics is not None):
         raise ModelSpecError(f"{spec.name}: input_states and input_dynamics go together")
-    if spec.discretisation != "euler":
-        raise ModelSpecError(f"{spec.name}.discretisation: expected 'euler', got "
-                             f"{spec.discretisation!r}")
+    try:
+        parse_discretisation(spec.discretisation)
+    except ValueError as exc:
+        raise ModelSpecError(f"{spec.name}.discretisation: {exc}") from None
     if not (spec.T > 0 and math.isfinite(spec.T)):
         raise ModelSpecError(f"{spec.name}.T: expected a positive sample period, "
                              f"got {shown(spec.T)}")

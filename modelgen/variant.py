@@ -1,8 +1,12 @@
-"""Calibrated variants of a model: the model emitted with a constants file's values, in the cache.
+"""Variants of a model: the model emitted with a constants file's values and/or for another
+sample period, in the cache.
 
-One function for every verb that takes ``--constants`` (study, paper, diagnose, campaign,
+A variant is a model + constants + sample period, hashed.  One function for every verb that
+takes ``--constants`` or ``--sample-period`` (study, paper, diagnose, campaign, calibrate,
 observability, export): :func:`variant_folder` returns the folder of the generated model (C
-sources + manifest, like ``generated/<model>/``) with the constants replaced.  It is written into
+sources + manifest, like ``generated/<model>/``) with the constants replaced and/or generated
+for the period (:func:`with_period` chooses the discretisation from the model's fastest
+dynamics).  It is written into
 the user's cache (``$EHAFDD_CACHE_DIR``, else ``$XDG_CACHE_HOME/ehafdd``, else
 ``~/.cache/ehafdd`` -- the cache ``runtime/build.py`` compiles into), under
 ``variants/<model>-<key>/<model>/`` with ``key`` the sha256 of the emitted files, and never into
@@ -10,13 +14,17 @@ the committed ``generated/``.  The constants are a run-time vector of the genera
 sources are those of the shipped model and the compiled library is shared with it: a cold cache
 costs one emission (about 0.2 s) and no extra compilation.
 
-The manifest of a variant carries ``"constants_file": {"path", "sha256"}``, so every result the
-runtime writes from it can say which constants it used.
+The manifest of a variant carries ``"constants_file": {"path", "sha256"}`` and/or
+``"sample_period": {"T", "declared_T", "discretisation", "fastest_rad_s"}``, so every result the
+runtime writes from it can say which constants and which period it used.  A period variant's
+C differs from the shipped model's (T and the discrete map are baked in), so it is compiled once
+into the build cache.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import math
@@ -117,9 +125,11 @@ def constants_spec(spec: ModelSpec, constants_path: str | Path) -> tuple[ModelSp
             {"path": info["path"], "sha256": info["sha256"]})
 
 
-def variant_folder(model: str | ModelSpec, constants_path: str | Path,
-                   precision: str = "double") -> Path:
-    """The generated folder of ``model`` with the constants of ``constants_path``, in the cache.
+def variant_folder(model: str | ModelSpec, constants_path: str | Path | None = None,
+                   precision: str = "double", sample_period: str | float | None = None) -> Path:
+    """The generated folder of ``model`` with the constants of ``constants_path`` and/or
+    generated for ``sample_period`` (seconds, or ``S:METHOD[:N]``, :func:`parse_period`), in
+    the cache.
 
     ``model`` is a shipped model's name or a spec.  The folder is created atomically (built in
     a temporary folder, renamed into place), keyed by the content hash, and reused when present.
@@ -127,13 +137,31 @@ def variant_folder(model: str | ModelSpec, constants_path: str | Path,
     from .emit.codegen import emit
     from .models import get_model
     spec = get_model(model) if isinstance(model, str) else model
-    spec, ident = constants_spec(spec, constants_path)
+    original = spec
+    ident = None
+    if constants_path is not None:
+        spec, ident = constants_spec(spec, constants_path)
+    period = None
+    if sample_period is not None:
+        T, method = (parse_period(sample_period) if isinstance(sample_period, str)
+                     else (float(sample_period), None))
+        spec = with_period(spec, T, method)
+        if spec.T != original.T or spec.discretisation != original.discretisation:
+            period = period_record(original, spec)
     files = emit(spec, precision)
     name = next(iter(files)).split("/", 1)[0]
     mkey = f"{name}/manifest.json"
     manifest = json.loads(files[mkey])
-    manifest["constants_file"] = ident
+    if ident is not None:
+        manifest["constants_file"] = ident
+    if period is not None:
+        manifest["sample_period"] = period
     files[mkey] = json.dumps(manifest, indent=2) + "\n"
+    return _publish(name, files)
+
+
+def _publish(name: str, files: dict[str, str]) -> Path:
+    """Write ``files`` under ``variants/<name>-<sha256 of the files>/`` in the cache (once)."""
     h = hashlib.sha256()
     for rel, text in sorted(files.items()):
         h.update(rel.encode() + b"\0" + text.encode("utf-8") + b"\0")
@@ -166,3 +194,93 @@ def _umask() -> int:
     mask = os.umask(0)
     os.umask(mask)
     return mask
+
+
+# Sub-stepping rule of a bank generated for another period: classical RK4, with as many
+# sub-steps per sample that h * rho <= STEP_RHO (rho: the spectral radius of the continuous
+# model's Jacobian at its nominal point).  At h * rho = 0.5 RK4's growth factor on the imaginary
+# axis is 1 - 1e-4 per step (Euler's: 1 + 0.12) and its phase error 3e-4 rad per step.
+STEP_RHO = 0.5
+
+
+def fastest_dynamics(spec: ModelSpec) -> float:
+    """Spectral radius (rad/s) of the continuous model's Jacobian in ``(X, w)`` at its nominal
+    point: states and inputs 0, parameters at their nominals, constants as declared.
+
+    Returns
+    -------
+    float
+        ``max |lambda|`` of ``d(xdot, wdot) / d(X, w)``; the fastest mode a discretisation must
+        resolve.
+    """
+    import casadi as ca
+    import numpy as np
+    from .derive.symbolic import discrete_model
+    dm = discrete_model(dataclasses.replace(spec, discretisation="euler"), scaled=False)
+    n_x, n_w = dm.z.shape[0], dm.w.shape[0]
+    values = spec.constant_values()
+    z0 = [0.0] * len(spec.states) + [values[q.nominal] for q in spec.parameters]
+    p0 = [c.value for c in spec.constants]
+    # the input states' derivative: (w_next - w) / T is exact for the Euler map
+    wdot = (dm.w_next - dm.w) / spec.T if n_w else ca.SX(0, 1)
+    zw = ca.vertcat(dm.z, dm.w)
+    J = ca.Function("J", [dm.z, dm.w, dm.u, dm.p], [ca.jacobian(ca.vertcat(dm.xdot, wdot), zw)])
+    Jn = np.array(J(z0, [0.0] * n_w, [0.0] * dm.u.shape[0], p0)).reshape(n_x + n_w, n_x + n_w)
+    return float(np.max(np.abs(np.linalg.eigvals(Jn))))
+
+
+def choose_discretisation(spec: ModelSpec, T: float) -> str:
+    """The discretisation of ``spec`` generated for period ``T``: its own at its declared
+    period, else ``"rk4:N"`` with ``N = ceil(T * rho / STEP_RHO)`` (:func:`fastest_dynamics`).
+
+    Examples
+    --------
+    >>> from modelgen.models import get_model
+    >>> choose_discretisation(get_model("eha"), 1e-4), choose_discretisation(get_model("eha"), 1e-3)
+    ('rk4:1', 'rk4:2')
+    """
+    if T == spec.T:
+        return spec.discretisation
+    return f"rk4:{max(1, math.ceil(T * fastest_dynamics(spec) / STEP_RHO - 1e-9))}"
+
+
+def parse_period(text: str) -> tuple[float, str | None]:
+    """``--sample-period S`` or ``S:METHOD[:N]`` -> ``(S, discretisation or None)``.
+
+    Raises
+    ------
+    ModelSpecError
+        Not a positive finite number of seconds, or an unknown method.
+    """
+    from .spec import parse_discretisation
+    head, _, method = str(text).partition(":")
+    try:
+        T = float(head)
+    except ValueError:
+        T = math.nan
+    if not (math.isfinite(T) and 0 < T <= 1.0):
+        raise ModelSpecError(f"--sample-period: expected a period in seconds, 0 < S <= 1, "
+                             f"e.g. 1e-4 for 10 kHz; got {text!r}")
+    if method:
+        try:
+            parse_discretisation(method)
+        except ValueError as exc:
+            raise ModelSpecError(f"--sample-period: {exc}") from None
+    return T, method or None
+
+
+def with_period(spec: ModelSpec, T: float, discretisation: str | None = None) -> ModelSpec:
+    """``spec`` generated for sample period ``T`` (s): ``T`` replaced and the discretisation
+    ``discretisation`` or :func:`choose_discretisation`'s.  Everything else (the tuning's
+    ``q_rate`` per sqrt(s), windows and persistence in seconds) is converted by the runtime from
+    the manifest's ``T``."""
+    if T == spec.T and discretisation in (None, spec.discretisation):
+        return spec
+    return dataclasses.replace(spec, T=float(T),
+                               discretisation=discretisation or choose_discretisation(spec, T))
+
+
+def period_record(original: ModelSpec, spec: ModelSpec) -> dict:
+    """The manifest's ``sample_period`` entry of a period variant."""
+    return {"T": spec.T, "declared_T": original.T, "discretisation": spec.discretisation,
+            "rate_hz": 1.0 / spec.T, "fastest_rad_s": round(fastest_dynamics(original), 6)}

@@ -19,6 +19,19 @@ from .errors import (BuildError, ConfigError, ManifestError, RecordingError, Sce
 USAGE_ERRORS = (ScenarioError, ConfigError, RecordingError, UnknownModelError)
 CONSTANTS_HELP = ("constants file written by `ehafdd calibrate` (DIR/constants.toml): run the "
                   "bank generated with those constants (compiled into the cache)")
+PERIOD_HELP = ("run the bank generated for this sample period in seconds, e.g. 1e-4 for 10 kHz "
+               "(a variant in the cache; discretisation chosen from the model's fastest "
+               "dynamics, or S:rk4:N / S:euler:N); default the model's own T")
+
+
+def _add_period_option(parser: argparse.ArgumentParser) -> None:
+    """The one ``--sample-period S`` option of every command that builds or runs a bank."""
+    parser.add_argument("--sample-period", metavar="S", help=PERIOD_HELP)
+
+
+def _wants_variant(args) -> bool:
+    """True when ``--constants`` or ``--sample-period`` asks for a variant of the model."""
+    return bool(getattr(args, "constants", None) or getattr(args, "sample_period", None))
 
 
 def _calibrate(args) -> int:
@@ -59,20 +72,23 @@ def _calibration_bench(quick: bool):
 
 
 def _constants_folder(args, model: str, precision: str = "double") -> str:
-    """With ``--constants``: the calibrated variant's folder (emitted by modelgen into the
-    cache), which the runtime loads like a generated/ model; else ``model`` unchanged."""
-    if not getattr(args, "constants", None):
+    """With ``--constants`` and/or ``--sample-period``: the variant's folder (emitted by
+    modelgen into the cache), which the runtime loads like a generated/ model; else ``model``
+    unchanged."""
+    if not _wants_variant(args):
         return model
     from modelgen.errors import ModelSpecError
     from modelgen.variant import variant_folder
     from .calibrate_cmd import accepted
-    if accepted(args.constants) is False:
-        raise ModelSpecError(f"--constants: {args.constants} was not accepted by `ehafdd "
+    constants = getattr(args, "constants", None)
+    if constants and accepted(constants) is False:
+        raise ModelSpecError(f"--constants: {constants} was not accepted by `ehafdd "
                              "calibrate` (see the warnings in its report.md); recalibrate on a "
                              "fault-free recording")
     if model.endswith("_f32"):
         model, precision = model[:-4], "float"
-    return str(variant_folder(model, args.constants, precision))
+    return str(variant_folder(model, constants or None, precision,
+                              sample_period=getattr(args, "sample_period", None)))
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -190,6 +206,8 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--bank", help="bank configuration TOML instead of the file's `bank` (e.g. "
                    "examples/banks/eha_flow-drift.toml with --model eha_flow: the drift-tolerant "
                    "thresholds beside the paper's, on the same drawn runs)")
+    for command in (g, o, s, p, d, k, x, c):
+        _add_period_option(command)
     return ap
 
 
@@ -240,7 +258,7 @@ def cmd_study(args) -> int:
     if model != scenario.model:          # --model / --precision override the scenario's model
         scenario = dataclasses.replace(scenario, model=model)
     bank = None
-    if args.constants:                   # the calibrated variant's folder, from modelgen
+    if _wants_variant(args):             # the calibrated / period variant's folder, from modelgen
         from .engine.bank import Bank
         bank = Bank(_constants_folder(args, model), args.config)
     res = run_study(scenario, args.out, args.config, figures=not args.no_figures,
@@ -311,7 +329,7 @@ def cmd_campaign(args) -> int:
                                    bank=str(Path(args.bank)) if args.bank else camp.bank,
                                    calibration=None if args.no_calibration else camp.calibration)
         plan_runs(camp)                        # every drawn scenario valid for this bank too
-    folder = _constants_folder(args, camp.model) if args.constants else None
+    folder = _constants_folder(args, camp.model) if _wants_variant(args) else None
     if camp.calibration is not None and args.constants:
         raise ConfigError("--constants: this campaign calibrates each unit of its fleet "
                           "([calibration]); drop --constants or the [calibration] table")
@@ -435,10 +453,10 @@ def cmd_export(args) -> int:
     from .engine.bank import precision_model
     from .export import export_package
     source = args.source
-    if args.constants:
+    if _wants_variant(args):
         if args.source:
-            raise ConfigError("--constants and --source: give one (--constants exports the "
-                              "calibrated variant's generated folder)")
+            raise ConfigError("--constants/--sample-period and --source: give one (they export "
+                              "the variant's generated folder)")
         source = _constants_folder(args, precision_model(args.model, args.precision))
     summary = export_package(args.out, args.model, args.precision, args.config,
                              source_dir=source, conformance=not args.no_conformance,

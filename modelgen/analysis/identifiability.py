@@ -200,13 +200,12 @@ def truth_trajectory(spec: ModelSpec, command: Command = PAPER_COMMAND, duration
     loop runs as one CasADi ``mapaccum``.
     """
     ts = truth_spec(spec) if truth is None else truth
-    if not math.isclose(ts.T, spec.T, rel_tol=1e-12):
-        raise ModelSpecError(f"{spec.name}.T: the truth model {ts.name} samples at {ts.T} s and "
-                             f"the estimator at {spec.T} s; they must agree")
+    ratio = truth_ratio(spec.T, ts.T, f"{spec.name}.T", ts.name)
     if not (duration > 0 and math.isfinite(duration)):
         raise ModelSpecError(f"duration: expected a positive number of seconds, "
                              f"got {shown(duration)}")
-    n = int(round(duration / spec.T))
+    n_out = int(round(duration / spec.T))
+    n = n_out * ratio          # the truth's own samples; every ratio-th is the estimator's
     values = {c.name: c.value for c in ts.constants}
     from ..truth import nominal_p
     p = np.array(nominal_p(ts))
@@ -223,7 +222,25 @@ def truth_trajectory(spec: ModelSpec, command: Command = PAPER_COMMAND, duration
     U = np.asarray(U).reshape(n)
     XS = np.asarray(XS)
     Y = np.asarray(sensors(XS, U[None, :], theta, p))     # (n_ch, n)
-    return _map_truth(spec, ts, XS.T, U, Y.T, theta, command, n, ref)
+    pick = slice(None, None, ratio)
+    return _map_truth(spec, ts, XS.T[pick], U[pick], Y.T[pick], theta, command, n_out, ref[pick])
+
+
+def truth_ratio(T: float, truth_T: float, field: str, truth_name: str) -> int:
+    """Truth samples per estimator sample: ``T / truth_T``, an integer >= 1 (a bank generated
+    for a longer period sees every R-th sample of the truth, simulated at its own fine step).
+
+    Raises
+    ------
+    ModelSpecError
+        ``T`` is not an integer multiple of the truth's period.
+    """
+    ratio = int(round(T / truth_T))
+    if ratio < 1 or not math.isclose(ratio * truth_T, T, rel_tol=1e-9):
+        raise ModelSpecError(f"{field}: the truth model {truth_name} samples at {truth_T} s and "
+                             f"the estimator at {T} s; the estimator's period must be an integer "
+                             f"multiple of the truth's (e.g. {max(1, ratio) * truth_T:g} s)")
+    return ratio
 
 
 def _map_truth(spec, ts, xs, u, y, theta, command, n, ref=None) -> Trajectory:

@@ -7,10 +7,14 @@ The estimator state is the *scaled* vector ``z = X / S`` (``S`` the declared sca
 entry is O(1); measurements are scaled by their own scales.  Inputs, input states and constants stay
 in SI.  ``scaled=False`` gives the same model in SI (used by the Jacobian cross-checks).
 
-Discretisation (forward Euler, the paper's eq. 2.3)::
+Discretisation (forward Euler, the paper's eq. 2.3, the shipped ``"euler"``)::
 
     X[k+1] = X[k] + T * fc(X[k], w[k], u[k], p)          parameters: theta[k+1] = theta[k]
     w[k+1] = w[k] + T * g(w[k], u[k], p)                  (known input dynamics)
+
+A bank generated for a longer period (``modelgen.variant``, ``--sample-period``) may take
+``"euler:N"`` or ``"rk4:N"``: N explicit Euler or classical RK4 steps of ``T / N`` per sample on
+``(X, w)`` jointly, ``u`` held; ``F`` is the exact Jacobian of that composed map.
 
 EKF step (predict with the previous input, update with the current sample)::
 
@@ -32,7 +36,7 @@ from itertools import combinations
 
 import casadi as ca
 
-from ..spec import Estimator, ModelSpec, Symbols
+from ..spec import Estimator, ModelSpec, Symbols, parse_discretisation
 
 
 @dataclass(frozen=True)
@@ -87,13 +91,18 @@ def discrete_model(spec: ModelSpec, scaled: bool = True) -> DiscreteModel:
     xdot_phys = ca.vertcat(*[dyn[q.name] for q in spec.states],
                            *[ca.SX(0) for _ in spec.parameters])
     xdot = xdot_phys * (1 / S)          # multiplication by constants: no division at run time
-    f = z + spec.T * xdot
     if spec.input_states:
         gdyn = spec.input_dynamics(s)
         _check_keys(spec, "input_dynamics", gdyn, [q.name for q in spec.input_states])
-        w_next = w + spec.T * ca.vertcat(*[gdyn[q.name] for q in spec.input_states])
+        wdot = ca.vertcat(*[gdyn[q.name] for q in spec.input_states])
     else:
-        w_next = ca.SX(0, 1)
+        wdot = ca.SX(0, 1)
+    method, n_sub = parse_discretisation(spec.discretisation)
+    if method == "euler" and n_sub == 1:       # the paper's eq. 2.3, as shipped
+        f = z + spec.T * xdot
+        w_next = w + spec.T * wdot if spec.input_states else ca.SX(0, 1)
+    else:
+        f, w_next = _integrate((z, w, u, p), xdot, wdot, spec.T, method, n_sub)
     meas = spec.measure(s)
     _check_keys(spec, "measure", meas, [m.name for m in spec.measurements])
     My = ca.DM(measurement_scales(spec)) if scaled else ca.DM.ones(len(spec.measurements))
@@ -101,6 +110,37 @@ def discrete_model(spec: ModelSpec, scaled: bool = True) -> DiscreteModel:
     F = ca.densify(ca.jacobian(f, z))
     H = ca.densify(ca.jacobian(h, z))
     return DiscreteModel(spec, scaled, z, w, u, p, xdot, f, w_next, h, F, H)
+
+
+def _integrate(args, xdot, wdot, T: float, method: str, n_sub: int):
+    """``(z, w)`` after one sample of ``n_sub`` explicit steps of ``T / n_sub`` (``euler`` or
+    classical ``rk4``), the inputs held: the discrete map whose exact Jacobian the EKF uses.
+
+    The continuous right-hand sides ``xdot(z, w, u, p)`` and ``wdot(w, u, p)`` are evaluated at
+    the stages by substitution, so ``jacobian(f, z)`` is the derivative of this map itself.
+    """
+    z, w, u, p = args
+    n_w = w.shape[0]
+    rhs = ca.Function("rhs", [z, w, u, p], [xdot, wdot if n_w else ca.SX(0, 1)])
+    h = T / n_sub
+    zk, wk = z, w
+
+    def ev(za, wa):
+        a, b = rhs(za, wa, u, p)
+        return a, b
+    for _ in range(n_sub):
+        if method == "euler":
+            a, b = ev(zk, wk)
+            zk, wk = zk + h * a, (wk + h * b if n_w else wk)
+            continue
+        k1, l1 = ev(zk, wk)
+        k2, l2 = ev(zk + h / 2 * k1, wk + h / 2 * l1 if n_w else wk)
+        k3, l3 = ev(zk + h / 2 * k2, wk + h / 2 * l2 if n_w else wk)
+        k4, l4 = ev(zk + h * k3, wk + h * l3 if n_w else wk)
+        zk = zk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        if n_w:
+            wk = wk + h / 6 * (l1 + 2 * l2 + 2 * l3 + l4)
+    return zk, (wk if n_w else ca.SX(0, 1))
 
 
 def _check_keys(spec, what, got, expected):

@@ -233,11 +233,14 @@ def _column_order(flags: np.ndarray | None) -> np.ndarray | None:
 
 def simulate(scenario: Scenario, bank: Bank, truth: Truth, recording_path: Path | None = None,
              decimate: int | None = None) -> StudyData:
-    """Run the truth and the bank side by side over the scenario; optionally write the recording."""
-    T = truth.T
-    if abs(T - bank.T) > 1e-15:
-        raise ScenarioError(f"model {bank.model!r} has T = {bank.T} but its truth {truth.model} "
-                            f"has T = {T}; regenerate both")
+    """Run the truth and the bank side by side over the scenario; optionally write the recording.
+
+    A bank generated for a longer period than the truth's (``--sample-period``) sees every R-th
+    sample of the truth, which is simulated at its own fine step (``R = bank.T / truth.T``, an
+    integer): a plant and its controller sampled by a slower monitor.
+    """
+    T = bank.T
+    R = truth_ratio(bank, truth)
     n = int(round(scenario.duration_s / T)) + 1
     d = decimate or _decimation(n)
     p = plant_vector(scenario.plant, truth.manifest, f"{scenario.source}: plant", base=truth.p)
@@ -262,19 +265,21 @@ def simulate(scenario: Scenario, bank: Bank, truth: Truth, recording_path: Path 
     # excitation at the samples the bank will store, the recording): the C calls release the
     # GIL, so the main thread only runs the bank and the pipeline costs about max(truth, bank).
     # The chunks carry every state, so the results do not depend on the chunk length.
-    size = PIPELINE_CHUNK if n > CHUNK else n
-    starts = _chunk_starts(n, size, PIPELINE_EDGE if n > CHUNK else size)
+    # (chunk lengths count the truth's samples: R per bank sample)
+    long_run = n * R > CHUNK
+    size = max(1, PIPELINE_CHUNK // R) if long_run else n
+    starts = _chunk_starts(n, size, max(1, PIPELINE_EDGE // R) if long_run else size)
 
     ends = dict(zip(starts, starts[1:] + [n]))
 
     def produce(a: int):
         m = ends[a] - a
         c0 = time.thread_time()
-        rec, tr = truth.run(carry, m, command, sensor_faults, schedules, decimate=d)
+        rec, tr = truth.run(carry, m * R, command, sensor_faults, schedules, decimate=d * R)
         stage["truth"] += time.thread_time() - c0
         # inputs and measurements by name: sensor columns, or the truth's known reference
-        u = truth.signals(bank.input_names, rec, a, command)
-        y = truth.signals(bank.measurement_names, rec, a, command)
+        u = truth.signals(bank.input_names, rec, a * R, command)[::R]
+        y = truth.signals(bank.measurement_names, rec, a * R, command)[::R]
         if writer is not None:                        # what the sensors read
             writer.write(np.column_stack([u, y]))
         # one rule for a bad sample: not finite or outside its declared range is missing
@@ -322,6 +327,23 @@ def simulate(scenario: Scenario, bank: Bank, truth: Truth, recording_path: Path 
                      run.status, run.diverged_k, run.missing, d, n, drop, exc,
                      plant_record(scenario.plant, truth.manifest, p), stage, stuck, rejected,
                      noise)
+
+
+def truth_ratio(bank: Bank, truth: Truth) -> int:
+    """Truth samples per bank sample, ``bank.T / truth.T``: an integer >= 1.
+
+    Raises
+    ------
+    ScenarioError
+        The bank's period is not an integer multiple of the truth's.
+    """
+    R = int(round(bank.T / truth.T))
+    if R < 1 or abs(R * truth.T - bank.T) > 1e-9 * bank.T:
+        raise ScenarioError(f"model {bank.model!r} has T = {bank.T} s but its truth "
+                            f"{truth.model} has T = {truth.T} s; generate the bank for an "
+                            f"integer multiple of the truth's period (--sample-period "
+                            f"{max(1, R) * truth.T:g})")
+    return R
 
 
 def _chunk_starts(n: int, size: int, edge: int) -> list[int]:
