@@ -7,6 +7,7 @@ package's own exceptions and turned into messages by the CLI.
 from __future__ import annotations
 
 import dataclasses
+import json
 import sys
 from pathlib import Path
 from typing import Mapping
@@ -141,6 +142,32 @@ __all__ = ["generate", "resolve_models", "select_models", "emit_models", "ModelS
 
 
 # -- observability --------------------------------------------------------------------------------
+
+def generate_variant(models: list[str] | None, out: str | None, sample_period: str,
+                     out_stream=sys.stdout, precision: str | None = None) -> int:
+    """``generate --sample-period S``: emit each model generated for that period into the cache
+    (``modelgen.variant``; the folder the other commands run with the same option), and with
+    ``out`` also into ``out/<model>/``."""
+    from .variant import variant_folder
+    if not models:
+        raise ModelSpecError("--sample-period: name the model(s) to generate for it with --model "
+                             "(e.g. --model eha)")
+    for name in models:
+        for prec in ([precision] if precision else ["double"]):
+            spec = resolve_model(name)
+            folder = variant_folder(spec, None, prec, sample_period=sample_period)
+            manifest = json.loads((folder / "manifest.json").read_text())
+            period = manifest.get("sample_period") or {"T": manifest["T"],
+                                                       "discretisation": manifest["discretisation"]}
+            where = folder
+            if out:
+                files = {f"{folder.name}/{p.name}": p.read_text() for p in sorted(folder.iterdir())}
+                write(files, Path(out))
+                where = Path(out) / folder.name
+            print(f"{folder.name}: T = {period['T']:g} s, {period['discretisation']}: {where}",
+                  file=out_stream)
+    return 0
+
 
 def resolve_model(name: str) -> ModelSpec:
     """A shipped model by name, or ``path.py`` / ``path.py:NAME`` of a user's model file."""

@@ -14,13 +14,22 @@ def resolve_spec(model: str) -> ModelSpec:
     return resolve_model(model)
 
 
-def observability_with_constants(cli, model: str, constants: str, json_path, md_path,
-                                 **kwargs) -> int:
+def period_spec(model: str | ModelSpec, sample_period: str) -> ModelSpec:
+    """``--sample-period``: the model (name, ``path.py`` or spec) generated for that period
+    (:func:`modelgen.variant.with_period`)."""
+    from .variant import parse_period, with_period
+    spec = resolve_spec(model) if isinstance(model, str) else model
+    return with_period(spec, *parse_period(sample_period))
+
+
+def observability_with_constants(cli, model: str | ModelSpec, constants: str, json_path,
+                                 md_path, **kwargs) -> int:
     """``ehafdd observability --constants``: the report of the model with the calibrated
     constants; the JSON and Markdown name the constants file (path and sha256)."""
     from .emit.generate import write
     from .variant import constants_spec
-    spec, ident = constants_spec(resolve_spec(model), constants)
+    spec, ident = constants_spec(resolve_spec(model) if isinstance(model, str) else model,
+                                 constants)
     code = cli(spec, json_path, md_path, **kwargs)
     if json_path and Path(json_path).is_file():
         data = json.loads(Path(json_path).read_text())

@@ -38,9 +38,10 @@ def _calibrate(args) -> int:
     """Read the recordings (runtime), fit (modelgen), write and print."""
     from modelgen.analysis.calibration import Data, calibrate
     from modelgen.report.calibration import write_outputs
-    from modelgen.cli_calibrate import resolve_spec
+    from modelgen.cli_calibrate import period_spec, resolve_spec
     from .calibrate_cmd import check_paths, print_calibration, read_arrays
-    spec = resolve_spec(args.model)
+    spec = (period_spec(args.model, args.sample_period) if args.sample_period
+            else resolve_spec(args.model))
     fit = [x.strip() for x in args.fit.split(",") if x.strip()] if args.fit else None
     paths, val_paths = check_paths(args.recordings, args.validate)
     names = ([q.name for q in spec.inputs], [m.name for m in spec.measurements], spec.T)
@@ -471,7 +472,14 @@ def cmd_export(args) -> int:
 def cmd_generate(args) -> int:
     """``ehafdd generate``: handed to :func:`modelgen.cli.generate` (write or ``--check``
     ``generated/``)."""
-    from modelgen.cli import generate
+    from modelgen.cli import generate, generate_variant
+    if args.sample_period:
+        if args.check:
+            raise ConfigError("--check with --sample-period: --check compares the shipped "
+                              "generated/; a period variant is emitted into the cache on demand "
+                              "(drop --check)")
+        return generate_variant(args.model, args.out, args.sample_period,
+                                precision=args.precision)
     return generate(args.model, args.out, args.check, precision=args.precision)
 
 
@@ -479,14 +487,17 @@ def cmd_observability(args) -> int:
     """``ehafdd observability``: handed to :func:`modelgen.cli.observability` (a ``--config`` file
     is parsed here)."""
     from modelgen.cli import observability
+    from modelgen.cli_calibrate import period_spec
     tuning = None
-    if args.config:
-        tuning = _tuning_for_modelgen(args.model, args.config)
+    if args.config:       # parsed against the manifest of the bank that runs (q per step at its T)
+        tuning = _tuning_for_modelgen(_constants_folder(args, args.model)
+                                      if args.sample_period else args.model, args.config)
+    model = period_spec(args.model, args.sample_period) if args.sample_period else args.model
     if args.constants:
         from modelgen.cli_calibrate import observability_with_constants
-        return observability_with_constants(observability, args.model, args.constants,
+        return observability_with_constants(observability, model, args.constants,
                                             args.json, args.md, tuning=tuning)
-    return observability(args.model, args.json, args.md, tuning=tuning)
+    return observability(model, args.json, args.md, tuning=tuning)
 
 
 def _tuning_for_modelgen(model: str, path: str) -> dict:

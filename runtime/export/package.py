@@ -330,6 +330,7 @@ def settings(manifest: dict, config: BankConfig, subs: dict) -> dict:
     return {
         "model": subs["MODEL"], "generated": manifest["model"], "precision": subs["REAL"],
         "constants_file": manifest.get("constants_file"),   # a calibrated variant's (path, sha256)
+        "sample_period": manifest.get("sample_period"),     # a period variant's (T, method)
         "T_s": manifest["T"], "config": Path(config.source).name,
         "thresholds_rel": dict(rc.threshold),
         "persistence_samples": subs["N_ON"], "clear_samples": subs["N_OFF"],

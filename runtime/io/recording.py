@@ -7,7 +7,7 @@ Values are written with 17 significant digits, so a replay sees exactly what the
 
 A test stand's recording may name its columns otherwise and write other units (a column map,
 :mod:`runtime.io.columns`), sample slower than T (any integer multiple of T up to
-``MAX_RATIO``), and carry jitter and gaps in its time stamps.  :func:`read_recording` places
+``MAX_PERIOD_S``), and carry jitter and gaps in its time stamps.  :func:`read_recording` places
 every sample on the grid ``t0 + i P`` (``P`` fitted to the time stamps; jitter up to
 ``JITTER_TOLERANCE`` of ``P`` tolerated), fills a gap shorter than ``max_gap_s`` with missing
 samples (NaN rows) and refuses anything else naming the line.  :func:`to_model_rate` turns the
@@ -32,7 +32,13 @@ from .columns import resolve_columns
 
 PERIOD_TOLERANCE = 1e-3   # relative deviation of the recording's period from a multiple of T
 JITTER_TOLERANCE = 0.01   # a time stamp may lie this fraction of the period off its grid point
-MAX_RATIO = 100           # slowest accepted sampling: 100 T (1 kHz at T = 10 us); see the docs
+MAX_PERIOD_S = 1e-3      # slowest accepted sampling: 1 kHz (100 T at the paper's T = 10 us), or
+                          # the bank's own T when it was generated for a longer period; see the docs
+
+
+def max_ratio(T: float) -> int:
+    """The most model steps T a recorded sample may span: ``MAX_PERIOD_S / T``, at least 1."""
+    return max(1, int(round(MAX_PERIOD_S / T)))
 
 
 @functools.lru_cache(maxsize=1)
@@ -162,7 +168,7 @@ def read_recording(path: str | Path, signals, T: float, column_map: dict | None 
     RecordingError
         Naming the file and the line: unreadable, missing columns, text, non-finite or
         non-increasing time, a period that is not an integer multiple of T (or slower than
-        ``MAX_RATIO * T``), jitter above ``JITTER_TOLERANCE`` of the period, a gap longer than
+        ``MAX_PERIOD_S``, or slower than T when T is longer), jitter above ``JITTER_TOLERANCE`` of the period, a gap longer than
         ``max_gap_s``.
     """
     path = Path(path)
@@ -244,16 +250,22 @@ def _sample_grid(path, t, T) -> tuple[np.ndarray, float, int, float]:
                              "remove duplicates")
     typical = float(np.median(dt))
     ratio = int(round(typical / T))
+    if typical < T * (1 - PERIOD_TOLERANCE):
+        raise RecordingError(f"{path}: sample period {_g(typical)} s (median time step) is "
+                             f"shorter than the bank's T = {_g(T)} s; decimate the recording to "
+                             f"T or run the bank generated for the recording's period "
+                             f"(--sample-period {_g(typical)})")
     if ratio < 1 or abs(typical - ratio * T) > PERIOD_TOLERANCE * ratio * T:
         near = max(ratio, 1)
         raise RecordingError(f"{path}: sample period {_g(typical)} s (median time step) differs "
                              f"from the model's T = {_g(T)} s and is not an integer multiple of "
                              f"it (nearest: {near} x T = {_g(near * T)} s); resample the "
                              "recording to a multiple of T")
-    if ratio > MAX_RATIO:
+    if ratio > max_ratio(T):
+        most = max_ratio(T)
         raise RecordingError(f"{path}: sample period {_g(typical)} s is {ratio} x the model's "
-                             f"T = {_g(T)} s; the bank accepts recordings down to {MAX_RATIO} x T "
-                             f"({_g(1 / (MAX_RATIO * T))} Hz): record faster")
+                             f"T = {_g(T)} s; the bank accepts recordings down to {most} x T "
+                             f"({_g(1 / (most * T))} Hz): record faster")
     # the grid: index from the typical step, then the period fitted to all time stamps (a
     # clock a few hundred ppm off its nominal rate is a constant scale, not jitter)
     idx = np.rint((t - t[0]) / typical).astype(np.int64)

@@ -187,6 +187,7 @@ def run_paper(out: str | Path, model: str = "eha", config=None, figures: bool = 
              "derived_equals_paper": all(derived.get(f) == t2[f] for f in t2),
              "config": bank.config.source,
              "constants_file": bank.manifest.get("constants_file"),
+             "sample_period": bank.manifest.get("sample_period"),
              "not_simulated": unsimulated}
     write_text(out / "dmatrix.md", md)
     write_json(out / "dmatrix.json", table)

@@ -710,6 +710,7 @@ def result_dict(scenario: Scenario | None, bank: Bank, data: StudyData,
         "scenario": scenario.name if scenario else None,
         "model": bank.manifest["model"],
         "constants_file": bank.manifest.get("constants_file"),
+        "sample_period": bank.manifest.get("sample_period"),   # a period variant's (T, method)
         "expected": scenario.expected() if scenario else None,
         "diagnosis": diagnosis,
         "diagnosis_reason": reason,
