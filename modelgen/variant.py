@@ -24,7 +24,6 @@ into the build cache.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import hashlib
 import json
 import math
