@@ -36,7 +36,37 @@ def _table(meas: dict | None) -> str:
         "Undefined symbols of the library object (libm, libc, libgcc helpers): "
         + (", ".join(meas["libm"]) or "none") + ".",
     ]
-    return "\n".join(rows + notes)
+    return "\n".join(rows + notes + _emulated(meas))
+
+
+def _emulated(meas: dict) -> list[str]:
+    """The time per step on the ARM target: QEMU's instruction count and the estimate from it."""
+    arm = [t for t in meas["targets"] if "emulated" in t]
+    if not arm:
+        return []
+    out = ["", "Time per step on the target (`qemu-arm` counts instructions, not cycles; the "
+           "cycles are that count times an assumed CPI, at an assumed clock):", "",
+           "| target | period | instructions per sample | cycles (assumed CPI) | us per sample "
+           "(clock) | highest rate at 50 % load |", "|---|---|---:|---:|---:|---:|"]
+    for t in arm:
+        e = t["emulated"]
+        if e.get("skipped"):
+            out.append(f"| {t['target']} | {meas.get('T_s', '-')} | skipped: {e['skipped']} "
+                       "| - | - | - |")
+            continue
+        out.append(f"| {t['target']} | {meas.get('T_s', 0) * 1e6:g} us | "
+                   f"{e['instructions_per_sample']:,.0f} | {e['cycles_per_sample']:,} "
+                   f"(CPI {e['cpi_assumed']:g}) | {e['us_per_sample']:.1f} "
+                   f"({e['clock_mhz']:g} MHz) | {e['max_rate_hz_at_50pct'] / 1e3:.1f} kHz |")
+    out += ["", "Counted over the second half of `conformance/fault-free.csv` (the difference of "
+            "two runs of a driver that steps the first half and the whole recording, so start-up "
+            "cancels) with " + next((t["emulated"]["emulator"] for t in arm
+                                     if not t["emulated"].get("skipped")), "qemu-arm")
+            + ". CPI 1.5 assumes code and data in zero-wait-state memory (TCM, or flash behind "
+            "the M7's cache / the M4's ART accelerator); the FPU's divisions and square roots "
+            "take 14 (single) to about 30 (double) cycles. Run the step on the board with its "
+            "cycle counter (DWT_CYCCNT) before relying on the rate."]
+    return out
 
 
 def readme_text(subs: dict, summary: dict) -> str:

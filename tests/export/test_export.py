@@ -314,6 +314,13 @@ def test_readme_has_measured_sizes(conformance_packages):
     arm = meas["targets"][1]
     if shutil.which(ARM_CC):
         assert arm["text"] > 5_000 and "Cortex-M7" in arm["target"]
+        emulated = arm["emulated"]
+        if shutil.which("qemu-arm"):       # the time per step: instructions counted by QEMU
+            n = emulated["instructions_per_sample"]
+            assert 1_000 < n < 10_000          # measured 3,661 at the paper's 10 us
+            assert f"| {n:,.0f} | {emulated['cycles_per_sample']:,} (CPI 1.5) |" in text
+        else:
+            assert "apt-get install qemu-user" in emulated["skipped"]
     else:
         assert "apt-get install gcc-arm-none-eabi" in arm["skipped"] and "skipped" in text
 
