@@ -334,7 +334,7 @@ def cmd_campaign(args) -> int:
     if camp.calibration is not None and args.constants:
         raise ConfigError("--constants: this campaign calibrates each unit of its fleet "
                           "([calibration]); drop --constants or the [calibration] table")
-    unit_folders, calibrations = (_calibrate_units(camp, args.out)
+    unit_folders, calibrations = (_calibrate_units(camp, args.out, args.sample_period)
                                   if camp.calibration is not None else (None, None))
     try:
         s = run_campaign(camp, args.out, workers=args.workers, scheduler=args.scheduler,
@@ -397,12 +397,13 @@ def cmd_bench(args) -> int:
     return 0 if res["all_agree"] else 1
 
 
-def _calibrate_units(camp, out) -> tuple[dict, dict]:
+def _calibrate_units(camp, out, sample_period: str | None = None) -> tuple[dict, dict]:
     """Calibrate every unit of a fleet on its own fault-free recording (the runtime simulates
     and reads it, modelgen fits it); reuse what ``out`` already holds for an unchanged unit.
 
     Returns ``(unit -> calibrated bank folder, unit -> what the calibration found)``; a unit
-    whose calibration is not accepted runs the model's nominal bank, and says so.
+    whose calibration is not accepted runs the model's nominal bank, and says so.  With
+    ``sample_period`` each unit's bank is generated for that period too.
     """
     from modelgen.analysis.calibration import CalibrationRefused, Data, calibrate
     from modelgen.report.calibration import write_outputs
@@ -441,7 +442,8 @@ def _calibrate_units(camp, out) -> tuple[dict, dict]:
             path.unlink(missing_ok=True)            # the recording is re-made on demand
         found[u] = {k: rec[k] for k in ("accepted", "fitted", "warnings")}
         if rec["accepted"]:
-            folders[u] = str(variant_folder(camp.model, rec["constants"]))
+            folders[u] = str(variant_folder(camp.model, rec["constants"],
+                                            sample_period=sample_period))
         print(f"{camp.name}: unit {u}: calibration "
               + ("accepted" if rec["accepted"] else "NOT accepted (runs the nominal bank)"),
               file=sys.stderr)
