@@ -185,7 +185,7 @@ class ModelSpec:
         Sample period in s.
     discretisation : str
         ``"euler"`` (forward Euler, the paper's eq. 2.3), ``"rk4"``, or either with ``":N"``
-        sub-steps of ``T / N`` per sample (``modelgen.derive.symbolic.parse_discretisation``;
+        sub-steps of ``T / N`` per sample (:func:`parse_discretisation`;
         a bank generated for another period chooses one, ``modelgen.variant.with_period``).
     truth : str or None
         Name of the truth model that fault studies of this bank simulate.

@@ -144,9 +144,10 @@ def variant_folder(model: str | ModelSpec, constants_path: str | Path | None = N
     if sample_period is not None:
         T, method = (parse_period(sample_period) if isinstance(sample_period, str)
                      else (float(sample_period), None))
+        declared = spec
         spec = with_period(spec, T, method)
         if spec.T != original.T or spec.discretisation != original.discretisation:
-            period = period_record(original, spec)
+            period = period_record(declared, spec)
     files = emit(spec, precision)
     name = next(iter(files)).split("/", 1)[0]
     mkey = f"{name}/manifest.json"
