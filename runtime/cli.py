@@ -19,15 +19,29 @@ from .errors import (BuildError, ConfigError, ManifestError, RecordingError, Sce
 USAGE_ERRORS = (ScenarioError, ConfigError, RecordingError, UnknownModelError)
 CONSTANTS_HELP = ("constants file written by `ehafdd calibrate` (DIR/constants.toml): run the "
                   "bank generated with those constants (compiled into the cache)")
+PERIOD_HELP = ("run the bank generated for this sample period in seconds, e.g. 1e-4 for 10 kHz "
+               "(a variant in the cache; discretisation chosen from the model's fastest "
+               "dynamics, or S:rk4:N / S:euler:N); default the model's own T")
+
+
+def _add_period_option(parser: argparse.ArgumentParser) -> None:
+    """The one ``--sample-period S`` option of every command that builds or runs a bank."""
+    parser.add_argument("--sample-period", metavar="S", help=PERIOD_HELP)
+
+
+def _wants_variant(args) -> bool:
+    """True when ``--constants`` or ``--sample-period`` asks for a variant of the model."""
+    return bool(getattr(args, "constants", None) or getattr(args, "sample_period", None))
 
 
 def _calibrate(args) -> int:
     """Read the recordings (runtime), fit (modelgen), write and print."""
     from modelgen.analysis.calibration import Data, calibrate
     from modelgen.report.calibration import write_outputs
-    from modelgen.cli_calibrate import resolve_spec
+    from modelgen.cli_calibrate import period_spec, resolve_spec
     from .calibrate_cmd import check_paths, print_calibration, read_arrays
-    spec = resolve_spec(args.model)
+    spec = (period_spec(args.model, args.sample_period) if args.sample_period
+            else resolve_spec(args.model))
     fit = [x.strip() for x in args.fit.split(",") if x.strip()] if args.fit else None
     paths, val_paths = check_paths(args.recordings, args.validate)
     names = ([q.name for q in spec.inputs], [m.name for m in spec.measurements], spec.T)
@@ -67,9 +81,10 @@ def _is_model_file(model) -> bool:
 def _bank_ref(args, model: str, precision: str = "double") -> str:
     """The bank ``--model`` and ``--constants`` select, as the runtime loads it: a shipped (or
     generated) model's name unchanged, else the folder modelgen emits into the cache -- a model
-    file (with its truth beside it) and a calibrated variant, each keyed by its content."""
+    file (with its truth beside it), a calibrated variant and a sample-period variant, each keyed
+    by its content."""
     constants = getattr(args, "constants", None)
-    if not constants and not _is_model_file(model):
+    if not _wants_variant(args) and not _is_model_file(model):
         return model
     from modelgen.variant import variant_folder
     if constants:
@@ -81,7 +96,8 @@ def _bank_ref(args, model: str, precision: str = "double") -> str:
                                  "a fault-free recording")
     if not _is_model_file(model) and model.endswith("_f32"):
         model, precision = model[:-4], "float"
-    return str(variant_folder(model, constants, precision))
+    return str(variant_folder(model, constants or None, precision,
+                              sample_period=getattr(args, "sample_period", None)))
 
 
 def _precision_ref(args, model: str, precision: str) -> str:
@@ -216,6 +232,8 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--bank", help="bank configuration TOML instead of the file's `bank` (e.g. "
                    "examples/banks/eha_flow-drift.toml with --model eha_flow: the drift-tolerant "
                    "thresholds beside the paper's, on the same drawn runs)")
+    for command in (g, o, s, p, d, k, x, c):
+        _add_period_option(command)
     return ap
 
 
@@ -268,7 +286,7 @@ def cmd_study(args) -> int:
     ref = _precision_ref(args, named, args.precision)
     # --model / --precision / --constants: the scenario is checked against the bank it runs
     scenario = load_scenario(args.scenario, model=None if ref == named else ref)
-    bank = Bank(ref, args.config) if ref != scenario.model or args.constants else None
+    bank = Bank(ref, args.config) if ref != scenario.model or _wants_variant(args) else None
     if bank is not None and scenario.model != ref:
         scenario = dataclasses.replace(scenario, model=ref)
     res = run_study(scenario, args.out, args.config, figures=not args.no_figures,
@@ -339,11 +357,11 @@ def cmd_campaign(args) -> int:
                                    bank=str(Path(args.bank)) if args.bank else camp.bank,
                                    calibration=None if args.no_calibration else camp.calibration)
         plan_runs(camp)                        # every drawn scenario valid for this bank too
-    folder = (model_ref or _bank_ref(args, camp.model)) if args.constants else None
+    folder = (model_ref or _bank_ref(args, camp.model)) if _wants_variant(args) else None
     if camp.calibration is not None and args.constants:
         raise ConfigError("--constants: this campaign calibrates each unit of its fleet "
                           "([calibration]); drop --constants or the [calibration] table")
-    unit_folders, calibrations = (_calibrate_units(camp, args.out)
+    unit_folders, calibrations = (_calibrate_units(camp, args.out, args.sample_period)
                                   if camp.calibration is not None else (None, None))
     try:
         s = run_campaign(camp, args.out, workers=args.workers, scheduler=args.scheduler,
@@ -406,12 +424,13 @@ def cmd_bench(args) -> int:
     return 0 if res["all_agree"] else 1
 
 
-def _calibrate_units(camp, out) -> tuple[dict, dict]:
+def _calibrate_units(camp, out, sample_period: str | None = None) -> tuple[dict, dict]:
     """Calibrate every unit of a fleet on its own fault-free recording (the runtime simulates
     and reads it, modelgen fits it); reuse what ``out`` already holds for an unchanged unit.
 
     Returns ``(unit -> calibrated bank folder, unit -> what the calibration found)``; a unit
-    whose calibration is not accepted runs the model's nominal bank, and says so.
+    whose calibration is not accepted runs the model's nominal bank, and says so.  With
+    ``sample_period`` each unit's bank is generated for that period too.
     """
     from modelgen.analysis.calibration import CalibrationRefused, Data, calibrate
     from modelgen.report.calibration import write_outputs
@@ -450,7 +469,8 @@ def _calibrate_units(camp, out) -> tuple[dict, dict]:
             path.unlink(missing_ok=True)            # the recording is re-made on demand
         found[u] = {k: rec[k] for k in ("accepted", "fitted", "warnings")}
         if rec["accepted"]:
-            folders[u] = str(variant_folder(camp.model, rec["constants"]))
+            folders[u] = str(variant_folder(camp.model, rec["constants"],
+                                            sample_period=sample_period))
         print(f"{camp.name}: unit {u}: calibration "
               + ("accepted" if rec["accepted"] else "NOT accepted (runs the nominal bank)"),
               file=sys.stderr)
@@ -462,10 +482,10 @@ def cmd_export(args) -> int:
     variant)."""
     from .export import export_package
     source = args.source
-    if args.constants or _is_model_file(args.model):
+    if _wants_variant(args) or _is_model_file(args.model):
         if args.source:
-            raise ConfigError("--source and --constants or a model file: give one (they "
-                              "export the generated folder of the model they name)")
+            raise ConfigError("--source and --constants, --sample-period or a model file: give "
+                              "one (they export the generated folder of the model they name)")
         source = _precision_ref(args, args.model, args.precision)
     summary = export_package(args.out, args.model, args.precision, args.config,
                              source_dir=source, conformance=not args.no_conformance,
@@ -480,7 +500,14 @@ def cmd_export(args) -> int:
 def cmd_generate(args) -> int:
     """``ehafdd generate``: handed to :func:`modelgen.cli.generate` (write or ``--check``
     ``generated/``)."""
-    from modelgen.cli import generate
+    from modelgen.cli import generate, generate_variant
+    if args.sample_period:
+        if args.check:
+            raise ConfigError("--check with --sample-period: --check compares the shipped "
+                              "generated/; a period variant is emitted into the cache on demand "
+                              "(drop --check)")
+        return generate_variant(args.model, args.out, args.sample_period,
+                                precision=args.precision)
     return generate(args.model, args.out, args.check, precision=args.precision)
 
 
@@ -489,6 +516,7 @@ def cmd_observability(args) -> int:
     file and a ``--scenario`` file are read here, by the runtime's parsers, against the bank
     the model generates)."""
     from modelgen.cli import observability
+    from modelgen.cli_calibrate import period_spec
     tuning = point = None
     if args.config or args.scenario:
         from .contract.loader import load_manifest
@@ -499,12 +527,13 @@ def cmd_observability(args) -> int:
             tuning = load_config(manifest, args.config).as_arrays()
         if args.scenario:
             point = _operating_point(args.scenario, ref)
+    model = period_spec(args.model, args.sample_period) if args.sample_period else args.model
     if args.constants:
         from modelgen.cli_calibrate import observability_with_constants
-        return observability_with_constants(observability, args.model, args.constants,
+        return observability_with_constants(observability, model, args.constants,
                                             args.json, args.md, tuning=tuning,
                                             operating_point=point)
-    return observability(args.model, args.json, args.md, tuning=tuning, operating_point=point)
+    return observability(model, args.json, args.md, tuning=tuning, operating_point=point)
 
 
 def _operating_point(path: str, ref: str) -> dict:

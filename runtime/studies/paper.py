@@ -188,6 +188,7 @@ def run_paper(out: str | Path, model: str = "eha", config=None, figures: bool = 
              "config": bank.config.source,
              "constants_file": bank.manifest.get("constants_file"),
              "model_file": bank.manifest.get("model_file"),
+             "sample_period": bank.manifest.get("sample_period"),
              "not_simulated": unsimulated}
     write_text(out / "dmatrix.md", md)
     write_json(out / "dmatrix.json", table)
