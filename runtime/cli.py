@@ -269,7 +269,8 @@ def cmd_diagnose(args) -> int:
         print(f"ehafdd diagnose: recording sampled at {info['rate_hz']:.6g} Hz: the bank predicts "
               f"{info['model_steps_per_sample']} model steps per sample", file=sys.stderr)
     for g in info["gaps"]:
-        print(f"ehafdd diagnose: warning: line {g['line']}: {g['missing_samples']} samples missing "
+        at = f"line {g['line']}" if "line" in g else f"sample {g['sample']}"
+        print(f"ehafdd diagnose: warning: {at}: {g['missing_samples']} samples missing "
               f"after t = {g['t_s']:.6g} s (filled as missing samples)", file=sys.stderr)
     _warn_evidence("diagnose", res)
     if args.fault_start is None:

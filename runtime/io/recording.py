@@ -1,6 +1,8 @@
-"""Recordings: CSV with a header naming ``t`` (s) and the bank's input and measurement columns
-(for the EHA ``t, i_c, x, pm`` in A, m, Pa), sampled at the model's period T or an integer
-multiple of it.
+"""Recordings: the bank's inputs and measurements over time, sampled at the model's period T or
+an integer multiple of it.  The shipped format is CSV with a header naming ``t`` (s) and the
+bank's input and measurement columns (for the EHA ``t, i_c, x, pm`` in A, m, Pa); MAT, Parquet,
+HDF5, TDMS, MDF files and pandas DataFrames are read into the same channels by
+:mod:`runtime.io.formats` and validated here alike.
 
 ``study`` writes its simulated recording in this format so it can be replayed by ``diagnose``.
 Values are written with 17 significant digits, so a replay sees exactly what the study's bank saw.
@@ -19,7 +21,6 @@ from __future__ import annotations
 
 import ctypes
 import functools
-import io
 import os
 import tempfile
 from dataclasses import dataclass, field
@@ -121,8 +122,12 @@ class Recording:
     ratio: int
     columns: dict = field(default_factory=dict)       # signal -> ColumnSpec
     ignored: tuple[str, ...] = ()
-    gaps: tuple[dict, ...] = ()                      # {"line", "t_s", "missing_samples"}
+    gaps: tuple[dict, ...] = ()                      # {"line" (CSV) or "sample", "t_s",
+                                                     #  "missing_samples"}
     max_jitter: float = 0.0                          # largest |offset from the grid| / period
+    format: str = "csv"                              # runtime.io.formats: csv, mat, parquet, ...
+    time_base: str = "column"                        # where t came from (column, wf_increment,
+                                                     # master channel, index)
 
     @property
     def filled(self) -> int:
@@ -131,7 +136,8 @@ class Recording:
 
     def info(self) -> dict:
         """What ``result.json`` says about the file (``recording_info``)."""
-        return {"period_s": self.period, "rate_hz": 1.0 / self.period,
+        return {"format": self.format, "time_base": self.time_base,
+                "period_s": self.period, "rate_hz": 1.0 / self.period,
                 "model_steps_per_sample": self.ratio, "samples": int(len(self.t)),
                 "gap_filled_samples": self.filled, "gaps": list(self.gaps),
                 "max_jitter_of_period": self.max_jitter,
@@ -139,107 +145,112 @@ class Recording:
                 "ignored_columns": list(self.ignored)}
 
 
-def read_recording(path: str | Path, signals, T: float, column_map: dict | None = None,
+def read_recording(path, signals, T: float, column_map: dict | None = None,
                    max_gap_s: float | None = None) -> Recording:
     """Read and validate a recording.
 
     Parameters
     ----------
-    path : the CSV file (comma-separated, one header line)
-    signals : the bank's signals in the order wanted: names, or a dict name -> SI unit (needed
-        to convert mapped units)
-    T : the model's sample period, s
-    column_map : signal -> {column, unit} (:mod:`runtime.io.columns`); ``t`` may be mapped too
-    max_gap_s : a gap in the time stamps up to this long is filled with missing samples; a
-        longer one is refused (None: any gap is refused)
+    path : str, Path or pandas.DataFrame
+        The recording: a file in one of the formats of :mod:`runtime.io.formats` (chosen by
+        its extension: ``.csv``, ``.mat``, ``.parquet``, ``.h5``/``.hdf5``, ``.tdms``,
+        ``.mf4``/``.mdf``), or a DataFrame with the time as its index or as a column.
+    signals : list of str or dict
+        The bank's signals in the order wanted: names, or a dict name -> SI unit (needed to
+        convert mapped units).
+    T : float
+        The model's sample period, s.
+    column_map : dict, optional
+        signal -> {column, unit} (:mod:`runtime.io.columns`); ``t`` may be mapped too.
+    max_gap_s : float, optional
+        A gap in the time stamps up to this long is filled with missing samples; a longer one
+        is refused (None: any gap is refused).
 
+    Returns
+    -------
+    Recording
+
+    Notes
+    -----
     NaN (or an empty field) marks a missing sample.  Values are read as they are: an infinite
     or absurd value is what a failing sensor writes, and the diagnosis takes it as a missing
-    sample (:func:`runtime.fdi.health.sanitize`, by the channel's declared range).
+    sample (:func:`runtime.fdi.health.sanitize`, by the channel's declared range).  The time is
+    the file's own time base where it has one (TDMS waveform, MDF master channel, a DataFrame's
+    index) unless the column map names the time's channel; every format then goes through the
+    same grid, jitter and gap rules.
 
     Raises
     ------
     RecordingError
-        Naming the file and the line: unreadable, missing columns, text, non-finite or
-        non-increasing time, a period that is not an integer multiple of T (or slower than
-        ``MAX_RATIO * T``), jitter above ``JITTER_TOLERANCE`` of the period, a gap longer than
-        ``max_gap_s``.
+        Naming the file and the line (CSV) or sample: unreadable, unknown format, missing
+        columns, text, non-finite or non-increasing time, a period that is not an integer
+        multiple of T (or slower than ``MAX_RATIO * T``), jitter above ``JITTER_TOLERANCE`` of
+        the period, a gap longer than ``max_gap_s``.
     """
-    path = Path(path)
+    from .formats import read_channels
+    path = path if hasattr(path, "columns") and not isinstance(path, (str, Path)) else Path(path)
     units = dict(signals) if isinstance(signals, dict) else {s: None for s in signals}
     names = list(units)
-    spec = resolve_columns(column_map or {}, {"t": "s", **units}, f"{path}: column map")
-    try:
-        text = path.read_text(encoding="utf-8-sig")
-    except FileNotFoundError:
-        raise RecordingError(f"{path}: no such file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise RecordingError(f"{path}: cannot be read ({exc})") from None
-    lines = text.splitlines()
+    spec = resolve_columns(column_map or {}, {"t": "s", **units}, f"{path}: column map"
+                           if isinstance(path, Path) else "column map")
     need = [spec[s].column for s in ["t", *names]]
-    if not lines or not lines[0].strip():
-        raise RecordingError(f"{path}: empty; expected a header line naming {','.join(need)}")
-    header = [h.strip().strip('"').strip("'").strip() for h in lines[0].split(",")]
-    missing = [c for c in need if c not in header]
+    ch = read_channels(path, need, spec["t"].column, "t" in (column_map or {}))
+    src = ch.source
+    csv = ch.kind == "csv"
+    if csv and not ch.names:
+        raise RecordingError(f"{src}: empty; expected a header line naming {','.join(need)}")
+    wanted = need[1:] if ch.time is not None else need
+    missing = [c for c in wanted if c not in ch.values and c not in ch.names]
     if missing:
         hint = ("; map columns with --columns MAP.toml or --column SIGNAL=COLUMN:UNIT"
                 if column_map is None else "")
-        raise RecordingError(f"{path}, line 1: missing column(s) {', '.join(missing)}; the header "
-                             f"must name {','.join(need)} (got {','.join(header)}){hint}")
-    if len(set(header)) != len(header):
-        raise RecordingError(f"{path}, line 1: duplicate column names in {','.join(header)}")
-    rows = lines[1:]
-    if not any(r.strip() for r in rows):
-        raise RecordingError(f"{path}: no samples after the header")
-    try:   # fast path; any irregularity falls through to the line-by-line check below
-        values = np.loadtxt(io.StringIO("\n".join(rows)), delimiter=",", ndmin=2)
-        if values.shape != (len(rows), len(header)):
-            raise ValueError
-    except ValueError:
-        values = _parse_lines(path, rows, header)
-    t = values[:, header.index(spec["t"].column)] * spec["t"].factor
-    data = values[:, [header.index(spec[s].column) for s in names]] * np.array(
-        [spec[s].factor for s in names])
-    grid, period, ratio, jitter = _sample_grid(path, t, T)
-    gaps, t_grid, data = _fill_gaps(path, grid, t, data, period, max_gap_s)
+        if csv:
+            raise RecordingError(f"{src}, line 1: missing column(s) {', '.join(missing)}; the "
+                                 f"header must name {','.join(need)} (got "
+                                 f"{','.join(ch.names)}){hint}")
+        no_time = ("" if ch.time is not None or spec["t"].column not in missing else
+                   " (the file has no time base of its own: give the time as a channel)")
+        raise RecordingError(f"{src}: missing channel(s) {', '.join(missing)}; the recording "
+                             f"must hold {', '.join(wanted)} (it holds "
+                             f"{', '.join(ch.names) or 'none'}){no_time}{hint}")
+    if len(set(ch.names)) != len(ch.names):
+        raise RecordingError(f"{src}, line 1: duplicate column names in {','.join(ch.names)}")
+    if ch.n == 0:
+        raise RecordingError(f"{src}: no samples after the header" if csv else
+                             f"{src}: no samples")
+    if ch.time is not None:
+        t = ch.time
+    else:
+        t = ch.values[spec["t"].column] * spec["t"].factor
+    data = np.empty((ch.n, len(names)))
+    for j, s in enumerate(names):
+        np.multiply(ch.values[spec[s].column], spec[s].factor, out=data[:, j])
+    grid, period, ratio, jitter = _sample_grid(ch, t, T)
+    gaps, t_grid, data = _fill_gaps(ch, grid, t, data, period, max_gap_s)
     used = set(need)
-    return Recording(str(path), t_grid, data, period, ratio,
-                     {s: spec[s] for s in ["t", *names]},
-                     tuple(h for h in header if h not in used), gaps, jitter)
-
-
-def _parse_lines(path, rows, header) -> np.ndarray:
-    values = np.empty((len(rows), len(header)))
-    for i, ln in enumerate(rows):
-        fields = ln.split(",")
-        if len(fields) != len(header):
-            raise RecordingError(f"{path}, line {i + 2}: expected {len(header)} fields, got "
-                                 f"{len(fields)}")
-        for j, f in enumerate(fields):
-            f = f.strip()
-            try:
-                values[i, j] = float(f) if f else np.nan
-            except ValueError:
-                raise RecordingError(f"{path}, line {i + 2}, column {header[j]}: not a number: "
-                                     f"{f!r}") from None
-    return values
+    info = {s: spec[s] for s in ["t", *names]}
+    return Recording(src, t_grid, data, period, ratio, info,
+                     tuple(h for h in ch.names if h not in used), gaps, jitter,
+                     ch.kind, ch.time_base if ch.time is not None else "column")
 
 
 def _g(v: float) -> str:
     return f"{float(v):.6g}"
 
 
-def _sample_grid(path, t, T) -> tuple[np.ndarray, float, int, float]:
-    """Grid index of every sample, the fitted period, its ratio to T, the largest jitter."""
+def _sample_grid(ch, t, T) -> tuple[np.ndarray, float, int, float]:
+    """Grid index of every sample, the fitted period, its ratio to T, the largest jitter
+    (``ch``: the file's :class:`~runtime.io.formats.Channels`, for the messages)."""
+    path, where = ch.source, ch.where
     if not np.all(np.isfinite(t)):
         bad = int(np.flatnonzero(~np.isfinite(t))[0])
-        raise RecordingError(f"{path}, line {bad + 2}: t is missing or not finite")
+        raise RecordingError(f"{path}, {where(bad)}: t is missing or not finite")
     if t.size < 2:
         return np.zeros(t.size, dtype=np.int64), T, 1, 0.0
     dt = np.diff(t)
     if np.any(dt <= 0):
         bad = int(np.flatnonzero(dt <= 0)[0])
-        raise RecordingError(f"{path}, line {bad + 3}: time stamps must increase strictly "
+        raise RecordingError(f"{path}, {where(bad + 1)}: time stamps must increase strictly "
                              f"(t = {_g(t[bad + 1])} s after {_g(t[bad])} s); sort the file and "
                              "remove duplicates")
     typical = float(np.median(dt))
@@ -270,15 +281,16 @@ def _sample_grid(path, t, T) -> tuple[np.ndarray, float, int, float]:
     worst = int(np.argmax(np.abs(off)))
     jitter = float(abs(off[worst]) / period)
     if jitter > JITTER_TOLERANCE or np.any(np.diff(idx) < 1):
-        raise RecordingError(f"{path}, line {worst + 2}: t = {_g(t[worst])} s lies "
+        raise RecordingError(f"{path}, {where(worst)}: t = {_g(t[worst])} s lies "
                              f"{100 * jitter:.3g} % of the sample period {_g(period)} s off "
                              f"the grid t0 + k * period; up to {100 * JITTER_TOLERANCE:g} % "
                              "jitter is tolerated: resample the recording")
     return idx, period, ratio, jitter
 
 
-def _fill_gaps(path, idx, t, data, period, max_gap_s):
+def _fill_gaps(ch, idx, t, data, period, max_gap_s):
     """Rows for the whole grid: a gap (grid points without a sample) becomes NaN rows."""
+    path, where = ch.source, ch.where
     step = np.diff(idx)
     gaps = []
     for j in np.flatnonzero(step > 1):
@@ -287,10 +299,12 @@ def _fill_gaps(path, idx, t, data, period, max_gap_s):
         if max_gap_s is None or gap_s > max_gap_s:
             allowed = ("no gap is allowed here" if max_gap_s is None else
                        f"up to dropout_s = {_g(max_gap_s)} s is filled with missing samples")
-            raise RecordingError(f"{path}, line {j + 3}: the time stamps jump from {_g(t[j])} s "
-                                 f"to {_g(t[j + 1])} s: {n_miss} samples ({_g(gap_s)} s) are "
-                                 f"missing and {allowed}; split the recording at line {j + 3}")
-        gaps.append({"line": int(j + 3), "t_s": float(t[j]), "missing_samples": n_miss})
+            raise RecordingError(f"{path}, {where(j + 1)}: the time stamps jump from {_g(t[j])} "
+                                 f"s to {_g(t[j + 1])} s: {n_miss} samples ({_g(gap_s)} s) are "
+                                 f"missing and {allowed}; split the recording at "
+                                 f"{where(j + 1)}")
+        at = where(j + 1).split()
+        gaps.append({at[0]: int(at[1]), "t_s": float(t[j]), "missing_samples": n_miss})
     n = int(idx[-1]) + 1 if idx.size else 0
     if n == len(t):
         return (), t[0] + np.arange(n) * period if n else t, data
