@@ -12,6 +12,63 @@ import numpy as np
 
 from ..io.atomic import savefig
 
+BINS = 2000      # a line is drawn as its min/max envelope in this many stretches of time (the
+                 # figure is 900 px wide: each stretch is under half a pixel)
+
+
+def envelope(t: np.ndarray, y: np.ndarray, bins: int = BINS) -> tuple[np.ndarray, np.ndarray]:
+    """A line of many samples as what a figure can show: per stretch of ``t`` its smallest and
+    largest value, at the stretch's first and last time, in the order they run.
+
+    Parameters
+    ----------
+    t, y : (n,) ndarray
+        Time and values (NaN breaks the line; a stretch all NaN stays a break).
+    bins : int
+        Number of stretches; a line of at most ``2 * bins`` samples is returned as it is.
+
+    Returns
+    -------
+    t_out, y_out : (m,) ndarray
+        ``m = 2 * bins`` points, or the line itself.
+    """
+    n = len(t)
+    if n <= 2 * bins:
+        return t, y
+    start = (np.arange(bins) * n) // bins
+    end = np.append(start[1:], n) - 1
+    with np.errstate(invalid="ignore"):
+        lo = np.fmin.reduceat(y, start)
+        hi = np.fmax.reduceat(y, start)
+    falling = y[start] > y[end]
+    first = np.where(falling, hi, lo)
+    second = np.where(falling, lo, hi)
+    return (np.column_stack([t[start], t[end]]).ravel(),
+            np.column_stack([first, second]).ravel())
+
+
+def steps(t: np.ndarray, flag: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A 0/1 step signal reduced to its changes (and its ends): drawn with ``step="post"`` it
+    is the same picture.
+
+    Parameters
+    ----------
+    t : (n,) ndarray
+        Time.
+    flag : (n,) ndarray
+        The signal.
+
+    Returns
+    -------
+    t_out, flag_out : (m,) ndarray
+        The samples where the signal changes, the first and the last.
+    """
+    if len(t) < 3:
+        return t, flag
+    keep = np.flatnonzero(np.diff(flag.astype(np.int8)) != 0) + 1
+    keep = np.unique(np.concatenate([[0], keep, [len(t) - 1]]))
+    return t[keep], flag[keep]
+
 
 def study_figures(name: str, bank, data, out: Path) -> list[Path]:
     """Draw a study's figure (estimates, residuals, flags) into ``out``; returns the PNG paths.
@@ -43,10 +100,11 @@ def study_figures(name: str, bank, data, out: Path) -> list[Path]:
         f = s["display_factor"]
         ax = axes[a]
         for e, en in enumerate(bank.names):
-            ax.plot(t, data.estimates[:, e, i] * f, color=colors[e % len(colors)], lw=1.0,
+            ax.plot(*envelope(t, data.estimates[:, e, i] * f), color=colors[e % len(colors)], lw=1.0,
                     label=f"{en} ({', '.join(bank.manifest['bank'][e]['measurements'])})")
         if data.truth is not None and s["name"] in data.truth_names:
-            ax.plot(t, data.truth[:, data.truth_names.index(s["name"])] * f, "k--", lw=1.2,
+            ax.plot(*envelope(t, data.truth[:, data.truth_names.index(s["name"])] * f), "k--",
+                    lw=1.2,
                     label="truth")
         thr = bank.config.residuals.threshold[s["name"]]
         nom = s["nominal"] * f
@@ -60,7 +118,7 @@ def study_figures(name: str, bank, data, out: Path) -> list[Path]:
     ax = axes[n_p]
     for a in range(n_p):
         for e in range(len(bank.names)):
-            ax.plot(t, ev.residual[:, a, e], color=colors[e % len(colors)], lw=0.8,
+            ax.plot(*envelope(t, ev.residual[:, a, e]), color=colors[e % len(colors)], lw=0.8,
                     ls="-" if a == 0 else ":", label=f"{states[idx[a]]['flag']}{e + 1}")
     for a, i in enumerate(idx):
         thr = bank.config.residuals.threshold[states[i]["name"]]
@@ -78,7 +136,8 @@ def study_figures(name: str, bank, data, out: Path) -> list[Path]:
     cols = dmatrix_from_manifest(bank.manifest).columns
     for j in range(len(cols)):
         ax.axhline(j + 0.4, color="0.85", lw=0.6, zorder=0)
-        ax.fill_between(t, j, j + 0.8 * ev.flags[:, j], step="post", color="tab:red", lw=0)
+        tj, fj = steps(t, ev.flags[:, j])
+        ax.fill_between(tj, j, j + 0.8 * fj, step="post", color="tab:red", lw=0)
     ax.set_ylim(-0.2, len(cols))
     ax.set_yticks(np.arange(len(cols)) + 0.4)
     ax.set_yticklabels(cols)
