@@ -78,7 +78,10 @@ def read_csv_fast(path: Path, wanted: list[str]) -> tuple[list[str], dict[str, n
         keep = np.full(len(header), -1, dtype=np.intc)
         for k, w in enumerate(wanted):
             keep[header.index(w)] = k
-        fn = _parser()
+        try:
+            fn = _parser()
+        except (RuntimeError, OSError):     # no C compiler (BuildError): the line by line reader
+            return None
         parts, tail = [], buf
         while True:
             chunk = fh.read(BLOCK)

@@ -813,18 +813,41 @@ def run_study(scenario: Scenario, out: str | Path, config: BankConfig | str | No
     return res
 
 
-def run_recording(path: str | Path, out: str | Path, model: str = "eha", config=None,
-                  figures: bool = True, column_map: dict | None = None,
-                  fault_start_s: float | None = None) -> dict:
-    """Diagnose a recorded CSV; write ``result.json`` and figures to ``out``.
+def diagnose_recording(path, model: str = "eha", config=None, column_map: dict | None = None,
+                       fault_start_s: float | None = None, bank: Bank | None = None):
+    """Diagnose a recording in memory: read, validate and replay it through the bank.
 
-    ``column_map`` (signal -> {column, unit}, :mod:`runtime.io.columns`) names the columns and units
-    of a test stand's file; the sample period may be any integer multiple of the model's T.
-    ``fault_start_s``: when the fault is known to have begun (seconds on the recording's time
-    axis); the delays and false alarms are then reported against it.
+    Parameters
+    ----------
+    path : str, Path or pandas.DataFrame
+        The recording (:func:`runtime.io.recording.read_recording`: any of its formats, or a
+        DataFrame with the time as its index or a column).
+    model, config
+        The bank (a model name or generated folder, and its configuration).
+    column_map : dict, optional
+        signal -> {column, unit} (:mod:`runtime.io.columns`).
+    fault_start_s : float, optional
+        When the fault is known to have begun (s, on the recording's time axis).
+    bank : Bank, optional
+        A loaded bank to use instead of ``model`` and ``config``.
+
+    Returns
+    -------
+    bank : Bank
+    rec : Recording
+    data : StudyData
+    res : dict
+        The ``result.json`` content (without ``figures``).
+
+    Raises
+    ------
+    RecordingError
+        The recording cannot be read or validated.
+    ConfigError
+        ``fault_start_s`` lies outside the recording.
     """
     t0 = time.perf_counter()
-    bank = Bank(model, config)
+    bank = bank or Bank(model, config)
     units = {q["name"]: q["unit"] for q in bank.manifest["inputs"] + bank.manifest["measurements"]}
     signals = {name: units[name] for name in bank.input_names + bank.measurement_names}
     rec = read_recording(path, signals, bank.T, column_map,
@@ -834,14 +857,37 @@ def run_recording(path: str | Path, out: str | Path, model: str = "eha", config=
                           f"({rec.t[0]:g} to {rec.t[-1]:g} s): give the fault's start on the "
                           "recording's time axis")
     sd = replay(bank, rec.t, rec.data, rec.ratio)
+    res = result_dict(None, bank, sd, rec.path, time.perf_counter() - t0, fault_start_s)
+    res["scenario"] = recording_name(path)
+    res["ignored_columns"] = list(rec.ignored)
+    res["recording_info"] = rec.info()
+    return bank, rec, sd, res
+
+
+def recording_name(path) -> str:
+    """A recording's name in results and figures: the file's stem, ``recording`` for a
+    DataFrame."""
+    return Path(path).stem if isinstance(path, (str, Path)) else "recording"
+
+
+def run_recording(path, out: str | Path, model: str = "eha", config=None,
+                  figures: bool = True, column_map: dict | None = None,
+                  fault_start_s: float | None = None) -> dict:
+    """Diagnose a recording; write ``result.json`` and figures to ``out``.
+
+    ``path`` is a file in any format :func:`runtime.io.recording.read_recording` reads, or a
+    pandas DataFrame.  ``column_map`` (signal -> {column, unit}, :mod:`runtime.io.columns`)
+    names the columns and units of a test stand's file; the sample period may be any integer
+    multiple of the model's T.  ``fault_start_s``: when the fault is known to have begun
+    (seconds on the recording's time axis); the delays and false alarms are then reported
+    against it.
+    """
+    bank, _, sd, res = diagnose_recording(path, model, config, column_map, fault_start_s)
     out = Path(out)
+    name = recording_name(path)
     with staged_directory(out) as stage:
-        res = result_dict(None, bank, sd, str(path), time.perf_counter() - t0, fault_start_s)
-        res["scenario"] = Path(path).stem
-        res["ignored_columns"] = list(rec.ignored)
-        res["recording_info"] = rec.info()
         if figures:
             from ..report.figures import study_figures
-            res["figures"] = [str(out / p.name) for p in study_figures(Path(path).stem, bank, sd, stage)]
+            res["figures"] = [str(out / p.name) for p in study_figures(name, bank, sd, stage)]
         write_json(stage / "result.json", res)
     return res
