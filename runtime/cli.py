@@ -121,9 +121,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     p.add_argument("--constants", help=CONSTANTS_HELP)
 
-    d = sub.add_parser("diagnose", help="run the bank on a recorded CSV (t, inputs, measurements)")
-    d.add_argument("recording", help="CSV file, sampled at the model's T or an integer multiple "
-                   "of it (docs/plants-and-recordings.md)")
+    d = sub.add_parser("diagnose", help="run the bank on a recording (t, inputs, measurements)")
+    d.add_argument("recording", help="recording file, by extension .csv, .mat, .parquet, .h5/.hdf5, "
+                   ".tdms or .mf4/.mdf (all but CSV need pip install 'ehafdd[formats]'), sampled "
+                   "at the model's T or an integer multiple of it (docs/plants-and-recordings.md)")
     d.add_argument("--columns", metavar="MAP.toml", help="column map: signal = { column = "
                    "\"lvdt_mm\", unit = \"mm\" } per signal (t, inputs, measurements)")
     d.add_argument("--column", action="append", metavar="SIGNAL=COLUMN[:UNIT]",
@@ -142,8 +143,9 @@ def _parser() -> argparse.ArgumentParser:
 
     k = sub.add_parser("calibrate", help="fit the model's calibratable constants to fault-free "
                        "recordings; write constants.toml for --constants")
-    k.add_argument("recordings", nargs="+", metavar="RECORDING.csv",
-                   help="fault-free recordings (t and the model's inputs and measurements)")
+    k.add_argument("recordings", nargs="+", metavar="RECORDING",
+                   help="fault-free recordings (t and the model's inputs and measurements; any "
+                   "format diagnose reads)")
     k.add_argument("--model", default="eha", help="model name or .py file (default eha)")
     k.add_argument("--out", required=True, help="output folder")
     k.add_argument("--fit", help="comma-separated constants to fit (default: every calibratable "
@@ -158,6 +160,9 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--campaign", action="store_true",
                    help="also run the 1,000-run campaign on one worker, the local pool and a "
                         "local Dask cluster (minutes; with --quick the 40-run campaign)")
+    b.add_argument("--recording", action="store_true", help="only time `ehafdd diagnose` of a "
+                   "10 s recording at the model's rate in every format (CSV, MAT, Parquet, HDF5, "
+                   "TDMS, MDF4) against the exported C replay tool on the same samples")
     b.add_argument("--fleet", action="store_true", help="also time the fleet campaign "
                    "(examples/campaign-fleet.toml: 20 per-unit calibrations and 2,440 runs; "
                    "minutes, off by default)")
@@ -363,10 +368,21 @@ def cmd_campaign(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    """``ehafdd bench [--json PATH] [--quick] [--campaign]``: exit 0, or 1 when a method
-    disagrees (or the campaign summaries differ between executors)."""
+    """``ehafdd bench [--json PATH] [--quick] [--campaign] [--recording]``: exit 0, or 1 when a
+    method disagrees (or the campaign summaries differ between executors; with
+    ``--recording``: when the formats' diagnoses differ)."""
     from .bench import format_report, run_bench
     from .io.atomic import write_json
+    if getattr(args, "recording", False):
+        from .bench_recording import bench_recording, format_recording, recording_targets
+        res = bench_recording(quick=args.quick)
+        res["targets"] = recording_targets(res)
+        print(format_recording(res))
+        if args.json:
+            write_json(args.json, res)
+            print(f"wrote {args.json}")
+        verdicts = {r["diagnosis"] for r in res["rows"].values() if "diagnosis" in r}
+        return 0 if len(verdicts) <= 1 else 1
     res = run_bench(quick=args.quick, campaign=getattr(args, "campaign", False),
                     fleet=getattr(args, "fleet", False))
     print(format_report(res))

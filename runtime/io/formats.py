@@ -228,12 +228,15 @@ def _parquet(path: Path, wanted, time_column, time_mapped) -> Channels:
     index = _pandas_index(schema)
     read = [w for w in wanted if w in names]
     use_index = time_column not in names and index is not None and index in names
-    table = pq.read_table(str(path), columns=read + ([index] if use_index else []))
-    values = {w: _vector(path, w, table.column(w).to_numpy()) for w in read}
+    pf = pq.ParquetFile(str(path))
+
+    def column(name):      # one column at a time: the decoded pages of one are freed before the next
+        return _vector(path, name, pf.read(columns=[name], use_threads=False).column(name)
+                       .to_numpy())
+    values = {w: column(w) for w in read}
     shown = tuple(n for n in names if n != index or index in wanted)
     if use_index:
-        return Channels(str(path), "parquet", shown, values,
-                        _vector(path, index, table.column(index).to_numpy()), "index")
+        return Channels(str(path), "parquet", shown, values, column(index), "index")
     return Channels(str(path), "parquet", shown, values)
 
 

@@ -6,6 +6,7 @@ threshold band, the residuals, and the flags over time.
 
 from __future__ import annotations
 
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +15,22 @@ from ..io.atomic import savefig
 
 BINS = 2000      # a line is drawn as its min/max envelope in this many stretches of time (the
                  # figure is 900 px wide: each stretch is under half a pixel)
+
+
+def preload() -> threading.Thread:
+    """Import matplotlib (Agg) on a second thread, so that a figure drawn later does not wait
+    for it: the recording's parse and the bank's loop, both compiled calls that release the
+    GIL, run meanwhile.  Returns the thread (a daemon)."""
+    def load():
+        try:
+            import matplotlib
+            matplotlib.use("Agg")
+            import matplotlib.pyplot  # noqa: F401
+        except ImportError:           # study_figures reports it when it draws
+            pass
+    th = threading.Thread(target=load, name="ehafdd-preload-figures", daemon=True)
+    th.start()
+    return th
 
 
 def envelope(t: np.ndarray, y: np.ndarray, bins: int = BINS) -> tuple[np.ndarray, np.ndarray]:

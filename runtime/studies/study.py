@@ -882,6 +882,9 @@ def run_recording(path, out: str | Path, model: str = "eha", config=None,
     (seconds on the recording's time axis); the delays and false alarms are then reported
     against it.
     """
+    if figures:
+        from ..report.figures import preload
+        preload()
     bank, _, sd, res = diagnose_recording(path, model, config, column_map, fault_start_s)
     out = Path(out)
     name = recording_name(path)
