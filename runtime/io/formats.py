@@ -285,9 +285,14 @@ def _hdf5(path: Path, wanted, time_column, time_mapped, kind: str = "hdf5") -> C
 def _tdms(path: Path, wanted, time_column, time_mapped) -> Channels:
     nptdms = _need("nptdms", path, "TDMS files")
     try:
-        f = nptdms.TdmsFile.read(str(path))
+        f = nptdms.TdmsFile.open(str(path))      # the metadata; a channel's data when read
     except (OSError, ValueError, KeyError) as exc:
         raise RecordingError(f"{path}: not a TDMS file npTDMS can read ({exc})") from None
+    with f:
+        return _tdms_channels(path, f, wanted, time_column, time_mapped)
+
+
+def _tdms_channels(path: Path, f, wanted, time_column, time_mapped) -> Channels:
     chans = [(g.name, c) for g in f.groups() for c in g.channels()]
     count: dict[str, int] = {}
     for _, c in chans:
