@@ -382,6 +382,8 @@ def _frame(df, wanted, time_column, time_mapped) -> Channels:
     if time_column in cols:
         return Channels(FRAME, "dataframe", tuple(names), values)
     idx = df.index
+    if isinstance(idx, pd.DatetimeIndex) and idx.tz is not None:
+        idx = idx.tz_convert("UTC").tz_localize(None)     # UTC: no daylight-saving jumps
     if isinstance(idx, pd.RangeIndex) and idx.name is None:
         return Channels(FRAME, "dataframe", tuple(names), values, time_base="none")
     return Channels(FRAME, "dataframe", tuple(names), values,
