@@ -155,8 +155,12 @@ long ehafdd_parse_csv(const char *buf, long len, int ncol, const int *keep, int 
     }
     if (p < end) {
       if (*p == ',') return -(i + 1);        /* more fields than the header */
-      if (*p == '\r') ++p;
-      if (p < end && *p == '\n' && p[-1] != '\n') ++p;
+      if (*p == '\r') {                      /* CR or CRLF */
+        ++p;
+        if (p < end && *p == '\n') ++p;
+      } else {
+        ++p;                                  /* LF */
+      }
     }
     ++i;
     /* a blank line (or a line end right after another) is an irregular row */
