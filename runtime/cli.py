@@ -104,6 +104,7 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--config", help="bank configuration TOML (default: the model's declared tuning)")
     s.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     s.add_argument("--no-recording", action="store_true", help="skip writing the CSV recording")
+    s.add_argument("--no-html", action="store_true", help="skip report.html, the interactive report")
     s.add_argument("--model", help="the bank to run (default: the scenario's model)")
     s.add_argument("--precision", choices=("double", "float"), default="double",
                    help="float runs the single-precision build <model>_f32")
@@ -119,6 +120,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--cases", help="folder with paper.toml and the paper's scenario files "
                    "(default: examples/paper of the source, or the installed copy)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    p.add_argument("--no-html", action="store_true", help="skip each case's report.html")
     p.add_argument("--constants", help=CONSTANTS_HELP)
 
     d = sub.add_parser("diagnose", help="run the bank on a recorded CSV (t, inputs, measurements)")
@@ -134,6 +136,7 @@ def _parser() -> argparse.ArgumentParser:
                    "columns must be its inputs and measurements")
     d.add_argument("--config", help="bank configuration TOML")
     d.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    d.add_argument("--no-html", action="store_true", help="skip report.html, the interactive report")
     d.add_argument("--constants", help=CONSTANTS_HELP)
     d.add_argument("--fault-start", type=float, metavar="S",
                    help="when the fault is known to have begun (s, on the recording's time "
@@ -244,7 +247,7 @@ def cmd_study(args) -> int:
         from .engine.bank import Bank
         bank = Bank(_constants_folder(args, model), args.config)
     res = run_study(scenario, args.out, args.config, figures=not args.no_figures,
-                    recording=not args.no_recording, bank=bank)
+                    recording=not args.no_recording, bank=bank, html=not args.no_html)
     _warn_evidence("study", res)
     print(_summary_line(res))
     print(f"wrote {Path(args.out) / 'result.json'}")
@@ -259,7 +262,7 @@ def cmd_diagnose(args) -> int:
     cmap = column_map_from_options(args.columns, args.column)
     res = run_recording(args.recording, args.out, _constants_folder(args, args.model),
                         args.config, figures=not args.no_figures, column_map=cmap,
-                        fault_start_s=args.fault_start)
+                        fault_start_s=args.fault_start, html=not args.no_html)
     if res["ignored_columns"]:
         print(f"ehafdd diagnose: warning: columns {', '.join(res['ignored_columns'])} are not "
               f"used by model {res['model']!r} (recorded for another model? pass --model, or "
@@ -288,7 +291,8 @@ def cmd_paper(args) -> int:
     from .studies.paper import run_paper
     model = _constants_folder(args, precision_model(args.model, args.precision))
     table = run_paper(args.out, model=model,
-                      config=args.config, figures=not args.no_figures, cases=args.cases)
+                      config=args.config, figures=not args.no_figures, cases=args.cases,
+                      html=not args.no_html)
     print(table["markdown_table"])
     print(f"wrote {Path(args.out) / 'dmatrix.md'} and {Path(args.out) / 'dmatrix.json'}")
     return 0 if table["all_match"] else 1

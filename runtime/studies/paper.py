@@ -153,8 +153,10 @@ def _row(res: dict, fault: str | None, derived: dict | None = None,
 
 
 def run_paper(out: str | Path, model: str = "eha", config=None, figures: bool = True,
-              other_modes: bool = True, cases: str | Path | None = None) -> dict:
-    """Run the paper's cases (and the other sensor modes); write dmatrix.md / dmatrix.json.
+              other_modes: bool = True, cases: str | Path | None = None,
+              html: bool = True) -> dict:
+    """Run the paper's cases (and the other sensor modes); write dmatrix.md / dmatrix.json
+    (and each case's folder: result.json, figures, ``report.html`` unless ``html`` is False).
 
     ``cases`` is the folder of ``paper.toml`` and the scenario files (default :func:`paper_dir`).
     """
@@ -172,13 +174,14 @@ def run_paper(out: str | Path, model: str = "eha", config=None, figures: bool = 
     unsimulated = [f for f in dm.faults if f not in simulated]
     for case in paper_cases(dm, paper, simulated):
         sc = parse_scenario({**case, "model": model}, f"paper:{case['name']}")
-        res = run_study(sc, out / sc.name, figures=figures, bank=bank)
+        res = run_study(sc, out / sc.name, figures=figures, bank=bank, html=html)
         rows.append(_row(res, sc.expected() if sc.faults else None, derived, sensors, t2,
                          restricted))
     if other_modes:
         for case in other_mode_cases(dm, paper):
             sc = parse_scenario({**case, "model": model}, f"paper:{case['name']}")
-            res = run_study(sc, out / sc.name, figures=figures, recording=False, bank=bank)
+            res = run_study(sc, out / sc.name, figures=figures, recording=False, bank=bank,
+                            html=html)
             others.append(_row(res, sc.expected(), derived, sensors, t2, restricted))
     all_match = all(r["match"] for r in rows)
     md = paper_markdown(rows, others, derived, bank)

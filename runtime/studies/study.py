@@ -63,6 +63,9 @@ class StudyData:
     rejected: np.ndarray | None = None    # (n_channels,) bad values (infinite, out of range)
                                           # taken as missing samples
     noise: NoiseTracker | None = None
+    # the channels the bank read (inputs, then measurements; SI, NaN: missing or rejected) and
+    # their times: (t (n_c,), values (n_c, n_u + n_z)); None where not kept
+    channels: tuple[np.ndarray, np.ndarray] | None = None
 
 
 def _decimation(n: int) -> int:
@@ -232,8 +235,12 @@ def _column_order(flags: np.ndarray | None) -> np.ndarray | None:
 
 
 def simulate(scenario: Scenario, bank: Bank, truth: Truth, recording_path: Path | None = None,
-             decimate: int | None = None) -> StudyData:
-    """Run the truth and the bank side by side over the scenario; optionally write the recording."""
+             decimate: int | None = None, keep_channels: bool = False) -> StudyData:
+    """Run the truth and the bank side by side over the scenario; optionally write the recording.
+
+    ``keep_channels`` keeps the channels the bank read at the stored samples
+    (``StudyData.channels``, for the HTML report).
+    """
     T = truth.T
     if abs(T - bank.T) > 1e-15:
         raise ScenarioError(f"model {bank.model!r} has T = {bank.T} but its truth {truth.model} "
@@ -246,7 +253,7 @@ def simulate(scenario: Scenario, bank: Bank, truth: Truth, recording_path: Path 
     state = bank.initial_state()
     command = (scenario.command.offset_deg, scenario.command.amplitude_deg,
                scenario.command.omega_rad_s)
-    est, nis, tru, ks, fl, inf = [], [], [], [], [], []
+    est, nis, tru, ks, fl, inf, chans = [], [], [], [], [], [], []
     fset = bank.flag_settings()
     drop = DropoutTracker(bank.input_names + bank.measurement_names, T)
     stuck = stuck_tracker(bank)
@@ -287,6 +294,8 @@ def simulate(scenario: Scenario, bank: Bank, truth: Truth, recording_path: Path 
         stuck.update(both)
         noise.update(both)
         excited.append(exc.update(u, np.arange(a + (-a) % d, a + m, d)))
+        if keep_channels:                             # at the samples the bank stores
+            chans.append(both[(-a) % d::d].copy())
         return u, y, tr
 
     stage = {"truth": 0.0, "bank": 0.0}       # each on the thread that runs it
@@ -321,7 +330,7 @@ def simulate(scenario: Scenario, bank: Bank, truth: Truth, recording_path: Path 
     return StudyData(t, estimates, _join(nis), _join(tru), truth.outputs, ev,
                      run.status, run.diverged_k, run.missing, d, n, drop, exc,
                      plant_record(scenario.plant, truth.manifest, p), stage, stuck, rejected,
-                     noise)
+                     noise, (t, _join(chans)) if keep_channels else None)
 
 
 def _chunk_starts(n: int, size: int, edge: int) -> list[int]:
@@ -386,7 +395,7 @@ def replay(bank: Bank, t: np.ndarray, data: np.ndarray, ratio: int = 1) -> Study
     missing = run.missing if ratio == 1 else _recorded_missing(bank, data[:, n_u:], ratio, n,
                                                                 run.status, run.diverged_k)
     return StudyData(ts, estimates, np.concatenate(nis), None, [], ev, run.status, run.diverged_k,
-                     missing, d, n, drop, exc, None, None, stuck, rejected, noise)
+                     missing, d, n, drop, exc, None, None, stuck, rejected, noise, (t, data))
 
 
 def _recorded_missing(bank: Bank, y: np.ndarray, ratio: int, n: int, status,
@@ -788,13 +797,15 @@ def _status_text(status: int, manifest: dict) -> str | None:
 
 
 def run_study(scenario: Scenario, out: str | Path, config: BankConfig | str | None = None,
-              figures: bool = True, recording: bool = True, bank: Bank | None = None) -> dict:
-    """Run one scenario; write ``result.json``, the recording and the figures to ``out``.
+              figures: bool = True, recording: bool = True, bank: Bank | None = None,
+              html: bool = True) -> dict:
+    """Run one scenario; write ``result.json``, the recording, the figures and ``report.html``
+    (the interactive report, :mod:`runtime.report.html`) to ``out``.
 
     The folder is built beside ``out`` and published when complete (see
     :func:`runtime.io.atomic.staged_directory`): a study killed at any moment leaves either the
     complete previous outputs, the complete new ones, or none.  ``result.json`` names the final
-    paths.
+    paths (``recording``, ``figures``, ``report_html``).
     """
     t0 = time.perf_counter()
     out = Path(out)
@@ -802,21 +813,32 @@ def run_study(scenario: Scenario, out: str | Path, config: BankConfig | str | No
     truth = Truth(bank.manifest["truth"])
     with staged_directory(out) as stage:
         rec_path = stage / "recording.csv" if recording else None
-        data = simulate(scenario, bank, truth, rec_path)
+        data = simulate(scenario, bank, truth, rec_path, keep_channels=html)
         res = result_dict(scenario, bank, data, str(out / "recording.csv") if recording else None,
                           time.perf_counter() - t0)
         if figures:
             from ..report.figures import study_figures
             res["figures"] = [str(out / p.name) for p in study_figures(scenario.name, bank, data, stage)]
+        _write_html(res, scenario.name, bank, data, stage, out, html)
         res["wall_time_s"] = round(time.perf_counter() - t0, 4)
         write_json(stage / "result.json", res)
     return res
 
 
+def _write_html(res: dict, name: str, bank: Bank, data: StudyData, stage: Path, out: Path,
+                html: bool) -> None:
+    """Write ``report.html`` into the staging folder and name it in the result (None: not
+    written)."""
+    res["report_html"] = str(out / "report.html") if html else None
+    if html:
+        from ..report.html import write_report
+        write_report(stage / "report.html", name, bank, data, res)
+
+
 def run_recording(path: str | Path, out: str | Path, model: str = "eha", config=None,
                   figures: bool = True, column_map: dict | None = None,
-                  fault_start_s: float | None = None) -> dict:
-    """Diagnose a recorded CSV; write ``result.json`` and figures to ``out``.
+                  fault_start_s: float | None = None, html: bool = True) -> dict:
+    """Diagnose a recorded CSV; write ``result.json``, figures and ``report.html`` to ``out``.
 
     ``column_map`` (signal -> {column, unit}, :mod:`runtime.io.columns`) names the columns and units
     of a test stand's file; the sample period may be any integer multiple of the model's T.
@@ -843,5 +865,6 @@ def run_recording(path: str | Path, out: str | Path, model: str = "eha", config=
         if figures:
             from ..report.figures import study_figures
             res["figures"] = [str(out / p.name) for p in study_figures(Path(path).stem, bank, sd, stage)]
+        _write_html(res, Path(path).stem, bank, sd, stage, out, html)
         write_json(stage / "result.json", res)
     return res
