@@ -96,30 +96,35 @@ def minmax_indices(values: np.ndarray, n_buckets: int,
 
 
 def intervals(on: np.ndarray, t: np.ndarray) -> list[list[float]]:
-    """The stretches where ``on`` is true, as ``[start, end]`` times (lossless).
+    """The stretches where ``on`` is true, as half-open ``[start, end)`` times (lossless).
 
     Parameters
     ----------
     on : (n,) ndarray of bool
         The condition at each sample.
     t : (n,) ndarray
-        The samples' times, s.
+        The samples' times, s (increasing).
 
     Returns
     -------
     list of [float, float]
         One ``[t[i], t[j]]`` per run of true values from sample ``i`` up to the first false
-        sample ``j`` after it (the last sample when the run lasts to the end).
+        sample ``j`` after it; a run lasting to the end ends one sample period after the last
+        sample (where the next one would be).  Sample ``k`` is in a stretch exactly when
+        ``start <= t[k] < end``.
 
     Examples
     --------
     >>> intervals(np.array([0, 1, 1, 0, 1], bool), np.arange(5.0))
-    [[1.0, 3.0], [4.0, 4.0]]
+    [[1.0, 3.0], [4.0, 5.0]]
     """
     on = np.asarray(on, dtype=bool)
+    t = np.asarray(t, dtype=float)
     if on.size == 0:
         return []
+    n = len(on)
+    after = float(t[-1]) + (float(t[-1]) - float(t[-2]) if n > 1 else 1.0)
+    edges = np.append(t.astype(float), after)
     d = np.diff(np.concatenate([[0], on.astype(np.int8), [0]]))
     starts, ends = np.flatnonzero(d == 1), np.flatnonzero(d == -1)
-    n = len(on)
-    return [[float(t[a]), float(t[min(b, n - 1)])] for a, b in zip(starts, ends)]
+    return [[float(edges[a]), float(edges[b])] for a, b in zip(starts, ends)]
