@@ -574,13 +574,15 @@ def time_study_cli(duration_s: float, repeats: int, tmp: Path) -> dict:
     """``ehafdd study`` end to end in a subprocess (warm cache), with and without the recording."""
     scen = tmp / "bench-fault-free.toml"
     scen.write_text(_scenario_toml(duration_s))
-    _cli(["study", str(scen), "--out", str(tmp / "warm"), "--no-figures", "--no-recording"])
+    _cli(["study", str(scen), "--out", str(tmp / "warm"), "--no-figures", "--no-recording",
+          "--no-html"])
     plain, rec = [], []
     for r in range(repeats):
         w, _ = _cli(["study", str(scen), "--out", str(tmp / f"s{r}"), "--no-figures",
-                     "--no-recording"])
+                     "--no-recording", "--no-html"])
         plain.append(w)
-        w, _ = _cli(["study", str(scen), "--out", str(tmp / f"r{r}"), "--no-figures"])
+        w, _ = _cli(["study", str(scen), "--out", str(tmp / f"r{r}"), "--no-figures",
+                     "--no-html"])
         rec.append(w)
         shutil.rmtree(tmp / f"r{r}", ignore_errors=True)      # the CSV is large
     return {"duration_s": duration_s, "no_recording_s": summary(plain),
@@ -588,7 +590,8 @@ def time_study_cli(duration_s: float, repeats: int, tmp: Path) -> dict:
 
 
 def study_peak_rss(duration_s: float, tmp: Path) -> dict:
-    """Peak resident memory of ``ehafdd study`` (no figures, no recording) in its own process."""
+    """Peak resident memory of ``ehafdd study`` (no figures, recording or HTML report) in its
+    own process."""
     scen = tmp / "bench-memory.toml"
     scen.write_text(_scenario_toml(duration_s))
     if not hasattr(os, "wait4"):
@@ -596,7 +599,8 @@ def study_peak_rss(duration_s: float, tmp: Path) -> dict:
     with open(tmp / "memory.log", "w+") as log:
         t0 = time.perf_counter()
         proc = subprocess.Popen([sys.executable, "-m", "runtime", "study", str(scen), "--out",
-                                 str(tmp / "memory"), "--no-figures", "--no-recording"],
+                                 str(tmp / "memory"), "--no-figures", "--no-recording",
+                                 "--no-html"],
                                 stdout=log, stderr=subprocess.STDOUT, env=_subprocess_env())
         _, status, usage = os.wait4(proc.pid, 0)
         proc.returncode = os.waitstatus_to_exitcode(status)

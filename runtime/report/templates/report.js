@@ -150,7 +150,8 @@
     var ctx = g.ctx, ticks = niceTicks(view.t0, view.t1, Math.max(2, (g.x1 - g.x0) / 90));
     ctx.strokeStyle = "#eee"; ctx.fillStyle = "#555"; ctx.font = "11px sans-serif";
     ctx.textAlign = "center"; ctx.lineWidth = 1;
-    var span = view.t1 - view.t0, dig = Math.max(0, Math.min(6, 2 - Math.floor(Math.log10(span / 5))));
+    var step = ticks.length > 1 ? ticks[1] - ticks[0] : view.t1 - view.t0;
+    var dig = Math.max(0, Math.min(7, -Math.floor(Math.log10(step) + 1e-9)));
     ticks.forEach(function (t) {
       var x = Math.round(xOf(g, t)) + 0.5;
       ctx.beginPath(); ctx.moveTo(x, g.y0); ctx.lineTo(x, g.y1); ctx.stroke();
@@ -279,9 +280,9 @@
   }
 
   function flagPanel() {
-    var lanes = D.flags, lane = 16, h = MT + MB + 28 + lane * lanes.length;
+    var lanes = D.flags, lane = 16, EV = 48, h = MT + MB + EV + 28 + lane * lanes.length;
     var p = makePanel("flags and diagnosis timeline", "", h, function (g) {
-      var ctx = g.ctx, drawn = 0, top = g.y0 + 28;
+      var ctx = g.ctx, drawn = 0, cy = g.y0 + EV, top = cy + 28;
       shade(g, D.unexcited, "rgba(140,109,49,0.16)");
       if (D.warmup) shade(g, [D.warmup], "rgba(120,120,120,0.12)");
       timeAxis(g, true);
@@ -294,8 +295,8 @@
         if (b < view.t0 || a > view.t1) continue;
         var xa = Math.max(g.x0, xOf(g, a)), xb = Math.min(g.x1, xOf(g, b));
         ctx.fillStyle = c === "none" ? "#e8f3e8" : c === "unknown" ? "#f4e3c1" : "#cfe0f5";
-        ctx.fillRect(xa, g.y0 + 2, Math.max(1, xb - xa), 20);
-        if (xb - xa > 40) { ctx.fillStyle = "#223"; ctx.textAlign = "left"; ctx.fillText(c, xa + 3, g.y0 + 16); }
+        ctx.fillRect(xa, cy + 2, Math.max(1, xb - xa), 20);
+        if (xb - xa > 40) { ctx.fillStyle = "#223"; ctx.textAlign = "left"; ctx.fillText(c, xa + 3, cy + 16); }
         drawn++;
       }
       lanes.forEach(function (f, j) {
@@ -312,7 +313,7 @@
           drawn++;
         });
       });
-      ctx.fillStyle = "#333"; ctx.textAlign = "right"; ctx.fillText("candidate", g.x0 - 4, g.y0 + 16);
+      ctx.fillStyle = "#333"; ctx.textAlign = "right"; ctx.fillText("candidate", g.x0 - 4, cy + 16); ctx.fillText("events", g.x0 - 4, g.y0 + 12);
       events(g, true);
       overlay(g);
       p.canvas.setAttribute("data-drawn", String(drawn + lanes.length));
