@@ -166,6 +166,8 @@ def _merged(stretches: list[list[float]], limit: int) -> list[list[float]]:
     """``stretches`` with the closest neighbours merged until at most ``limit`` remain."""
     if len(stretches) <= limit:
         return stretches
+    if limit <= 1:
+        return [[stretches[0][0], stretches[-1][1]]]
     gaps = np.array([b[0] - a[1] for a, b in zip(stretches, stretches[1:])])
     cut = np.sort(gaps)[len(gaps) - (limit - 1)]                 # keep the limit-1 widest gaps
     out = [list(stretches[0])]

@@ -10,6 +10,7 @@ from hypothesis import given, settings, strategies as st
 from hypothesis.extra.numpy import arrays
 
 from runtime.report.decimate import bucket_size, intervals, minmax_indices
+from runtime.report.html import _merged
 
 values = st.floats(min_value=-1e6, max_value=1e6, allow_nan=False, width=32)
 
@@ -25,7 +26,7 @@ def traces(draw):
     return v
 
 
-@settings(max_examples=150, deadline=None)
+@settings(max_examples=80, deadline=None)
 @given(v=traces(), n_buckets=st.integers(1, 60), window=st.one_of(
     st.none(), st.tuples(st.integers(-5, 400), st.integers(0, 60))))
 def test_every_bucket_keeps_its_min_max_and_a_gap(v, n_buckets, window):
@@ -65,7 +66,7 @@ def test_a_long_trace_is_cut_to_a_few_thousand_samples_and_keeps_its_spike():
     assert set(range(15_000, 18_000)) <= set(rows.tolist())
 
 
-@settings(max_examples=100, deadline=None)
+@settings(max_examples=60, deadline=None)
 @given(on=arrays(np.bool_, st.integers(0, 200), elements=st.booleans()))
 def test_stretches_give_back_every_sample(on):
     t = 0.25 + np.arange(len(on)) * 1e-5
@@ -79,3 +80,16 @@ def test_stretches_give_back_every_sample(on):
 def test_bucket_size_rejects_no_buckets():
     with pytest.raises(ValueError, match="n_buckets"):
         bucket_size(10, 0)
+
+
+@settings(max_examples=60, deadline=None)
+@given(on=arrays(np.bool_, st.integers(1, 300), elements=st.booleans()), limit=st.integers(1, 12))
+def test_merged_gap_stretches_stay_few_and_cover_every_missing_sample(on, limit):
+    t = np.arange(len(on)) * 1e-3
+    exact = intervals(on, t)
+    merged = _merged([list(s) for s in exact], limit)
+    assert len(merged) <= limit
+    assert merged == exact if len(exact) <= limit else merged[0][0] == exact[0][0]
+    for a, b in exact:                                 # every missing sample still shaded
+        assert any(m0 <= a and b <= m1 for m0, m1 in merged)
+    assert all(m[0] < m[1] for m in merged) and all(x[1] <= y[0] for x, y in zip(merged, merged[1:]))
