@@ -10,6 +10,7 @@ headless: no script error, every panel drawn, the zoom to the fault shared by al
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import re
 import shutil
@@ -170,6 +171,25 @@ def test_the_page_embeds_every_trace_flag_and_channel_as_the_study_has_them(lvdt
     assert ("alarm", round(result["first_alarm_at_s"], 9)) in kinds
     assert ("isolated", round(result["diagnoses"][0]["start_s"], 9)) in kinds
     assert len(text) < 1_000_000                              # a page, not a data dump
+
+
+def test_dead_and_unexcited_stretches_are_the_evaluation_s(lvdt_study):
+    """An estimator not live (here: E2 from 0.2 s to 0.25 s and after 0.4 s, as the bank marks a
+    diverged one) and the inputs not exciting the plant are shaded sample for sample."""
+    bank, data, result = lvdt_study
+    t = data.t
+    valid = data.evaluation.valid.copy()
+    valid[((t >= 0.2) & (t < 0.25)) | (t >= 0.4), 1] = False
+    ev = dataclasses.replace(data.evaluation, valid=valid)
+    _, embedded = parse(render(report_payload("x", bank, dataclasses.replace(data, evaluation=ev),
+                                              result)))
+    assert len(embedded["dead"]["E2"]) == 2 and embedded["dead"]["E1"] == []
+    for e, en in enumerate(bank.names):
+        np.testing.assert_array_equal(covered(embedded["dead"][en], t), ~valid[:, e])
+    enabled = np.asarray(data.evaluation.inputs[3], dtype=bool)
+    assert not enabled.all()
+    np.testing.assert_array_equal(covered(embedded["unexcited"], t), ~enabled)
+    assert embedded["warmup"] == [t[0], t[0] + bank.config.residuals.warmup_s]
 
 
 def test_a_name_with_markup_stays_text(lvdt_study):
