@@ -93,3 +93,14 @@ def test_merged_gap_stretches_stay_few_and_cover_every_missing_sample(on, limit)
     for a, b in exact:                                 # every missing sample still shaded
         assert any(m0 <= a and b <= m1 for m0, m1 in merged)
     assert all(m[0] < m[1] for m in merged) and all(x[1] <= y[0] for x, y in zip(merged, merged[1:]))
+
+
+def test_uneven_times_are_sent_as_they_are():
+    from runtime.report.html import decode, time_base
+    t = np.arange(1000) * 1e-4
+    rows = np.array([0, 10, 999])
+    assert time_base(t, rows) == {"t0": 0.0, "dt": pytest.approx(1e-4, rel=1e-12)}
+    jittered = t + np.where(np.arange(1000) % 7 == 3, 1e-6, 0.0)     # 1 % of the period
+    got = time_base(jittered, rows)
+    assert set(got) == {"t"}
+    np.testing.assert_array_equal(decode(got["t"], "<f8"), jittered[rows])
