@@ -1,6 +1,6 @@
-"""Issue #13's Done-when: a plant that is not the model, calibrated on ONE fault-free recording.
+"""The test-stand plant: a plant that is not the model, calibrated on ONE fault-free recording.
 
-Plant (examples/plant/issue13-plant.toml): A -1.5 %, Vo +5 %, m -4 %, beq +20 %, C1g -5 %,
+Plant (examples/plant/test-stand-plant.toml): A -1.5 %, Vo +5 %, m -4 %, beq +20 %, C1g -5 %,
 C2g -25 %, a second-order servo valve (100 Hz, damping 0.7) and Coulomb friction 600 N.  The
 shipped (uncalibrated) bank misdiagnoses a fault-free run of it; calibrated on one fault-free
 recording (seed 77 and a command 0.4 + 1.0 sin(15 t) deg for 1 s -- neither the studies' seeds
@@ -8,7 +8,7 @@ nor their 0.5 + 0.5 sin(18 t)), the five paper cases and three fault-free seeds 
 correctly.  The delays are compared with the nominal plant's under the shipped bank (``eha``).
 
 Two models are calibrated on the same recording: ``eha_valve2`` (second-order valve: every
-delay within the issue's 2x) and the shipped default ``eha`` (first-order valve lag, an
+delay within 2x of the nominal plant's) and the shipped default ``eha`` (first-order valve lag, an
 effective ``wv``: every delay within 2x but the flex seal's isolation, 2.2x).
 """
 
@@ -36,7 +36,7 @@ PAPER = ["fault-free", "lvdt-failure", "pressure-failure", "flex-seal-fault",
 
 
 def _plant() -> dict:
-    return read_toml(REPO / "examples/plant/issue13-plant.toml", ValueError)["plant"]
+    return read_toml(REPO / "examples/plant/test-stand-plant.toml", ValueError)["plant"]
 
 
 def _case(name: str, plant: dict | None, seed: int | None = None):
