@@ -374,12 +374,10 @@ def test_cli_errors(cli, tmp_path):
 
 @pytest.mark.codegen
 def test_docs_example_compiles_and_runs(packages, needs_cc, tmp_path):
-    """The C example of docs/deploying-c.md (the same in the README), against the exported eha
-    package, under the strict flags."""
+    """The C example of docs/deploying-c.md, against the exported eha package, under the strict
+    flags."""
     doc = (REPO / "docs" / "deploying-c.md").read_text()
     code = re.search(r"<!-- example: eha -->\n```c\n(.*?)```", doc, re.S).group(1)
-    readme = (REPO / "README.md").read_text()
-    assert re.search(r"<!-- example: eha -->\n```c\n(.*?)```", readme, re.S).group(1) == code
     assert len(code.strip().splitlines()) <= 22
     src = tmp_path / "example.c"
     src.write_text(code)
