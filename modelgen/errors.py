@@ -1,27 +1,18 @@
-"""Errors raised by the model side (declaration, analysis, code generation)."""
+"""Errors raised by the model side (declaration, analysis, code generation).
+
+They belong to the one hierarchy of :mod:`ehafdd.errors` (shared with the runtime, importing
+neither side): a model declaration or a model-side input that is wrong is an
+:class:`~ehafdd.errors.InputError` (the command line exits 2).
+"""
+
+from ehafdd.errors import EhafddError, InputError, shown
+
+__all__ = ["EhafddError", "InputError", "ModelSpecError", "GenerateError", "shown"]
 
 
-class ModelSpecError(ValueError):
+class ModelSpecError(InputError):
     """A model declaration is inconsistent; the message names the field and the fix."""
 
 
-class GenerateError(RuntimeError):
+class GenerateError(EhafddError, RuntimeError):
     """Code generation could not run, or generated/ differs from what the models give."""
-
-
-def shown(value) -> str:
-    """A value as an error message shows it: numbers as numbers (``1e-05``, not
-    ``np.float64(1e-05)``), sequences element by element, anything else as its ``repr``.
-    (The runtime has the same helper, ``runtime.errors.shown``: the packages import nothing of
-    each other.)"""
-    import numbers
-    if isinstance(value, bool) or value is None:
-        return repr(value)
-    if isinstance(value, numbers.Integral):
-        return str(int(value))
-    if isinstance(value, numbers.Real):
-        return repr(float(value))
-    if isinstance(value, (list, tuple)) or type(value).__name__ == "ndarray":
-        items = ", ".join(shown(v) for v in list(value))
-        return f"({items})" if isinstance(value, tuple) else f"[{items}]"
-    return repr(value)

@@ -26,6 +26,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+from ehafdd.contract import cache_root
+
 from .errors import ModelSpecError
 from .emit.generate import file_mode
 from .spec import ModelSpec
@@ -34,15 +36,6 @@ if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover
     import tomli as tomllib
-
-
-def cache_root() -> Path:
-    """The per-user cache folder shared with ``runtime/build.py``."""
-    env = os.environ.get("EHAFDD_CACHE_DIR")
-    if env:
-        return Path(env)
-    xdg = os.environ.get("XDG_CACHE_HOME")
-    return (Path(xdg) if xdg else Path.home() / ".cache") / "ehafdd"
 
 
 def read_constants(path: str | Path) -> dict:

@@ -13,7 +13,7 @@ import dataclasses
 import sys
 from pathlib import Path
 
-from .errors import (BuildError, ConfigError, ManifestError, RecordingError, ScenarioError,
+from .errors import (ConfigError, EhafddError, RecordingError, ScenarioError,
                      UnknownModelError)
 
 USAGE_ERRORS = (ScenarioError, ConfigError, RecordingError, UnknownModelError)
@@ -505,17 +505,9 @@ def main(argv=None) -> int:
         import os
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
-    except USAGE_ERRORS as exc:
+    except EhafddError as exc:              # every library error carries its exit code
         print(f"ehafdd {args.command}: error: {exc}", file=sys.stderr)
-        return 2
-    except (ManifestError, BuildError) as exc:
-        print(f"ehafdd {args.command}: error: {exc}", file=sys.stderr)
-        return 1
-    except Exception as exc:  # model-side errors arrive as ModelSpecError (a ValueError)
-        if any(c.__name__ == "ModelSpecError" for c in type(exc).__mro__):
-            print(f"ehafdd {args.command}: error: {exc}", file=sys.stderr)
-            return 2
-        raise
+        return exc.exit_code
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -42,6 +42,8 @@ from string import Template
 
 import casadi as ca
 
+from ehafdd.contract import FLOAT_SUFFIX   # the contract's, shared with the runtime
+
 from ..errors import ModelSpecError
 from .manifest import build_manifest, dumps
 from ..spec import ModelSpec
@@ -67,7 +69,6 @@ PD_STRIDE = 16
 
 
 PRECISIONS = {"double": "double", "float": "float"}     # --precision value -> C type
-FLOAT_SUFFIX = "_f32"
 MATH_FUNCTIONS = ("sqrt", "fabs", "fmax", "fmin", "exp", "log", "log10", "pow", "sin", "cos",
                   "tan", "asin", "acos", "atan", "atan2", "sinh", "cosh", "tanh", "floor",
                   "ceil", "fmod", "round", "trunc", "copysign", "hypot", "erf", "cbrt")

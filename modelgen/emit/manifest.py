@@ -13,10 +13,11 @@ import json
 
 import casadi as ca
 
+from ehafdd.contract import FORMAT_VERSION   # the contract's, shared with the runtime
+
 from ..analysis.isolability import fault_signature_matrix
 from ..spec import AugmentedParameter, ModelSpec, Quantity
 
-FORMAT_VERSION = 2
 GENERATOR_VERSION = "0.1.0"
 
 

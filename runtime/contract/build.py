@@ -18,19 +18,17 @@ import subprocess
 import tempfile
 from pathlib import Path
 
+from ehafdd.contract import cache_root
+
 from ..errors import BuildError, CompilerNotFoundError
 
 CFLAGS = ("-O2", "-fPIC", "-shared", "-std=c99", "-fno-math-errno")
 
 
 def cache_dir() -> Path:
-    """The compiled-library cache: ``$EHAFDD_CACHE_DIR``, else ``$XDG_CACHE_HOME/ehafdd``, else
-    ``~/.cache/ehafdd``."""
-    env = os.environ.get("EHAFDD_CACHE_DIR")
-    if env:
-        return Path(env)
-    xdg = os.environ.get("XDG_CACHE_HOME")
-    return (Path(xdg) if xdg else Path.home() / ".cache") / "ehafdd"
+    """The compiled-library cache: :func:`ehafdd.contract.cache_root` (``$EHAFDD_CACHE_DIR``,
+    else ``$XDG_CACHE_HOME/ehafdd``, else ``~/.cache/ehafdd``), shared with generated variants."""
+    return cache_root()
 
 
 def find_compiler() -> str:

@@ -16,9 +16,9 @@ from pathlib import Path
 
 from .build import build_library
 from .manifest import Manifest
+from ehafdd.contract import FORMAT_VERSION
 from ..errors import ManifestError, StaleGeneratedError, UnknownModelError
 
-FORMAT_VERSION = 2
 REGENERATE = "run `ehafdd generate` (from a source checkout) or reinstall ehafdd"
 
 

@@ -14,6 +14,7 @@ import numpy as np
 from ..io.config import BankConfig, load_config
 from ..contract.loader import bind, c_ptr, load_library
 from ..errors import shown
+from ehafdd.contract import FLOAT_SUFFIX
 
 
 @dataclass(frozen=True)
@@ -64,7 +65,6 @@ def recovery_settings(residuals, T: float) -> dict:
             "rejoin_warmup_n": round(residuals.warmup_s / T)}
 
 
-FLOAT_SUFFIX = "_f32"
 def precision_model(model: str, precision: str = "double") -> str:
     """The generated model folder of ``model`` in ``precision`` (``float``: ``<model>_f32``)."""
     if precision not in ("double", "float"):

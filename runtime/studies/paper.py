@@ -39,6 +39,22 @@ def paper_dir() -> Path:
     return Path(sys.prefix) / "share" / "ehafdd" / "paper"
 
 
+def paper_scenario(name: str) -> Path:
+    """The scenario file of one of the paper's cases (``fault-free``, ``lvdt-failure``,
+    ``pressure-failure``, ``flex-seal-fault``, ``bulk-modulus-fault``), in :func:`paper_dir`.
+
+    Examples
+    --------
+    >>> paper_scenario("lvdt-failure").name
+    'lvdt-failure.toml'
+    """
+    path = paper_dir() / f"{name}.toml"
+    if not path.is_file():
+        have = ", ".join(sorted(p.stem for p in paper_dir().glob("*.toml") if p.stem != "paper"))
+        raise ScenarioError(f"paper case {name!r}: no {path}; the cases are: {have or 'none'}")
+    return path
+
+
 @dataclass(frozen=True)
 class PaperData:
     """The reproduction's data: cases (scenario dicts), Table 2, extra and other-mode cases."""

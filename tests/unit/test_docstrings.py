@@ -15,12 +15,13 @@ import importlib
 import inspect
 import pkgutil
 
+import ehafdd
 import modelgen
 import runtime
 
 
 def _modules():
-    for pkg in (runtime, modelgen):
+    for pkg in (ehafdd, runtime, modelgen):
         yield pkg
         for info in pkgutil.walk_packages(pkg.__path__, pkg.__name__ + "."):
             if not info.name.endswith("__main__"):

@@ -8,12 +8,14 @@ import pkgutil
 
 import pytest
 
+import ehafdd
 import modelgen
 import runtime
 
 
 def _modules():
-    for pkg in (runtime, modelgen):
+    for pkg in (ehafdd, runtime, modelgen):
+        yield pkg.__name__                         # the package's own docstring too
         for info in pkgutil.walk_packages(pkg.__path__, pkg.__name__ + "."):
             if not info.name.endswith("__main__"):
                 yield info.name

@@ -1,0 +1,25 @@
+"""The conventions of the contract between the model side and the runtime that both must
+agree on: the manifest's format version, the name of a model's single-precision build, and the
+per-user cache that compiled libraries and generated variants share."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+#: The manifest format the model side writes and the runtime reads.
+FORMAT_VERSION = 2
+
+#: A model's single-precision build is generated as ``<model><FLOAT_SUFFIX>``.
+FLOAT_SUFFIX = "_f32"
+
+
+def cache_root() -> Path:
+    """The per-user cache: ``$EHAFDD_CACHE_DIR``, else ``$XDG_CACHE_HOME/ehafdd``, else
+    ``~/.cache/ehafdd``.  Compiled libraries and generated variants (calibrated constants, model
+    files) live here, never in the committed ``generated/``."""
+    env = os.environ.get("EHAFDD_CACHE_DIR")
+    if env:
+        return Path(env)
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    return (Path(xdg) if xdg else Path.home() / ".cache") / "ehafdd"

@@ -1,0 +1,78 @@
+"""The public API (:mod:`ehafdd`), the shared layer both sides import, and the one error
+hierarchy whose classes carry the command line's exit code."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+import ehafdd
+from ehafdd.errors import EhafddError, InputError
+
+
+def _modules_after(code: str) -> set[str]:
+    out = subprocess.run([sys.executable, "-c", code + "\nimport sys\n"
+                          "print(' '.join(sorted(m.split('.')[0] for m in sys.modules)))"],
+                         capture_output=True, text=True, check=True)
+    return set(out.stdout.split())
+
+
+def test_every_public_name_resolves_and_is_documented():
+    for name in ehafdd.__all__:
+        obj = getattr(ehafdd, name)
+        assert (obj.__doc__ or "").strip(), f"ehafdd.{name} has no docstring"
+    assert set(ehafdd.__all__) <= set(dir(ehafdd))
+    with pytest.raises(AttributeError, match="no attribute 'Bnak'"):
+        ehafdd.Bnak                                         # noqa: B018
+
+
+def test_the_public_names_are_the_implementation_objects():
+    from modelgen.spec import ModelSpec
+    from runtime.engine.bank import Bank
+    from runtime.studies.study import run_study
+    assert ehafdd.Bank is Bank and ehafdd.ModelSpec is ModelSpec and ehafdd.run_study is run_study
+
+
+def test_import_is_lazy_and_the_shared_layer_imports_neither_side():
+    assert not {"runtime", "modelgen", "casadi"} & _modules_after("import ehafdd")
+    assert not {"runtime", "modelgen", "casadi", "numpy"} & _modules_after(
+        "import ehafdd.errors, ehafdd.contract")
+    # a runtime user never loads the model side's CasADi
+    assert not {"modelgen", "casadi"} & _modules_after("import ehafdd; ehafdd.Bank")
+
+
+def test_every_library_error_belongs_to_the_hierarchy_with_its_exit_code():
+    from modelgen.analysis.calibration import CalibrationRefused
+    from modelgen.errors import GenerateError, ModelSpecError
+    from runtime import errors as rt
+    usage = [rt.ScenarioError, rt.ConfigError, rt.RecordingError, rt.UnknownModelError,
+             ModelSpecError, CalibrationRefused]
+    failure = [rt.ManifestError, rt.StaleGeneratedError, rt.BuildError, rt.CompilerNotFoundError,
+               GenerateError]
+    for cls in usage:
+        assert issubclass(cls, EhafddError) and cls.exit_code == 2, cls
+    for cls in failure:
+        assert issubclass(cls, EhafddError) and cls.exit_code == 1, cls
+    # existing callers catching the builtin classes keep working
+    assert issubclass(InputError, ValueError) and issubclass(ModelSpecError, ValueError)
+    assert issubclass(rt.ManifestError, RuntimeError)
+
+
+def test_the_cli_exits_with_the_errors_code():
+    from runtime.cli import main
+    assert main(["study", "/nonexistent/scenario.toml", "--out", "/tmp/x"]) == 2
+    assert main(["diagnose", "/nonexistent.csv", "--out", "/tmp/x", "--model", "no_such"]) == 2
+
+
+def test_the_conventions_are_shared_not_copied():
+    from ehafdd import contract
+    from modelgen.emit import codegen, manifest
+    from modelgen import variant
+    from runtime.contract import build, loader
+    from runtime.engine import bank
+    assert codegen.FLOAT_SUFFIX is bank.FLOAT_SUFFIX is contract.FLOAT_SUFFIX
+    assert manifest.FORMAT_VERSION == loader.FORMAT_VERSION == contract.FORMAT_VERSION
+    assert variant.cache_root is contract.cache_root
+    assert build.cache_dir() == contract.cache_root()
