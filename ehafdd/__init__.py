@@ -11,7 +11,8 @@ both sides share: they import neither.
 
 Examples
 --------
-A study of the paper's LVDT failure, then the bank on its recording, from Python:
+A study of the paper's LVDT failure, then its recording diagnosed, then the bank run on it
+sample by sample, from Python:
 
 >>> import ehafdd, tempfile
 >>> scenario = ehafdd.load_scenario(ehafdd.paper_scenario("lvdt-failure"))
@@ -19,6 +20,8 @@ A study of the paper's LVDT failure, then the bank on its recording, from Python
 >>> result = ehafdd.run_study(scenario, out, figures=False)
 >>> result["diagnosis"], result["signature"]
 ('lvdt', {'FS': [1, 1, 0], 'BM': [1, 1, 0]})
+>>> ehafdd.diagnose(f"{out}/recording.csv").diagnosis
+'lvdt'
 >>> bank = ehafdd.Bank("eha")
 >>> rec = ehafdd.read_recording(f"{out}/recording.csv", bank.input_names + bank.measurement_names,
 ...                             bank.T)
@@ -49,6 +52,7 @@ _API = {
     "parse_scenario": "runtime.io.scenario",
     "run_study": "runtime.studies.study", "run_recording": "runtime.studies.study",
     "read_recording": "runtime.io.recording",
+    "diagnose": "runtime.frames", "Diagnosis": "runtime.frames", "run_frame": "runtime.frames",
     "paper_scenario": "runtime.studies.paper",
 }
 
