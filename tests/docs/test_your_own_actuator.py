@@ -51,7 +51,7 @@ def test_the_page_has_runnable_blocks_for_every_command():
     cmds = page_commands(PAGE.read_text())
     verbs = {c.split()[1] for c in cmds if c.startswith("ehafdd ")}
     assert verbs == {"generate", "study", "diagnose", "observability", "calibrate", "campaign",
-                     "export"}
+                     "export", "tune"}
     for verb in ("study", "diagnose", "observability", "campaign", "export"):
         plain = [c for c in cmds if c.startswith(f"ehafdd {verb} ") and "--constants" not in c]
         calibrated = [c for c in cmds if c.startswith(f"ehafdd {verb} ") and "--constants" in c]
@@ -118,6 +118,23 @@ def test_calibrated_runs_name_their_constants(walked):
     assert obs["model_file"]["path"] == str((work / "ema.py").resolve())
     # the study's plant is the model's: the spring fits to its nominal 20 N*m/rad
     assert re.search(r"\[constants\.k_s\]\nvalue = 20\.0\d*", cal.read_text())
+
+
+def test_first_tuning_and_healthy_baseline_as_the_page_says(walked):
+    import tomllib
+    work, _ = walked
+    first = tomllib.loads((work / "ema-first.toml").read_text())
+    assert first["residuals"]["threshold"] == pytest.approx({"R": 0.3, "b": 0.75}, abs=0.01)
+    assert {p: sorted(e) for p, e in first["residuals"]["quiet"].items()} == {
+        "R": ["E2", "E3"], "b": ["E2", "E3"]}
+    # the nominal plant's recording: the baselines the page quotes, against the datasheet's
+    rep = _json(work / "out" / "cal-baseline" / "report.json")
+    assert rep["accepted"] is True
+    R, b = rep["fitted"]["R_nom"], rep["fitted"]["b_nom"]
+    assert R["interval95"][0] <= 1.2 <= R["interval95"][1]
+    assert R["value"] == pytest.approx(1.20011, abs=5e-5) and R["std"] < 1e-4
+    assert b["value"] == pytest.approx(0.79974, abs=5e-5) and b["std"] < 1e-4
+    assert abs(b["value"] / 0.8 - 1) < 0.001          # 0.03 % here: the page's "bias of the fit"
 
 
 def test_observability_analyses_the_scenarios_operating_point(walked):

@@ -119,12 +119,13 @@ def test_sample_period_mismatch_is_refused(bank, tmp_path):
 
 
 def test_model_and_truth_with_different_sample_periods_are_refused(bank):
-    """Changing T means regenerating the bank and its truth together; a mismatch is refused."""
+    """A bank runs at the truth's period or an integer multiple of it (every R-th truth sample);
+    a truth slower than its bank is refused, naming the fix."""
     from runtime.errors import ScenarioError
     from runtime.studies.study import simulate
     from runtime.engine.truth import Truth
     truth = Truth(bank.manifest["truth"])
     truth.T = 2e-5                              # as if only the truth had been regenerated
     sc = parse_scenario({"name": "t", "duration_s": 0.01}, "t")
-    with pytest.raises(ScenarioError, match="regenerate both"):
+    with pytest.raises(ScenarioError, match="integer multiple of the truth's period"):
         simulate(sc, bank, truth)
