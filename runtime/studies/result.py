@@ -51,7 +51,7 @@ def result_dict(scenario: Scenario | None, bank: Bank, data: StudyData,
                                           "unit": states[idx[j]]["display_unit"]}
                              for j in range(len(idx))} for ei, e in enumerate(bank.names)}
     fault_start = scenario.fault_start_s if scenario else fault_start_s
-    diagnosis, reason, drops, consistency = verdict(bank, data, fault_start)
+    judged = verdict(bank, data, fault_start)
     rel = (lambda x: None if x is None or fault_start is None else x - fault_start)
     out = {
         "scenario": scenario.name if scenario else None,
@@ -60,13 +60,13 @@ def result_dict(scenario: Scenario | None, bank: Bank, data: StudyData,
         "model_file": bank.manifest.get("model_file"),
         "sample_period": bank.manifest.get("sample_period"),   # a period variant's (T, method)
         "expected": scenario.expected() if scenario else None,
-        "diagnosis": diagnosis,
-        "diagnosis_reason": reason,
+        "diagnosis": judged.diagnosis,
+        "diagnosis_reason": judged.reason,
         "evidence": data_evidence(bank, data, fault_start),
         "flag_diagnosis": flag_diagnosis(ev),
         "single_fault_diagnosis": ev.diagnosis,
         "diagnoses": _diagnoses(scenario, ev, fault_start),
-        "correct": (diagnosis == scenario.expected()) if scenario else None,
+        "correct": (judged.diagnosis == scenario.expected()) if scenario else None,
         "signature": dm.signature_dict(ev.signature),
         "signature_text": dm.format_row(ev.signature),
         "final_flags": dm.signature_dict(ev.final_flags),
@@ -105,7 +105,7 @@ def result_dict(scenario: Scenario | None, bank: Bank, data: StudyData,
                                                   for j, m in enumerate(bank.measurement_names)}}
                           for ei, e in enumerate(bank.names)},
         "invalid_estimators": ev.invalid_estimators,
-        "sensor_channels": drops,
+        "sensor_channels": judged.sensor_channels,
         "excitation": {"unexcited_fraction": data.excitation.fraction_unexcited()
                        if data.excitation else None,
                        "held": held_since(bank, data) is not None,
@@ -114,7 +114,7 @@ def result_dict(scenario: Scenario | None, bank: Bank, data: StudyData,
                        if data.excitation else None,
                        "note": "flags keep their values where the inputs do not excite the "
                                "plant"},
-        "innovations": {e: consistency[i] for i, e in enumerate(bank.names)},
+        "innovations": {e: judged.innovations[i] for i, e in enumerate(bank.names)},
         "plant": data.plant,
         "recording": recording,
         "samples": data.n_samples,

@@ -25,7 +25,7 @@ from .monitors import (channel_noise, channel_ranges, excitation_monitor, noise_
 from .replay import replay
 from .result import FINAL_WINDOW_S, result_dict
 from .simulate import fault_records, simulate, truth_ratio
-from .verdict import channel_report, data_evidence, flag_diagnosis, held_since, verdict
+from .verdict import Verdict, channel_report, data_evidence, flag_diagnosis, held_since, verdict
 
 __all__ = [
     # the entry points
@@ -34,7 +34,7 @@ __all__ = [
     "CHUNK", "MAX_STORED", "StudyData", "_column_order", "evaluate_bank", "live_mask",
     "channel_noise", "channel_ranges", "excitation_monitor", "noise_tracker", "stuck_tracker",
     "replay", "FINAL_WINDOW_S", "result_dict", "fault_records", "simulate", "truth_ratio",
-    "channel_report", "data_evidence", "flag_diagnosis", "held_since", "verdict",
+    "Verdict", "channel_report", "data_evidence", "flag_diagnosis", "held_since", "verdict",
 ]
 
 

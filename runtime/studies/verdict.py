@@ -4,6 +4,8 @@ channels' report and the innovation consistency it rests on."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from ..engine.bank import Bank
@@ -14,8 +16,17 @@ from .data import StudyData
 from .monitors import channel_noise, channel_ranges
 
 
-def verdict(bank: Bank, data: StudyData, fault_start: float | None = None
-            ) -> tuple[str, str, dict, list[dict]]:
+@dataclass(frozen=True)
+class Verdict:
+    """The final diagnosis of a run with its reason, and the reports it rests on."""
+
+    diagnosis: str            # a fault, faults in sequence joined by "+", "none" or "unknown"
+    reason: str               # why, in words (result.json: ``diagnosis_reason``)
+    sensor_channels: dict     # per channel: :func:`channel_report`
+    innovations: list[dict]   # per estimator: runtime.fdi.health.innovation_consistency
+
+
+def verdict(bank: Bank, data: StudyData, fault_start: float | None = None) -> Verdict:
     """The final diagnosis with its reason, the sensor channels' report and the innovation
     consistency (docs/failure-behaviour.md; the exported C's ``verdict`` is the same rule).
 
@@ -41,18 +52,19 @@ def verdict(bank: Bank, data: StudyData, fault_start: float | None = None
         why = f"dropout of {dropped[0]} longer than {rc.dropout_s} s"
         extra = _unexplained_by(bank, data.evaluation, dropped[0])
         if extra:
-            return UNKNOWN, (why + f", but {extra} are up too, which a lost {dropped[0]} does "
-                             "not raise: the other channels are not trustworthy either (swapped "
-                             "or mislabelled channels, or a second fault)"), drops, consistency
-        return dropped[0], why, drops, consistency
+            return Verdict(UNKNOWN, why + f", but {extra} are up too, which a lost "
+                           f"{dropped[0]} does not raise: the other channels are not "
+                           "trustworthy either (swapped or mislabelled channels, or a second "
+                           "fault)", drops, consistency)
+        return Verdict(dropped[0], why, drops, consistency)
     if len(dropped) > 1:
-        return "unknown", f"dropouts of {', '.join(dropped)}", drops, consistency
+        return Verdict("unknown", f"dropouts of {', '.join(dropped)}", drops, consistency)
     diagnosis, reason = _flag_verdict(bank, data, fault_start, drops, sensors)
     held = held_since(bank, data)
     if held is not None:
         reason += (f"; held: the inputs have not excited the plant since {held:.4f} s, so the "
                    "flags cannot be reassessed (they keep their last values)")
-    return diagnosis, reason, drops, consistency
+    return Verdict(diagnosis, reason, drops, consistency)
 
 
 def _flag_verdict(bank: Bank, data: StudyData, fault_start, drops: dict,

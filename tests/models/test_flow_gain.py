@@ -23,7 +23,7 @@ def diagnose(bank, truth_name: str, faults: list, seed: int, **plant) -> tuple[s
     sc = parse_scenario({"name": "s", "duration_s": 0.5, "seed": seed, "model": bank.model,
                          "fault": faults}, "s")
     data = simulate(sc, bank, truth)
-    return verdict(bank, data)[0], data.evaluation.signature.tolist()
+    return verdict(bank, data).diagnosis, data.evaluation.signature.tolist()
 
 
 def test_the_five_paper_cases_with_the_flow_gain_bank(study):

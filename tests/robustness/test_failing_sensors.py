@@ -6,7 +6,7 @@ classes of input in tests/export.  Every assertion here failed before the rules 
 ``runtime.fdi.health.sanitize`` (a bad value is a missing sample), the held flags of
 ``runtime.fdi.compiled.gate_flags``, the live-only isolation of
 ``runtime.fdi.diagnosis.isolate_live``, the ambiguity rule of ``runtime.fdi.sequence`` and the
-verdict of ``runtime.studies.study.verdict``.
+verdict of ``runtime.studies.verdict.verdict``.
 """
 
 from __future__ import annotations
