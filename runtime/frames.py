@@ -39,7 +39,7 @@ class Diagnosis:
 
     ``result`` is the dict ``ehafdd diagnose`` writes as ``result.json`` (``diagnosis``,
     ``signature``, ``diagnoses``, ``estimates``, ``recording_info``, ...); ``bank`` the bank that
-    ran; ``data`` its :class:`~runtime.studies.study.StudyData` (stored samples, time first).
+    ran; ``data`` its :class:`~runtime.studies.data.StudyData` (stored samples, time first).
     """
 
     result: dict

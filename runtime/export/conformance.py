@@ -24,7 +24,10 @@ from ..engine.bank import Bank
 from ..fdi.diagnosis import dmatrix_from_manifest
 from ..io.recording import read_recording
 from ..io.scenario import parse_scenario
-from ..studies.study import MAX_STORED, replay, result_dict, simulate
+from ..studies.data import MAX_STORED
+from ..studies.replay import replay
+from ..studies.result import result_dict
+from ..studies.simulate import simulate
 from ..engine.truth import Truth
 from ..fdi.health import channel_range
 from .package import diagnosis_names

@@ -293,8 +293,8 @@ def evaluate_run(data, bank, detectors: DetectorConfig, fault_start: float | Non
 
     Parameters
     ----------
-    data : runtime.studies.study.StudyData
-        What :func:`runtime.studies.study.simulate` returned (histories time first, SI).
+    data : runtime.studies.data.StudyData
+        What :func:`runtime.studies.simulate.simulate` returned (histories time first, SI).
     bank : runtime.engine.bank.Bank
     detectors : DetectorConfig
     fault_start : float or None

@@ -6,7 +6,7 @@ run specifications, never ctypes handles, and build their ``Bank`` and ``Truth``
 executors and the progress bar.  The file and its plan are :mod:`runtime.io.campaign_file`, the
 results file :mod:`.campaign_records`, the statistics :mod:`.campaign_stats`, the Markdown and ROC
 figures :mod:`runtime.report.campaign`.  The work of one run is
-:func:`runtime.studies.study.simulate` plus :func:`runtime.fdi.detectors.evaluate_run`.
+:func:`runtime.studies.simulate.simulate` plus :func:`runtime.fdi.detectors.evaluate_run`.
 
 ``summary.json`` is a pure function of the campaign file, the bank configuration and the generated
 models: the same bytes on any executor and any number of workers, except its last top-level object
@@ -43,7 +43,8 @@ from ..io.tomlio import read_toml
 from ..report.campaign import fleet_figure, roc_figures, summary_markdown
 from .campaign_records import Appender, FolderLock, read_results
 from .campaign_stats import designed_config_toml, fleet_summary, summarize
-from .study import FINAL_WINDOW_S, simulate
+from .result import FINAL_WINDOW_S
+from .simulate import simulate
 
 RESULTS = "runs.jsonl"
 IDENTITY = "campaign.json"

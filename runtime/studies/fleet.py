@@ -20,7 +20,7 @@ from ..engine.truth import Truth
 from ..io.atomic import write_json
 from ..io.campaign_file import Campaign, unit_plant
 from ..io.scenario import parse_scenario
-from .study import simulate
+from .simulate import simulate
 
 UNITS = "units"
 

@@ -3,7 +3,8 @@ side by side, :mod:`.simulate`), :func:`diagnose_recording` and :func:`run_recor
 recording through the bank, :mod:`.replay`), each with its verdict (:mod:`.verdict`) and
 ``result.json`` (:mod:`.result`), the figures and ``report.html``.
 
-The names of the modules beside it are re-exported here, where callers have imported them from.
+The public names of the modules beside it are re-exported here: this module held them all
+once, and callers import them from it.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from ..io.config import BankConfig
 from ..io.recording import read_recording
 from ..io.scenario import Scenario
 from .data import CHUNK, MAX_STORED, StudyData
-from .evaluation import _column_order, evaluate_bank, live_mask
+from .evaluation import evaluate_bank, live_mask
 from .monitors import (channel_noise, channel_ranges, excitation_monitor, noise_tracker,
                        stuck_tracker)
 from .replay import replay
@@ -30,8 +31,8 @@ from .verdict import Verdict, channel_report, data_evidence, flag_diagnosis, hel
 __all__ = [
     # the entry points
     "run_study", "run_recording", "diagnose_recording", "recording_name",
-    # defined beside them, imported from here by callers
-    "CHUNK", "MAX_STORED", "StudyData", "_column_order", "evaluate_bank", "live_mask",
+    # defined in the modules beside it
+    "CHUNK", "MAX_STORED", "StudyData", "evaluate_bank", "live_mask",
     "channel_noise", "channel_ranges", "excitation_monitor", "noise_tracker", "stuck_tracker",
     "replay", "FINAL_WINDOW_S", "result_dict", "fault_records", "simulate", "truth_ratio",
     "Verdict", "channel_report", "data_evidence", "flag_diagnosis", "held_since", "verdict",

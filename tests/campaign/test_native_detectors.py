@@ -24,7 +24,9 @@ from runtime.fdi.residuals import gate_reference
 from runtime.io.config import load_config
 from runtime.io.detector_config import parse_detectors
 from runtime.io.scenario import parse_scenario
-from runtime.studies.study import _column_order, evaluate_bank, excitation_monitor, simulate
+from runtime.studies.evaluation import _column_order, evaluate_bank
+from runtime.studies.monitors import excitation_monitor
+from runtime.studies.simulate import simulate
 
 CMD = {"offset_deg": 0.5, "amplitude_deg": 0.45, "omega_rad_s": 17.0}
 RUNS = {

@@ -23,7 +23,8 @@ from runtime.fdi import residuals as R
 from runtime.io.config import load_config, parse_config
 from runtime.io.detector_config import parse_detectors
 from runtime.io.scenario import parse_scenario
-from runtime.studies.study import _column_order, fault_records, simulate
+from runtime.studies.evaluation import _column_order
+from runtime.studies.simulate import fault_records, simulate
 
 # E3 raises no flex-seal flag: its D-matrix, its thresholds and its verdicts differ
 E3_KSD_OFF = {"residuals": {"threshold": {"Ksd": {"E1": 0.2, "E2": 0.2, "E3": math.inf},
