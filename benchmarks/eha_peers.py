@@ -6,7 +6,7 @@ name from the manifest), a plain numpy EKF (:func:`reference_run`), filterpy's
 ``ExtendedKalmanFilter`` on the same model (:class:`FilterpyEha`), and the hand-written C bank of
 ``floor_eha.c`` (:class:`FloorBank`).  ``tests/codegen/test_reference_ekf.py`` checks the generated
 bank against the first two to 1e-9; ``ehafdd bench`` times all of them against it.  Loaded by path
-(``runtime.bench.load_peers``), so a source checkout needs no install for it.
+(``runtime.bench.peers.load_peers``), so a source checkout needs no install for it.
 
 Semantics of one estimator (as the generated ``<m>_bank_run``): sample 0 only initialises; sample
 ``k >= 1`` predicts from ``k - 1`` with the input of sample ``k - 1`` (through the valve-lag input

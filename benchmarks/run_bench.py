@@ -29,7 +29,8 @@ def write_profile_data(path: str, n: int) -> Path:
     import numpy as np
 
     from runtime.engine.bank import Bank
-    from runtime.bench import bench_data, load_peers
+    from runtime.bench.measure import bench_data
+    from runtime.bench.peers import load_peers
     FLOOR_CONSTANTS = load_peers().FLOOR_CONSTANTS
     from runtime.engine.truth import Truth
 

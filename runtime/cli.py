@@ -60,7 +60,7 @@ def _calibration_bench(quick: bool):
     """Calibration rows of ``ehafdd bench``: the runtime records, modelgen calibrates."""
     from modelgen.analysis.calibration_bench import time_calibration
     from modelgen.models import get_model
-    from .bench_calibration import bench_recordings, format_rows, plant_text
+    from .bench.calibration import bench_recordings, format_rows, plant_text
     rows = []
     # the default model on the plant's constants; the second-order valve's model on the whole
     # plant (its valve and Coulomb friction too), as docs/calibration.md calibrates them
@@ -424,7 +424,7 @@ def cmd_bench(args) -> int:
     from .bench import format_report, run_bench
     from .io.atomic import write_json
     if getattr(args, "recording", False):
-        from .bench_recording import bench_recording, format_recording, recording_targets
+        from .bench.recording import bench_recording, format_recording, recording_targets
         res = bench_recording(quick=args.quick)
         res["targets"] = recording_targets(res)
         print(format_recording(res))

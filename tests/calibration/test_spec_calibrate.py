@@ -82,7 +82,7 @@ def test_a_fit_that_stops_without_descent_restarts_from_the_nominal_constants(mo
     import dataclasses as dc
 
     import modelgen.analysis.calibration as cal
-    from runtime.bench_calibration import bench_recordings
+    from runtime.bench.calibration import bench_recordings
     real, calls = cal._fit, []
 
     def first_stalls(*args, **kw):

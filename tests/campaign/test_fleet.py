@@ -102,7 +102,7 @@ def test_a_fleet_is_calibrated_per_unit_and_resumes(cli, tmp_path):
 def test_bench_fleet_row_quick():
     """``ehafdd bench --fleet --quick``'s row: the shipped fleet file cut to 2 units, run through
     the command line; no timing is asserted (a benchmark, not a timed test)."""
-    from runtime.bench_campaign import format_fleet, time_fleet
+    from runtime.bench.campaign import format_fleet, time_fleet
     row = time_fleet(quick=True)
     assert row["available"], row.get("reason")
     assert row["units"] == 2 and row["runs"] == 24 and row["calibrations_accepted"] <= 2

@@ -31,7 +31,7 @@ from runtime.engine.bank import Bank
 from runtime.io.config import parse_config
 from runtime.contract.loader import load_manifest
 from runtime.engine.truth import Truth
-from runtime.bench import load_peers
+from runtime.bench.peers import load_peers
 from runtime.io.scenario import PAPER_COMMAND
 
 _peers = load_peers()

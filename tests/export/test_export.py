@@ -398,7 +398,7 @@ def test_docs_example_compiles_and_runs(packages, needs_cc, tmp_path):
 @pytest.mark.codegen
 def test_bench_hook_reports_the_ratio(needs_cc):
     """``ehafdd bench``'s hook: the ratio is measured (no timing is asserted, only its sense)."""
-    from runtime.export.bench import add_export_cost
+    from runtime.bench.export import add_export_cost
     res = add_export_cost({"targets": []}, "eha", quick=True)
     cost = res["export_cost"]
     assert res["ratio_export_to_bank"] == cost["ratio_export_to_bank"] > 0.5

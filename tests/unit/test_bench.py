@@ -145,7 +145,8 @@ def test_quick_bench_prints_the_tables(quick_run):
 def test_floor_skips_missing_measurements_like_the_bank():
     """The hand-written floor and the generated bank on data with drop-outs of every channel."""
     from runtime.engine.bank import Bank
-    from runtime.bench import agreement, bench_data, floor_bank
+    from runtime.bench.measure import agreement, bench_data
+    from runtime.bench.peers import floor_bank
     from runtime.engine.truth import Truth
 
     bank = Bank("eha")
@@ -167,7 +168,7 @@ def test_floor_skips_missing_measurements_like_the_bank():
 
 
 def test_agreement_measures_scaled_states_and_standardised_covariances():
-    from runtime.bench import agreement, rel_cov, rel_state
+    from runtime.bench.measure import agreement, rel_cov, rel_state
 
     z_ref = np.array([[1.0, 1e-6, -2.0]])
     assert rel_state(z_ref + [[1e-9, 1e-12, 0.0]], z_ref) == pytest.approx(1e-9)
@@ -181,7 +182,7 @@ def test_agreement_measures_scaled_states_and_standardised_covariances():
 def test_campaign_bounds_come_from_the_campaigns_own_stage_times():
     """The campaign row's bounds, by hand: the pool's compiled loops spread over its workers,
     the bank's part at the floor, and the loops' CPU on two workers against one."""
-    from runtime.bench_campaign import campaign_bounds, format_campaign
+    from runtime.bench.campaign import campaign_bounds, format_campaign
     ex = {"serial": {"executor": "serial", "workers": 1, "wall_s": 80.0, "runs_s": 75.0,
                      "cpu_ms_per_run": 75.0, "stage_cpu_ms_per_run": {"truth": 20.0, "bank": 50.0}},
           "pool": {"executor": "process-pool", "workers": 2, "wall_s": 42.0, "runs_s": 41.0,

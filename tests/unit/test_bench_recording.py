@@ -6,7 +6,7 @@ import sys
 
 import numpy as np
 
-from runtime.bench_recording import _timed, format_recording, recording_targets
+from runtime.bench.recording import _timed, format_recording, recording_targets
 
 
 def test_the_launcher_reports_the_childs_peak_not_the_parents():

@@ -99,9 +99,9 @@ def _timed(cmd: list[str], env: dict | None = None) -> tuple[float, float]:
 
 
 def _replay_tool(tmp: Path, model: str) -> Path:
-    from .contract.build import find_compiler
-    from .export.measure import STRICT, _run
-    from .export.package import export_package
+    from ..contract.build import find_compiler
+    from ..export.measure import STRICT, _run
+    from ..export.package import export_package
     pkg = tmp / "pkg"
     export_package(pkg, model, conformance=False, measure=False)
     exe = tmp / f"{model}_replay"
@@ -122,10 +122,10 @@ def bench_recording(quick: bool = False, model: str = "eha") -> dict:
         median), ``peak_rss_mb`` (the largest), ``diagnosis``; or ``reason`` when a format's
         library is missing.
     """
-    from .bench import _subprocess_env
-    from .engine.bank import Bank
-    from .export.conformance import simulate_recording
-    from .io.recording import read_recording
+    from ..engine.bank import Bank
+    from ..export.conformance import simulate_recording
+    from ..io.recording import read_recording
+    from .pipeline import _subprocess_env
     bank = Bank(model)
     names = bank.input_names + bank.measurement_names
     env = _subprocess_env()

@@ -42,7 +42,7 @@ TARGETS = {   # name: (comparison, goal, unit, description)
 def examples_dir() -> Path | None:
     """``examples/`` of the source checkout (or ``$EHAFDD_EXAMPLES_DIR``), None if absent."""
     env = os.environ.get("EHAFDD_EXAMPLES_DIR")
-    folder = Path(env) if env else Path(__file__).resolve().parent.parent / "examples"
+    folder = Path(env) if env else Path(__file__).resolve().parents[2] / "examples"
     return folder if folder.is_dir() else None
 
 
@@ -54,9 +54,9 @@ def _comparable(folder: Path) -> str:
 
 def time_campaigns(quick: bool = False, workers: int = WORKERS) -> dict:
     """Run the campaign serially, on the pool and on a local Dask cluster; the campaign row."""
-    from .contract.loader import load_manifest
-    from .io.campaign_file import load_campaign, plan_runs
-    from .studies.campaign import run_campaign
+    from ..contract.loader import load_manifest
+    from ..io.campaign_file import load_campaign, plan_runs
+    from ..studies.campaign import run_campaign
 
     folder = examples_dir()
     name = QUICK_FILE if quick else FULL_FILE

@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .engine.truth import Truth
-from .io.plant import parse_plant, plant_vector
+from ..engine.truth import Truth
+from ..io.plant import parse_plant, plant_vector
 
 PLANT_REL = {"A": -0.015, "Vo": 0.05, "m": -0.04, "beq": 0.2, "C1g": -0.05, "C2g": -0.25}
 UNMODELLED = {"valve_hz": 100.0, "valve_damping": 0.7, "coulomb_N": 600.0}

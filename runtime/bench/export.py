@@ -20,9 +20,9 @@ REPEATS = {False: 15, True: 3}
 def export_cost(model: str = "eha", quick: bool = False) -> dict:
     """``{"ratio_export_to_bank", "fdd_ns_per_sample", "bank_ns_per_sample", ...}``."""
     from ..engine.bank import Bank
-    from .conformance import simulate_recording
-    from .measure import bench
-    from .package import export_package
+    from ..export.conformance import simulate_recording
+    from ..export.measure import bench
+    from ..export.package import export_package
     with tempfile.TemporaryDirectory(prefix="ehafdd-export-bench-") as tmp:
         pkg = Path(tmp) / "pkg"
         export_package(pkg, model, conformance=False, measure=False)
