@@ -1,7 +1,7 @@
 """``ehafdd bench``: how fast the generated EKF bank and the full pipeline run, against peers.
 
 One process, one data set: a noisy fault-free closed-loop run of the truth model
-(``eha_truth``, command 0.5 + 0.5 sin(18 t) deg, seed 1).  On it this module times
+(``eha_truth``, command 0.5 + 0.5 sin(18 t) deg, seed 1).  On it this package times
 
 * the generated bank in its C loop (``Bank.run`` over all N samples, no histories), and E1 alone;
 * the floor: the same bank written by hand in C, specialised to the model's sparsity
@@ -12,9 +12,9 @@ One process, one data set: a noisy fault-free closed-loop run of the truth model
   called through ``casadi.external`` (``casadi.Function`` per step), a plain numpy EKF and
   filterpy's ``ExtendedKalmanFilter``;
 * the pipeline: the truth alone, a 10 s fault-free study in process (truth + bank + evaluation,
-  :func:`runtime.studies.simulate.simulate`), ``ehafdd study`` end to end in a subprocess with and without the
-  recording (warm compile cache), the peak RSS of a 100 s study, and ``ehafdd generate`` plus the
-  compile of the EHA model from scratch.
+  :func:`runtime.studies.simulate.simulate`), ``ehafdd study`` end to end in a subprocess with
+  and without the recording (warm compile cache), the peak RSS of a 100 s study, and ``ehafdd
+  generate`` plus the compile of the EHA model from scratch.
 
 Every method's estimates are compared with the generated bank's (scaled states relative to
 ``max(|z|, 1e-3)``, covariances on the scale of the standard deviations, as in
@@ -58,7 +58,7 @@ __all__ = ["run_bench", "format_report"]
 
 
 def run_bench(quick: bool = False, campaign: bool = False, fleet: bool = False) -> dict:
-    """Run every measurement; return the JSON-ready result (see the module docstring)."""
+    """Run every measurement; return the JSON-ready result (see the package docstring)."""
     cfg = QUICK if quick else FULL
     n, n_py = cfg["n"], cfg["n_py"]
     _progress("loading the bank and the truth (compiling if needed)")
