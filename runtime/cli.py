@@ -1,9 +1,10 @@
 """The ``ehafdd`` command line (also ``python -m runtime``): the parser and every handler.
 
-Exit codes: 0 ok, 1 failed or stale, 2 usage or bad input.  Nothing runs at import time.  The
-model-side verbs (``generate``, ``observability``) are handed to modelgen's own CLI functions;
-everything else is the runtime's.  Handlers live here, not in the numerics modules, so that no
-numerics module needs to import another one back.
+Exit codes: 0 ok, 1 failed or stale, 2 usage or bad input.  Nothing runs at import time.  Each
+handler parses, calls a library function and prints; it holds no logic of its own.  Whatever a
+command needs from the model side (a variant's folder, calibrate's fit, the verbs ``generate``,
+``observability`` and ``tune``) it calls through :mod:`runtime.crossing`, the one module of the
+runtime that imports modelgen.
 """
 
 from __future__ import annotations
@@ -34,78 +35,19 @@ def _wants_variant(args) -> bool:
     return bool(getattr(args, "constants", None) or getattr(args, "sample_period", None))
 
 
-def _calibrate(args) -> int:
-    """Read the recordings (runtime), fit (modelgen), write and print."""
-    from modelgen.analysis.calibration import Data, calibrate
-    from modelgen.report.calibration import write_outputs
-    from modelgen.cli_calibrate import period_spec, resolve_spec
-    from .calibrate_cmd import check_paths, print_calibration, read_arrays
-    spec = (period_spec(args.model, args.sample_period) if args.sample_period
-            else resolve_spec(args.model))
-    fit = [x.strip() for x in args.fit.split(",") if x.strip()] if args.fit else None
-    paths, val_paths = check_paths(args.recordings, args.validate)
-    names = ([q.name for q in spec.inputs], [m.name for m in spec.measurements], spec.T)
-    recs = [read_arrays(p, *names) for p in paths]
-    vals = [read_arrays(p, *names) for p in val_paths]
-    as_data = (lambda r: Data(r["name"], r["t"], r["u"], r["y"], r["sha256"]))  # noqa: E731
-    res = calibrate(spec, [as_data(r) for r in recs], fit, [as_data(r) for r in vals])
-    files = [{"path": r["path"], "sha256": r["sha256"], "role": role,
-              "duration_s": r["duration_s"]}
-             for role, rs in (("fit", recs), ("validation", vals)) for r in rs]
-    return print_calibration(res, write_outputs(res, args.out, files,
-                                                figures=not args.no_figures))
-
-
-def _calibration_bench(quick: bool):
-    """Calibration rows of ``ehafdd bench``: the runtime records, modelgen calibrates."""
-    from modelgen.analysis.calibration_bench import time_calibration
-    from modelgen.models import get_model
-    from .bench_calibration import bench_recordings, format_rows, plant_text
-    rows = []
-    # the default model on the plant's constants; the second-order valve's model on the whole
-    # plant (its valve and Coulomb friction too), as docs/calibration.md calibrates them
-    for model, whole in (("eha", False), ("eha_valve2", True)):
-        for k, (t, u, y) in enumerate(bench_recordings(quick, whole)):
-            row = time_calibration(get_model(model), t, u, y)
-            row.update(model=model, plant=plant_text(whole), header=k == 0)
-            rows.append(row)
-    return "calibration", rows, format_rows(rows)
-
-
-def _is_model_file(model) -> bool:
-    """Whether ``--model`` names a model file (``path.py`` or ``path.py:NAME``)."""
-    text = str(model)
-    return text.endswith(".py") or ".py:" in text
-
-
-def _bank_ref(args, model: str, precision: str = "double") -> str:
-    """The bank ``--model`` and ``--constants`` select, as the runtime loads it: a shipped (or
-    generated) model's name unchanged, else the folder modelgen emits into the cache -- a model
-    file (with its truth beside it), a calibrated variant and a sample-period variant, each keyed
-    by its content."""
-    constants = getattr(args, "constants", None)
-    if not _wants_variant(args) and not _is_model_file(model):
-        return model
-    from modelgen.variant import variant_folder
-    if constants:
-        from modelgen.errors import ModelSpecError
-        from .calibrate_cmd import accepted
-        if accepted(constants) is False:
-            raise ModelSpecError(f"--constants: {constants} was not accepted by `ehafdd "
-                                 "calibrate` (see the warnings in its report.md); recalibrate on "
-                                 "a fault-free recording")
-    if not _is_model_file(model) and model.endswith("_f32"):
-        model, precision = model[:-4], "float"
-    return str(variant_folder(model, constants or None, precision,
-                              sample_period=getattr(args, "sample_period", None)))
+def _bank_ref(args, model: str) -> str:
+    """The bank ``--model``, ``--constants`` and ``--sample-period`` select
+    (:func:`runtime.crossing.bank_ref`)."""
+    from .crossing import bank_ref
+    return bank_ref(model, getattr(args, "constants", None),
+                    sample_period=getattr(args, "sample_period", None))
 
 
 def _precision_ref(args, model: str, precision: str) -> str:
-    """:func:`_bank_ref` of ``model`` in ``precision`` (a name: its ``<model>_f32`` build)."""
-    from .engine.bank import precision_model
-    if _is_model_file(model):
-        return _bank_ref(args, model, precision)
-    return _bank_ref(args, precision_model(model, precision))
+    """:func:`_bank_ref` of ``model`` in ``precision`` (:func:`runtime.crossing.precision_ref`)."""
+    from .crossing import precision_ref
+    return precision_ref(model, precision, getattr(args, "constants", None),
+                         getattr(args, "sample_period", None))
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -371,8 +313,14 @@ def cmd_campaign(args) -> int:
     if camp.calibration is not None and args.constants:
         raise ConfigError("--constants: this campaign calibrates each unit of its fleet "
                           "([calibration]); drop --constants or the [calibration] table")
-    unit_folders, calibrations = (_calibrate_units(camp, args.out, args.sample_period)
-                                  if camp.calibration is not None else (None, None))
+    unit_folders = calibrations = None
+    if camp.calibration is not None:
+        from .crossing import calibrate_fleet
+        unit_folders, calibrations = calibrate_fleet(camp, args.out, args.sample_period)
+        for u, f in calibrations.items():
+            print(f"{camp.name}: unit {u}: calibration "
+                  + ("accepted" if f["accepted"] else "NOT accepted (runs the nominal bank)"),
+                  file=sys.stderr)
     try:
         s = run_campaign(camp, args.out, workers=args.workers, scheduler=args.scheduler,
                          bank_folder=folder, unit_folders=unit_folders,
@@ -436,7 +384,8 @@ def cmd_bench(args) -> int:
     res = run_bench(quick=args.quick, campaign=getattr(args, "campaign", False),
                     fleet=getattr(args, "fleet", False))
     print(format_report(res))
-    key, rows, text = _calibration_bench(args.quick)
+    from .crossing import calibration_bench
+    key, rows, text = calibration_bench(args.quick)
     res[key] = rows
     print(text)
     if args.json:
@@ -445,57 +394,29 @@ def cmd_bench(args) -> int:
     return 0 if res["all_agree"] else 1
 
 
-def _calibrate_units(camp, out, sample_period: str | None = None) -> tuple[dict, dict]:
-    """Calibrate every unit of a fleet on its own fault-free recording (the runtime simulates
-    and reads it, modelgen fits it); reuse what ``out`` already holds for an unchanged unit.
-
-    Returns ``(unit -> calibrated bank folder, unit -> what the calibration found)``; a unit
-    whose calibration is not accepted runs the model's nominal bank, and says so.  With
-    ``sample_period`` each unit's bank is generated for that period too.
-    """
-    from modelgen.analysis.calibration import CalibrationRefused, Data, calibrate
-    from modelgen.report.calibration import write_outputs
-    from modelgen.cli_calibrate import resolve_spec
-    from modelgen.variant import variant_folder
-    from .calibrate_cmd import read_arrays
-    from .contract.loader import load_manifest
-    from .engine.bank import Bank
-    from .engine.truth import Truth
-    from .studies import fleet
-    manifest = load_manifest(camp.model)
-    spec = resolve_spec(camp.model)
-    bank = Bank(camp.model)
-    truth = Truth(bank.truth_ref)
-    names = ([q.name for q in spec.inputs], [m.name for m in spec.measurements], spec.T)
-    folders, found = {}, {}
-    for u in range(camp.units):
-        rec = fleet.reusable(camp, u, manifest, out)
-        if rec is None:
-            d = fleet.unit_dir(out, u)
-            path = fleet.unit_recording(camp, u, bank, truth, d / "recording.csv")
-            r = read_arrays(str(path), *names)
-            try:
-                res = calibrate(spec, [Data(r["name"], r["t"], r["u"], r["y"], r["sha256"])])
-            except CalibrationRefused as exc:
-                rec = fleet.record_calibration(camp, u, manifest, out, d / "none", False, {},
-                                               [str(exc)])
-            else:
-                files = write_outputs(res, d, [{"path": r["path"], "sha256": r["sha256"],
-                                                "role": "fit", "duration_s": r["duration_s"]}],
-                                      figures=False)
-                fitted = {k: {"value": v["value"], "std": v["std"], "change_rel": v["change_rel"]}
-                          for k, v in res.fitted.items()}
-                rec = fleet.record_calibration(camp, u, manifest, out, Path(files["constants"]),
-                                               not res.warnings, fitted, list(res.warnings))
-            path.unlink(missing_ok=True)            # the recording is re-made on demand
-        found[u] = {k: rec[k] for k in ("accepted", "fitted", "warnings")}
-        if rec["accepted"]:
-            folders[u] = str(variant_folder(camp.model, rec["constants"],
-                                            sample_period=sample_period))
-        print(f"{camp.name}: unit {u}: calibration "
-              + ("accepted" if rec["accepted"] else "NOT accepted (runs the nominal bank)"),
-              file=sys.stderr)
-    return folders, found
+def cmd_calibrate(args) -> int:
+    """``ehafdd calibrate``: fit the model's constants (:func:`runtime.crossing.calibrate`);
+    prints the constants and the verdict, exit 1 when they are not accepted."""
+    from .crossing import calibrate
+    fit = [x.strip() for x in args.fit.split(",") if x.strip()] if args.fit else None
+    res, out = calibrate(args.model, args.recordings, args.out, fit, args.validate,
+                         args.sample_period, figures=not args.no_figures)
+    for name, f in res.fitted.items():
+        ch = "" if f["change_rel"] is None else f" ({100 * f['change_rel']:+.2f} % of nominal)"
+        print(f"{name} = {f['value']:.6g} +- {f['std']:.2g} {f['unit']}{ch}")
+    held = [n for n, h in res.held.items() if "not resolved" in h["why"]]
+    if held:
+        print(f"held (not identified by these recordings): {', '.join(held)}")
+    for rec, f in res.fit_pct.items():
+        print(f"{rec}: fit " + ", ".join(f"{m} {v:.2f} %" for m, v in f.items()))
+    print(f"wrote {out['constants']}, {out['json']}, {out['markdown']}")
+    if res.warnings:
+        for w in res.warnings:
+            print(f"ehafdd calibrate: warning: {w}", file=sys.stderr)
+        print("ehafdd calibrate: warning: constants NOT accepted (written as "
+              "constants.rejected.toml); check the recording for a fault", file=sys.stderr)
+        return 1
+    return 0
 
 
 def cmd_export(args) -> int:
@@ -503,7 +424,8 @@ def cmd_export(args) -> int:
     variant)."""
     from .export import export_package
     source = args.source
-    if _wants_variant(args) or _is_model_file(args.model):
+    from .crossing import is_model_file
+    if _wants_variant(args) or is_model_file(args.model):
         if args.source:
             raise ConfigError("--source and --constants, --sample-period or a model file: give "
                               "one (they export the generated folder of the model they name)")
@@ -519,62 +441,24 @@ def cmd_export(args) -> int:
 
 
 def cmd_generate(args) -> int:
-    """``ehafdd generate``: handed to :func:`modelgen.cli.generate` (write or ``--check``
-    ``generated/``)."""
-    from modelgen.cli import generate, generate_variant
-    if args.sample_period:
-        if args.check:
-            raise ConfigError("--check with --sample-period: --check compares the shipped "
-                              "generated/; a period variant is emitted into the cache on demand "
-                              "(drop --check)")
-        return generate_variant(args.model, args.out, args.sample_period,
-                                precision=args.precision)
-    return generate(args.model, args.out, args.check, precision=args.precision)
+    """``ehafdd generate``: write or ``--check`` ``generated/``, or a period variant
+    (:func:`runtime.crossing.generate`)."""
+    from .crossing import generate
+    return generate(args.model, args.out, args.check, args.precision, args.sample_period)
 
 
 def cmd_observability(args) -> int:
-    """``ehafdd observability``: handed to :func:`modelgen.cli.observability` (a ``--config``
-    file and a ``--scenario`` file are read here, by the runtime's parsers, against the bank
-    the model generates)."""
-    from modelgen.cli import observability
-    from modelgen.cli_calibrate import period_spec
-    tuning = point = None
-    if args.config or args.scenario:
-        from .contract.loader import load_manifest
-        ref = _bank_ref(args, args.model)
-        manifest = load_manifest(ref, verify=False)
-        if args.config:
-            from .io.config import load_config
-            tuning = load_config(manifest, args.config).as_arrays()
-        if args.scenario:
-            point = _operating_point(args.scenario, ref)
-    model = period_spec(args.model, args.sample_period) if args.sample_period else args.model
-    if args.constants:
-        from modelgen.cli_calibrate import observability_with_constants
-        return observability_with_constants(observability, model, args.constants,
-                                            args.json, args.md, tuning=tuning,
-                                            operating_point=point)
-    return observability(model, args.json, args.md, tuning=tuning, operating_point=point)
-
-
-def _operating_point(path: str, ref: str) -> dict:
-    """A scenario file's command, duration and plant (the truth's run-time vector), read as
-    ``study`` reads it, for the observability report; its faults are not simulated."""
-    from .contract.loader import load_manifest, truth_ref
-    from .io.plant import plant_vector
-    from .io.scenario import load_scenario
-    sc = load_scenario(path, model=None if "/" not in str(ref) else ref)
-    truth = load_manifest(truth_ref(ref), verify=False)
-    p = plant_vector(sc.plant, truth, f"{path}: plant") if sc.plant else None
-    return {"scenario": str(Path(path).resolve()), "name": sc.name,
-            "command": sc.command.as_tuple(), "duration_s": sc.duration_s,
-            "plant": None if p is None else [float(v) for v in p],
-            "faults_ignored": len(sc.faults)}
+    """``ehafdd observability``: the model side's report (:func:`runtime.crossing.observability`;
+    ``--config`` and ``--scenario`` read by the runtime's parsers)."""
+    from .crossing import observability
+    return observability(args.model, args.json, args.md, args.config, args.scenario,
+                         args.constants, args.sample_period)
 
 
 def cmd_tune(args) -> int:
-    """``ehafdd tune``: handed to :func:`modelgen.cli.tune` (``--fault`` parsed here)."""
-    from modelgen.cli import tune
+    """``ehafdd tune``: a first bank configuration (:func:`runtime.crossing.tune`; ``--fault``
+    parsed here)."""
+    from .crossing import tune
     mags = {}
     for part in filter(None, (p.strip() for p in args.fault.split(","))):
         name, _, val = part.partition("=")
@@ -587,7 +471,7 @@ def cmd_tune(args) -> int:
 
 HANDLERS = {"generate": cmd_generate, "observability": cmd_observability, "study": cmd_study,
             "paper": cmd_paper, "diagnose": cmd_diagnose, "bench": cmd_bench,
-            "campaign": cmd_campaign, "export": cmd_export, "calibrate": _calibrate,
+            "campaign": cmd_campaign, "export": cmd_export, "calibrate": cmd_calibrate,
             "tune": cmd_tune}
 
 

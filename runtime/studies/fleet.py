@@ -2,11 +2,11 @@
 
 A campaign with ``[plant] units = N`` and ``[calibration]`` simulates one fault-free recording
 per unit (its drawn plant, no drift; the calibration's command, duration and seed) and has it
-calibrated.  Calibration is model-side analysis: ``runtime/cli.py`` hands each recording to
-modelgen (the one allowed direction) and the calibrated banks' folders back to
-:func:`runtime.studies.campaign.run_campaign`.  This module only simulates, names the files and
-decides what can be reused on resume (a unit's calibration is redone only when what it depends
-on changed).
+calibrated.  Calibration is model-side analysis: :func:`calibrate_units` takes the fit as a
+function (``runtime/crossing.py`` hands in modelgen's, the one allowed direction) and returns
+the calibrated banks' folders for :func:`runtime.studies.campaign.run_campaign`.  This module
+simulates, names the files, records what each unit's calibration found and decides what can be
+reused on resume (a unit's calibration is redone only when what it depends on changed).
 """
 
 from __future__ import annotations
@@ -72,3 +72,47 @@ def record_calibration(camp: Campaign, unit: int, manifest: dict, out, constants
            "warnings": list(warnings), "plant": unit_plant(camp, unit)}
     write_json(unit_dir(out, unit) / "calibration.json", rec)
     return rec
+
+
+def calibrate_units(camp: Campaign, out, fit_unit, variant) -> tuple[dict, dict]:
+    """Calibrate every unit of a fleet on its own fault-free recording; reuse what ``out``
+    already holds for an unchanged unit.
+
+    Parameters
+    ----------
+    camp : Campaign
+        A campaign with ``[calibration]`` and ``units``.
+    out : str or Path
+        The campaign's output folder (``units/unit-XXXX/`` under it).
+    fit_unit : callable
+        ``fit_unit(recording, folder) -> (constants path or None, fitted, warnings)``: the fit
+        (model-side: :func:`runtime.crossing.calibrate_fleet` hands modelgen's in); ``None``
+        when the fit refused, an accepted calibration has no warnings.
+    variant : callable
+        ``variant(constants path) -> folder`` of the calibrated bank.
+
+    Returns
+    -------
+    folders, found : dict, dict
+        unit -> calibrated bank folder (accepted units only: the others run the model's nominal
+        bank), and unit -> ``{"accepted", "fitted", "warnings"}``.
+    """
+    from ..contract.loader import load_manifest
+    manifest = load_manifest(camp.model)
+    bank = Bank(camp.model)
+    truth = Truth(bank.truth_ref)
+    folders, found = {}, {}
+    for u in range(camp.units):
+        rec = reusable(camp, u, manifest, out)
+        if rec is None:
+            d = unit_dir(out, u)
+            path = unit_recording(camp, u, bank, truth, d / "recording.csv")
+            constants, fitted, warnings = fit_unit(path, d)
+            rec = record_calibration(camp, u, manifest, out,
+                                     d / "none" if constants is None else constants,
+                                     constants is not None and not warnings, fitted, warnings)
+            path.unlink(missing_ok=True)            # the recording is re-made on demand
+        found[u] = {k: rec[k] for k in ("accepted", "fitted", "warnings")}
+        if rec["accepted"]:
+            folders[u] = variant(rec["constants"])
+    return folders, found

@@ -1,0 +1,253 @@
+"""The one crossing from the runtime into modelgen: the model side's verbs and variants, as the
+command line needs them.
+
+The runtime's numerics never import :mod:`modelgen`; the CLI (:mod:`runtime.cli`) parses,
+calls and prints, and every call it makes into the model side goes through this module -- the
+variant folder a ``--model PATH.py``, ``--constants`` or ``--sample-period`` names, the fit of
+``calibrate`` (the recordings read by the runtime, the constants fitted by modelgen), the
+calibration of a fleet's units, and the model-side verbs ``generate``, ``observability`` and
+``tune``.  Nothing else in ``runtime/`` imports modelgen (``tests/unit/test_layering.py``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+from .errors import ConfigError, RecordingError
+from .io.recording import read_recording
+
+
+# -- banks: a shipped model, a model file, a calibrated or sample-period variant -----------------
+
+def is_model_file(model) -> bool:
+    """Whether ``model`` names a model file (``path.py`` or ``path.py:NAME``), not a model."""
+    text = str(model)
+    return text.endswith(".py") or ".py:" in text
+
+
+def accepted(path) -> bool | None:
+    """The ``[calibration] accepted`` flag of a constants file (None when absent/unreadable)."""
+    from .io.tomlio import tomllib
+    try:
+        with open(path, "rb") as fh:
+            return (tomllib.load(fh).get("calibration") or {}).get("accepted")
+    except (OSError, tomllib.TOMLDecodeError):
+        return None
+
+
+def bank_ref(model: str, constants: str | None = None, precision: str = "double",
+             sample_period: str | None = None) -> str:
+    """The bank a model reference selects, as the runtime loads it: a shipped (or generated)
+    model's name unchanged, else the folder modelgen emits into the cache -- a model file (with
+    its truth beside it), a calibrated variant, a sample-period variant, each keyed by its
+    content.
+
+    Raises
+    ------
+    ConfigError
+        ``constants`` is a file ``ehafdd calibrate`` did not accept.
+    """
+    if not constants and not sample_period and not is_model_file(model):
+        return model
+    from modelgen.variant import variant_folder
+    if constants and accepted(constants) is False:
+        raise ConfigError(f"--constants: {constants} was not accepted by `ehafdd calibrate` "
+                          "(see the warnings in its report.md); recalibrate on a fault-free "
+                          "recording")
+    if not is_model_file(model) and model.endswith("_f32"):
+        model, precision = model[:-4], "float"
+    return str(variant_folder(model, constants or None, precision, sample_period=sample_period))
+
+
+def precision_ref(model: str, precision: str, constants: str | None = None,
+                  sample_period: str | None = None) -> str:
+    """:func:`bank_ref` of ``model`` in ``precision`` (a name: its ``<model>_f32`` build)."""
+    from .engine.bank import precision_model
+    if is_model_file(model):
+        return bank_ref(model, constants, precision, sample_period)
+    return bank_ref(precision_model(model, precision), constants, sample_period=sample_period)
+
+
+# -- calibrate: the runtime reads the recordings, modelgen fits ----------------------------------
+
+def sha256_file(path) -> str:
+    """The sha256 of a file's bytes, as hex (read in 1 MiB blocks)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def read_arrays(path: str, inputs: list[str], measurements: list[str], T: float) -> dict:
+    """One recording as the arrays calibration takes (t, inputs, measurements) and its sha256."""
+    rec = read_recording(path, inputs + measurements, T)
+    t, values = rec.t, rec.data
+    n_u = len(inputs)
+    return {"name": str(path), "t": t, "u": values[:, :n_u], "y": values[:, n_u:],
+            "sha256": sha256_file(path), "path": str(Path(path).resolve()),
+            "duration_s": float(t[-1] - t[0])}
+
+
+def check_paths(recordings: list[str], validate: list[str] | None) -> tuple[list, list]:
+    """The fit and validation recordings without duplicates, in the order given.
+
+    Raises
+    ------
+    RecordingError
+        A recording is given both to fit and to validate.
+    """
+    paths = list(dict.fromkeys(recordings))
+    val_paths = list(dict.fromkeys(validate or []))
+    for p in val_paths:
+        if p in paths:
+            raise RecordingError(f"--validate {p}: this recording is also a fit recording; "
+                                 "validate on another one")
+    return paths, val_paths
+
+
+def _spec(model: str, sample_period: str | None = None):
+    from modelgen.cli_calibrate import period_spec, resolve_spec
+    return period_spec(model, sample_period) if sample_period else resolve_spec(model)
+
+
+def _data(r: dict):
+    from modelgen.analysis.calibration import Data
+    return Data(r["name"], r["t"], r["u"], r["y"], r["sha256"])
+
+
+def calibrate(model: str, recordings: list[str], out: str | Path, fit: list[str] | None = None,
+              validate: list[str] | None = None, sample_period: str | None = None,
+              figures: bool = True):
+    """``ehafdd calibrate``: fit ``model``'s constants to fault-free recordings and write the
+    constants file and report into ``out``.
+
+    Returns
+    -------
+    result, outputs
+        modelgen's calibration result (``fitted``, ``held``, ``fit_pct``, ``warnings``) and the
+        paths written (``constants``, ``json``, ``markdown``).
+    """
+    from modelgen.analysis.calibration import calibrate as fit_constants
+    from modelgen.report.calibration import write_outputs
+    spec = _spec(model, sample_period)
+    paths, val_paths = check_paths(recordings, validate)
+    names = ([q.name for q in spec.inputs], [m.name for m in spec.measurements], spec.T)
+    recs = [read_arrays(p, *names) for p in paths]
+    vals = [read_arrays(p, *names) for p in val_paths]
+    res = fit_constants(spec, [_data(r) for r in recs], fit, [_data(r) for r in vals])
+    files = [{"path": r["path"], "sha256": r["sha256"], "role": role,
+              "duration_s": r["duration_s"]}
+             for role, rs in (("fit", recs), ("validation", vals)) for r in rs]
+    return res, write_outputs(res, out, files, figures=figures)
+
+
+def calibrate_fleet(camp, out, sample_period: str | None = None) -> tuple[dict, dict]:
+    """Calibrate every unit of a campaign's fleet (:func:`runtime.studies.fleet.calibrate_units`)
+    with modelgen's fit; ``(unit -> calibrated bank folder, unit -> what it found)``."""
+    from modelgen.analysis.calibration import CalibrationRefused
+    from modelgen.analysis.calibration import calibrate as fit_constants
+    from modelgen.report.calibration import write_outputs
+    from modelgen.variant import variant_folder
+    from .studies import fleet
+    spec = _spec(camp.model)
+    names = ([q.name for q in spec.inputs], [m.name for m in spec.measurements], spec.T)
+
+    def fit_unit(path: Path, folder: Path):
+        r = read_arrays(str(path), *names)
+        try:
+            res = fit_constants(spec, [_data(r)])
+        except CalibrationRefused as exc:
+            return None, {}, [str(exc)]
+        files = write_outputs(res, folder, [{"path": r["path"], "sha256": r["sha256"],
+                                             "role": "fit", "duration_s": r["duration_s"]}],
+                              figures=False)
+        fitted = {k: {"value": v["value"], "std": v["std"], "change_rel": v["change_rel"]}
+                  for k, v in res.fitted.items()}
+        return Path(files["constants"]), fitted, list(res.warnings)
+
+    def variant(constants: str) -> str:
+        return str(variant_folder(camp.model, constants, sample_period=sample_period))
+
+    return fleet.calibrate_units(camp, out, fit_unit, variant)
+
+
+def calibration_bench(quick: bool):
+    """Calibration rows of ``ehafdd bench``: the runtime records, modelgen calibrates;
+    ``(key, rows, text)``."""
+    from modelgen.analysis.calibration_bench import time_calibration
+    from modelgen.models import get_model
+    from .bench_calibration import bench_recordings, format_rows, plant_text
+    rows = []
+    # the default model on the plant's constants; the second-order valve's model on the whole
+    # plant (its valve and Coulomb friction too), as docs/calibration.md calibrates them
+    for model, whole in (("eha", False), ("eha_valve2", True)):
+        for k, (t, u, y) in enumerate(bench_recordings(quick, whole)):
+            row = time_calibration(get_model(model), t, u, y)
+            row.update(model=model, plant=plant_text(whole), header=k == 0)
+            rows.append(row)
+    return "calibration", rows, format_rows(rows)
+
+
+# -- the model-side verbs --------------------------------------------------------------------------
+
+def generate(models, out, check: bool = False, precision: str | None = None,
+             sample_period: str | None = None) -> int:
+    """``ehafdd generate``: :func:`modelgen.cli.generate` (write or check ``generated/``), or a
+    sample-period variant (:func:`modelgen.cli.generate_variant`); the exit code."""
+    from modelgen.cli import generate as generate_models
+    from modelgen.cli import generate_variant
+    if sample_period:
+        if check:
+            raise ConfigError("--check with --sample-period: --check compares the shipped "
+                              "generated/; a period variant is emitted into the cache on demand "
+                              "(drop --check)")
+        return generate_variant(models, out, sample_period, precision=precision)
+    return generate_models(models, out, check, precision=precision)
+
+
+def observability(model: str, json_path=None, md_path=None, config: str | None = None,
+                  scenario: str | None = None, constants: str | None = None,
+                  sample_period: str | None = None) -> int:
+    """``ehafdd observability``: :func:`modelgen.cli.observability`, with a bank configuration
+    and a scenario's operating point read by the runtime's parsers against the bank the model
+    generates; the exit code."""
+    from modelgen.cli import observability as report
+    from modelgen.cli_calibrate import observability_with_constants, period_spec
+    tuning = point = None
+    if config or scenario:
+        from .contract.loader import load_manifest
+        ref = bank_ref(model, constants, sample_period=sample_period)
+        manifest = load_manifest(ref, verify=False)
+        if config:
+            from .io.config import load_config
+            tuning = load_config(manifest, config).as_arrays()
+        if scenario:
+            point = operating_point(scenario, ref)
+    target = period_spec(model, sample_period) if sample_period else model
+    if constants:
+        return observability_with_constants(report, target, constants, json_path, md_path,
+                                            tuning=tuning, operating_point=point)
+    return report(target, json_path, md_path, tuning=tuning, operating_point=point)
+
+
+def operating_point(path: str, ref: str) -> dict:
+    """A scenario file's command, duration and plant (the truth's run-time vector), read as
+    ``study`` reads it, for the observability report; its faults are not simulated."""
+    from .contract.loader import load_manifest, truth_ref
+    from .io.plant import plant_vector
+    from .io.scenario import load_scenario
+    sc = load_scenario(path, model=None if "/" not in str(ref) else ref)
+    truth = load_manifest(truth_ref(ref), verify=False)
+    p = plant_vector(sc.plant, truth, f"{path}: plant") if sc.plant else None
+    return {"scenario": str(Path(path).resolve()), "name": sc.name,
+            "command": sc.command.as_tuple(), "duration_s": sc.duration_s,
+            "plant": None if p is None else [float(v) for v in p],
+            "faults_ignored": len(sc.faults)}
+
+
+def tune(model: str, out, magnitudes: dict[str, float]) -> int:
+    """``ehafdd tune``: :func:`modelgen.cli.tune`; the exit code."""
+    from modelgen.cli import tune as first_tuning
+    return first_tuning(model, out, magnitudes)
