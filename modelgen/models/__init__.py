@@ -107,6 +107,30 @@ def _model_from_file(text: str) -> ModelSpec:
     return specs[0]
 
 
+def user_traceback(exc: BaseException) -> str:
+    """The traceback of an error a user's model file raised, from its first frame outside
+    modelgen and the import machinery on (what the user's own code called included), as
+    Python prints it; empty without such a frame."""
+    import traceback
+    own = str(Path(__file__).resolve().parents[1])          # modelgen/
+    frames = traceback.extract_tb(exc.__traceback__)
+    first = next((i for i, f in enumerate(frames)
+                  if not f.filename.startswith((own, "<frozen")) and "importlib" not in f.filename),
+                 None)
+    if first is None:
+        return ""
+    return ("Traceback (most recent call last):\n"
+            + "".join(traceback.format_list(frames[first:])).rstrip("\n"))
+
+
+def _raised(path: Path, doing: str, exc: Exception) -> ModelSpecError:
+    """A model error for an exception of the user's code: what it was doing, the exception,
+    and the user's part of the traceback."""
+    tb = user_traceback(exc)
+    return ModelSpecError(f"{path}: {doing} raised {type(exc).__name__}: {exc}"
+                          + (f"\n{tb}" if tb else ""))
+
+
 def _import_file(path: Path):
     """Import a user's model file as a module; its errors become model errors."""
     if not path.is_file():
@@ -119,9 +143,8 @@ def _import_file(path: Path):
         raise
     except SyntaxError as exc:
         raise ModelSpecError(f"{path}, line {exc.lineno}: syntax error: {exc.msg}") from None
-    except Exception as exc:  # the user's code: report it as a model error, not a traceback
-        raise ModelSpecError(f"{path}: importing the model file raised {type(exc).__name__}: "
-                             f"{exc}") from None
+    except Exception as exc:  # the user's code: a model error, with the user's traceback
+        raise _raised(path, "importing the model file", exc) from None
     return module
 
 
@@ -155,9 +178,8 @@ def _build_all(path: Path, builders: dict, what: str, cls) -> list:
             obj = build()
         except ModelSpecError:
             raise
-        except Exception as exc:  # the user's code: report it as a model error, not a traceback
-            raise ModelSpecError(f"{path}: building {what} {name!r} raised "
-                                 f"{type(exc).__name__}: {exc}") from None
+        except Exception as exc:  # the user's code: a model error, with the user's traceback
+            raise _raised(path, f"building {what} {name!r}", exc) from None
         if not isinstance(obj, cls):
             raise ModelSpecError(f"{path}: {what} {name!r} returned {type(obj).__name__}, "
                                  f"expected a {cls.__name__}")
