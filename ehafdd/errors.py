@@ -14,9 +14,35 @@ import numbers
 
 class EhafddError(Exception):
     """An error the library reports to a user; ``exit_code`` is what the command line exits
-    with (1: something failed or is stale)."""
+    with (1: something failed or is stale).
+
+    ``field`` names the argument of the library call the error is about (``constants``,
+    ``sample_period``, ``model``, ...), when it is one: the message reads ``field: ...`` from
+    Python, and the command line shows the option instead (``--sample-period: ...``,
+    :meth:`for_command_line`).
+
+    Examples
+    --------
+    >>> e = InputError("expected a period in seconds; got 'x'", field="sample_period")
+    >>> str(e), e.for_command_line()
+    ("sample_period: expected a period in seconds; got 'x'", "--sample-period: expected a period in seconds; got 'x'")
+    """
 
     exit_code = 1
+
+    def __init__(self, message: str = "", *, field: str | None = None):
+        super().__init__(message)
+        self.message = message
+        self.field = field
+
+    def __str__(self) -> str:
+        return f"{self.field}: {self.message}" if self.field else str(self.message)
+
+    def for_command_line(self) -> str:
+        """The message with the command-line option its ``field`` is (``--sample-period``)."""
+        if not self.field:
+            return str(self)
+        return f"--{self.field.replace('_', '-')}: {self.message}"
 
 
 class InputError(EhafddError, ValueError):

@@ -54,24 +54,25 @@ def read_constants(path: str | Path) -> dict:
     try:
         raw = path.read_bytes()
     except FileNotFoundError:
-        raise ModelSpecError(f"--constants: no such file {path}") from None
+        raise ModelSpecError(f"no such file {path}", field="constants") from None
     except OSError as exc:
-        raise ModelSpecError(f"--constants: {path} cannot be read ({exc})") from None
+        raise ModelSpecError(f"{path} cannot be read ({exc})", field="constants") from None
     try:
         data = tomllib.loads(raw.decode("utf-8"))
     except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise ModelSpecError(f"--constants: {path} is not valid TOML: {exc}") from None
+        raise ModelSpecError(f"{path} is not valid TOML: {exc}", field="constants") from None
     table = data.get("constants")
     if not isinstance(table, dict) or not table:
-        raise ModelSpecError(f"--constants: {path} has no [constants.<name>] tables; write one "
-                             "with `ehafdd calibrate` or add e.g. [constants.A] value = 4.5e-3")
+        raise ModelSpecError(f"{path} has no [constants.<name>] tables; write one "
+                             "with `ehafdd calibrate` or add e.g. [constants.A] value = 4.5e-3",
+                             field="constants")
     values = {}
     for name, entry in table.items():
         value = entry.get("value") if isinstance(entry, dict) else entry
         if isinstance(value, bool) or not isinstance(value, (int, float)) or \
                 not math.isfinite(float(value)):
-            raise ModelSpecError(f"--constants: {path}: constants.{name}.value: expected a finite "
-                                 f"number in SI, got {value!r}")
+            raise ModelSpecError(f"{path}: constants.{name}.value: expected a finite "
+                                 f"number in SI, got {value!r}", field="constants")
         values[name] = float(value)
     model = (data.get("calibration") or {}).get("model")
     return {"model": model, "values": values, "sha256": hashlib.sha256(raw).hexdigest(),
@@ -111,10 +112,11 @@ def constants_spec(spec: ModelSpec, constants_path: str | Path) -> tuple[ModelSp
     """``(spec with the file's constants, the file's identity {path, sha256})``."""
     info = read_constants(constants_path)
     if info["model"] and info["model"] != spec.name.removesuffix("_f32"):
-        raise ModelSpecError(f"--constants: {info['path']} was calibrated for model "
-                             f"{info['model']!r}, not {spec.name!r}; calibrate this model or pass "
-                             f"that model's --model (its name, or its model file)")
-    return (with_constants(spec, info["values"], f"--constants {info['path']}"),
+        raise ModelSpecError(f"{info['path']} was calibrated for model "
+                             f"{info['model']!r}, not {spec.name!r}; calibrate this model or run "
+                             f"that model (its name, or its model file)",
+                             field="constants")
+    return (with_constants(spec, info["values"], f"constants file {info['path']}"),
             {"path": info["path"], "sha256": info["sha256"]})
 
 
@@ -130,8 +132,9 @@ def model_file_identity(model: str) -> dict:
     try:
         raw = path.read_bytes()
     except OSError as exc:
-        raise ModelSpecError(f"--model: no model file at {path} ({exc.strerror}); pass the path "
-                             "of a .py file that defines model() or MODELS") from None
+        raise ModelSpecError(f"no model file at {path} ({exc.strerror}); pass the path "
+                             "of a .py file that defines model() or MODELS",
+                             field="model") from None
     return {"path": str(path), "sha256": hashlib.sha256(raw).hexdigest()}
 
 
@@ -298,13 +301,13 @@ def parse_period(text: str) -> tuple[float, str | None]:
     except ValueError:
         T = math.nan
     if not (math.isfinite(T) and 0 < T <= 1.0):
-        raise ModelSpecError(f"--sample-period: expected a period in seconds, 0 < S <= 1, "
-                             f"e.g. 1e-4 for 10 kHz; got {text!r}")
+        raise ModelSpecError(f"expected a period in seconds, 0 < S <= 1, "
+                             f"e.g. 1e-4 for 10 kHz; got {text!r}", field="sample_period")
     if method:
         try:
             parse_discretisation(method)
         except ValueError as exc:
-            raise ModelSpecError(f"--sample-period: {exc}") from None
+            raise ModelSpecError(f"{exc}", field="sample_period") from None
     return T, method or None
 
 

@@ -497,7 +497,7 @@ def main(argv=None) -> int:
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
     except EhafddError as exc:              # every library error carries its exit code
-        print(f"ehafdd {args.command}: error: {exc}", file=sys.stderr)
+        print(f"ehafdd {args.command}: error: {exc.for_command_line()}", file=sys.stderr)
         return exc.exit_code
 
 

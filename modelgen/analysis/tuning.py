@@ -75,11 +75,12 @@ def first_tuning(spec: ModelSpec, report: dict, magnitudes: dict[str, float] | N
     names = {q.fault: q for q in spec.parameters} | {q.name: q for q in spec.parameters}
     for k, v in magnitudes.items():
         if k not in names:
-            raise ModelSpecError(f"--fault: {k!r} is not a fault or parameter of {spec.name}; "
-                                 f"expected some of {', '.join(q.fault for q in spec.parameters)}")
+            raise ModelSpecError(f"{k!r} is not a fault or parameter of {spec.name}; "
+                                 f"expected some of {', '.join(q.fault for q in spec.parameters)}",
+                                 field="fault")
         if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-            raise ModelSpecError(f"--fault: {k}={v!r}: expected a positive relative change "
-                                 "(0.6: the parameter 1.6 x nominal)")
+            raise ModelSpecError(f"{k}={v!r}: expected a positive relative change "
+                                 "(0.6: the parameter 1.6 x nominal)", field="fault")
     est = report["estimators"]
     bank = [e.name for e in spec.bank]
     reasons = []

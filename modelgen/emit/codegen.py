@@ -507,8 +507,8 @@ def emit(spec: ModelSpec, precision: str = "double") -> dict[str, str]:
     docstring); the double build is not affected.
     """
     if precision not in PRECISIONS:
-        raise ModelSpecError(f"--precision: expected one of {', '.join(PRECISIONS)}; "
-                             f"got {precision!r}")
+        raise ModelSpecError(f"expected one of {', '.join(PRECISIONS)}; "
+                             f"got {precision!r}", field="precision")
     if precision == "float":
         return _emit_float(spec)
     steps = step_functions(spec)

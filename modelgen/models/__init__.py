@@ -85,8 +85,8 @@ def get_model(name: str | Path) -> ModelSpec:
     try:
         build = models[text]
     except KeyError:
-        raise ModelSpecError(f"--model: expected one of {', '.join(sorted(models))} or a path "
-                             f"to a .py model file; got {text!r}") from None
+        raise ModelSpecError(f"expected one of {', '.join(sorted(models))} or a path "
+                             f"to a .py model file; got {text!r}", field="model") from None
     return with_declared_tuning(build())
 
 
@@ -98,12 +98,13 @@ def _model_from_file(text: str) -> ModelSpec:
     if pick:
         chosen = [s for s in specs if s.name == pick]
         if not chosen:
-            raise ModelSpecError(f"--model: {path} declares {', '.join(s.name for s in specs)}; "
-                                 f"got {pick!r}")
+            raise ModelSpecError(f"{path} declares {', '.join(s.name for s in specs)}; "
+                                 f"got {pick!r}", field="model")
         return chosen[0]
     if len(specs) != 1:
-        raise ModelSpecError(f"--model: {path} declares several models "
-                             f"({', '.join(s.name for s in specs)}); pick one as {path}:NAME")
+        raise ModelSpecError(f"{path} declares several models "
+                             f"({', '.join(s.name for s in specs)}); pick one as {path}:NAME",
+                             field="model")
     return specs[0]
 
 
@@ -134,7 +135,7 @@ def _raised(path: Path, doing: str, exc: Exception) -> ModelSpecError:
 def _import_file(path: Path):
     """Import a user's model file as a module; its errors become model errors."""
     if not path.is_file():
-        raise ModelSpecError(f"--model: no model file at {path}")
+        raise ModelSpecError(f"no model file at {path}", field="model")
     module_spec = importlib.util.spec_from_file_location(f"ehafdd_user_model_{path.stem}", path)
     module = importlib.util.module_from_spec(module_spec)
     try:

@@ -112,15 +112,15 @@ def resolve_source(model: str, precision: str = "double", source_dir: str | Path
     folder = Path(source_dir)
     path = folder / "manifest.json"
     if not path.is_file():
-        raise ConfigError(f"--source: {folder} has no manifest.json; pass a folder written by "
-                          "`ehafdd generate`")
+        raise ConfigError(f"{folder} has no manifest.json; pass a folder written by "
+                          "`ehafdd generate`", field="source")
     manifest = json.loads(path.read_text())
     import hashlib
     for fname, digest in manifest.get("files", {}).items():
         f = folder / fname
         if not f.is_file() or hashlib.sha256(f.read_bytes()).hexdigest() != digest:
-            raise ConfigError(f"--source: {f} is missing or does not match its manifest; "
-                              "regenerate the folder")
+            raise ConfigError(f"{f} is missing or does not match its manifest; "
+                              "regenerate the folder", field="source")
     return folder, manifest
 
 

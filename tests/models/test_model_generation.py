@@ -149,5 +149,5 @@ def test_float_build_of_a_model_is_its_double_build_in_float(repo):
     steps = sorted(set(re.findall(r"eha_(e\d_step_m\d+)\(", double)))
     single = files["eha_f32/eha_f32_bank.c"]
     assert steps and steps == sorted(set(re.findall(r"eha_f32_(e\d_step_m\d+)\(", single)))
-    with pytest.raises(ValueError, match="--precision"):
+    with pytest.raises(ValueError, match="^precision: expected one of double, float"):
         emit(get_model("eha"), "half")

@@ -261,7 +261,11 @@ def test_malformed_model_files(tmp_path, capsys, body):
     rc, err = run_cli(["generate", "--model", str(tmp_path / "m.py"), "--out",
                        str(tmp_path / "gen")], capsys)
     assert rc == 2, (body, err)
-    assert "Traceback" not in err and ("m.py" in err or "bad" in err)
+    assert "m.py" in err or "bad" in err
+    # an error of the user's code shows the user's frames only; never ours (the CLI's, modelgen's)
+    frames = [line for line in err.splitlines() if line.lstrip().startswith('File "')]
+    assert all(str(tmp_path / "m.py") in f for f in frames), frames
+    assert ("Traceback" in err) == bool(frames)
     assert not (tmp_path / "gen").exists()
 
 

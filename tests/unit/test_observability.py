@@ -390,8 +390,9 @@ def test_bad_input_raises_model_spec_error(eha):
         ob.observability_report(eha, dataclasses.replace(CHEAP, noise_std={"q": 1.0}))
     with pytest.raises(ModelSpecError, match="truth"):
         ob.observability_report(dataclasses.replace(eha, truth=None), CHEAP)
-    with pytest.raises(ModelSpecError, match="--model"):
+    with pytest.raises(ModelSpecError, match="^model: expected one of ") as e:
         mcli.resolve_model("no_such_model")
+    assert e.value.field == "model" and e.value.for_command_line().startswith("--model: ")
 
 
 @pytest.mark.slow

@@ -130,6 +130,8 @@ def test_a_period_variant_names_its_period(tmp_path):
 @pytest.mark.parametrize("text, msg", [("0", "0 < S <= 1"), ("fast", "0 < S <= 1"),
                                        ("1e-4:midpoint", "expected one of euler, rk4")])
 def test_bad_periods_are_refused_naming_the_option(text, msg):
-    with pytest.raises(ModelSpecError, match="--sample-period") as e:
+    # the library names its argument; the command line shows the option
+    with pytest.raises(ModelSpecError, match="^sample_period: ") as e:
         parse_period(text)
     assert msg in str(e.value)
+    assert e.value.for_command_line().startswith("--sample-period: ")
