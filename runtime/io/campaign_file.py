@@ -14,7 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import ManifestError, ScenarioError, shown
+from ehafdd import validate
+
+from ..errors import ManifestError, ScenarioError
 from .plant import draw_plant, parse_plant_draws
 from .scenario import PAPER_COMMAND, _is_bank_folder, fault_catalogue, parse_scenario
 from .tomlio import read_toml
@@ -136,33 +138,18 @@ def _err(msg: str) -> ScenarioError:
 
 
 def _number(where: str, v, *, positive=False, nonneg=False) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise _err(f"{where}: expected a number, got {shown(v)}")
-    x = float(v)
-    if not math.isfinite(x):
-        raise _err(f"{where}: expected a finite number, got {shown(v)}")
-    if positive and not x > 0:
-        raise _err(f"{where}: expected a positive number, got {shown(v)}")
-    if nonneg and x < 0:
-        raise _err(f"{where}: expected a number >= 0, got {shown(v)}")
-    return x
+    """A finite number: :func:`ehafdd.validate.number`."""
+    return validate.number(where, v, ScenarioError, positive=positive, nonneg=nonneg)
 
 
 def _integer(where: str, v, lo: int = 0) -> int:
-    if isinstance(v, bool) or not isinstance(v, int):
-        raise _err(f"{where}: expected an integer, got {shown(v)}")
-    if v < lo:
-        raise _err(f"{where}: expected an integer >= {lo}, got {shown(v)}")
-    return v
+    """An integer >= ``lo``: :func:`ehafdd.validate.integer`."""
+    return validate.integer(where, v, ScenarioError, lo=lo)
 
 
 def _keys(where: str, table, allowed) -> dict:
-    if not isinstance(table, dict):
-        raise _err(f"{where}: expected a table, got {table!r}")
-    for k in table:
-        if k not in allowed:
-            raise _err(f"{where}.{k}: unknown key; expected one of {', '.join(allowed)}")
-    return table
+    """A table with keys among ``allowed``: :func:`ehafdd.validate.table`."""
+    return validate.table(where, table, ScenarioError, allowed)
 
 
 def parse_range(where: str, v, *, positive=False, nonneg=False) -> Range:

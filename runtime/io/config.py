@@ -28,6 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ehafdd import validate
+
 from ..errors import ConfigError, shown
 from .tomlio import read_toml
 
@@ -124,13 +126,8 @@ class BankConfig:
 
 
 def _number(where: str, value, positive=True) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ConfigError(f"{where}: expected a number, got {shown(value)}")
-    v = float(value)
-    if not math.isfinite(v) or (positive and v < 0):
-        raise ConfigError(f"{where}: expected a finite {'non-negative ' if positive else ''}"
-                          f"number, got {shown(value)}")
-    return v
+    """A finite number (``positive``: >= 0): :func:`ehafdd.validate.number`."""
+    return validate.number(where, value, ConfigError, nonneg=positive)
 
 
 def _fraction(where: str, value) -> float:
@@ -141,9 +138,8 @@ def _fraction(where: str, value) -> float:
 
 
 def _table(where: str, value) -> dict:
-    if not isinstance(value, dict):
-        raise ConfigError(f"{where}: expected a table, got {value!r}")
-    return value
+    """A table: :func:`ehafdd.validate.table`."""
+    return validate.table(where, value, ConfigError)
 
 
 def _vector(where, table, names, default, positive=True):

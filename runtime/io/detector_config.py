@@ -7,12 +7,13 @@ chi-square threshold of a consistent filter for the nominal false-alarm rate.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import ConfigError, shown
+from ehafdd import validate
+
+from ..errors import ConfigError
 from ..fdi.design import nominal_nis_threshold
 from ..fdi.diagnosis import extended_dmatrix
 
@@ -65,22 +66,13 @@ DEFAULTS = {
 
 
 def _num(where: str, value, *, positive: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ConfigError(f"{where}: expected a number, got {shown(value)}")
-    v = float(value)
-    if not math.isfinite(v) or v < 0 or (positive and v == 0):
-        kind = "positive" if positive else "non-negative"
-        raise ConfigError(f"{where}: expected a finite {kind} number, got {shown(value)}")
-    return v
+    """A finite number >= 0 (``positive``: > 0): :func:`ehafdd.validate.number`."""
+    return validate.number(where, value, ConfigError, positive=positive, nonneg=True)
 
 
 def _keys(where: str, table, allowed) -> dict:
-    if not isinstance(table, dict):
-        raise ConfigError(f"{where}: expected a table, got {table!r}")
-    for k in table:
-        if k not in allowed:
-            raise ConfigError(f"{where}.{k}: unknown key; expected one of {', '.join(allowed)}")
-    return table
+    """A table with keys among ``allowed``: :func:`ehafdd.validate.table`."""
+    return validate.table(where, table, ConfigError, allowed)
 
 
 def nis_degrees_of_freedom(manifest: dict) -> list[int]:

@@ -10,12 +10,13 @@ no change of this module.
 from __future__ import annotations
 
 import functools
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ehafdd import validate
+
 from ..contract.loader import load_manifest, truth_ref
-from ..errors import ManifestError, ScenarioError, shown
+from ..errors import ManifestError, ScenarioError
 from .plant import PlantSpec, parse_plant, plant_vector
 from .tomlio import read_toml
 
@@ -145,28 +146,14 @@ class Scenario:
 
 
 def _num(where: str, value, *, positive=False, nonneg=False, integer=False):
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ScenarioError(f"{where}: expected a number, got {shown(value)}")
-    if integer and not isinstance(value, int):
-        raise ScenarioError(f"{where}: expected an integer, got {shown(value)}")
-    v = value if integer else float(value)
-    if not integer and not math.isfinite(v):
-        raise ScenarioError(f"{where}: expected a finite number, got {shown(value)}")
-    if positive and not v > 0:
-        raise ScenarioError(f"{where}: expected a positive number, got {shown(value)}")
-    if nonneg and v < 0:
-        raise ScenarioError(f"{where}: expected a number >= 0, got {shown(value)}")
-    if abs(v) > 1e300:
-        raise ScenarioError(f"{where}: value {shown(value)} is out of range")
-    return v
+    """A finite number (or an int), in range: :func:`ehafdd.validate.number`."""
+    return validate.number(where, value, ScenarioError, positive=positive, nonneg=nonneg,
+                           integer=integer, limit=validate.LIMIT)
 
 
 def _keys(where: str, table: dict, allowed: tuple[str, ...]):
-    if not isinstance(table, dict):
-        raise ScenarioError(f"{where}: expected a table, got {table!r}")
-    for k in table:
-        if k not in allowed:
-            raise ScenarioError(f"{where}: unknown key {k!r}; expected one of {', '.join(allowed)}")
+    """A table with keys among ``allowed``: :func:`ehafdd.validate.table`."""
+    return validate.table(where, table, ScenarioError, allowed)
 
 
 def _fault(where: str, d: dict, duration: float, cat: FaultCatalogue) -> Fault:

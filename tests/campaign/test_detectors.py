@@ -314,7 +314,7 @@ def test_detector_defaults_and_errors_name_the_field(manifest):
     assert d.cusum.threshold[5] == 0.1 and d.cusum.threshold[0] == det.cusum.threshold[0]
     for data, needle in [
         ({"cusum": {"threshold": {"XX1": 1.0}}}, "detectors.cusum.threshold.XX1: unknown column"),
-        ({"glr": {"window_s": -1}}, "detectors.glr.window_s: expected a finite positive"),
+        ({"glr": {"window_s": -1}}, "detectors.glr.window_s: expected a positive number, got -1"),
         ({"combine": ["paper"]}, "detectors.combine: expected a list of distinct test names"),
         ({"nis": {"drift": 1.0}}, "detectors.nis.drift: unknown key"),
         ({"period_s": 1e-7}, "detectors.period_s: 1e-07 s is shorter than the sample period"),

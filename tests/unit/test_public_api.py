@@ -38,7 +38,7 @@ def test_the_public_names_are_the_implementation_objects():
 def test_import_is_lazy_and_the_shared_layer_imports_neither_side():
     assert not {"runtime", "modelgen", "casadi"} & _modules_after("import ehafdd")
     assert not {"runtime", "modelgen", "casadi", "numpy"} & _modules_after(
-        "import ehafdd.errors, ehafdd.contract")
+        "import ehafdd.errors, ehafdd.contract, ehafdd.validate")
     # a runtime user never loads the model side's CasADi
     assert not {"modelgen", "casadi"} & _modules_after("import ehafdd; ehafdd.Bank")
 
@@ -76,3 +76,29 @@ def test_the_conventions_are_shared_not_copied():
     assert manifest.FORMAT_VERSION == loader.FORMAT_VERSION == contract.FORMAT_VERSION
     assert variant.cache_root is contract.cache_root
     assert build.cache_dir() == contract.cache_root()
+
+
+def test_the_shared_validators_word_every_file_alike():
+    from ehafdd import validate
+    from runtime.errors import ConfigError, ScenarioError
+    from runtime.io.config import _number as config_number
+    from runtime.io.scenario import _num as scenario_number
+    # one wording, each parser's own error class
+    for check, cls in ((config_number, ConfigError), (scenario_number, ScenarioError)):
+        with pytest.raises(cls, match=r"^f\.toml: a: expected a number, got 'x'$"):
+            check("f.toml: a", "x")
+        with pytest.raises(cls, match=r"^f\.toml: a: expected a finite number, got inf$"):
+            check("f.toml: a", float("inf"))
+    with pytest.raises(InputError, match=r"^f: n: expected an integer >= 1, got 0$"):
+        validate.integer("f: n", 0, lo=1)
+    with pytest.raises(InputError, match=r"^f: n: expected an integer, got 1\.5$"):
+        validate.integer("f: n", 1.5)
+    with pytest.raises(InputError, match=r"^f: t: expected a table, got 3$"):
+        validate.table("f: t", 3)
+    with pytest.raises(InputError, match=r"^f: k: unknown key; expected one of a, b$"):
+        validate.table("f", {"k": 1}, allowed=("a", "b"))
+    assert validate.number("f: x", 2, integer=True) == 2
+    with pytest.raises(InputError, match="out of range"):
+        validate.number("f: x", 1e301, limit=validate.LIMIT)
+    with pytest.raises(InputError, match="expected a number, got True"):
+        validate.number("f: x", True)

@@ -28,8 +28,8 @@ def base(**kw):
     (base(duration_s=-1), "duration_s", "positive"),
     (base(duration_s=float("nan")), "duration_s", "finite"),
     (base(duration_s="1"), "duration_s", "expected a number"),
-    (base(colour="red"), "unknown key 'colour'", "expected one of"),
-    (base(command={"offset": 1}), "command", "unknown key 'offset'"),
+    (base(colour="red"), "s.toml: colour: unknown key", "expected one of"),
+    (base(command={"offset": 1}), "command.offset: unknown key", "expected one of"),
     (base(fault=[{"target": "lvdt", "mode": "zero", "start_s": 0.1},
                  {"target": "lvdt", "mode": "bias", "start_s": 0.2, "value": 1e-3}]), "fault[1].target", "one fault per target"),
 ])
