@@ -85,8 +85,8 @@ def get_model(name: str | Path) -> ModelSpec:
     try:
         build = models[text]
     except KeyError:
-        raise ModelSpecError(f"--model: expected one of {', '.join(sorted(models))} or a path "
-                             f"to a .py model file; got {text!r}") from None
+        raise ModelSpecError(f"expected one of {', '.join(sorted(models))} or a path "
+                             f"to a .py model file; got {text!r}", field="model") from None
     return with_declared_tuning(build())
 
 
@@ -98,19 +98,44 @@ def _model_from_file(text: str) -> ModelSpec:
     if pick:
         chosen = [s for s in specs if s.name == pick]
         if not chosen:
-            raise ModelSpecError(f"--model: {path} declares {', '.join(s.name for s in specs)}; "
-                                 f"got {pick!r}")
+            raise ModelSpecError(f"{path} declares {', '.join(s.name for s in specs)}; "
+                                 f"got {pick!r}", field="model")
         return chosen[0]
     if len(specs) != 1:
-        raise ModelSpecError(f"--model: {path} declares several models "
-                             f"({', '.join(s.name for s in specs)}); pick one as {path}:NAME")
+        raise ModelSpecError(f"{path} declares several models "
+                             f"({', '.join(s.name for s in specs)}); pick one as {path}:NAME",
+                             field="model")
     return specs[0]
+
+
+def user_traceback(exc: BaseException) -> str:
+    """The traceback of an error a user's model file raised, from its first frame outside
+    modelgen and the import machinery on (what the user's own code called included), as
+    Python prints it; empty without such a frame."""
+    import traceback
+    own = str(Path(__file__).resolve().parents[1])          # modelgen/
+    frames = traceback.extract_tb(exc.__traceback__)
+    first = next((i for i, f in enumerate(frames)
+                  if not f.filename.startswith((own, "<frozen")) and "importlib" not in f.filename),
+                 None)
+    if first is None:
+        return ""
+    return ("Traceback (most recent call last):\n"
+            + "".join(traceback.format_list(frames[first:])).rstrip("\n"))
+
+
+def _raised(path: Path, doing: str, exc: Exception) -> ModelSpecError:
+    """A model error for an exception of the user's code: what it was doing, the exception,
+    and the user's part of the traceback."""
+    tb = user_traceback(exc)
+    return ModelSpecError(f"{path}: {doing} raised {type(exc).__name__}: {exc}"
+                          + (f"\n{tb}" if tb else ""))
 
 
 def _import_file(path: Path):
     """Import a user's model file as a module; its errors become model errors."""
     if not path.is_file():
-        raise ModelSpecError(f"--model: no model file at {path}")
+        raise ModelSpecError(f"no model file at {path}", field="model")
     module_spec = importlib.util.spec_from_file_location(f"ehafdd_user_model_{path.stem}", path)
     module = importlib.util.module_from_spec(module_spec)
     try:
@@ -119,9 +144,8 @@ def _import_file(path: Path):
         raise
     except SyntaxError as exc:
         raise ModelSpecError(f"{path}, line {exc.lineno}: syntax error: {exc.msg}") from None
-    except Exception as exc:  # the user's code: report it as a model error, not a traceback
-        raise ModelSpecError(f"{path}: importing the model file raised {type(exc).__name__}: "
-                             f"{exc}") from None
+    except Exception as exc:  # the user's code: a model error, with the user's traceback
+        raise _raised(path, "importing the model file", exc) from None
     return module
 
 
@@ -155,9 +179,8 @@ def _build_all(path: Path, builders: dict, what: str, cls) -> list:
             obj = build()
         except ModelSpecError:
             raise
-        except Exception as exc:  # the user's code: report it as a model error, not a traceback
-            raise ModelSpecError(f"{path}: building {what} {name!r} raised "
-                                 f"{type(exc).__name__}: {exc}") from None
+        except Exception as exc:  # the user's code: a model error, with the user's traceback
+            raise _raised(path, f"building {what} {name!r}", exc) from None
         if not isinstance(obj, cls):
             raise ModelSpecError(f"{path}: {what} {name!r} returned {type(obj).__name__}, "
                                  f"expected a {cls.__name__}")
