@@ -6,8 +6,8 @@ release of a minor version (a change warns first).  They come from the model sid
 banks, studies and diagnoses), which stay importable as the implementation packages.  Names are
 resolved on first use, so ``import ehafdd`` is cheap and a runtime-only user never loads CasADi.
 
-The modules of this package itself (:mod:`ehafdd.errors`, :mod:`ehafdd.contract`) are the layer
-both sides share: they import neither.
+The modules of this package itself (:mod:`ehafdd.errors`, :mod:`ehafdd.contract`,
+:mod:`ehafdd.command`) are the layer both sides share: they import neither.
 
 Examples
 --------

@@ -293,7 +293,7 @@ def observability(model: str | ModelSpec = "eha", json_path: str | None = None,
     if tuning is not None:
         options = dataclasses.replace(options, tuning=tuning)
     if operating_point is not None:
-        from .analysis.identifiability import Command
+        from ehafdd.command import Command
         op = operating_point
         plant = op.get("plant")
         options = dataclasses.replace(options, command=Command(*map(float, op["command"])),

@@ -31,6 +31,7 @@ from typing import Mapping, Sequence
 
 import casadi as ca
 import numpy as np
+from ehafdd.command import PAPER_COMMAND, Command
 
 from ..derive import symbolic
 from ..errors import ModelSpecError, shown
@@ -93,30 +94,7 @@ def _truth_maps(ts, n: int) -> tuple[ca.Function, ca.Function]:
     return memo[n]
 
 
-# -- the command and the nominal trajectory ------------------------------------------------------
-
-@dataclass(frozen=True)
-class Command:
-    """A position command ``offset + amplitude * sin(omega t)`` in the truth model's command unit.
-
-    The paper's command is ``0.5 + 0.5 sin(18 t)`` deg (:data:`PAPER_COMMAND`).
-    """
-
-    offset: float
-    amplitude: float
-    omega: float
-
-    def period(self) -> float | None:
-        """One period of the sine in s, or None when it does not oscillate."""
-        return 2 * math.pi / self.omega if self.omega > 0 and self.amplitude != 0 else None
-
-    def as_dict(self) -> dict:
-        """The command as ``{offset, amplitude, omega_rad_s}``."""
-        return {"offset": self.offset, "amplitude": self.amplitude, "omega_rad_s": self.omega}
-
-
-PAPER_COMMAND = Command(0.5, 0.5, 18.0)
-
+# -- the nominal trajectory --------------------------------------------------------------------
 
 @dataclass(frozen=True)
 class Trajectory:

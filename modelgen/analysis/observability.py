@@ -613,7 +613,7 @@ def observability_report(spec: ModelSpec, options: ReportOptions | None = None) 
         mt = idf.model_trajectory(spec, tr)
         Fs, Hs = idf.linearisation(spec, mt)
         Ws = idf.window_gramians(Fs, Hs, k0, n_w)
-        row = {"command": cmd.as_dict(),
+        row = {"command": cmd.as_report_dict(),
                "state_range": [float(tr.z[k0:, 0].min() * spec.states[0].scale),
                                float(tr.z[k0:, 0].max() * spec.states[0].scale)],
                "input_peak": float(np.abs(tr.u[k0:]).max()), "estimators": {}}
@@ -690,7 +690,7 @@ def observability_report(spec: ModelSpec, options: ReportOptions | None = None) 
         "n_states": spec.n_x,
         "state_names": [q.name for q in spec.estimator_states],
         "state_scales": [float(s) for s in scale],
-        "command": dict(opts.command.as_dict(), unit=ts.command_unit),
+        "command": dict(opts.command.as_report_dict(), unit=ts.command_unit),
         "run_s": n_run * T,
         "window": {"start_s": k0 * T, "length_s": n_w * T, "samples": n_w},
         "short_window_s": per * chunk * T,

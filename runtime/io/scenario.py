@@ -14,6 +14,8 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ehafdd.command import PAPER_COMMAND, Command
+
 from ..contract.loader import load_manifest, truth_ref
 from ..errors import ManifestError, ScenarioError, shown
 from .plant import PlantSpec, parse_plant, plant_vector
@@ -21,29 +23,6 @@ from .tomlio import read_toml
 
 NEEDS_VALUE = ("bias", "drift", "noise")      # sensor modes that need a value (truth's semantics)
 TAKES_NOTHING = ("zero", "stuck", "dropout")
-
-
-@dataclass(frozen=True)
-class Command:
-    """Position command ``offset + amplitude * sin(omega t)`` in the truth's command unit (deg)."""
-
-    offset_deg: float
-    amplitude_deg: float
-    omega_rad_s: float
-
-    def as_dict(self) -> dict:
-        """The command as ``{offset_deg, amplitude_deg, omega_rad_s}`` (the scenario file's
-        keys)."""
-        return {"offset_deg": self.offset_deg, "amplitude_deg": self.amplitude_deg,
-                "omega_rad_s": self.omega_rad_s}
-
-    def as_tuple(self) -> tuple[float, float, float]:
-        """The command as ``(offset_deg, amplitude_deg, omega_rad_s)``, the truth's argument
-        order."""
-        return (self.offset_deg, self.amplitude_deg, self.omega_rad_s)
-
-
-PAPER_COMMAND = Command(0.5, 0.5, 18.0)       # the paper's scenario: 0.5 + 0.5 sin(18 t) deg
 
 
 @dataclass(frozen=True)

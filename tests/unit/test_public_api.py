@@ -38,7 +38,7 @@ def test_the_public_names_are_the_implementation_objects():
 def test_import_is_lazy_and_the_shared_layer_imports_neither_side():
     assert not {"runtime", "modelgen", "casadi"} & _modules_after("import ehafdd")
     assert not {"runtime", "modelgen", "casadi", "numpy"} & _modules_after(
-        "import ehafdd.errors, ehafdd.contract")
+        "import ehafdd.errors, ehafdd.contract, ehafdd.command")
     # a runtime user never loads the model side's CasADi
     assert not {"modelgen", "casadi"} & _modules_after("import ehafdd; ehafdd.Bank")
 
@@ -76,3 +76,13 @@ def test_the_conventions_are_shared_not_copied():
     assert manifest.FORMAT_VERSION == loader.FORMAT_VERSION == contract.FORMAT_VERSION
     assert variant.cache_root is contract.cache_root
     assert build.cache_dir() == contract.cache_root()
+
+
+def test_the_command_is_one_type_on_both_sides():
+    from ehafdd import command
+    from modelgen.analysis import identifiability
+    from runtime.io import scenario
+    assert identifiability.Command is scenario.Command is command.Command
+    assert identifiability.PAPER_COMMAND is scenario.PAPER_COMMAND is command.PAPER_COMMAND
+    c = command.PAPER_COMMAND
+    assert (c.offset, c.amplitude, c.omega) == (c.offset_deg, c.amplitude_deg, c.omega_rad_s)
