@@ -13,9 +13,9 @@ Markdown, figure and JSON are written by :mod:`modelgen.report.observability`):
 * the observability Gramian of the discrete time-varying linearisation over a window, checked
   against an empirical (perturbation) Gramian, along the trajectory and over a short sweep of the
   command's amplitude and frequency;
-* the assembly of :mod:`modelgen.analysis.identifiability` (Fisher information, Cramer-Rao bounds, EKF
-  spread, physical parameters) and :mod:`modelgen.analysis.isolability` (signature matrix) into one
-  report.
+* the assembly of :mod:`modelgen.analysis.identifiability` (Fisher information, Cramer-Rao
+  bounds, EKF spread, physical parameters) and :mod:`modelgen.analysis.isolability` (signature
+  matrix) into one report.
 
 Everything is derived from the :class:`~modelgen.spec.ModelSpec`; a changed model gives a new
 report without code changes.
@@ -41,13 +41,16 @@ from typing import Mapping, Sequence
 import casadi as ca
 import numpy as np
 
+from ehafdd.command import PAPER_COMMAND, Command
+
 from . import identifiability as idf
 from . import isolability as iso
 from . import robustness as rob
 from ..derive import symbolic
 from ..errors import ModelSpecError
-from .identifiability import PAPER_COMMAND, Command, Trajectory
 from ..spec import Estimator, ModelSpec, Symbols
+from .discrete import compiled_model
+from .trajectory import Trajectory
 
 EPS = np.finfo(float).eps
 
@@ -309,7 +312,7 @@ def linearised_observability(spec: ModelSpec, traj: Trajectory, ks: Sequence[int
     """
     import control
     A_fn = _continuous_jacobian(spec)
-    c = idf._compiled(spec)
+    c = compiled_model(spec)
     p = idf.constant_vector(spec)
     out = {}
     As, Hs = [], []
@@ -351,7 +354,7 @@ def empirical_gramians(spec: ModelSpec, traj: Trajectory, k0: int, n: int,
     -------
     (n_y, n_x, n_x) ndarray
     """
-    c = idf._compiled(spec)
+    c = compiled_model(spec)
     n_x = spec.n_x
     w0 = traj.w[k0] if traj.w.size else np.zeros(0)
     U = traj.u[k0:k0 + n - 1].T
