@@ -82,14 +82,15 @@ def test_a_fit_that_stops_without_descent_restarts_from_the_nominal_constants(mo
     import dataclasses as dc
 
     import modelgen.analysis.calibration as cal
+    from modelgen.analysis.calibration import procedure
     from runtime.bench_calibration import bench_recordings
-    real, calls = cal._fit, []
+    real, calls = procedure._fit, []
 
     def first_stalls(*args, **kw):
         sol = real(*args, **kw)
         calls.append(args[3].copy())            # the start point
         return dc.replace(sol, status="no descent") if len(calls) == 1 else sol
-    monkeypatch.setattr(cal, "_fit", first_stalls)
+    monkeypatch.setattr(procedure, "_fit", first_stalls)   # the fits calibrate() starts
     t, u, y = bench_recordings(quick=True)[0]   # 0.5 s, A -1.5 %, ..., C1g -5 %, C2g -25 %
     res = cal.calibrate(get_model("eha"), [cal.Data("rec", t, u, y)])
     assert len(calls) >= 2
