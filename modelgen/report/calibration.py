@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from ..emit.generate import write_atomic
-from ..analysis.calibration import Result
+from ..analysis.calibration import CalibrationResult
 
 FIGURE = "calibration.png"
 
@@ -47,7 +47,7 @@ def _toml_value(v) -> str:
     raise TypeError(type(v))
 
 
-def constants_toml(res: Result, recordings: list[dict], accepted: bool) -> str:
+def constants_toml(res: CalibrationResult, recordings: list[dict], accepted: bool) -> str:
     """The constants file: the fitted values with std and 95 % interval, the held ones, and the
     model and recordings (with their sha256) they came from."""
     now = datetime.datetime.now(datetime.timezone.utc).replace(microsecond=0).isoformat()
@@ -78,7 +78,7 @@ def _fmt(x: float) -> str:
     return f"{x:.6g}"
 
 
-def report_markdown(res: Result, figure: str | None) -> str:
+def report_markdown(res: CalibrationResult, figure: str | None) -> str:
     """The calibration report as Markdown: warnings, fitted and held constants, symmetries,
     correlation, fit, method (``figure``: the PNG to link, or None)."""
     L = [f"# Calibration of model `{res.model}`", ""]
@@ -141,7 +141,7 @@ def report_markdown(res: Result, figure: str | None) -> str:
     return "\n".join(L)
 
 
-def write_figure(res: Result, path: Path) -> Path:
+def write_figure(res: CalibrationResult, path: Path) -> Path:
     """Draw measured against simulated outputs and the residuals of every recording into ``path``;
     returns it."""
     import matplotlib
@@ -172,7 +172,7 @@ def write_figure(res: Result, path: Path) -> Path:
     return write_atomic(path, buf.getvalue())
 
 
-def write_outputs(res: Result, out: str | Path, recordings: list[dict], figures: bool = True
+def write_outputs(res: CalibrationResult, out: str | Path, recordings: list[dict], figures: bool = True
                   ) -> dict:
     """Write the calibration folder; returns the paths.  ``constants.toml`` only when the fit
     raised no warning (else ``constants.rejected.toml``, which ``--constants`` refuses)."""

@@ -44,10 +44,11 @@ runtime.  The method (justified in ``docs/calibration.md``):
 Modules, one step each: :mod:`.data` (the recordings, their checks and grid), :mod:`.model` (the
 model as CasADi functions, the fitting ranges), :mod:`.start` (the equation-error start),
 :mod:`.shooting` (the output-error fit), :mod:`.covariance` (what the recordings resolve, the
-sandwich's long-run covariance), :mod:`.symmetries`, :mod:`.refusals` (the rules and their
-messages), :mod:`.result` (:class:`Result` and its assembly), :mod:`.procedure`
-(:func:`calibrate`), :mod:`.options`.  Names with a leading underscore are shared between these
-modules only; the names below are the package's.
+sandwich covariance), :mod:`.symmetries`, :mod:`.checks` (the fit's checks and warnings),
+:mod:`.refusals` (the refusal rules and their messages), :mod:`.result`
+(:class:`CalibrationResult` and its assembly), :mod:`.procedure` (:func:`calibrate`),
+:mod:`.options`.  Names with a leading underscore are shared between these modules only; the
+names below are the package's.
 """
 
 from __future__ import annotations
@@ -56,6 +57,7 @@ from .data import Data
 from .options import Options
 from .procedure import calibrate
 from .refusals import CalibrationRefused
-from .result import Result
+from .result import CalibrationResult, Result
 
-__all__ = ["CalibrationRefused", "Data", "Options", "Result", "calibrate"]
+__all__ = ["CalibrationRefused", "CalibrationResult", "Data", "Options", "Result",
+           "calibrate"]

@@ -1,13 +1,16 @@
-"""The covariance of the fitted constants: which candidates the recording resolves (the
-Gauss-Newton covariance, :func:`_select`) and the long-run (Newey-West, Bartlett kernel)
-covariance of the score contributions with its bandwidth, for the sandwich."""
+"""The covariance of the fitted constants: which candidates the recordings resolve (the
+Gauss-Newton covariance, :func:`_select`), and the reported covariance (:func:`_sandwich`): the
+sandwich ``B^-1 Omega B^-1`` with ``Omega`` the long-run (Newey-West, Bartlett kernel)
+covariance of the score contributions, never below the Gauss-Newton one."""
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
+from .data import _Prepared
 from .model import _Model
 from .options import Options
 
@@ -80,3 +83,52 @@ def _select(md: _Model, sens, candidates: list[int], opt: Options):
                              f"others fitted (condition number {cond:.3g})")})
         free.pop(worst)
     return free, held
+
+
+@dataclass(frozen=True)
+class _Covariance:
+    """The covariance of the fitted constants (scaled, in the order fitted), the recordings'
+    nuisance initial states accounted for."""
+
+    std: np.ndarray               # (n_free,) the reported std: the sandwich, inflated to GN
+    std_gauss_newton: np.ndarray  # (n_free,) the plain Gauss-Newton std
+    correlation: np.ndarray       # (n_free, n_free) of the reported covariance
+    bandwidth: int                # the largest Newey-West bandwidth over the recordings, steps
+
+
+def _sandwich(md: _Model, data: list[_Prepared], sens, free: list[int],
+              opt: Options) -> _Covariance:
+    """The sandwich covariance with Newey-West meat, per recording, nuisance initial states
+    included; no std below its Gauss-Newton value."""
+    n_s = len(md.names)
+    nrec = len(data)
+    k = nrec * n_s + len(free)
+    B = np.zeros((k, k))
+    Om = np.zeros((k, k))
+    Lmax = 0
+    for i, (r, Jw) in enumerate(sens):
+        G = Jw.shape[0]
+        Jb = np.zeros((G, Jw.shape[1], k))
+        Jb[:, :, i * n_s:(i + 1) * n_s] = Jw[:, :, :n_s]
+        Jb[:, :, nrec * n_s:] = Jw[:, :, [n_s + f for f in free]]
+        B += np.einsum("tca,tcb->ab", Jb, Jb)
+        g = np.einsum("tca,tc->ta", Jb, r)
+        L = _bartlett_bandwidth(g[:, nrec * n_s:],
+                                max(1, int(round(opt.nw_min_lag_s / data[i].h))))
+        Lmax = max(Lmax, L)
+        Om += _long_run(g, L)
+    Binv = np.linalg.inv(B)
+    cov_nw = Binv @ Om @ Binv
+    s2 = float(np.mean(np.concatenate([r.ravel() for r, _ in sens]) ** 2))
+    cov_gn = Binv * s2
+    sl = slice(nrec * n_s, k)
+    # The sandwich at the optimum is biased low in short records (the scores sum to zero), so
+    # no std is allowed below its Gauss-Newton value: C = D C_nw D, D = max(1, std_gn / std_nw).
+    C = cov_nw[sl, sl]
+    std_gn = np.sqrt(np.maximum(np.diag(cov_gn[sl, sl]), 0))
+    std_nw = np.sqrt(np.maximum(np.diag(C), 0))
+    Dm = np.maximum(1.0, std_gn / np.maximum(std_nw, 1e-300))
+    C = C * np.outer(Dm, Dm)
+    std_s = np.sqrt(np.maximum(np.diag(C), 0))
+    corr = C / np.outer(std_s, std_s)
+    return _Covariance(std_s, std_gn, corr, Lmax)

@@ -8,7 +8,7 @@ fit (:class:`_Prepared`)."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
@@ -33,6 +33,9 @@ class Data:
 
 @dataclass
 class _Prepared:
+    """One recording on the fit's grid (``G`` steps of ``h`` = ``sub`` samples, ``N`` shooting
+    intervals of ``G / N`` steps)."""
+
     name: str
     U: np.ndarray        # (n_u, G) block-mean inputs on the grid
     Y: np.ndarray        # (n_y, G) block-mean measurements, block j observing (t_j, t_j+1]
@@ -42,6 +45,28 @@ class _Prepared:
     sub: int
     t0: float
     sha256: str
+
+
+@dataclass(frozen=True)
+class _Problem:
+    """One calibration as the fit sees it: the spec and its model, the fit's and the validation's
+    recordings (prepared, and as given), the shooting intervals' CasADi functions by grid
+    ``(M, h, sub)`` (built by :func:`calibrate`, extended with their Jacobians by the fit), and the
+    options."""
+
+    spec: ModelSpec
+    md: _Model
+    prep: list[_Prepared]
+    vprep: list[_Prepared]
+    recordings: list[Data]
+    validation: list[Data]
+    opt: Options
+    Phi: dict = field(default_factory=dict)
+
+    @property
+    def where(self) -> str:
+        """The fit's recordings by name, as a refusal names them."""
+        return ", ".join(d.name for d in self.prep)
 
 
 def _block_mean(a: np.ndarray, sub: int, G: int, offset: int = 0) -> np.ndarray:

@@ -9,18 +9,19 @@ import numpy as np
 
 from ...spec import ModelSpec
 from .covariance import _select
-from .data import Data, _prepare
+from .data import Data, _prepare, _Problem
 from .model import _bounds, _interval, _model
 from .options import Options
 from .refusals import (CalibrationRefused, _Breakdown, _breakdown_text, _refuse_implausible,
                        _refuse_undetermined, _require_finite, _too_wide)
-from .result import Result, _assemble
+from .result import CalibrationResult, _assemble
 from .shooting import _fit, _sensitivities
 from .start import _equation_error
 
 
 def calibrate(spec: ModelSpec, recordings: list[Data], fit: list[str] | None = None,
-              validation: list[Data] = (), options: Options | None = None) -> Result:
+              validation: list[Data] = (),
+              options: Options | None = None) -> CalibrationResult:
     """Fit the calibratable constants of ``spec`` to fault-free recordings; the method is
     :mod:`modelgen.analysis.calibration`'s."""
     t_start = time.perf_counter()
@@ -49,31 +50,32 @@ def calibrate(spec: ModelSpec, recordings: list[Data], fit: list[str] | None = N
         raise CalibrationRefused(f"model {spec.name!r} declares no calibratable constant")
     prep = [_prepare(md, d, opt) for d in recordings]
     vprep = [_prepare(md, d, opt) for d in validation]
-    where = ", ".join(d.name for d in prep)
+    problem = _Problem(spec, md, prep, vprep, recordings, validation, opt)
     try:
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-            return _calibrate_prepared(spec, md, prep, vprep, fit, candidates, opt, recordings,
-                                       validation, t_start)
+            return _calibrate_prepared(problem, fit, candidates, t_start)
     except CalibrationRefused:
         raise
     except (np.linalg.LinAlgError, FloatingPointError, ValueError) as exc:
         # the numerics broke down (an SVD that does not converge, a singular matrix, NaN in a
         # bounded least-squares step): the model cannot follow this recording at all
         what = str(exc) if isinstance(exc, _Breakdown) else f"{type(exc).__name__}: {exc}"
-        raise CalibrationRefused(_breakdown_text(spec, where, what)) from None
+        raise CalibrationRefused(_breakdown_text(spec, problem.where, what)) from None
 
 
-def _calibrate_prepared(spec, md, prep, vprep, fit, candidates, opt, recordings, validation,
-                        t_start) -> Result:
-    """The numerics of :func:`calibrate` on prepared recordings; the refusal rules of
-    docs/calibration.md applied to the fit's own results."""
-    Phi = {}
-    for d in prep + vprep:
+def _calibrate_prepared(problem: _Problem, fit: list[str] | None, candidates: list[str],
+                        t_start: float) -> CalibrationResult:
+    """The numerics of :func:`calibrate` on prepared recordings, fitting ``candidates`` (``fit``:
+    the constants the user asked, or None); the refusal rules of docs/calibration.md applied to
+    the fit's own results."""
+    spec, md, prep, opt = problem.spec, problem.md, problem.prep, problem.opt
+    Phi = problem.Phi
+    for d in prep + problem.vprep:
         M = d.U.shape[1] // d.N
         Phi.setdefault((M, d.h, d.sub), _interval(md, M, d.h, d.sub))
     nominal = np.array([c.value for c in spec.constants]) / md.const_scales
     bounds = _bounds(spec)
-    where = ", ".join(d.name for d in prep)
+    where = problem.where
 
     def box(free_idx):
         lo, hi = nominal.copy(), nominal.copy()
@@ -105,8 +107,7 @@ def _calibrate_prepared(spec, md, prep, vprep, fit, candidates, opt, recordings,
     # rule 2, identification: every constant asked must be determined by the recording
     if held_info:
         _refuse_undetermined(spec, md, where, held_info, bool(fit))
-    res = _assemble(spec, md, prep, vprep, Phi, sol, sens, free, held_info, opt, ee_note,
-                    nominal, recordings, validation, t_start)
+    res = _assemble(problem, sol, sens, free, held_info, ee_note, t_start)
     _require_finite("standard deviations", *[(f["std"], f["std_gauss_newton"])
                                               for f in res.fitted.values()])
     # the same two rules on the reported (honest) intervals

@@ -84,3 +84,33 @@ def _symmetry_text(spec: ModelSpec, direction: dict, fitted: dict) -> str:
     elif held:
         txt += "; all of them are held, so nothing is lost"
     return txt
+
+
+def _svd_over_constants(md: _Model, sens) -> dict:
+    """:func:`_svd_report` of the sensitivities to every constant the model has, the
+    recordings stacked."""
+    n_s = len(md.names)
+    Jall = np.vstack([Jw[:, :, n_s:].reshape(-1, Jw.shape[2] - n_s) for _, Jw in sens])
+    return _svd_report(md, Jall, md.const_names)
+
+
+def _symmetries(spec: ModelSpec, svd: dict, fitted: dict) -> list[dict]:
+    """The report's symmetries: the parallel pairs (and each nominal's partner parallel to 0.95
+    or better) and the near-null directions of ``svd``, each with its meaning in words."""
+    symmetries = []
+    pairs = list(svd["parallel_pairs"])
+    for pr in svd["nominal_partners"].values():
+        if abs(pr["cosine"]) >= 0.95 and \
+                set(pr["constants"]) not in [set(q["constants"]) for q in pairs]:
+            pairs.append(pr)
+    for pr in pairs:
+        a, b = pr["constants"]
+        direction = {k: round(v, 2) for k, v in pr["direction"].items()}
+        symmetries.append({"constants": [a, b], "cosine": pr["cosine"], "direction": direction,
+                           "meaning": _symmetry_text(spec, direction, fitted)})
+    for dct in svd["near_null"]:
+        direction = {k: round(v, 2) for k, v in dct["direction"].items() if abs(v) >= 0.05}
+        symmetries.append({"constants": sorted(direction), "sigma_rel": dct["sigma_rel"],
+                           "direction": direction,
+                           "meaning": _symmetry_text(spec, direction, fitted)})
+    return symmetries
