@@ -23,3 +23,16 @@ def cache_root() -> Path:
         return Path(env)
     xdg = os.environ.get("XDG_CACHE_HOME")
     return (Path(xdg) if xdg else Path.home() / ".cache") / "ehafdd"
+
+
+def samples(seconds: float, dt: float, minimum: int = 0) -> int:
+    """``seconds`` as a number of samples of period ``dt``: ``round(seconds / dt)``, at least
+    ``minimum`` -- the one conversion of a configured time (persistence, settling, windows,
+    warm-up) into samples, in the runtime's numerics and in the export alike.
+
+    Examples
+    --------
+    >>> samples(0.005, 1e-5, 1), samples(0.0, 1e-5, 1), samples(0.03, 1e-5)
+    (500, 1, 3000)
+    """
+    return max(minimum, int(round(seconds / dt)))

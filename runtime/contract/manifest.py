@@ -20,6 +20,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
+from ehafdd.contract import samples
+
 
 @dataclass(frozen=True)
 class Parameter:
@@ -203,7 +205,7 @@ class Manifest(dict):
         least ``minimum``.  The one conversion the runtime and the export share."""
         if self.T is None:
             raise ValueError(f"manifest of {self.model!r} declares no sample period T")
-        return max(minimum, int(round(seconds / self.T)))
+        return samples(seconds, self.T, minimum)
 
 
 def as_manifest(manifest: Mapping) -> Manifest:

@@ -11,6 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ehafdd.contract import samples
+
 from ..io.config import BankConfig, load_config
 from ..contract.loader import bind, c_ptr, load_library, truth_ref
 from ..errors import shown
@@ -60,9 +62,8 @@ def recovery_settings(residuals, T: float) -> dict:
     never) and ``rejoin_warmup_n`` samples after it during which its flags stay down
     (``round(warmup_s / T)``, the start-up warm-up).  The runtime's bank and the exported FDD
     fill their states with these."""
-    n = round(residuals.recover_s / T)
-    return {"recover_n": max(1, n) if residuals.recover_s > 0 else 0,
-            "rejoin_warmup_n": round(residuals.warmup_s / T)}
+    return {"recover_n": samples(residuals.recover_s, T, 1) if residuals.recover_s > 0 else 0,
+            "rejoin_warmup_n": samples(residuals.warmup_s, T)}
 
 
 def precision_model(model: str, precision: str = "double") -> str:
@@ -221,9 +222,9 @@ class Bank:
                 return None
             thr = np.array([rc.threshold[n] for n in self.parameter_names])
             thr.setflags(write=False)
-            return {"thresholds": thr, "n_on": max(1, round(rc.persistence_s / self.T)),
-                    "n_off": max(1, round(rc.clear_s / self.T)),
-                    "warmup": round(rc.warmup_s / self.T)}
+            return {"thresholds": thr, "n_on": samples(rc.persistence_s, self.T, 1),
+                    "n_off": samples(rc.clear_s, self.T, 1),
+                    "warmup": samples(rc.warmup_s, self.T)}
         fs = self.cached("flag_settings", make)
         return None if fs is None else dict(fs)
 

@@ -26,6 +26,8 @@ import math
 
 import numpy as np
 
+from ehafdd.contract import samples
+
 from ..errors import shown
 from ..io.detector_config import PARAMETER_TESTS, DetectorConfig
 from .diagnosis import NONE, UNKNOWN, isolate_columns
@@ -334,21 +336,21 @@ def evaluate_run(data, bank, detectors: DetectorConfig, fault_start: float | Non
     k_warm = int(np.searchsorted(t, t[0] + rc.warmup_s, side="left")) if n_t else 0
     start = fault_start if fault_start is not None else math.inf
     split = int(np.searchsorted(t, start, side="left"))
-    n_on_thr = max(1, int(round(rc.persistence_s / dt)))
+    n_on_thr = samples(rc.persistence_s, dt, 1)
 
     # the other tests on the detector grid (every d-th stored sample)
-    d = max(1, int(round(detectors.period_s / dt)))
+    d = samples(detectors.period_s, dt, 1)
     tg = t[::d]
     n_g = len(tg)
     dtg = d * dt
     kw = -(-k_warm // d)                                   # first grid sample after warm-up
     split_g = int(np.searchsorted(tg, start, side="left"))
-    n_settle = max(1, int(round(rc.settle_s / dtg)))
+    n_settle = samples(rc.settle_s, dtg, 1)
     cfg = {name: detectors.test(name) for name in ("cusum", "glr", "nis")}
-    n_on = {name: max(1, int(round(c.persistence_s / dtg))) for name, c in cfg.items()}
-    n_off = {name: max(1, int(round(c.clear_s / dtg))) for name, c in cfg.items()}
-    glr_w = max(1, int(round(detectors.glr.window_s / dtg)))
-    nis_w = max(1, int(round(detectors.nis.window_s / dt)))
+    n_on = {name: samples(c.persistence_s, dtg, 1) for name, c in cfg.items()}
+    n_off = {name: samples(c.clear_s, dtg, 1) for name, c in cfg.items()}
+    glr_w = samples(detectors.glr.window_s, dtg, 1)
+    nis_w = samples(detectors.nis.window_s, dt, 1)
     if compiled and n_t:
         from .compiled import detector_statistics
         peaks, flags = detector_statistics(

@@ -16,6 +16,8 @@ import math
 
 import numpy as np
 
+from ehafdd.contract import samples
+
 
 def dropout_samples(dropout_s: float, T: float) -> int:
     """Smallest run length L >= 1 of samples with ``L * T > dropout_s`` (the dropout report's
@@ -121,8 +123,8 @@ def innovation_consistency(t: np.ndarray, nis: np.ndarray, n_meas: list[int], wi
     """
     out = []
     dt = float(t[1] - t[0]) if len(t) > 1 else 1.0
-    w = max(1, int(round(window_s / dt)))
-    need = max(1, int(round(duration_s / dt)))
+    w = samples(window_s, dt, 1)
+    need = samples(duration_s, dt, 1)
     for e in range(nis.shape[1]):
         finite = np.isfinite(nis[:, e])
         x = np.where(finite, nis[:, e], 0.0)

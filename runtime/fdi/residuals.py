@@ -29,6 +29,8 @@ from functools import cached_property
 
 import numpy as np
 
+from ehafdd.contract import samples
+
 from .diagnosis import NONE, UNKNOWN, DMatrix, exact_match, isolate
 from .sequence import sequence
 
@@ -179,8 +181,8 @@ def evaluate(dm: DMatrix, t: np.ndarray, estimates: np.ndarray, nominal: np.ndar
     est_of = np.tile(np.arange(n_e), n_p)
     if flags is None:
         raw = _raw(_residual(estimates, nominal), thresholds, valid, None, t, warmup_s)
-        n_on = max(1, int(round(persistence_s / dt)))
-        n_off = max(1, int(round(clear_s / dt)))
+        n_on = samples(persistence_s, dt, 1)
+        n_off = samples(clear_s, dt, 1)
         flags = np.zeros((n_t, n_p * n_e), dtype=bool)
         for p in range(n_p):
             for e in range(n_e):
@@ -217,7 +219,7 @@ def evaluate(dm: DMatrix, t: np.ndarray, estimates: np.ndarray, nominal: np.ndar
         if not timeline or timeline[-1][1] != c:
             timeline.append((float(t[i]), c))
             cand_at.append(int(i))
-    n_settle = max(1, int(round(settle_s / dt)))
+    n_settle = samples(settle_s, dt, 1)
     runs = []                                   # (start index, end index, candidate)
     for j, (i0, (_, c)) in enumerate(zip(cand_at, timeline)):
         i1 = cand_at[j + 1] if j + 1 < len(cand_at) else n_t

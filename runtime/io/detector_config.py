@@ -13,6 +13,8 @@ import numpy as np
 
 from ehafdd import validate
 
+from ehafdd.contract import samples
+
 from ..errors import ConfigError
 from ..fdi.design import nominal_nis_threshold
 from ..fdi.diagnosis import extended_dmatrix
@@ -147,7 +149,7 @@ def parse_detectors(data: dict | None, manifest: dict, residuals, source: str = 
     T = manifest["T"]
 
     def nis_default(win):
-        w = max(1, int(round(win / T)))
+        w = samples(win, T, 1)
         return [nominal_nis_threshold(df, w, period, rate, len(dfs)) for df in dfs]
 
     return DetectorConfig(

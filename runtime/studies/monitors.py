@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ehafdd.contract import samples
+
 from ..engine.bank import Bank
 from ..fdi.health import (ExcitationMonitor, NoiseTracker, StuckTracker, channel_range,
                           dropout_samples)
@@ -16,8 +18,8 @@ def excitation_monitor(bank: Bank) -> ExcitationMonitor:
     settings."""
     rc = bank.config.residuals
     limits = [rc.excitation_factor * q.get("noise_std", 0.0) for q in bank.manifest["inputs"]]
-    return ExcitationMonitor(limits, round(rc.excitation_window_s / bank.T),
-                             round(rc.warmup_s / bank.T))
+    return ExcitationMonitor(limits, samples(rc.excitation_window_s, bank.T),
+                             samples(rc.warmup_s, bank.T))
 
 
 def channel_ranges(bank: Bank) -> tuple[np.ndarray, np.ndarray]:
