@@ -35,14 +35,15 @@ def calibrate(spec: ModelSpec, recordings: list[Data], fit: list[str] | None = N
         for name in fit:
             if name not in md.const_names:
                 raise CalibrationRefused(
-                    f"--fit: model {spec.name!r} has no constant {name!r}; calibratable: "
-                    f"{', '.join(calib) or 'none'}")
+                    f"model {spec.name!r} has no constant {name!r}; calibratable: "
+                    f"{', '.join(calib) or 'none'}", field="fit")
             if name in held_fixed:
                 continue          # the unit's healthy baseline, inside AugmentedParameter.healthy
             if name not in calib:
                 raise CalibrationRefused(
-                    f"--fit: {name!r} is not declared calibratable in model {spec.name!r} "
-                    f"(calibratable: {', '.join(calib)}); declare Constant(..., calibrate=(lo, hi))")
+                    f"{name!r} is not declared calibratable in model {spec.name!r} "
+                    f"(calibratable: {', '.join(calib)}); declare Constant(..., calibrate=(lo, hi))",
+                    field="fit")
         candidates = list(dict.fromkeys(fit))
     else:
         candidates = calib
