@@ -37,12 +37,12 @@ from __future__ import annotations
 import dataclasses
 import json
 import re
-from importlib import resources
-from string import Template
 
 import casadi as ca
 
 from ehafdd.contract import FLOAT_SUFFIX   # the contract's, shared with the runtime
+from ehafdd.template import fill
+from ehafdd.template import template_text as shared_template_text
 
 from ..errors import ModelSpecError
 from .manifest import build_manifest, dumps
@@ -251,9 +251,9 @@ BANK_TEMPLATE = "bank.c"
 
 
 def template_text(name: str) -> str:
-    """A template of ``modelgen/emit/templates/`` without its ``//@`` note lines."""
-    text = (resources.files("modelgen.emit") / "templates" / name).read_text(encoding="utf-8")
-    return "".join(line for line in text.splitlines(keepends=True) if not line.startswith("//@"))
+    """A template of ``modelgen/emit/templates/`` without its ``//@`` note lines
+    (:func:`ehafdd.template.template_text`)."""
+    return shared_template_text("modelgen.emit", name, note_prefix="//@")
 
 
 def _bank_source(spec: ModelSpec, emitted: dict) -> str:
@@ -278,11 +278,11 @@ def _bank_source(spec: ModelSpec, emitted: dict) -> str:
         lname = f"{m}_{e.name.lower()}"
         cases.append(f"        case {ei}: bad = {lname}_advance(st, yk, p, q + {ei} * NX, r + {ei} * NY,"
                      f" lo, hi, nu_row, &nis); break;")
-    return Template(template_text(BANK_TEMPLATE)).substitute(
-        model=m, defines="\n".join(defines), pd_stride=PD_STRIDE,
-        positive_definite=positive_definite_source(n_x), coef_key=coef_key_source(spec),
-        own_finite=own_finite_source(spec),
-        estimators="\n".join(out), cases="\n".join(cases))
+    return fill(template_text(BANK_TEMPLATE), {
+        "MODEL": m, "DEFINES": "\n".join(defines), "PD_STRIDE": PD_STRIDE,
+        "POSITIVE_DEFINITE": positive_definite_source(n_x), "COEF_KEY": coef_key_source(spec),
+        "OWN_FINITE": own_finite_source(spec),
+        "ESTIMATORS": "\n".join(out), "CASES": "\n".join(cases)}, BANK_TEMPLATE)
 
 
 def _estimator_source(spec: ModelSpec, e, emitted: list) -> list[str]:

@@ -13,11 +13,12 @@ from __future__ import annotations
 import base64
 import html
 import json
-import re
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
+
+from ehafdd.template import fill
+from ehafdd.template import template_text as shared_template_text
 
 from ..io.atomic import json_safe, write_text
 from .decimate import intervals, minmax_indices
@@ -28,7 +29,6 @@ FULL_MAX_ROWS = 4000       # largest number of samples kept whole around the fau
 FULL_MARGIN_ROWS = 200     # kept whole before the first event and after the last one
 MAX_INTERVALS = 400        # gap stretches shown per channel (closer ones merged)
 TEMPLATES = "templates"
-PLACEHOLDER = re.compile(r"@([A-Z]+)@")
 
 
 def template_text(name: str) -> str:
@@ -44,7 +44,7 @@ def template_text(name: str) -> str:
     str
         The file's text.
     """
-    return (resources.files("runtime.report") / TEMPLATES / name).read_text(encoding="utf-8")
+    return shared_template_text("runtime.report", name, folder=TEMPLATES)
 
 
 def encode(values: np.ndarray, dtype: str) -> str:
@@ -320,12 +320,7 @@ def render(payload: dict) -> str:
             "STYLE": template_text("report.css"), "SCRIPT": template_text("report.js"),
             "DATA": data}
 
-    def one(match):                     # one pass: inserted text is not searched again
-        if match.group(1) not in subs:
-            raise KeyError(f"internal: template report.html uses @{match.group(1)}@, which "
-                           "the report does not define")
-        return subs[match.group(1)]
-    return PLACEHOLDER.sub(one, template_text("report.html"))
+    return fill(template_text("report.html"), subs, "report.html")   # one pass
 
 
 def write_report(path: str | Path, name: str, bank, data, result: dict) -> Path:
