@@ -82,6 +82,20 @@ class DMatrix:
         return self.active.reshape(len(self.parameters), n_e).any(axis=0)
 
 
+def _check_isolable(faults, matrix: np.ndarray, change: str, fix_silent: str,
+                    fix_same: str) -> None:
+    """Refuse a reduced D-matrix that leaves a fault without a flag, or two faults with one row;
+    ``change`` says what reduced it, the fixes what to do about each."""
+    dead = [f for i, f in enumerate(faults) if not matrix[i].any()]
+    if dead:
+        raise ValueError(f"{change}, {', '.join(dead)} raises no flag: {fix_silent}")
+    same = [(faults[i], faults[j]) for i in range(len(faults))
+            for j in range(i + 1, len(faults)) if np.array_equal(matrix[i], matrix[j])]
+    if same:
+        raise ValueError(f"{change}, " + ", ".join(f"{a} and {b}" for a, b in same)
+                         + f" raise the same flags: {fix_same}")
+
+
 def restrict(dm: DMatrix, active) -> DMatrix:
     """The D-matrix of a bank configured to raise only the flags ``active`` (a threshold of
     ``inf`` switches a flag off): each row keeps the flags of the derived row that the bank
@@ -98,16 +112,8 @@ def restrict(dm: DMatrix, active) -> DMatrix:
         return dm
     matrix = dm.matrix * active[None, :]
     off = [c for c, a in zip(dm.columns, active) if not a]
-    dead = [f for i, f in enumerate(dm.faults) if not matrix[i].any()]
-    if dead:
-        raise ValueError(f"with the flags {', '.join(off)} switched off, {', '.join(dead)} raises "
-                         "no flag: keep at least one of its flags")
-    same = [(dm.faults[i], dm.faults[j]) for i in range(len(dm.faults))
-            for j in range(i + 1, len(dm.faults)) if np.array_equal(matrix[i], matrix[j])]
-    if same:
-        raise ValueError(f"with the flags {', '.join(off)} switched off, "
-                         + ", ".join(f"{a} and {b}" for a, b in same)
-                         + " raise the same flags: keep a flag that tells them apart")
+    _check_isolable(dm.faults, matrix, f"with the flags {', '.join(off)} switched off",
+                    "keep at least one of its flags", "keep a flag that tells them apart")
     may = None if dm.may is None else dm.may * active[None, :]
     return DMatrix(dm.faults, dm.kinds, dm.estimators, dm.parameters, dm.flags, matrix, dm.uses,
                    active.copy(), dm.touches, may)
@@ -209,16 +215,9 @@ def quiet(dm: DMatrix, quiet_mask) -> DMatrix:
         if kind == "process":
             matrix[i] = matrix[i] * ~q
     cols = [c for c, v in zip(dm.columns, q) if v]
-    dead = [f for i, f in enumerate(dm.faults) if not matrix[i].any()]
-    if dead:
-        raise ValueError(f"with {', '.join(cols)} quiet, {', '.join(dead)} raises no flag: leave "
-                         "at least one estimator that follows its parameter")
-    same = [(dm.faults[i], dm.faults[j]) for i in range(len(dm.faults))
-            for j in range(i + 1, len(dm.faults)) if np.array_equal(matrix[i], matrix[j])]
-    if same:
-        raise ValueError(f"with {', '.join(cols)} quiet, " + ", ".join(f"{a} and {b}"
-                                                                        for a, b in same)
-                         + " raise the same flags: quiet fewer estimators")
+    _check_isolable(dm.faults, matrix, f"with {', '.join(cols)} quiet",
+                    "leave at least one estimator that follows its parameter",
+                    "quiet fewer estimators")
     return DMatrix(dm.faults, dm.kinds, dm.estimators, dm.parameters, dm.flags, matrix, dm.uses,
                    dm.active, dm.touches, dm.matrix.copy())
 
