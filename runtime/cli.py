@@ -19,7 +19,8 @@ from .errors import (ConfigError, EhafddError, RecordingError, ScenarioError,
 
 USAGE_ERRORS = (ScenarioError, ConfigError, RecordingError, UnknownModelError)
 CONSTANTS_HELP = ("constants file written by `ehafdd calibrate` (DIR/constants.toml): run the "
-                  "bank generated with those constants (compiled into the cache)")
+                  "bank generated with those constants (compiled into the cache) -- and, unless "
+                  "given, the model, bank configuration and sample period it was calibrated for")
 PERIOD_HELP = ("run the bank generated for this sample period in seconds, e.g. 1e-4 for 10 kHz "
                "(a variant in the cache; discretisation chosen from the model's fastest "
                "dynamics, or S:rk4:N / S:euler:N); default the model's own T")
@@ -50,6 +51,39 @@ def _precision_ref(args, model: str, precision: str) -> str:
                          getattr(args, "sample_period", None))
 
 
+def _as_calibrated(args, config_option: str = "config", default_model: str | None = "eha"
+                   ) -> None:
+    """With ``--constants``: fill what the command line left out (``--model``, the bank
+    configuration, ``--sample-period``) with what the constants were calibrated for
+    (:func:`runtime.crossing.made_for`), saying so on stderr; a file among them that changed
+    since the calibration is used and named.  Then a model still not named is
+    ``default_model`` (None: the scenario's or the campaign file's)."""
+    if not getattr(args, "constants", None):
+        if args.model is None:
+            args.model = default_model
+        return
+    from .crossing import made_for
+    made = made_for(args.constants)
+    took = []
+    if getattr(args, "model", None) is None and made["model"]:
+        args.model = made["model"]
+        took.append(f"model {made['model']}")
+    if getattr(args, config_option, None) is None and made["config"]:
+        setattr(args, config_option, made["config"])
+        took.append(f"bank configuration {made['config']}")
+    if getattr(args, "sample_period", None) is None and made["sample_period"]:
+        args.sample_period = made["sample_period"]
+        took.append(f"sample period {made['sample_period']} s")
+    if took:
+        print(f"ehafdd {args.command}: --constants {args.constants}: as calibrated, "
+              + ", ".join(took), file=sys.stderr)
+    for path in made["changed"]:
+        print(f"ehafdd {args.command}: warning: {path} changed (or is gone) since these constants "
+              "were calibrated with it; recalibrate if the change matters", file=sys.stderr)
+    if args.model is None:
+        args.model = default_model
+
+
 def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="ehafdd", description="EKF-bank fault detection and "
                                  "isolation for electro-hydraulic actuators")
@@ -66,7 +100,8 @@ def _parser() -> argparse.ArgumentParser:
                    "as shipped)")
 
     o = sub.add_parser("observability", help="observability, identifiability and isolability report")
-    o.add_argument("--model", default="eha", help="model name or .py file (default eha)")
+    o.add_argument("--model", help="model name or .py file (default: the one --constants was "
+                   "calibrated for, else eha)")
     o.add_argument("--json", help="write the report as JSON to this path")
     o.add_argument("--md", help="write the report as Markdown to this path (PNG beside it)")
     o.add_argument("--config", help="bank configuration TOML for the EKF runs (default: the "
@@ -97,7 +132,8 @@ def _parser() -> argparse.ArgumentParser:
     p = sub.add_parser("paper", help="reproduce the paper's five cases (fault-free and four "
                        "faults) and its D-matrix")
     p.add_argument("--out", required=True, help="output folder")
-    p.add_argument("--model", default="eha", help="bank to run (default eha)")
+    p.add_argument("--model", help="bank to run (default: the one --constants was calibrated "
+                   "for, else eha)")
     p.add_argument("--precision", choices=("double", "float"), default="double",
                    help="float runs the single-precision build <model>_f32")
     p.add_argument("--config", help="bank configuration TOML")
@@ -117,7 +153,8 @@ def _parser() -> argparse.ArgumentParser:
                    help="map one signal (repeatable; replaces that signal's entry of "
                    "--columns), e.g. x=lvdt_mm:mm or pm=:bar")
     d.add_argument("--out", required=True, help="output folder")
-    d.add_argument("--model", default="eha", help="bank to run (default eha); the recording's "
+    d.add_argument("--model", help="bank to run (default: the one --constants was calibrated "
+                   "for, else eha); the recording's "
                    "columns must be its inputs and measurements")
     d.add_argument("--config", help="bank configuration TOML")
     d.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
@@ -135,6 +172,8 @@ def _parser() -> argparse.ArgumentParser:
                    "format diagnose reads)")
     k.add_argument("--model", default="eha", help="model name or .py file (default eha)")
     k.add_argument("--out", required=True, help="output folder")
+    k.add_argument("--config", metavar="BANK.toml", help="the bank configuration these constants "
+                   "are for: recorded in constants.toml, so that --constants alone runs it")
     k.add_argument("--fit", help="comma-separated constants to fit (default: every calibratable "
                    "constant the recordings identify)")
     k.add_argument("--validate", action="append", metavar="RECORDING.csv",
@@ -155,12 +194,13 @@ def _parser() -> argparse.ArgumentParser:
                    "minutes, off by default)")
 
     x = sub.add_parser("export", help="write the on-line FDD of a model as a C99 package")
-    x.add_argument("--model", default="eha", help="model to export (default eha)")
+    x.add_argument("--model", help="model to export (default: the one --constants was "
+                   "calibrated for, else eha)")
     x.add_argument("--precision", choices=("double", "float"), default="double",
                    help="float exports the single-precision build <model>_f32")
     x.add_argument("--config", help="bank configuration TOML (default: the model's declared "
                    "tuning)")
-    x.add_argument("--constants", help="calibrated constants (constants.toml of ehafdd calibrate)")
+    x.add_argument("--constants", help=CONSTANTS_HELP)
     x.add_argument("--source", help="a generated folder (manifest + C) to export instead")
     x.add_argument("--out", required=True, help="package folder")
     x.add_argument("--no-conformance", action="store_true", help="skip the conformance data")
@@ -226,6 +266,7 @@ def _warn_evidence(command: str, res: dict) -> None:
 
 def cmd_study(args) -> int:
     """``ehafdd study``: one seeded fault study of a scenario file; prints the summary line."""
+    _as_calibrated(args, default_model=None)
     from .engine.bank import Bank
     from .io.scenario import load_scenario
     from .io.tomlio import read_toml
@@ -250,6 +291,7 @@ def cmd_study(args) -> int:
 def cmd_diagnose(args) -> int:
     """``ehafdd diagnose``: replay a recording through the bank; warns on unused columns, a slow
     rate and gaps."""
+    _as_calibrated(args)
     from .io.columns import column_map_from_options
     from .studies.study import run_recording
     cmap = column_map_from_options(args.columns, args.column)
@@ -281,6 +323,7 @@ def cmd_diagnose(args) -> int:
 def cmd_paper(args) -> int:
     """``ehafdd paper``: the paper's cases and its Table 2; exit 1 when a case does not match the
     paper."""
+    _as_calibrated(args)
     from .studies.paper import run_paper
     model = _precision_ref(args, args.model, args.precision)
     table = run_paper(args.out, model=model,
@@ -294,6 +337,7 @@ def cmd_paper(args) -> int:
 def cmd_campaign(args) -> int:
     """``ehafdd campaign``: a campaign file's seeded runs (``--model``, ``--bank``,
     ``--no-calibration`` override the file)."""
+    _as_calibrated(args, "bank", default_model=None)
     from .io.campaign_file import load_campaign
     from .io.detector_config import TEST_TITLES
     from .studies.campaign import run_campaign
@@ -400,7 +444,7 @@ def cmd_calibrate(args) -> int:
     from .crossing import calibrate
     fit = [x.strip() for x in args.fit.split(",") if x.strip()] if args.fit else None
     res, out = calibrate(args.model, args.recordings, args.out, fit, args.validate,
-                         args.sample_period, figures=not args.no_figures)
+                         args.sample_period, figures=not args.no_figures, config=args.config)
     for name, f in res.fitted.items():
         ch = "" if f["change_rel"] is None else f" ({100 * f['change_rel']:+.2f} % of nominal)"
         print(f"{name} = {f['value']:.6g} +- {f['std']:.2g} {f['unit']}{ch}")
@@ -422,6 +466,7 @@ def cmd_calibrate(args) -> int:
 def cmd_export(args) -> int:
     """``ehafdd export``: the C99 FDD package of one model (``--constants``: of the calibrated
     variant)."""
+    _as_calibrated(args)
     from .export import export_package
     source = args.source
     from .crossing import is_model_file
@@ -450,6 +495,7 @@ def cmd_generate(args) -> int:
 def cmd_observability(args) -> int:
     """``ehafdd observability``: the model side's report (:func:`runtime.crossing.observability`;
     ``--config`` and ``--scenario`` read by the runtime's parsers)."""
+    _as_calibrated(args)
     from .crossing import observability
     return observability(args.model, args.json, args.md, args.config, args.scenario,
                          args.constants, args.sample_period)

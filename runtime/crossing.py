@@ -119,9 +119,11 @@ def _data(r: dict):
 
 def calibrate(model: str, recordings: list[str], out: str | Path, fit: list[str] | None = None,
               validate: list[str] | None = None, sample_period: str | None = None,
-              figures: bool = True):
+              figures: bool = True, config: str | None = None):
     """``ehafdd calibrate``: fit ``model``'s constants to fault-free recordings and write the
-    constants file and report into ``out``.
+    constants file and report into ``out``.  The constants file names what it was made for
+    (the model, its file, the bank configuration ``config``, the sample period), which
+    ``--constants`` alone then runs (:func:`made_for`).
 
     Returns
     -------
@@ -132,6 +134,13 @@ def calibrate(model: str, recordings: list[str], out: str | Path, fit: list[str]
     from modelgen.analysis.calibration import calibrate as fit_constants
     from modelgen.report.calibration import write_outputs
     spec = _spec(model, sample_period)
+    bank = None
+    if config is not None:            # checked against the bank it is for, before the fit
+        from .contract.loader import load_manifest
+        from .io.config import load_config
+        load_config(load_manifest(bank_ref(model, sample_period=sample_period), verify=False),
+                    config)
+        bank = _identity(config, "config")
     paths, val_paths = check_paths(recordings, validate)
     names = ([q.name for q in spec.inputs], [m.name for m in spec.measurements], spec.T)
     recs = [read_arrays(p, *names) for p in paths]
@@ -140,7 +149,49 @@ def calibrate(model: str, recordings: list[str], out: str | Path, fit: list[str]
     files = [{"path": r["path"], "sha256": r["sha256"], "role": role,
               "duration_s": r["duration_s"]}
              for role, rs in (("fit", recs), ("validation", vals)) for r in rs]
-    return res, write_outputs(res, out, files, figures=figures)
+    made = {"model_file": _model_file(model), "sample_period": sample_period, "bank": bank}
+    return res, write_outputs(res, out, files, figures=figures, made_for=made)
+
+
+def _identity(path: str, field: str) -> dict:
+    """``{"path", "sha256"}`` of a file the constants are made for."""
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"{path}: no such file; pass a bank configuration TOML", field=field)
+    return {"path": str(p.resolve()), "sha256": sha256_file(p)}
+
+
+def _model_file(model: str) -> dict | None:
+    if not is_model_file(model):
+        return None
+    from modelgen.variant import model_file_identity
+    return model_file_identity(model)
+
+
+def made_for(constants: str) -> dict:
+    """What a constants file was calibrated for: ``{"model", "config", "sample_period",
+    "changed"}`` -- the model's name or its file, the bank configuration's path and the sample
+    period (None where the calibration named none), and the files among them that changed
+    since (their sha256 differs; they are still used, and the caller says so).
+
+    Raises
+    ------
+    ConfigError
+        The file cannot be read as TOML.
+    """
+    from .io.tomlio import tomllib
+    try:
+        with open(constants, "rb") as fh:
+            cal = tomllib.load(fh).get("calibration") or {}
+    except OSError as exc:
+        raise ConfigError(f"{constants}: cannot be read ({exc.strerror})", field="constants") \
+            from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{constants}: not valid TOML ({exc})", field="constants") from None
+    changed = [cal[k] for k in ("model_file", "bank") if cal.get(k) and (
+        not Path(cal[k]).is_file() or sha256_file(cal[k]) != cal.get(f"{k}_sha256"))]
+    return {"model": cal.get("model_file") or cal.get("model"), "config": cal.get("bank"),
+            "sample_period": cal.get("sample_period"), "changed": changed}
 
 
 def calibrate_fleet(camp, out, sample_period: str | None = None) -> tuple[dict, dict]:

@@ -47,18 +47,28 @@ def _toml_value(v) -> str:
     raise TypeError(type(v))
 
 
-def constants_toml(res: CalibrationResult, recordings: list[dict], accepted: bool) -> str:
-    """The constants file: the fitted values with std and 95 % interval, the held ones, and the
-    model and recordings (with their sha256) they came from."""
+def constants_toml(res: CalibrationResult, recordings: list[dict], accepted: bool,
+                   made_for: dict | None = None) -> str:
+    """The constants file: the fitted values with std and 95 % interval, the held ones, the
+    model and recordings (with their sha256) they came from, and what they were made for
+    (``made_for``: the model file, the bank configuration -- each ``{path, sha256}`` -- and the
+    sample period), which ``--constants`` alone then runs."""
     now = datetime.datetime.now(datetime.timezone.utc).replace(microsecond=0).isoformat()
     lines = ["# Calibrated constants (SI), written by `ehafdd calibrate`.",
-             "# Use with --constants on study, paper, diagnose, campaign and observability.",
+             "# Use with --constants on study, paper, diagnose, campaign, observability and export.",
              "", "[calibration]", f"model = {_toml_value(res.model)}",
              f"created = {_toml_value(now)}", f"accepted = {_toml_value(accepted)}",
              f"method = {_toml_value(res.method['kind'])}",
              f"fitted = {_toml_value(list(res.fitted))}"]
     if res.warnings:
         lines.append(f"warnings = {_toml_value(res.warnings)}")
+    made = made_for or {}
+    for key in ("model_file", "bank"):
+        if made.get(key):
+            lines += [f"{key} = {_toml_value(made[key]['path'])}",
+                      f"{key}_sha256 = {_toml_value(made[key]['sha256'])}"]
+    if made.get("sample_period"):
+        lines.append(f"sample_period = {_toml_value(str(made['sample_period']))}")
     for rec in recordings:
         lines += ["", "[[calibration.recording]]", f"path = {_toml_value(rec['path'])}",
                   f"sha256 = {_toml_value(rec['sha256'])}", f"role = {_toml_value(rec['role'])}",
@@ -172,10 +182,11 @@ def write_figure(res: CalibrationResult, path: Path) -> Path:
     return write_atomic(path, buf.getvalue())
 
 
-def write_outputs(res: CalibrationResult, out: str | Path, recordings: list[dict], figures: bool = True
-                  ) -> dict:
+def write_outputs(res: CalibrationResult, out: str | Path, recordings: list[dict], figures: bool = True,
+                  made_for: dict | None = None) -> dict:
     """Write the calibration folder; returns the paths.  ``constants.toml`` only when the fit
-    raised no warning (else ``constants.rejected.toml``, which ``--constants`` refuses)."""
+    raised no warning (else ``constants.rejected.toml``, which ``--constants`` refuses);
+    ``made_for`` as :func:`constants_toml` records it (also in ``report.json``)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     accepted = not res.warnings
@@ -186,13 +197,13 @@ def write_outputs(res: CalibrationResult, out: str | Path, recordings: list[dict
         fig = FIGURE
     name = "constants.toml" if accepted else "constants.rejected.toml"
     paths["constants"] = str(write_atomic(out / name, constants_toml(res, recordings,
-                                                                      accepted).encode()))
+                                                                      accepted, made_for).encode()))
     if accepted and (out / "constants.rejected.toml").exists():
         os.unlink(out / "constants.rejected.toml")
     if not accepted and (out / "constants.toml").exists():
         os.unlink(out / "constants.toml")   # a stale accepted file must not survive a bad refit
     data = _clean(dict(res.as_json(), accepted=accepted, files=paths,
-                       recording_files=recordings, seconds=res.seconds))
+                       recording_files=recordings, made_for=made_for or {}, seconds=res.seconds))
     paths["json"] = str(write_atomic(out / "report.json",
                                      (json.dumps(data, indent=2) + "\n").encode()))
     paths["markdown"] = str(write_atomic(out / "report.md",
