@@ -20,9 +20,8 @@ from modelgen.analysis.calibration import CalibrationRefused, Data, calibrate
 from modelgen.errors import ModelSpecError
 from modelgen.models import get_model
 from modelgen.variant import with_constants
-from runtime.engine.truth import Truth
 
-from tests.calibration.test_coverage import CHEAP, _plant
+from tests.calibration.test_coverage import CHEAP, plant_run
 
 REPO = Path(__file__).resolve().parents[2]
 EMA = REPO / "examples/models/ema.py"
@@ -30,20 +29,13 @@ FIT = ["A", "C1g", "Ksd_nom", "beta_nom"]       # beta_nom and Vo: only beta / V
 
 
 def _recording(change: dict, seed: int = 3, duration: float = 0.2) -> tuple[Data, dict]:
-    spec = get_model("eha")
-    truth = Truth("eha_truth")
-    n = int(round(duration / truth.T)) + 1
-    rec, _ = truth.run(truth.start(np.random.SeedSequence(11)), n, (0.3, 1.0, 25.0),
-                       noise_std=np.zeros(len(truth.columns)), keep_truth=False)
-    ic = rec[:, truth.columns.index("i_c")]
-    p = {c.name: c.value for c in spec.constants}
-    p.update({k: p[k] * v for k, v in change.items()})
-    clean = _plant(ic, truth.T, p)
+    spec, T, ic, p, clean = plant_run(change, duration)
+    n = len(ic)
     noise = [m.noise_std for m in spec.measurements]
     rng = np.random.default_rng(seed)
     y = clean + rng.standard_normal(clean.shape) * noise
     u = (ic + rng.standard_normal(n) * spec.inputs[0].noise_std)[:, None]
-    return Data(f"seed{seed}", np.arange(n) * truth.T, u, y), p
+    return Data(f"seed{seed}", np.arange(n) * T, u, y), p
 
 
 def test_eha_baseline_recovered_within_its_interval():

@@ -24,6 +24,23 @@ DURATION = 0.2
 CHEAP = Options(grid_s=2e-4, node_s=2e-3)   # decimated: half the cost
 
 
+def plant_run(change: dict, duration: float, **values: float):
+    """The noise-free model-structure run both calibration tests fit: ``(spec, T, ic, p,
+    clean)`` -- eha, the truth's period, the coil current recorded from the truth's closed loop
+    (command 0.3 + 1.0 sin 25 t deg, no noise), the plant's constants (eha's, times ``change``,
+    then ``values`` set) and its (n, 2) x, Pm."""
+    spec = get_model("eha")
+    truth = Truth("eha_truth")
+    n = int(round(duration / truth.T)) + 1
+    rec, _ = truth.run(truth.start(np.random.SeedSequence(11)), n, (0.3, 1.0, 25.0),
+                       noise_std=np.zeros(len(truth.columns)), keep_truth=False)
+    ic = rec[:, truth.columns.index("i_c")]
+    p = {c.name: c.value for c in spec.constants}
+    p.update({k: p[k] * v for k, v in change.items()})
+    p.update(values)
+    return spec, truth.T, ic, p, _plant(ic, truth.T, p)
+
+
 def _plant(ic: np.ndarray, T: float, p: dict) -> np.ndarray:
     """(n, 2) noise-free x, Pm of the model-structure plant (vectorised over nothing: one
     input for every seed, the seeds differ in the noise)."""
@@ -50,18 +67,10 @@ def _plant(ic: np.ndarray, T: float, p: dict) -> np.ndarray:
 
 @pytest.mark.slow
 def test_intervals_cover_the_true_constants():
-    spec = get_model("eha")
-    truth = Truth("eha_truth")
-    n = int(round(DURATION / truth.T)) + 1
-    rec, _ = truth.run(truth.start(np.random.SeedSequence(11)), n, (0.3, 1.0, 25.0),
-                       noise_std=np.zeros(len(truth.columns)), keep_truth=False)
-    ic = rec[:, truth.columns.index("i_c")]
-    p = {c.name: c.value for c in spec.constants}
-    p.update({k: p[k] * v for k, v in CHANGE.items()})
-    p["Fc"] = 300.0
-    clean = _plant(ic, truth.T, p)
+    spec, T, ic, p, clean = plant_run(CHANGE, DURATION, Fc=300.0)
+    n = len(ic)
     noise = {m.name: m.noise_std for m in spec.measurements}
-    t = np.arange(n) * truth.T
+    t = np.arange(n) * T
     hits: dict[str, int] = {}
     for seed in range(SEEDS):
         rng = np.random.default_rng(seed)
