@@ -9,6 +9,8 @@ the command line adds the flag where it knows which one it was.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import numbers
 
 
@@ -38,11 +40,19 @@ class EhafddError(Exception):
     def __str__(self) -> str:
         return f"{self.field}: {self.message}" if self.field else str(self.message)
 
-    def for_command_line(self) -> str:
-        """The message with the command-line option its ``field`` is (``--sample-period``)."""
+    def for_command_line(self, options: Mapping[str, str] | None = None) -> str:
+        """The message with the command-line option its ``field`` is (``--sample-period``);
+        ``options`` maps the fields whose option is spelled otherwise (``fault_start_s`` is
+        ``--fault-start``).
+
+        >>> InputError("9 s is after the end", field="fault_start_s").for_command_line(
+        ...     {"fault_start_s": "--fault-start"})
+        '--fault-start: 9 s is after the end'
+        """
         if not self.field:
             return str(self)
-        return f"--{self.field.replace('_', '-')}: {self.message}"
+        option = (options or {}).get(self.field) or f"--{self.field.replace('_', '-')}"
+        return f"{option}: {self.message}"
 
 
 class InputError(EhafddError, ValueError):

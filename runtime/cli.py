@@ -521,6 +521,10 @@ HANDLERS = {"generate": cmd_generate, "observability": cmd_observability, "study
             "tune": cmd_tune}
 
 
+#: The library arguments whose option is spelled otherwise (errors name the argument).
+_OPTIONS = {"fault_start_s": "--fault-start"}
+
+
 def main(argv=None) -> int:
     """The ``ehafdd`` command line: parse ``argv`` and run the command's handler.
 
@@ -543,7 +547,7 @@ def main(argv=None) -> int:
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
     except EhafddError as exc:              # every library error carries its exit code
-        print(f"ehafdd {args.command}: error: {exc.for_command_line()}", file=sys.stderr)
+        print(f"ehafdd {args.command}: error: {exc.for_command_line(_OPTIONS)}", file=sys.stderr)
         return exc.exit_code
 
 

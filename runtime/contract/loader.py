@@ -100,9 +100,9 @@ def load_manifest(model: str | Path, verify: bool = True) -> Manifest:
     path = folder / "manifest.json"
     if not path.is_file():
         have = ", ".join(available_models("estimator_bank")) or "none"
-        raise UnknownModelError(f"model {model!r}: no {path}; generated banks available: {have}. "
-                                 "For a model file of your own pass its path (--model "
-                                 "PATH.py): it is generated into the cache on first use.")
+        raise UnknownModelError(f"{model!r}: no {path}; generated banks available: {have}. "
+                                 "For a model file of your own pass its path (PATH.py): it "
+                                 "is generated into the cache on first use.", field="model")
     manifest = _read_manifest(str(path.resolve()), _stamp(path))
     if verify:
         stamps = tuple((name, _stamp(folder / name)) for name in manifest.get("files", {}))

@@ -265,7 +265,7 @@ def _sample_grid(ch, t, T) -> tuple[np.ndarray, float, int, float]:
         raise RecordingError(f"{path}: sample period {_g(typical)} s (median time step) is "
                              f"shorter than the bank's T = {_g(T)} s; decimate the recording to "
                              f"T or run the bank generated for the recording's period "
-                             f"(--sample-period {_g(typical)})")
+                             f"(sample period {_g(typical)} s)", field="sample_period")
     if ratio < 1 or abs(typical - ratio * T) > PERIOD_TOLERANCE * ratio * T:
         near = max(ratio, 1)
         raise RecordingError(f"{path}: sample period {_g(typical)} s (median time step) differs "

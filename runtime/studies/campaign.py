@@ -339,9 +339,10 @@ def run_campaign(camp: Campaign, out: str | Path, *, workers: int | None = None,
             except ValueError:
                 old = {}
             if old.get("sha256") != ident:
-                raise _err(f"{out}: holds results of another campaign ({old.get('name')!r}, "
+                raise ScenarioError(f"{out}: holds results of another campaign ({old.get('name')!r}, "
                            f"sha256 {str(old.get('sha256'))[:12]}); this one is {camp.name!r} "
-                           f"(sha256 {ident[:12]}). Use a new --out, or delete {out}")
+                           f"(sha256 {ident[:12]}). Use a new folder, or delete {out}",
+                           field="out")
         else:
             write_json(id_path, {"name": camp.name, "source": camp.source, "sha256": ident,
                                  "runs": len(plan), "format": FORMAT})

@@ -72,8 +72,8 @@ class FolderLock:
             fcntl.flock(self.fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
             self.fh.close()
-            raise _err(f"{path.parent}: another campaign is writing to this folder; wait for it "
-                       "or use another --out") from None
+            raise ScenarioError(f"{path.parent}: another campaign is writing to this folder; wait for it "
+                       "or use another folder", field="out") from None
 
     def close(self) -> None:
         """Release the lock (close its file)."""

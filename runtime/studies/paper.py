@@ -72,7 +72,7 @@ def load_paper(folder: str | Path | None = None) -> PaperData:
     index = folder / "paper.toml"
     if not index.is_file():
         raise ScenarioError(f"{index}: no such file; the paper's cases are in examples/paper of "
-                            "the source (pass --cases DIR or set EHAFDD_PAPER_DIR)")
+                            "the source (give their folder, or set EHAFDD_PAPER_DIR)", field="cases")
     data = read_toml(index, ScenarioError)
     cases = [read_toml(folder / f"{name}.toml", ScenarioError) for name in data["cases"]]
     return PaperData(cases, data["table2"], data.get("extra_cases", {}),

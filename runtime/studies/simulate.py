@@ -177,8 +177,8 @@ def truth_ratio(bank: Bank, truth: Truth) -> int:
     if R < 1 or abs(R * truth.T - bank.T) > 1e-9 * bank.T:
         raise ScenarioError(f"model {bank.model!r} has T = {bank.T} s but its truth "
                             f"{truth.model} has T = {truth.T} s; generate the bank for an "
-                            f"integer multiple of the truth's period (--sample-period "
-                            f"{max(1, R) * truth.T:g})")
+                            f"integer multiple of the truth's period (sample period "
+                            f"{max(1, R) * truth.T:g} s)", field="sample_period")
     return R
 
 

@@ -118,9 +118,9 @@ def diagnose_recording(path, model: str = "eha", config=None, column_map: dict |
     rec = read_recording(path, signals, bank.T, column_map,
                          max_gap_s=bank.config.residuals.dropout_s)
     if fault_start_s is not None and not (rec.t[0] <= fault_start_s <= rec.t[-1]):
-        raise ConfigError(f"--fault-start {fault_start_s:g} s is outside the recording "
+        raise ConfigError(f"{fault_start_s:g} s is outside the recording "
                           f"({rec.t[0]:g} to {rec.t[-1]:g} s): give the fault's start on the "
-                          "recording's time axis")
+                          "recording's time axis", field="fault_start_s")
     sd = replay(bank, rec.t, rec.data, rec.ratio)
     res = result_dict(None, bank, sd, rec.path, time.perf_counter() - t0, fault_start_s)
     res["scenario"] = recording_name(path)

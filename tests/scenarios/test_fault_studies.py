@@ -180,5 +180,5 @@ def test_recording_with_a_known_fault_start_reports_the_studys_delays(bank, tmp_
     assert late["false_alarm"] is True and late["detection_time_s"] is None
     without = run_recording(res["recording"], tmp_path / "plain", figures=False)
     assert without["detection_time_s"] is None and without["fault_start_s"] is None
-    with pytest.raises(ValueError, match="--fault-start 9 s is outside the recording"):
+    with pytest.raises(ValueError, match="fault_start_s: 9 s is outside the recording"):
         run_recording(res["recording"], tmp_path / "bad", figures=False, fault_start_s=9.0)

@@ -149,4 +149,4 @@ def test_fault_start_gives_the_delays_on_a_10_khz_recording(runs, capsys):
     assert f"isolated {r10['isolation_time_s'] * 1e3:.1f} ms after the fault" in out
     assert main(["diagnose", str(slow), "--out", str(d / "bad"), "--no-figures", "--columns",
                  str(d / "map.toml"), "--fault-start", "-1"]) == 2
-    assert "outside the recording" in capsys.readouterr().err
+    assert "--fault-start: -1 s is outside the recording" in capsys.readouterr().err

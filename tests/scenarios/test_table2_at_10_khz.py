@@ -77,4 +77,5 @@ def test_a_period_the_truth_cannot_sample_is_refused(tmp_path, capsys):
                str(tmp_path / "x"), "--no-figures", "--sample-period", "3.5e-5"])
     err = capsys.readouterr().err
     assert rc == 2 and "Traceback" not in err and len(err.strip().splitlines()) == 1
-    assert "integer multiple of the truth's period (--sample-period 3e-05)" in err
+    assert err.split("error: ")[1].startswith("--sample-period: model '")
+    assert "integer multiple of the truth's period (sample period 3e-05 s)" in err

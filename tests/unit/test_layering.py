@@ -47,3 +47,29 @@ def test_the_check_sees_an_import(tmp_path):
     f = tmp_path / "m.py"
     f.write_text("def f():\n    from modelgen.cli import generate\n    import runtime.cli\n")
     assert _imports(f) == {"modelgen", "runtime"}
+
+
+_FLAG = __import__("re").compile(r"(?<![\w-])--[a-z][a-z-]+")
+#: The command-line layer, where naming an option is the point (the ``--columns`` option's parser
+#: reads the option's own file format).
+_COMMAND_LINE = {"runtime/cli.py", "runtime/crossing.py", "modelgen/cli.py",
+                 "modelgen/cli_calibrate.py", "runtime/io/columns.py"}
+
+
+def _raised_text(path: Path):
+    """(line, text) of every string constant inside a ``raise`` statement of a module."""
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Raise) and node.exc is not None:
+            for sub in ast.walk(node.exc):
+                if isinstance(sub, ast.Constant) and isinstance(sub.value, str):
+                    yield node.lineno, sub.value
+
+
+def test_library_errors_name_no_command_line_option():
+    """A library error names the argument (``field=``), and the command line shows the option;
+    a message spelling ``--fault-start`` would be wrong from Python."""
+    found = [f"{p.relative_to(REPO).as_posix()}:{line}: {text!r}"
+             for package in ("runtime", "modelgen", "ehafdd") for p in _modules(package)
+             if p.relative_to(REPO).as_posix() not in _COMMAND_LINE
+             for line, text in _raised_text(p) if _FLAG.search(text)]
+    assert found == []

@@ -107,7 +107,7 @@ def test_integer_multiples_of_T_are_accepted(tmp_path, ratio):
     (1.6 * T, "not an integer multiple of it (nearest: 2 x T"),
     (1.5 * T, "differs from the model's T"),
     (10.3 * T, "nearest: 10 x T"),
-    (0.5 * T, "shorter than the bank's T = 1e-05 s; decimate the recording to T or run the bank generated for the recording's period (--sample-period 5e-06)"),
+    (0.5 * T, "shorter than the bank's T = 1e-05 s; decimate the recording to T or run the bank generated for the recording's period (sample period 5e-06 s)"),
     (200 * T, "down to 100 x T (1000 Hz): record faster"),
 ])
 def test_other_periods_are_refused(tmp_path, period, needle):
