@@ -47,6 +47,7 @@ _API = {
     "Manifest": "runtime.contract.manifest", "load_manifest": "runtime.contract.loader",
     "available_models": "runtime.contract.loader",
     "Bank": "runtime.engine.bank", "BankRun": "runtime.engine.bank",
+    "make_bank": "runtime.crossing",
     "BankConfig": "runtime.io.config", "load_config": "runtime.io.config",
     "Scenario": "runtime.io.scenario", "load_scenario": "runtime.io.scenario",
     "parse_scenario": "runtime.io.scenario",

@@ -79,7 +79,7 @@ def read_constants(path: str | Path) -> dict:
             "path": str(path.resolve())}
 
 
-def with_constants(spec: ModelSpec, values: dict[str, float], source: str = "--constants"
+def with_constants(spec: ModelSpec, values: dict[str, float], source: str = "constants"
                    ) -> ModelSpec:
     """``spec`` with constant values replaced; refuses unknown names and the augmented
     parameters' nominals (a calibration must never move them)."""

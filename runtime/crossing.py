@@ -4,7 +4,8 @@ command line needs them.
 The runtime's numerics never import :mod:`modelgen`; the CLI (:mod:`runtime.cli`) parses,
 calls and prints, and every call it makes into the model side goes through this module -- the
 variant folder a ``--model PATH.py``, ``--constants`` or ``--sample-period`` names, the fit of
-``calibrate`` (the recordings read by the runtime, the constants fitted by modelgen), the
+``calibrate`` (the recordings read by the runtime, the constants fitted by modelgen),
+:func:`make_bank` (the public call from a name, a model file or a spec to a running bank), the
 calibration of a fleet's units, and the model-side verbs ``generate``, ``observability`` and
 ``tune``.  Nothing else in ``runtime/`` imports modelgen (``tests/unit/test_layering.py``).
 """
@@ -52,12 +53,47 @@ def bank_ref(model: str, constants: str | None = None, precision: str = "double"
         return model
     from modelgen.variant import variant_folder
     if constants and accepted(constants) is False:
-        raise ConfigError(f"--constants: {constants} was not accepted by `ehafdd calibrate` "
-                          "(see the warnings in its report.md); recalibrate on a fault-free "
-                          "recording")
+        raise ConfigError(f"{constants} was not accepted by `ehafdd calibrate` (see the "
+                          "warnings in its report.md); recalibrate on a fault-free recording",
+                          field="constants")
     if not is_model_file(model) and model.endswith("_f32"):
         model, precision = model[:-4], "float"
     return str(variant_folder(model, constants or None, precision, sample_period=sample_period))
+
+
+def make_bank(model="eha", constants: str | None = None, sample_period=None,
+              precision: str = "double", config=None):
+    """A running :class:`~runtime.engine.bank.Bank` from a model: a shipped model's name, a model
+    file (``path.py``, ``path.py:NAME``) or a :class:`~modelgen.spec.ModelSpec` built in Python,
+    with a calibration's ``constants`` file and/or for another ``sample_period`` (seconds).
+
+    The model is generated into the cache (keyed by its content, so an unchanged spec costs one
+    emission and reuses the compiled library) and compiled on first use.  ``config`` is a bank
+    configuration (a TOML path, a dict or a ``BankConfig``); None takes the model's default
+    tuning.
+
+    Examples
+    --------
+    >>> import ehafdd
+    >>> spec = ehafdd.get_model("eha")
+    >>> bank = ehafdd.make_bank(spec)
+    >>> bank.state_names, bank.T
+    (['x', 'v', 'Pm', 'Ksd', 'beta'], 1e-05)
+    >>> slow = ehafdd.make_bank(spec, sample_period=1e-4)     # the bank for 10 kHz data
+    >>> slow.T, slow.manifest["sample_period"]["discretisation"]
+    (0.0001, 'rk4:1')
+    """
+    from .engine.bank import Bank
+    period = None if sample_period is None else str(sample_period)
+    if isinstance(model, (str, Path)):
+        return Bank(precision_ref(str(model), precision, constants, period), config)
+    from modelgen.spec import ModelSpec
+    if not isinstance(model, ModelSpec):
+        raise ConfigError(f"expected a model name, a model file or a ModelSpec; got "
+                          f"{type(model).__name__}", field="model")
+    from modelgen.variant import variant_folder
+    return Bank(str(variant_folder(model, constants or None, precision, sample_period=period)),
+                config)
 
 
 def precision_ref(model: str, precision: str, constants: str | None = None,

@@ -5,11 +5,14 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
 import ehafdd
 from ehafdd.errors import EhafddError, InputError
+
+REPO = Path(__file__).resolve().parents[2]
 
 
 def _modules_after(code: str) -> set[str]:
@@ -112,3 +115,32 @@ def test_the_command_is_one_type_on_both_sides():
     assert identifiability.PAPER_COMMAND is scenario.PAPER_COMMAND is command.PAPER_COMMAND
     c = command.PAPER_COMMAND
     assert (c.offset, c.amplitude, c.omega) == (c.offset_deg, c.amplitude_deg, c.omega_rad_s)
+
+
+def test_make_bank_runs_a_spec_built_in_python_a_model_file_and_a_name(tmp_path):
+    """One call from a model to a running bank: a spec changed in Python runs with its own
+    constant (a larger piston area moves the estimates), a model file and a name run too, and
+    anything else is refused naming the argument."""
+    import numpy as np
+
+    from modelgen.variant import with_constants
+    from runtime.errors import ConfigError
+    spec = ehafdd.get_model("eha")
+    base = ehafdd.make_bank("eha")
+    same = ehafdd.make_bank(spec)
+    area = spec.constant("A").value
+    wider = ehafdd.make_bank(with_constants(spec, {"A": 1.1 * area}))
+    i_area = base.p.tolist().index(area)
+    assert same.p.tolist() == base.p.tolist()
+    assert wider.p[i_area] == pytest.approx(1.1 * base.p[i_area], rel=1e-15)
+    n = 2000
+    t = np.arange(n) * base.T
+    u = (0.05 * np.sin(2 * np.pi * 18 * t))[:, None]
+    y = np.zeros((n, 2))
+    a, b, c = (bk.run(u, y, keep_P=False) for bk in (base, same, wider))
+    assert np.array_equal(a.x, b.x) and not np.array_equal(a.x, c.x)
+    ema = ehafdd.make_bank(str(REPO / "examples" / "models" / "ema.py"))
+    assert ema.manifest["model_file"]["path"].endswith("ema.py") and ema.T > 0
+    with pytest.raises(ConfigError, match="^model: expected a model name, a model file or a "
+                                          "ModelSpec; got int"):
+        ehafdd.make_bank(3)
