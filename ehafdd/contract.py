@@ -7,8 +7,9 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-#: The manifest format the model side writes and the runtime reads.
-FORMAT_VERSION = 2
+#: The manifest format the model side writes and the runtime reads (3: ``bank_run_flags`` takes
+#: a threshold per estimator and parameter).
+FORMAT_VERSION = 3
 
 #: A model's single-precision build is generated as ``<model><FLOAT_SUFFIX>``.
 FLOAT_SUFFIX = "_f32"

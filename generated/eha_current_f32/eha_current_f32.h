@@ -54,7 +54,8 @@ int eha_current_f32_bank_run(int n, const float *u, const float *y, const float 
 
 /* The same loop, also evaluating the parameter flags in C at every sample:
  *   fl_ref   (NPAR)   scale / nominal of each augmented parameter (residual r = z fl_ref - 1)
- *   fl_thr   (NPAR)   threshold on |r|
+ *   fl_thr   (NEST, NPAR) threshold on |r| of each estimator's parameter (row-major; INFINITY:
+ *                     that flag never rises)
  *   n_on, n_off       samples above (below) threshold for a flag to rise (fall)
  *   warmup            global sample index before which no flag rises (nor before an
  *                     estimator's warm_until after a recovery)

@@ -5017,13 +5017,14 @@ static int bank_loop(int n, const double *u, const double *y, const double *p,
          * informed_frac2^(1/2) of the threshold: the filter still knows the parameter, so
          * the flag may be reassessed where the inputs do not excite the plant; stored as
          * bit 1 of the history (bit 0: the flag) */
+        const double *thr = fl_thr + (long)e * NPAR;     /* this estimator's thresholds */
         int ok = (active >> e & 1) && st[OFF_STATUS] == 0.0 && warm
             && (double)kg >= st[OFF_WARM_UNTIL];
         for (j = 0; j < NPAR; ++j) {
           double res = st[OFF_Z + NSTATE + j] * fl_ref[j] - 1.0;
-          double raw = (ok && fabs(res) > fl_thr[j]) ? 1.0 : 0.0;
+          double raw = (ok && fabs(res) > thr[j]) ? 1.0 : 0.0;
           const double var = st[OFF_P + (NSTATE + j) * (NX + 1)] * fl_ref[j] * fl_ref[j];
-          st[OFF_INFORMED + j] = (ok && var < st[OFF_INFORMED_FRAC2] * fl_thr[j] * fl_thr[j])
+          st[OFF_INFORMED + j] = (ok && var < st[OFF_INFORMED_FRAC2] * thr[j] * thr[j])
               ? 1.0 : 0.0;
           if (raw == st[OFF_FLAG_RAW + j]) st[OFF_FLAG_RUN + j] += 1.0;
           else { st[OFF_FLAG_RAW + j] = raw; st[OFF_FLAG_RUN + j] = 1.0; }

@@ -445,7 +445,8 @@ int {m}_bank_run(int n, const double *u, const double *y, const double *p,
 
 /* The same loop, also evaluating the parameter flags in C at every sample:
  *   fl_ref   (NPAR)   scale / nominal of each augmented parameter (residual r = z fl_ref - 1)
- *   fl_thr   (NPAR)   threshold on |r|
+ *   fl_thr   (NEST, NPAR) threshold on |r| of each estimator's parameter (row-major; INFINITY:
+ *                     that flag never rises)
  *   n_on, n_off       samples above (below) threshold for a flag to rise (fall)
  *   warmup            global sample index before which no flag rises (nor before an
  *                     estimator's warm_until after a recovery)

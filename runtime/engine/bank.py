@@ -213,14 +213,12 @@ class Bank:
             rc.quiet_mask(self.parameter_names, self.names)))
 
     def flag_settings(self) -> dict | None:
-        """The configuration's flag evaluation in samples, for ``run(..., flags=...)``; None
-        where the thresholds differ between estimators (the compiled loop takes one threshold
-        per parameter: the flags are then evaluated from the stored estimates)."""
+        """The configuration's flag evaluation in samples, for ``run(..., flags=...)``:
+        ``thresholds`` (n_est, n_params), one per estimator and parameter (``inf``: that flag is
+        off), ``n_on``, ``n_off`` and ``warmup``."""
         def make():
             rc = self.config.residuals
-            if rc.per_estimator:
-                return None
-            thr = np.array([rc.threshold[n] for n in self.parameter_names])
+            thr = np.ascontiguousarray(self.threshold_matrix().T)
             thr.setflags(write=False)
             return {"thresholds": thr, "n_on": samples(rc.persistence_s, self.T, 1),
                     "n_off": samples(rc.clear_s, self.T, 1),
@@ -252,7 +250,8 @@ class Bank:
             Constants in SI (default the manifest's values).
         flags : dict, optional
             Evaluate the parameter flags in the compiled loop at every sample
-            (:meth:`flag_settings`: ``thresholds`` on ``|theta / nominal - 1|``, ``n_on``,
+            (:meth:`flag_settings`: ``thresholds`` on ``|theta / nominal - 1|``, (n_est,
+            n_params) or one per parameter (n_params,) for every estimator, ``n_on``,
             ``n_off`` and ``warmup`` in samples); returned as ``BankRun.flags``.
         """
         d = self.dims
@@ -294,9 +293,12 @@ class Bank:
         c = self.config
         big = np.finfo(real).max          # the unbounded states' +-1e300 as the build's largest
         lo, hi = (np.ascontiguousarray(np.clip(b, -big, big), dtype=real) for b in (c.lo, c.hi))
-        common = (n, c_ptr(u), c_ptr(y), c_ptr(pv),
-                  c_ptr(np.ascontiguousarray(c.q, dtype=real)),
-                  c_ptr(np.ascontiguousarray(c.r, dtype=real)), c_ptr(lo), c_ptr(hi), active,
+        # every array whose address goes to C is held by a name until the call returns (a
+        # temporary's pointer would dangle: in a float build q and r are converted copies)
+        qv = np.ascontiguousarray(c.q, dtype=real)
+        rv = np.ascontiguousarray(c.r, dtype=real)
+        common = (n, c_ptr(u), c_ptr(y), c_ptr(pv), c_ptr(qv), c_ptr(rv), c_ptr(lo), c_ptr(hi),
+                  active,
                   c_ptr(st), decimate, c_ptr(z), c_ptr(P), c_ptr(nu), c_ptr(nis))
         fl = None
         if flags is None:
@@ -304,7 +306,9 @@ class Bank:
         else:
             fl = np.zeros((n_out, d["n_est"], len(self.parameter_names)), dtype=np.uint8)
             ref = np.ascontiguousarray(self.flag_ref, dtype=real)
-            thr = np.ascontiguousarray(flags["thresholds"], dtype=real)
+            thr = np.ascontiguousarray(np.broadcast_to(
+                np.asarray(flags["thresholds"], dtype=real),
+                (d["n_est"], len(self.parameter_names))))
             got = self._run_flags(*common, c_ptr(ref), c_ptr(thr), int(flags["n_on"]),
                                   int(flags["n_off"]), float(flags["warmup"]), c_ptr(fl))
         if got != n_out:

@@ -29,7 +29,7 @@ import numpy as np
 from ..io.atomic import staged_directory, write_json
 from ..engine.bank import precision_model, recovery_settings
 from ..io.config import BankConfig, load_config
-from ..fdi.diagnosis import NONE, UNKNOWN, dmatrix_from_manifest, quiet
+from ..fdi.diagnosis import NONE, UNKNOWN, dmatrix_from_manifest, quiet, restrict
 from ..fdi.health import NOISE_FACTOR, channel_range, dropout_samples, noise_limit
 from ..errors import ConfigError
 from .template import fill, template_text
@@ -175,6 +175,16 @@ def _packed_bits(bits: list[int]) -> list[int]:
     return out
 
 
+def _thresholds(rc, parameters, estimators) -> dict:
+    """The configuration's thresholds as the package's summary states them."""
+    m = rc.threshold_matrix(parameters, estimators)
+    out = {}
+    for p, row in zip(parameters, m):
+        vals = [float(v) if np.isfinite(v) else None for v in row]
+        out[p] = vals[0] if len(set(vals)) == 1 else dict(zip(estimators, vals))
+    return out
+
+
 def diagnosis_names(manifest: dict) -> list[str]:
     """The exported FDD's diagnosis codes in order: none, unknown, the D-matrix faults, the
     other sensors of the channels, then ``multiple`` (several faults at once)."""
@@ -207,6 +217,10 @@ def substitutions(manifest: dict, config: BankConfig) -> dict[str, str]:
     rc = config.residuals
     dm = dmatrix_from_manifest(m)
     dm = quiet(dm, rc.quiet_mask(dm.parameters, dm.estimators))
+    # (n_est, n_par) thresholds, one per estimator and parameter; inf switches a flag off, and
+    # the D-matrix is then the one of the flags left (as the runtime's Bank.dmatrix)
+    thr = rc.threshold_matrix(dm.parameters, dm.estimators).T
+    dm = restrict(dm, np.isfinite(thr.T).reshape(-1))
     states = m["states"]
     params = as_manifest(m).parameter_indices           # positions in the state vector
     n_est, n_par = d["n_est"], len(params)
@@ -230,12 +244,6 @@ def substitutions(manifest: dict, config: BankConfig) -> dict[str, str]:
     hi = np.clip(config.hi, -big, big)
     scale = np.array([s["scale"] for s in states])
     flag_ref = np.array([states[i]["scale"] / states[i]["nominal"] for i in params])
-    if rc.per_estimator:
-        raise ConfigError(f"{config.source}: residuals.threshold: the exported FDD takes one "
-                          "threshold per parameter; this configuration gives one per estimator "
-                          f"({', '.join(sorted(rc.per_estimator))}): export a configuration with "
-                          "one number per parameter")
-    thr = np.array([rc.threshold[states[i]["name"]] for i in params])
     man = as_manifest(m)
     n_on = man.samples(rc.persistence_s, 1)
     n_off = man.samples(rc.clear_s, 1)
@@ -253,7 +261,8 @@ def substitutions(manifest: dict, config: BankConfig) -> dict[str, str]:
     kinds = dm.kinds
     n_sensor_rows = sum(k == "sensor" for k in kinds)
     fault_param = [0 if k == "sensor" else i - n_sensor_rows for i, k in enumerate(kinds)]
-    uses = [[int(dm.uses[i][e]) if k == "sensor" else 0 for e in range(n_est)]
+    voiced = dm.voiced()         # a sensor row asks only the estimators with a flag left
+    uses = [[int(dm.uses[i][e] and voiced[e]) if k == "sensor" else 0 for e in range(n_est)]
             for i, k in enumerate(kinds)]
     pu = P.upper()
     enum = ["enum {"] + [f"  {pu}_DIAG_{idents[i]} = {i},   /* {n} */"
@@ -307,7 +316,8 @@ def substitutions(manifest: dict, config: BankConfig) -> dict[str, str]:
         "CONST_Q": real.array(config.q), "CONST_R": real.array(config.r),
         "CONST_LO": real.array(lo), "CONST_HI": real.array(hi),
         "CONST_Z0": real.array(config.z0), "CONST_P0": real.array(config.p0),
-        "FL_REF": real.array(flag_ref), "FL_THR": real.array(thr),
+        "FL_REF": real.array(flag_ref), "FL_THR": _wrap([real.lit(v) if np.isfinite(v) else "INFINITY"
+                                             for v in thr.ravel()]),
         "SCALE": real.array(scale), "EXC_LIMIT2": real.array(np.square(limits)),
         "ONE": real.lit(1.0), "FABS_SUFFIX": real.suffix,
         "PD_STRIDE": m.get("positive_definite_stride_samples", 0),
@@ -338,7 +348,9 @@ def settings(manifest: dict, config: BankConfig, subs: dict) -> dict:
         "model_file": manifest.get("model_file"),   # a model file's (path, sha256)
         "sample_period": manifest.get("sample_period"),     # a period variant's (T, method)
         "T_s": manifest["T"], "config": Path(config.source).name,
-        "thresholds_rel": dict(rc.threshold),
+        # per parameter a number, or per estimator where they differ (None: that flag is off)
+        "thresholds_rel": _thresholds(rc, as_manifest(manifest).parameter_names,
+                                      [e["name"] for e in manifest["bank"]]),
         "persistence_samples": subs["N_ON"], "clear_samples": subs["N_OFF"],
         "settle_samples": subs["N_SETTLE"], "warmup_samples": subs["WARMUP_N"],
         "dropout_samples": subs["DROPOUT_N"], "stuck_samples": subs["DROPOUT_N"],

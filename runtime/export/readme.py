@@ -5,6 +5,13 @@ from __future__ import annotations
 from .template import fill, template_text
 
 
+def _threshold_text(v) -> str:
+    """``0.2``, ``off``, or ``E1 0.35 / E2 0.5 / E3 off`` (one per estimator)."""
+    if isinstance(v, dict):
+        return " / ".join(f"{e} {_threshold_text(x)}" for e, x in v.items())
+    return "off" if v is None else f"{v:g}"
+
+
 def _table(meas: dict | None) -> str:
     if not meas:
         return ("Not measured in this export (`--no-measure`); export again without it to have "
@@ -86,7 +93,8 @@ def readme_text(subs: dict, summary: dict) -> str:
     extra.update({
         "SIZES_TABLE": _table(summary.get("measurements")),
         "CASE_ROWS": case_rows,
-        "THRESHOLDS": ", ".join(f"{k} {v:g}" for k, v in summary["thresholds_rel"].items()),
+        "THRESHOLDS": ", ".join(f"{k} {_threshold_text(v)}"
+                                for k, v in summary["thresholds_rel"].items()),
         "DIAG_LIST": ", ".join(summary["diagnosis_names"]),
         "FLAG_LIST": ", ".join(summary["flag_names"]),
     })

@@ -118,13 +118,6 @@ def test_the_paper_cases_on_the_nominal_plant(tmp_path, tolerant):
                                                                        "E3": None}
 
 
-def test_the_export_refuses_per_estimator_thresholds(tmp_path):
-    from runtime.export import export_package
-    with pytest.raises(ConfigError, match="one threshold per parameter"):
-        export_package(tmp_path / "x", "eha_flow", "double", str(DRIFT_BANK),
-                       conformance=False, measure=False)
-
-
 def test_the_shipped_file_is_eha_flows_tuning_apart_from_the_residuals():
     """Only the flags differ from the declared tuning: the comparison is of thresholds, not of
     filters."""

@@ -77,7 +77,7 @@ static const @REAL@ CONST_HI[@NX@] = {@CONST_HI@};
 static const @REAL@ CONST_Z0[@NEST@ * @NX@] = {@CONST_Z0@}; /* initial estimates, scaled */
 static const @REAL@ CONST_P0[@NEST@ * @NX@ * @NX@] = {@CONST_P0@};
 static const @REAL@ FL_REF[@NPAR@] = {@FL_REF@};            /* scale / nominal */
-static const @REAL@ FL_THR[@NPAR@] = {@FL_THR@};            /* relative thresholds */
+static const @REAL@ FL_THR[@NEST@ * @NPAR@] = {@FL_THR@};   /* relative thresholds (INFINITY: off) */
 static const @REAL@ SCALE[@NX@] = {@SCALE@};                /* scaled -> SI */
 static const @REAL@ EXC_LIMIT2[@NU@] = {@EXC_LIMIT2@};      /* excitation: variance above this */
 /* declared plausible range of each channel (inputs, then measurements), SI */
