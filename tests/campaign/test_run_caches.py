@@ -60,13 +60,14 @@ def test_two_banks_and_a_new_configuration_get_their_own_derived_values():
     assert banks["declared"].dmatrix().active is None
     assert not banks["E3 Ksd off"].dmatrix().active[2]           # FS3
     assert banks["declared"].flag_settings() is not None
-    assert banks["E3 Ksd off"].flag_settings() is None           # per-estimator thresholds
+    off = banks["E3 Ksd off"].flag_settings()["thresholds"]       # (n_est, n_par)
+    assert off[2, 0] == np.inf and np.isfinite(np.delete(off.ravel(), 4)).all()
     # a bank handed another configuration derives from it, not from its cache
     bank = banks["declared"]
     bank.dmatrix()
     bank.config = cfgs["E3 Ksd off"]
     assert not bank.dmatrix().active[2]
-    assert bank.flag_settings() is None
+    assert bank.flag_settings()["thresholds"][2, 0] == np.inf
     bank.config = cfgs["declared"]
     assert bank.dmatrix().active is None
     # what the cache hands out cannot be changed in place
