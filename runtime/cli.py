@@ -222,7 +222,25 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--bank", help="bank configuration TOML instead of the file's `bank` (e.g. "
                    "examples/banks/eha_flow-drift.toml with --model eha_flow: the drift-tolerant "
                    "thresholds beside the paper's, on the same drawn runs)")
-    for command in (g, o, s, p, d, k, x, c):
+    ds = sub.add_parser("design", help="design a bank configuration for a campaign's plants and "
+                        "drift: thresholds per flag from a fault-free draw, flags that cannot "
+                        "see the campaign's faults switched off, validated on the campaign")
+    ds.add_argument("campaign", help="campaign TOML file (its [plant], [plant.drift], commands "
+                    "and fault groups are what the design is for)")
+    ds.add_argument("--out", required=True, help="the bank configuration TOML to write")
+    ds.add_argument("--model", help="design for this model instead of the campaign file's")
+    ds.add_argument("--bank", help="base bank configuration (filters kept) instead of the "
+                    "campaign file's `bank` or the model's declared tuning")
+    ds.add_argument("--runs", type=_positive_int, help="runs of the fault-free draw (default: "
+                    "the campaign's fault-free runs)")
+    ds.add_argument("--workers", type=_positive_int, help="local worker processes (default: "
+                    "CPU count)")
+    ds.add_argument("--work", help="folder of the design's campaigns (default: beside --out, "
+                    "named after it); rerun to resume")
+    ds.add_argument("--no-validation", action="store_true", help="do not run the campaign "
+                    "itself with the designed file")
+    ds.add_argument("--constants", help=CONSTANTS_HELP)
+    for command in (g, o, s, p, d, k, x, c, ds):
         _add_period_option(command)
     return ap
 
@@ -332,6 +350,48 @@ def cmd_paper(args) -> int:
     print(table["markdown_table"])
     print(f"wrote {Path(args.out) / 'dmatrix.md'} and {Path(args.out) / 'dmatrix.json'}")
     return 0 if table["all_match"] else 1
+
+
+def cmd_design(args) -> int:
+    """``ehafdd design``: a bank configuration designed for a campaign's plants and drift."""
+    _as_calibrated(args, "bank", default_model=None)
+    import dataclasses
+    from .io.campaign_file import load_campaign
+    from .studies.design import design_bank
+    model_ref = _bank_ref(args, args.model) if args.model else None
+    camp = load_campaign(args.campaign, model=model_ref)
+    if args.bank and not Path(args.bank).is_file():
+        raise ConfigError(f"{args.bank} is not a file; pass a bank configuration TOML",
+                          field="bank")
+    if args.model or args.bank:
+        camp = dataclasses.replace(camp, model=model_ref or camp.model,
+                                   bank=str(Path(args.bank)) if args.bank else camp.bank)
+    folder = (model_ref or _bank_ref(args, camp.model)) if _wants_variant(args) else None
+    calibrate = None
+    if camp.calibration is not None:
+        from .crossing import calibrate_fleet
+        calibrate = (lambda c, out: calibrate_fleet(c, out, args.sample_period))  # noqa: E731
+    res = design_bank(camp, args.out, work=args.work, runs=args.runs, workers=args.workers,
+                      validate=not args.no_validation, calibrate=calibrate, bank_folder=folder)
+    ff = res["fault_free_draw"]
+    print(f"{camp.name}: fault-free draw of {ff['runs']} runs ({ff['hours']:.3g} h, seed "
+          f"{ff['seed']}); thresholds for {res['target_false_alarms_per_hour']:g} false "
+          "alarm(s) per hour")
+    for f in res["flags"]:
+        print(f"  {f['column']:<5} {f['parameter']:>8} {f['estimator']}: "
+              f"{'on ' if f['on'] else 'off'} {f['threshold']:<8g} peak {f['peak']:<8g} {f['why']}")
+    for fault, v in res["smallest_isolable_change"].items():
+        print(f"  {fault}: isolable from a change of {v:g} (first order)" if v is not None
+              else f"  {fault}: not isolable with the flags left")
+    v = res["validation"]
+    if v is not None:
+        iso = ", ".join(f"{c} {100 * p:.1f} %" for c, p in v["isolation"].items())
+        print(f"validation on {camp.name}: isolation {iso}; {v['false_alarms']} false alarm(s) "
+              f"in {v['fault_free_hours']:.3g} h (95 % bound {v['upper95_per_hour']:.3g} per "
+              "hour)")
+    print(f"wrote {args.out} and {Path(res['validation']['folder']).parent if v else args.out}"
+          "/design.json" if v else f"wrote {args.out}")
+    return 0
 
 
 def cmd_campaign(args) -> int:
@@ -517,7 +577,7 @@ def cmd_tune(args) -> int:
 
 HANDLERS = {"generate": cmd_generate, "observability": cmd_observability, "study": cmd_study,
             "paper": cmd_paper, "diagnose": cmd_diagnose, "bench": cmd_bench,
-            "campaign": cmd_campaign, "export": cmd_export, "calibrate": cmd_calibrate,
+            "campaign": cmd_campaign, "design": cmd_design, "export": cmd_export, "calibrate": cmd_calibrate,
             "tune": cmd_tune}
 
 

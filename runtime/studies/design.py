@@ -1,0 +1,342 @@
+"""A bank configuration designed from the drift a campaign declares: ``ehafdd design``.
+
+What ``examples/banks/*-drift.toml`` and ``eha-long-runs.toml`` did by hand, from data:
+
+1. **A fault-free draw of the campaign.**  The campaign's plants, fleet, ``[plant.drift]``
+   ranges and commands, its runs' duration, with every fault removed and another seed (the
+   campaign's ``seed + DESIGN_SEED_OFFSET``), so the campaign itself stays an independent
+   validation.  The filters are the base configuration's; the flags do not change the
+   estimates (the compiled loop evaluates them beside the filter), so one draw serves every
+   threshold.
+2. **A threshold per flag** (estimator x parameter) for the campaign's
+   ``target_false_alarms_per_hour``, shared equally by the flags, from their persisted peaks
+   (the campaign's threshold design, :func:`runtime.fdi.design.design_detectors`: the empirical
+   quantile where the fault-free time resolves the rate, an exponential tail beyond it).
+3. **The flags to keep.**  A flag whose designed threshold is at or above the smallest change
+   of its parameter that the campaign's process faults declare cannot see that fault: it is
+   switched off (``inf``), the flag of largest threshold / fault first, as long as the D-matrix
+   of the flags left still detects and tells apart every fault
+   (:func:`runtime.fdi.diagnosis.restrict`); a flag isolation needs stays on and is reported.
+4. **The file**: the base configuration with ``[residuals] threshold`` per estimator, a comment
+   per flag saying why; and, unless told not to, **the validation**: the campaign itself, faults
+   included, run with the designed file -- isolation per class, false alarms and their 95 %
+   bound per hour -- and per process fault the smallest change the flags left can isolate
+   (first order: every flag of its row past its threshold, an estimate that follows the
+   parameter moving by the change).
+
+Not chosen here: parameters to add as nuisance random walks (a model variant, decided on the
+model side), and quiet estimators (``ehafdd tune``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import tomli_w
+
+from ..contract.loader import load_manifest
+from ..errors import ConfigError
+from ..fdi.diagnosis import dmatrix_from_manifest, quiet, restrict
+from ..io.atomic import write_json, write_text
+from ..io.campaign_file import Campaign, Group
+from ..io.config import parse_config
+from .campaign import _bank_files, run_campaign
+
+#: The design draw's seed is the campaign's plus this: other runs than the campaign's own.
+DESIGN_SEED_OFFSET = 7919
+FAULT_FREE = "fault_free"
+
+
+@dataclasses.dataclass(frozen=True)
+class FlagChoice:
+    """One flag of the design: its designed threshold and whether it stays on, and why."""
+
+    column: str                     # D-matrix column (``BM3``)
+    parameter: str
+    estimator: str
+    threshold: float                # designed for its share of the false-alarm rate
+    method: str                     # empirical, tail or no_data
+    peak: float                     # its largest persisted peak in the fault-free draw
+    fault_change: float | None      # smallest relative change of its parameter's faults
+    on: bool
+    why: str
+
+    def as_json(self) -> dict:
+        return {**dataclasses.asdict(self), "threshold": _sig(self.threshold),
+                "peak": _sig(self.peak),
+                "fault_change": None if self.fault_change is None else _sig(self.fault_change)}
+
+
+def _sig(v: float, digits: int = 4) -> float:
+    return float(f"{v:.{digits}g}") if math.isfinite(v) else v
+
+
+def _ceil_sig(v: float, digits: int = 3) -> float:
+    """``v`` rounded up to ``digits`` significant digits (a threshold never below the design)."""
+    if not v > 0 or not math.isfinite(v):
+        return v
+    e = math.floor(math.log10(v)) - digits + 1
+    return math.ceil(v / 10 ** e - 1e-9) * 10 ** e
+
+
+def smallest_fault_changes(camp: Campaign, manifest) -> dict[str, tuple[float, str]]:
+    """Per augmented parameter, the smallest relative change ``|new / nominal - 1|`` its process
+    faults take in the campaign's groups, with the group: ``{parameter: (change, group)}``."""
+    by_fault = {p.fault: p for p in manifest.parameters if p.fault}
+    out: dict[str, tuple[float, str]] = {}
+    for g in camp.groups:
+        p = by_fault.get(g.target)
+        if p is None:
+            continue
+        if g.scale is not None:
+            lo, hi = g.scale.lo, g.scale.hi
+        elif g.value is not None:
+            lo, hi = g.value.lo / p.nominal, g.value.hi / p.nominal
+        else:
+            continue
+        change = 0.0 if lo <= 1.0 <= hi else min(abs(lo - 1.0), abs(hi - 1.0))
+        if change > 0 and (p.name not in out or change < out[p.name][0]):
+            out[p.name] = (change, g.name)
+    return out
+
+
+def fault_free_draw(camp: Campaign, runs: int, bank: str) -> Campaign:
+    """The campaign's fault-free twin: its plants, drift, commands and duration, ``runs`` runs
+    without faults, another seed, the bank configuration ``bank``."""
+    return dataclasses.replace(camp, name=f"{camp.name}-fault-free-draw",
+                               seed=camp.seed + DESIGN_SEED_OFFSET, bank=bank,
+                               groups=(Group(FAULT_FREE, runs, command=dict(camp.command)),),
+                               description=f"fault-free draw of {camp.name} for ehafdd design")
+
+
+def choose_flags(manifest, rc, designed: np.ndarray, changes: dict) -> tuple[np.ndarray, dict]:
+    """Which flags stay on: ``designed`` (n_params, n_est) thresholds; a flag at or above its
+    parameter's smallest fault change is switched off, the worst first, while the flags left
+    still isolate.  Returns the active mask (n_params, n_est) and ``{(p, e): why}``."""
+    dm = dmatrix_from_manifest(manifest)
+    dm = quiet(dm, rc.quiet_mask(dm.parameters, dm.estimators))
+    active = np.ones(designed.shape, dtype=bool)
+    why = {}
+    blind = []
+    for i, p in enumerate(dm.parameters):
+        change = changes.get(p, (None, None))[0]
+        for e, name in enumerate(dm.estimators):
+            h = designed[i, e]
+            if change is None:
+                why[i, e] = "kept: no process fault of this parameter in the campaign"
+            elif h < change:
+                why[i, e] = (f"kept: {_sig(h)} is below the smallest {p} fault "
+                             f"({_sig(change)})")
+            else:
+                blind.append((h / change, i, e))
+    for _, i, e in sorted(blind, reverse=True):
+        trial = active.copy()
+        trial[i, e] = False
+        change = changes[dm.parameters[i]][0]
+        try:
+            restrict(dm, trial.reshape(-1))
+        except ValueError as exc:
+            why[i, e] = (f"kept for isolation: {_sig(designed[i, e])} is at or above the "
+                         f"smallest {dm.parameters[i]} fault ({_sig(change)}), but without it "
+                         f"{exc}")
+            continue
+        active = trial
+        why[i, e] = (f"off: {_sig(designed[i, e])} is at or above the smallest "
+                     f"{dm.parameters[i]} fault ({_sig(change)}): it could not see it")
+    return active, why
+
+
+def _peaks(folder: Path, n_cols: int) -> np.ndarray:
+    """Per column, the largest persisted peak of the threshold test over a campaign's runs."""
+    top = np.zeros(n_cols)
+    with open(folder / "runs.jsonl") as fh:
+        for line in fh:
+            r = json.loads(line)
+            if r.get("error"):
+                continue
+            pre = r["peaks"]["threshold"]["pre"]
+            top = np.fmax(top, np.array([np.nan if v is None else v for v in pre], dtype=float))
+    return top
+
+
+def _design_input(data: dict, rc, parameters, estimators) -> dict:
+    """The base configuration with a finite threshold on every flag (per estimator), so the
+    campaign's design keeps one threshold per flag; the estimates do not depend on it."""
+    m = rc.threshold_matrix(parameters, estimators)
+    finite = [float(np.nanmin(np.where(np.isfinite(r), r, np.nan))) if np.isfinite(r).any()
+              else 1.0 for r in m]
+    out = json.loads(json.dumps(data))
+    out.setdefault("residuals", {})["threshold"] = {
+        p: {e: (float(v) if math.isfinite(v) else finite[i]) for e, v in zip(estimators, m[i])}
+        for i, p in enumerate(parameters)}
+    return out
+
+
+def design_toml(base: dict, source: str, thresholds: dict, flags: list[FlagChoice],
+                camp: Campaign, hours: float) -> str:
+    """The designed bank configuration: ``base`` with the thresholds, and why each flag is set
+    so."""
+    data = json.loads(json.dumps(base))
+    data.setdefault("residuals", {})["threshold"] = thresholds
+    head = [f"# Bank configuration designed by `ehafdd design` from {camp.name}",
+            f"# ({camp.source}): {hours:.3g} h of fault-free runs of its plants, drift and "
+            "commands (seed "
+            f"{camp.seed + DESIGN_SEED_OFFSET}), for {camp.target_false_alarms_per_hour:g} false "
+            "alarm(s) per hour,",
+            f"# filters from {source}.  Per flag: designed threshold (method), largest "
+            "fault-free peak, decision:"]
+    for f in flags:
+        head.append(f"#   {f.column:<5} {f.parameter} {f.estimator}: {_sig(f.threshold)} "
+                    f"({f.method}), peak {_sig(f.peak)}; {f.why}")
+    return "\n".join(head) + "\n" + tomli_w.dumps(data)
+
+
+def design_bank(camp: Campaign, out: str | Path, *, work: str | Path | None = None,
+                runs: int | None = None, workers: int | None = None, validate: bool = True,
+                calibrate=None, bank_folder: str | None = None, progress: bool | None = None
+                ) -> dict:
+    """Design a bank configuration for ``camp``'s plants and drift; write it to ``out``.
+
+    Parameters
+    ----------
+    camp : Campaign
+        Its ``[plant]``, ``[plant.drift]``, fleet and commands are the conditions designed
+        for; its process-fault groups say which changes the flags must see; its bank (or the
+        model's declared tuning) gives the filters.
+    out : path
+        The bank configuration TOML to write (atomically).
+    work : path, optional
+        Folder of the design's campaigns (default ``<out without .toml>-design/`` beside it):
+        ``fault-free/`` (the draw) and ``validation/`` (the campaign with the designed file);
+        rerun to resume them.  ``design.json`` there holds the figures.
+    runs : int, optional
+        Runs of the fault-free draw (default: the campaign's fault-free runs, else all its runs).
+    workers : int, optional
+        Local worker processes.
+    validate : bool
+        Run the campaign itself with the designed file (skipped when it has no fault group).
+    calibrate : callable, optional
+        ``calibrate(camp, folder) -> (unit folders, calibrations)`` for a fleet with
+        ``[calibration]`` (the command line passes the model side's; without it such a fleet is
+        refused).
+    bank_folder : str, optional
+        A generated variant to run instead of ``camp.model``'s (``--constants``, a model file).
+
+    Returns
+    -------
+    dict
+        What ``design.json`` holds: the flags, the thresholds, the smallest isolable change of
+        each process fault and the validation.
+
+    Raises
+    ------
+    ConfigError
+        Nothing to design from (no fault-free time after the warm-up), or a fleet to calibrate
+        without ``calibrate``.
+    """
+    out = Path(out)
+    work = Path(work) if work is not None else out.with_name(out.stem + "-design")
+    manifest = load_manifest(bank_folder or camp.model, verify=False)
+    base, det, source = _bank_files(camp)
+    if det is not None:
+        base["detectors"] = det
+    rc = parse_config(base, manifest, source).residuals
+    parameters = manifest.parameter_names
+    estimators = [e["name"] for e in manifest["bank"]]
+    n_p, n_e = len(parameters), len(estimators)
+    if runs is None:
+        ff = [g.runs for g in camp.groups if g.target is None]
+        runs = sum(ff) if ff else camp.n_runs
+    work.mkdir(parents=True, exist_ok=True)
+    base_in = work / "design-input.toml"
+    write_text(base_in, "# the base configuration with a threshold on every flag (ehafdd "
+               "design's fault-free draw)\n"
+               + tomli_w.dumps(_design_input(base, rc, parameters, estimators)))
+    draw = fault_free_draw(camp, runs, str(base_in))
+
+    def run(c: Campaign, folder: Path) -> dict:
+        unit_folders = calibrations = None
+        if c.calibration is not None:
+            if calibrate is None:
+                raise ConfigError(f"{camp.source}: the fleet calibrates its units "
+                                  "([calibration]); pass calibrate= (the command line does)",
+                                  field="calibrate")
+            unit_folders, calibrations = calibrate(c, folder)
+        return run_campaign(c, folder, workers=workers, bank_folder=bank_folder,
+                            unit_folders=unit_folders, calibrations=calibrations,
+                            progress=progress)
+
+    s = run(draw, work / "fault-free")
+    design = (s.get("design") or {}).get("threshold")
+    if not design:
+        why = "; ".join(sorted(set((s.get("design_reason") or {}).values()))) or "no data"
+        raise ConfigError(f"{camp.source}: no threshold could be designed from the fault-free "
+                          f"draw ({why})", field="runs")
+    cols = design["columns"]
+    dm = dmatrix_from_manifest(manifest)
+    names = list(dm.columns)                       # parameter-major: p * n_e + e
+    designed = np.array([[float(cols[names[i * n_e + e]]["threshold"]) for e in range(n_e)]
+                         for i in range(n_p)])
+    peaks = _peaks(work / "fault-free", n_p * n_e).reshape(n_p, n_e)
+    changes = smallest_fault_changes(camp, manifest)
+    active, why = choose_flags(manifest, rc, designed, changes)
+    flags = [FlagChoice(names[i * n_e + e], parameters[i], estimators[e],
+                        float(designed[i, e]), cols[names[i * n_e + e]]["method"],
+                        float(peaks[i, e]), changes.get(parameters[i], (None,))[0],
+                        bool(active[i, e]), why[i, e])
+             for i in range(n_p) for e in range(n_e)]
+    thresholds = {}
+    for i, p in enumerate(parameters):
+        row = [_ceil_sig(float(designed[i, e])) if active[i, e] else math.inf
+               for e in range(n_e)]
+        thresholds[p] = row[0] if len(set(row)) == 1 else dict(zip(estimators, row))
+    text = design_toml(base, source, thresholds, flags, camp, s["fault_free_hours"])
+    parse_config(_loads(text), manifest, str(out))         # the file is a valid configuration
+    write_text(out, text)
+    final = parse_config(_loads(text), manifest, str(out))
+    dmf = restrict(quiet(dm, final.residuals.quiet_mask(dm.parameters, dm.estimators)),
+                   np.isfinite(final.residuals.threshold_matrix(parameters,
+                                                                 estimators)).reshape(-1))
+    smallest = {}
+    for i, f in enumerate(dmf.faults):
+        if dmf.kinds[i] != "process":
+            continue
+        row = dmf.matrix[i].astype(bool)
+        thr = final.residuals.threshold_matrix(parameters, estimators).reshape(-1)
+        smallest[f] = _sig(float(thr[row].max())) if row.any() else None
+    result = {"campaign": camp.name, "campaign_file": camp.source, "out": str(out),
+              "base_config": source, "fault_free_draw": {
+                  "seed": draw.seed, "runs": runs, "hours": s["fault_free_hours"],
+                  "false_alarms_with_base": s["statistics"]["threshold"]["false_alarms"][
+                      "false_alarms"]},
+              "target_false_alarms_per_hour": camp.target_false_alarms_per_hour,
+              "flags": [f.as_json() for f in flags],
+              "thresholds": {p: (v if not isinstance(v, dict) else dict(v))
+                             for p, v in thresholds.items()},
+              "fault_changes": {p: {"change": _sig(c), "group": g}
+                                for p, (c, g) in changes.items()},
+              "smallest_isolable_change": smallest, "validation": None}
+    if validate and any(g.target is not None for g in camp.groups):
+        v = run(dataclasses.replace(camp, bank=str(out.resolve())), work / "validation")
+        st = v["statistics"]["threshold"]
+        result["validation"] = {
+            "folder": str(work / "validation"),
+            "isolation": {c: st["classes"][c]["isolation"]["p"] for c in st["classes"]
+                          if c != "none"},
+            "first_alarm_correct": {c: st["classes"][c]["first_alarm_correct"]["p"]
+                                    for c in st["classes"] if c != "none"},
+            "all_faults": st["all_faults"]["isolation"]["p"] if st["all_faults"] else None,
+            "false_alarms": st["false_alarms"]["false_alarms"],
+            "fault_free_hours": st["false_alarms"]["hours"],
+            "upper95_per_hour": st["false_alarms"]["upper95_per_hour"]}
+    write_json(work / "design.json", result)
+    return result
+
+
+def _loads(text: str) -> dict:
+    from ..io.tomlio import tomllib
+    return tomllib.loads(text)
