@@ -124,7 +124,7 @@ def choose_flags(manifest, rc, designed: np.ndarray, changes: dict) -> tuple[np.
     blind = []
     for i, p in enumerate(dm.parameters):
         change = changes.get(p, (None, None))[0]
-        for e, name in enumerate(dm.estimators):
+        for e in range(len(dm.estimators)):
             h = designed[i, e]
             if change is None:
                 why[i, e] = "kept: no process fault of this parameter in the campaign"
