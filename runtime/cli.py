@@ -192,6 +192,9 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--fleet", action="store_true", help="also time the fleet campaign "
                    "(examples/campaign-fleet.toml: 20 per-unit calibrations and 2,440 runs; "
                    "minutes, off by default)")
+    b.add_argument("--hours", action="store_true", help="also time the hours campaign "
+                   "(examples/campaign-hours.toml with examples/banks/eha-long-runs.toml: 2,200 "
+                   "fault-free runs of 5 s; minutes, off by default)")
 
     x = sub.add_parser("export", help="write the on-line FDD of a model as a C99 package")
     x.add_argument("--model", help="model to export (default: the one --constants was "
@@ -235,6 +238,9 @@ def _parser() -> argparse.ArgumentParser:
                     "the campaign's fault-free runs)")
     ds.add_argument("--workers", type=_positive_int, help="local worker processes (default: "
                     "CPU count)")
+    ds.add_argument("--false-alarms-per-hour", type=float, metavar="R", help="the rate the "
+                    "thresholds are designed for, shared by the flags (default: the campaign's "
+                    "target_false_alarms_per_hour)")
     ds.add_argument("--work", help="folder of the design's campaigns (default: beside --out, "
                     "named after it); rerun to resume")
     ds.add_argument("--no-validation", action="store_true", help="do not run the campaign "
@@ -372,7 +378,8 @@ def cmd_design(args) -> int:
         from .crossing import calibrate_fleet
         calibrate = (lambda c, out: calibrate_fleet(c, out, args.sample_period))  # noqa: E731
     res = design_bank(camp, args.out, work=args.work, runs=args.runs, workers=args.workers,
-                      validate=not args.no_validation, calibrate=calibrate, bank_folder=folder)
+                      validate=not args.no_validation, calibrate=calibrate, bank_folder=folder,
+                      false_alarms_per_hour=args.false_alarms_per_hour)
     ff = res["fault_free_draw"]
     print(f"{camp.name}: fault-free draw of {ff['runs']} runs ({ff['hours']:.3g} h, seed "
           f"{ff['seed']}); thresholds for {res['target_false_alarms_per_hour']:g} false "
@@ -486,7 +493,7 @@ def cmd_bench(args) -> int:
         verdicts = {r["diagnosis"] for r in res["rows"].values() if "diagnosis" in r}
         return 0 if len(verdicts) <= 1 else 1
     res = run_bench(quick=args.quick, campaign=getattr(args, "campaign", False),
-                    fleet=getattr(args, "fleet", False))
+                    fleet=getattr(args, "fleet", False), hours=getattr(args, "hours", False))
     print(format_report(res))
     from .crossing import calibration_bench
     key, rows, text = calibration_bench(args.quick)

@@ -57,7 +57,8 @@ from .result import _assemble
 __all__ = ["run_bench", "format_report"]
 
 
-def run_bench(quick: bool = False, campaign: bool = False, fleet: bool = False) -> dict:
+def run_bench(quick: bool = False, campaign: bool = False, fleet: bool = False,
+              hours: bool = False) -> dict:
     """Run every measurement; return the JSON-ready result (see the package docstring)."""
     cfg = QUICK if quick else FULL
     n, n_py = cfg["n"], cfg["n_py"]
@@ -170,6 +171,10 @@ def run_bench(quick: bool = False, campaign: bool = False, fleet: bool = False) 
         from .campaign import add_fleet_row
         _progress("the fleet campaign: 20 calibrations, then its runs (minutes)")
         res = add_fleet_row(res, quick)
+    if hours:
+        from .campaign import add_hours_row
+        _progress("the hours campaign: 2,200 fault-free runs of 5 s (minutes)")
+        res = add_hours_row(res, quick)
     if campaign:
         from .campaign import add_campaign_row
         _progress("the campaign: one worker, the local pool, a local Dask cluster (minutes)")

@@ -227,8 +227,6 @@ def time_fleet(quick: bool = False, workers: int = WORKERS) -> dict:
     the 10 minutes asked, and what it found.  ``--quick``: the same file cut to 2 units and 24
     runs.  The campaign runs in a subprocess (its calibrations are model-side: the CLI hands them
     to modelgen)."""
-    import subprocess
-    import sys
     folder = examples_dir()
     if folder is None or not (folder / FLEET_FILE).is_file():
         return {"available": False, "reason": f"examples/{FLEET_FILE} not found (run from a "
@@ -239,18 +237,11 @@ def time_fleet(quick: bool = False, workers: int = WORKERS) -> dict:
                 .replace("runs = 60", "runs = 3"))
     out: dict = {"available": True, "file": f"examples/{FLEET_FILE}", "quick": quick,
                  "workers": workers, "load_average_before": list(os.getloadavg())}
-    with tempfile.TemporaryDirectory(prefix="ehafdd-bench-fleet-") as tmp_s:
-        tmp = Path(tmp_s)
-        (tmp / FLEET_FILE).write_text(text)
-        t0 = time.perf_counter()
-        proc = subprocess.run([sys.executable, "-m", "runtime", "campaign", str(tmp / FLEET_FILE),
-                               "--out", str(tmp / "out"), "--workers", str(workers)],
-                              capture_output=True, text=True)
-        out["wall_s"] = round(time.perf_counter() - t0, 2)
-        if proc.returncode != 0:
-            out.update(available=False, reason=f"the campaign failed: {proc.stderr[-500:]}")
-            return out
-        s = json.loads((tmp / "out" / "summary.json").read_text())
+    wall, s, why = _run_campaign_text(FLEET_FILE, text, [], workers)
+    out["wall_s"] = wall
+    if s is None:
+        out.update(available=False, reason=why)
+        return out
     out["load_average_after"] = list(os.getloadavg())
     v = s["verdict"]["all"]["threshold"]
     out.update({"runs": s["runs"]["total"], "units": len(s["fleet"]["units"]),
@@ -260,6 +251,90 @@ def time_fleet(quick: bool = False, workers: int = WORKERS) -> dict:
                 "fault_free_hours": v["fault_free_hours"],
                 "runs_wall_s": s["run_info"]["runs_wall_time_s"]})
     return out
+
+
+def _run_campaign_text(name: str, text: str, extra: list[str], workers: int
+                       ) -> tuple[float, dict | None, str | None]:
+    """Run a campaign file's ``text`` through the command line in a subprocess, as a user runs
+    it: ``(wall seconds, summary or None, why not)``."""
+    import subprocess
+    import sys
+    with tempfile.TemporaryDirectory(prefix="ehafdd-bench-campaign-") as tmp_s:
+        tmp = Path(tmp_s)
+        (tmp / name).write_text(text)
+        t0 = time.perf_counter()
+        proc = subprocess.run([sys.executable, "-m", "runtime", "campaign", str(tmp / name),
+                               "--out", str(tmp / "out"), "--workers", str(workers), *extra],
+                              capture_output=True, text=True)
+        wall = round(time.perf_counter() - t0, 2)
+        if proc.returncode != 0:
+            return wall, None, f"the campaign failed: {proc.stderr[-500:]}"
+        return wall, json.loads((tmp / "out" / "summary.json").read_text()), None
+
+
+HOURS_FILE = "campaign-hours.toml"
+HOURS_BANK = "banks/eha-long-runs.toml"
+
+
+def time_hours(quick: bool = False, workers: int = WORKERS) -> dict:
+    """``ehafdd bench --hours``: the shipped hours campaign (2,200 fault-free runs of 5 s, 3 h of
+    fault-free time) with the long-runs bank, end to end through the command line: its wall
+    time, and the false alarms it found with their 95 % upper bound per hour.  ``--quick``: 22
+    runs."""
+    folder = examples_dir()
+    if folder is None or not (folder / HOURS_FILE).is_file():
+        return {"available": False, "reason": f"examples/{HOURS_FILE} not found (run from a "
+                                              "source checkout or set EHAFDD_EXAMPLES_DIR)"}
+    text = (folder / HOURS_FILE).read_text()
+    if quick:
+        text = text.replace("runs = 2200", "runs = 22")
+    out: dict = {"available": True, "file": f"examples/{HOURS_FILE}", "quick": quick,
+                 "bank": f"examples/{HOURS_BANK}", "workers": workers,
+                 "load_average_before": list(os.getloadavg())}
+    wall, s, why = _run_campaign_text(HOURS_FILE, text, ["--bank", str(folder / HOURS_BANK)],
+                                      workers)
+    out["wall_s"] = wall
+    if s is None:
+        out.update(available=False, reason=why)
+        return out
+    fa = s["statistics"]["threshold"]["false_alarms"]
+    out.update({"runs": s["runs"]["total"], "fault_free_hours": fa["hours"],
+                "false_alarms": fa["false_alarms"], "upper95_per_hour": fa["upper95_per_hour"],
+                "runs_wall_s": s["run_info"]["runs_wall_time_s"],
+                "load_average_after": list(os.getloadavg())})
+    return out
+
+
+def add_hours_row(res: dict, quick: bool) -> dict:
+    """Time the hours campaign and add its row (and its target: no false alarm, a 95 % bound
+    of at most 1 per hour) to ``res``; ``quick`` cuts it and the target is then not checked."""
+    row = time_hours(quick)
+    res["hours"] = row
+    if row["available"]:
+        res["hours_campaign_s"] = row["wall_s"]
+        met = row["false_alarms"] == 0 and row["upper95_per_hour"] <= 1.0
+        res["targets"].append({"name": "hours_false_alarms_upper95_per_hour", "description":
+                               "fault-free hours with the long-runs bank: 95 % bound on false "
+                               "alarms per hour", "goal": "0 false alarms, <= 1 per hour",
+                               "measured": row["upper95_per_hour"], "unit": "per hour",
+                               "met": None if quick else met,
+                               "note": ("not checked: --quick cuts the campaign" if quick else
+                                        f"{row['false_alarms']} in {row['fault_free_hours']} h, "
+                                        f"{row['wall_s']:.0f} s wall")})
+    return res
+
+
+def format_hours(row: dict | None) -> list[str]:
+    """The hours row as console lines."""
+    if not row:
+        return []
+    if not row["available"]:
+        return [f"hours: n/a ({row['reason']})"]
+    return [f"hours {row['file']} --bank {row['bank']}{' (cut for --quick)' if row['quick'] else ''}"
+            f": {row['runs']:,} runs, {row['fault_free_hours']} h fault-free, in "
+            f"{row['wall_s']:.1f} s wall ({row['runs_wall_s']:.1f} s of runs) on {row['workers']} "
+            f"workers, load average {row['load_average_before'][0]:.1f}: {row['false_alarms']} "
+            f"false alarm(s), 95 % bound {row['upper95_per_hour']:.3g} per hour"]
 
 
 def add_fleet_row(res: dict, quick: bool) -> dict:

@@ -67,6 +67,7 @@ def format_report(res: dict) -> str:
               f"files {'match' if regen['matches_committed'] else 'DIFFER FROM'} generated/)",
               *_campaign_lines(res.get("campaign")),
               *_fleet_lines(res.get("fleet")),
+              *_hours_lines(res.get("hours")),
               "",
               f"{'target':<58} {'goal':>10} {'measured':>12}  met"]
     for t in res["targets"]:
@@ -112,6 +113,11 @@ def _fmt_ns(v: float | None) -> str:
 def _fleet_lines(row) -> list[str]:
     from .campaign import format_fleet
     return format_fleet(row)
+
+
+def _hours_lines(row) -> list[str]:
+    from .campaign import format_hours
+    return format_hours(row)
 
 
 def _campaign_lines(row) -> list[str]:

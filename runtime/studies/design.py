@@ -80,7 +80,8 @@ def _ceil_sig(v: float, digits: int = 3) -> float:
     if not v > 0 or not math.isfinite(v):
         return v
     e = math.floor(math.log10(v)) - digits + 1
-    return math.ceil(v / 10 ** e - 1e-9) * 10 ** e
+    up = float(f"{math.ceil(v / 10 ** e - 1e-9) * 10 ** e:.{digits}g}")
+    return up if up >= v else float(f"{up + 10 ** e:.{digits}g}")
 
 
 def smallest_fault_changes(camp: Campaign, manifest) -> dict[str, tuple[float, str]]:
@@ -197,6 +198,7 @@ def design_toml(base: dict, source: str, thresholds: dict, flags: list[FlagChoic
 
 def design_bank(camp: Campaign, out: str | Path, *, work: str | Path | None = None,
                 runs: int | None = None, workers: int | None = None, validate: bool = True,
+                false_alarms_per_hour: float | None = None,
                 calibrate=None, bank_folder: str | None = None, progress: bool | None = None
                 ) -> dict:
     """Design a bank configuration for ``camp``'s plants and drift; write it to ``out``.
@@ -219,6 +221,10 @@ def design_bank(camp: Campaign, out: str | Path, *, work: str | Path | None = No
         Local worker processes.
     validate : bool
         Run the campaign itself with the designed file (skipped when it has no fault group).
+    false_alarms_per_hour : float, optional
+        The rate the thresholds are designed for, shared equally by the flags (default the
+        campaign's ``target_false_alarms_per_hour``).  For no false alarm in T hours of
+        service, design well below 1 / T.
     calibrate : callable, optional
         ``calibrate(camp, folder) -> (unit folders, calibrations)`` for a fleet with
         ``[calibration]`` (the command line passes the model side's; without it such a fleet is
@@ -256,6 +262,11 @@ def design_bank(camp: Campaign, out: str | Path, *, work: str | Path | None = No
     write_text(base_in, "# the base configuration with a threshold on every flag (ehafdd "
                "design's fault-free draw)\n"
                + tomli_w.dumps(_design_input(base, rc, parameters, estimators)))
+    if false_alarms_per_hour is not None:
+        if not (false_alarms_per_hour > 0 and math.isfinite(false_alarms_per_hour)):
+            raise ConfigError(f"expected a rate > 0 per hour; got {false_alarms_per_hour!r}",
+                              field="false_alarms_per_hour")
+        camp = dataclasses.replace(camp, target_false_alarms_per_hour=false_alarms_per_hour)
     draw = fault_free_draw(camp, runs, str(base_in))
 
     def run(c: Campaign, folder: Path) -> dict:

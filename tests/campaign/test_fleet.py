@@ -4,6 +4,7 @@ calibrated on its own fault-free recording before its runs (and reused on resume
 from __future__ import annotations
 
 import json
+import math
 import os
 
 import pytest
@@ -108,3 +109,20 @@ def test_bench_fleet_row_quick():
     assert row["units"] == 2 and row["runs"] == 24 and row["calibrations_accepted"] <= 2
     assert row["wall_s"] > 0 and 0 <= row["correct_isolation"] <= 1
     assert "units" in format_fleet(row)[0]
+
+
+def test_bench_hours_row_quick():
+    """``ehafdd bench --hours --quick``'s row: the hours campaign cut to 22 runs of 5 s with the
+    long-runs bank; its figures are the campaign's own (no timing asserted)."""
+    from runtime.bench.campaign import add_hours_row, format_hours
+    res = add_hours_row({"targets": []}, quick=True)
+    row = res["hours"]
+    assert row["available"], row.get("reason")
+    assert row["runs"] == 22 and row["false_alarms"] == 0
+    # 22 runs of 5 s after the 0.03 s warm-up; none in T hours bounds the rate at -ln(0.05) / T
+    assert row["fault_free_hours"] == pytest.approx(22 * (5.0 - 0.03) / 3600, rel=1e-3)
+    assert row["upper95_per_hour"] == pytest.approx(-math.log(0.05) / row["fault_free_hours"],
+                                                    rel=1e-3)
+    target = res["targets"][0]
+    assert target["met"] is None and target["name"] == "hours_false_alarms_upper95_per_hour"
+    assert "false alarm(s), 95 % bound" in format_hours(row)[0]
