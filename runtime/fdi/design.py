@@ -15,6 +15,10 @@ import numpy as np
 from .stats import chi2_isf, poisson_upper
 
 
+#: Excesses a generalized Pareto shape needs before :func:`design_threshold` trusts it.
+MIN_PARETO = 50
+
+
 def nominal_nis_threshold(df: int, window: int, period_s: float, false_alarms_per_hour: float,
                           n_tests: int = 1) -> float:
     """Windowed-mean NIS threshold of a consistent filter for a false-alarm rate per hour.
@@ -35,10 +39,15 @@ def exceedances(peaks, h: float) -> int:
     return sum(1 for p in peaks if p is not None and p > h)
 
 
-def tail_fit(peaks, hours: float, tail: float = 0.1, min_tail: int = 5) -> dict | None:
+def tail_fit(peaks, hours: float, tail: float = 0.1, min_tail: int = 5,
+             pareto: bool = False) -> dict | None:
     """Peaks-over-threshold fit with an exponential tail: ``rate(h) = n_u / hours exp(-(h - u) /
     mean_excess)`` above ``u``, the ``k``-th largest peak (``k`` = ``tail`` of them, at least
-    ``min_tail``).  None when fewer than ``min_tail`` peaks stand out above ``u``."""
+    ``min_tail``).  None when fewer than ``min_tail`` peaks stand out above ``u``.
+
+    ``pareto`` also fits a generalized Pareto distribution to the same excesses (maximum
+    likelihood, ``scipy.stats.genpareto``): ``xi`` (shape; > 0 a tail heavier than
+    exponential) and ``sigma`` (scale) in the result."""
     vals = np.sort(np.array([p for p in peaks if p is not None], dtype=float))[::-1]
     n = len(vals)
     if n < 2 or hours <= 0:
@@ -48,7 +57,12 @@ def tail_fit(peaks, hours: float, tail: float = 0.1, min_tail: int = 5) -> dict 
     exc = vals[:k][vals[:k] > u] - u
     if exc.size < min_tail or not float(exc.mean()) > 0:
         return None
-    return {"u": u, "mean_excess": float(exc.mean()), "n_u": int(exc.size), "hours": hours}
+    fit = {"u": u, "mean_excess": float(exc.mean()), "n_u": int(exc.size), "hours": hours}
+    if pareto:
+        from scipy.stats import genpareto
+        xi, _, sigma = genpareto.fit(exc, floc=0.0)
+        fit.update(xi=float(xi), sigma=float(sigma))
+    return fit
 
 
 def sorted_peaks(peaks) -> np.ndarray:
@@ -70,7 +84,7 @@ def predicted_rate(peaks, hours: float, fit: dict | None, h: float) -> float:
 
 
 def design_threshold(peaks, hours: float, target_per_hour: float, fallback: float = 0.0,
-                     tail: float = 0.1, min_tail: int = 5) -> dict:
+                     tail: float = 0.1, min_tail: int = 5, heavy_tails: bool = False) -> dict:
     """Pick the threshold of one flag for a target false-alarm rate from fault-free stretches.
 
     Parameters
@@ -85,6 +99,12 @@ def design_threshold(peaks, hours: float, target_per_hour: float, fallback: floa
         The threshold kept (if above every peak) when the tail cannot be fitted.
     tail, min_tail
         See :func:`tail_fit`.
+    heavy_tails : bool
+        Where the target is extrapolated, also fit a generalized Pareto tail and take the larger
+        of the two thresholds when the data show a tail heavier than exponential (``xi > 0``,
+        from at least ``MIN_PARETO`` excesses: fewer do not pin the shape down; method
+        ``tail_pareto``): an exponential fitted to the top tenth of the peaks then
+        underestimates the rare large ones (``ehafdd design``).
 
     Returns
     -------
@@ -112,7 +132,7 @@ def design_threshold(peaks, hours: float, target_per_hour: float, fallback: floa
     if n == 0 or hours <= 0:
         raise ValueError("design_threshold: no fault-free stretch to design from")
     allowed = target_per_hour * hours                 # exceedances the target allows here
-    fit = tail_fit(vals, hours, tail, min_tail)
+    fit = tail_fit(vals, hours, tail, min_tail, pareto=heavy_tails)
     if allowed >= 1.0:
         h = vals[min(int(math.floor(allowed)), n - 1)]
         method = "empirical"
@@ -120,9 +140,13 @@ def design_threshold(peaks, hours: float, target_per_hour: float, fallback: floa
         h = max(vals[0], fallback)
         method = "insufficient"
     else:
-        h = max(fit["u"] + fit["mean_excess"] * math.log(fit["n_u"] / hours / target_per_hour),
-                vals[0])
+        ratio = fit["n_u"] / hours / target_per_hour
+        h = max(fit["u"] + fit["mean_excess"] * math.log(ratio), vals[0])
         method = "tail"
+        if heavy_tails and fit["n_u"] >= MIN_PARETO and fit["xi"] > 1e-6:
+            h_gpd = fit["u"] + fit["sigma"] / fit["xi"] * (ratio ** fit["xi"] - 1.0)
+            if h_gpd > h:
+                h, method = h_gpd, "tail_pareto"
     count = exceedances(vals, h)
     return {"threshold": h, "method": method, "stretches": n, "hours": hours,
             "empirical_per_hour": count / hours, "upper95_per_hour": poisson_upper(count, hours),

@@ -10,8 +10,10 @@ What ``examples/banks/*-drift.toml`` and ``eha-long-runs.toml`` did by hand, fro
    threshold.
 2. **A threshold per flag** (estimator x parameter) for the campaign's
    ``target_false_alarms_per_hour``, shared equally by the flags, from their persisted peaks
-   (the campaign's threshold design, :func:`runtime.fdi.design.design_detectors`: the empirical
-   quantile where the fault-free time resolves the rate, an exponential tail beyond it).
+   (the campaign's threshold design, :func:`runtime.fdi.design.design_threshold`: the empirical
+   quantile where the fault-free time resolves the rate, beyond it an exponential tail -- or a
+   generalized Pareto one where the peaks show a heavier tail, which the exponential would
+   underestimate: E2's beta of ``eha`` in runs of seconds is one).
 3. **The flags to keep.**  A flag whose designed threshold is at or above the smallest change
    of its parameter that the campaign's process faults declare cannot see that fault: it is
    switched off (``inf``), the flag of largest threshold / fault first, as long as the D-matrix
@@ -31,8 +33,10 @@ model side), and quiet estimators (``ehafdd tune``).
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import math
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -40,6 +44,7 @@ import tomli_w
 
 from ..contract.loader import load_manifest
 from ..errors import ConfigError
+from ..fdi.design import design_threshold
 from ..fdi.diagnosis import dmatrix_from_manifest, quiet, restrict
 from ..io.atomic import write_json, write_text
 from ..io.campaign_file import Campaign, Group
@@ -151,17 +156,13 @@ def choose_flags(manifest, rc, designed: np.ndarray, changes: dict) -> tuple[np.
     return active, why
 
 
-def _peaks(folder: Path, n_cols: int) -> np.ndarray:
-    """Per column, the largest persisted peak of the threshold test over a campaign's runs."""
-    top = np.zeros(n_cols)
+def _peaks(folder: Path) -> list[list]:
+    """Per run of a campaign (in run order), the persisted fault-free peak of the threshold test
+    in each column (None: no stretch as long as the persistence)."""
     with open(folder / "runs.jsonl") as fh:
-        for line in fh:
-            r = json.loads(line)
-            if r.get("error"):
-                continue
-            pre = r["peaks"]["threshold"]["pre"]
-            top = np.fmax(top, np.array([np.nan if v is None else v for v in pre], dtype=float))
-    return top
+        recs = [json.loads(line) for line in fh]
+    return [r["peaks"]["threshold"]["pre"] for r in sorted(recs, key=lambda r: r["run"])
+            if not r.get("error")]
 
 
 def _design_input(data: dict, rc, parameters, estimators) -> dict:
@@ -178,7 +179,7 @@ def _design_input(data: dict, rc, parameters, estimators) -> dict:
 
 
 def design_toml(base: dict, source: str, thresholds: dict, flags: list[FlagChoice],
-                camp: Campaign, hours: float) -> str:
+                camp: Campaign, hours: float, target: float) -> str:
     """The designed bank configuration: ``base`` with the thresholds, and why each flag is set
     so."""
     data = json.loads(json.dumps(base))
@@ -186,7 +187,7 @@ def design_toml(base: dict, source: str, thresholds: dict, flags: list[FlagChoic
     head = [f"# Bank configuration designed by `ehafdd design` from {camp.name}",
             f"# ({camp.source}): {hours:.3g} h of fault-free runs of its plants, drift and "
             "commands (seed "
-            f"{camp.seed + DESIGN_SEED_OFFSET}), for {camp.target_false_alarms_per_hour:g} false "
+            f"{camp.seed + DESIGN_SEED_OFFSET}), for {target:g} false "
             "alarm(s) per hour,",
             f"# filters from {source}.  Per flag: designed threshold (method), largest "
             "fault-free peak, decision:"]
@@ -214,7 +215,8 @@ def design_bank(camp: Campaign, out: str | Path, *, work: str | Path | None = No
     work : path, optional
         Folder of the design's campaigns (default ``<out without .toml>-design/`` beside it):
         ``fault-free/`` (the draw) and ``validation/`` (the campaign with the designed file);
-        rerun to resume them.  ``design.json`` there holds the figures.
+        rerun to resume them (a validation of an earlier, different design is replaced).
+        ``design.json`` there holds the figures.
     runs : int, optional
         Runs of the fault-free draw (default: the campaign's fault-free runs, else all its runs).
     workers : int, optional
@@ -262,11 +264,12 @@ def design_bank(camp: Campaign, out: str | Path, *, work: str | Path | None = No
     write_text(base_in, "# the base configuration with a threshold on every flag (ehafdd "
                "design's fault-free draw)\n"
                + tomli_w.dumps(_design_input(base, rc, parameters, estimators)))
+    target = camp.target_false_alarms_per_hour
     if false_alarms_per_hour is not None:
         if not (false_alarms_per_hour > 0 and math.isfinite(false_alarms_per_hour)):
             raise ConfigError(f"expected a rate > 0 per hour; got {false_alarms_per_hour!r}",
                               field="false_alarms_per_hour")
-        camp = dataclasses.replace(camp, target_false_alarms_per_hour=false_alarms_per_hour)
+        target = float(false_alarms_per_hour)       # the draw itself does not depend on it
     draw = fault_free_draw(camp, runs, str(base_in))
 
     def run(c: Campaign, folder: Path) -> dict:
@@ -282,22 +285,37 @@ def design_bank(camp: Campaign, out: str | Path, *, work: str | Path | None = No
                             progress=progress)
 
     s = run(draw, work / "fault-free")
-    design = (s.get("design") or {}).get("threshold")
-    if not design:
-        why = "; ".join(sorted(set((s.get("design_reason") or {}).values()))) or "no data"
+    hours = s["fault_free_hours"]
+    peaks = _peaks(work / "fault-free")
+    n_cols = n_p * n_e
+    if not hours > 0 or all(v is None for r in peaks for v in r):
+        why = "; ".join(sorted(set((s.get("design_reason") or {}).values()))) or (
+            "no fault-free stretch after the warm-up as long as the persistence")
         raise ConfigError(f"{camp.source}: no threshold could be designed from the fault-free "
                           f"draw ({why})", field="runs")
-    cols = design["columns"]
     dm = dmatrix_from_manifest(manifest)
     names = list(dm.columns)                       # parameter-major: p * n_e + e
-    designed = np.array([[float(cols[names[i * n_e + e]]["threshold"]) for e in range(n_e)]
-                         for i in range(n_p)])
-    peaks = _peaks(work / "fault-free", n_p * n_e).reshape(n_p, n_e)
+    in_use = _design_input(base, rc, parameters, estimators)["residuals"]["threshold"]
+    per_flag = target / n_cols
+    designed = np.zeros((n_p, n_e))
+    methods = {}
+    top = np.zeros((n_p, n_e))
+    for i, p in enumerate(parameters):
+        for e, est in enumerate(estimators):
+            col = [r[i * n_e + e] for r in peaks]
+            seen = [v for v in col if v is not None]
+            top[i, e] = max(seen) if seen else math.nan
+            if not seen:
+                designed[i, e], methods[i, e] = in_use[p][est], "no_data"
+                continue
+            d = design_threshold(col, hours, per_flag, fallback=in_use[p][est],
+                                 heavy_tails=True)
+            designed[i, e], methods[i, e] = d["threshold"], d["method"]
     changes = smallest_fault_changes(camp, manifest)
     active, why = choose_flags(manifest, rc, designed, changes)
     flags = [FlagChoice(names[i * n_e + e], parameters[i], estimators[e],
-                        float(designed[i, e]), cols[names[i * n_e + e]]["method"],
-                        float(peaks[i, e]), changes.get(parameters[i], (None,))[0],
+                        float(designed[i, e]), methods[i, e],
+                        float(top[i, e]), changes.get(parameters[i], (None,))[0],
                         bool(active[i, e]), why[i, e])
              for i in range(n_p) for e in range(n_e)]
     thresholds = {}
@@ -305,7 +323,7 @@ def design_bank(camp: Campaign, out: str | Path, *, work: str | Path | None = No
         row = [_ceil_sig(float(designed[i, e])) if active[i, e] else math.inf
                for e in range(n_e)]
         thresholds[p] = row[0] if len(set(row)) == 1 else dict(zip(estimators, row))
-    text = design_toml(base, source, thresholds, flags, camp, s["fault_free_hours"])
+    text = design_toml(base, source, thresholds, flags, camp, hours, target)
     parse_config(_loads(text), manifest, str(out))         # the file is a valid configuration
     write_text(out, text)
     final = parse_config(_loads(text), manifest, str(out))
@@ -321,10 +339,10 @@ def design_bank(camp: Campaign, out: str | Path, *, work: str | Path | None = No
         smallest[f] = _sig(float(thr[row].max())) if row.any() else None
     result = {"campaign": camp.name, "campaign_file": camp.source, "out": str(out),
               "base_config": source, "fault_free_draw": {
-                  "seed": draw.seed, "runs": runs, "hours": s["fault_free_hours"],
+                  "seed": draw.seed, "runs": runs, "hours": hours,
                   "false_alarms_with_base": s["statistics"]["threshold"]["false_alarms"][
                       "false_alarms"]},
-              "target_false_alarms_per_hour": camp.target_false_alarms_per_hour,
+              "target_false_alarms_per_hour": target,
               "flags": [f.as_json() for f in flags],
               "thresholds": {p: (v if not isinstance(v, dict) else dict(v))
                              for p, v in thresholds.items()},
@@ -332,7 +350,14 @@ def design_bank(camp: Campaign, out: str | Path, *, work: str | Path | None = No
                                 for p, (c, g) in changes.items()},
               "smallest_isolable_change": smallest, "validation": None}
     if validate and any(g.target is not None for g in camp.groups):
-        v = run(dataclasses.replace(camp, bank=str(out.resolve())), work / "validation")
+        folder = work / "validation"
+        stamp = folder / "designed.sha256"          # which design its runs are of
+        digest = hashlib.sha256(text.encode()).hexdigest()
+        if folder.exists() and (not stamp.is_file() or stamp.read_text().strip() != digest):
+            shutil.rmtree(folder)                   # an earlier design's: replaced
+        folder.mkdir(parents=True, exist_ok=True)
+        write_text(stamp, digest + "\n")
+        v = run(dataclasses.replace(camp, bank=str(out.resolve())), folder)
         st = v["statistics"]["threshold"]
         result["validation"] = {
             "folder": str(work / "validation"),

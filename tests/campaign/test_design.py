@@ -164,3 +164,20 @@ def test_cli_errors_name_the_option(tmp_path):
                  str(tmp_path / "b.toml"), "--bank", str(tmp_path / "missing.toml")])
     assert r.returncode == 2 and "Traceback" not in r.stderr
     assert "--bank: " in r.stderr and "missing.toml is not a file" in r.stderr
+
+
+def test_a_rerun_for_another_rate_resumes_the_draw_and_replaces_the_validation(eha_design,
+                                                                              tmp_path):
+    import shutil
+    camp, done, first = eha_design
+    out = tmp_path / "bank.toml"                 # a copy: the fixture's files stay as they are
+    shutil.copy(done, out)
+    shutil.copytree(done.parent / "bank-design", tmp_path / "bank-design")
+    again = design_bank(camp, out, workers=2, progress=False, false_alarms_per_hour=0.01)
+    assert again["fault_free_draw"] == first["fault_free_draw"]          # the same draw
+    assert again["target_false_alarms_per_hour"] == 0.01
+    lower = {f["column"]: f["threshold"] for f in first["flags"]}
+    for f in again["flags"]:                     # a lower rate: no threshold comes down
+        assert f["threshold"] >= lower[f["column"]]
+    assert again["validation"] is not None
+    assert "for 0.01 false alarm(s) per hour" in out.read_text()

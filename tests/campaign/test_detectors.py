@@ -321,3 +321,29 @@ def test_detector_defaults_and_errors_name_the_field(manifest):
     ]:
         with pytest.raises(ConfigError, match=needle.replace("(", r"\(")):
             parse_detectors(data, manifest, rc, "b.toml")
+
+
+def test_heavy_tails_are_not_extrapolated_as_exponential():
+    """Peaks with a generalized Pareto tail (shape 0.3): the exponential tail puts the threshold
+    for 1e-4 per hour more than 20 % below the exact one in most of 20 draws of 4,000 stretches;
+    with ``heavy_tails`` (the larger of the exponential and the fitted Pareto tail) in at most 3.
+    On exponential peaks the option stays within 10 % below and 20 % above the exact
+    threshold (ln 10^4)."""
+    from scipy import stats
+    exact = stats.genpareto.isf(1e-4, 0.3)
+    low_exp = low_heavy = 0
+    for seed in range(20):
+        rng = np.random.default_rng(seed)
+        pk = list(stats.genpareto.rvs(0.3, size=4000, random_state=rng))
+        a = design_threshold(pk, 4000.0, 1e-4)
+        b = design_threshold(pk, 4000.0, 1e-4, heavy_tails=True)
+        assert b["threshold"] >= a["threshold"] and b["fit"]["xi"] is not None
+        low_exp += a["threshold"] < 0.8 * exact
+        low_heavy += b["threshold"] < 0.8 * exact
+        c = design_threshold(list(rng.exponential(1.0, 4000)), 4000.0, 1e-4, heavy_tails=True)
+        assert 0.9 < c["threshold"] / math.log(1e4) < 1.2
+    assert low_exp >= 10 and low_heavy <= 3
+    # too few excesses to pin a shape: the exponential tail alone
+    few = design_threshold(list(np.random.default_rng(1).pareto(2.0, 60)), 60.0, 1e-3,
+                           heavy_tails=True)
+    assert few["method"] == "tail"
