@@ -324,9 +324,8 @@ def design_bank(camp: Campaign, out: str | Path, *, work: str | Path | None = No
                for e in range(n_e)]
         thresholds[p] = row[0] if len(set(row)) == 1 else dict(zip(estimators, row))
     text = design_toml(base, source, thresholds, flags, camp, hours, target)
-    parse_config(_loads(text), manifest, str(out))         # the file is a valid configuration
+    final = parse_config(_loads(text), manifest, str(out))  # a valid configuration: isolates
     write_text(out, text)
-    final = parse_config(_loads(text), manifest, str(out))
     dmf = restrict(quiet(dm, final.residuals.quiet_mask(dm.parameters, dm.estimators)),
                    np.isfinite(final.residuals.threshold_matrix(parameters,
                                                                  estimators)).reshape(-1))
