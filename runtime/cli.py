@@ -376,7 +376,9 @@ def cmd_design(args) -> int:
     calibrate = None
     if camp.calibration is not None:
         from .crossing import calibrate_fleet
-        calibrate = (lambda c, out: calibrate_fleet(c, out, args.sample_period))  # noqa: E731
+        # the fit is of the model as the user named it (a model file, not its cache folder)
+        calibrate = (lambda c, out: calibrate_fleet(  # noqa: E731
+            c, out, args.sample_period, model=args.model))
     res = design_bank(camp, args.out, work=args.work, runs=args.runs, workers=args.workers,
                       validate=not args.no_validation, calibrate=calibrate, bank_folder=folder,
                       false_alarms_per_hour=args.false_alarms_per_hour)
@@ -427,7 +429,8 @@ def cmd_campaign(args) -> int:
     unit_folders = calibrations = None
     if camp.calibration is not None:
         from .crossing import calibrate_fleet
-        unit_folders, calibrations = calibrate_fleet(camp, args.out, args.sample_period)
+        unit_folders, calibrations = calibrate_fleet(camp, args.out, args.sample_period,
+                                                     model=args.model)
         for u, f in calibrations.items():
             print(f"{camp.name}: unit {u}: calibration "
                   + ("accepted" if f["accepted"] else "NOT accepted (runs the nominal bank)"),

@@ -230,15 +230,20 @@ def made_for(constants: str) -> dict:
             "sample_period": cal.get("sample_period"), "changed": changed}
 
 
-def calibrate_fleet(camp, out, sample_period: str | None = None) -> tuple[dict, dict]:
+def calibrate_fleet(camp, out, sample_period: str | None = None, model: str | None = None
+                    ) -> tuple[dict, dict]:
     """Calibrate every unit of a campaign's fleet (:func:`runtime.studies.fleet.calibrate_units`)
-    with modelgen's fit; ``(unit -> calibrated bank folder, unit -> what it found)``."""
+    with modelgen's fit; ``(unit -> calibrated bank folder, unit -> what it found)``.
+
+    ``model``: the model as the user named it (a model file), when ``camp.model`` is the
+    folder it was generated into; the fit and the calibrated variants are of it."""
+    source = model or camp.model
     from modelgen.analysis.calibration import CalibrationRefused
     from modelgen.analysis.calibration import calibrate as fit_constants
     from modelgen.report.calibration import write_outputs
     from modelgen.variant import variant_folder
     from .studies import fleet
-    spec = _spec(camp.model)
+    spec = _spec(source)
     names = ([q.name for q in spec.inputs], [m.name for m in spec.measurements], spec.T)
 
     def fit_unit(path: Path, folder: Path):
@@ -255,7 +260,7 @@ def calibrate_fleet(camp, out, sample_period: str | None = None) -> tuple[dict, 
         return Path(files["constants"]), fitted, list(res.warnings)
 
     def variant(constants: str) -> str:
-        return str(variant_folder(camp.model, constants, sample_period=sample_period))
+        return str(variant_folder(source, constants, sample_period=sample_period))
 
     return fleet.calibrate_units(camp, out, fit_unit, variant)
 

@@ -184,6 +184,9 @@ def design_toml(base: dict, source: str, thresholds: dict, flags: list[FlagChoic
     so."""
     data = json.loads(json.dumps(base))
     data.setdefault("residuals", {})["threshold"] = thresholds
+    # campaigns' "combined" test is then the designed thresholds (the other tests are not
+    # designed here: `ehafdd campaign` designs them, bank-designed.toml)
+    data.setdefault("detectors", {})["combine"] = ["threshold"]
     head = [f"# Bank configuration designed by `ehafdd design` from {camp.name}",
             f"# ({camp.source}): {hours:.3g} h of fault-free runs of its plants, drift and "
             "commands (seed "
