@@ -126,3 +126,23 @@ def test_bench_hours_row_quick():
     target = res["targets"][0]
     assert target["met"] is None and target["name"] == "hours_false_alarms_upper95_per_hour"
     assert "false alarm(s), 95 % bound" in format_hours(row)[0]
+
+
+def test_a_fleet_of_a_model_file_is_calibrated_from_the_file(tmp_path):
+    """``campaign --model PATH.py`` on a fleet with ``[calibration]``: the units are fitted with
+    the model file (not the cache folder it is generated into), and their calibrated banks are
+    variants of the file."""
+    from cli_support import REPO, run_cli
+    text = (REPO / "examples" / "campaign-fleet.toml").read_text()
+    text = (text.replace("units = 20 ", "units = 2 ").replace("runs = 2200", "runs = 4")
+            .replace("runs = 60", "runs = 1"))
+    camp = tmp_path / "fleet.toml"
+    camp.write_text(text)
+    model = str(REPO / "examples" / "models" / "eha_friction.py")
+    r = run_cli(["campaign", str(camp), "--model", model, "--out", str(tmp_path / "out"),
+                 "--workers", "1"])
+    assert r.returncode == 0, r.stderr
+    s = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert s["model_file"]["path"] == model
+    units = s["fleet"]["units"]
+    assert len(units) == 2 and all(u["calibration"] for u in units.values())
