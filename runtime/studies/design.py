@@ -71,6 +71,7 @@ class FlagChoice:
     why: str
 
     def as_json(self) -> dict:
+        """The flag as ``design.json`` writes it (figures to 4 significant digits)."""
         return {**dataclasses.asdict(self), "threshold": _sig(self.threshold),
                 "peak": _sig(self.peak),
                 "fault_change": None if self.fault_change is None else _sig(self.fault_change)}
