@@ -374,6 +374,9 @@ def cmd_design(args) -> int:
                                    bank=str(Path(args.bank)) if args.bank else camp.bank)
     folder = (model_ref or _bank_ref(args, camp.model)) if _wants_variant(args) else None
     calibrate = None
+    if camp.calibration is not None and args.constants:
+        raise ConfigError("this campaign calibrates each unit of its fleet ([calibration]); "
+                          "drop the constants or the [calibration] table", field="constants")
     if camp.calibration is not None:
         from .crossing import calibrate_fleet
         # the fit is of the model as the user named it (a model file, not its cache folder)
@@ -398,8 +401,7 @@ def cmd_design(args) -> int:
         print(f"validation on {camp.name}: isolation {iso}; {v['false_alarms']} false alarm(s) "
               f"in {v['fault_free_hours']:.3g} h (95 % bound {v['upper95_per_hour']:.3g} per "
               "hour)")
-    print(f"wrote {args.out} and {Path(res['validation']['folder']).parent if v else args.out}"
-          "/design.json" if v else f"wrote {args.out}")
+    print(f"wrote {args.out} and {Path(res['work']) / 'design.json'}")
     return 0
 
 

@@ -69,8 +69,7 @@ def make_bank(model="eha", constants: str | None = None, sample_period=None,
 
     The model is generated into the cache (keyed by its content, so an unchanged spec costs one
     emission and reuses the compiled library) and compiled on first use.  ``config`` is a bank
-    configuration (a TOML path, a dict or a ``BankConfig``); None takes the model's default
-    tuning.
+    configuration (a TOML path or a ``BankConfig``); None takes the model's default tuning.
 
     Examples
     --------

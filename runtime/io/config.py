@@ -297,6 +297,15 @@ def parse_config(data: dict, manifest: dict, source: str = "<dict>") -> BankConf
                      rc.active_flags([s["name"] for s in params], est_names))
         except ValueError as exc:
             raise ConfigError(f"{source}: residuals.threshold: {exc}") from None
+    if per_est and quiet_of:                      # both, as the bank and the export apply them
+        from ..fdi.diagnosis import dmatrix_from_manifest, quiet, restrict
+        names = [s["name"] for s in params]
+        try:
+            restrict(quiet(dmatrix_from_manifest(manifest), rc.quiet_mask(names, est_names)),
+                     rc.active_flags(names, est_names))
+        except ValueError as exc:
+            raise ConfigError(f"{source}: residuals.threshold with residuals.quiet: "
+                              f"{exc}") from None
     r_std_si = np.sqrt(r) * np.array([m["scale"] for m in manifest["measurements"]])
     on = rc.active_flags([s["name"] for s in params], est_names)
     flags = [f"{s['flag']}{k + 1}" for s in params for k in range(len(est_names))]

@@ -2,10 +2,10 @@
 
 What ``examples/banks/*-drift.toml`` and ``eha-long-runs.toml`` did by hand, from data:
 
-1. **A fault-free draw of the campaign.**  The campaign's plants, fleet, ``[plant.drift]``
-   ranges and commands, its runs' duration, with every fault removed and another seed (the
-   campaign's ``seed + DESIGN_SEED_OFFSET``), so the campaign itself stays an independent
-   validation.  The filters are the base configuration's; the flags do not change the
+1. **A fault-free draw of the campaign.**  The campaign's plant and ``[plant.drift]`` ranges,
+   fleet size and commands, its runs' duration, with every fault removed and another seed (the
+   campaign's ``seed + DESIGN_SEED_OFFSET``: other runs, and for a fleet other units drawn from
+   the same tolerances), so the campaign itself stays an independent validation.  The filters are the base configuration's; the flags do not change the
    estimates (the compiled loop evaluates them beside the filter), so one draw serves every
    threshold.
 2. **A threshold per flag** (estimator x parameter) for the campaign's
@@ -43,7 +43,7 @@ import numpy as np
 import tomli_w
 
 from ..contract.loader import load_manifest
-from ..errors import ConfigError
+from ..errors import ConfigError, ScenarioError
 from ..fdi.design import design_threshold
 from ..fdi.diagnosis import dmatrix_from_manifest, quiet, restrict
 from ..io.atomic import write_json, write_text
@@ -64,7 +64,7 @@ class FlagChoice:
     parameter: str
     estimator: str
     threshold: float                # designed for its share of the false-alarm rate
-    method: str                     # empirical, tail or no_data
+    method: str                     # empirical, tail, tail_pareto, insufficient or no_data
     peak: float                     # its largest persisted peak in the fault-free draw
     fault_change: float | None      # smallest relative change of its parameter's faults
     on: bool
@@ -99,13 +99,15 @@ def smallest_fault_changes(camp: Campaign, manifest) -> dict[str, tuple[float, s
         p = by_fault.get(g.target)
         if p is None:
             continue
-        if g.scale is not None:
-            lo, hi = g.scale.lo, g.scale.hi
-        elif g.value is not None:
-            lo, hi = g.value.lo / p.nominal, g.value.hi / p.nominal
-        else:
+        r, div = (g.scale, 1.0) if g.scale is not None else (g.value, p.nominal)
+        if r is None:
             continue
-        change = 0.0 if lo <= 1.0 <= hi else min(abs(lo - 1.0), abs(hi - 1.0))
+        if r.choice:                          # {choice = [...]}: the smallest change among them
+            moves = [abs(c / div - 1.0) for c in r.choice if c / div != 1.0]
+            change = min(moves) if moves else 0.0
+        else:
+            lo, hi = r.lo / div, r.hi / div
+            change = 0.0 if lo <= 1.0 <= hi else min(abs(lo - 1.0), abs(hi - 1.0))
         if change > 0 and (p.name not in out or change < out[p.name][0]):
             out[p.name] = (change, g.name)
     return out
@@ -124,8 +126,8 @@ def choose_flags(manifest, rc, designed: np.ndarray, changes: dict) -> tuple[np.
     """Which flags stay on: ``designed`` (n_params, n_est) thresholds; a flag at or above its
     parameter's smallest fault change is switched off, the worst first, while the flags left
     still isolate.  Returns the active mask (n_params, n_est) and ``{(p, e): why}``."""
-    dm = dmatrix_from_manifest(manifest)
-    dm = quiet(dm, rc.quiet_mask(dm.parameters, dm.estimators))
+    plain = dmatrix_from_manifest(manifest)
+    dm = quiet(plain, rc.quiet_mask(plain.parameters, plain.estimators))
     active = np.ones(designed.shape, dtype=bool)
     why = {}
     blind = []
@@ -144,7 +146,8 @@ def choose_flags(manifest, rc, designed: np.ndarray, changes: dict) -> tuple[np.
         trial = active.copy()
         trial[i, e] = False
         change = changes[dm.parameters[i]][0]
-        try:
+        try:                       # the flags left isolate, with and without the quiet rows
+            restrict(plain, trial.reshape(-1))
             restrict(dm, trial.reshape(-1))
         except ValueError as exc:
             why[i, e] = (f"kept for isolation: {_sig(designed[i, e])} is at or above the "
@@ -251,6 +254,13 @@ def design_bank(camp: Campaign, out: str | Path, *, work: str | Path | None = No
         without ``calibrate``.
     """
     out = Path(out)
+    if out.is_dir():
+        raise ConfigError(f"{out} is a folder; name the bank configuration file to write "
+                          "(BANK.toml)", field="out")
+    if false_alarms_per_hour is not None and not (
+            false_alarms_per_hour > 0 and math.isfinite(false_alarms_per_hour)):
+        raise ConfigError(f"expected a rate > 0 per hour; got {false_alarms_per_hour!r}",
+                          field="false_alarms_per_hour")
     work = Path(work) if work is not None else out.with_name(out.stem + "-design")
     manifest = load_manifest(bank_folder or camp.model, verify=False)
     base, det, source = _bank_files(camp)
@@ -270,13 +280,19 @@ def design_bank(camp: Campaign, out: str | Path, *, work: str | Path | None = No
                + tomli_w.dumps(_design_input(base, rc, parameters, estimators)))
     target = camp.target_false_alarms_per_hour
     if false_alarms_per_hour is not None:
-        if not (false_alarms_per_hour > 0 and math.isfinite(false_alarms_per_hour)):
-            raise ConfigError(f"expected a rate > 0 per hour; got {false_alarms_per_hour!r}",
-                              field="false_alarms_per_hour")
         target = float(false_alarms_per_hour)       # the draw itself does not depend on it
     draw = fault_free_draw(camp, runs, str(base_in))
 
     def run(c: Campaign, folder: Path) -> dict:
+        try:
+            return _run(c, folder)
+        except ScenarioError as exc:               # the work folder holds another campaign's
+            if exc.field != "out":
+                raise
+            raise ConfigError(f"{exc.message} (the design's work folder: its campaign or "
+                              "--runs changed; use another work folder)", field="work") from None
+
+    def _run(c: Campaign, folder: Path) -> dict:
         unit_folders = calibrations = None
         if c.calibration is not None:
             if calibrate is None:
@@ -314,7 +330,8 @@ def design_bank(camp: Campaign, out: str | Path, *, work: str | Path | None = No
                 continue
             d = design_threshold(col, hours, per_flag, fallback=in_use[p][est],
                                  heavy_tails=True)
-            designed[i, e], methods[i, e] = d["threshold"], d["method"]
+            # rounded up first: the flags are chosen on the thresholds the file will hold
+            designed[i, e], methods[i, e] = _ceil_sig(d["threshold"]), d["method"]
     changes = smallest_fault_changes(camp, manifest)
     active, why = choose_flags(manifest, rc, designed, changes)
     flags = [FlagChoice(names[i * n_e + e], parameters[i], estimators[e],
@@ -324,8 +341,7 @@ def design_bank(camp: Campaign, out: str | Path, *, work: str | Path | None = No
              for i in range(n_p) for e in range(n_e)]
     thresholds = {}
     for i, p in enumerate(parameters):
-        row = [_ceil_sig(float(designed[i, e])) if active[i, e] else math.inf
-               for e in range(n_e)]
+        row = [float(designed[i, e]) if active[i, e] else math.inf for e in range(n_e)]
         thresholds[p] = row[0] if len(set(row)) == 1 else dict(zip(estimators, row))
     text = design_toml(base, source, thresholds, flags, camp, hours, target)
     final = parse_config(_loads(text), manifest, str(out))  # a valid configuration: isolates
@@ -341,6 +357,7 @@ def design_bank(camp: Campaign, out: str | Path, *, work: str | Path | None = No
         thr = final.residuals.threshold_matrix(parameters, estimators).reshape(-1)
         smallest[f] = _sig(float(thr[row].max())) if row.any() else None
     result = {"campaign": camp.name, "campaign_file": camp.source, "out": str(out),
+              "work": str(work),
               "base_config": source, "fault_free_draw": {
                   "seed": draw.seed, "runs": runs, "hours": hours,
                   "false_alarms_with_base": s["statistics"]["threshold"]["false_alarms"][
@@ -354,9 +371,13 @@ def design_bank(camp: Campaign, out: str | Path, *, work: str | Path | None = No
               "smallest_isolable_change": smallest, "validation": None}
     if validate and any(g.target is not None for g in camp.groups):
         folder = work / "validation"
-        stamp = folder / "designed.sha256"          # which design its runs are of
-        digest = hashlib.sha256(text.encode()).hexdigest()
-        if folder.exists() and (not stamp.is_file() or stamp.read_text().strip() != digest):
+        stamp = folder / "designed.sha256"          # which design (and campaign) its runs are of
+        digest = hashlib.sha256((text + repr(camp)).encode()).hexdigest()
+        if folder.is_symlink() or (folder.exists() and not stamp.is_file()
+                                   and any(folder.iterdir())):
+            raise ConfigError(f"{folder}: not a validation this design wrote; use another "
+                              "work folder, or delete it", field="work")
+        if stamp.is_file() and stamp.read_text().strip() != digest:
             shutil.rmtree(folder)                   # an earlier design's: replaced
         folder.mkdir(parents=True, exist_ok=True)
         write_text(stamp, digest + "\n")

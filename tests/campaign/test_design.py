@@ -113,6 +113,32 @@ def test_a_flag_isolation_needs_stays_on_the_others_go_worst_first():
     assert why[1, 2].startswith("off:") and why[0, 0].startswith("kept: 0.1 is below")
 
 
+def test_the_flags_chosen_with_quiet_estimators_make_a_valid_file():
+    """With E2 quiet on Ksd, switching off FS3, BM1 and BM2 would leave the quiet D-matrix
+    without a flex-seal/LVDT distinction: the choice keeps what the file needs, and the file
+    the choice gives loads (the configuration checks the quiet rows and the flags left
+    together, as the bank and the export apply them)."""
+    from runtime.io.config import parse_config
+    man = load_manifest("eha", verify=False)
+    base = {"model": "eha", "residuals": {"quiet": {"Ksd": ["E2"]}}}
+    rc = parse_config(base, man, "q").residuals
+    designed = np.array([[0.1, 0.1, 0.9], [0.9, 0.9, 0.1]])
+    active, why = choose_flags(man, rc, designed, {"Ksd": (0.5, "f"), "beta": (0.5, "b")})
+    thr = {p: {e: (0.2 if active[i, k] else math.inf) for k, e in enumerate(["E1", "E2", "E3"])}
+           for i, p in enumerate(["Ksd", "beta"])}
+    parse_config(dict(base, residuals={"quiet": {"Ksd": ["E2"]}, "threshold": thr}), man, "q")
+    assert not active.all() and any(w.startswith("kept for isolation") for w in why.values())
+
+
+def test_a_configuration_whose_quiet_rows_and_flags_left_do_not_isolate_is_refused():
+    from runtime.io.config import parse_config
+    man = load_manifest("eha", verify=False)
+    bad = {"model": "eha", "residuals": {"quiet": {"Ksd": ["E1"]}, "threshold": {
+        "Ksd": {"E1": 0.2, "E2": math.inf, "E3": math.inf}, "beta": 0.35}}}
+    with pytest.raises(ConfigError, match="residuals.threshold with residuals.quiet: .*flex_seal"):
+        parse_config(bad, man, "bad.toml")
+
+
 def test_smallest_fault_changes_read_the_groups():
     man = load_manifest("eha", verify=False)
     camp = parse_campaign(dict(EHA_CAMPAIGN, fault=[
@@ -124,6 +150,10 @@ def test_smallest_fault_changes_read_the_groups():
     got = smallest_fault_changes(camp, man)
     assert set(got) == {"Ksd"}
     assert got["Ksd"][0] == pytest.approx(0.2)                # x 0.8 beats x 1.3
+    chosen = parse_campaign(dict(EHA_CAMPAIGN, fault=[
+        {"target": "bulk_modulus", "mode": "step", "runs": 1, "start_s": 0.1,
+         "scale": {"choice": [0.5, 1.0, 2.0]}}]), "c.toml")    # a choice: its smallest move
+    assert smallest_fault_changes(chosen, man)["beta"][0] == pytest.approx(0.5)
 
 
 def test_design_on_a_model_file_of_a_users_actuator(tmp_path):
@@ -159,11 +189,24 @@ def test_a_fleet_to_calibrate_needs_the_calibration(tmp_path):
         design_bank(camp, tmp_path / "b.toml", runs=2, workers=1, progress=False)
 
 
+def test_a_folder_it_did_not_write_is_not_deleted(eha_design, tmp_path):
+    camp, _, _ = eha_design
+    (tmp_path / "w" / "validation").mkdir(parents=True)
+    (tmp_path / "w" / "validation" / "mine.txt").write_text("a user's file")
+    with pytest.raises(ConfigError, match="^work: .*not a validation this design wrote"):
+        design_bank(camp, tmp_path / "b.toml", work=tmp_path / "w", runs=2, workers=1,
+                    progress=False)
+    assert (tmp_path / "w" / "validation" / "mine.txt").is_file()
+
+
 def test_cli_errors_name_the_option(tmp_path):
     r = run_cli(["design", str(REPO / "examples" / "campaign-small.toml"), "--out",
                  str(tmp_path / "b.toml"), "--bank", str(tmp_path / "missing.toml")])
     assert r.returncode == 2 and "Traceback" not in r.stderr
     assert "--bank: " in r.stderr and "missing.toml is not a file" in r.stderr
+    r = run_cli(["design", str(REPO / "examples" / "campaign-small.toml"), "--out",
+                 str(tmp_path)])
+    assert r.returncode == 2 and "--out: " in r.stderr and "is a folder" in r.stderr
 
 
 def test_a_rerun_for_another_rate_resumes_the_draw_and_replaces_the_validation(eha_design,
@@ -175,6 +218,10 @@ def test_a_rerun_for_another_rate_resumes_the_draw_and_replaces_the_validation(e
     shutil.copytree(done.parent / "bank-design", tmp_path / "bank-design")
     again = design_bank(camp, out, workers=2, progress=False, false_alarms_per_hour=0.01)
     assert again["fault_free_draw"] == first["fault_free_draw"]          # the same draw
+    draw = json.loads((tmp_path / "bank-design" / "fault-free" / "summary.json").read_text())
+    assert draw["run_info"]["runs_resumed"] == 20 and draw["run_info"]["runs_run"] == 0
+    val = json.loads((tmp_path / "bank-design" / "validation" / "summary.json").read_text())
+    assert val["run_info"]["runs_run"] == camp.n_runs                    # run again, replaced
     assert again["target_false_alarms_per_hour"] == 0.01
     lower = {f["column"]: f["threshold"] for f in first["flags"]}
     for f in again["flags"]:                     # a lower rate: no threshold comes down
