@@ -15,6 +15,19 @@ import numpy as np
 from .stats import chi2_isf, poisson_upper
 
 
+def ceil_significant(x: float, digits: int = 4) -> float:
+    """``x`` rounded up to ``digits`` significant digits, as a designed threshold is written (a
+    value within 1e-9 of a step above it stays on that step; no float noise in the result).
+
+    >>> ceil_significant(0.1040001, 3), ceil_significant(0.104, 3), ceil_significant(2.0e-5, 2)
+    (0.105, 0.104, 2e-05)
+    """
+    if not x > 0 or not math.isfinite(x):
+        return x
+    e = math.floor(math.log10(x)) - (digits - 1)
+    return float(f"{math.ceil(x / 10.0 ** e - 1e-9) * 10.0 ** e:.{digits}g}")
+
+
 #: Excesses a generalized Pareto shape needs before :func:`design_threshold` trusts it.
 MIN_PARETO = 50
 

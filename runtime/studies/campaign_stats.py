@@ -14,7 +14,8 @@ import numpy as np
 import tomli_w
 
 from ..engine.bank import Bank
-from ..fdi.design import design_detectors, predicted_rate, sorted_peaks, tail_fit
+from ..fdi.design import (ceil_significant, design_detectors, predicted_rate, sorted_peaks,
+                          tail_fit)
 from ..fdi.diagnosis import NONE, UNKNOWN
 from ..fdi.stats import poisson_upper, wilson_interval
 from ..io.campaign_file import Campaign, unit_plant
@@ -238,7 +239,7 @@ def summarize(camp: Campaign, recs: list[dict], bank: Bank, det: DetectorConfig,
     faulty = [r for r in good if r["target"] is not None]
     design_out = {}
     for t, cols in design.items():
-        h_new = np.array([_ceil_sig(cols[c]["threshold"]) for c in columns[t]])
+        h_new = np.array([ceil_significant(cols[c]["threshold"]) for c in columns[t]])
         if t == "threshold" and rc.per_estimator:   # one threshold per flag; off stays off
             h_new = np.where(np.isfinite(thr[t]), h_new, np.inf)
         elif t == "threshold":                  # the paper's test: one threshold per parameter
@@ -344,15 +345,6 @@ def _group_runs(camp: Campaign, recs: list[dict]) -> dict:
             out[g.name]["reason"] = (f"every run of {g.name!r} failed (see failed_runs): it has "
                                      "no statistics")
     return out
-
-
-def _ceil_sig(x: float, n: int = 4) -> float:
-    """Round up to ``n`` significant digits (a designed threshold never below its design)."""
-    if x <= 0 or not math.isfinite(x):
-        return x
-    e = math.floor(math.log10(x)) - (n - 1)
-    return math.ceil(x / 10.0 ** e - 1e-9) * 10.0 ** e
-
 
 
 def designed_config_toml(summary: dict, bank_data: dict, bank_source: str) -> str:

@@ -44,7 +44,7 @@ import tomli_w
 
 from ..contract.loader import load_manifest
 from ..errors import ConfigError, ScenarioError
-from ..fdi.design import design_threshold
+from ..fdi.design import ceil_significant, design_threshold
 from ..fdi.diagnosis import dmatrix_from_manifest, quiet, restrict
 from ..io.atomic import write_json, write_text
 from ..io.campaign_file import Campaign, Group
@@ -79,15 +79,6 @@ class FlagChoice:
 
 def _sig(v: float, digits: int = 4) -> float:
     return float(f"{v:.{digits}g}") if math.isfinite(v) else v
-
-
-def _ceil_sig(v: float, digits: int = 3) -> float:
-    """``v`` rounded up to ``digits`` significant digits (a threshold never below the design)."""
-    if not v > 0 or not math.isfinite(v):
-        return v
-    e = math.floor(math.log10(v)) - digits + 1
-    up = float(f"{math.ceil(v / 10 ** e - 1e-9) * 10 ** e:.{digits}g}")
-    return up if up >= v else float(f"{up + 10 ** e:.{digits}g}")
 
 
 def smallest_fault_changes(camp: Campaign, manifest) -> dict[str, tuple[float, str]]:
@@ -331,7 +322,7 @@ def design_bank(camp: Campaign, out: str | Path, *, work: str | Path | None = No
             d = design_threshold(col, hours, per_flag, fallback=in_use[p][est],
                                  heavy_tails=True)
             # rounded up first: the flags are chosen on the thresholds the file will hold
-            designed[i, e], methods[i, e] = _ceil_sig(d["threshold"]), d["method"]
+            designed[i, e], methods[i, e] = ceil_significant(d["threshold"], 3), d["method"]
     changes = smallest_fault_changes(camp, manifest)
     active, why = choose_flags(manifest, rc, designed, changes)
     flags = [FlagChoice(names[i * n_e + e], parameters[i], estimators[e],
