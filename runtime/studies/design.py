@@ -280,8 +280,9 @@ def design_bank(camp: Campaign, out: str | Path, *, work: str | Path | None = No
         except ScenarioError as exc:               # the work folder holds another campaign's
             if exc.field != "out":
                 raise
-            raise ConfigError(f"{exc.message} (the design's work folder: its campaign or "
-                              "--runs changed; use another work folder)", field="work") from None
+            raise ConfigError(f"{exc.message} (the design's work folder: its campaign or its "
+                              "number of runs changed; use another work folder)",
+                              field="work") from None
 
     def _run(c: Campaign, folder: Path) -> dict:
         unit_folders = calibrations = None
