@@ -255,7 +255,7 @@ def resolve_model(name: str) -> ModelSpec:
 def observability(model: str | ModelSpec = "eha", json_path: str | None = None,
                   md_path: str | None = None, options: ReportOptions | None = None,
                   out_stream=None, tuning: Mapping | None = None,
-                  operating_point: Mapping | None = None) -> int:
+                  operating_point: Mapping | None = None, check=None) -> int:
     """``ehafdd observability``: compute the report, write it, return the exit code.
 
     Parameters
@@ -274,6 +274,10 @@ def observability(model: str | ModelSpec = "eha", json_path: str | None = None,
         scenario parser): ``command`` ``(offset, amplitude, omega_rad_s)`` in the truth's
         command unit, ``duration_s``, ``plant`` (the truth's run-time vector or None),
         ``scenario`` (its path) and ``name``.
+    check : callable, optional
+        ``check(report) -> {constant: result}``: the robustness section's tolerances checked
+        by simulation (the runtime's compiled bank with the configuration in use, handed over
+        by the CLI: :func:`modelgen.analysis.robustness.with_simulated` merges them).
 
     Returns
     -------
@@ -300,6 +304,11 @@ def observability(model: str | ModelSpec = "eha", json_path: str | None = None,
                                       duration=float(op["duration_s"]),
                                       plant=None if plant is None else tuple(plant))
     report = observability_report(spec, options)
+    if check is not None and report.get("robustness"):
+        from .analysis.robustness import weakest_warning, with_simulated
+        before = weakest_warning(report["robustness"])      # replaced by the simulated one
+        report["robustness"], warns = with_simulated(report["robustness"], check(report))
+        report["warnings"] = [w for w in report["warnings"] if w != before] + warns
     if operating_point is not None:
         report["scenario"] = {k: operating_point.get(k) for k in ("scenario", "name")}
     from .variant import is_model_file, model_file_identity

@@ -110,6 +110,11 @@ def _parser() -> argparse.ArgumentParser:
     o.add_argument("--scenario", help="scenario TOML: analyse its command, duration and [plant] "
                    "(as `study` reads it; its faults are not simulated) instead of the default "
                    "command 0.5 + 0.5 sin(18 t) in the truth's command unit for 0.5 s")
+    o.add_argument("--simulate", default="all", metavar="N", type=_count_or_all,
+                   help="check the robustness tolerances of the N constants the first-order "
+                   "analysis finds weakest by simulation: fault-free runs of the compiled bank "
+                   "with this configuration, the plant's constant moved until a flag rises "
+                   "(default all; 0: the first-order figures only, faster)")
 
     t = sub.add_parser("tune", help="a first bank configuration from the observability report "
                        "and the faults to detect")
@@ -570,7 +575,21 @@ def cmd_observability(args) -> int:
     _as_calibrated(args)
     from .crossing import observability
     return observability(args.model, args.json, args.md, args.config, args.scenario,
-                         args.constants, args.sample_period)
+                         args.constants, args.sample_period, args.simulate)
+
+
+def _count_or_all(text: str) -> int | None:
+    """``--simulate``: a count >= 0, or ``all`` (None)."""
+    if text == "all":
+        return None
+    try:
+        n = int(text)
+    except ValueError:
+        n = -1
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"expected a number of constants >= 0 or 'all', "
+                                         f"got {text!r}")
+    return n
 
 
 def cmd_tune(args) -> int:

@@ -13,6 +13,7 @@ calibration of a fleet's units, and the model-side verbs ``generate``, ``observa
 from __future__ import annotations
 
 import hashlib
+import sys
 from pathlib import Path
 
 from .errors import ConfigError, RecordingError
@@ -300,13 +301,17 @@ def generate(models, out, check: bool = False, precision: str | None = None,
 
 def observability(model: str, json_path=None, md_path=None, config: str | None = None,
                   scenario: str | None = None, constants: str | None = None,
-                  sample_period: str | None = None) -> int:
+                  sample_period: str | None = None, simulate: int | None = None) -> int:
     """``ehafdd observability``: :func:`modelgen.cli.observability`, with a bank configuration
     and a scenario's operating point read by the runtime's parsers against the bank the model
-    generates; the exit code."""
+    generates, and (``simulate``: how many constants, weakest first; None every one, 0 none)
+    the robustness section's tolerances checked with the compiled bank
+    (:func:`drift_check`); the exit code."""
     from modelgen.cli import observability as report
     from modelgen.cli_calibrate import observability_with_constants, period_spec
     tuning = point = None
+    check = None if simulate == 0 else drift_check(model, config, scenario, constants,
+                                                   sample_period, simulate)
     if config or scenario:
         from .contract.loader import load_manifest
         ref = bank_ref(model, constants, sample_period=sample_period)
@@ -319,8 +324,44 @@ def observability(model: str, json_path=None, md_path=None, config: str | None =
     target = period_spec(model, sample_period) if sample_period else model
     if constants:
         return observability_with_constants(report, target, constants, json_path, md_path,
-                                            tuning=tuning, operating_point=point)
-    return report(target, json_path, md_path, tuning=tuning, operating_point=point)
+                                            tuning=tuning, operating_point=point, check=check)
+    return report(target, json_path, md_path, tuning=tuning, operating_point=point, check=check)
+
+
+def drift_check(model: str, config: str | None, scenario: str | None, constants: str | None,
+                sample_period: str | None, limit: int | None):
+    """The observability report's check of its tolerances by simulation
+    (:func:`runtime.studies.tolerance.check_report`): the bank ``model`` selects, with
+    ``config`` (default its declared tuning) and its detectors, on the report's command and run
+    length, on the scenario's plant (default nominal)."""
+    def check(report: dict) -> dict:
+        from .contract.loader import load_manifest
+        from .engine.bank import Bank
+        from .io.config import parse_config
+        from .io.detector_config import parse_detectors
+        from .io.scenario import load_scenario
+        from .io.tomlio import read_toml
+        from .studies.tolerance import OperatingPoint, check_report
+        ref = bank_ref(model, constants, sample_period=sample_period)
+        manifest = load_manifest(ref)
+        if config:
+            data, source = read_toml(Path(config), ConfigError), str(config)
+        else:
+            data, source = dict(manifest.get("default_config") or {}), "declared tuning"
+        det_data = data.pop("detectors", None)
+        cfg = parse_config(data, manifest, source)
+        det = parse_detectors(det_data, manifest, cfg.residuals, source)
+        plant = {}
+        if scenario:
+            sc = load_scenario(scenario, model=None if "/" not in str(ref) else ref)
+            plant = sc.plant.as_table() if sc.plant else {}
+        c = report["command"]
+        point = OperatingPoint((float(c["offset"]), float(c["amplitude"]),
+                                float(c["omega_rad_s"])), float(report["run_s"]), plant)
+        print("ehafdd observability: checking the tolerances by simulation "
+              f"({'every constant' if limit is None else f'{limit} weakest'})", file=sys.stderr)
+        return check_report(Bank(ref, cfg), det, point, report["robustness"], limit)
+    return check
 
 
 def operating_point(path: str, ref: str) -> dict:

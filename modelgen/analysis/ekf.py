@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Mapping, Sequence
 
 import casadi as ca
@@ -39,6 +39,14 @@ class FilterTuning:
     threshold: dict        # parameter name -> relative residual threshold
     source: str
     flags_off: tuple = ()  # flags (``FS3``, ...) the configuration switches off (threshold inf)
+    per_estimator: dict = field(default_factory=dict)
+    # parameter name -> estimator name -> threshold where the configuration gives one per
+    # estimator (``inf``: that estimator raises no flag for the parameter)
+
+    def threshold_of(self, parameter: str, estimator: str) -> float:
+        """The threshold of ``estimator``'s flag on ``parameter`` (``inf``: the flag is off)."""
+        return float(self.per_estimator.get(parameter, {}).get(estimator,
+                                                               self.threshold[parameter]))
 
 
 def filter_tuning(spec: ModelSpec, tuning: Mapping | None = None) -> FilterTuning:
@@ -60,9 +68,11 @@ def filter_tuning(spec: ModelSpec, tuning: Mapping | None = None) -> FilterTunin
     """
     if tuning is not None and "q" in tuning:
         arr = {k: np.asarray(tuning[k], dtype=float) for k in ("q", "p0", "z0", "r_std", "lo", "hi")}
+        per = {p: {e: float(v) for e, v in t.items()}
+               for p, t in dict(tuning.get("threshold_per_estimator", {})).items()}
         return FilterTuning(**arr, threshold=dict(tuning["threshold"]),
                             source=str(tuning.get("source", "configuration")),
-                            flags_off=tuple(tuning.get("flags_off", ())))
+                            flags_off=tuple(tuning.get("flags_off", ())), per_estimator=per)
     data = dict(spec.tuning if tuning is None else tuning)
     source = f"declared tuning of {spec.name}" if data else "defaults"
     names_x = [q.name for q in spec.estimator_states]
@@ -108,8 +118,15 @@ def filter_tuning(spec: ModelSpec, tuning: Mapping | None = None) -> FilterTunin
         lo[j] = par.bounds[0] * nominal / par.scale
         hi[j] = min(par.bounds[1] * nominal / par.scale, 1e300)
     thr = {par.name: 0.3 for par in spec.parameters}
-    thr.update({k: float(v) for k, v in data.get("residuals", {}).get("threshold", {}).items()})
-    return FilterTuning(q, p0, z0, r_std, lo, hi, thr, source)
+    per = {}
+    for k, v in data.get("residuals", {}).get("threshold", {}).items():
+        if isinstance(v, Mapping):          # one threshold per estimator
+            per[k] = {e: float(t) for e, t in v.items()}
+            finite = [t for t in per[k].values() if math.isfinite(t)]
+            thr[k] = min(finite) if finite else math.inf
+        else:
+            thr[k] = float(v)
+    return FilterTuning(q, p0, z0, r_std, lo, hi, thr, source, per_estimator=per)
 
 
 # -- a fault-free EKF run of each estimator --------------------------------------------------------

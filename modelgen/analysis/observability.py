@@ -542,7 +542,10 @@ def observability_report(spec: ModelSpec, options: ReportOptions | None = None) 
                                                 if a])) if after.any() else math.inf
                       for q in spec.parameters}
         fig_series[est.name] = (truth.t[k_slide] if len(k_slide) else np.zeros(0), slide_smin)
-        limit = {q.fault: tuning.threshold[q.name] / 3 for q in spec.parameters}
+        # identifiable against this estimator's threshold (a flag that is off: the parameter's)
+        own = {q.fault: tuning.threshold_of(q.name, est.name) for q in spec.parameters}
+        limit = {q.fault: (own[q.fault] if math.isfinite(own[q.fault])
+                           else tuning.threshold[q.name]) / 3 for q in spec.parameters}
         entry = {
             "measurements": list(est.measurements),
             "sensors": [spec.measurement(m).sensor for m in est.measurements],
@@ -658,27 +661,15 @@ def observability_report(spec: ModelSpec, options: ReportOptions | None = None) 
         for q in spec.parameters:
             f = q.fault
             bias = e.get("ekf_rel_bias", {}).get(f)
-            thr = tuning.threshold[q.name]
+            thr = tuning.threshold_of(q.name, name)           # inf: the flag is off
             if bias is not None and math.isfinite(bias) and abs(bias) > thr / 2:
                 warnings.append(f"{name}'s fault-free {q.name} estimate is off by "
                                 f"{100 * bias:+.3g} % on average (threshold {100 * thr:.3g} %): "
                                 "model error or tuning, a false-alarm risk")
         if e.get("ekf_diverged"):
             warnings.append(f"{name}'s EKF diverged in the fault-free run")
-    if robust and robust["weakest"] and robust["weakest"]["tolerance"] < 0.01:
-        w = robust["weakest"]
-        nl = w.get("nonlinear") or {}
-        lim = nl if nl.get("estimator") else w          # unchecked: the first-order ranking's
-        if w["tolerance"] > 0:
-            warnings.append(f"{lim['estimator']}'s {lim['fault']} estimate reaches its threshold "
-                            f"for a {100 * w['tolerance']:.2g} % error of {w['constant']}: "
-                            f"calibrate {w['constant']} to better than that, or the bank raises "
-                            "false alarms")
-        else:
-            warnings.append(f"{lim['estimator']}'s fault-free {lim['fault']} estimate is already "
-                            "at its threshold with every constant at its nominal: no error of "
-                            f"{w['constant']} (or of any constant) is tolerated; retune the bank "
-                            "(threshold, r_std) or change the model")
+    if robust and rob.weakest_warning(robust):
+        warnings.append(rob.weakest_warning(robust))
 
     scale = np.array(symbolic.state_scales(spec))
     report = {

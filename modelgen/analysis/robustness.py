@@ -191,7 +191,8 @@ def nonlinear_tolerance(spec: ModelSpec, traj: idf.Trajectory, tuning: idf.Filte
 
     Returns ``{"tolerance", "estimator", "fault", "deviation_at_first_order", "method"}``.
     """
-    thr = {q.fault: tuning.threshold[q.name] for q in spec.parameters}
+    thr = {(e.name, q.fault): tuning.threshold_of(q.name, e.name)
+           for e in spec.bank for q in spec.parameters}
 
     def worst(d):
         best = (0.0, None, None)
@@ -199,7 +200,7 @@ def nonlinear_tolerance(spec: ModelSpec, traj: idf.Trajectory, tuning: idf.Filte
             dev = window_deviation(spec, traj, tuning, k0, n, constant, sign * d)
             for e, per in dev.items():
                 for f, v in per.items():
-                    ratio = abs(v) / thr[f]
+                    ratio = abs(v) / thr[(e, f)]      # a flag that is off: 0
                     if ratio > best[0]:
                         best = (ratio, e, f)
         return best
@@ -233,7 +234,8 @@ def robustness(spec: ModelSpec, traj: idf.Trajectory, tuning: idf.FilterTuning, 
         The plant's (truth's) noise-free trajectory in the estimator's coordinates: the data the
         filters see (the report's nominal trajectory).
     tuning : FilterTuning
-        The bank's tuning (gains) and thresholds (``tuning.threshold``, relative).
+        The bank's tuning (gains) and thresholds (relative, per estimator:
+        ``tuning.threshold_of``); a flag the configuration switches off has tolerance ``inf``.
     k0, n : int
         The window, in samples.
     constants : sequence of str, optional
@@ -257,7 +259,6 @@ def robustness(spec: ModelSpec, traj: idf.Trajectory, tuning: idf.FilterTuning, 
         if c not in known:
             raise ModelSpecError(f"robustness: {spec.name} has no constant {c!r}; expected one of "
                                  f"{', '.join(known)}")
-    thresholds = tuning.threshold
     params = list(spec.parameters)
     values = spec.constant_values()
     bias = linearised_ekf_bias(spec, traj, tuning, k0, n, names)
@@ -275,12 +276,15 @@ def robustness(spec: ModelSpec, traj: idf.Trajectory, tuning: idf.FilterTuning, 
             for q in params:
                 i = spec.n_x - len(params) + params.index(q)
                 S = float(dz[i, j] * q.scale / values[q.nominal])
-                margin = max(thresholds[q.name] - abs(base[q.fault]), 0.0)
-                t = margin / abs(S) if S != 0 else math.inf
+                limit = tuning.threshold_of(q.name, est.name)
+                margin = max(limit - abs(base[q.fault]), 0.0)
+                # a flag the configuration switches off raises no false alarm: inf
+                t = margin / abs(S) if S != 0 and math.isfinite(limit) else math.inf
                 sens[c][q.fault] = S
                 tol[c][q.fault] = t
                 ranking.append({"estimator": est.name, "constant": c, "fault": q.fault,
-                                "sensitivity": S, "tolerance": t})
+                                "sensitivity": S, "tolerance": t,
+                                "flag_off": not math.isfinite(limit)})
         out[est.name] = {"sensitivity": sens, "tolerance": tol, "nominal_bias": base}
     ranking.sort(key=lambda r: (r["tolerance"], r["estimator"], r["constant"], r["fault"]))
     per_constant = {}
@@ -297,9 +301,98 @@ def robustness(spec: ModelSpec, traj: idf.Trajectory, tuning: idf.FilterTuning, 
     order = sorted(per_constant, key=lambda c: per_constant[c]["tolerance"])
     weakest_c = order[0] if order else None
     return {"constants": names, "window_s": [k0 * spec.T, (k0 + n) * spec.T],
-            "thresholds": dict(thresholds), "estimators": out, "ranking": ranking,
+            "thresholds": {e.name: {q.name: tuning.threshold_of(q.name, e.name)
+                                    for q in params} for e in spec.bank},
+            "estimators": out, "ranking": ranking,
             "per_constant": {c: per_constant[c] for c in order},
             "weakest": ({"constant": weakest_c, **per_constant[weakest_c]} if weakest_c else None)}
 
 
-__all__ = ["default_constants", "linearised_ekf_bias", "robustness"]
+WARN_BELOW = 0.01       # the weakest tolerance is a warning below this (1 %)
+
+
+def weakest_warning(robust: dict) -> str | None:
+    """The warning the report gives when the weakest tolerance is below :data:`WARN_BELOW`
+    (None otherwise): which flag or estimate reaches its threshold, for which error."""
+    w = robust.get("weakest")
+    if not w or not w["tolerance"] < WARN_BELOW:
+        return None
+    sim = w.get("simulated") or {}
+    if "tolerance" in sim:
+        if w["tolerance"] > 0:
+            return (f"a {100 * w['tolerance']:.2g} % error of {w['constant']} raises the "
+                    f"{sim['flag']} flag on a fault-free actuator (simulated, with the bank's "
+                    f"configuration): calibrate {w['constant']} to better than that, or the bank "
+                    "raises false alarms")
+        return (f"a flag ({sim['flag']}) already rises on the fault-free plant with every "
+                "constant at its nominal: no error of any constant is tolerated; retune the bank "
+                "(threshold, r_std) or change the model")
+    nl = w.get("nonlinear") or {}
+    lim = nl if nl.get("estimator") else w          # unchecked: the first-order ranking's
+    if w["tolerance"] > 0:
+        return (f"{lim['estimator']}'s {lim['fault']} estimate reaches its threshold for a "
+                f"{100 * w['tolerance']:.2g} % error of {w['constant']}: calibrate "
+                f"{w['constant']} to better than that, or the bank raises false alarms")
+    return (f"{lim['estimator']}'s fault-free {lim['fault']} estimate is already at its threshold "
+            f"with every constant at its nominal: no error of {w['constant']} (or of any "
+            "constant) is tolerated; retune the bank (threshold, r_std) or change the model")
+
+
+AGREE_FACTOR = 1.5     # a model-side tolerance agrees with the simulated one within this factor
+
+
+def with_simulated(robust: dict, checked: dict) -> tuple[dict, list[str]]:
+    """The report's robustness with each constant's tolerance checked by simulation.
+
+    ``checked`` maps constants to what the runtime's check returned (``runtime.studies.
+    tolerance.check_report``: the compiled bank with the configuration in use, fault-free noisy
+    runs of the report's operating point whose plant differs in that constant, ``tolerance`` the
+    smallest change at which a flag's persisted peak reaches its threshold; or ``skipped`` with
+    the reason).  A checked constant's ``tolerance`` becomes the simulated one -- what a
+    campaign sees -- and the model side's stays as ``model_side``; ``weakest`` and the order
+    follow.  Returns the new section and the warnings: the weakest tolerance's
+    (:func:`weakest_warning`, which replaces the model side's) and one per constant whose
+    model-side figure is more than :data:`AGREE_FACTOR` away from the simulated one.
+    """
+    out = dict(robust)
+    per = {c: dict(v) for c, v in robust.get("per_constant", {}).items()}
+    warnings = []
+    for c, sim in checked.items():
+        if c not in per:
+            continue
+        per[c]["simulated"] = sim
+        if "tolerance" not in sim:
+            continue
+        model_side = per[c]["tolerance"]
+        per[c]["model_side"] = model_side
+        per[c]["tolerance"] = sim["tolerance"]
+        t = sim["tolerance"]
+        if math.isfinite(t) and t > 0 and math.isfinite(model_side):
+            ratio = model_side / t
+        elif not math.isfinite(t) and not math.isfinite(model_side):
+            ratio = 1.0
+        else:
+            ratio = math.inf if (t == 0 or not math.isfinite(model_side)) else 0.0
+        per[c]["ratio_model_to_simulated"] = ratio
+        agrees = 1.0 / AGREE_FACTOR <= ratio <= AGREE_FACTOR
+        per[c]["agrees"] = agrees
+        if not agrees:
+            ms = "unbounded" if not math.isfinite(model_side) else f"{100 * model_side:.3g} %"
+            st = "unbounded" if not math.isfinite(t) else f"{100 * t:.3g} %"
+            where = f" ({sim['flag']} rises first)" if sim.get("flag") else ""
+            warnings.append(f"{c}: the simulated tolerance is {st}{where}, the first-order figure "
+                            f"{ms}; the report gives the simulated one, which is what a campaign "
+                            "sees")
+    order = sorted(per, key=lambda c: per[c]["tolerance"])
+    out["per_constant"] = {c: per[c] for c in order}
+    w = order[0] if order else None
+    out["weakest"] = {"constant": w, **per[w]} if w else None
+    out["simulated"] = {"checked": sorted(c for c in checked if "tolerance" in checked[c]),
+                        "agree_factor": AGREE_FACTOR,
+                        "disagree": [c for c in order if per[c].get("agrees") is False]}
+    weakest = weakest_warning(out)
+    return out, ([weakest] if weakest else []) + warnings
+
+
+__all__ = ["AGREE_FACTOR", "default_constants", "linearised_ekf_bias", "robustness",
+           "weakest_warning", "with_simulated"]

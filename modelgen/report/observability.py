@@ -346,22 +346,55 @@ def _robustness_section(r: dict) -> list[str]:
          "relative error of the constant that moves the estimate from its fault-free bias `b0` "
          "to its flag's threshold, i.e. a false alarm on a fault-free actuator.", ""]
     if w:
-        lim = w.get("nonlinear", w)
-        L += [f"**The bank cannot afford to get `{w['constant']}` wrong by more than "
-              f"{_pct(w['tolerance'])}**: beyond it {lim['estimator']}'s {lim['fault']} estimate "
-              "leaves its threshold on a fault-free actuator.", ""]
+        sim = w.get("simulated") or {}
+        if "tolerance" in sim:
+            side = {1: " (larger than nominal)", -1: " (smaller than nominal)"}.get(
+                sim.get("sign"), "")
+            by = (f"the {sim['flag']} flag rises on a fault-free actuator{side}"
+                  if sim.get("flag") else "no flag rises")
+            L += [f"**The bank cannot afford to get `{w['constant']}` wrong by more than "
+                  f"{_pct(w['tolerance'])}**: beyond it {by} (simulated).", ""]
+        else:
+            lim = w.get("nonlinear", w)
+            L += [f"**The bank cannot afford to get `{w['constant']}` wrong by more than "
+                  f"{_pct(w['tolerance'])}**: beyond it {lim['estimator']}'s {lim['fault']} "
+                  "estimate leaves its threshold on a fault-free actuator.", ""]
     rows = [[x["constant"], x["estimator"], x["fault"], f"{x['sensitivity']:+.3g}",
-             _pct(x["tolerance"])] for x in rb["ranking"][:15]]
+             "flag off" if x.get("flag_off") else _pct(x["tolerance"])]
+            for x in rb["ranking"][:15]]
     L += _table(["constant", "estimator", "estimate", "sensitivity", "tolerance"], rows)
+    checked = rb.get("simulated")
     L += ["", "Per constant, sorted by the smallest tolerance (the first ones checked with the "
-          "nonlinear filters, which a large error seldom leaves linear):", ""]
+          "nonlinear filters, which a large error seldom leaves linear"
+          + ("; and by simulation: fault-free noisy runs of the compiled bank with the "
+             "configuration in use, its flags, thresholds and persistence, on the same command, "
+             "the plant's constant moved until a flag's persisted peak reaches its threshold -- "
+             "what a campaign sees; the tolerance is then the simulated one" if checked else "")
+          + "):", ""]
     rows = []
     for c, x in rb.get("per_constant", {}).items():
         nl = x.get("nonlinear")
         lim = nl if nl and nl.get("estimator") else x
-        rows.append([c, _pct(x["tolerance"]), f"{lim['estimator']} {lim['fault']}",
-                     _pct(x["first_order"]), nl["method"] if nl else "first-order"])
-    L += _table(["constant", "tolerance", "limited by", "first-order", "method"], rows)
+        model_side = x.get("model_side", x["tolerance"])
+        row = [c, _pct(x["tolerance"]), f"{lim['estimator']} {lim['fault']}",
+               _pct(x["first_order"]), _pct(model_side) + (f" ({nl['method']})" if nl else "")]
+        if checked:
+            sm = x.get("simulated") or {}
+            if "tolerance" in sm:
+                ratio = x["ratio_model_to_simulated"]
+                sign = {1: " +", -1: " -"}.get(sm.get("sign"), "")
+                row += [_pct(sm["tolerance"]) + (f"{sign}, {sm['flag']}" if sm.get("flag")
+                                                 else ""),
+                        ("yes" if x["agrees"] else "**no**")
+                        + (f" ({ratio:.2g}x)" if math.isfinite(ratio) and ratio > 0 else "")]
+            else:
+                row += [sm.get("skipped", "not checked"), "-"]
+        rows.append(row)
+    head = ["constant", "tolerance", "limited by (model side)", "first-order", "model side"]
+    if checked:
+        head += ["simulated (sign, first flag)",
+                 f"model side within {checked['agree_factor']:g}x"]
+    L += _table(head, rows)
     return L + [""]
 
 

@@ -120,6 +120,8 @@ class BankConfig:
                 "z0": self.z0.copy(), "r_std": self.r_std.copy(), "lo": self.lo.copy(),
                 "hi": self.hi.copy(), "threshold": dict(self.residuals.threshold),
                 "flags_off": list(self.flags_off),
+                "threshold_per_estimator": {p: dict(t) for p, t in
+                                            self.residuals.per_estimator.items()},
                 "source": self.source}
 
 

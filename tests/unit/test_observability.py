@@ -400,9 +400,17 @@ def test_cli_reports_the_eha_bank(cli, tmp_path):
     # (no wall-time assertion: it took 30 s idle and 178 s with the machine at load 5; speed
     # targets are benchmark rows, not timed tests)
     proc = cli(["observability", "--model", "eha", "--json", str(tmp_path / "eha.json"),
-                "--md", str(tmp_path / "eha.md")])
+                "--md", str(tmp_path / "eha.md"), "--simulate", "1"])
     assert proc.returncode == 0, proc.stderr
     r = json.loads((tmp_path / "eha.json").read_text())
+    # the weakest constant checked by simulation with the compiled bank, the others not
+    rb = r["robustness"]
+    (checked,) = rb["simulated"]["checked"]
+    sim = rb["per_constant"][checked]["simulated"]
+    assert rb["per_constant"][checked]["tolerance"] == sim["tolerance"] > 0
+    assert sim["flag"] and sim["runs"] >= 20
+    assert sum("simulated" in v for v in rb["per_constant"].values()) == 1
+    assert "by simulation" in (tmp_path / "eha.md").read_text()
     assert [e["linearized_rank"] for e in r["estimators"].values()] == [5, 4, 4]
     assert all(e["observable"] for e in r["estimators"].values())
     assert len(r["sweep"]) == 7
