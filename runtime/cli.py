@@ -400,6 +400,17 @@ def cmd_design(args) -> int:
     for fault, v in res["smallest_isolable_change"].items():
         print(f"  {fault}: isolable from a change of {v:g} (first order)" if v is not None
               else f"  {fault}: not isolable with the flags left")
+    for c, d in (res.get("drift_tolerance") or {}).items():
+        if "skipped" in d:
+            print(f"  drift of {c} (up to {100 * d['declared']:.3g} %): not checked, {d['skipped']}")
+        elif d["tolerance"] is None:
+            print(f"  drift of {c} (up to {100 * d['declared']:.3g} %): no flag rises up to "
+                  f"{100 * d['tolerated_up_to']:.3g} % (simulated)")
+        else:
+            print(f"  drift of {c} (up to {100 * d['declared']:.3g} %): tolerated up to "
+                  f"{100 * d['tolerance']:.3g} % ({d['flag']} rises first, simulated)"
+                  + (": WARNING, the declared drift goes past it and will raise false alarms"
+                     if d["exceeds"] else ""))
     v = res["validation"]
     if v is not None:
         iso = ", ".join(f"{c} {100 * p:.1f} %" for c, p in v["isolation"].items())

@@ -198,8 +198,8 @@ def design_toml(base: dict, source: str, thresholds: dict, flags: list[FlagChoic
 def design_bank(camp: Campaign, out: str | Path, *, work: str | Path | None = None,
                 runs: int | None = None, workers: int | None = None, validate: bool = True,
                 false_alarms_per_hour: float | None = None,
-                calibrate=None, bank_folder: str | None = None, progress: bool | None = None
-                ) -> dict:
+                calibrate=None, bank_folder: str | None = None, progress: bool | None = None,
+                drift_check: bool = True) -> dict:
     """Design a bank configuration for ``camp``'s plants and drift; write it to ``out``.
 
     Parameters
@@ -231,12 +231,15 @@ def design_bank(camp: Campaign, out: str | Path, *, work: str | Path | None = No
         refused).
     bank_folder : str, optional
         A generated variant to run instead of ``camp.model``'s (``--constants``, a model file).
+    drift_check : bool
+        Check the designed file's tolerance of each drifting constant by simulation
+        (:func:`check_drift`).
 
     Returns
     -------
     dict
         What ``design.json`` holds: the flags, the thresholds, the smallest isolable change of
-        each process fault and the validation.
+        each process fault, the drift each constant tolerates and the validation.
 
     Raises
     ------
@@ -361,6 +364,9 @@ def design_bank(camp: Campaign, out: str | Path, *, work: str | Path | None = No
               "fault_changes": {p: {"change": _sig(c), "group": g}
                                 for p, (c, g) in changes.items()},
               "smallest_isolable_change": smallest, "validation": None}
+    if drift_check:
+        result["drift_tolerance"] = check_drift(camp, bank_folder or camp.model,
+                                                _loads(text), str(out))
     if validate and any(g.target is not None for g in camp.groups):
         folder = work / "validation"
         stamp = folder / "designed.sha256"          # which design (and campaign) its runs are of
@@ -387,6 +393,58 @@ def design_bank(camp: Campaign, out: str | Path, *, work: str | Path | None = No
             "upper95_per_hour": st["false_alarms"]["upper95_per_hour"]}
     write_json(work / "design.json", result)
     return result
+
+
+def check_drift(camp: Campaign, model: str, data: dict, source: str) -> dict:
+    """The tolerance of the bank configuration ``data`` to each constant the campaign declares
+    drifting (a fleet's ``[plant.drift]``, else ``[plant]``'s relative ranges), simulated
+    (:func:`runtime.studies.tolerance.drift_tolerance`) on the nominal plant, the middle of the
+    campaign's command ranges and its run length: where the declared range goes past it, the
+    campaign's false alarms come from that drift -- said before the campaign runs.
+
+    Returns ``{constant: {"declared", "tolerance", "sign", "flag", "exceeds"}}`` (``declared``
+    the largest relative change the campaign draws; ``tolerance`` None and ``tolerated_up_to``
+    where no change up to that raises a flag; a constant the truth does not have:
+    ``{"declared", "skipped"}``).
+    """
+    from ..engine.bank import Bank
+    from ..engine.truth import Truth
+    from ..io.detector_config import parse_detectors
+    from .tolerance import OperatingPoint, drift_tolerance
+    draws = [d for d in (camp.drift if camp.units else camp.plant) if d.rel]
+    if not draws:
+        return {}
+    manifest = load_manifest(model)
+    data = json.loads(json.dumps(data))
+    det_data = data.pop("detectors", None)
+    cfg = parse_config(data, manifest, source)
+    bank = Bank(model, cfg)
+    truth = Truth(bank.truth_ref)
+    det = parse_detectors(det_data, manifest, cfg.residuals, source)
+    known = {c["name"] for c in truth.manifest["constants"]}
+
+    def middle(r):
+        return 0.5 * (min(r.choice) + max(r.choice)) if r.choice else 0.5 * (r.lo + r.hi)
+
+    point = OperatingPoint(tuple(middle(camp.command[k]) for k in
+                                 ("offset_deg", "amplitude_deg", "omega_rad_s")),
+                           camp.duration_s, {})
+    out = {}
+    for d in draws:
+        q = d.quantity
+        declared = _sig(max(abs(v) for v in (q.choice or (q.lo, q.hi))))
+        if d.name not in known:
+            out[d.name] = {"declared": declared,
+                           "skipped": f"the truth has no constant {d.name}"}
+            continue
+        t = drift_tolerance(bank, truth, det, point, d.name, hint=max(declared / 2, 1e-3))
+        finite = math.isfinite(t["tolerance"])
+        out[d.name] = {"declared": declared, "tolerance": _sig(t["tolerance"]) if finite else None,
+                       "sign": t["sign"], "flag": t["flag"], "exceeds": declared > t["tolerance"],
+                       "per_sign": {k: (_sig(v["tolerance"]) if math.isfinite(v["tolerance"])
+                                        else None) for k, v in t["per_sign"].items()},
+                       **({} if finite else {"tolerated_up_to": t["within"][0]})}
+    return out
 
 
 def _loads(text: str) -> dict:

@@ -147,3 +147,34 @@ def test_the_simulated_tolerance_replaces_the_model_side_one():
 def test_cli_refuses_a_bad_count(cli):
     proc = cli(["observability", "--model", "eha", "--simulate", "some"])
     assert proc.returncode == 2 and "--simulate" in proc.stderr and "'all'" in proc.stderr
+
+
+def test_design_says_which_declared_drift_the_bank_tolerates(tmp_path):
+    """``ehafdd design`` on a plant whose friction drifts by up to 10 %: design.json gives the
+    designed file's simulated tolerance of beq, and the design's own validation (other runs)
+    agrees with it (no false alarm below tolerance / 1.5, one in every run beyond 1.5x).  With
+    no process fault to keep sensitive to, the design's thresholds absorb the drift; the paper's
+    bank, checked the same way, does not tolerate it, and says so."""
+    from runtime.studies.design import check_drift, design_bank
+    camp = parse_campaign({
+        "name": "beq-drift", "seed": 9, "duration_s": 0.5, "model": "eha",
+        "target_false_alarms_per_hour": 1.0,
+        "command": {"offset_deg": 0.5, "amplitude_deg": 0.5, "omega_rad_s": 18.0},
+        "plant": {"beq": {"rel": [-0.1, 0.1]}}, "fault_free": {"runs": 40},
+        "fault": [{"target": "lvdt", "mode": "zero", "runs": 2, "start_s": [0.2, 0.3]}]})
+    res = design_bank(camp, tmp_path / "bank.toml", workers=1, progress=False)
+    d = res["drift_tolerance"]["beq"]
+    assert d["declared"] == 0.1 and not d["exceeds"] and d["tolerance"] > 0.1
+    assert d["tolerance"] == min(v for v in d["per_sign"].values() if v is not None)
+    recs = [json.loads(line) for line in
+            (tmp_path / "bank-design" / "validation" / "runs.jsonl").read_text().splitlines()]
+    below = 0
+    for r in recs:
+        x = r["plant"]["beq"]["rel"]
+        if r["target"] is None and abs(x) < d["per_sign"]["+" if x > 0 else "-"] / FACTOR:
+            below += 1
+            assert not r["tests"]["threshold"]["false_alarm"], x
+    assert below >= 20
+    paper = check_drift(camp, "eha", dict(load_manifest("eha")["default_config"]), "declared")
+    p = paper["beq"]
+    assert p["exceeds"] and 0.002 < p["tolerance"] < 0.05 and p["flag"]
