@@ -251,6 +251,10 @@ def _parser() -> argparse.ArgumentParser:
     ds.add_argument("--no-validation", action="store_true", help="do not run the campaign "
                     "itself with the designed file")
     ds.add_argument("--constants", help=CONSTANTS_HELP)
+    ds.add_argument("--nuisance", default="none", metavar="auto|none|C[,C...]",
+                    help="estimate drifting constants as random walks (a model variant written "
+                    "into the work folder): auto, those whose declared drift a bank designed "
+                    "without them cannot tolerate; or the constants named (default none)")
     for command in (g, o, s, p, d, k, x, c, ds):
         _add_period_option(command)
     return ap
@@ -387,9 +391,29 @@ def cmd_design(args) -> int:
         # the fit is of the model as the user named it (a model file, not its cache folder)
         calibrate = (lambda c, out: calibrate_fleet(  # noqa: E731
             c, out, args.sample_period, model=args.model))
-    res = design_bank(camp, args.out, work=args.work, runs=args.runs, workers=args.workers,
-                      validate=not args.no_validation, calibrate=calibrate, bank_folder=folder,
-                      false_alarms_per_hour=args.false_alarms_per_hour)
+    kwargs = dict(work=args.work, runs=args.runs, workers=args.workers,
+                  validate=not args.no_validation, calibrate=calibrate, bank_folder=folder,
+                  false_alarms_per_hour=args.false_alarms_per_hour)
+    if args.nuisance != "none":
+        if args.constants or args.sample_period:
+            raise ConfigError("--nuisance writes a model variant of its own; calibrate or "
+                              "choose the period of that variant instead", field="nuisance")
+        from .crossing import design_with_nuisance
+        res = design_with_nuisance(camp, args.out, args.model or camp.model,
+                                   None if args.nuisance == "auto" else
+                                   [c.strip() for c in args.nuisance.split(",") if c.strip()],
+                                   args.sample_period, **kwargs)
+    else:
+        res = design_bank(camp, args.out, **kwargs)
+    nz = res.get("nuisance")
+    if nz:
+        for c, why in nz["why"].items():
+            print(f"  {c}: estimated as a random walk ({why})")
+        if nz["model_file"]:
+            print(f"  the model variant: {nz['model_file']} (pass it as --model to campaign, "
+                  "study, export)")
+        else:
+            print("  no constant needs it: the design is without nuisance random walks")
     ff = res["fault_free_draw"]
     print(f"{camp.name}: fault-free draw of {ff['runs']} runs ({ff['hours']:.3g} h, seed "
           f"{ff['seed']}); thresholds for {res['target_false_alarms_per_hour']:g} false "
@@ -417,6 +441,10 @@ def cmd_design(args) -> int:
         print(f"validation on {camp.name}: isolation {iso}; {v['false_alarms']} false alarm(s) "
               f"in {v['fault_free_hours']:.3g} h (95 % bound {v['upper95_per_hour']:.3g} per "
               "hour)")
+        for c, w in (v.get("weak_classes") or {}).items():
+            read = ", ".join(f"{n} {d}" for d, n in w["read"].items())
+            print(f"  WARNING: {c} is isolated in {100 * w['isolation']:.1f} % of its runs "
+                  f"(they read: {read}); the flags this file leaves cannot tell it")
     print(f"wrote {args.out} and {Path(res['work']) / 'design.json'}")
     return 0
 

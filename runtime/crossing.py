@@ -230,6 +230,87 @@ def made_for(constants: str) -> dict:
             "sample_period": cal.get("sample_period"), "changed": changed}
 
 
+def design_with_nuisance(camp, out, model: str, constants: list[str] | None,
+                         sample_period: str | None = None, **kwargs) -> dict:
+    """``ehafdd design --nuisance``: the design of a model variant that estimates drifting
+    constants as random walks (:func:`modelgen.nuisance.random_walk_variant`, written as a model
+    file into the work folder, its walks' prior the declared drift).
+
+    ``constants`` None (``auto``): first a design without walks (``<work>/without/``, no
+    validation); the constants whose declared drift its file cannot tolerate
+    (``drift_tolerance``) are the ones estimated; none: that design, validated, is the result.
+    Otherwise the constants named, each of which the campaign must declare drifting.  The base
+    configuration is the campaign's bank (or the model's declared tuning) with the walks'
+    tuning added.  ``kwargs`` are :func:`runtime.studies.design.design_bank`'s; the result is
+    its own, with ``nuisance`` (also in ``design.json``).
+    """
+    import dataclasses
+    import json
+    import tomli_w
+    from modelgen.nuisance import random_walk_variant, variant_file_text
+    from .io.atomic import write_json, write_text
+    from .studies.campaign import _bank_files
+    from .studies.design import declared_drift, design_bank, drifting
+    out = Path(out)
+    work = Path(kwargs.pop("work", None) or out.with_name(out.stem + "-design"))
+    declared = {d.name: declared_drift(d) for d in drifting(camp)}
+    why: dict[str, str] = {}
+    if constants is None:
+        first = design_bank(camp, work / "without" / out.name, work=work / "without",
+                            **{**kwargs, "validate": False})
+        checked = first.get("drift_tolerance") or {}
+        for c, d in checked.items():
+            if d.get("exceeds"):
+                why[c] = (f"a bank designed without it tolerates {100 * d['tolerance']:.3g} % of "
+                          f"its declared {100 * d['declared']:.3g} % drift")
+        if not why:
+            res = design_bank(camp, out, work=work / "without", **kwargs)
+            res["nuisance"] = {"constants": [], "model_file": None, "why": {},
+                               "checked": checked}
+            write_json(work / "without" / "design.json", res)
+            return res
+    else:
+        for c in constants:
+            if c not in declared:
+                raise ConfigError(f"{c}: the campaign declares no drift of it ([plant.drift] "
+                                  "for a fleet, else a relative [plant] range); declare its "
+                                  "range, the random walk's prior", field="nuisance")
+            why[c] = f"named, declared drift {100 * declared[c]:.3g} %"
+    drifts = {c: declared[c] for c in why}
+    base = str(Path(model).resolve()) if is_model_file(model) else model
+    spec = random_walk_variant(base, drifts)
+    work.mkdir(parents=True, exist_ok=True)
+    file = work / f"{spec.name}.py"
+    write_text(file, variant_file_text(base, drifts, "; ".join(f"{c}: {w}"
+                                                               for c, w in why.items())))
+    ref = bank_ref(str(file))
+    data, det, source = _bank_files(camp)
+    data = json.loads(json.dumps(data))
+    data["model"] = spec.name
+    for table in ("q_rate", "p0_std"):
+        add = spec.tuning.get("filter", {}).get(table, {})
+        data.setdefault("filter", {}).setdefault(table, {}).update(
+            {k: v for k, v in add.items() if k.startswith("k_")})
+    thr = data.setdefault("residuals", {}).setdefault("threshold", {})
+    thr.update({k: v for k, v in spec.tuning["residuals"]["threshold"].items()
+                if k.startswith("k_") and k not in thr})
+    if det is not None:
+        data["detectors"] = det
+    base_toml = work / f"{spec.name}-base.toml"
+    write_text(base_toml, f"# {source} for {spec.name} ({file.name}), with the random walks' "
+               "tuning (written by ehafdd design --nuisance)\n" + tomli_w.dumps(data))
+    if kwargs.get("calibrate") is not None:
+        kwargs["calibrate"] = (lambda c, o: calibrate_fleet(  # noqa: E731
+            c, o, sample_period, model=str(file)))
+    kwargs["bank_folder"] = ref
+    camp2 = dataclasses.replace(camp, model=ref, bank=str(base_toml))
+    res = design_bank(camp2, out, work=work, **kwargs)
+    res["nuisance"] = {"constants": list(drifts), "drifts": drifts, "model_file": str(file),
+                       "base_config": str(base_toml), "why": why}
+    write_json(work / "design.json", res)
+    return res
+
+
 def calibrate_fleet(camp, out, sample_period: str | None = None, model: str | None = None
                     ) -> tuple[dict, dict]:
     """Calibrate every unit of a campaign's fleet (:func:`runtime.studies.fleet.calibrate_units`)

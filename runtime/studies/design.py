@@ -390,9 +390,48 @@ def design_bank(camp: Campaign, out: str | Path, *, work: str | Path | None = No
             "all_faults": st["all_faults"]["isolation"]["p"] if st["all_faults"] else None,
             "false_alarms": st["false_alarms"]["false_alarms"],
             "fault_free_hours": st["false_alarms"]["hours"],
-            "upper95_per_hour": st["false_alarms"]["upper95_per_hour"]}
+            "upper95_per_hour": st["false_alarms"]["upper95_per_hour"],
+            "weak_classes": weak_classes(folder, st)}
     write_json(work / "design.json", result)
     return result
+
+
+WEAK_ISOLATION = 0.9     # a class the validation isolates in fewer runs than this is named
+
+
+def weak_classes(folder: Path, stats: dict) -> dict:
+    """The fault classes the validation isolates in fewer than :data:`WEAK_ISOLATION` of their
+    runs, with what those runs read instead (``{class: {"isolation", "read"}}``): a design that
+    loses a class (its flags switched off, or thresholds at the bounds of the estimates it needs)
+    must say so, not leave it to a user to find in the summary."""
+    weak = {c: v["isolation"]["p"] for c, v in stats["classes"].items()
+            if c != "none" and v["isolation"]["p"] is not None
+            and v["isolation"]["p"] < WEAK_ISOLATION}
+    if not weak:
+        return {}
+    read: dict[str, dict[str, int]] = {c: {} for c in weak}
+    with open(folder / "runs.jsonl") as fh:
+        for line in fh:
+            r = json.loads(line)
+            c = r.get("expected")
+            if c in read and not r.get("error"):
+                d = r["tests"]["threshold"]["diagnosis"]
+                read[c][d] = read[c].get(d, 0) + 1
+    return {c: {"isolation": weak[c], "read": dict(sorted(read[c].items(),
+                                                            key=lambda kv: -kv[1]))}
+            for c in weak}
+
+
+def drifting(camp: Campaign) -> list:
+    """The constants the campaign declares drifting: a fleet's ``[plant.drift]``, else
+    ``[plant]``'s relative ranges (``PlantDraw``s)."""
+    return [d for d in (camp.drift if camp.units else camp.plant) if d.rel]
+
+
+def declared_drift(draw) -> float:
+    """The largest relative change a ``PlantDraw`` draws."""
+    q = draw.quantity
+    return _sig(max(abs(v) for v in (q.choice or (q.lo, q.hi))))
 
 
 def check_drift(camp: Campaign, model: str, data: dict, source: str) -> dict:
@@ -411,7 +450,7 @@ def check_drift(camp: Campaign, model: str, data: dict, source: str) -> dict:
     from ..engine.truth import Truth
     from ..io.detector_config import parse_detectors
     from .tolerance import OperatingPoint, drift_tolerance
-    draws = [d for d in (camp.drift if camp.units else camp.plant) if d.rel]
+    draws = drifting(camp)
     if not draws:
         return {}
     manifest = load_manifest(model)
@@ -431,8 +470,7 @@ def check_drift(camp: Campaign, model: str, data: dict, source: str) -> dict:
                            camp.duration_s, {})
     out = {}
     for d in draws:
-        q = d.quantity
-        declared = _sig(max(abs(v) for v in (q.choice or (q.lo, q.hi))))
+        declared = declared_drift(d)
         if d.name not in known:
             out[d.name] = {"declared": declared,
                            "skipped": f"the truth has no constant {d.name}"}

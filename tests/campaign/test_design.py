@@ -228,3 +228,18 @@ def test_a_rerun_for_another_rate_resumes_the_draw_and_replaces_the_validation(e
         assert f["threshold"] >= lower[f["column"]]
     assert again["validation"] is not None
     assert "for 0.01 false alarm(s) per hour" in out.read_text()
+
+
+def test_a_class_the_validation_loses_is_named_with_what_it_read(tmp_path):
+    from runtime.studies.design import weak_classes
+    rows = ([{"expected": "pressure", "tests": {"threshold": {"diagnosis": "none"}}}] * 7
+            + [{"expected": "pressure", "tests": {"threshold": {"diagnosis": "pressure"}}}] * 2
+            + [{"expected": "pressure", "tests": {"threshold": {"diagnosis": "unknown"}}}]
+            + [{"expected": "lvdt", "tests": {"threshold": {"diagnosis": "lvdt"}}}] * 5
+            + [{"expected": "pressure", "error": "truth not finite"}])
+    (tmp_path / "runs.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    stats = {"classes": {"pressure": {"isolation": {"p": 0.2}}, "lvdt": {"isolation": {"p": 1.0}},
+                         "none": {"isolation": {"p": 0.5}}}}
+    assert weak_classes(tmp_path, stats) == {
+        "pressure": {"isolation": 0.2, "read": {"none": 7, "pressure": 2, "unknown": 1}}}
+    assert weak_classes(tmp_path, {"classes": {"lvdt": {"isolation": {"p": 0.95}}}}) == {}
