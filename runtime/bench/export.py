@@ -12,7 +12,7 @@ from __future__ import annotations
 import tempfile
 from pathlib import Path
 
-TARGET_RATIO = 1.15
+TARGET_RATIO = 1.1          # the goal: the diagnosis around the bank costs at most a tenth of it
 DURATION_S = {False: 0.5, True: 0.1}     # recording length, full / --quick
 REPEATS = {False: 15, True: 3}
 
