@@ -113,10 +113,13 @@ def fault_free_draw(camp: Campaign, runs: int, bank: str) -> Campaign:
                                description=f"fault-free draw of {camp.name} for ehafdd design")
 
 
-def choose_flags(manifest, rc, designed: np.ndarray, changes: dict) -> tuple[np.ndarray, dict]:
-    """Which flags stay on: ``designed`` (n_params, n_est) thresholds; a flag at or above its
-    parameter's smallest fault change is switched off, the worst first, while the flags left
-    still isolate.  Returns the active mask (n_params, n_est) and ``{(p, e): why}``."""
+def choose_flags(manifest, rc, designed: np.ndarray, changes: dict,
+                 held: np.ndarray | None = None) -> tuple[np.ndarray, dict]:
+    """Which flags stay on: ``designed`` (n_params, n_est) thresholds; a flag on a parameter its
+    estimator holds fixed (``held``: no random walk, q 0 -- its estimate cannot follow a change,
+    so its flag is noise around a frozen value), then a flag at or above its parameter's
+    smallest fault change, is switched off, the worst first, while the flags left still
+    isolate.  Returns the active mask (n_params, n_est) and ``{(p, e): why}``."""
     plain = dmatrix_from_manifest(manifest)
     dm = quiet(plain, rc.quiet_mask(plain.parameters, plain.estimators))
     active = np.ones(designed.shape, dtype=bool)
@@ -126,28 +129,32 @@ def choose_flags(manifest, rc, designed: np.ndarray, changes: dict) -> tuple[np.
         change = changes.get(p, (None, None))[0]
         for e in range(len(dm.estimators)):
             h = designed[i, e]
-            if change is None:
+            if held is not None and held[i, e]:
+                blind.append((math.inf, i, e))
+            elif change is None:
                 why[i, e] = "kept: no process fault of this parameter in the campaign"
             elif h < change:
                 why[i, e] = (f"kept: {_sig(h)} is below the smallest {p} fault "
                              f"({_sig(change)})")
             else:
                 blind.append((h / change, i, e))
-    for _, i, e in sorted(blind, reverse=True):
+    for ratio, i, e in sorted(blind, reverse=True):
         trial = active.copy()
         trial[i, e] = False
-        change = changes[dm.parameters[i]][0]
+        frozen = ratio == math.inf
+        change = changes.get(dm.parameters[i], (None, None))[0]
+        reason = (f"{dm.estimators[e]} holds {dm.parameters[i]} fixed (no random walk): its "
+                  "estimate cannot follow a change" if frozen else
+                  f"{_sig(designed[i, e])} is at or above the smallest {dm.parameters[i]} "
+                  f"fault ({_sig(change)})")
         try:                       # the flags left isolate, with and without the quiet rows
             restrict(plain, trial.reshape(-1))
             restrict(dm, trial.reshape(-1))
         except ValueError as exc:
-            why[i, e] = (f"kept for isolation: {_sig(designed[i, e])} is at or above the "
-                         f"smallest {dm.parameters[i]} fault ({_sig(change)}), but without it "
-                         f"{exc}")
+            why[i, e] = f"kept for isolation: {reason}, but without it {exc}"
             continue
         active = trial
-        why[i, e] = (f"off: {_sig(designed[i, e])} is at or above the smallest "
-                     f"{dm.parameters[i]} fault ({_sig(change)}): it could not see it")
+        why[i, e] = f"off: {reason}" + ("" if frozen else ": it could not see it")
     return active, why
 
 
@@ -260,7 +267,11 @@ def design_bank(camp: Campaign, out: str | Path, *, work: str | Path | None = No
     base, det, source = _bank_files(camp)
     if det is not None:
         base["detectors"] = det
-    rc = parse_config(base, manifest, source).residuals
+    base_cfg = parse_config(base, manifest, source)
+    rc = base_cfg.residuals
+    idx = manifest.parameter_indices
+    held = np.array([[base_cfg.q[e, idx[i]] == 0 for e in range(base_cfg.q.shape[0])]
+                     for i in range(len(idx))], dtype=bool)
     parameters = manifest.parameter_names
     estimators = [e["name"] for e in manifest["bank"]]
     n_p, n_e = len(parameters), len(estimators)
@@ -328,7 +339,7 @@ def design_bank(camp: Campaign, out: str | Path, *, work: str | Path | None = No
             # rounded up first: the flags are chosen on the thresholds the file will hold
             designed[i, e], methods[i, e] = ceil_significant(d["threshold"], 3), d["method"]
     changes = smallest_fault_changes(camp, manifest)
-    active, why = choose_flags(manifest, rc, designed, changes)
+    active, why = choose_flags(manifest, rc, designed, changes, held)
     flags = [FlagChoice(names[i * n_e + e], parameters[i], estimators[e],
                         float(designed[i, e]), methods[i, e],
                         float(top[i, e]), changes.get(parameters[i], (None,))[0],

@@ -243,3 +243,22 @@ def test_a_class_the_validation_loses_is_named_with_what_it_read(tmp_path):
     assert weak_classes(tmp_path, stats) == {
         "pressure": {"isolation": 0.2, "read": {"none": 7, "pressure": 2, "unknown": 1}}}
     assert weak_classes(tmp_path, {"classes": {"lvdt": {"isolation": {"p": 0.95}}}}) == {}
+
+
+def test_a_flag_on_a_parameter_its_estimator_holds_fixed_goes_off():
+    """eha_flow's E3 holds kq fixed (q 0 in its declared tuning): FG3 can only be noise around
+    a frozen value, so it goes off first, whatever its threshold; with every estimator holding
+    beta, isolation keeps one BM flag (the bulk-modulus row would be empty) and says why."""
+    man = load_manifest("eha_flow", verify=False)
+    cfg = load_config(man, None)
+    idx = man.parameter_indices
+    held = np.array([[cfg.q[e, idx[i]] == 0 for e in range(3)] for i in range(3)])
+    assert held.tolist() == [[False] * 3, [False] * 3, [False, False, True]]
+    designed = np.full((3, 3), 0.05)
+    active, why = choose_flags(man, cfg.residuals, designed, {}, held)
+    np.testing.assert_array_equal(active, [[1, 1, 1], [1, 1, 1], [1, 1, 0]])
+    assert why[2, 2] == "off: E3 holds kq fixed (no random walk): its estimate cannot follow a change"
+    all_held = np.array([[False] * 3, [True] * 3, [False] * 3])
+    active, why = choose_flags(man, cfg.residuals, designed, {}, all_held)
+    assert active[1].sum() >= 1 and any(why[1, e].startswith("kept for isolation: E")
+                                        for e in range(3))
