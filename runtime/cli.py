@@ -251,6 +251,9 @@ def _parser() -> argparse.ArgumentParser:
     ds.add_argument("--no-validation", action="store_true", help="do not run the campaign "
                     "itself with the designed file")
     ds.add_argument("--constants", help=CONSTANTS_HELP)
+    ds.add_argument("--draw-duration", type=float, metavar="S", help="run length of the "
+                    "fault-free draw, s (default the campaign's): design on the run length the "
+                    "bank will monitor for")
     ds.add_argument("--nuisance", default="none", metavar="auto|none|C[,C...]",
                     help="estimate drifting constants as random walks (a model variant written "
                     "into the work folder): auto, those whose declared drift a bank designed "
@@ -393,7 +396,8 @@ def cmd_design(args) -> int:
             c, out, args.sample_period, model=args.model))
     kwargs = dict(work=args.work, runs=args.runs, workers=args.workers,
                   validate=not args.no_validation, calibrate=calibrate, bank_folder=folder,
-                  false_alarms_per_hour=args.false_alarms_per_hour)
+                  false_alarms_per_hour=args.false_alarms_per_hour,
+                  draw_duration_s=args.draw_duration)
     if args.nuisance != "none":
         if args.constants or args.sample_period:
             raise ConfigError("--nuisance writes a model variant of its own; calibrate or "
@@ -415,7 +419,8 @@ def cmd_design(args) -> int:
         else:
             print("  no constant needs it: the design is without nuisance random walks")
     ff = res["fault_free_draw"]
-    print(f"{camp.name}: fault-free draw of {ff['runs']} runs ({ff['hours']:.3g} h, seed "
+    print(f"{camp.name}: fault-free draw of {ff['runs']} runs of {ff['duration_s']:g} s "
+          f"({ff['hours']:.3g} h, seed "
           f"{ff['seed']}); thresholds for {res['target_false_alarms_per_hour']:g} false "
           "alarm(s) per hour")
     for f in res["flags"]:
@@ -652,7 +657,7 @@ HANDLERS = {"generate": cmd_generate, "observability": cmd_observability, "study
 
 
 #: The library arguments whose option is spelled otherwise (errors name the argument).
-_OPTIONS = {"fault_start_s": "--fault-start"}
+_OPTIONS = {"fault_start_s": "--fault-start", "draw_duration_s": "--draw-duration"}
 
 
 def main(argv=None) -> int:

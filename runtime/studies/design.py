@@ -104,11 +104,15 @@ def smallest_fault_changes(camp: Campaign, manifest) -> dict[str, tuple[float, s
     return out
 
 
-def fault_free_draw(camp: Campaign, runs: int, bank: str) -> Campaign:
-    """The campaign's fault-free twin: its plants, drift, commands and duration, ``runs`` runs
-    without faults, another seed, the bank configuration ``bank``."""
+def fault_free_draw(camp: Campaign, runs: int, bank: str,
+                    duration_s: float | None = None) -> Campaign:
+    """The campaign's fault-free twin: its plants, drift, commands and duration (or
+    ``duration_s``), ``runs`` runs without faults, another seed, the bank configuration
+    ``bank``."""
     return dataclasses.replace(camp, name=f"{camp.name}-fault-free-draw",
                                seed=camp.seed + DESIGN_SEED_OFFSET, bank=bank,
+                               duration_s=camp.duration_s if duration_s is None
+                               else float(duration_s),
                                groups=(Group(FAULT_FREE, runs, command=dict(camp.command)),),
                                description=f"fault-free draw of {camp.name} for ehafdd design")
 
@@ -206,7 +210,7 @@ def design_bank(camp: Campaign, out: str | Path, *, work: str | Path | None = No
                 runs: int | None = None, workers: int | None = None, validate: bool = True,
                 false_alarms_per_hour: float | None = None,
                 calibrate=None, bank_folder: str | None = None, progress: bool | None = None,
-                drift_check: bool = True) -> dict:
+                drift_check: bool = True, draw_duration_s: float | None = None) -> dict:
     """Design a bank configuration for ``camp``'s plants and drift; write it to ``out``.
 
     Parameters
@@ -241,6 +245,10 @@ def design_bank(camp: Campaign, out: str | Path, *, work: str | Path | None = No
     drift_check : bool
         Check the designed file's tolerance of each drifting constant by simulation
         (:func:`check_drift`).
+    draw_duration_s : float, optional
+        The fault-free draw's run length (default the campaign's): thresholds hold for the
+        run length they were designed on, so a bank that monitors for hours is designed on
+        long runs (a random walk wanders further in 5 s than in 0.5 s).
 
     Returns
     -------
@@ -286,7 +294,11 @@ def design_bank(camp: Campaign, out: str | Path, *, work: str | Path | None = No
     target = camp.target_false_alarms_per_hour
     if false_alarms_per_hour is not None:
         target = float(false_alarms_per_hour)       # the draw itself does not depend on it
-    draw = fault_free_draw(camp, runs, str(base_in))
+    if draw_duration_s is not None and not (draw_duration_s > 0
+                                            and math.isfinite(draw_duration_s)):
+        raise ConfigError(f"expected a run length > 0 s; got {draw_duration_s!r}",
+                          field="draw_duration_s")
+    draw = fault_free_draw(camp, runs, str(base_in), draw_duration_s)
 
     def run(c: Campaign, folder: Path) -> dict:
         try:
@@ -365,7 +377,8 @@ def design_bank(camp: Campaign, out: str | Path, *, work: str | Path | None = No
     result = {"campaign": camp.name, "campaign_file": camp.source, "out": str(out),
               "work": str(work),
               "base_config": source, "fault_free_draw": {
-                  "seed": draw.seed, "runs": runs, "hours": hours,
+                  "seed": draw.seed, "runs": runs, "duration_s": draw.duration_s,
+                  "hours": hours,
                   "false_alarms_with_base": s["statistics"]["threshold"]["false_alarms"][
                       "false_alarms"]},
               "target_false_alarms_per_hour": target,

@@ -262,3 +262,18 @@ def test_a_flag_on_a_parameter_its_estimator_holds_fixed_goes_off():
     active, why = choose_flags(man, cfg.residuals, designed, {}, all_held)
     assert active[1].sum() >= 1 and any(why[1, e].startswith("kept for isolation: E")
                                         for e in range(3))
+
+
+def test_the_draw_can_be_of_longer_runs_than_the_campaign(tmp_path):
+    """``--draw-duration``: the thresholds come from runs of that length (their hours say so),
+    the validation is the campaign's own runs."""
+    camp = parse_campaign(dict(EHA_CAMPAIGN, fault_free={"runs": 4}), "design-small.toml")
+    res = design_bank(camp, tmp_path / "bank.toml", runs=4, workers=1, progress=False,
+                      draw_duration_s=2.0, validate=False)
+    ff = res["fault_free_draw"]
+    warm = load_config(load_manifest("eha", verify=False), None).residuals.warmup_s
+    assert ff["duration_s"] == 2.0
+    assert ff["hours"] == pytest.approx(4 * (2.0 - warm) / 3600, rel=1e-3)
+    r = run_cli(["design", str(REPO / "examples" / "campaign-small.toml"), "--out",
+                 str(tmp_path / "b2.toml"), "--draw-duration", "-1"])
+    assert r.returncode == 2 and "--draw-duration" in r.stderr and "Traceback" not in r.stderr
