@@ -162,13 +162,23 @@ def choose_flags(manifest, rc, designed: np.ndarray, changes: dict,
     return active, why
 
 
-def _peaks(folder: Path) -> list[list]:
+def _peaks(folder: Path, leave_out_units=()) -> list[list]:
     """Per run of a campaign (in run order), the persisted fault-free peak of the threshold test
-    in each column (None: no stretch as long as the persistence)."""
+    in each column (None: no stretch as long as the persistence); runs on the units
+    ``leave_out_units`` are left out."""
     with open(folder / "runs.jsonl") as fh:
         recs = [json.loads(line) for line in fh]
+    out = {str(u) for u in leave_out_units}
     return [r["peaks"]["threshold"]["pre"] for r in sorted(recs, key=lambda r: r["run"])
-            if not r.get("error")]
+            if not r.get("error") and str(r.get("unit")) not in out]
+
+
+def refused_units(summary: dict) -> list[str]:
+    """The units of a fleet campaign whose calibration was refused: they run on the model's
+    nominal constants, which a bank for calibrated units is not designed for."""
+    units = (summary.get("fleet") or {}).get("units") or {}
+    return sorted((u for u, v in units.items()
+                   if not (v.get("calibration") or {}).get("accepted", True)), key=int)
 
 
 def _design_input(data: dict, rc, parameters, estimators) -> dict:
@@ -323,12 +333,17 @@ def design_bank(camp: Campaign, out: str | Path, *, work: str | Path | None = No
                             progress=progress)
 
     s = run(draw, work / "fault-free")
-    hours = s["fault_free_hours"]
-    peaks = _peaks(work / "fault-free")
+    refused = refused_units(s)
+    all_peaks = _peaks(work / "fault-free")
+    peaks = _peaks(work / "fault-free", refused)
+    # every fault-free run has the same stretch after the warm-up: the hours of the runs kept
+    hours = s["fault_free_hours"] * (len(peaks) / len(all_peaks) if all_peaks else 0.0)
     n_cols = n_p * n_e
     if not hours > 0 or all(v is None for r in peaks for v in r):
-        why = "; ".join(sorted(set((s.get("design_reason") or {}).values()))) or (
-            "no fault-free stretch after the warm-up as long as the persistence")
+        why = ("every run is on a unit whose calibration was refused (units "
+               f"{', '.join(refused)}): see the draw's summary" if all_peaks and not peaks else
+               "; ".join(sorted(set((s.get("design_reason") or {}).values()))) or (
+                   "no fault-free stretch after the warm-up as long as the persistence"))
         raise ConfigError(f"{camp.source}: no threshold could be designed from the fault-free "
                           f"draw ({why})", field="runs")
     dm = dmatrix_from_manifest(manifest)
@@ -378,7 +393,8 @@ def design_bank(camp: Campaign, out: str | Path, *, work: str | Path | None = No
               "work": str(work),
               "base_config": source, "fault_free_draw": {
                   "seed": draw.seed, "runs": runs, "duration_s": draw.duration_s,
-                  "hours": hours,
+                  "hours": hours, "units_left_out": refused,
+                  "runs_left_out": len(all_peaks) - len(peaks),
                   "false_alarms_with_base": s["statistics"]["threshold"]["false_alarms"][
                       "false_alarms"]},
               "target_false_alarms_per_hour": target,

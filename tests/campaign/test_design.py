@@ -277,3 +277,21 @@ def test_the_draw_can_be_of_longer_runs_than_the_campaign(tmp_path):
     r = run_cli(["design", str(REPO / "examples" / "campaign-small.toml"), "--out",
                  str(tmp_path / "b2.toml"), "--draw-duration", "-1"])
     assert r.returncode == 2 and "--draw-duration" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_runs_on_a_unit_whose_calibration_was_refused_are_left_out(tmp_path):
+    """A refused unit runs on the model's nominal constants, which a bank for calibrated units is
+    not designed for: its runs' peaks do not set the thresholds."""
+    from runtime.studies.design import _peaks, refused_units
+    rows = [{"run": 0, "unit": 3, "peaks": {"threshold": {"pre": [0.9, 0.8]}}},
+            {"run": 1, "unit": 1, "peaks": {"threshold": {"pre": [0.1, 0.2]}}},
+            {"run": 2, "unit": 3, "peaks": {"threshold": {"pre": [0.7, None]}}},
+            {"run": 3, "unit": 2, "error": "truth not finite"}]
+    (tmp_path / "runs.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    summary = {"fleet": {"units": {"1": {"calibration": {"accepted": True}},
+                                   "3": {"calibration": {"accepted": False}},
+                                   "2": {"calibration": {"accepted": True}}}}}
+    assert refused_units(summary) == ["3"]
+    assert refused_units({}) == []
+    assert _peaks(tmp_path) == [[0.9, 0.8], [0.1, 0.2], [0.7, None]]
+    assert _peaks(tmp_path, refused_units(summary)) == [[0.1, 0.2]]
