@@ -520,6 +520,14 @@ def cmd_campaign(args) -> int:
                   if v["false_alarms"] is not None else "false alarms unknown (no fault-free "
                   "time)")
             print(f"  {name:>8} {TEST_TITLES[t]:>16}: correct isolation {iso}, {fa}")
+    cu = (s.get("fleet") or {}).get("calibrated_units")
+    if cu:
+        th = cu["threshold"]
+        iso = "-" if th["correct_isolation"] is None else f"{100 * th['correct_isolation']:.1f} %"
+        print(f"  calibration refused for unit(s) {', '.join(s['fleet']['refused_units'])} (they "
+              f"run on the nominal constants); on the {cu['units']} others, "
+              f"{TEST_TITLES['threshold'].strip()}: correct isolation {iso}, "
+              f"{th['false_alarms']} false alarm(s) in {th['fault_free_hours']} h")
     reasons = sorted({v["reason"] for tests in s["verdict"].values() for v in tests.values()
                       if v.get("reason")})
     for r in reasons:

@@ -166,6 +166,15 @@ def fleet_markdown(s: dict) -> list[str]:
         iso = (lambda x: "-" if x is None else f"{100 * x:.1f} %")
         L.append(f"| {u} | {e['runs']} | {iso(th['correct_isolation'])} | {th['false_alarms']} | "
                  f"{iso(co['correct_isolation'])} | {co['false_alarms']} | {ctext} | {plant} |")
+    cu = f.get("calibrated_units")
+    if cu:
+        th = cu["threshold"]
+        iso = "-" if th["correct_isolation"] is None else f"{100 * th['correct_isolation']:.1f} %"
+        L += ["", f"The calibration of unit(s) {', '.join(f['refused_units'])} was refused: they "
+              "run on the model's nominal constants. On the other "
+              f"{cu['units']} units ({cu['runs']} runs), the paper's test isolates {iso} of the "
+              f"faulty runs, with {th['false_alarms']} false alarm(s) in "
+              f"{th['fault_free_hours']} h (95 % bound {th['upper95_per_hour']} per hour)."]
     L += ["", "`fleet.png` plots every run's relative constant errors (unit and drift) against "
           "its outcome: which constant causes the false alarms and the misses.", ""]
     return L

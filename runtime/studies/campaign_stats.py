@@ -423,7 +423,24 @@ def fleet_summary(camp: Campaign, recs: list[dict], calibrations: dict, warmup: 
                   for r in good] for n in names}
     worst = sorted(units.items(), key=lambda kv: (-kv[1]["threshold"]["false_alarms"],
                                                   kv[1]["threshold"]["correct_isolation"] or 0))
-    return {"units": units, "relative_constants": names,
-            "points_columns": ["rel_error", "fault_free", "false_alarm", "correct_isolation"],
-            "points": points, "calibrated": bool(calibrations),
-            "worst_units": [u for u, _ in worst[:5]]}
+    refused = [u for u in range(camp.units)
+               if calibrations.get(u) is not None and not calibrations[u].get("accepted", True)]
+    out = {"units": units, "relative_constants": names,
+           "points_columns": ["rel_error", "fault_free", "false_alarm", "correct_isolation"],
+           "points": points, "calibrated": bool(calibrations),
+           "worst_units": [u for u, _ in worst[:5]], "refused_units": [str(u) for u in refused]}
+    if refused:                  # the fleet a bank for calibrated units serves: the others
+        rs = [r for r in good if r.get("unit") not in refused]
+        hours = sum(_stretch_s(r, camp.duration_s, warmup) for r in rs) / 3600.0
+        block = {"units": camp.units - len(refused), "runs": len(rs)}
+        for test in FLEET_TESTS:
+            faulty = [r for r in rs if r["target"] is not None]
+            iso = sum(1 for r in faulty if r["tests"][test]["diagnosis"] == r["expected"])
+            fa = sum(1 for r in rs if r["tests"][test]["false_alarm"])
+            block[test] = {"faulty_runs": len(faulty),
+                           "correct_isolation": _r(iso / len(faulty)) if faulty else None,
+                           "false_alarms": fa, "fault_free_hours": _sig(hours),
+                           "upper95_per_hour": _sig(poisson_upper(fa, hours)) if hours > 0
+                           else None}
+        out["calibrated_units"] = block
+    return out

@@ -146,3 +146,31 @@ def test_a_fleet_of_a_model_file_is_calibrated_from_the_file(tmp_path):
     assert s["model_file"]["path"] == model
     units = s["fleet"]["units"]
     assert len(units) == 2 and all(u["calibration"] for u in units.values())
+
+
+def test_the_fleet_summary_gives_the_calibrated_units_apart():
+    """A unit whose calibration was refused runs on nominal constants: the summary gives the
+    other units' isolation and false alarms apart (counted here by hand)."""
+    from runtime.io.campaign_file import parse_campaign
+    from runtime.studies.campaign_stats import fleet_summary
+    camp = parse_campaign({"name": "f", "seed": 1, "duration_s": 0.5, "model": "eha",
+                           "plant": {"units": 3, "C1g": {"rel": [-0.01, 0.01]}},
+                           "fault_free": {"runs": 6}})
+
+    def rec(run, unit, target, diagnosis, fa):
+        t = {"diagnosis": diagnosis, "false_alarm": fa}
+        return {"run": run, "unit": unit, "target": target, "expected": target or "none",
+                "start_s": None if target is None else 0.2, "plant": {},
+                "tests": {"threshold": t, "combined": t}}
+    recs = [rec(0, 0, None, "none", False), rec(1, 1, None, "lvdt", True),
+            rec(2, 1, None, "lvdt", True), rec(3, 2, None, "none", True),
+            rec(4, 0, "lvdt", "lvdt", False), rec(5, 2, "lvdt", "unknown", False)]
+    cal = {0: {"accepted": True}, 1: {"accepted": False}, 2: {"accepted": True}}
+    f = fleet_summary(camp, recs, cal, 0.05)
+    assert f["refused_units"] == ["1"]
+    cu = f["calibrated_units"]
+    assert (cu["units"], cu["runs"]) == (2, 4)
+    assert cu["threshold"]["false_alarms"] == 1 and cu["threshold"]["faulty_runs"] == 2
+    assert cu["threshold"]["correct_isolation"] == 0.5
+    assert "calibrated_units" not in fleet_summary(camp, recs, {u: {"accepted": True}
+                                                               for u in range(3)}, 0.05)
