@@ -256,8 +256,8 @@ def _parser() -> argparse.ArgumentParser:
                     "bank will monitor for")
     ds.add_argument("--nuisance", default="none", metavar="auto|none|C[,C...]",
                     help="estimate drifting constants as random walks (a model variant written "
-                    "into the work folder): auto, those whose declared drift a bank designed "
-                    "without them cannot tolerate; or the constants named (default none)")
+                    "into the work folder): auto, those whose declared drift the base "
+                    "configuration cannot tolerate; or the constants named (default none)")
     for command in (g, o, s, p, d, k, x, c, ds):
         _add_period_option(command)
     return ap
@@ -413,6 +413,8 @@ def cmd_design(args) -> int:
     if nz:
         for c, why in nz["why"].items():
             print(f"  {c}: estimated as a random walk ({why})")
+        for c, why in (nz.get("not_estimated") or {}).items():
+            print(f"  {c}: {why}")
         if nz["model_file"]:
             print(f"  the model variant: {nz['model_file']} (pass it as --model to campaign, "
                   "study, export)")
@@ -437,7 +439,9 @@ def cmd_design(args) -> int:
                   f"{100 * d['tolerated_up_to']:.3g} % (simulated)")
         else:
             print(f"  drift of {c} (up to {100 * d['declared']:.3g} %): tolerated up to "
-                  f"{100 * d['tolerance']:.3g} % ({d['flag']} rises first, simulated)"
+                  f"{100 * d['tolerance']:.3g} % ("
+                  + (f"{d['flag']} rises first" if d.get("flag") else d.get("breaks", "breaks"))
+                  + ", simulated)"
                   + (": WARNING, the declared drift goes past it and will raise false alarms"
                      if d["exceeds"] else ""))
     v = res["validation"]

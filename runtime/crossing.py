@@ -236,9 +236,12 @@ def design_with_nuisance(camp, out, model: str, constants: list[str] | None,
     constants as random walks (:func:`modelgen.nuisance.random_walk_variant`, written as a model
     file into the work folder, its walks' prior the declared drift).
 
-    ``constants`` None (``auto``): first a design without walks (``<work>/without/``, no
-    validation); the constants whose declared drift its file cannot tolerate
-    (``drift_tolerance``) are the ones estimated; none: that design, validated, is the result.
+    ``constants`` None (``auto``): the constants whose declared drift the base configuration
+    -- its thresholds, sized for the faults the user wants to see -- cannot tolerate
+    (:func:`runtime.studies.design.check_drift`), and which the model can carry, are the ones
+    estimated; none: the plain design is the result.  (A design without walks would not do:
+    it raises its thresholds until the draw's drift fits, and so tolerates it by construction,
+    at the cost of the faults.)
     Otherwise the constants named, each of which the campaign must declare drifting.  The base
     configuration is the campaign's bank (or the model's declared tuning) with the walks'
     tuning added.  ``kwargs`` are :func:`runtime.studies.design.design_bank`'s; the result is
@@ -250,24 +253,33 @@ def design_with_nuisance(camp, out, model: str, constants: list[str] | None,
     from modelgen.nuisance import random_walk_variant, variant_file_text
     from .io.atomic import write_json, write_text
     from .studies.campaign import _bank_files
-    from .studies.design import declared_drift, design_bank, drifting
+    from .studies.design import check_drift, declared_drift, design_bank, drifting
     out = Path(out)
     work = Path(kwargs.pop("work", None) or out.with_name(out.stem + "-design"))
     declared = {d.name: declared_drift(d) for d in drifting(camp)}
     why: dict[str, str] = {}
+    cannot: dict[str, str] = {}
     if constants is None:
-        first = design_bank(camp, work / "without" / out.name, work=work / "without",
-                            **{**kwargs, "validate": False})
-        checked = first.get("drift_tolerance") or {}
+        data0, det0, source0 = _bank_files(camp)
+        if det0 is not None:
+            data0 = {**data0, "detectors": det0}
+        checked = check_drift(camp, kwargs.get("bank_folder") or camp.model, data0, source0)
+        spec0 = _spec(model)
+        walkable = set(spec0.constant_values()) - {p.nominal for p in spec0.parameters}
         for c, d in checked.items():
-            if d.get("exceeds"):
-                why[c] = (f"a bank designed without it tolerates {100 * d['tolerance']:.3g} % of "
-                          f"its declared {100 * d['declared']:.3g} % drift")
+            if not d.get("exceeds"):
+                continue
+            if c not in walkable or spec0.constant_values()[c] == 0:
+                cannot[c] = (f"not estimated: {c} is not a constant of {spec0.name} (or a "
+                             "parameter's nominal); the bank cannot carry it")
+                continue
+            why[c] = (f"the base configuration tolerates {100 * d['tolerance']:.3g} % of its "
+                      f"declared {100 * d['declared']:.3g} % drift")
         if not why:
-            res = design_bank(camp, out, work=work / "without", **kwargs)
+            res = design_bank(camp, out, work=work, **kwargs)
             res["nuisance"] = {"constants": [], "model_file": None, "why": {},
-                               "checked": checked}
-            write_json(work / "without" / "design.json", res)
+                               "checked": checked, "not_estimated": cannot}
+            write_json(work / "design.json", res)
             return res
     else:
         for c in constants:
@@ -306,7 +318,8 @@ def design_with_nuisance(camp, out, model: str, constants: list[str] | None,
     camp2 = dataclasses.replace(camp, model=ref, bank=str(base_toml))
     res = design_bank(camp2, out, work=work, **kwargs)
     res["nuisance"] = {"constants": list(drifts), "drifts": drifts, "model_file": str(file),
-                       "base_config": str(base_toml), "why": why}
+                       "base_config": str(base_toml), "why": why,
+                       "not_estimated": cannot}
     write_json(work / "design.json", res)
     return res
 

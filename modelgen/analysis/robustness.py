@@ -319,14 +319,17 @@ def weakest_warning(robust: dict) -> str | None:
         return None
     sim = w.get("simulated") or {}
     if "tolerance" in sim:
+        what = (f"raises the {sim['flag']} flag" if sim.get("flag")
+                else (sim.get("breaks") or "breaks the bank"))
         if w["tolerance"] > 0:
-            return (f"a {100 * w['tolerance']:.2g} % error of {w['constant']} raises the "
-                    f"{sim['flag']} flag on a fault-free actuator (simulated, with the bank's "
-                    f"configuration): calibrate {w['constant']} to better than that, or the bank "
-                    "raises false alarms")
-        return (f"a flag ({sim['flag']}) already rises on the fault-free plant with every "
-                "constant at its nominal: no error of any constant is tolerated; retune the bank "
-                "(threshold, r_std) or change the model")
+            return (f"a {100 * w['tolerance']:.2g} % error of {w['constant']} {what} on a "
+                    "fault-free actuator (simulated, with the bank's configuration): calibrate "
+                    f"{w['constant']} to better than that, or the bank raises false alarms")
+        return ("the fault-free plant with every constant at its nominal already "
+                + (f"raises the {sim['flag']} flag" if sim.get("flag")
+                   else (sim.get("at_nominal_reason") or "breaks the bank"))
+                + ": no error of any constant is tolerated; retune the bank (threshold, r_std) "
+                "or change the model")
     nl = w.get("nonlinear") or {}
     lim = nl if nl.get("estimator") else w          # unchecked: the first-order ranking's
     if w["tolerance"] > 0:
@@ -369,7 +372,7 @@ def with_simulated(robust: dict, checked: dict) -> tuple[dict, list[str]]:
         t = sim["tolerance"]
         if math.isfinite(t) and t > 0 and math.isfinite(model_side):
             ratio = model_side / t
-        elif not math.isfinite(t) and not math.isfinite(model_side):
+        elif t == model_side:                 # both unbounded, or both zero
             ratio = 1.0
         else:
             ratio = math.inf if (t == 0 or not math.isfinite(model_side)) else 0.0
@@ -379,7 +382,8 @@ def with_simulated(robust: dict, checked: dict) -> tuple[dict, list[str]]:
         if not agrees:
             ms = "unbounded" if not math.isfinite(model_side) else f"{100 * model_side:.3g} %"
             st = "unbounded" if not math.isfinite(t) else f"{100 * t:.3g} %"
-            where = f" ({sim['flag']} rises first)" if sim.get("flag") else ""
+            where = (f" ({sim['flag']} rises first)" if sim.get("flag")
+                     else f" ({sim['breaks']})" if sim.get("breaks") else "")
             warnings.append(f"{c}: the simulated tolerance is {st}{where}, the first-order figure "
                             f"{ms}; the report gives the simulated one, which is what a campaign "
                             "sees")

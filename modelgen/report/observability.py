@@ -351,7 +351,8 @@ def _robustness_section(r: dict) -> list[str]:
             side = {1: " (larger than nominal)", -1: " (smaller than nominal)"}.get(
                 sim.get("sign"), "")
             by = (f"the {sim['flag']} flag rises on a fault-free actuator{side}"
-                  if sim.get("flag") else "no flag rises")
+                  if sim.get("flag") else f"{sim['breaks']}{side}" if sim.get("breaks")
+                  else "no flag rises")
             L += [f"**The bank cannot afford to get `{w['constant']}` wrong by more than "
                   f"{_pct(w['tolerance'])}**: beyond it {by} (simulated).", ""]
         else:
@@ -383,8 +384,8 @@ def _robustness_section(r: dict) -> list[str]:
             if "tolerance" in sm:
                 ratio = x["ratio_model_to_simulated"]
                 sign = {1: " +", -1: " -"}.get(sm.get("sign"), "")
-                row += [_pct(sm["tolerance"]) + (f"{sign}, {sm['flag']}" if sm.get("flag")
-                                                 else ""),
+                first = sm.get("flag") or sm.get("breaks")
+                row += [_pct(sm["tolerance"]) + (f"{sign}, {first}" if first else ""),
                         ("yes" if x["agrees"] else "**no**")
                         + (f" ({ratio:.2g}x)" if math.isfinite(ratio) and ratio > 0 else "")]
             else:

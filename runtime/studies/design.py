@@ -282,6 +282,13 @@ def design_bank(camp: Campaign, out: str | Path, *, work: str | Path | None = No
                           field="false_alarms_per_hour")
     work = Path(work) if work is not None else out.with_name(out.stem + "-design")
     manifest = load_manifest(bank_folder or camp.model, verify=False)
+    if draw_duration_s is not None:
+        res0 = parse_config(_bank_files(camp)[0], manifest, "base").residuals
+        shortest = res0.warmup_s + res0.persistence_s
+        if not (shortest < draw_duration_s <= MAX_DRAW_S):
+            raise ConfigError(f"expected a run length in ({shortest:g}, {MAX_DRAW_S:g}] s (longer "
+                              "than the warm-up and the persistence); got "
+                              f"{draw_duration_s!r}", field="draw_duration_s")
     base, det, source = _bank_files(camp)
     if det is not None:
         base["detectors"] = det
@@ -304,10 +311,6 @@ def design_bank(camp: Campaign, out: str | Path, *, work: str | Path | None = No
     target = camp.target_false_alarms_per_hour
     if false_alarms_per_hour is not None:
         target = float(false_alarms_per_hour)       # the draw itself does not depend on it
-    if draw_duration_s is not None and not (draw_duration_s > 0
-                                            and math.isfinite(draw_duration_s)):
-        raise ConfigError(f"expected a run length > 0 s; got {draw_duration_s!r}",
-                          field="draw_duration_s")
     draw = fault_free_draw(camp, runs, str(base_in), draw_duration_s)
 
     def run(c: Campaign, folder: Path) -> dict:
@@ -436,6 +439,7 @@ def design_bank(camp: Campaign, out: str | Path, *, work: str | Path | None = No
     return result
 
 
+MAX_DRAW_S = 3600.0       # the longest run of a draw (a campaign's own limit)
 WEAK_ISOLATION = 0.9     # a class the validation isolates in fewer runs than this is named
 
 
@@ -469,9 +473,16 @@ def drifting(camp: Campaign) -> list:
 
 
 def declared_drift(draw) -> float:
-    """The largest relative change a ``PlantDraw`` draws."""
+    """The largest relative change a ``PlantDraw`` draws, either sign."""
+    return max(declared_per_sign(draw).values())
+
+
+def declared_per_sign(draw) -> dict[str, float]:
+    """The largest relative change a ``PlantDraw`` draws up (``+``) and down (``-``); 0 for a
+    sign it never draws."""
     q = draw.quantity
-    return _sig(max(abs(v) for v in (q.choice or (q.lo, q.hi))))
+    values = q.choice or (q.lo, q.hi)
+    return {"+": _sig(max(max(values), 0.0)), "-": _sig(max(-min(values), 0.0))}
 
 
 def check_drift(camp: Campaign, model: str, data: dict, source: str) -> dict:
@@ -516,13 +527,28 @@ def check_drift(camp: Campaign, model: str, data: dict, source: str) -> dict:
                            "skipped": f"the truth has no constant {d.name}"}
             continue
         t = drift_tolerance(bank, truth, det, point, d.name, hint=max(declared / 2, 1e-3))
-        finite = math.isfinite(t["tolerance"])
-        out[d.name] = {"declared": declared, "tolerance": _sig(t["tolerance"]) if finite else None,
-                       "sign": t["sign"], "flag": t["flag"], "exceeds": declared > t["tolerance"],
-                       "per_sign": {k: (_sig(v["tolerance"]) if math.isfinite(v["tolerance"])
-                                        else None) for k, v in t["per_sign"].items()},
-                       **({} if finite else {"tolerated_up_to": t["within"][0]})}
+        if "skipped" in t:
+            out[d.name] = {"declared": declared, "skipped": t["skipped"]}
+            continue
+        out[d.name] = drift_verdict(declared_per_sign(d), t)
     return out
+
+
+def drift_verdict(declared: dict[str, float], t: dict) -> dict:
+    """A declared drift (per sign) against a simulated tolerance (``drift_tolerance``): it
+    ``exceeds`` when the drift goes past the tolerance of its own sign."""
+    if t["tolerance"] == 0.0:                  # the plant as given already raises a flag
+        tol = {"+": 0.0, "-": 0.0}
+    else:
+        tol = {k: t["per_sign"].get(k, {}).get("tolerance", math.inf) for k in ("+", "-")}
+    finite = math.isfinite(t["tolerance"])
+    return {"declared": max(declared.values()), "declared_per_sign": declared,
+            "tolerance": _sig(t["tolerance"]) if finite else None, "sign": t["sign"],
+            "flag": t["flag"], **({"breaks": t["breaks"]} if t.get("breaks") else {}),
+            "exceeds": any(declared[k] > 0 and declared[k] >= tol[k] for k in ("+", "-")),
+            "per_sign": {k: (_sig(v) if math.isfinite(v) else None) for k, v in tol.items()},
+            "duration_s": t["duration_s"],
+            **({} if finite else {"tolerated_up_to": t["within"][0]})}
 
 
 def _loads(text: str) -> dict:

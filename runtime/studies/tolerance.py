@@ -29,6 +29,7 @@ from ..engine.truth import Truth
 from ..fdi.detectors import evaluate_run
 from ..fdi.diagnosis import dmatrix_from_manifest
 from ..io.campaign_file import combine_drift
+from ..errors import ScenarioError
 from ..io.detector_config import DetectorConfig
 from ..io.scenario import parse_scenario
 from .simulate import simulate
@@ -60,7 +61,7 @@ def peak_ratio(bank: Bank, truth: Truth, det: DetectorConfig, point: OperatingPo
     cols = dmatrix_from_manifest(bank.manifest).columns      # parameter-major, as the peaks
     thr_cols = thr.reshape(-1)
     plant = combine_drift(point.plant, {constant: {"rel": rel}} if rel else {})
-    best = {"ratio": 0.0, "flag": None, "seed": None}
+    best = {"ratio": 0.0, "flag": None, "seed": None, "evaluated": False}
     off, amp, omega = point.command
     for seed in seeds:
         sc = parse_scenario({"name": f"tolerance-{constant}", "duration_s": point.duration_s,
@@ -72,18 +73,25 @@ def peak_ratio(bank: Bank, truth: Truth, det: DetectorConfig, point: OperatingPo
         try:
             data = simulate(sc, bank, truth)
         except FloatingPointError:
-            return {"ratio": math.inf, "flag": None, "seed": int(seed), "reason": "truth"}
+            return {"ratio": math.inf, "flag": None, "seed": int(seed), "evaluated": True,
+                    "reason": "the simulated plant stops being finite"}
         if np.any(data.status):
-            return {"ratio": math.inf, "flag": None, "seed": int(seed),
-                    "reason": "an estimator diverged"}
+            return {"ratio": math.inf, "flag": None, "seed": int(seed), "evaluated": True,
+                    "reason": "an estimator diverges"}
         pre = evaluate_run(data, bank, det, None)["peaks"]["threshold"]["pre"]
         for j, v in enumerate(pre):
             if v is None or not math.isfinite(thr_cols[j]):
                 continue
+            best["evaluated"] = True
             r = float(v) / float(thr_cols[j])
             if r > best["ratio"]:
-                best = {"ratio": r, "flag": cols[j], "seed": int(seed)}
+                best = {"ratio": r, "flag": cols[j], "seed": int(seed), "evaluated": True}
     return best
+
+
+def _what(r: dict) -> dict:
+    """What happens at a change that breaks the bank: the flag that rises, or the reason."""
+    return {"flag": r["flag"], **({"reason": r["reason"]} if r.get("reason") else {})}
 
 
 def drift_tolerance(bank: Bank, truth: Truth, det: DetectorConfig, point: OperatingPoint,
@@ -102,7 +110,8 @@ def drift_tolerance(bank: Bank, truth: Truth, det: DetectorConfig, point: Operat
     dict
         ``tolerance`` (relative; ``0`` when the plant as given already raises a flag; ``inf``
         when no change up to ``max_rel`` does, ``bounded_below`` then True), ``sign`` (+1 / -1:
-        the plant larger or smaller than nominal), ``flag`` (the first to rise there),
+        the plant larger or smaller than nominal), ``flag`` (the first to rise there; None with
+        ``breaks`` when the bank fails there instead: an estimator diverges),
         ``within`` ([lo, hi] of the bisection), ``per_sign``, ``at_nominal`` (the peak ratio
         with the plant as given), ``runs`` (simulated) and ``seeds``.
     """
@@ -115,10 +124,15 @@ def drift_tolerance(bank: Bank, truth: Truth, det: DetectorConfig, point: Operat
     at0 = ratio(0.0)
     out = {"constant": constant, "seeds": [int(s) for s in seeds],
            "duration_s": point.duration_s, "at_nominal": at0["ratio"]}
+    if not at0["evaluated"]:
+        return {"constant": constant, "duration_s": point.duration_s,
+                "skipped": "no flag has a stretch after the warm-up as long as its persistence "
+                           f"in runs of {point.duration_s:g} s: run longer"}
     if at0["ratio"] >= 1.0:
-        return {**out, "tolerance": 0.0, "sign": None, "flag": at0["flag"], "within": [0.0, 0.0],
+        return {**out, "tolerance": 0.0, "sign": None, **_what(at0), "within": [0.0, 0.0],
                 "per_sign": {}, "runs": runs[0], "bounded_below": False,
-                "reason": "a flag rises on the plant as given, before any change"}
+                "at_nominal_reason": at0.get("reason")
+                or "a flag rises on the plant as given, before any change"}
     start = min(max(hint if hint and math.isfinite(hint) else 0.01, 1e-4), max_rel)
     per_sign = {}
     for sign in (1.0, -1.0):
@@ -130,23 +144,24 @@ def drift_tolerance(bank: Bank, truth: Truth, det: DetectorConfig, point: Operat
         if r["ratio"] < 1.0:
             per_sign[sign] = {"tolerance": math.inf, "within": [hi, math.inf], "flag": None}
             continue
-        flag = r["flag"]
+        what = _what(r)
         while lo == 0.0 or hi / lo > resolution:        # geometric bisection (lo 0: halve)
             mid = 0.5 * hi if lo == 0.0 else math.sqrt(lo * hi)
             rm = ratio(sign * mid)
             if rm["ratio"] >= 1.0:
-                hi, flag = mid, rm["flag"]
+                hi, what = mid, _what(rm)
             else:
                 lo = mid
             if lo == 0.0 and hi < 1e-4:
                 break
         per_sign[sign] = {"tolerance": math.sqrt(lo * hi) if lo > 0 else hi,
-                          "within": [lo, hi], "flag": flag}
+                          "within": [lo, hi], **what}
     sign = min(per_sign, key=lambda s: per_sign[s]["tolerance"])
     best = per_sign[sign]
     bounded = not math.isfinite(best["tolerance"])
     return {**out, "tolerance": best["tolerance"], "sign": None if bounded else int(sign),
             "flag": best["flag"], "within": best["within"],
+            **({"breaks": best["reason"]} if best.get("reason") else {}),
             "per_sign": {("+" if s > 0 else "-"): v for s, v in per_sign.items()},
             "runs": runs[0], "bounded_below": bounded,
             **({"reason": f"no flag rises for a change up to {max_rel:.0%} either way"}
@@ -163,7 +178,8 @@ def check_report(bank: Bank, det: DetectorConfig, point: OperatingPoint, robustn
         The report's ``robustness`` section (``per_constant`` in its order, each with
         ``tolerance``).
     limit : int, optional
-        Check only this many (default every constant the report covers).
+        Check only this many (default every constant the report covers); a constant skipped
+        (the truth cannot move it) does not count.
 
     Returns
     -------
@@ -174,8 +190,10 @@ def check_report(bank: Bank, det: DetectorConfig, point: OperatingPoint, robustn
     truth = Truth(bank.truth_ref)
     known = {c["name"] for c in truth.manifest["constants"]}
     out = {}
-    names = list(robustness.get("per_constant", {}))
-    for c in names[:limit] if limit is not None else names:
+    checked = 0
+    for c in robustness.get("per_constant", {}):
+        if limit is not None and checked >= limit:
+            break
         model_side = robustness["per_constant"][c]["tolerance"]
         if c not in known:
             out[c] = {"skipped": f"the truth model {truth.model} has no constant {c}: its plant "
@@ -183,7 +201,11 @@ def check_report(bank: Bank, det: DetectorConfig, point: OperatingPoint, robustn
             continue
         if progress:
             progress(c)
-        out[c] = drift_tolerance(bank, truth, det, point, c, hint=model_side, seeds=seeds)
+        try:
+            out[c] = drift_tolerance(bank, truth, det, point, c, hint=model_side, seeds=seeds)
+        except ScenarioError as exc:     # e.g. the plant as given, moved out of its range
+            out[c] = {"skipped": f"the plant cannot be simulated so: {exc}"}
+        checked += "tolerance" in out[c]
     return out
 
 

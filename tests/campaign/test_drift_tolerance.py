@@ -178,3 +178,60 @@ def test_design_says_which_declared_drift_the_bank_tolerates(tmp_path):
     paper = check_drift(camp, "eha", dict(load_manifest("eha")["default_config"]), "declared")
     p = paper["beq"]
     assert p["exceeds"] and 0.002 < p["tolerance"] < 0.05 and p["flag"]
+
+
+def test_a_drift_exceeds_only_past_the_tolerance_of_its_own_sign():
+    """Hand-built tolerances: +20 % / -8 %; a range [-0.05, 0.15] never reaches either, a
+    one-sided [0, 0.3] passes only the + one, [-0.1, 0] only the - one."""
+    from runtime.io.campaign_file import Range
+    from runtime.io.plant import PlantDraw
+    from runtime.studies.design import declared_per_sign, drift_verdict
+    t = {"tolerance": 0.08, "sign": -1, "flag": "BM1", "duration_s": 0.5, "within": [0.078, 0.082],
+         "per_sign": {"+": {"tolerance": 0.2}, "-": {"tolerance": 0.08}}}
+    cases = {(-0.05, 0.15): False, (0.0, 0.3): True, (-0.1, 0.0): True, (0.0, 0.19): False}
+    for (lo, hi), exceeds in cases.items():
+        d = declared_per_sign(PlantDraw("beq", Range(lo, hi), True))
+        assert d == {"+": max(hi, 0.0), "-": max(-lo, 0.0)}
+        v = drift_verdict(d, t)
+        assert v["exceeds"] is exceeds, (lo, hi)
+        assert v["declared"] == max(abs(lo), abs(hi)) and v["per_sign"] == {"+": 0.2, "-": 0.08}
+    choice = declared_per_sign(PlantDraw("beq", Range(0, 0, choice=(-0.02, 0.05)), True))
+    assert choice == {"+": 0.05, "-": 0.02}
+    broken = drift_verdict({"+": 0.01, "-": 0.0}, {**t, "tolerance": 0.0, "per_sign": {}})
+    assert broken["exceeds"] and broken["per_sign"] == {"+": 0.0, "-": 0.0}
+
+
+def test_a_bank_that_breaks_is_named_as_breaking_not_as_a_flag():
+    """Where an estimator diverges before any flag rises the check says so, and so do the
+    report's warnings; two zero tolerances agree."""
+    robust = {"per_constant": {"A": {"tolerance": 0.004, "first_order": 0.004,
+                                     "estimator": "E1", "fault": "bulk_modulus"},
+                               "m": {"tolerance": 0.0, "first_order": 0.0,
+                                     "estimator": "E3", "fault": "flex_seal"}}}
+    checked = {"A": {"tolerance": 0.002, "flag": None, "breaks": "an estimator diverges",
+                     "sign": 1},
+               "m": {"tolerance": 0.0, "flag": "FS1", "sign": None}}
+    out, warnings = rob.with_simulated(robust, checked)
+    assert out["per_constant"]["m"]["agrees"] and out["per_constant"]["m"]["ratio_model_to_simulated"] == 1.0
+    text = " ".join(warnings)
+    assert "None" not in text
+    assert rob.weakest_warning({"weakest": {"constant": "A", **out["per_constant"]["A"]}}
+                               ).startswith("a 0.2 % error of A an estimator diverges")
+    from modelgen.report.observability import _robustness_section
+    md = "\n".join(_robustness_section({"robustness": {**out, "ranking": []}}))
+    assert "None" not in md and "an estimator diverges" in md
+
+
+def test_runs_too_short_to_evaluate_are_not_tolerated_but_skipped(eha_bank):
+    bank, truth, det = eha_bank
+    t = drift_tolerance(bank, truth, det, OperatingPoint(PAPER, 0.02, {}), "C1g", hint=0.01)
+    assert "skipped" in t and "warm-up" in t["skipped"] and "tolerance" not in t
+
+
+def test_the_count_of_constants_to_check_counts_only_those_checked(eha_bank):
+    from runtime.studies.tolerance import check_report
+    bank, _, det = eha_bank
+    robust = {"per_constant": {"valve_wn": {"tolerance": 0.01}, "C1g": {"tolerance": 0.0065},
+                               "A": {"tolerance": 0.0065}}}
+    out = check_report(bank, det, OperatingPoint(PAPER, 0.5, {}), robust, limit=1)
+    assert "skipped" in out["valve_wn"] and "tolerance" in out["C1g"] and "A" not in out

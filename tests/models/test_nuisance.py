@@ -152,7 +152,7 @@ def test_the_walk_follows_the_drift_and_leaves_the_fault_parameters(designed):
         final(var, "Ksd"), final(base, "Ksd"))
 
 
-def test_auto_estimates_nothing_the_design_already_tolerates(tmp_path):
+def test_auto_estimates_nothing_the_base_already_tolerates(tmp_path):
     import tomli_w
     camp = dict(BEQ_CAMPAIGN, plant={"beq": {"rel": [-0.002, 0.002]}},
                 fault_free={"runs": 8}, fault=[])
@@ -161,7 +161,7 @@ def test_auto_estimates_nothing_the_design_already_tolerates(tmp_path):
     r = run_cli(["design", str(path), "--out", str(tmp_path / "bank.toml"), "--nuisance",
                  "auto", "--workers", "1"])
     assert r.returncode == 0, r.stderr
-    res = json.loads((tmp_path / "bank-design" / "without" / "design.json").read_text())
+    res = json.loads((tmp_path / "bank-design" / "design.json").read_text())
     assert res["nuisance"]["constants"] == [] and res["nuisance"]["model_file"] is None
     assert not res["nuisance"]["checked"]["beq"]["exceeds"]
     assert "no constant needs it" in r.stdout
@@ -175,3 +175,21 @@ def test_a_constant_the_campaign_does_not_declare_drifting_is_refused(tmp_path):
     r = run_cli(["design", str(path), "--out", str(tmp_path / "bank.toml"), "--nuisance", "C2g"])
     assert r.returncode == 2 and "--nuisance" in r.stderr and "declares no drift" in r.stderr
     assert "Traceback" not in r.stderr
+
+
+def test_auto_estimates_the_drift_the_base_cannot_tolerate(tmp_path):
+    """The paper's bank (its declared tuning as the base) tolerates beq to about 0.85 %; a
+    declared drift of +-10 % is estimated as a random walk."""
+    import tomli_w
+    camp = dict(BEQ_CAMPAIGN, fault_free={"runs": 12})
+    path = tmp_path / "camp.toml"
+    path.write_text(tomli_w.dumps(camp))
+    r = run_cli(["design", str(path), "--out", str(tmp_path / "bank.toml"), "--nuisance",
+                 "auto", "--workers", "1", "--no-validation"])
+    assert r.returncode == 0, r.stderr
+    res = json.loads((tmp_path / "bank-design" / "design.json").read_text())
+    nz = res["nuisance"]
+    assert nz["constants"] == ["beq"] and (tmp_path / "bank-design" / "eha_rw_beq.py").is_file()
+    assert "beq: estimated as a random walk (the base configuration tolerates" in r.stdout
+    tol = float(nz["why"]["beq"].split("tolerates ")[1].split(" %")[0])
+    assert 0.1 < tol < 10.0          # the paper's bank: about 0.85 % (docs/robustness.md)
