@@ -430,21 +430,16 @@ def drift_check(model: str, config: str | None, scenario: str | None, constants:
     length, on the scenario's plant (default nominal)."""
     def check(report: dict) -> dict:
         from .contract.loader import load_manifest
-        from .engine.bank import Bank
-        from .io.config import parse_config
-        from .io.detector_config import parse_detectors
         from .io.scenario import load_scenario
         from .io.tomlio import read_toml
-        from .studies.tolerance import OperatingPoint, check_report
+        from .studies.tolerance import OperatingPoint, bank_with_detectors, check_report
         ref = bank_ref(model, constants, sample_period=sample_period)
-        manifest = load_manifest(ref)
         if config:
             data, source = read_toml(Path(config), ConfigError), str(config)
         else:
-            data, source = dict(manifest.get("default_config") or {}), "declared tuning"
-        det_data = data.pop("detectors", None)
-        cfg = parse_config(data, manifest, source)
-        det = parse_detectors(det_data, manifest, cfg.residuals, source)
+            data = dict(load_manifest(ref).get("default_config") or {})
+            source = "declared tuning"
+        bank, det = bank_with_detectors(ref, data, source)
         plant = {}
         if scenario:
             sc = load_scenario(scenario, model=None if "/" not in str(ref) else ref)
@@ -454,7 +449,7 @@ def drift_check(model: str, config: str | None, scenario: str | None, constants:
                                 float(c["omega_rad_s"])), float(report["run_s"]), plant)
         print("ehafdd observability: checking the tolerances by simulation "
               f"({'every constant' if limit is None else f'{limit} weakest'})", file=sys.stderr)
-        return check_report(Bank(ref, cfg), det, point, report["robustness"], limit)
+        return check_report(bank, det, point, report["robustness"], limit)
     return check
 
 

@@ -497,20 +497,13 @@ def check_drift(camp: Campaign, model: str, data: dict, source: str) -> dict:
     where no change up to that raises a flag; a constant the truth does not have:
     ``{"declared", "skipped"}``).
     """
-    from ..engine.bank import Bank
     from ..engine.truth import Truth
-    from ..io.detector_config import parse_detectors
-    from .tolerance import OperatingPoint, drift_tolerance
+    from .tolerance import OperatingPoint, bank_with_detectors, drift_tolerance
     draws = drifting(camp)
     if not draws:
         return {}
-    manifest = load_manifest(model)
-    data = json.loads(json.dumps(data))
-    det_data = data.pop("detectors", None)
-    cfg = parse_config(data, manifest, source)
-    bank = Bank(model, cfg)
+    bank, det = bank_with_detectors(model, data, source)
     truth = Truth(bank.truth_ref)
-    det = parse_detectors(det_data, manifest, cfg.residuals, source)
     known = {c["name"] for c in truth.manifest["constants"]}
 
     def middle(r):

@@ -19,6 +19,7 @@ constants are the report's, the plant's names the truth manifest's.
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass
 
@@ -47,6 +48,19 @@ class OperatingPoint:
     command: tuple[float, float, float]
     duration_s: float
     plant: dict
+
+
+def bank_with_detectors(model: str, data: dict, source: str) -> tuple[Bank, DetectorConfig]:
+    """The bank ``model`` with the configuration ``data`` (a bank file's dict, its
+    ``[detectors]`` table included) and those detectors, parsed as a campaign parses them."""
+    from ..contract.loader import load_manifest
+    from ..io.config import parse_config
+    from ..io.detector_config import parse_detectors
+    manifest = load_manifest(model)
+    data = json.loads(json.dumps(data))
+    det_data = data.pop("detectors", None)
+    cfg = parse_config(data, manifest, source)
+    return Bank(model, cfg), parse_detectors(det_data, manifest, cfg.residuals, source)
 
 
 def peak_ratio(bank: Bank, truth: Truth, det: DetectorConfig, point: OperatingPoint,
@@ -209,4 +223,4 @@ def check_report(bank: Bank, det: DetectorConfig, point: OperatingPoint, robustn
     return out
 
 
-__all__ = ["OperatingPoint", "check_report", "drift_tolerance", "peak_ratio"]
+__all__ = ["OperatingPoint", "bank_with_detectors", "check_report", "drift_tolerance", "peak_ratio"]
