@@ -323,6 +323,8 @@ def design_bank(camp: Campaign, out: str | Path, *, work: str | Path | None = No
                               "number of runs changed; use another work folder)",
                               field="work") from None
 
+    calibrated: dict = {}                  # campaign folder -> its units' calibrated banks
+
     def _run(c: Campaign, folder: Path) -> dict:
         unit_folders = calibrations = None
         if c.calibration is not None:
@@ -331,6 +333,7 @@ def design_bank(camp: Campaign, out: str | Path, *, work: str | Path | None = No
                                   "([calibration]); pass calibrate= (the command line does)",
                                   field="calibrate")
             unit_folders, calibrations = calibrate(c, folder)
+            calibrated[folder.name] = unit_folders
         return run_campaign(c, folder, workers=workers, bank_folder=bank_folder,
                             unit_folders=unit_folders, calibrations=calibrations,
                             progress=progress)
@@ -409,7 +412,9 @@ def design_bank(camp: Campaign, out: str | Path, *, work: str | Path | None = No
               "smallest_isolable_change": smallest, "validation": None}
     if drift_check:
         result["drift_tolerance"] = check_drift(camp, bank_folder or camp.model,
-                                                _loads(text), str(out))
+                                                _loads(text), str(out),
+                                                unit=_first_unit(draw, calibrated.get(
+                                                    "fault-free")))
     if validate and any(g.target is not None for g in camp.groups):
         folder = work / "validation"
         stamp = folder / "designed.sha256"          # which design (and campaign) its runs are of
@@ -485,12 +490,24 @@ def declared_per_sign(draw) -> dict[str, float]:
     return {"+": _sig(max(max(values), 0.0)), "-": _sig(max(-min(values), 0.0))}
 
 
-def check_drift(camp: Campaign, model: str, data: dict, source: str) -> dict:
+def _first_unit(camp: Campaign, unit_folders: dict | None):
+    """``(unit, its calibrated bank folder, its plant table)`` of the first unit of a
+    calibrated fleet whose calibration was accepted; None for anything else."""
+    if not camp.units or not unit_folders:
+        return None
+    from ..io.campaign_file import unit_plant
+    u = min(unit_folders)
+    return u, str(unit_folders[u]), unit_plant(camp, u)
+
+
+def check_drift(camp: Campaign, model: str, data: dict, source: str, unit=None) -> dict:
     """The tolerance of the bank configuration ``data`` to each constant the campaign declares
     drifting (a fleet's ``[plant.drift]``, else ``[plant]``'s relative ranges), simulated
     (:func:`runtime.studies.tolerance.drift_tolerance`) on the nominal plant, the middle of the
     campaign's command ranges and its run length: where the declared range goes past it, the
-    campaign's false alarms come from that drift -- said before the campaign runs.
+    campaign's false alarms come from that drift -- said before the campaign runs.  For a
+    calibrated fleet, ``unit`` ``(u, bank folder, plant table)`` is checked instead: that unit's
+    plant (its unmodelled effects included) with its calibrated bank, as the fleet runs it.
 
     Returns ``{constant: {"declared", "tolerance", "sign", "flag", "exceeds"}}`` (``declared``
     the largest relative change the campaign draws; ``tolerance`` None and ``tolerated_up_to``
@@ -502,7 +519,7 @@ def check_drift(camp: Campaign, model: str, data: dict, source: str) -> dict:
     draws = drifting(camp)
     if not draws:
         return {}
-    bank, det = bank_with_detectors(model, data, source)
+    bank, det = bank_with_detectors(unit[1] if unit else model, data, source)
     truth = Truth(bank.truth_ref)
     known = {c["name"] for c in truth.manifest["constants"]}
 
@@ -511,7 +528,7 @@ def check_drift(camp: Campaign, model: str, data: dict, source: str) -> dict:
 
     point = OperatingPoint(tuple(middle(camp.command[k]) for k in
                                  ("offset_deg", "amplitude_deg", "omega_rad_s")),
-                           camp.duration_s, {})
+                           camp.duration_s, dict(unit[2]) if unit else {})
     out = {}
     for d in draws:
         declared = declared_drift(d)
@@ -524,6 +541,8 @@ def check_drift(camp: Campaign, model: str, data: dict, source: str) -> dict:
             out[d.name] = {"declared": declared, "skipped": t["skipped"]}
             continue
         out[d.name] = drift_verdict(declared_per_sign(d), t)
+        if unit:
+            out[d.name]["unit"] = int(unit[0])
     return out
 
 
