@@ -395,6 +395,24 @@ def _run_rel(rec: dict, name: str) -> float | None:
     return v["rel"] if isinstance(v, dict) else None
 
 
+def _fleet_tests(rs: list[dict], duration: float, warmup: float, bound: bool = False) -> dict:
+    """Per test of ``FLEET_TESTS``: correct isolation of the faulty runs of ``rs`` and false
+    alarms in their fault-free hours (``bound``: with the 95 % upper bound per hour)."""
+    hours = sum(_stretch_s(r, duration, warmup) for r in rs) / 3600.0
+    faulty = [r for r in rs if r["target"] is not None]
+    out = {}
+    for test in FLEET_TESTS:
+        iso = sum(1 for r in faulty if r["tests"][test]["diagnosis"] == r["expected"])
+        fa = sum(1 for r in rs if r["tests"][test]["false_alarm"])
+        out[test] = {"faulty_runs": len(faulty),
+                     "correct_isolation": _r(iso / len(faulty)) if faulty else None,
+                     "false_alarms": fa, "fault_free_hours": _sig(hours)}
+        if bound:
+            out[test]["upper95_per_hour"] = (_sig(poisson_upper(fa, hours)) if hours > 0
+                                             else None)
+    return out
+
+
 def fleet_summary(camp: Campaign, recs: list[dict], calibrations: dict, warmup: float) -> dict:
     """Per unit of a fleet and overall: correct isolation of the faulty runs and false alarms of
     the fault-free time, for the paper's test and the combined one; the units' drawn plants and
@@ -406,14 +424,7 @@ def fleet_summary(camp: Campaign, recs: list[dict], calibrations: dict, warmup: 
         rs = [r for r in good if r.get("unit") == u]
         entry = {"runs": len(rs), "plant": unit_plant(camp, u) or None,
                  "calibration": calibrations.get(u)}
-        hours = sum(_stretch_s(r, camp.duration_s, warmup) for r in rs) / 3600.0
-        for test in FLEET_TESTS:
-            faulty = [r for r in rs if r["target"] is not None]
-            iso = sum(1 for r in faulty if r["tests"][test]["diagnosis"] == r["expected"])
-            fa = sum(1 for r in rs if r["tests"][test]["false_alarm"])
-            entry[test] = {"faulty_runs": len(faulty),
-                           "correct_isolation": _r(iso / len(faulty)) if faulty else None,
-                           "false_alarms": fa, "fault_free_hours": _sig(hours)}
+        entry.update(_fleet_tests(rs, camp.duration_s, warmup))
         units[str(u)] = entry
     names = sorted({k for r in good for k, v in (r.get("plant") or {}).items()
                     if isinstance(v, dict)})
@@ -431,16 +442,6 @@ def fleet_summary(camp: Campaign, recs: list[dict], calibrations: dict, warmup: 
            "worst_units": [u for u, _ in worst[:5]], "refused_units": [str(u) for u in refused]}
     if refused:                  # the fleet a bank for calibrated units serves: the others
         rs = [r for r in good if r.get("unit") not in refused]
-        hours = sum(_stretch_s(r, camp.duration_s, warmup) for r in rs) / 3600.0
-        block = {"units": camp.units - len(refused), "runs": len(rs)}
-        for test in FLEET_TESTS:
-            faulty = [r for r in rs if r["target"] is not None]
-            iso = sum(1 for r in faulty if r["tests"][test]["diagnosis"] == r["expected"])
-            fa = sum(1 for r in rs if r["tests"][test]["false_alarm"])
-            block[test] = {"faulty_runs": len(faulty),
-                           "correct_isolation": _r(iso / len(faulty)) if faulty else None,
-                           "false_alarms": fa, "fault_free_hours": _sig(hours),
-                           "upper95_per_hour": _sig(poisson_upper(fa, hours)) if hours > 0
-                           else None}
-        out["calibrated_units"] = block
+        out["calibrated_units"] = {"units": camp.units - len(refused), "runs": len(rs),
+                                   **_fleet_tests(rs, camp.duration_s, warmup, bound=True)}
     return out
