@@ -10462,13 +10462,122 @@ static int eha_current_e3_advance(double *st, const double *y, const double *p, 
   }
 }
 
+/* One sample of the bank at global index kg: every active estimator's step, its flags (when
+ * fl_thr; whether each is informed when `informed`) and, when store, row `stored` of the
+ * histories.  Always inlined: into the loop
+ * below, and into an embedding's own per-sample step (the exported FDD), where its constant
+ * arguments (no histories, baked thresholds) fold away. */
+#if defined(__GNUC__)
+#define BANK_SAMPLE static inline __attribute__((always_inline))
+#else
+#define BANK_SAMPLE static inline
+#endif
+/* its loops over the estimators and their parameters unrolled (constant trip counts) */
+#if defined(__clang__)
+#define BANK_UNROLL _Pragma("unroll")
+#elif defined(__GNUC__) && __GNUC__ >= 8
+#define BANK_UNROLL _Pragma("GCC unroll 16")
+#else
+#define BANK_UNROLL
+#endif
+BANK_SAMPLE void bank_sample(const double *uk, const double *yk, long kg, const double *p,
+    const double *q, const double *r, const double *lo, const double *hi, int active,
+    double *state, int store, long stored, double *z_hist, double *P_hist, double *nu_hist,
+    double *nis_hist,
+    const double *fl_ref, const double *fl_thr, double on, double off, double warmup,
+    unsigned char *flag_hist, int informed) {
+  int e, j;
+  const int warm = (double)kg >= warmup;
+  /* a missing input sample: every estimator holds its previous one (and counts it) */
+  const int u_ok = all_finite(uk, NU);
+  /* the full test of positive definiteness of one estimator's covariance every
+   * BANK_PD_STRIDE global samples, the estimators in turn: estimator e at the samples
+   * kg = e * BANK_PD_STRIDE modulo NEST * BANK_PD_STRIDE, so no sample pays two (the
+   * finiteness of the state and the signs of the variances are tested at every sample) */
+  const long pd_e = BANK_PD_STRIDE > 0
+      && kg % (BANK_PD_STRIDE > 0 ? BANK_PD_STRIDE : 1) == 0
+      ? kg / (BANK_PD_STRIDE > 0 ? BANK_PD_STRIDE : 1) % NEST : -1;
+  BANK_UNROLL
+  for (e = 0; e < NEST; ++e) {
+    double *st = state + (long)e * ST_LEN;
+    double nu_row[NY], nis = NAN;
+    if (nu_hist) for (j = 0; j < NY; ++j) nu_row[j] = NAN;
+    if (active >> e & 1) {
+      if (st[OFF_STATUS] != 0.0 && st[OFF_RECOVER_N] > 0.0)
+        count_toward_recovery(state, e, active, u_ok, yk, kg);
+      if (st[OFF_STARTED] == 0.0) {
+        st[OFF_STARTED] = 1.0;
+      } else if (st[OFF_STATUS] == 0.0) {
+        int bad = 1;
+        switch (e) {
+        case 0: bad = eha_current_e1_advance(st, yk, p, q + 0 * NX, r + 0 * NY, lo, hi, nu_row, &nis); break;
+        case 1: bad = eha_current_e2_advance(st, yk, p, q + 1 * NX, r + 1 * NY, lo, hi, nu_row, &nis); break;
+        case 2: bad = eha_current_e3_advance(st, yk, p, q + 2 * NX, r + 2 * NY, lo, hi, nu_row, &nis); break;
+        default: break;
+        }
+        if (bad) mark_diverged(st, STATUS_NONFINITE);
+      }
+      if (u_ok) memcpy(st + OFF_U_PREV, uk, NU * sizeof(double));
+      else for (j = 0; j < NU; ++j) if (!isfinite(uk[j])) st[OFF_MISSING_U + j] += 1.0;
+      if (pd_e == e && st[OFF_STATUS] == 0.0 && !positive_definite(st + OFF_P))
+        mark_diverged(st, STATUS_NOT_POSITIVE_DEFINITE);
+    }
+    if (fl_thr) {
+      /* residual r = theta / nominal - 1 of each parameter; a flag rises after n_on
+       * samples above threshold and falls after n_off below (hysteresis in time);
+       * the flag state (0/1, run length) is kept as doubles: no conversions.  The flag is
+       * informed while the estimate's std (its covariance diagonal, relative) is below
+       * informed_frac2^(1/2) of the threshold: the filter still knows the parameter, so
+       * the flag may be reassessed where the inputs do not excite the plant; stored as
+       * bit 1 of the history (bit 0: the flag) */
+      const double *thr = fl_thr + (long)e * NPAR;     /* this estimator's thresholds */
+      int ok = (active >> e & 1) && st[OFF_STATUS] == 0.0 && warm
+          && (double)kg >= st[OFF_WARM_UNTIL];
+      BANK_UNROLL
+      for (j = 0; j < NPAR; ++j) {
+        double res = st[OFF_Z + NSTATE + j] * fl_ref[j] - 1.0;
+        double raw = (ok && fabs(res) > thr[j]) ? 1.0 : 0.0;
+        if (informed) {
+          const double var = st[OFF_P + (NSTATE + j) * (NX + 1)] * fl_ref[j] * fl_ref[j];
+          st[OFF_INFORMED + j] = (ok && var < st[OFF_INFORMED_FRAC2] * thr[j] * thr[j])
+              ? 1.0 : 0.0;
+        }
+        if (raw == st[OFF_FLAG_RAW + j]) st[OFF_FLAG_RUN + j] += 1.0;
+        else { st[OFF_FLAG_RAW + j] = raw; st[OFF_FLAG_RUN + j] = 1.0; }
+        if (raw != st[OFF_FLAG + j] && st[OFF_FLAG_RUN + j] >= (raw != 0.0 ? on : off))
+          st[OFF_FLAG + j] = raw;
+        if (store && flag_hist)
+          flag_hist[((long)stored * NEST + e) * NPAR + j] = (unsigned char)(
+              (st[OFF_FLAG + j] != 0.0) | (st[OFF_INFORMED + j] != 0.0) << 1);
+      }
+    }
+    st[OFF_K] += 1.0;
+    if (store) {
+      long row = (long)stored * NEST + e;
+      int ok = (active >> e & 1) && st[OFF_STATUS] == 0.0;
+      if (z_hist) {
+        double *zr = z_hist + row * NX;
+        if (ok) for (j = 0; j < NX; ++j) zr[j] = st[OFF_Z + j];
+        else for (j = 0; j < NX; ++j) zr[j] = NAN;
+      }
+      if (P_hist) {
+        double *Pr = P_hist + row * NX * NX;
+        if (ok) for (j = 0; j < NX * NX; ++j) Pr[j] = st[OFF_P + j];
+        else for (j = 0; j < NX * NX; ++j) Pr[j] = NAN;
+      }
+      if (nu_hist) for (j = 0; j < NY; ++j) nu_hist[row * NY + j] = nu_row[j];
+      if (nis_hist) nis_hist[row] = nis;
+    }
+  }
+}
+
 static int bank_loop(int n, const double *u, const double *y, const double *p,
     const double *q, const double *r, const double *lo, const double *hi, int active,
     double *state, int decim, double *z_hist, double *P_hist, double *nu_hist,
     double *nis_hist,
     const double *fl_ref, const double *fl_thr, int n_on, int n_off, double warmup,
     unsigned char *flag_hist) {
-  int k, e, j, stored = 0;
+  int k, stored = 0;
   const double on = (double)n_on, off = (double)n_off;
   /* the sample counter of the first sample (every estimator's row carries the same);
    * `due` counts down to the next stored sample (a global index divisible by decim) */
@@ -10483,85 +10592,9 @@ static int bank_loop(int n, const double *u, const double *y, const double *p,
     const double *uk = u + (long)k * NU, *yk = y + (long)k * NY;
     const long kg = kg0 + k;
     const int store = due == 0;
-    const int warm = (double)kg >= warmup;
-    /* a missing input sample: every estimator holds its previous one (and counts it) */
-    const int u_ok = all_finite(uk, NU);
-    /* the full test of positive definiteness of one estimator's covariance every
-     * BANK_PD_STRIDE global samples, the estimators in turn: estimator e at the samples
-     * kg = e * BANK_PD_STRIDE modulo NEST * BANK_PD_STRIDE, so no sample pays two (the
-     * finiteness of the state and the signs of the variances are tested at every sample) */
-    const long pd_e = BANK_PD_STRIDE > 0
-        && kg % (BANK_PD_STRIDE > 0 ? BANK_PD_STRIDE : 1) == 0
-        ? kg / (BANK_PD_STRIDE > 0 ? BANK_PD_STRIDE : 1) % NEST : -1;
     if (decim > 0) due = store ? decim - 1 : due - 1;
-    for (e = 0; e < NEST; ++e) {
-      double *st = state + (long)e * ST_LEN;
-      double nu_row[NY], nis = NAN;
-      if (nu_hist) for (j = 0; j < NY; ++j) nu_row[j] = NAN;
-      if (active >> e & 1) {
-        if (st[OFF_STATUS] != 0.0 && st[OFF_RECOVER_N] > 0.0)
-          count_toward_recovery(state, e, active, u_ok, yk, kg);
-        if (st[OFF_STARTED] == 0.0) {
-          st[OFF_STARTED] = 1.0;
-        } else if (st[OFF_STATUS] == 0.0) {
-          int bad = 1;
-          switch (e) {
-        case 0: bad = eha_current_e1_advance(st, yk, p, q + 0 * NX, r + 0 * NY, lo, hi, nu_row, &nis); break;
-        case 1: bad = eha_current_e2_advance(st, yk, p, q + 1 * NX, r + 1 * NY, lo, hi, nu_row, &nis); break;
-        case 2: bad = eha_current_e3_advance(st, yk, p, q + 2 * NX, r + 2 * NY, lo, hi, nu_row, &nis); break;
-          default: break;
-          }
-          if (bad) mark_diverged(st, STATUS_NONFINITE);
-        }
-        if (u_ok) memcpy(st + OFF_U_PREV, uk, NU * sizeof(double));
-        else for (j = 0; j < NU; ++j) if (!isfinite(uk[j])) st[OFF_MISSING_U + j] += 1.0;
-        if (pd_e == e && st[OFF_STATUS] == 0.0 && !positive_definite(st + OFF_P))
-          mark_diverged(st, STATUS_NOT_POSITIVE_DEFINITE);
-      }
-      if (fl_thr) {
-        /* residual r = theta / nominal - 1 of each parameter; a flag rises after n_on
-         * samples above threshold and falls after n_off below (hysteresis in time);
-         * the flag state (0/1, run length) is kept as doubles: no conversions.  The flag is
-         * informed while the estimate's std (its covariance diagonal, relative) is below
-         * informed_frac2^(1/2) of the threshold: the filter still knows the parameter, so
-         * the flag may be reassessed where the inputs do not excite the plant; stored as
-         * bit 1 of the history (bit 0: the flag) */
-        const double *thr = fl_thr + (long)e * NPAR;     /* this estimator's thresholds */
-        int ok = (active >> e & 1) && st[OFF_STATUS] == 0.0 && warm
-            && (double)kg >= st[OFF_WARM_UNTIL];
-        for (j = 0; j < NPAR; ++j) {
-          double res = st[OFF_Z + NSTATE + j] * fl_ref[j] - 1.0;
-          double raw = (ok && fabs(res) > thr[j]) ? 1.0 : 0.0;
-          const double var = st[OFF_P + (NSTATE + j) * (NX + 1)] * fl_ref[j] * fl_ref[j];
-          st[OFF_INFORMED + j] = (ok && var < st[OFF_INFORMED_FRAC2] * thr[j] * thr[j])
-              ? 1.0 : 0.0;
-          if (raw == st[OFF_FLAG_RAW + j]) st[OFF_FLAG_RUN + j] += 1.0;
-          else { st[OFF_FLAG_RAW + j] = raw; st[OFF_FLAG_RUN + j] = 1.0; }
-          if (raw != st[OFF_FLAG + j] && st[OFF_FLAG_RUN + j] >= (raw != 0.0 ? on : off))
-            st[OFF_FLAG + j] = raw;
-          if (store && flag_hist)
-            flag_hist[((long)stored * NEST + e) * NPAR + j] = (unsigned char)(
-                (st[OFF_FLAG + j] != 0.0) | (st[OFF_INFORMED + j] != 0.0) << 1);
-        }
-      }
-      st[OFF_K] += 1.0;
-      if (store) {
-        long row = (long)stored * NEST + e;
-        int ok = (active >> e & 1) && st[OFF_STATUS] == 0.0;
-        if (z_hist) {
-          double *zr = z_hist + row * NX;
-          if (ok) for (j = 0; j < NX; ++j) zr[j] = st[OFF_Z + j];
-          else for (j = 0; j < NX; ++j) zr[j] = NAN;
-        }
-        if (P_hist) {
-          double *Pr = P_hist + row * NX * NX;
-          if (ok) for (j = 0; j < NX * NX; ++j) Pr[j] = st[OFF_P + j];
-          else for (j = 0; j < NX * NX; ++j) Pr[j] = NAN;
-        }
-        if (nu_hist) for (j = 0; j < NY; ++j) nu_hist[row * NY + j] = nu_row[j];
-        if (nis_hist) nis_hist[row] = nis;
-      }
-    }
+    bank_sample(uk, yk, kg, p, q, r, lo, hi, active, state, store, stored, z_hist, P_hist,
+                nu_hist, nis_hist, fl_ref, fl_thr, on, off, warmup, flag_hist, 1);
     stored += store;
   }
   return stored;
