@@ -4,7 +4,7 @@ package's ``<m>_replay --check`` reads.
 
 The cases are derived from the manifest's D-matrix and channels (no model's names here): a
 fault-free run, the first sensor reading zero, the last sensor dropping out (NaN samples longer
-than the dropout time), a step of the first parameter, faults in sequence (the parameter step,
+than the dropout time), the last sensor stuck at its value, a step of the first parameter, faults in sequence (the parameter step,
 then the first sensor reading zero), bad samples (a +Inf and a 1e30 input sample, the last
 measurement +Inf from some time on), a railed sensor (the first measurement at +Inf from some
 time on), noise of large amplitude (in range) on every channel, two measurements swapped, a
@@ -95,6 +95,9 @@ def _cases_after_fault_free(cases: list[dict], sensors: list, params: list, n_y:
                       "fault": [{"target": params[0], "mode": "step", "start_s": 0.05,
                                  "scale": 0.5},
                                 {"target": sensors[0], "mode": "zero", "start_s": 0.12}]})
+    if sensors:
+        cases.append({"name": f"{sensors[0]}-stuck", "duration_s": 0.12, "seed": 23,
+                      "fault": [{"target": sensors[0], "mode": "stuck", "start_s": 0.05}]})
     cases.append({"name": "bad-samples", "duration_s": 0.12, "seed": 16,
                   "edit": {"input_inf_s": 0.04, "input_huge_s": 0.06,
                            "measurement_inf_from_s": (n_y - 1, 0.09)}})

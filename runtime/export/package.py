@@ -230,6 +230,9 @@ def substitutions(manifest: dict, config: BankConfig) -> dict[str, str]:
     if MULTIPLE in dm.faults or MULTIPLE in extra:
         raise ConfigError(f"manifest {P}: a fault or sensor is named {MULTIPLE!r}, the exported "
                           "FDD's code of several faults at once; rename it")
+    if n_par * n_est > 64 or len(channels) > 32:
+        raise ConfigError(f"manifest {P}: {n_par * n_est} flags and {len(channels)} channels; the "
+                          "exported FDD keeps up to 64 flags and 32 channels in bit masks")
     if len(dm.faults) > MAX_FAULTS:
         raise ConfigError(f"manifest {P}: {len(dm.faults)} faults; the exported FDD's sequence "
                           f"monitor takes up to {MAX_FAULTS} D-matrix rows")

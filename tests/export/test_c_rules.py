@@ -399,7 +399,8 @@ def test_divergence_and_recovery_conform_without_declared_ranges(tmp_path, needs
     export_package(pkg, "eha", source_dir=src, measure=False)
     _run(["make", "-s", f"CC={needs_cc}"], cwd=pkg)
     out = _run(["make", "-s", f"CC={needs_cc}", "check"], cwd=pkg).stdout
-    assert "12 recording(s) agree" in out, out
+    n_cases = len(list((pkg / "conformance").glob("*.expected")))
+    assert n_cases == 13 and f"{n_cases} recording(s) agree" in out, out
     recoveries = {f.stem: [int(v) for v in next(ln for ln in f.read_text().splitlines()
                                                  if ln.startswith("recoveries ")).split()[1:]]
                   for f in (pkg / "conformance").glob("*.expected")}

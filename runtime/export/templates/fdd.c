@@ -7,6 +7,7 @@
  * isolation with settling, the sequence monitor and the verdict (rules R1-R8 of the header). */
 #include <limits.h>
 #include <math.h>
+#include <string.h>
 #include "@P@_fdd.h"
 
 /* The generated CasADi code leaves some function parameters unused; that one warning is
@@ -21,6 +22,8 @@
 #if defined(__GNUC__)
 #pragma GCC diagnostic pop
 #endif
+
+#define FDD_UNROLL BANK_UNROLL   /* the bank's: loops over channels, estimators, parameters */
 
 /* ---- baked configuration: manifest "@MODEL@", @CONFIG_SOURCE@ ---- */
 #define FDD_NEST @NEST@
@@ -68,6 +71,9 @@
 #define FDD_DIAG_UNKNOWN 1
 #define FDD_FIRST_FAULT 2
 #define FDD_DIAG_MULTIPLE @DIAG_MULTIPLE@
+#if FDD_NFLAGS > 64 || FDD_NCHAN > 32
+#error "the step keeps the flags in 64 bits and the stuck channels in 32"
+#endif
 
 static const @REAL@ CONST_P[@NP@] = {@CONST_P@};            /* constants, SI */
 static const @REAL@ CONST_Q[@NEST@ * @NX@] = {@CONST_Q@};   /* per-step process noise, scaled */
@@ -184,6 +190,11 @@ void @P@_fdd_init(@P@_fdd_state *s) {
   s->nz_pos = 0;
   s->live = (unsigned)FDD_ACTIVE;
   for (i = 0; i < FDD_NFLAGS; ++i) s->flags[i] = s->signature[i] = 0;
+  s->flag_bits = 0u;
+  s->stuck_mask = 0u;
+  s->verdict_code = FDD_DIAG_NONE;
+  s->verdict_stale = 1;
+  s->last_status = 0u;
   s->candidate = FDD_DIAG_NONE;
   s->candidate_since = 0;
   s->settled = -1;
@@ -491,7 +502,10 @@ static void verdict(const @P@_fdd_state *s, verdict_t *out) {
 /* R1: a bad value (not finite, or outside the channel's range) is NaN; one that was not NaN
  * is counted as rejected. */
 static @REAL@ sanitise(@P@_fdd_state *s, int c, @REAL@ x) {
-  if (isfinite(x) && x >= RANGE_LO[c] && x <= RANGE_HI[c]) return x;
+  /* (in a finite range, the comparisons alone reject NaN and +-Inf: the compiler drops the
+   * test of finiteness where the channel's range is a constant it can see) */
+  if (x >= RANGE_LO[c] && x <= RANGE_HI[c]
+      && ((isfinite(RANGE_LO[c]) && isfinite(RANGE_HI[c])) || isfinite(x))) return x;
   if (x == x) s->rejected[c] = sat_inc(s->rejected[c]);
   return (@REAL@)NAN;
 }
@@ -566,20 +580,22 @@ static void extend_gap(@P@_fdd_state *s, int c, long long k) {
       s->dropped[CHANNEL_SENSOR[c]] = 1;          /* a dropout of this channel's sensor */
       s->dropped_code = CHANNEL_SENSOR[c];
       s->n_dropped += 1;
+      s->verdict_stale = 1;
     }
   }
 }
 
 /* R4: the single-fault candidate and its settling; R5: the sequence candidate, both on the
- * same change points (a change of the gated flags or of the live mask). */
+ * same change points (a change of the gated flags or of the live mask).  Whatever the
+ * verdict reads that changes here marks the cached verdict stale. */
 static void monitor(@P@_fdd_state *s, long long k, unsigned dead, int changed) {
-  int j;
   if (changed) {
     fdd_set sc;
     int cand = isolate(s->flags, dead);
     if (k == 0 || cand != s->candidate) { s->candidate = cand; s->candidate_since = k; }
     candidate(s->flags, dead, &s->established, &sc);
     if (k == 0 || !set_equal(&sc, &s->run)) { s->run = sc; s->run_since = k; s->run_committed = 0; }
+    s->verdict_stale = 1;
   }
   if (k - s->candidate_since >= FDD_N_SETTLE - 1) {
     if (k - s->candidate_since == FDD_N_SETTLE - 1) {
@@ -589,67 +605,93 @@ static void monitor(@P@_fdd_state *s, long long k, unsigned dead, int changed) {
         s->first_alarm = s->candidate;
         s->first_alarm_k = k;
       }
+      memcpy(s->signature, s->flags, FDD_NFLAGS);
+      s->verdict_stale = 1;
+    } else if (changed) {
+      memcpy(s->signature, s->flags, FDD_NFLAGS);  /* (unchanged flags: the same signature) */
     }
-    for (j = 0; j < FDD_NFLAGS; ++j) s->signature[j] = s->flags[j];
   }
-  if (!s->run_committed && k - s->run_since >= FDD_N_SETTLE - 1) commit(s, k);
+  if (!s->run_committed && k - s->run_since >= FDD_N_SETTLE - 1) {
+    commit(s, k);
+    s->verdict_stale = 1;
+  }
+}
+
+/* Channel c became stuck (on = 1) or moved again: bit c of the stuck mask (what the verdict
+ * reads of R7's stuck channels). */
+static void stuck_is(@P@_fdd_state *s, int c, int on) {
+  s->stuck_mask = on ? s->stuck_mask | 1u << c : s->stuck_mask & ~(1u << c);
+  s->verdict_stale = 1;
+}
+
+/* R1 and R7 on one present (sanitised, not NaN) sample x of channel c: its squared difference
+ * from the previous sample (the noise monitor) and its run of exactly equal values (capped at
+ * STUCK_N). */
+static void watch(@P@_fdd_state *s, int c, @REAL@ x, long long k) {
+  const @REAL@ d = x - s->nz_last[c], d2 = d * d;
+  s->drop_run[c] = 0;
+  /* a NaN previous sample gives a NaN square, an overflow an infinite one: neither counted */
+  if (isfinite(d2)) {
+    s->nz_sum[c] += d2;
+    s->nz_count[c] += 1;
+  }
+  if (s->stuck_run[c] > 0 && x == s->stuck_value[c]) {
+    if (s->stuck_run[c] < FDD_STUCK_N && ++s->stuck_run[c] == FDD_STUCK_N) stuck_is(s, c, 1);
+  } else {
+    if (s->stuck_run[c] >= FDD_STUCK_N) stuck_is(s, c, 0);
+    s->stuck_value[c] = x;
+    s->stuck_start[c] = k;
+    s->stuck_run[c] = 1;
+    if (FDD_STUCK_N <= 1) stuck_is(s, c, 1);
+  }
+  s->nz_last[c] = x;
 }
 
 static unsigned step(@P@_fdd_state *s, const @REAL@ *u, const @REAL@ *y, @P@_fdd_output *out,
                      int between) {
   const long long k = s->k;
-  @REAL@ us[FDD_NU], ys[FDD_NY];
+  @REAL@ x[FDD_NCHAN];            /* the sanitised sample: inputs, then measurements */
   unsigned status = 0u, dead = 0u, live;
-  int e, p, c, j, excited, changed = k == 0, any = 0;
-  verdict_t v;
+  unsigned long long bits = 0u, raised = 0u;   /* gated flags; the bank's flags */
+  int e, p, c, excited, changed = k == 0;
   /* R1: bad samples are missing; dropouts and stuck channels on the sanitised values */
-  for (c = 0; c < FDD_NU; ++c) us[c] = between ? (isfinite(u[c]) && u[c] >= RANGE_LO[c] && u[c] <= RANGE_HI[c] ? u[c] : (@REAL@)NAN) : sanitise(s, c, u[c]);
-  for (c = 0; c < FDD_NY; ++c) ys[c] = between ? (@REAL@)NAN : sanitise(s, FDD_NU + c, y[c]);
-  for (c = 0; c < FDD_NCHAN; ++c) {
-    const @REAL@ x = c < FDD_NU ? us[c] : ys[c - FDD_NU];
-    if (between) {
-      /* a step between two recorded samples: no sample of any channel, a gap goes on */
-      if (s->drop_run[c] > 0) extend_gap(s, c, k);
-    } else if (x != x) {
-      status |= @PU@_FDD_MISSING;
-      s->missing[c] = sat_inc(s->missing[c]);
-      extend_gap(s, c, k);
-      s->stuck_run[c] = 0;
-    } else {
-      s->drop_run[c] = 0;
-      /* R7: noise, the squared difference from the previous sample when it was present */
-      if (s->nz_last[c] == s->nz_last[c]) {
-        const @REAL@ d = x - s->nz_last[c], d2 = d * d;
-        if (isfinite(d2)) {               /* an overflowing square is not counted (runtime) */
-          s->nz_sum[c] += d2;
-          s->nz_count[c] += 1;
-        }
-      }
-      /* R7: a run of exactly equal values (capped at STUCK_N) */
-      if (s->stuck_run[c] > 0 && x == s->stuck_value[c]) {
-        if (s->stuck_run[c] < FDD_STUCK_N) s->stuck_run[c] += 1;
-      } else {
-        s->stuck_value[c] = x;
-        s->stuck_start[c] = k;
-        s->stuck_run[c] = 1;
-      }
-    }
-    if (!between) s->nz_last[c] = x;
-    if (stuck_now(s, c)) status |= @PU@_FDD_STUCK;
-  }
-  if (!between && ++s->nz_pos == FDD_STUCK_N) {       /* a block of the noise monitor ends */
+  if (between) {
+    /* a step between two recorded samples: no sample of any channel, a gap goes on */
+    for (c = 0; c < FDD_NU; ++c)
+      x[c] = isfinite(u[c]) && u[c] >= RANGE_LO[c] && u[c] <= RANGE_HI[c] ? u[c] : (@REAL@)NAN;
+    for (c = FDD_NU; c < FDD_NCHAN; ++c) x[c] = (@REAL@)NAN;
+    for (c = 0; c < FDD_NCHAN; ++c) if (s->drop_run[c] > 0) extend_gap(s, c, k);
+  } else {
+    FDD_UNROLL
     for (c = 0; c < FDD_NCHAN; ++c) {
-      const int enough = s->nz_count[c] >= FDD_STUCK_N / 2;
-      const @REAL@ ms = s->nz_count[c] > 0 ? s->nz_sum[c] / (@REAL@)s->nz_count[c] : @ZERO@;
-      s->nz_noisy[c] = (unsigned char)(enough && ms > NZ_LIMIT[c]);
-      s->nz_level[c] = enough ? @SQRT@(ms / (@REAL@)2) : (@REAL@)NAN;
-      s->nz_sum[c] = @ZERO@;
-      s->nz_count[c] = 0;
+      x[c] = sanitise(s, c, c < FDD_NU ? u[c] : y[c - FDD_NU]);
+      if (x[c] != x[c]) {
+        status |= @PU@_FDD_MISSING;
+        s->missing[c] = sat_inc(s->missing[c]);
+        extend_gap(s, c, k);
+        if (s->stuck_run[c] >= FDD_STUCK_N) stuck_is(s, c, 0);
+        s->stuck_run[c] = 0;
+        s->nz_last[c] = x[c];
+      } else {
+        watch(s, c, x[c], k);
+      }
     }
-    s->nz_pos = 0;
+    if (++s->nz_pos == FDD_STUCK_N) {       /* a block of the noise monitor ends */
+      for (c = 0; c < FDD_NCHAN; ++c) {
+        const int enough = s->nz_count[c] >= FDD_STUCK_N / 2;
+        const @REAL@ ms = s->nz_count[c] > 0 ? s->nz_sum[c] / (@REAL@)s->nz_count[c] : @ZERO@;
+        s->nz_noisy[c] = (unsigned char)(enough && ms > NZ_LIMIT[c]);
+        s->nz_level[c] = enough ? @SQRT@(ms / (@REAL@)2) : (@REAL@)NAN;
+        s->nz_sum[c] = @ZERO@;
+        s->nz_count[c] = 0;
+      }
+      s->nz_pos = 0;
+      s->verdict_stale = 1;
+    }
   }
+  if (s->stuck_mask) status |= @PU@_FDD_STUCK;
   /* R2: excitation */
-  excited = excitation(s, us);
+  excited = excitation(s, x);
   s->excited = excited;
   if (!excited) {
     status |= @PU@_FDD_UNEXCITED | @PU@_FDD_HELD;
@@ -662,10 +704,11 @@ static unsigned step(@P@_fdd_state *s, const @REAL@ *u, const @REAL@ *y, @P@_fdd
    * - 1, raw = |r| > threshold while healthy and after the warm-up, rising after N_ON raw
    * samples in a row, falling after N_OFF clear ones), the test of positive definiteness (one
    * estimator every @PD_STRIDE@ samples, in turn, as the runtime's bank) and the recovery of a
-   * diverged estimator */
-  @P@_bank_run_flags(1, us, ys, CONST_P, CONST_Q, CONST_R, CONST_LO, CONST_HI, FDD_ACTIVE,
-                     s->bank, 0, 0, 0, 0, 0, FL_REF, FL_THR, FDD_N_ON, FDD_N_OFF,
-                     (@REAL@)FDD_WARMUP_N, 0);
+   * diverged estimator; inlined here with this configuration's constants.  Whether a flag is
+   * informed (reassessable on an unexcited sample, R3) is computed on unexcited samples only */
+  bank_sample(x, x + FDD_NU, (long)s->bank[OFF_K], CONST_P, CONST_Q, CONST_R, CONST_LO,
+              CONST_HI, FDD_ACTIVE, s->bank, 0, 0, 0, 0, 0, 0, FL_REF, FL_THR,
+              (@REAL@)FDD_N_ON, (@REAL@)FDD_N_OFF, (@REAL@)FDD_WARMUP_N, 0, !excited);
   if (s->bank[OFF_K] >= (@REAL@)(2 * FDD_K_WRAP)) {
     for (e = 0; e < FDD_NEST; ++e) {
       @REAL@ *st = s->bank + e * FDD_LEN;
@@ -677,37 +720,57 @@ static unsigned step(@P@_fdd_state *s, const @REAL@ *u, const @REAL@ *y, @P@_fdd
 #endif
     }
   }
-  /* R3: dead estimators read 0; unexcited samples hold the previous gated flags */
-  for (e = 0; e < FDD_NEST; ++e) {
+  /* R3: dead estimators read 0; unexcited samples hold the previous gated flags (bit
+   * p * NEST + e of `bits`: the gated flag of column p * NEST + e) */
+  FDD_UNROLL
+  for (e = 0; e < FDD_NEST; ++e)
+    if (s->bank[e * FDD_LEN + FDD_OFF_STATUS] > @ZERO@) s->diverged |= 1u << e;   /* bits >= 0 */
+  FDD_UNROLL
+  for (e = 0; e < FDD_NEST; ++e) {   /* the bank's flags (0 or 1: `> 0` is their test) */
     const @REAL@ *st = s->bank + e * FDD_LEN;
-    int is_dead = st[FDD_OFF_STATUS] != @ZERO@;
-    if (is_dead) s->diverged |= 1u << e;
+    FDD_UNROLL
+    for (p = 0; p < FDD_NPAR; ++p)
+      raised |= (unsigned long long)(st[FDD_OFF_FLAG + p] > @ZERO@) << (p * FDD_NEST + e);
+  }
+  if (!s->diverged && excited) {
+    /* no estimator has diverged (so none rejoins or has recovered) and the plant is excited:
+     * the bank's flags as they are */
+    bits = raised;
+  } else {
+    for (e = 0; e < FDD_NEST; ++e) {
+      const @REAL@ *st = s->bank + e * FDD_LEN;
+      int is_dead = st[FDD_OFF_STATUS] != @ZERO@;
 #if FDD_OFF_WARM_UNTIL >= 0
-    if (st[OFF_K] - @ONE@ < st[FDD_OFF_WARM_UNTIL]) is_dead = 1;   /* rejoining: its warm-up */
+      if (st[OFF_K] - @ONE@ < st[FDD_OFF_WARM_UNTIL]) is_dead = 1;   /* rejoining: its warm-up */
 #endif
 #if FDD_OFF_RECOVERIES >= 0
-    if (st[FDD_OFF_RECOVERIES] > @ZERO@) status |= @PU@_FDD_RECOVERED;
+      if (st[FDD_OFF_RECOVERIES] > @ZERO@) status |= @PU@_FDD_RECOVERED;
 #endif
-    if (is_dead) dead |= 1u << e;
-    for (p = 0; p < FDD_NPAR; ++p) {
-      int col = p * FDD_NEST + e;
+      if (is_dead) {
+        dead |= 1u << e;
+        continue;
+      }
+      for (p = 0; p < FDD_NPAR; ++p) {
+        const int col = p * FDD_NEST + e;
 #if FDD_OFF_INFORMED >= 0
-      const int fresh = excited || st[FDD_OFF_INFORMED + p] != @ZERO@;   /* reassessable */
+        const int fresh = excited || st[FDD_OFF_INFORMED + p] != @ZERO@;   /* reassessable */
 #else
-      const int fresh = excited;
+        const int fresh = excited;
 #endif
-      unsigned char f = is_dead ? 0u
-                        : fresh ? (unsigned char)(st[FDD_OFF_FLAG + p] != @ZERO@) : s->flags[col];
-      changed |= f != s->flags[col];
-      s->flags[col] = f;
-      any |= f;
+        bits |= (fresh ? raised : s->flag_bits) & 1ull << col;
+      }
     }
+  }
+  if (bits != s->flag_bits) {
+    changed = 1;
+    s->flag_bits = bits;
+    for (c = 0; c < FDD_NFLAGS; ++c) s->flags[c] = (unsigned char)(bits >> c & 1u);
   }
   live = (unsigned)FDD_ACTIVE & ~dead;
   changed |= live != s->live;
   s->live = live;
   if (dead) status |= @PU@_FDD_DIVERGED;
-  if (any) {
+  if (bits) {
     status |= @PU@_FDD_FLAGGED;
     if (s->first_flag_k < 0) s->first_flag_k = k;
   }
@@ -717,11 +780,20 @@ static unsigned step(@P@_fdd_state *s, const @REAL@ *u, const @REAL@ *y, @P@_fdd
   if (s->n_dropped) status |= @PU@_FDD_DROPOUT;
   s->k = sat_inc(k);
   if (no_evidence(s)) status |= @PU@_FDD_NO_EVIDENCE;
+  /* (too little data and an unexcited plant both read unknown: the verdict's code changes
+   * only where the two together change) */
+  if ((status ^ s->last_status) & @PU@_FDD_NO_EVIDENCE) s->verdict_stale = 1;
+  s->last_status = status;
   if (out) {
-    verdict(s, &v);
-    for (j = 0; j < FDD_NFLAGS; ++j) out->flags[j] = s->flags[j];
+    if (s->verdict_stale) {       /* the verdict, recomputed only when what it reads changed */
+      verdict_t v;
+      verdict(s, &v);
+      s->verdict_code = v.v.code;
+      s->verdict_stale = 0;
+    }
+    memcpy(out->flags, s->flags, FDD_NFLAGS);
     out->candidate = s->candidate;
-    out->diagnosis = v.v.code;
+    out->diagnosis = s->verdict_code;
     out->flag_diagnosis = flag_set(s)->code;
     out->status = status;
   }
@@ -746,6 +818,7 @@ void @P@_fdd_test_feed(@P@_fdd_state *s, const unsigned char *flags, unsigned de
     unsigned char f = (dead >> (j % FDD_NEST) & 1u) ? 0u : flags[j];
     changed |= f != s->flags[j];
     s->flags[j] = f;
+    s->flag_bits = (s->flag_bits & ~(1ull << j)) | (unsigned long long)(f != 0) << j;
   }
   changed |= live != s->live;
   s->live = live;

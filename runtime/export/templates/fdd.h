@@ -184,6 +184,10 @@ typedef struct {
   unsigned diverged;                         /* bit e: estimator e has diverged at some point */
   int n_dropped, dropped_code;               /* sensors with a dropout, the last one's code */
   unsigned char dropped[@NDIAG@];            /* by diagnosis code: that sensor dropped out */
+  unsigned long long flag_bits;              /* the gated flags, bit j: column j */
+  unsigned stuck_mask;                       /* bit c: channel c stuck at the last sample */
+  unsigned last_status;                      /* the status bits of the last sample */
+  int verdict_code, verdict_stale;           /* out->diagnosis, and whether it needs recomputing */
 } @P@_fdd_state;
 
 /* What one sample produced. */

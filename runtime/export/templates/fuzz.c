@@ -6,7 +6,8 @@
  *
  * 1. STEPS samples of a seeded mix of valid samples (the rows of CLEAN.csv) and hostile values
  *    (NaN, +-Inf, +-1e308, -0.0, denormals, huge values of every magnitude, the edges of the
- *    declared ranges, and stretches of every channel anywhere in its range, which kill filters), the last 60 % with
+ *    declared ranges, stretches of every channel anywhere in its range, which kill filters,
+ *    and stretches of one channel stuck at a value), the last 60 % with
  *    NaN and +-Inf only (a window after the last finite hostile value, the plant must read
  *    excited at every sample: a non-finite input never poisons the excitation); after every step
  *    every output is checked against its documented range (diagnosis and candidate codes in
@@ -57,6 +58,10 @@ static void check_outputs(long step, unsigned status, const @P@_fdd_output *out)
   if (out->diagnosis < 0 || out->diagnosis >= @PU@_FDD_NDIAG) fail(step, "diagnosis code", out->diagnosis);
   if (out->flag_diagnosis < 0 || out->flag_diagnosis >= @PU@_FDD_NDIAG) fail(step, "flag diagnosis code", out->flag_diagnosis);
   if (out->candidate < 0 || out->candidate >= @PU@_FDD_NDIAG) fail(step, "candidate code", out->candidate);
+  /* the step recomputes its verdict only when what the verdict reads has changed: it must be
+   * the verdict computed afresh */
+  if (out->diagnosis != @P@_fdd_diagnosis(&s, 0)) fail(step, "out->diagnosis differs from the verdict now", out->diagnosis);
+  if (out->flag_diagnosis != @P@_fdd_flag_diagnosis(&s, 0, 0)) fail(step, "out->flag_diagnosis differs from the flag diagnosis now", out->flag_diagnosis);
   for (i = 0; i < @PU@_FDD_NFLAGS; ++i) if (out->flags[i] > 1) fail(step, "flag not 0/1", out->flags[i]);
   if (live >> NEST) fail(step, "live mask", (long long)live);
   if (@P@_fdd_held(&s) != !!(status & @PU@_FDD_HELD)) fail(step, "held", @P@_fdd_held(&s));
@@ -168,7 +173,8 @@ int main(int argc, char **argv) {
   @REAL@ u[NU], y[NY];
   @P@_fdd_output out;
   int c, e, all_live, diag_b, flag_b, reason_b, held_b, recovered = 0, diag_c, reason_c,
-      died = 0;
+      died = 0, stuck_c, last_stuck_c = -1;
+  @REAL@ held_value = (@REAL@)0;
   if (argc < 3) { fprintf(stderr, "usage: @P@_fuzz STEPS CLEAN.csv [SEED]\n"); return 2; }
   steps = atol(argv[1]);
   rng_state = argc > 3 ? strtoull(argv[3], 0, 10) | 1u : 0x9E3779B97F4A7C15ULL;
@@ -194,6 +200,15 @@ int main(int argc, char **argv) {
         const @REAL@ v = lo + (hi - lo) * (@REAL@)uniform();
         if (c < NU) u[c] = v; else y[c - NU] = v;
       }
+    /* stuck sensors: one channel holds its value through a stretch (inputs only among the
+     * hostile samples: a held input is an unexcited plant) */
+    stuck_c = heavy ? ((k / 5000) % 4 == 1 ? (int)((k / 20000) % NCHAN) : -1)
+                    : ((k / 7000) % 3 == 2 ? NU + (int)((k / 7000) % NY) : -1);
+    if (stuck_c >= 0) {
+      if (stuck_c != last_stuck_c) held_value = stuck_c < NU ? u[stuck_c] : y[stuck_c - NU];
+      if (stuck_c < NU) u[stuck_c] = held_value; else y[stuck_c - NU] = held_value;
+    }
+    last_stuck_c = stuck_c;
     st = @P@_fdd_step(&s, u, y, &out);
     check_outputs(k, st, &out);
     if (st & @PU@_FDD_DIVERGED) died = 1;

@@ -47,6 +47,7 @@ typedef struct {
   long long first_alarm_k, first_flag_k, settled_k;
   const unsigned char *signature;
   unsigned char final_flags[NFLAGS];
+  long verdict_mismatches;   /* samples whose out->diagnosis was not the verdict now */
   double estimates[NEST][NPAR], last[NEST][NPAR];
   int status[NEST];
   flag_change *changes;
@@ -280,6 +281,9 @@ typedef struct {
 
 static void after_step(replay_result *r, run_acc *a, const @P@_fdd_output *out, long long k) {
   int e, p, j;
+  /* the step's verdict is cached between the samples that change what it reads: it must
+   * be the verdict computed afresh at every sample */
+  if (out->diagnosis != @P@_fdd_diagnosis(&fdd, 0)) ++r->verdict_mismatches;
   for (j = 0; j < NFLAGS; ++j) {
     if (out->flags[j] != a->prev[j]) {
       if (r->n_changes == a->cap) {
@@ -325,6 +329,7 @@ static void run(const double *t, const double *v, long n, int ratio, replay_resu
   for (c = 0; c < NU; ++c) held[c] = DNAN;
   r->changes = (flag_change *)malloc((size_t)a.cap * sizeof *r->changes);
   r->n_changes = 0;
+  r->verdict_mismatches = 0;
   if (!r->changes) die("out of memory", 0);
   @P@_fdd_init(&fdd);
   for (i = 0; i < n; ++i) {
@@ -547,6 +552,10 @@ static int check(const char *expected, const replay_result *r) {
   expect_word(fh, "rtol");
   if (fscanf(fh, "%lf", &rtol) != 1) die("malformed expected file at ", "rtol");
   check_int(fh, "samples", r->n);
+  if (r->verdict_mismatches) {
+    printf("FAIL out->diagnosis: not the verdict at %ld samples\n", r->verdict_mismatches);
+    ++failures;
+  }
   check_label(fh, "diagnosis", r->label);
   check_label(fh, "flag_diagnosis", r->flag_label);
   check_code(fh, "first_alarm", r->first_alarm);
