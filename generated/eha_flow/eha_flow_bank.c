@@ -4865,9 +4865,10 @@ static int eha_flow_e3_advance(double *st, const double *y, const double *p, con
 
 /* One sample of the bank at global index kg: every active estimator's step, its flags (when
  * fl_thr; whether each is informed when `informed`) and, when store, row `stored` of the
- * histories.  Always inlined: into the loop
- * below, and into an embedding's own per-sample step (the exported FDD), where its constant
- * arguments (no histories, baked thresholds) fold away. */
+ * histories.  *events (when not NULL) gets BANK_EVENT_FLAG where a flag rose or fell and
+ * BANK_EVENT_DIVERGED where an estimator diverged (a recovery restarts a diverged one only).
+ * Always inlined: into the loop below, and into an embedding's own per-sample step (the
+ * exported FDD), where its constant arguments (no histories, baked thresholds) fold away. */
 #if defined(__GNUC__)
 #define BANK_SAMPLE static inline __attribute__((always_inline))
 #else
@@ -4881,12 +4882,14 @@ static int eha_flow_e3_advance(double *st, const double *y, const double *p, con
 #else
 #define BANK_UNROLL
 #endif
+#define BANK_EVENT_FLAG 1u
+#define BANK_EVENT_DIVERGED 2u
 BANK_SAMPLE void bank_sample(const double *uk, const double *yk, long kg, const double *p,
     const double *q, const double *r, const double *lo, const double *hi, int active,
     double *state, int store, long stored, double *z_hist, double *P_hist, double *nu_hist,
     double *nis_hist,
     const double *fl_ref, const double *fl_thr, double on, double off, double warmup,
-    unsigned char *flag_hist, int informed) {
+    unsigned char *flag_hist, int informed, unsigned *events) {
   int e, j;
   const int warm = (double)kg >= warmup;
   /* a missing input sample: every estimator holds its previous one (and counts it) */
@@ -4916,12 +4919,17 @@ BANK_SAMPLE void bank_sample(const double *uk, const double *yk, long kg, const 
         case 2: bad = eha_flow_e3_advance(st, yk, p, q + 2 * NX, r + 2 * NY, lo, hi, nu_row, &nis); break;
         default: break;
         }
-        if (bad) mark_diverged(st, STATUS_NONFINITE);
+        if (bad) {
+          mark_diverged(st, STATUS_NONFINITE);
+          if (events) *events |= BANK_EVENT_DIVERGED;
+        }
       }
       if (u_ok) memcpy(st + OFF_U_PREV, uk, NU * sizeof(double));
       else for (j = 0; j < NU; ++j) if (!isfinite(uk[j])) st[OFF_MISSING_U + j] += 1.0;
-      if (pd_e == e && st[OFF_STATUS] == 0.0 && !positive_definite(st + OFF_P))
+      if (pd_e == e && st[OFF_STATUS] == 0.0 && !positive_definite(st + OFF_P)) {
         mark_diverged(st, STATUS_NOT_POSITIVE_DEFINITE);
+        if (events) *events |= BANK_EVENT_DIVERGED;
+      }
     }
     if (fl_thr) {
       /* residual r = theta / nominal - 1 of each parameter; a flag rises after n_on
@@ -4945,8 +4953,10 @@ BANK_SAMPLE void bank_sample(const double *uk, const double *yk, long kg, const 
         }
         if (raw == st[OFF_FLAG_RAW + j]) st[OFF_FLAG_RUN + j] += 1.0;
         else { st[OFF_FLAG_RAW + j] = raw; st[OFF_FLAG_RUN + j] = 1.0; }
-        if (raw != st[OFF_FLAG + j] && st[OFF_FLAG_RUN + j] >= (raw != 0.0 ? on : off))
+        if (raw != st[OFF_FLAG + j] && st[OFF_FLAG_RUN + j] >= (raw != 0.0 ? on : off)) {
           st[OFF_FLAG + j] = raw;
+          if (events) *events |= BANK_EVENT_FLAG;
+        }
         if (store && flag_hist)
           flag_hist[((long)stored * NEST + e) * NPAR + j] = (unsigned char)(
               (st[OFF_FLAG + j] != 0.0) | (st[OFF_INFORMED + j] != 0.0) << 1);
@@ -4995,7 +5005,7 @@ static int bank_loop(int n, const double *u, const double *y, const double *p,
     const int store = due == 0;
     if (decim > 0) due = store ? decim - 1 : due - 1;
     bank_sample(uk, yk, kg, p, q, r, lo, hi, active, state, store, stored, z_hist, P_hist,
-                nu_hist, nis_hist, fl_ref, fl_thr, on, off, warmup, flag_hist, 1);
+                nu_hist, nis_hist, fl_ref, fl_thr, on, off, warmup, flag_hist, 1, 0);
     stored += store;
   }
   return stored;

@@ -191,6 +191,7 @@ void @P@_fdd_init(@P@_fdd_state *s) {
   s->live = (unsigned)FDD_ACTIVE;
   for (i = 0; i < FDD_NFLAGS; ++i) s->flags[i] = s->signature[i] = 0;
   s->flag_bits = 0u;
+  s->gated_raw = 0;
   s->stuck_mask = 0u;
   s->verdict_code = FDD_DIAG_NONE;
   s->verdict_stale = 1;
@@ -635,7 +636,7 @@ static void watch(@P@_fdd_state *s, int c, @REAL@ x, long long k) {
     s->nz_sum[c] += d2;
     s->nz_count[c] += 1;
   }
-  if (s->stuck_run[c] > 0 && x == s->stuck_value[c]) {
+  if (x == s->stuck_value[c] && s->stuck_run[c] > 0) {
     if (s->stuck_run[c] < FDD_STUCK_N && ++s->stuck_run[c] == FDD_STUCK_N) stuck_is(s, c, 1);
   } else {
     if (s->stuck_run[c] >= FDD_STUCK_N) stuck_is(s, c, 0);
@@ -653,6 +654,7 @@ static unsigned step(@P@_fdd_state *s, const @REAL@ *u, const @REAL@ *y, @P@_fdd
   @REAL@ x[FDD_NCHAN];            /* the sanitised sample: inputs, then measurements */
   unsigned status = 0u, dead = 0u, live;
   unsigned long long bits = 0u, raised = 0u;   /* gated flags; the bank's flags */
+  unsigned events = 0u;                        /* BANK_EVENT_* of this sample */
   int e, p, c, excited, changed = k == 0;
   /* R1: bad samples are missing; dropouts and stuck channels on the sanitised values */
   if (between) {
@@ -708,7 +710,7 @@ static unsigned step(@P@_fdd_state *s, const @REAL@ *u, const @REAL@ *y, @P@_fdd
    * informed (reassessable on an unexcited sample, R3) is computed on unexcited samples only */
   bank_sample(x, x + FDD_NU, (long)s->bank[OFF_K], CONST_P, CONST_Q, CONST_R, CONST_LO,
               CONST_HI, FDD_ACTIVE, s->bank, 0, 0, 0, 0, 0, 0, FL_REF, FL_THR,
-              (@REAL@)FDD_N_ON, (@REAL@)FDD_N_OFF, (@REAL@)FDD_WARMUP_N, 0, !excited);
+              (@REAL@)FDD_N_ON, (@REAL@)FDD_N_OFF, (@REAL@)FDD_WARMUP_N, 0, !excited, &events);
   if (s->bank[OFF_K] >= (@REAL@)(2 * FDD_K_WRAP)) {
     for (e = 0; e < FDD_NEST; ++e) {
       @REAL@ *st = s->bank + e * FDD_LEN;
@@ -722,21 +724,36 @@ static unsigned step(@P@_fdd_state *s, const @REAL@ *u, const @REAL@ *y, @P@_fdd
   }
   /* R3: dead estimators read 0; unexcited samples hold the previous gated flags (bit
    * p * NEST + e of `bits`: the gated flag of column p * NEST + e) */
-  FDD_UNROLL
-  for (e = 0; e < FDD_NEST; ++e)
-    if (s->bank[e * FDD_LEN + FDD_OFF_STATUS] > @ZERO@) s->diverged |= 1u << e;   /* bits >= 0 */
-  FDD_UNROLL
-  for (e = 0; e < FDD_NEST; ++e) {   /* the bank's flags (0 or 1: `> 0` is their test) */
-    const @REAL@ *st = s->bank + e * FDD_LEN;
+  if (events & BANK_EVENT_DIVERGED) {
     FDD_UNROLL
-    for (p = 0; p < FDD_NPAR; ++p)
-      raised |= (unsigned long long)(st[FDD_OFF_FLAG + p] > @ZERO@) << (p * FDD_NEST + e);
+    for (e = 0; e < FDD_NEST; ++e)       /* (status bits >= 0) */
+      if (s->bank[e * FDD_LEN + FDD_OFF_STATUS] > @ZERO@) s->diverged |= 1u << e;
   }
   if (!s->diverged && excited) {
     /* no estimator has diverged (so none rejoins or has recovered) and the plant is excited:
-     * the bank's flags as they are */
-    bits = raised;
+     * the bank's flags as they are -- those of the last sample where none rose or fell and
+     * the last sample's gated flags were the bank's */
+    if ((events & BANK_EVENT_FLAG) || !s->gated_raw) {
+      FDD_UNROLL
+      for (e = 0; e < FDD_NEST; ++e) {   /* (0 or 1: `> 0` is their test) */
+        const @REAL@ *st = s->bank + e * FDD_LEN;
+        FDD_UNROLL
+        for (p = 0; p < FDD_NPAR; ++p)
+          bits |= (unsigned long long)(st[FDD_OFF_FLAG + p] > @ZERO@) << (p * FDD_NEST + e);
+      }
+    } else {
+      bits = s->flag_bits;
+    }
+    s->gated_raw = 1;
   } else {
+    FDD_UNROLL
+    for (e = 0; e < FDD_NEST; ++e) {   /* the bank's flags */
+      const @REAL@ *st = s->bank + e * FDD_LEN;
+      FDD_UNROLL
+      for (p = 0; p < FDD_NPAR; ++p)
+        raised |= (unsigned long long)(st[FDD_OFF_FLAG + p] > @ZERO@) << (p * FDD_NEST + e);
+    }
+    s->gated_raw = 0;
     for (e = 0; e < FDD_NEST; ++e) {
       const @REAL@ *st = s->bank + e * FDD_LEN;
       int is_dead = st[FDD_OFF_STATUS] != @ZERO@;
@@ -820,6 +837,7 @@ void @P@_fdd_test_feed(@P@_fdd_state *s, const unsigned char *flags, unsigned de
     s->flags[j] = f;
     s->flag_bits = (s->flag_bits & ~(1ull << j)) | (unsigned long long)(f != 0) << j;
   }
+  s->gated_raw = 0;
   changed |= live != s->live;
   s->live = live;
   monitor(s, s->k, dead, changed);

@@ -185,6 +185,7 @@ typedef struct {
   int n_dropped, dropped_code;               /* sensors with a dropout, the last one's code */
   unsigned char dropped[@NDIAG@];            /* by diagnosis code: that sensor dropped out */
   unsigned long long flag_bits;              /* the gated flags, bit j: column j */
+  int gated_raw;                             /* the last sample's gated flags were the bank's */
   unsigned stuck_mask;                       /* bit c: channel c stuck at the last sample */
   unsigned last_status;                      /* the status bits of the last sample */
   int verdict_code, verdict_stale;           /* out->diagnosis, and whether it needs recomputing */
