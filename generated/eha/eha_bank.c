@@ -4053,10 +4053,9 @@ static int eha_e3_advance(double *st, const double *y, const double *p, const do
 #else
 #define BANK_SAMPLE static inline
 #endif
-/* its loops over the estimators and their parameters unrolled (constant trip counts) */
-#if defined(__clang__)
-#define BANK_UNROLL _Pragma("unroll")
-#elif defined(__GNUC__) && __GNUC__ >= 8
+/* its loops over the estimators and their parameters unrolled (constant trip counts; GCC's
+ * pragma only: clang warns, and errs under -Werror, where it cannot unroll a loop) */
+#if defined(__GNUC__) && !defined(__clang__) && __GNUC__ >= 8
 #define BANK_UNROLL _Pragma("GCC unroll 16")
 #else
 #define BANK_UNROLL

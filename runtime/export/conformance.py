@@ -4,7 +4,7 @@ package's ``<m>_replay --check`` reads.
 
 The cases are derived from the manifest's D-matrix and channels (no model's names here): a
 fault-free run, the first sensor reading zero, the last sensor dropping out (NaN samples longer
-than the dropout time), the last sensor stuck at its value, a step of the first parameter, faults in sequence (the parameter step,
+than the dropout time), the first sensor stuck at its value, a step of the first parameter, faults in sequence (the parameter step,
 then the first sensor reading zero), bad samples (a +Inf and a 1e30 input sample, the last
 measurement +Inf from some time on), a railed sensor (the first measurement at +Inf from some
 time on), noise of large amplitude (in range) on every channel, two measurements swapped, a

@@ -100,6 +100,28 @@ def test_state_size(pkgs, needs_cc, tmp_path):
     assert "exc_buf" not in header          # R2: no excitation window buffer
 
 
+CLANG = next((c for c in ["clang"] + [f"clang-{v}" for v in range(20, 10, -1)] if shutil.which(c)),
+             None)
+
+
+@pytest.mark.codegen
+@pytest.mark.parametrize("prefix", sorted(MODELS))
+def test_builds_with_clang(prefix, pkgs, clean_csv, tmp_path):
+    """The library and its tools compile with clang under the package's own -Werror flags (GCC's
+    unroll pragma is GCC's only: clang errs where it cannot unroll a loop), and the clang build
+    diagnoses a recording as the GCC build does."""
+    if CLANG is None:
+        pytest.skip("clang not installed (Debian/Ubuntu: apt-get install clang)")
+    pkg = tmp_path / prefix
+    shutil.copytree(pkgs[prefix], pkg)
+    _run(["make", "-s", "clean"], cwd=pkg)
+    _run(["make", "-s", f"CC={CLANG}"], cwd=pkg)
+    got = json.loads(_run([pkg / "build" / f"{prefix}_replay", clean_csv]).stdout)
+    want = json.loads(_run([pkgs[prefix] / "build" / f"{prefix}_replay", clean_csv]).stdout)
+    assert got["diagnosis"] == want["diagnosis"] == "none"
+    assert got["flag_changes"] == want["flag_changes"]
+
+
 @pytest.mark.codegen
 @pytest.mark.parametrize("prefix", sorted(MODELS))
 def test_sanitizer_fuzz(prefix, pkgs, clean_csv, needs_cc):

@@ -846,8 +846,19 @@ void @P@_fdd_test_feed(@P@_fdd_state *s, const unsigned char *flags, unsigned de
 #endif
 
 void @P@_fdd_bank_only(@P@_fdd_state *s, int n, const @REAL@ *u, const @REAL@ *y) {
+  int e;
   @P@_bank_run(n, u, y, CONST_P, CONST_Q, CONST_R, CONST_LO, CONST_HI, FDD_ACTIVE, s->bank, 0,
                0, 0, 0, 0);
+  /* the loop reports no events: a step after it re-reads what the bank may have changed */
+  for (e = 0; e < FDD_NEST; ++e) {
+    int died = s->bank[e * FDD_LEN + FDD_OFF_STATUS] > @ZERO@;
+#if FDD_OFF_RECOVERIES >= 0
+    died |= s->bank[e * FDD_LEN + FDD_OFF_RECOVERIES] > @ZERO@;     /* died and restarted */
+#endif
+    if (died) s->diverged |= 1u << e;
+  }
+  s->gated_raw = 0;
+  s->verdict_stale = 1;
 }
 
 /* ---- accessors ---- */

@@ -204,8 +204,8 @@ int main(int argc, char **argv) {
      * hostile samples: a held input is an unexcited plant) */
     stuck_c = heavy ? ((k / 5000) % 4 == 1 ? (int)((k / 20000) % NCHAN) : -1)
                     : ((k / 7000) % 3 == 2 ? NU + (int)((k / 7000) % NY) : -1);
-    if (stuck_c >= 0) {
-      if (stuck_c != last_stuck_c) held_value = stuck_c < NU ? u[stuck_c] : y[stuck_c - NU];
+    if (stuck_c >= 0) {     /* (held at the clean row's value: a stuck sensor, not a dropout) */
+      if (stuck_c != last_stuck_c) held_value = (@REAL@)row[stuck_c];
       if (stuck_c < NU) u[stuck_c] = held_value; else y[stuck_c - NU] = held_value;
     }
     last_stuck_c = stuck_c;

@@ -86,7 +86,7 @@ static char *header_name(char *s) {
 static char **read_lines(const char *path, long *n_lines, char **text_out) {
   FILE *fh = fopen(path, "rb");
   char *text, *p, **lines;
-  long size, n = 0, cap = 1024;
+  long size = 0, n = 0, cap = 1024;
   size_t got;
   if (!fh) die("cannot open ", path);
   if (fseek(fh, 0, SEEK_END) != 0 || (size = ftell(fh)) < 0 || fseek(fh, 0, SEEK_SET) != 0)
