@@ -318,7 +318,7 @@ def test_readme_has_measured_sizes(conformance_packages):
         emulated = arm["emulated"]
         if shutil.which("qemu-arm"):       # the time per step: instructions counted by QEMU
             n = emulated["instructions_per_sample"]
-            assert 1_000 < n < 10_000          # measured 3,1xx at the paper's 10 us
+            assert 1_000 < n < 10_000          # measured 3,093 at the paper's 10 us
             assert f"| {n:,.0f} | {emulated['cycles_per_sample']:,} (CPI 1.5) |" in text
         else:
             assert "apt-get install qemu-user" in emulated["skipped"]
