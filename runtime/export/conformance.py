@@ -4,7 +4,8 @@ package's ``<m>_replay --check`` reads.
 
 The cases are derived from the manifest's D-matrix and channels (no model's names here): a
 fault-free run, the first sensor reading zero, the last sensor dropping out (NaN samples longer
-than the dropout time), the first sensor stuck at its value, a step of the first parameter, faults in sequence (the parameter step,
+than the dropout time), the first sensor stuck at its value, the first input stuck from the
+start (the flags rise while the plant is never excited), a step of the first parameter, faults in sequence (the parameter step,
 then the first sensor reading zero), bad samples (a +Inf and a 1e30 input sample, the last
 measurement +Inf from some time on), a railed sensor (the first measurement at +Inf from some
 time on), noise of large amplitude (in range) on every channel, two measurements swapped, a
@@ -108,6 +109,8 @@ def _cases_after_fault_free(cases: list[dict], sensors: list, params: list, n_y:
     if n_y >= 2:
         cases.append({"name": "swapped", "duration_s": 0.12, "seed": 19,
                       "edit": {"swap": (0, 1)}})
+    cases.append({"name": "input-stuck", "duration_s": 0.15, "seed": 24,
+                  "edit": {"input_held_from_s": 0.0}})
     cases.append({"name": "holding-still", "duration_s": 0.1, "seed": 20,
                   "command": {"amplitude_deg": 0.0}})
     cases.append({"name": "too-little-data", "duration_s": 0.03, "seed": 21})
@@ -132,7 +135,9 @@ def edit_recording(path: Path, edit: dict, manifest: dict, seed: int) -> None:
     ``measurement_inf_from_s`` (j, t): measurement j +Inf from t on;
     ``noise_from_s`` (to ``noise_to_s``, else the end): every channel replaced by noise of
     ``noise_factor`` times its noise about its mean (inside its declared range);
-    ``swap`` (i, j): measurements i and j exchanged.
+    ``swap`` (i, j): measurements i and j exchanged;
+    ``input_held_from_s``: the first input frozen at its value of that time (the rest of the
+    recording unexcited, its flags held or, where the filter still knows a parameter, reassessed).
     """
     lines = path.read_text().splitlines()
     header = lines[0].split(",")
@@ -163,6 +168,11 @@ def edit_recording(path: Path, edit: dict, manifest: dict, seed: int) -> None:
             amp = _amplitude(c, edit["noise_factor"])
             for r in rows[a:b]:
                 r[i] = repr(float(np.clip(mean + amp * rng.standard_normal(), lo, hi)))
+    if "input_held_from_s" in edit:
+        i = col[channels[0]["name"]]
+        a = at(edit["input_held_from_s"])
+        for r in rows[a:]:
+            r[i] = rows[a][i]
     if "swap" in edit:
         i, j = (col[channels[n_u + m]["name"]] for m in edit["swap"])
         for r in rows:

@@ -35,7 +35,8 @@ def verdict(bank: Bank, data: StudyData, fault_start: float | None = None) -> Ve
     flags say holds at the end (faults in sequence, :func:`flag_diagnosis`; with an estimator
     dead, on the live ones only, never ``none``); with channels far noisier than their
     sensors, ``unknown`` unless the flags name only those sensors or their rows raise exactly
-    the flags; where the flags say ``unknown``, sensors frozen at one value whose D-matrix rows
+    the flags; a frozen input (a channel of a sensor without a D-matrix row) and flags up:
+    ``unknown``; where the flags say ``unknown``, sensors frozen at one value whose D-matrix rows
     together raise exactly the flags are named; ``none`` with too little data or too little
     excitation after the warm-up is ``unknown`` (no evidence is not "no fault"); a verdict
     reached while the inputs no longer excite the plant is held (``excitation.held``).
@@ -74,6 +75,11 @@ def _flag_verdict(bank: Bank, data: StudyData, fault_start, drops: dict,
     noisy = _noisy_verdict(bank, ev, drops, sensors, flagged)
     if noisy is not None:
         return noisy
+    frozen_inputs = _stuck_inputs(bank, drops, sensors)
+    if frozen_inputs and flagged != NONE:
+        return UNKNOWN, (f"the input(s) {frozen_inputs} read one value for longer than the "
+                         "dropout time: the bank is driven by a frozen input, so no fault can "
+                         "be read from the flags")
     dead = [bank.names[e] for e in range(len(bank.names))
             if len(ev.valid) and not ev.valid[-1, e]]
     if flagged == UNKNOWN:
@@ -158,6 +164,14 @@ def _unexplained_by(bank: Bank, ev: Evaluation, sensor: str) -> str:
     live = live_columns(dm, ~ev.valid[-1])
     extra = ev.final_flags.astype(bool) & ~dm.row(sensor).astype(bool) & live
     return ", ".join(c for c, x in zip(dm.columns, extra) if x)
+
+
+def _stuck_inputs(bank: Bank, drops: dict, sensors: dict) -> str:
+    """The channels frozen at the end whose sensor has no D-matrix row (the model's inputs), as
+    text ('' when there are none)."""
+    dm = bank.dmatrix()
+    return ", ".join(f"{c} at {drops[c]['stuck_value']:g} since {drops[c]['stuck_since_s']:.4f} s"
+                     for c, r in drops.items() if r.get("stuck") and sensors[c] not in dm.faults)
 
 
 def _stuck_explains(bank: Bank, ev: Evaluation, drops: dict, sensors: dict):

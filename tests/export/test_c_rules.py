@@ -422,7 +422,7 @@ def test_divergence_and_recovery_conform_without_declared_ranges(tmp_path, needs
     _run(["make", "-s", f"CC={needs_cc}"], cwd=pkg)
     out = _run(["make", "-s", f"CC={needs_cc}", "check"], cwd=pkg).stdout
     n_cases = len(list((pkg / "conformance").glob("*.expected")))
-    assert n_cases == 13 and f"{n_cases} recording(s) agree" in out, out
+    assert n_cases == 14 and f"{n_cases} recording(s) agree" in out, out
     recoveries = {f.stem: [int(v) for v in next(ln for ln in f.read_text().splitlines()
                                                  if ln.startswith("recoveries ")).split()[1:]]
                   for f in (pkg / "conformance").glob("*.expected")}

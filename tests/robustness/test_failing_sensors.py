@@ -200,6 +200,28 @@ def test_two_sensors_lost_at_once(rec, tmp_path):
     assert r["signature_text"] == "FS 111 / BM 111"
 
 
+def test_a_frozen_current_sensor_is_no_fault(rec, tmp_path):
+    """The coil-current channel freezes (at 0, 0.02, 0.05, 0.1, 0.2 s) while the plant goes on
+    following the command: the bank, driven by a constant current, raises flags, which mostly
+    name a fault (bulk modulus: a false process fault before this rule).  The input has no
+    D-matrix row, so the verdict is `unknown`, naming the frozen input (as a noisy input does)."""
+    named = []
+    for t0 in (0.0, 0.02, 0.05, 0.1, 0.2):
+        held = {}
+
+        def freeze(i, f, t0=t0, held=held):
+            if float(f[0]) >= t0:
+                f[1] = held.setdefault("i_c", f[1])
+        p = edited(rec["fault-free"], tmp_path / f"r{t0}.csv", freeze)
+        r = diagnose(p, tmp_path / f"o{t0}")
+        assert r["sensor_channels"]["i_c"]["stuck"], t0
+        assert abs(r["sensor_channels"]["i_c"]["stuck_since_s"] - t0) < 1e-4
+        assert r["diagnosis"] == "unknown", (t0, r["diagnosis_reason"])
+        assert "i_c at" in r["diagnosis_reason"] and "frozen input" in r["diagnosis_reason"]
+        named += [r["flag_diagnosis"]] if r["flag_diagnosis"] not in ("none", "unknown") else []
+    assert len(named) >= 3, named          # the flags alone would have named a fault
+
+
 def test_noisy_channels_are_not_read_as_a_fault(rec, tmp_path):
     """The fault-free recording with only the pressure channel 200x noisier than its sensor
     from 0.2 s: its flags raise the pressure transducer's row and name it, and the noise

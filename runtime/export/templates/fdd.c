@@ -459,6 +459,19 @@ static void verdict(const @P@_fdd_state *s, verdict_t *out) {
       return;
     }
   }
+  if (F->code != FDD_DIAG_NONE) {
+    /* a stuck channel without a D-matrix row (an input) and flags up: the bank is driven by a
+     * frozen input, no fault can be read from the flags */
+    int c;
+    for (c = 0; c < FDD_NCHAN; ++c) {
+      const int r = CHANNEL_SENSOR[c] - FDD_FIRST_FAULT;
+      if (stuck_now(s, c) && (r < 0 || r >= FDD_NFAULT || FAULT_IS_PARAM[r])) {
+        set_code(&out->v, FDD_DIAG_UNKNOWN);
+        out->reason = @PU@_FDD_REASON_STUCK;
+        return;
+      }
+    }
+  }
   if (F->code == FDD_DIAG_UNKNOWN) {
     /* stuck sensors whose rows explain the flags of the live estimators exactly */
     unsigned char in_h[FDD_NFAULT], uni[FDD_NFLAGS];

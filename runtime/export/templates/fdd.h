@@ -58,7 +58,8 @@
  *     with a dropout -> that sensor (unknown when flags its row does not raise are up too), two
  *     or more -> unknown; else the sequence diagnosis (none with a dead estimator: unknown);
  *     with noisy channels: an input's, or flags their rows do not explain -> unknown, flags
- *     naming only them stand, their rows = the flags -> those sensors; an unknown explained
+ *     naming only them stand, their rows = the flags -> those sensors; a stuck input (a
+ *     channel without a D-matrix row) and flags up -> unknown; an unknown explained
  *     exactly by the stuck sensors (their rows = the live flags) -> those sensors; none with
  *     too little data (fewer than @NEED_N@ samples) or too little
  *     excitation (fewer than @NEED_EXCITED@ excited samples after the warm-up) -> unknown
@@ -124,7 +125,7 @@ typedef @REAL@ @P@_real;
 #define @PU@_FDD_REASON_FLAGS      0  /* the flags (faults in sequence) */
 #define @PU@_FDD_REASON_DROPOUT    1  /* one sensor dropped out */
 #define @PU@_FDD_REASON_DROPOUTS   2  /* two or more sensors dropped out: unknown */
-#define @PU@_FDD_REASON_STUCK      3  /* unknown flags explained by stuck sensors */
+#define @PU@_FDD_REASON_STUCK      3  /* stuck sensors explain unknown flags, or an input is stuck */
 #define @PU@_FDD_REASON_DEAD       4  /* the flags, with dead estimators */
 #define @PU@_FDD_REASON_TOO_LITTLE 5  /* none, but fewer than NEED_N samples: unknown */
 #define @PU@_FDD_REASON_UNEXCITED  6  /* none, but too few excited samples: unknown */
