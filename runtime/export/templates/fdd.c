@@ -396,6 +396,12 @@ static const fdd_set *flag_set(const @P@_fdd_state *s) { return s->have_last ? &
 
 static int stuck_now(const @P@_fdd_state *s, int c) { return s->stuck_run[c] >= FDD_STUCK_N; }
 
+/* The D-matrix row of channel c's sensor, or -1 where it has none (an input). */
+static int sensor_row(int c) {
+  const int r = CHANNEL_SENSOR[c] - FDD_FIRST_FAULT;
+  return r >= 0 && r < FDD_NFAULT && !FAULT_IS_PARAM[r] ? r : -1;
+}
+
 static int no_evidence(const @P@_fdd_state *s) {
   return s->k < FDD_NEED_N || s->excited_after_warmup < FDD_NEED_EXCITED;
 }
@@ -434,10 +440,10 @@ static void verdict(const @P@_fdd_state *s, verdict_t *out) {
     for (i = 0; i < FDD_NFAULT; ++i) in_n[i] = 0;
     for (j = 0; j < FDD_NFLAGS; ++j) uni[j] = 0;
     for (c = 0; c < FDD_NCHAN; ++c) {
-      const int r = CHANNEL_SENSOR[c] - FDD_FIRST_FAULT;
+      const int r = sensor_row(c);
       if (!s->nz_noisy[c]) continue;
       any = 1;
-      if (r < 0 || r >= FDD_NFAULT || FAULT_IS_PARAM[r]) { norow = 1; continue; }
+      if (r < 0) { norow = 1; continue; }
       if (!in_n[r]) {
         in_n[r] = 1;
         ++n_n;
@@ -464,8 +470,7 @@ static void verdict(const @P@_fdd_state *s, verdict_t *out) {
      * frozen input, no fault can be read from the flags */
     int c;
     for (c = 0; c < FDD_NCHAN; ++c) {
-      const int r = CHANNEL_SENSOR[c] - FDD_FIRST_FAULT;
-      if (stuck_now(s, c) && (r < 0 || r >= FDD_NFAULT || FAULT_IS_PARAM[r])) {
+      if (stuck_now(s, c) && sensor_row(c) < 0) {
         set_code(&out->v, FDD_DIAG_UNKNOWN);
         out->reason = @PU@_FDD_REASON_STUCK;
         return;
@@ -480,8 +485,8 @@ static void verdict(const @P@_fdd_state *s, verdict_t *out) {
     for (i = 0; i < FDD_NFAULT; ++i) in_h[i] = 0;
     for (j = 0; j < FDD_NFLAGS; ++j) uni[j] = 0;
     for (c = 0; c < FDD_NCHAN; ++c) {
-      int r = CHANNEL_SENSOR[c] - FDD_FIRST_FAULT;
-      if (stuck_now(s, c) && r >= 0 && r < FDD_NFAULT && !FAULT_IS_PARAM[r] && !in_h[r]) {
+      const int r = sensor_row(c);
+      if (stuck_now(s, c) && r >= 0 && !in_h[r]) {
         in_h[r] = 1;
         ++n_h;
         for (j = 0; j < FDD_NFLAGS; ++j) uni[j] |= DMATRIX[r][j];
